@@ -1,0 +1,118 @@
+//! The iceoryx2 services that carry chunks from actors to the replay.
+//!
+//! Every party opens the services through these functions so that all of them
+//! request the same QoS: iceoryx2 refuses to open a service whose settings differ
+//! from the creator's, and the defaults (2 publishers, subscriber buffer 2, safe
+//! overflow on) would lose data. Here: many publishers, overflow off, and
+//! publishers retry until delivered (back-pressure instead of dropping).
+//!
+//! # Layout
+//! - [`ChannelNames`] — service names under one prefix (tests use a unique prefix).
+//! - [`open_chunk_service`] — publish-subscribe `[f32]` with [`ChunkHeader`].
+//! - [`open_ready_event`] — the event actors notify after publishing, so the
+//!   replay sleeps instead of polling.
+
+use iceoryx2::node::Node;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+use crate::chunk_layout::ChunkHeader;
+
+/// Most actors (publishers) one replay can serve.
+pub const MAX_PUBLISHERS: usize = 64;
+/// Subscribers: the replay plus monitors and benchmarks.
+pub const MAX_SUBSCRIBERS: usize = 4;
+/// Chunks queued per publisher-subscriber pair before back-pressure.
+pub const SUBSCRIBER_BUFFER: usize = 64;
+/// Nodes that may hold the services.
+pub const MAX_NODES: usize = MAX_PUBLISHERS + MAX_SUBSCRIBERS + 8;
+
+/// The publish-subscribe service type for chunks.
+pub type ChunkService = publish_subscribe::PortFactory<ipc::Service, [f32], ChunkHeader>;
+/// The event service type for "chunks ready".
+pub type ReadyEvent = event::PortFactory<ipc::Service>;
+
+/// Service names of one stride data plane.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelNames {
+    /// Pub-sub service carrying chunks.
+    pub chunks: String,
+    /// Event service signalling new chunks.
+    pub ready: String,
+}
+
+impl ChannelNames {
+    /// Names under `prefix`, e.g. `stride/default`.
+    pub fn new(prefix: &str) -> Self {
+        Self {
+            chunks: format!("{prefix}/chunks"),
+            ready: format!("{prefix}/chunks_ready"),
+        }
+    }
+}
+
+/// Errors opening the chunk services.
+#[derive(Debug, thiserror::Error)]
+pub enum ChannelError {
+    /// The service name is not a valid iceoryx2 name.
+    #[error("invalid iceoryx2 service name `{name}`: {reason}")]
+    Name {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// iceoryx2 refused to open or create the service.
+    #[error("cannot open iceoryx2 service `{name}`: {reason}")]
+    Open {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+}
+
+fn service_name(name: &str) -> Result<ServiceName, ChannelError> {
+    ServiceName::new(name).map_err(|e| ChannelError::Name {
+        name: name.into(),
+        reason: format!("{e:?}"),
+    })
+}
+
+/// Opens (or creates) the chunk publish-subscribe service with the zero-loss QoS.
+pub fn open_chunk_service(
+    node: &Node<ipc::Service>,
+    names: &ChannelNames,
+) -> Result<ChunkService, ChannelError> {
+    node.service_builder(&service_name(&names.chunks)?)
+        .publish_subscribe::<[f32]>()
+        .user_header::<ChunkHeader>()
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(|e| ChannelError::Open {
+            name: names.chunks.clone(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// Opens (or creates) the "chunks ready" event service.
+pub fn open_ready_event(
+    node: &Node<ipc::Service>,
+    names: &ChannelNames,
+) -> Result<ReadyEvent, ChannelError> {
+    node.service_builder(&service_name(&names.ready)?)
+        .event()
+        .max_notifiers(MAX_PUBLISHERS)
+        .max_listeners(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| ChannelError::Open {
+            name: names.ready.clone(),
+            reason: format!("{e:?}"),
+        })
+}

@@ -1,0 +1,44 @@
+//! Every wire contract of stride.
+//!
+//! Crates talk to each other only through the types defined here, so that a
+//! change to a contract is a change to this crate.
+//!
+//! # Layout
+//! - `proto/stride/v1/*.proto` — protobuf messages and gRPC services, compiled by
+//!   `build.rs` with the vendored protoc; [`pb`] is the generated code and
+//!   [`FILE_DESCRIPTOR_SET`] its descriptor (MCAP records it as the schema).
+//! - [`chunk_layout`] — the `#[repr(C)]` iceoryx2 header of a trajectory chunk and
+//!   the order of its f32 payload.
+//! - [`chunk_view`] — a borrowed, layout-checked view of one chunk, built from
+//!   shared memory or from a protobuf [`pb::Chunk`]; what the replay validates.
+//! - [`chunk_channel`] — iceoryx2 service names and the zero-loss QoS that actors
+//!   and the replay must agree on.
+//! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
+//! - [`status`] — the one table that maps domain errors to `tonic::Status`.
+
+pub mod chunk_channel;
+pub mod chunk_layout;
+pub mod chunk_view;
+pub mod status;
+pub mod tensor;
+
+pub use prost;
+pub use tonic;
+pub use tonic_health;
+
+/// Code generated from `proto/stride/v1/*.proto`.
+#[allow(missing_docs, clippy::all)]
+pub mod pb {
+    tonic::include_proto!("stride.v1");
+}
+
+/// Binary `FileDescriptorSet` of every stride message (schema data for MCAP).
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
+
+/// Fully-qualified protobuf name of the chunk message (the MCAP schema name).
+pub const CHUNK_MESSAGE_NAME: &str = "stride.v1.Chunk";
+
+pub use chunk_layout::{CHUNK_SCHEMA_VERSION, ChunkFlags, ChunkHeader};
+pub use chunk_view::{ChunkMeta, ChunkView, LayoutError};
+pub use status::ServiceError;

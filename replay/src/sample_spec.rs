@@ -1,0 +1,346 @@
+//! A validated `SampleRequest`, and the plan it resolves to against the tables.
+//!
+//! Request validation names the offending field (`INVALID_ARGUMENT`), so a
+//! learner misconfiguration is fixed from the error alone. Unset enum fields take
+//! the paper's defaults; values outside the enums are refused.
+//!
+//! # Layout
+//! - [`SampleLimits`] — server-side bounds (max batch, max n, min size).
+//! - [`SampleSpec`] — the request with defaults applied and values checked.
+//! - [`SamplePlan`] — selected tables, rows per table and each table's n draw.
+
+use stride_proto::ServiceError;
+use stride_proto::pb::{self, DiscountScaling, Mix, SampleMode};
+
+use crate::horizon::{HorizonRule, Rounding, StepsDraw, per_step_gamma};
+use crate::store::ReplayStore;
+
+/// δt values closer than this (seconds) are the same δt in a filter.
+const DT_MATCH_TOLERANCE: f64 = 1e-9;
+
+/// Server-side bounds applied to every request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleLimits {
+    /// Largest batch.
+    pub max_batch_size: u32,
+    /// Largest n any row may draw.
+    pub max_n: u32,
+    /// Transitions a table needs before it is sampled.
+    pub min_size: u64,
+}
+
+/// How rows are split across tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MixRule {
+    /// B / k rows per table.
+    EqualPerDt,
+    /// Rows in proportion to transitions.
+    Proportional,
+}
+
+/// Which horizon rule, before the tables fix N and min δt.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModeKind {
+    /// n = 1.
+    OneStep,
+    /// n = N / δt.
+    Adaptive,
+    /// n = N / min δt.
+    MaxN,
+    /// n given.
+    Fixed(u32),
+}
+
+/// A checked request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleSpec {
+    /// Rows per batch.
+    pub batch_size: usize,
+    /// Horizon rule.
+    pub mode: ModeKind,
+    /// N in seconds; `None` means the largest selected δt.
+    pub horizon_seconds: Option<f64>,
+    /// Rounding of fractional n.
+    pub rounding: Rounding,
+    /// γ per step of the coarsest table.
+    pub gamma: f64,
+    /// γ^(δt / max δt) when true, γ per step when false.
+    pub per_dt_discount: bool,
+    /// Row split.
+    pub mix: MixRule,
+    /// δt filter (empty: all).
+    pub dt_filter: Vec<f64>,
+    /// Env filter.
+    pub env_id: Option<String>,
+    /// Seed of the draws.
+    pub seed: Option<u64>,
+    /// Batches in flight for streams (`None`: server default).
+    pub prefetch: Option<u32>,
+}
+
+impl SampleSpec {
+    /// Checks a request against the limits and applies defaults.
+    pub fn from_request(
+        req: &pb::SampleRequest,
+        limits: &SampleLimits,
+    ) -> Result<Self, ServiceError> {
+        if req.batch_size == 0 {
+            return Err(ServiceError::invalid("batch_size", "must be > 0"));
+        }
+        if req.batch_size > limits.max_batch_size {
+            return Err(ServiceError::invalid(
+                "batch_size",
+                format!(
+                    "{} is above the server's maximum {}",
+                    req.batch_size, limits.max_batch_size
+                ),
+            ));
+        }
+        let mode = match SampleMode::try_from(req.mode) {
+            Ok(SampleMode::Unspecified | SampleMode::Adaptive) => ModeKind::Adaptive,
+            Ok(SampleMode::OneStep) => ModeKind::OneStep,
+            Ok(SampleMode::MaxN) => ModeKind::MaxN,
+            Ok(SampleMode::Fixed) => {
+                if req.fixed_n == 0 {
+                    return Err(ServiceError::invalid(
+                        "fixed_n",
+                        "SAMPLE_MODE_FIXED needs fixed_n >= 1",
+                    ));
+                }
+                if req.fixed_n > limits.max_n {
+                    return Err(ServiceError::invalid(
+                        "fixed_n",
+                        format!(
+                            "{} is beyond the window limit {}",
+                            req.fixed_n, limits.max_n
+                        ),
+                    ));
+                }
+                ModeKind::Fixed(req.fixed_n)
+            }
+            Err(_) => {
+                return Err(ServiceError::invalid(
+                    "mode",
+                    format!("unknown sample mode {}", req.mode),
+                ));
+            }
+        };
+        let rounding = match pb::Rounding::try_from(req.rounding) {
+            Ok(pb::Rounding::Unspecified | pb::Rounding::Bernoulli) => Rounding::Bernoulli,
+            Ok(pb::Rounding::Floor) => Rounding::Floor,
+            Err(_) => {
+                return Err(ServiceError::invalid(
+                    "rounding",
+                    format!("unknown rounding {}", req.rounding),
+                ));
+            }
+        };
+        let per_dt_discount = match DiscountScaling::try_from(req.discount_scaling) {
+            Ok(DiscountScaling::Unspecified | DiscountScaling::PerDt) => true,
+            Ok(DiscountScaling::Constant) => false,
+            Err(_) => {
+                return Err(ServiceError::invalid(
+                    "discount_scaling",
+                    format!("unknown discount scaling {}", req.discount_scaling),
+                ));
+            }
+        };
+        let mix = match Mix::try_from(req.mix) {
+            Ok(Mix::Unspecified | Mix::EqualPerDt) => MixRule::EqualPerDt,
+            Ok(Mix::Proportional) => MixRule::Proportional,
+            Err(_) => {
+                return Err(ServiceError::invalid(
+                    "mix",
+                    format!("unknown mix {}", req.mix),
+                ));
+            }
+        };
+        if !req.horizon_seconds.is_finite() || req.horizon_seconds < 0.0 {
+            return Err(ServiceError::invalid(
+                "horizon_seconds",
+                "must be finite and >= 0 (0: largest δt)",
+            ));
+        }
+        let gamma = if req.gamma == 0.0 { 0.99 } else { req.gamma };
+        if !gamma.is_finite() || gamma <= 0.0 || gamma > 1.0 {
+            return Err(ServiceError::invalid(
+                "gamma",
+                format!("{} is not in (0, 1]", req.gamma),
+            ));
+        }
+        if let Some(bad) = req
+            .dt_filter
+            .iter()
+            .find(|dt| !dt.is_finite() || **dt <= 0.0)
+        {
+            return Err(ServiceError::invalid(
+                "dt_filter",
+                format!("{bad} is not a time step > 0"),
+            ));
+        }
+        Ok(Self {
+            batch_size: req.batch_size as usize,
+            mode,
+            horizon_seconds: (req.horizon_seconds > 0.0).then_some(req.horizon_seconds),
+            rounding,
+            gamma,
+            per_dt_discount,
+            mix,
+            dt_filter: req.dt_filter.clone(),
+            env_id: (!req.env_id.is_empty()).then(|| req.env_id.clone()),
+            seed: req.seed,
+            prefetch: (req.prefetch > 0).then_some(req.prefetch),
+        })
+    }
+}
+
+/// One selected table with its share of the batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TablePlan {
+    /// Index into the store's tables.
+    pub table: usize,
+    /// The table's n draw.
+    pub steps: StepsDraw,
+    /// γ_δt of the table.
+    pub gamma: f64,
+}
+
+/// A spec resolved against the current tables.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SamplePlan {
+    /// Selected tables.
+    pub tables: Vec<TablePlan>,
+    /// Row split.
+    pub mix: MixRule,
+    /// Rows.
+    pub batch_size: usize,
+    /// Resolved horizon N, seconds.
+    pub horizon_seconds: f64,
+}
+
+/// Why a spec cannot be planned now.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlanError {
+    /// The request can never succeed as written.
+    Invalid(ServiceError),
+    /// Tables exist but are below the minimum size; waiting may help.
+    TooSmall(String),
+}
+
+impl SampleSpec {
+    /// Selects tables and fixes each table's n.
+    pub fn plan(
+        &self,
+        store: &ReplayStore,
+        limits: &SampleLimits,
+    ) -> Result<SamplePlan, PlanError> {
+        let tables = store.tables();
+        let selected: Vec<usize> = (0..tables.len())
+            .filter(|&i| {
+                let key = tables[i].key();
+                self.env_id.as_ref().is_none_or(|env| &key.env_id == env)
+                    && (self.dt_filter.is_empty()
+                        || self
+                            .dt_filter
+                            .iter()
+                            .any(|dt| (dt - key.dt).abs() <= DT_MATCH_TOLERANCE))
+            })
+            .collect();
+        if selected.is_empty() {
+            if tables.is_empty() {
+                return Err(PlanError::TooSmall(
+                    "no data yet: the replay holds no table".into(),
+                ));
+            }
+            let have: Vec<String> = tables.iter().map(|t| t.key().topic()).collect();
+            let field = if self.dt_filter.is_empty() {
+                "env_id"
+            } else {
+                "dt_filter"
+            };
+            return Err(PlanError::Invalid(ServiceError::invalid(
+                field,
+                format!("matches no table; tables are {}", have.join(", ")),
+            )));
+        }
+        let first = &tables[selected[0]];
+        if let Some(&odd) = selected.iter().find(|&&i| {
+            tables[i].obs_dim() != first.obs_dim() || tables[i].act_dim() != first.act_dim()
+        }) {
+            return Err(PlanError::Invalid(ServiceError::invalid(
+                "env_id",
+                format!(
+                    "selected tables {} and {} have different dims; select one environment",
+                    first.key().topic(),
+                    tables[odd].key().topic()
+                ),
+            )));
+        }
+        let min_size = limits.min_size.max(1);
+        let small: Vec<String> = selected
+            .iter()
+            .filter(|&&i| tables[i].transitions() < min_size)
+            .map(|&i| {
+                format!(
+                    "{} has {} of {min_size}",
+                    tables[i].key().topic(),
+                    tables[i].transitions()
+                )
+            })
+            .collect();
+        if !small.is_empty() {
+            return Err(PlanError::TooSmall(format!(
+                "tables below the minimum size: {}",
+                small.join(", ")
+            )));
+        }
+        let dts = selected.iter().map(|&i| tables[i].key().dt);
+        let max_dt = dts.clone().fold(f64::MIN, f64::max);
+        let min_dt = dts.fold(f64::MAX, f64::min);
+        let horizon_seconds = self.horizon_seconds.unwrap_or(max_dt);
+        let rule = match self.mode {
+            ModeKind::OneStep => HorizonRule::OneStep,
+            ModeKind::Adaptive => HorizonRule::Adaptive { horizon_seconds },
+            ModeKind::MaxN => HorizonRule::MaxN {
+                horizon_seconds,
+                min_dt,
+            },
+            ModeKind::Fixed(n) => HorizonRule::Fixed(n),
+        };
+        let mut plans = Vec::with_capacity(selected.len());
+        for &i in &selected {
+            let key = tables[i].key();
+            let steps = StepsDraw::new(rule, key.dt, self.rounding);
+            if steps.max() > limits.max_n {
+                return Err(PlanError::Invalid(ServiceError::invalid(
+                    "horizon_seconds",
+                    format!(
+                        "N = {horizon_seconds} s needs n = {} at δt {} , beyond the window limit {}",
+                        steps.max(),
+                        key.dt,
+                        limits.max_n
+                    ),
+                )));
+            }
+            // γ per second is fixed by the coarsest table of the environment in the
+            // whole replay, so a δt filter (individual training) keeps the same γ_δt.
+            let reference_dt = tables
+                .iter()
+                .filter(|t| t.key().env_id == key.env_id)
+                .map(|t| t.key().dt)
+                .fold(f64::MIN, f64::max);
+            let gamma = per_step_gamma(self.gamma, key.dt, reference_dt, self.per_dt_discount);
+            plans.push(TablePlan {
+                table: i,
+                steps,
+                gamma,
+            });
+        }
+        Ok(SamplePlan {
+            tables: plans,
+            mix: self.mix,
+            batch_size: self.batch_size,
+            horizon_seconds,
+        })
+    }
+}

@@ -1,0 +1,431 @@
+//! The replay's state: tables by (env, δt), per-actor sequence tracking and the
+//! ingest counters.
+//!
+//! [`ReplayStore::ingest`] is the single entry point for every transport
+//! (iceoryx2, gRPC `Insert`, MCAP load): validate, de-duplicate, store. Nothing
+//! reaches a table before every check has passed.
+//!
+//! Sequence rules per actor (and origin): `seq == highest` is a duplicate
+//! (dropped, counted); `seq < highest` is out of order (rejected); `seq >
+//! highest + 1` is a gap (stored, counted: data was lost before the replay).
+//!
+//! # Layout
+//! - [`Origin`] — where chunks come from (live, or a recording's run id).
+//! - [`IngestOutcome`] — stored, duplicate or rejected.
+//! - [`ReplayStore`] — tables, actors, counters.
+
+use std::collections::{BTreeMap, HashMap};
+
+use stride_proto::ChunkView;
+use stride_proto::pb;
+
+use crate::table::{EpisodeEnd, Table, TableKey};
+use crate::validation::{Rejection, validate_chunk};
+
+/// Where a chunk came from; sequence numbers are tracked per (origin, actor).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Origin {
+    /// Published now, over iceoryx2 or gRPC.
+    Live,
+    /// Loaded from a recording with this run id.
+    Recording(String),
+}
+
+impl Origin {
+    fn label(&self) -> String {
+        match self {
+            Origin::Live => "live".into(),
+            Origin::Recording(run) => run.clone(),
+        }
+    }
+}
+
+/// The result of offering one chunk to the store.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IngestOutcome {
+    /// Stored in the table at this index; `transitions` new sampleable transitions.
+    Stored {
+        /// Table index.
+        table: usize,
+        /// Change in sampleable transitions of that table (before eviction).
+        transitions: u64,
+    },
+    /// Same (origin, actor, sequence) as the last stored chunk: dropped.
+    Duplicate,
+    /// Refused; nothing was stored.
+    Rejected(Rejection),
+}
+
+#[derive(Debug, Default, Clone)]
+struct ActorState {
+    highest_sequence: u64,
+    chunks: u64,
+    gaps: u64,
+    /// The episode this actor is writing: (table, uid, episode id, next step).
+    open: Option<OpenEpisode>,
+    /// Steps of the actor's last finished episode, to size the next one.
+    last_len: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct OpenEpisode {
+    table: usize,
+    uid: u64,
+    episode_id: u64,
+    next_step: u64,
+}
+
+/// Tables, actors and counters.
+#[derive(Debug)]
+pub struct ReplayStore {
+    capacity_per_table: u64,
+    tables: Vec<Table>,
+    actors: HashMap<(Origin, u32), ActorState>,
+    rejected: BTreeMap<String, u64>,
+    accepted_chunks: u64,
+    duplicate_chunks: u64,
+    inserted_transitions: u64,
+    next_uid: u64,
+}
+
+impl ReplayStore {
+    /// An empty store whose tables each hold `capacity_per_table` transitions.
+    pub fn new(capacity_per_table: u64) -> Self {
+        Self {
+            capacity_per_table,
+            tables: Vec::new(),
+            actors: HashMap::new(),
+            rejected: BTreeMap::new(),
+            accepted_chunks: 0,
+            duplicate_chunks: 0,
+            inserted_transitions: 0,
+            next_uid: 0,
+        }
+    }
+
+    /// The tables, in creation order.
+    pub fn tables(&self) -> &[Table] {
+        &self.tables
+    }
+
+    /// Transitions inserted since start (evicted ones included).
+    pub fn inserted_transitions(&self) -> u64 {
+        self.inserted_transitions
+    }
+
+    /// Rejections by reason.
+    pub fn rejected(&self) -> &BTreeMap<String, u64> {
+        &self.rejected
+    }
+
+    /// Validates and stores one chunk.
+    pub fn ingest(&mut self, origin: &Origin, chunk: &ChunkView<'_>) -> IngestOutcome {
+        match self.try_ingest(origin, chunk) {
+            Ok(outcome) => outcome,
+            Err(rejection) => {
+                *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
+                IngestOutcome::Rejected(rejection)
+            }
+        }
+    }
+
+    /// Counts a chunk refused before it could be viewed (layout errors).
+    pub fn count_rejection(&mut self, rejection: &Rejection) {
+        *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
+    }
+
+    fn try_ingest(
+        &mut self,
+        origin: &Origin,
+        chunk: &ChunkView<'_>,
+    ) -> Result<IngestOutcome, Rejection> {
+        validate_chunk(chunk)?;
+        let m = &chunk.meta;
+        let table_idx = self.table_for(chunk)?;
+        let actor_key = (origin.clone(), m.actor_id);
+        if let Some(actor) = self.actors.get(&actor_key)
+            && actor.chunks > 0
+        {
+            if m.sequence == actor.highest_sequence {
+                self.duplicate_chunks += 1;
+                return Ok(IngestOutcome::Duplicate);
+            }
+            if m.sequence < actor.highest_sequence {
+                return Err(Rejection::new(
+                    "sequence",
+                    "out_of_order",
+                    format!(
+                        "actor {} sent {} after {}",
+                        m.actor_id, m.sequence, actor.highest_sequence
+                    ),
+                ));
+            }
+        }
+        // Every check passed: from here on the chunk is stored.
+        let actor = self.actors.entry(actor_key).or_default();
+        if actor.chunks > 0 && m.sequence > actor.highest_sequence + 1 {
+            actor.gaps += 1;
+        }
+        actor.highest_sequence = m.sequence;
+        actor.chunks += 1;
+        self.accepted_chunks += 1;
+
+        let continues = actor.open.filter(|open| {
+            !m.flags.episode_start()
+                && open.table == table_idx
+                && open.episode_id == m.episode_id
+                && open.next_step == m.first_step
+        });
+        let table = &mut self.tables[table_idx];
+        let before = table.transitions();
+        let position = continues.and_then(|open| table.position(open.uid));
+        match position {
+            Some(pos) => table.append(pos, chunk),
+            None => {
+                // A new episode, or one whose start (or middle) never arrived.
+                if let Some(stale) = actor.open.take()
+                    && let Some(pos) = self.tables[stale.table].position(stale.uid)
+                {
+                    self.tables[stale.table].abandon(pos);
+                }
+                let uid = self.next_uid;
+                self.next_uid += 1;
+                self.tables[table_idx].open_episode(uid, chunk, actor.last_len);
+                actor.open = Some(OpenEpisode {
+                    table: table_idx,
+                    uid,
+                    episode_id: m.episode_id,
+                    next_step: m.first_step,
+                });
+            }
+        }
+        let table = &mut self.tables[table_idx];
+        let open = actor.open.as_mut().expect("set above");
+        open.next_step = m.first_step + u64::from(m.step_count);
+        if m.flags.ends_episode() {
+            actor.last_len = table
+                .position(open.uid)
+                .map(|p| table.episodes()[p].steps())
+                .unwrap_or(0);
+            actor.open = None;
+        }
+        let added = table.transitions().saturating_sub(before);
+        self.inserted_transitions += added;
+        table.evict_to_capacity();
+        debug_assert!(
+            table
+                .episodes()
+                .iter()
+                .filter(|e| e.end == EpisodeEnd::Open)
+                .count()
+                <= self.actors.len()
+        );
+        Ok(IngestOutcome::Stored {
+            table: table_idx,
+            transitions: added,
+        })
+    }
+
+    fn table_for(&mut self, chunk: &ChunkView<'_>) -> Result<usize, Rejection> {
+        let m = &chunk.meta;
+        if let Some(idx) = self
+            .tables
+            .iter()
+            .position(|t| t.key().matches(&m.env_id, m.dt))
+        {
+            let table = &self.tables[idx];
+            if table.obs_dim() != m.obs_dim as usize {
+                return Err(Rejection::new(
+                    "obs_dim",
+                    "mismatch",
+                    format!(
+                        "table {} has obs_dim {}, chunk has {}",
+                        table.key().topic(),
+                        table.obs_dim(),
+                        m.obs_dim
+                    ),
+                ));
+            }
+            if table.act_dim() != m.act_dim as usize {
+                return Err(Rejection::new(
+                    "act_dim",
+                    "mismatch",
+                    format!(
+                        "table {} has act_dim {}, chunk has {}",
+                        table.key().topic(),
+                        table.act_dim(),
+                        m.act_dim
+                    ),
+                ));
+            }
+            return Ok(idx);
+        }
+        let key = TableKey {
+            env_id: m.env_id.clone(),
+            dt: m.dt,
+        };
+        self.tables.push(Table::new(
+            key,
+            m.obs_dim as usize,
+            m.act_dim as usize,
+            self.capacity_per_table,
+        ));
+        Ok(self.tables.len() - 1)
+    }
+
+    /// A snapshot for `Info`.
+    pub fn info(&self) -> pb::ReplayInfo {
+        let tables = self
+            .tables
+            .iter()
+            .map(|t| pb::TableInfo {
+                env_id: t.key().env_id.clone(),
+                dt: t.key().dt,
+                transitions: t.transitions(),
+                episodes: t.episode_count() as u64,
+                complete_episodes: t.complete_episodes(),
+                obs_dim: t.obs_dim() as u32,
+                act_dim: t.act_dim() as u32,
+                evicted_episodes: t.evicted_episodes(),
+                capacity_transitions: t.capacity(),
+            })
+            .collect();
+        let mut actors: Vec<_> = self
+            .actors
+            .iter()
+            .map(|((origin, id), a)| pb::ActorInfo {
+                actor_id: *id,
+                highest_sequence: a.highest_sequence,
+                chunks: a.chunks,
+                sequence_gaps: a.gaps,
+                origin: origin.label(),
+            })
+            .collect();
+        actors.sort_by(|a, b| (&a.origin, a.actor_id).cmp(&(&b.origin, b.actor_id)));
+        pb::ReplayInfo {
+            tables,
+            actors,
+            rejected: self
+                .rejected
+                .iter()
+                .map(|(reason, &count)| pb::RejectionCount {
+                    reason: reason.clone(),
+                    count,
+                })
+                .collect(),
+            accepted_chunks: self.accepted_chunks,
+            duplicate_chunks: self.duplicate_chunks,
+            samples_served: 0,
+            inserted_transitions: self.inserted_transitions,
+        }
+    }
+
+    /// Bytes held by all tables.
+    pub fn memory_bytes(&self) -> usize {
+        self.tables.iter().map(Table::memory_bytes).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_proto::chunk_layout::CHUNK_SCHEMA_VERSION;
+    use stride_proto::pb::Chunk;
+
+    fn chunk(
+        actor: u32,
+        seq: u64,
+        episode: u64,
+        first_step: u64,
+        steps: u32,
+        start: bool,
+        end: bool,
+    ) -> Chunk {
+        let s = steps as usize;
+        Chunk {
+            schema_version: CHUNK_SCHEMA_VERSION,
+            actor_id: actor,
+            sequence: seq,
+            episode_id: episode,
+            first_step,
+            env_id: "pendulum".into(),
+            dt: 0.01,
+            obs_dim: 3,
+            act_dim: 1,
+            step_count: steps,
+            episode_start: start,
+            terminal: false,
+            truncated: end,
+            obs: vec![0.1; s * 3],
+            act: vec![0.2; s],
+            reward: vec![1.0; s],
+            final_obs: if end { vec![0.3; 3] } else { vec![] },
+        }
+    }
+
+    fn offer(store: &mut ReplayStore, c: &Chunk) -> IngestOutcome {
+        store.ingest(&Origin::Live, &ChunkView::from_proto(c).unwrap())
+    }
+
+    #[test]
+    fn interleaved_actors_build_separate_episodes() {
+        let mut store = ReplayStore::new(1000);
+        for (seq, first) in [(0u64, 0u64), (1, 4)] {
+            for actor in [1, 2] {
+                let c = chunk(actor, seq, 0, first, 4, seq == 0, seq == 1);
+                assert!(matches!(
+                    offer(&mut store, &c),
+                    IngestOutcome::Stored { .. }
+                ));
+            }
+        }
+        let table = &store.tables()[0];
+        assert_eq!(table.episode_count(), 2);
+        assert_eq!(table.transitions(), 16);
+        assert!(
+            table
+                .episodes()
+                .iter()
+                .all(|e| e.end == EpisodeEnd::Truncated && e.steps() == 8)
+        );
+    }
+
+    #[test]
+    fn duplicates_dropped_out_of_order_rejected_gaps_counted() {
+        let mut store = ReplayStore::new(1000);
+        offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false));
+        assert_eq!(
+            offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false)),
+            IngestOutcome::Duplicate
+        );
+        let out = offer(&mut store, &chunk(1, 3, 0, 4, 4, false, false));
+        assert!(
+            matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order")
+        );
+        assert!(matches!(
+            offer(&mut store, &chunk(1, 9, 0, 12, 4, false, true)),
+            IngestOutcome::Stored { .. }
+        ));
+        let info = store.info();
+        assert_eq!(info.actors[0].sequence_gaps, 1);
+        assert_eq!(info.actors[0].highest_sequence, 9);
+        assert_eq!(info.duplicate_chunks, 1);
+        assert_eq!(store.rejected().get("sequence:out_of_order"), Some(&1));
+        // The gap broke the episode: the first part is kept as a truncated episode.
+        let table = &store.tables()[0];
+        assert_eq!(table.episode_count(), 2);
+        assert_eq!(table.transitions(), 3 + 4);
+    }
+
+    #[test]
+    fn dims_must_match_the_table() {
+        let mut store = ReplayStore::new(1000);
+        offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false));
+        let mut wrong = chunk(2, 0, 0, 0, 4, true, false);
+        wrong.obs_dim = 2;
+        wrong.obs.truncate(8);
+        let out = offer(&mut store, &wrong);
+        assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "obs_dim:mismatch"));
+        assert_eq!(store.tables()[0].transitions(), 3);
+    }
+}

@@ -1,0 +1,113 @@
+//! The state every replay front end shares: store, rate limiter, recorder.
+//!
+//! [`ReplayCore::offer`] is the one ingest path behind iceoryx2, gRPC `Insert`
+//! and MCAP loading: validate and store under the write lock, then record the
+//! accepted chunk, then tell waiting samplers. Rejections are counted by the
+//! store and logged here, rate limited per reason so a misbehaving actor cannot
+//! flood the log.
+//!
+//! # Layout
+//! - [`ReplayCore`] — shared state and the ingest path.
+//! - `RejectLog` — per-reason log rate limiting.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64};
+use std::time::{Duration, Instant};
+
+use parking_lot::{Mutex, RwLock};
+use stride_proto::ChunkView;
+use tracing::{debug, warn};
+
+use crate::rate_limiter::RateLimiter;
+use crate::recorder::Recorder;
+use crate::sample_spec::SampleLimits;
+use crate::store::{IngestOutcome, Origin, ReplayStore};
+use crate::validation::Rejection;
+
+/// Minimum time between two log lines for the same rejection reason.
+const REJECT_LOG_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Shared replay state.
+#[derive(Debug)]
+pub struct ReplayCore {
+    /// Tables and counters.
+    pub store: RwLock<ReplayStore>,
+    /// Sample/insert balance and the data-arrived signal.
+    pub limiter: RateLimiter,
+    /// Request bounds.
+    pub limits: SampleLimits,
+    /// Rows served so far.
+    pub samples_served: AtomicU64,
+    /// Set when the service is stopping.
+    pub shutdown: AtomicBool,
+    recorder: Mutex<Option<Recorder>>,
+    reject_log: Mutex<HashMap<String, (Instant, u64)>>,
+}
+
+impl ReplayCore {
+    /// A core over an empty store.
+    pub fn new(store: ReplayStore, limiter: RateLimiter, limits: SampleLimits) -> Self {
+        Self {
+            store: RwLock::new(store),
+            limiter,
+            limits,
+            samples_served: AtomicU64::new(0),
+            shutdown: AtomicBool::new(false),
+            recorder: Mutex::new(None),
+            reject_log: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// Installs the MCAP recorder; chunks offered with `record = true` go to it.
+    pub fn set_recorder(&self, recorder: Recorder) {
+        *self.recorder.lock() = Some(recorder);
+    }
+
+    /// Removes the recorder (to finish it at shutdown).
+    pub fn take_recorder(&self) -> Option<Recorder> {
+        self.recorder.lock().take()
+    }
+
+    /// Validates, stores and (if `record`) records one chunk. Blocks while the
+    /// rate limiter holds inserts back; returns `None` if shutdown interrupted that.
+    pub fn offer(&self, origin: &Origin, chunk: &ChunkView<'_>, record: bool) -> Option<IngestOutcome> {
+        if !self.limiter.wait_to_insert(&self.shutdown) {
+            return None;
+        }
+        let outcome = self.store.write().ingest(origin, chunk);
+        match &outcome {
+            IngestOutcome::Stored { transitions, .. } => {
+                if record && let Some(recorder) = self.recorder.lock().as_ref()
+                    && let Err(e) = recorder.record(chunk.to_proto())
+                {
+                    warn!(error = %e, "chunk stored but not recorded");
+                }
+                self.limiter.inserted(*transitions);
+            }
+            IngestOutcome::Duplicate => {
+                debug!(actor_id = chunk.meta.actor_id, seq = chunk.meta.sequence, "duplicate chunk dropped");
+            }
+            IngestOutcome::Rejected(rejection) => self.log_rejection(chunk.meta.actor_id, chunk.meta.sequence, rejection),
+        }
+        Some(outcome)
+    }
+
+    /// Counts and logs a chunk refused before it could be viewed (its layout).
+    pub fn reject_unviewable(&self, actor_id: u32, sequence: u64, rejection: &Rejection) {
+        self.store.write().count_rejection(rejection);
+        self.log_rejection(actor_id, sequence, rejection);
+    }
+
+    fn log_rejection(&self, actor_id: u32, seq: u64, rejection: &Rejection) {
+        let reason = rejection.reason();
+        let mut log = self.reject_log.lock();
+        let now = Instant::now();
+        let entry = log.entry(reason.clone()).or_insert((now - REJECT_LOG_INTERVAL, 0));
+        entry.1 += 1;
+        if now.duration_since(entry.0) >= REJECT_LOG_INTERVAL {
+            let since_last = entry.1;
+            *entry = (now, 0);
+            warn!(actor_id, seq, field = rejection.field, reason = %reason, since_last, detail = %rejection.detail, "chunk rejected");
+        }
+    }
+}

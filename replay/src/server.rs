@@ -1,0 +1,134 @@
+//! `run`: the replay service from config to shutdown.
+//!
+//! Order matters: datasets load before the server reports SERVING, recording and
+//! iceoryx2 ingest start before it too, and on shutdown ingest stops before the
+//! recorder finishes, so every stored chunk is in a closed MCAP segment.
+//!
+//! # Layout
+//! - [`run`] — start everything, serve until `shutdown`, stop in order.
+//! - [`ReplayReport`] — what the run did.
+
+use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use stride_proto::ChunkView;
+use stride_proto::pb::replay_service_server::ReplayServiceServer;
+use stride_proto::tonic::transport::Server;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tracing::info;
+
+use crate::config::ReplayConfig;
+use crate::core::ReplayCore;
+use crate::dataset::{self, LoadStats};
+use crate::error::{ReplayError, Result};
+use crate::grpc::ReplayGrpc;
+use crate::rate_limiter::RateLimiter;
+use crate::recorder::{RecordStats, Recorder};
+use crate::sample_spec::SampleLimits;
+use crate::shm_ingest::ShmIngest;
+use crate::store::ReplayStore;
+use crate::validation::Rejection;
+
+/// Largest gRPC message (a 65 536-row batch of a 39-float observation is ~25 MB).
+const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+/// What a replay run did.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayReport {
+    /// Datasets loaded at start.
+    pub loaded: LoadStats,
+    /// MCAP written.
+    pub recorded: RecordStats,
+    /// Final info snapshot.
+    pub info: stride_proto::pb::ReplayInfo,
+}
+
+/// A fresh id for this run's recording (names its segments).
+pub fn new_run_id() -> String {
+    let ms = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis()).unwrap_or(0);
+    format!("run-{ms}-{}", std::process::id())
+}
+
+/// Loads MCAP datasets into the core (not re-recorded).
+pub fn load_datasets(core: &ReplayCore, patterns: &[String]) -> Result<LoadStats> {
+    let mut stats = LoadStats::default();
+    let started = Instant::now();
+    for path in dataset::expand_patterns(patterns)? {
+        dataset::for_each_chunk(&path, &mut stats, |origin, chunk| match ChunkView::from_proto(chunk) {
+            Ok(view) => {
+                core.offer(origin, &view, false);
+            }
+            Err(layout) => core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
+        })?;
+    }
+    let store = core.store.read();
+    info!(
+        files = stats.files,
+        chunks = stats.chunks,
+        tables = store.tables().len(),
+        transitions = store.tables().iter().map(|t| t.transitions()).sum::<u64>(),
+        seconds = started.elapsed().as_secs_f64(),
+        "datasets loaded"
+    );
+    Ok(stats)
+}
+
+/// Runs the replay on `listener` until `shutdown` resolves.
+pub async fn run(config: ReplayConfig, listener: TcpListener, shutdown: impl Future<Output = ()>) -> Result<ReplayReport> {
+    config.validate().map_err(ReplayError::Config)?;
+    let limits =
+        SampleLimits { max_batch_size: config.max_batch_size, max_n: config.max_n, min_size: config.min_size };
+    let core = Arc::new(ReplayCore::new(
+        ReplayStore::new(config.capacity_per_table),
+        RateLimiter::new(config.rate_limit.clone(), config.min_size),
+        limits,
+    ));
+    let mut report = ReplayReport::default();
+    if !config.load.is_empty() {
+        let core = Arc::clone(&core);
+        let patterns = config.load.clone();
+        report.loaded = tokio::task::spawn_blocking(move || load_datasets(&core, &patterns))
+            .await
+            .map_err(|e| ReplayError::Transport(format!("dataset loader panicked: {e}")))??;
+    }
+    if let Some(record) = &config.record {
+        core.set_recorder(Recorder::start(record, &new_run_id())?);
+    }
+    let ingest = if config.ingest_shm {
+        Some(ShmIngest::start(Arc::clone(&core), &config.service_prefix, config.ingest_wake())?)
+    } else {
+        None
+    };
+
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
+    let service = ReplayServiceServer::new(ReplayGrpc::new(Arc::clone(&core), config.default_prefetch))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
+    info!(%addr, prefix = %config.service_prefix, "replay ready");
+    let served = Server::builder()
+        .add_service(health_service)
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await;
+
+    info!("replay stopping");
+    core.shutdown.store(true, Ordering::Relaxed);
+    if let Some(ingest) = ingest {
+        tokio::task::spawn_blocking(move || ingest.join()).await.ok();
+    }
+    if let Some(recorder) = core.take_recorder() {
+        report.recorded = tokio::task::spawn_blocking(move || recorder.finish())
+            .await
+            .map_err(|e| ReplayError::Transport(format!("recorder panicked: {e}")))??;
+    }
+    let mut info = core.store.read().info();
+    info.samples_served = core.samples_served.load(Ordering::Relaxed);
+    report.info = info;
+    served.map_err(|e| ReplayError::Transport(e.to_string()))?;
+    Ok(report)
+}

@@ -1,0 +1,115 @@
+//! Ingest from iceoryx2: one thread drains the chunk subscriber whenever an
+//! actor signals "chunks ready" (or after a short timeout, in case a throttled
+//! notification was skipped), and offers every sample to the core.
+//!
+//! The sample is viewed in place in shared memory; only the store's column
+//! `memcpy` copies it. Layout errors (a payload shorter than its header says)
+//! are rejected here, before a view exists.
+//!
+//! # Layout
+//! - [`ShmIngest`] — the thread handle; stops when the core's shutdown is set.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+use stride_proto::ChunkView;
+use stride_proto::chunk_channel::{ChannelNames, open_chunk_service, open_ready_event};
+use tracing::{error, info};
+
+use crate::core::ReplayCore;
+use crate::error::{ReplayError, Result};
+use crate::store::Origin;
+use crate::validation::Rejection;
+
+/// The running iceoryx2 ingest thread.
+#[derive(Debug)]
+pub struct ShmIngest {
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ShmIngest {
+    /// Opens the services (failing fast if iceoryx2 cannot) and starts draining.
+    pub fn start(core: Arc<ReplayCore>, prefix: &str, wake: Duration) -> Result<Self> {
+        let names = ChannelNames::new(prefix);
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
+        let thread = std::thread::Builder::new()
+            .name("shm-ingest".into())
+            .spawn(move || {
+                let setup = || -> Result<_> {
+                    let ipc = |e: &dyn std::fmt::Debug| ReplayError::Ipc(format!("{e:?}"));
+                    let node = NodeBuilder::new()
+                        .name(&NodeName::new("stride-replay").map_err(|e| ipc(&e))?)
+                        .signal_handling_mode(SignalHandlingMode::Disabled)
+                        .create::<ipc::Service>()
+                        .map_err(|e| ipc(&e))?;
+                    let chunks = open_chunk_service(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let ready = open_ready_event(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let subscriber = chunks.subscriber_builder().create().map_err(|e| ipc(&e))?;
+                    let listener = ready.listener_builder().create().map_err(|e| ipc(&e))?;
+                    Ok((node, chunks, ready, subscriber, listener))
+                };
+                match setup() {
+                    Ok((_node, _chunks, _ready, subscriber, listener)) => {
+                        let _ = ready_tx.send(Ok(()));
+                        info!(service = %names.chunks, "iceoryx2 ingest ready");
+                        drain_loop(&core, &subscriber, &listener, wake);
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                    }
+                }
+            })
+            .map_err(|e| ReplayError::io("spawning the ingest thread", e))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self { thread: Some(thread) }),
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                Err(e)
+            }
+            Err(_) => Err(ReplayError::Ipc("ingest thread died during setup".into())),
+        }
+    }
+
+    /// Waits for the thread after the core's shutdown flag was set.
+    pub fn join(mut self) {
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+type Subscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], stride_proto::ChunkHeader>;
+type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
+
+fn drain_loop(core: &ReplayCore, subscriber: &Subscriber, listener: &Listener, wake: Duration) {
+    let origin = Origin::Live;
+    while !core.shutdown.load(Ordering::Relaxed) {
+        // Sleep until an actor signals, or `wake` passes; either way drain all.
+        if let Err(e) = listener.timed_wait(|_| {}, wake) {
+            error!(error = ?e, "iceoryx2 listener failed; falling back to polling");
+            std::thread::sleep(wake);
+        }
+        loop {
+            let sample = match subscriber.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => break,
+                Err(e) => {
+                    error!(error = ?e, "iceoryx2 receive failed");
+                    break;
+                }
+            };
+            let header = sample.user_header();
+            match ChunkView::from_shm(header, sample.payload()) {
+                Ok(view) => {
+                    if core.offer(&origin, &view, true).is_none() {
+                        return;
+                    }
+                }
+                Err(layout) => core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout)),
+            }
+        }
+    }
+}

@@ -1,0 +1,518 @@
+//! The actor loop: episodes of env and policy, cut into chunks, sent to the replay.
+//!
+//! [`run`] is what the `stride actor` binary calls: it validates the config,
+//! opens the iceoryx2 publisher, waits for the replay to subscribe, and then
+//! [`collect`]s until a budget is reached or `shutdown` is set. `collect` is the
+//! loop itself, written against [`ChunkSink`] so that it can be tested without
+//! shared memory.
+//!
+//! Budgets (`episodes`, `total_steps`) are checked between episodes, so a
+//! budgeted run only publishes complete episodes. Shutdown is checked before
+//! every step: the steps of the unfinished episode are published as a last
+//! chunk *without* an episode-end flag (the replay treats such an episode as
+//! unfinished: its steps are usable for n-step windows that do not reach past
+//! the last step, and nothing is marked terminal or truncated that was not).
+//! If the replay applies back-pressure at that moment, the blocked send is
+//! abandoned so that shutdown never hangs on a stalled replay.
+//!
+//! Before returning, [`run`] waits for the replay's receipt of the last chunk:
+//! iceoryx2 discards samples a subscriber has not opened yet when their
+//! publisher goes away. [`ActorReport::confirmed`] says whether it came.
+//!
+//! # Layout
+//! - [`ChunkSink`] — where chunks go ([`ChunkPublisher`] or a test collector).
+//! - [`ActorReport`], [`StopReason`] — what a run did.
+//! - [`build_env`] — the environment a config names.
+//! - [`collect`] — the loop; [`run`] — the loop over iceoryx2.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use stride_proto::ChunkView;
+use tracing::{debug, info};
+
+use crate::chunk_builder::ChunkBuilder;
+use crate::chunk_publisher::{ChunkPublisher, PublisherSettings, PublisherStats, SubscriberWait};
+use crate::config::{ActorConfig, EnvConfig, EnvName};
+use crate::env::Env;
+use crate::episode::{EpisodeEnd, TimeLimit};
+use crate::error::{ActorError, Result};
+use crate::pendulum::Pendulum;
+use crate::policy::build_policy;
+
+/// How often the watcher thread forwards `shutdown` to a blocked publisher.
+const SHUTDOWN_POLL: Duration = Duration::from_millis(10);
+
+/// How long an actor stopped by a signal waits for the replay's last receipt.
+const SHUTDOWN_RECEIPT_WAIT: Duration = Duration::from_secs(2);
+
+/// Receives the chunks an actor produces.
+pub trait ChunkSink {
+    /// Delivers one chunk (blocking under back-pressure).
+    fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()>;
+
+    /// Called once when the loop ends (e.g. to send a pending notification).
+    fn finish(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl ChunkSink for ChunkPublisher {
+    fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
+        self.publish(chunk)
+    }
+
+    fn finish(&mut self) -> Result<()> {
+        self.flush_notify()
+    }
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The `episodes` or `total_steps` budget was reached.
+    Budget,
+    /// `shutdown` was set.
+    Shutdown,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorReport {
+    /// The actor's id.
+    pub actor_id: u32,
+    /// Control period, seconds.
+    pub dt: f64,
+    /// Complete episodes (ended by a terminal state or the time limit).
+    pub episodes: u64,
+    /// Steps taken, including those of an unfinished last episode.
+    pub steps: u64,
+    /// Steps of the unfinished episode published on shutdown (0 if none).
+    pub unfinished_episode_steps: u64,
+    /// Chunks delivered to the sink.
+    pub chunks: u64,
+    /// Mean undiscounted return of the complete episodes; `None` without any.
+    pub mean_return: Option<f64>,
+    /// Why the run ended.
+    pub stop: StopReason,
+    /// Wall-clock time of the loop.
+    pub elapsed: Duration,
+    /// The replay confirmed every chunk before exit ([`run`] only; always true for other sinks).
+    pub confirmed: bool,
+    /// Publisher counters ([`run`] only).
+    pub publisher: Option<PublisherStats>,
+}
+
+/// Builds the environment `config` names.
+pub fn build_env(config: &EnvConfig) -> Result<Box<dyn Env>> {
+    match config.name {
+        EnvName::Pendulum => Ok(Box::new(Pendulum::new(config.dt, config.reward.clone())?)),
+    }
+}
+
+/// Runs one actor against the replay over iceoryx2 until a budget is reached or
+/// `shutdown` is set.
+pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
+    config.validate()?;
+    let spec = build_env(&config.env)?.spec().clone();
+    let max_payload_len =
+        ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len();
+    let mut publisher = ChunkPublisher::new(&PublisherSettings {
+        actor_id: config.actor_id,
+        service_prefix: config.service_prefix.clone(),
+        max_payload_len,
+        notify_interval: config.notify_interval(),
+    })?;
+    let actor_id = config.actor_id;
+    info!(actor_id, dt = spec.dt, service = %publisher.names().chunks, "waiting for the replay to subscribe");
+    if publisher.wait_for_subscriber(config.wait_for_replay(), shutdown)?
+        == SubscriberWait::Shutdown
+    {
+        info!(actor_id, "shutdown before the replay subscribed");
+        return Ok(empty_report(config, spec.dt, StopReason::Shutdown));
+    }
+
+    let abort = publisher.abort_flag();
+    let done = AtomicBool::new(false);
+    let mut report = std::thread::scope(|scope| {
+        std::thread::Builder::new()
+            .name(format!("stride-actor-{actor_id}-shutdown"))
+            .spawn_scoped(scope, || {
+                while !done.load(Ordering::Relaxed) {
+                    if shutdown.load(Ordering::Relaxed) {
+                        abort.store(true, Ordering::Relaxed);
+                        return;
+                    }
+                    std::thread::sleep(SHUTDOWN_POLL);
+                }
+            })
+            .map_err(ActorError::Thread)?;
+        let report = collect(config, &mut publisher, shutdown);
+        done.store(true, Ordering::Relaxed);
+        report
+    })?;
+    // Exiting drops the publisher; iceoryx2 then discards chunks the replay has
+    // not opened yet, so wait for its receipt of the last one. After a shutdown
+    // request the wait is short: the replay may be stopping too.
+    let confirmed = if shutdown.load(Ordering::Relaxed) {
+        publisher.wait_for_receipt(SHUTDOWN_RECEIPT_WAIT, &AtomicBool::new(false))?
+    } else {
+        publisher.wait_for_receipt(config.wait_for_replay(), shutdown)?
+    };
+    report.confirmed = confirmed;
+    report.publisher = Some(publisher.stats());
+    info!(
+        actor_id,
+        dt = report.dt,
+        episodes = report.episodes,
+        steps = report.steps,
+        chunks = report.chunks,
+        mean_return = report.mean_return.unwrap_or(f64::NAN),
+        stop = ?report.stop,
+        "actor finished"
+    );
+    Ok(report)
+}
+
+/// Counters the loop updates, kept outside it so that an interrupted loop still reports.
+#[derive(Debug, Default)]
+struct Tally {
+    episodes: u64,
+    steps: u64,
+    unfinished_episode_steps: u64,
+    chunks: u64,
+    return_sum: f64,
+}
+
+/// The actor loop: steps the configured env and policy and sends every chunk to `sink`.
+pub fn collect(
+    config: &ActorConfig,
+    sink: &mut dyn ChunkSink,
+    shutdown: &AtomicBool,
+) -> Result<ActorReport> {
+    config.validate()?;
+    let started = Instant::now();
+    let mut tally = Tally::default();
+    let outcome = collect_into(config, sink, shutdown, &mut tally);
+    let stop = match outcome {
+        Ok(stop) => stop,
+        Err(ActorError::Interrupted) => StopReason::Shutdown,
+        Err(e) => return Err(e),
+    };
+    sink.finish()?;
+    Ok(ActorReport {
+        episodes: tally.episodes,
+        steps: tally.steps,
+        unfinished_episode_steps: tally.unfinished_episode_steps,
+        chunks: tally.chunks,
+        mean_return: (tally.episodes > 0).then(|| tally.return_sum / tally.episodes as f64),
+        elapsed: started.elapsed(),
+        ..empty_report(config, config.env.dt, stop)
+    })
+}
+
+fn collect_into(
+    config: &ActorConfig,
+    sink: &mut dyn ChunkSink,
+    shutdown: &AtomicBool,
+    tally: &mut Tally,
+) -> Result<StopReason> {
+    let actor_id = config.actor_id;
+    let mut env = build_env(&config.env)?;
+    let spec = env.spec().clone();
+    let dt = spec.dt;
+    let mut policy = build_policy(&config.policy, &spec, None)?;
+    let limit = TimeLimit::new(config.env.episode_length(), dt)?;
+    let mut builder = ChunkBuilder::new(actor_id, &spec, config.chunk_steps)?;
+    let mut rng = Pcg64Mcg::seed_from_u64(config.seed);
+    let mut obs = vec![0.0_f32; spec.obs_dim];
+    let mut next_obs = vec![0.0_f32; spec.obs_dim];
+    let mut act = vec![0.0_f32; spec.act_dim];
+    let mut pacer = config.realtime.then(|| Pacer::new(dt));
+    let log_interval = config.log_interval();
+    let mut last_info: Option<Instant> = None;
+    debug!(actor_id, dt, max_steps = limit.max_steps(), "collecting");
+
+    loop {
+        let budget_reached = config.episodes.is_some_and(|n| tally.episodes >= n)
+            || config.total_steps.is_some_and(|n| tally.steps >= n);
+        if budget_reached {
+            return Ok(StopReason::Budget);
+        }
+        if shutdown.load(Ordering::Relaxed) {
+            return Ok(StopReason::Shutdown);
+        }
+        policy.reset();
+        env.reset(&mut rng, &mut obs)?;
+        let episode = builder.episodes_started();
+        let mut episode_return = 0.0_f64;
+        let mut t = 0_u64;
+        loop {
+            if shutdown.load(Ordering::Relaxed) {
+                tally.unfinished_episode_steps = t;
+                if let Some(chunk) = builder.flush() {
+                    sink.send_chunk(&chunk)?;
+                    tally.chunks += 1;
+                }
+                debug!(
+                    actor_id,
+                    episode,
+                    steps = t,
+                    "shutdown mid-episode, unfinished episode published"
+                );
+                return Ok(StopReason::Shutdown);
+            }
+            policy.act(&obs, &mut rng, &mut act)?;
+            let result = env.step(&act, &mut next_obs)?;
+            t += 1;
+            tally.steps += 1;
+            episode_return += f64::from(result.reward);
+            let end = if result.terminal {
+                Some(EpisodeEnd::Terminal)
+            } else if limit.reached(t) {
+                Some(EpisodeEnd::Truncated)
+            } else {
+                None
+            };
+            if let Some(chunk) = builder.push_step(
+                &obs,
+                &act,
+                result.reward,
+                end.map(|e| (e, next_obs.as_slice())),
+            )? {
+                sink.send_chunk(&chunk)?;
+                tally.chunks += 1;
+            }
+            std::mem::swap(&mut obs, &mut next_obs);
+            if let Some(pacer) = &mut pacer {
+                pacer.wait(tally.steps);
+            }
+            if end.is_some() {
+                break;
+            }
+        }
+        tally.episodes += 1;
+        tally.return_sum += episode_return;
+        let due = last_info.is_none_or(|at| at.elapsed() >= log_interval);
+        if due {
+            last_info = Some(Instant::now());
+            info!(
+                actor_id,
+                dt,
+                episode,
+                episode_return,
+                steps = t,
+                total_steps = tally.steps,
+                "episode finished"
+            );
+        } else {
+            debug!(
+                actor_id,
+                dt,
+                episode,
+                episode_return,
+                steps = t,
+                "episode finished"
+            );
+        }
+    }
+}
+
+fn empty_report(config: &ActorConfig, dt: f64, stop: StopReason) -> ActorReport {
+    ActorReport {
+        actor_id: config.actor_id,
+        dt,
+        episodes: 0,
+        steps: 0,
+        unfinished_episode_steps: 0,
+        chunks: 0,
+        mean_return: None,
+        stop,
+        elapsed: Duration::ZERO,
+        confirmed: true,
+        publisher: None,
+    }
+}
+
+/// Sleeps so that step k ends no earlier than k·δt after the start (realtime mode).
+#[derive(Debug)]
+struct Pacer {
+    start: Instant,
+    dt: f64,
+}
+
+impl Pacer {
+    fn new(dt: f64) -> Self {
+        Self {
+            start: Instant::now(),
+            dt,
+        }
+    }
+
+    fn wait(&mut self, steps: u64) {
+        let Ok(target) = Duration::try_from_secs_f64(self.dt * steps as f64) else {
+            return;
+        };
+        if let Some(ahead) = target.checked_sub(self.start.elapsed()) {
+            std::thread::sleep(ahead);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_proto::ChunkMeta;
+
+    /// Keeps every chunk's meta and step count.
+    #[derive(Default)]
+    struct Collector {
+        chunks: Vec<(ChunkMeta, Vec<f32>, Vec<f32>)>,
+        finished: bool,
+        stop_after: Option<(usize, &'static AtomicBool)>,
+    }
+
+    impl ChunkSink for Collector {
+        fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
+            self.chunks.push((
+                chunk.meta.clone(),
+                chunk.reward.to_vec(),
+                chunk.obs.to_vec(),
+            ));
+            if let Some((n, flag)) = self.stop_after
+                && self.chunks.len() >= n
+            {
+                flag.store(true, Ordering::Relaxed);
+            }
+            Ok(())
+        }
+        fn finish(&mut self) -> Result<()> {
+            self.finished = true;
+            Ok(())
+        }
+    }
+
+    fn config() -> ActorConfig {
+        let mut config = ActorConfig::new(5, 99);
+        config.env.dt = 0.01;
+        config.env.episode_steps = Some(150);
+        config.chunk_steps = 64;
+        config
+    }
+
+    #[test]
+    fn episode_budget_gives_complete_episodes() {
+        let mut config = config();
+        config.episodes = Some(3);
+        let mut sink = Collector::default();
+        let report = collect(&config, &mut sink, &AtomicBool::new(false)).expect("runs");
+        assert_eq!(report.stop, StopReason::Budget);
+        assert_eq!((report.episodes, report.steps, report.chunks), (3, 450, 9));
+        assert_eq!(report.unfinished_episode_steps, 0);
+        assert!(sink.finished);
+        let counts: Vec<u32> = sink.chunks.iter().map(|(m, ..)| m.step_count).collect();
+        assert_eq!(counts, [64, 64, 22, 64, 64, 22, 64, 64, 22]);
+        let total: f64 = sink
+            .chunks
+            .iter()
+            .flat_map(|(_, r, _)| r)
+            .map(|&r| f64::from(r))
+            .sum();
+        let mean = report.mean_return.expect("episodes");
+        assert!(
+            (mean - total / 3.0).abs() < 1e-6,
+            "{mean} vs {}",
+            total / 3.0
+        );
+    }
+
+    #[test]
+    fn step_budget_is_checked_between_episodes() {
+        let mut config = config();
+        config.total_steps = Some(200);
+        let mut sink = Collector::default();
+        let report = collect(&config, &mut sink, &AtomicBool::new(false)).expect("runs");
+        assert_eq!((report.episodes, report.steps), (2, 300));
+        assert!(
+            sink.chunks
+                .last()
+                .is_some_and(|(m, ..)| m.flags.truncated())
+        );
+    }
+
+    #[test]
+    fn shutdown_publishes_the_unfinished_episode_without_end_flags() {
+        static SHUTDOWN: AtomicBool = AtomicBool::new(false);
+        let mut config = config();
+        config.chunk_steps = 10;
+        let mut sink = Collector {
+            stop_after: Some((4, &SHUTDOWN)),
+            ..Collector::default()
+        };
+        let report = collect(&config, &mut sink, &SHUTDOWN).expect("runs");
+        assert_eq!(report.stop, StopReason::Shutdown);
+        assert_eq!(
+            (
+                report.episodes,
+                report.steps,
+                report.unfinished_episode_steps
+            ),
+            (0, 40, 40)
+        );
+        assert_eq!(
+            sink.chunks.len(),
+            4,
+            "nothing pending after a full chunk, so no extra chunk"
+        );
+        assert!(sink.chunks.iter().all(|(m, ..)| !m.flags.ends_episode()));
+        assert_eq!(report.mean_return, None);
+    }
+
+    #[test]
+    fn same_seed_same_data() {
+        let mut config = config();
+        config.episodes = Some(2);
+        config.policy.noise.epsilon = 0.2;
+        let run = |config: &ActorConfig| {
+            let mut sink = Collector::default();
+            collect(config, &mut sink, &AtomicBool::new(false)).expect("runs");
+            sink.chunks
+        };
+        assert_eq!(run(&config), run(&config));
+        let mut other = config.clone();
+        other.seed += 1;
+        assert_ne!(run(&config), run(&other));
+    }
+
+    #[test]
+    fn invalid_config_fails_before_any_step() {
+        let mut config = config();
+        config.policy.kind = crate::policy::PolicyKind::Learned;
+        let mut sink = Collector::default();
+        let err = collect(&config, &mut sink, &AtomicBool::new(false)).unwrap_err();
+        assert!(err.to_string().contains("needs a learner"), "{err}");
+        assert!(sink.chunks.is_empty());
+        assert!(matches!(
+            run(&config, &AtomicBool::new(false)),
+            Err(ActorError::InvalidConfig { .. })
+        ));
+    }
+
+    #[test]
+    fn realtime_pacing_follows_dt() {
+        let mut config = config();
+        config.realtime = true;
+        config.env.dt = 0.005;
+        config.env.episode_steps = Some(20);
+        config.episodes = Some(1);
+        let report =
+            collect(&config, &mut Collector::default(), &AtomicBool::new(false)).expect("runs");
+        assert!(
+            report.elapsed >= Duration::from_millis(100),
+            "{:?}",
+            report.elapsed
+        );
+    }
+}

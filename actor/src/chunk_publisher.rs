@@ -1,0 +1,481 @@
+//! Publishes chunks zero-copy over iceoryx2 and wakes the replay.
+//!
+//! One actor owns one iceoryx2 node (`stride-actor-<id>`, signal handling off:
+//! the binary owns signals), one publisher on the chunk service and one notifier
+//! on the "chunks ready" event, all opened with the QoS of
+//! [`stride_proto::chunk_channel`].
+//!
+//! Zero loss: the publisher uses `RetryUntilDelivered`, so a full subscriber
+//! queue blocks the actor (back-pressure) instead of dropping a chunk, and a
+//! chunk that iceoryx2 drops anyway (full queue of a subscriber that has not
+//! started receiving) is sent again. A back-pressure handler keeps the wait
+//! interruptible: once the abort flag (see [`ChunkPublisher::abort_flag`]) is
+//! set, the blocked send gives up with [`ActorError::Interrupted`]; while
+//! blocked it warns once per stalled second.
+//!
+//! iceoryx2 silently drops a sample in two cases that back-pressure does not
+//! cover: the subscriber has not yet opened this publisher's connection and its
+//! queue is full (the send reports zero receivers), or the publisher goes away
+//! before the subscriber ever opened the connection. So a send that reached no
+//! receiver while a subscriber exists is retried, and before the actor exits it
+//! waits for the replay's receipt ([`stride_proto::ChunkAck`]) of its last chunk
+//! ([`ChunkPublisher::wait_for_receipt`]).
+//!
+//! Notifications cost a syscall, so they are throttled to one per
+//! `notify_interval`, except that a chunk ending an episode is always notified
+//! and a pending notification is sent on [`ChunkPublisher::flush_notify`] and on
+//! drop. The replay also wakes on a timeout, so throttling only adds latency.
+//!
+//! # Layout
+//! - [`PublisherSettings`] — names, sizes, throttle.
+//! - [`ChunkPublisher`] — `publish`, `publish_raw`, `wait_for_subscriber`,
+//!   `wait_for_receipt`.
+//! - [`SubscriberWait`], [`PublisherStats`].
+//! - `backpressure_handler` — the interruptible retry (private).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::Node;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
+use iceoryx2::prelude::*;
+use stride_proto::chunk_channel::{
+    AckService, ChannelNames, ChunkService, ReadyEvent, open_ack_service, open_chunk_service,
+    open_ready_event,
+};
+use stride_proto::{ChunkAck, ChunkFlags, ChunkHeader, ChunkView};
+use tracing::{debug, warn};
+
+use crate::error::{ActorError, Result};
+
+/// Default minimum gap between two "chunks ready" notifications.
+pub const DEFAULT_NOTIFY_INTERVAL: Duration = Duration::from_millis(1);
+
+/// Longest sleep between two checks while waiting for a subscriber or a receipt.
+const SUBSCRIBER_POLL: Duration = Duration::from_millis(5);
+/// Pause between two checks while waiting for a receipt.
+const RECEIPT_POLL: Duration = Duration::from_millis(1);
+/// Pause before sending a chunk again that no subscriber took.
+const RESEND_PAUSE: Duration = Duration::from_millis(1);
+/// Warn on the first and then every this many resends.
+const RESEND_WARN_EVERY: u64 = 1000;
+
+/// How to open a [`ChunkPublisher`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PublisherSettings {
+    /// Actor id; names the node `stride-actor-<id>` and appears in logs.
+    pub actor_id: u32,
+    /// Prefix of the iceoryx2 service names, e.g. `stride/default`.
+    pub service_prefix: String,
+    /// Largest payload (floats) expected, e.g. [`crate::ChunkBuilder::max_payload_len`];
+    /// larger ones still work (the segment grows in powers of two).
+    pub max_payload_len: usize,
+    /// Minimum gap between notifications (episode ends are always notified).
+    pub notify_interval: Duration,
+}
+
+/// Outcome of [`ChunkPublisher::wait_for_subscriber`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SubscriberWait {
+    /// At least one subscriber is connected.
+    Connected,
+    /// Shutdown was requested while waiting.
+    Shutdown,
+}
+
+/// Counters of a publisher, for the actor report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PublisherStats {
+    /// Chunks sent.
+    pub chunks_sent: u64,
+    /// Chunks sent while no subscriber was connected (lost).
+    pub chunks_unreceived: u64,
+    /// Sends repeated because a subscriber existed but took nothing (see [`ChunkPublisher::publish_raw`]).
+    pub resends: u64,
+    /// Notifications sent.
+    pub notifications: u64,
+}
+
+/// An actor's connection to the replay. Field order is drop order: ports, then
+/// services, then the node.
+pub struct ChunkPublisher {
+    publisher: Publisher<ipc::Service, [f32], ChunkHeader>,
+    notifier: Notifier<ipc::Service>,
+    receipts: Subscriber<ipc::Service, ChunkAck, ()>,
+    chunk_service: ChunkService,
+    _ready_event: ReadyEvent,
+    _ack_service: AckService,
+    _node: Node<ipc::Service>,
+    names: ChannelNames,
+    actor_id: u32,
+    scratch: Vec<f32>,
+    notify_interval: Duration,
+    last_notify: Option<Instant>,
+    notify_pending: bool,
+    abort: Arc<AtomicBool>,
+    stats: PublisherStats,
+    last_sequence: Option<u64>,
+    acknowledged: Option<u64>,
+}
+
+impl std::fmt::Debug for ChunkPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ChunkPublisher")
+            .field("names", &self.names)
+            .field("actor_id", &self.actor_id)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ChunkPublisher {
+    /// Creates the node, opens (or creates) the chunk, ready and receipt services,
+    /// and creates the ports.
+    pub fn new(settings: &PublisherSettings) -> Result<Self> {
+        let actor_id = settings.actor_id;
+        let names = ChannelNames::new(&settings.service_prefix);
+        let node_name = NodeName::new(&format!("stride-actor-{actor_id}"))
+            .map_err(|e| ActorError::transport("name node", e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| ActorError::transport("create node", e))?;
+        let cleanup = node.try_cleanup_dead_nodes();
+        if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
+            debug!(
+                actor_id,
+                cleaned = cleanup.cleanups,
+                failed = cleanup.failed_cleanups,
+                "removed dead iceoryx2 nodes"
+            );
+        }
+        let chunk_service = open_chunk_service(&node, &names)?;
+        let ready_event = open_ready_event(&node, &names)?;
+        let ack_service = open_ack_service(&node, &names)?;
+        let receipts = ack_service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ActorError::transport("create receipt subscriber", e))?;
+
+        let abort = Arc::new(AtomicBool::new(false));
+        let publisher = chunk_service
+            .publisher_builder()
+            .initial_max_slice_len(settings.max_payload_len.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(backpressure_handler(actor_id, Arc::clone(&abort)))
+            .create()
+            .map_err(|e| ActorError::transport("create publisher", e))?;
+        let notifier = ready_event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ActorError::transport("create notifier", e))?;
+        debug!(actor_id, service = %names.chunks, "chunk publisher ready");
+        Ok(Self {
+            publisher,
+            notifier,
+            receipts,
+            chunk_service,
+            _ready_event: ready_event,
+            _ack_service: ack_service,
+            _node: node,
+            names,
+            actor_id,
+            scratch: Vec::with_capacity(settings.max_payload_len),
+            notify_interval: settings.notify_interval,
+            last_notify: None,
+            notify_pending: false,
+            abort,
+            stats: PublisherStats::default(),
+            last_sequence: None,
+            acknowledged: None,
+        })
+    }
+
+    /// The service names in use.
+    pub fn names(&self) -> &ChannelNames {
+        &self.names
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> PublisherStats {
+        self.stats
+    }
+
+    /// Setting this flag makes a send blocked by back-pressure fail with
+    /// [`ActorError::Interrupted`] (the handler runs on the sending thread, so
+    /// another thread must set it).
+    pub fn abort_flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.abort)
+    }
+
+    /// Subscribers connected to the chunk service (the replay, monitors).
+    pub fn subscriber_count(&self) -> usize {
+        self.chunk_service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Blocks until a subscriber is connected, `shutdown` is set, or `timeout` passes
+    /// (then [`ActorError::NoReplay`]), so that chunks are not published into the void.
+    pub fn wait_for_subscriber(
+        &self,
+        timeout: Duration,
+        shutdown: &AtomicBool,
+    ) -> Result<SubscriberWait> {
+        let start = Instant::now();
+        loop {
+            if self.subscriber_count() > 0 {
+                return Ok(SubscriberWait::Connected);
+            }
+            if shutdown.load(Ordering::Relaxed) {
+                return Ok(SubscriberWait::Shutdown);
+            }
+            let waited = start.elapsed();
+            if waited >= timeout {
+                return Err(ActorError::NoReplay {
+                    service: self.names.chunks.clone(),
+                    waited,
+                });
+            }
+            std::thread::sleep(SUBSCRIBER_POLL.min(timeout - waited));
+        }
+    }
+
+    /// Publishes a chunk built by [`crate::ChunkBuilder`].
+    pub fn publish(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
+        let header = chunk
+            .header()
+            .ok_or_else(|| ActorError::EnvId(chunk.meta.env_id.clone()))?;
+        let mut payload = std::mem::take(&mut self.scratch);
+        chunk.write_payload(&mut payload);
+        let sent = self.publish_raw(&header, &payload);
+        self.scratch = payload;
+        sent
+    }
+
+    /// Publishes `header` over `payload` as they are, without any layout check.
+    ///
+    /// Tests use it to send deliberately broken chunks (wrong dims, truncated
+    /// payload, NaN) and check that the replay rejects them.
+    ///
+    /// Blocks while the replay's queue is full. iceoryx2 only blocks a sender
+    /// for a subscriber that has opened its end of the connection (by
+    /// receiving); for one that has subscribed but not received yet, it drops
+    /// the sample once the queue is full. This method then sends the chunk again
+    /// until someone takes it, so zero loss holds in that window too. With no
+    /// subscriber at all the chunk is dropped and counted in
+    /// [`PublisherStats::chunks_unreceived`].
+    pub fn publish_raw(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<()> {
+        let mut waiting_since: Option<Instant> = None;
+        loop {
+            if self.send_once(header, payload)? > 0 {
+                break;
+            }
+            if self.subscriber_count() == 0 {
+                // Nobody to deliver to (the replay is gone): the chunk is lost, and counted.
+                self.stats.chunks_unreceived += 1;
+                debug!(
+                    actor_id = self.actor_id,
+                    seq = header.sequence,
+                    "chunk sent with no subscriber connected"
+                );
+                break;
+            }
+            // A subscriber exists but has not opened its end of the connection while the
+            // queue is full, so iceoryx2 dropped the chunk instead of blocking. Nobody
+            // received it, so sending it again cannot duplicate it: retry like back-pressure.
+            if self.abort.load(Ordering::Relaxed) {
+                return Err(ActorError::Interrupted);
+            }
+            let since = *waiting_since.get_or_insert_with(Instant::now);
+            self.stats.resends += 1;
+            if self.stats.resends % RESEND_WARN_EVERY == 1 {
+                warn!(
+                    actor_id = self.actor_id,
+                    seq = header.sequence,
+                    waited_ms = since.elapsed().as_millis(),
+                    "replay subscribed but not receiving, actor waiting"
+                );
+            }
+            std::thread::sleep(RESEND_PAUSE);
+        }
+        self.stats.chunks_sent += 1;
+        self.last_sequence = Some(
+            self.last_sequence
+                .map_or(header.sequence, |s| s.max(header.sequence)),
+        );
+        self.notify_pending = true;
+        let due = self
+            .last_notify
+            .is_none_or(|at| at.elapsed() >= self.notify_interval);
+        if due || ChunkFlags(header.flags).ends_episode() {
+            self.notify()?;
+        }
+        Ok(())
+    }
+
+    /// Loans, fills and sends one sample; returns how many subscribers received it.
+    fn send_once(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<usize> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(payload.len())
+            .map_err(|e| ActorError::transport("loan chunk", e))?;
+        *sample.user_header_mut() = *header;
+        let sample = sample.write_from_slice(payload);
+        match sample.send() {
+            Ok(receivers) => Ok(receivers),
+            Err(SendError::UnableToDeliver) if self.abort.load(Ordering::Relaxed) => {
+                Err(ActorError::Interrupted)
+            }
+            Err(e) => Err(ActorError::transport("send chunk", e)),
+        }
+    }
+
+    /// Blocks until the replay's receipt covers the highest sequence published,
+    /// `shutdown` is set, or `timeout` passes; returns whether it was confirmed.
+    ///
+    /// Call it before dropping the publisher: iceoryx2 discards the samples of a
+    /// publisher that goes away before the subscriber opened them. Returns
+    /// `true` at once if nothing was published.
+    pub fn wait_for_receipt(&mut self, timeout: Duration, shutdown: &AtomicBool) -> Result<bool> {
+        self.flush_notify()?;
+        let Some(last) = self.last_sequence else {
+            return Ok(true);
+        };
+        let start = Instant::now();
+        loop {
+            self.take_receipts()?;
+            if self.acknowledged.is_some_and(|acked| acked >= last) {
+                debug!(
+                    actor_id = self.actor_id,
+                    seq = last,
+                    "replay confirmed the last chunk"
+                );
+                return Ok(true);
+            }
+            let waited = start.elapsed();
+            if shutdown.load(Ordering::Relaxed) || waited >= timeout {
+                warn!(
+                    actor_id = self.actor_id,
+                    last_sequence = last,
+                    acknowledged = ?self.acknowledged,
+                    waited_ms = waited.as_millis(),
+                    "replay did not confirm the last chunks"
+                );
+                return Ok(false);
+            }
+            std::thread::sleep(RECEIPT_POLL.min(timeout - waited));
+        }
+    }
+
+    /// Highest sequence the replay has confirmed so far (reads pending receipts).
+    pub fn acknowledged(&mut self) -> Result<Option<u64>> {
+        self.take_receipts()?;
+        Ok(self.acknowledged)
+    }
+
+    fn take_receipts(&mut self) -> Result<()> {
+        while let Some(ack) = self
+            .receipts
+            .receive()
+            .map_err(|e| ActorError::transport("receive receipt", e))?
+        {
+            let ack: &ChunkAck = ack.payload();
+            if ack.actor_id == self.actor_id {
+                self.acknowledged = Some(
+                    self.acknowledged
+                        .map_or(ack.highest_sequence, |a| a.max(ack.highest_sequence)),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends a notification if a published chunk has not been notified yet.
+    pub fn flush_notify(&mut self) -> Result<()> {
+        if self.notify_pending {
+            self.notify()
+        } else {
+            Ok(())
+        }
+    }
+
+    fn notify(&mut self) -> Result<()> {
+        self.notifier
+            .notify()
+            .map_err(|e| ActorError::transport("notify", e))?;
+        self.last_notify = Some(Instant::now());
+        self.notify_pending = false;
+        self.stats.notifications += 1;
+        Ok(())
+    }
+}
+
+impl Drop for ChunkPublisher {
+    fn drop(&mut self) {
+        if let Err(e) = self.flush_notify() {
+            warn!(actor_id = self.actor_id, error = %e, "last notification failed");
+        }
+    }
+}
+
+/// Retries a blocked delivery until the abort flag is set, warning once per stalled second.
+fn backpressure_handler(
+    actor_id: u32,
+    abort: Arc<AtomicBool>,
+) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
+    let warned_at_secs = AtomicU64::new(0);
+    move |info: &BackpressureInfo| {
+        if abort.load(Ordering::Relaxed) {
+            return BackpressureAction::DiscardDataAndFail;
+        }
+        if info.retries == 0 {
+            warned_at_secs.store(0, Ordering::Relaxed);
+        }
+        let stalled = info.elapsed_time.as_secs();
+        if stalled > warned_at_secs.load(Ordering::Relaxed) {
+            warned_at_secs.store(stalled, Ordering::Relaxed);
+            warn!(
+                actor_id,
+                stalled_seconds = stalled,
+                "replay queue full, actor waiting (back-pressure)"
+            );
+        }
+        BackpressureAction::Retry
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(retries: u64, elapsed: Duration) -> BackpressureInfo {
+        BackpressureInfo {
+            service_id: 0,
+            sender_port_id: 0,
+            receiver_port_id: 0,
+            retries,
+            elapsed_time: elapsed,
+        }
+    }
+
+    #[test]
+    fn backpressure_retries_until_aborted() {
+        let abort = Arc::new(AtomicBool::new(false));
+        let handler = backpressure_handler(3, Arc::clone(&abort));
+        assert_eq!(handler(&info(0, Duration::ZERO)), BackpressureAction::Retry);
+        assert_eq!(
+            handler(&info(10_000, Duration::from_secs(2))),
+            BackpressureAction::Retry
+        );
+        abort.store(true, Ordering::Relaxed);
+        assert_eq!(
+            handler(&info(10_001, Duration::from_secs(2))),
+            BackpressureAction::DiscardDataAndFail
+        );
+    }
+}

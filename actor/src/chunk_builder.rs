@@ -26,6 +26,8 @@ use crate::error::{ActorError, Result};
 
 /// Default steps per chunk.
 pub const DEFAULT_CHUNK_STEPS: usize = 64;
+/// Largest chunk payload in floats (256 MiB), far above any sensible chunk.
+pub const MAX_CHUNK_FLOATS: usize = 1 << 26;
 
 /// Accumulates steps and emits chunks; one per actor.
 #[derive(Debug)]
@@ -57,10 +59,17 @@ impl ChunkBuilder {
     pub fn new(actor_id: u32, spec: &EnvSpec, chunk_steps: usize) -> Result<Self> {
         spec.validate()?;
         let fits = |n: usize| u32::try_from(n).is_ok();
-        if chunk_steps == 0 || !fits(chunk_steps) || !fits(spec.obs_dim) || !fits(spec.act_dim) {
+        let payload = (spec.obs_dim.checked_add(spec.act_dim))
+            .and_then(|n| n.checked_add(1))
+            .and_then(|n| n.checked_mul(chunk_steps))
+            .and_then(|n| n.checked_add(spec.obs_dim));
+        let sane = payload.is_some_and(|n| n <= MAX_CHUNK_FLOATS);
+        if chunk_steps == 0 || !sane || !fits(spec.obs_dim) || !fits(spec.act_dim) {
             return Err(ActorError::InvalidConfig {
                 problems: vec![format!(
-                    "chunk_steps must be in 1..=u32::MAX, got {chunk_steps}"
+                    "chunk_steps = {chunk_steps} with obs_dim {} and act_dim {}: a chunk must have \
+                     at least one step and at most {MAX_CHUNK_FLOATS} floats",
+                    spec.obs_dim, spec.act_dim
                 )],
             });
         }
@@ -390,6 +399,7 @@ mod tests {
         assert_eq!(builder.pending_steps(), 0);
         assert_eq!(builder.episodes_started(), 0);
         assert!(ChunkBuilder::new(1, &spec(), 0).is_err());
+        assert!(ChunkBuilder::new(1, &spec(), usize::MAX / 2).is_err());
         assert_eq!(builder.max_payload_len(), 64 * 4 + 2);
     }
 }

@@ -55,7 +55,7 @@ use crate::error::{ActorError, Result};
 /// Default minimum gap between two "chunks ready" notifications.
 pub const DEFAULT_NOTIFY_INTERVAL: Duration = Duration::from_millis(1);
 
-/// Longest sleep between two checks while waiting for a subscriber or a receipt.
+/// Longest sleep between two checks while waiting for a subscriber.
 const SUBSCRIBER_POLL: Duration = Duration::from_millis(5);
 /// Pause between two checks while waiting for a receipt.
 const RECEIPT_POLL: Duration = Duration::from_millis(1);

@@ -37,6 +37,14 @@ pub struct TimeLimit {
 
 impl TimeLimit {
     /// The limit for control period `dt`.
+    ///
+    /// ```
+    /// use stride_actor::{EpisodeLength, TimeLimit};
+    /// // The same 10 s episode is 500 steps at δt = 0.02 and 2000 at δt = 0.005.
+    /// assert_eq!(TimeLimit::new(EpisodeLength::Seconds(10.0), 0.02)?.max_steps(), 500);
+    /// assert_eq!(TimeLimit::new(EpisodeLength::Seconds(10.0), 0.005)?.max_steps(), 2000);
+    /// # Ok::<(), stride_actor::ActorError>(())
+    /// ```
     pub fn new(length: EpisodeLength, dt: f64) -> Result<Self> {
         let invalid = |problem: String| ActorError::InvalidConfig {
             problems: vec![problem],

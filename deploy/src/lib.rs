@@ -1,1 +1,19 @@
-//! placeholder
+//! The `stride` command line: launches the replay and actors, pulls batches,
+//! inspects datasets, runs the benchmarks.
+//!
+//! # Layout
+//! - [`cli`] — clap definitions; every option documented for `--help`.
+//! - [`logging`] — tracing set-up (text or JSON).
+//! - [`shutdown`] — SIGINT/SIGTERM as a flag and as a future.
+//! - [`run_config`] — the TOML of a multi-process run, with the embedded default.
+//! - [`supervisor`] — child processes of a run, killed when dropped.
+//! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
+//! - [`commands`] — one module per subcommand.
+
+pub mod cli;
+pub mod commands;
+pub mod logging;
+pub mod run_config;
+pub mod shutdown;
+pub mod summary;
+pub mod supervisor;

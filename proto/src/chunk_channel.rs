@@ -11,12 +11,15 @@
 //! - [`open_chunk_service`] — publish-subscribe `[f32]` with [`ChunkHeader`].
 //! - [`open_ready_event`] — the event actors notify after publishing, so the
 //!   replay sleeps instead of polling.
+//! - [`open_ack_service`] — receipts from the replay back to the actors: an actor
+//!   exits only once its last chunk is consumed (iceoryx2 discards samples that
+//!   a subscriber never opened when their publisher goes away).
 
 use iceoryx2::node::Node;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use crate::chunk_layout::ChunkHeader;
+use crate::chunk_layout::{ChunkAck, ChunkHeader};
 
 /// Most actors (publishers) one replay can serve.
 pub const MAX_PUBLISHERS: usize = 64;
@@ -29,6 +32,8 @@ pub const MAX_NODES: usize = MAX_PUBLISHERS + MAX_SUBSCRIBERS + 8;
 
 /// The publish-subscribe service type for chunks.
 pub type ChunkService = publish_subscribe::PortFactory<ipc::Service, [f32], ChunkHeader>;
+/// The publish-subscribe service type for receipts.
+pub type AckService = publish_subscribe::PortFactory<ipc::Service, ChunkAck, ()>;
 /// The event service type for "chunks ready".
 pub type ReadyEvent = event::PortFactory<ipc::Service>;
 
@@ -39,6 +44,8 @@ pub struct ChannelNames {
     pub chunks: String,
     /// Event service signalling new chunks.
     pub ready: String,
+    /// Pub-sub service carrying receipts back to actors.
+    pub acks: String,
 }
 
 impl ChannelNames {
@@ -47,6 +54,7 @@ impl ChannelNames {
         Self {
             chunks: format!("{prefix}/chunks"),
             ready: format!("{prefix}/chunks_ready"),
+            acks: format!("{prefix}/chunk_acks"),
         }
     }
 }
@@ -113,6 +121,31 @@ pub fn open_ready_event(
         .open_or_create()
         .map_err(|e| ChannelError::Open {
             name: names.ready.clone(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// Receipts kept per actor subscriber; only the newest matters, so the oldest
+/// are overwritten (safe overflow on) and the replay never blocks on a slow actor.
+pub const ACK_BUFFER: usize = 8;
+
+/// Opens (or creates) the receipt service: one publisher (the replay), one
+/// subscriber per actor.
+pub fn open_ack_service(
+    node: &Node<ipc::Service>,
+    names: &ChannelNames,
+) -> Result<AckService, ChannelError> {
+    node.service_builder(&service_name(&names.acks)?)
+        .publish_subscribe::<ChunkAck>()
+        .max_publishers(MAX_SUBSCRIBERS)
+        .max_subscribers(MAX_PUBLISHERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(ACK_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| ChannelError::Open {
+            name: names.acks.clone(),
             reason: format!("{e:?}"),
         })
 }

@@ -26,7 +26,8 @@ pub const ENV_ID_BYTES: usize = 32;
 
 /// The fixed part of a chunk, carried as iceoryx2's user header.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+// `Default` because iceoryx2 writes a default user header before the publisher fills it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("stride.v1.ChunkHeader")]
 pub struct ChunkHeader {
     /// [`CHUNK_SCHEMA_VERSION`] of the writer.
@@ -51,6 +52,24 @@ pub struct ChunkHeader {
     pub step_count: u32,
     /// [`ChunkFlags`] bits.
     pub flags: u32,
+}
+
+/// The replay's receipt for one actor: every chunk up to `highest_sequence` is
+/// consumed (stored, or counted as rejected or duplicate). Actors wait for it
+/// before they exit, because iceoryx2 drops samples a subscriber never opened
+/// once their publisher is gone.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("stride.v1.ChunkAck")]
+pub struct ChunkAck {
+    /// The actor acknowledged.
+    pub actor_id: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Highest sequence number consumed from this actor.
+    pub highest_sequence: u64,
+    /// Chunks consumed from this actor since the replay started.
+    pub chunks: u64,
 }
 
 /// Bits of [`ChunkHeader::flags`].
@@ -145,10 +164,8 @@ mod tests {
         let ended = ChunkFlags::new(false, false, true);
         assert_eq!(payload_len(3, 1, 64, open), Some(64 * 5));
         assert_eq!(payload_len(3, 1, 64, ended), Some(64 * 5 + 3));
-        assert_eq!(
-            payload_len(u32::MAX, u32::MAX, u32::MAX, ended).map(|_| ()),
-            Some(())
-        );
+        // Header values that would overflow the payload size are refused, not wrapped.
+        assert_eq!(payload_len(u32::MAX, u32::MAX, u32::MAX, ended), None);
     }
 
     #[test]

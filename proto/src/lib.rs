@@ -39,6 +39,6 @@ pub const FILE_DESCRIPTOR_SET: &[u8] =
 /// Fully-qualified protobuf name of the chunk message (the MCAP schema name).
 pub const CHUNK_MESSAGE_NAME: &str = "stride.v1.Chunk";
 
-pub use chunk_layout::{CHUNK_SCHEMA_VERSION, ChunkFlags, ChunkHeader};
+pub use chunk_layout::{CHUNK_SCHEMA_VERSION, ChunkAck, ChunkFlags, ChunkHeader};
 pub use chunk_view::{ChunkMeta, ChunkView, LayoutError};
 pub use status::ServiceError;

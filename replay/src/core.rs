@@ -70,14 +70,20 @@ impl ReplayCore {
 
     /// Validates, stores and (if `record`) records one chunk. Blocks while the
     /// rate limiter holds inserts back; returns `None` if shutdown interrupted that.
-    pub fn offer(&self, origin: &Origin, chunk: &ChunkView<'_>, record: bool) -> Option<IngestOutcome> {
+    pub fn offer(
+        &self,
+        origin: &Origin,
+        chunk: &ChunkView<'_>,
+        record: bool,
+    ) -> Option<IngestOutcome> {
         if !self.limiter.wait_to_insert(&self.shutdown) {
             return None;
         }
         let outcome = self.store.write().ingest(origin, chunk);
         match &outcome {
             IngestOutcome::Stored { transitions, .. } => {
-                if record && let Some(recorder) = self.recorder.lock().as_ref()
+                if record
+                    && let Some(recorder) = self.recorder.lock().as_ref()
                     && let Err(e) = recorder.record(chunk.to_proto())
                 {
                     warn!(error = %e, "chunk stored but not recorded");
@@ -85,9 +91,15 @@ impl ReplayCore {
                 self.limiter.inserted(*transitions);
             }
             IngestOutcome::Duplicate => {
-                debug!(actor_id = chunk.meta.actor_id, seq = chunk.meta.sequence, "duplicate chunk dropped");
+                debug!(
+                    actor_id = chunk.meta.actor_id,
+                    seq = chunk.meta.sequence,
+                    "duplicate chunk dropped"
+                );
             }
-            IngestOutcome::Rejected(rejection) => self.log_rejection(chunk.meta.actor_id, chunk.meta.sequence, rejection),
+            IngestOutcome::Rejected(rejection) => {
+                self.log_rejection(chunk.meta.actor_id, chunk.meta.sequence, rejection)
+            }
         }
         Some(outcome)
     }
@@ -102,7 +114,9 @@ impl ReplayCore {
         let reason = rejection.reason();
         let mut log = self.reject_log.lock();
         let now = Instant::now();
-        let entry = log.entry(reason.clone()).or_insert((now - REJECT_LOG_INTERVAL, 0));
+        let entry = log
+            .entry(reason.clone())
+            .or_insert((now - REJECT_LOG_INTERVAL, 0));
         entry.1 += 1;
         if now.duration_since(entry.0) >= REJECT_LOG_INTERVAL {
             let since_last = entry.1;

@@ -49,7 +49,10 @@ impl RateLimiter {
     fn may_insert(&self, c: &Counts) -> bool {
         match &self.ratio {
             None => true,
-            Some(r) => c.inserted * r.samples_per_insert - c.sampled <= self.min_size * r.samples_per_insert + r.error_buffer,
+            Some(r) => {
+                c.inserted * r.samples_per_insert - c.sampled
+                    <= self.min_size * r.samples_per_insert + r.error_buffer
+            }
         }
     }
 
@@ -61,7 +64,8 @@ impl RateLimiter {
             if shutdown.load(Ordering::Relaxed) {
                 return false;
             }
-            self.insert_ready.wait_for(&mut counts, Duration::from_millis(50));
+            self.insert_ready
+                .wait_for(&mut counts, Duration::from_millis(50));
         }
         true
     }
@@ -104,11 +108,20 @@ mod tests {
 
     #[test]
     fn ratio_bounds_both_sides() {
-        let limiter = RateLimiter::new(Some(RateLimitConfig { samples_per_insert: 2.0, error_buffer: 100.0 }), 50);
+        let limiter = RateLimiter::new(
+            Some(RateLimitConfig {
+                samples_per_insert: 2.0,
+                error_buffer: 100.0,
+            }),
+            50,
+        );
         let stop = AtomicBool::new(false);
         assert!(!limiter.try_sample(10), "below min size");
         limiter.inserted(50);
-        assert!(limiter.try_sample(100), "error buffer allows 100 rows at min size");
+        assert!(
+            limiter.try_sample(100),
+            "error buffer allows 100 rows at min size"
+        );
         assert!(!limiter.try_sample(1));
         limiter.inserted(10);
         assert!(limiter.try_sample(20), "10 inserts buy 20 rows");
@@ -117,7 +130,10 @@ mod tests {
         assert!(limiter.wait_to_insert(&stop));
         limiter.inserted(101);
         stop.store(true, Ordering::Relaxed);
-        assert!(!limiter.wait_to_insert(&stop), "blocked inserter gives up on shutdown");
+        assert!(
+            !limiter.wait_to_insert(&stop),
+            "blocked inserter gives up on shutdown"
+        );
     }
 
     #[test]

@@ -32,6 +32,9 @@ use crate::shm_ingest::ShmIngest;
 use crate::store::ReplayStore;
 use crate::validation::Rejection;
 
+/// How long open gRPC connections may take to close after shutdown.
+const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Largest gRPC message (a 65 536-row batch of a 39-float observation is ~25 MB).
 const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
@@ -48,7 +51,10 @@ pub struct ReplayReport {
 
 /// A fresh id for this run's recording (names its segments).
 pub fn new_run_id() -> String {
-    let ms = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis()).unwrap_or(0);
+    let ms = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0);
     format!("run-{ms}-{}", std::process::id())
 }
 
@@ -57,12 +63,18 @@ pub fn load_datasets(core: &ReplayCore, patterns: &[String]) -> Result<LoadStats
     let mut stats = LoadStats::default();
     let started = Instant::now();
     for path in dataset::expand_patterns(patterns)? {
-        dataset::for_each_chunk(&path, &mut stats, |origin, chunk| match ChunkView::from_proto(chunk) {
-            Ok(view) => {
-                core.offer(origin, &view, false);
-            }
-            Err(layout) => core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
-        })?;
+        dataset::for_each_chunk(
+            &path,
+            &mut stats,
+            |origin, chunk| match ChunkView::from_proto(chunk) {
+                Ok(view) => {
+                    core.offer(origin, &view, false);
+                }
+                Err(layout) => {
+                    core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout))
+                }
+            },
+        )?;
     }
     let store = core.store.read();
     info!(
@@ -76,11 +88,21 @@ pub fn load_datasets(core: &ReplayCore, patterns: &[String]) -> Result<LoadStats
     Ok(stats)
 }
 
-/// Runs the replay on `listener` until `shutdown` resolves.
-pub async fn run(config: ReplayConfig, listener: TcpListener, shutdown: impl Future<Output = ()>) -> Result<ReplayReport> {
+/// Runs the replay on `listener` until `shutdown` resolves. `on_ready` is called
+/// with the bound address once datasets are loaded and ingest runs, right
+/// before the server starts answering (a launcher's readiness signal).
+pub async fn run(
+    config: ReplayConfig,
+    listener: TcpListener,
+    on_ready: impl FnOnce(std::net::SocketAddr) + Send,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ReplayReport> {
     config.validate().map_err(ReplayError::Config)?;
-    let limits =
-        SampleLimits { max_batch_size: config.max_batch_size, max_n: config.max_n, min_size: config.min_size };
+    let limits = SampleLimits {
+        max_batch_size: config.max_batch_size,
+        max_n: config.max_n,
+        min_size: config.min_size,
+    };
     let core = Arc::new(ReplayCore::new(
         ReplayStore::new(config.capacity_per_table),
         RateLimiter::new(config.rate_limit.clone(), config.min_size),
@@ -98,28 +120,63 @@ pub async fn run(config: ReplayConfig, listener: TcpListener, shutdown: impl Fut
         core.set_recorder(Recorder::start(record, &new_run_id())?);
     }
     let ingest = if config.ingest_shm {
-        Some(ShmIngest::start(Arc::clone(&core), &config.service_prefix, config.ingest_wake())?)
+        Some(ShmIngest::start(
+            Arc::clone(&core),
+            &config.service_prefix,
+            config.ingest_wake(),
+        )?)
     } else {
         None
     };
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
-    let service = ReplayServiceServer::new(ReplayGrpc::new(Arc::clone(&core), config.default_prefetch))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
+    health_reporter
+        .set_serving::<ReplayServiceServer<ReplayGrpc>>()
+        .await;
+    let service =
+        ReplayServiceServer::new(ReplayGrpc::new(Arc::clone(&core), config.default_prefetch))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let addr = listener
+        .local_addr()
+        .map_err(|e| ReplayError::io("reading the listen address", e))?;
     info!(%addr, prefix = %config.service_prefix, "replay ready");
-    let served = Server::builder()
+    on_ready(addr);
+    // The shutdown signal also stops sample streams (they see the flag), and open
+    // client connections get a bounded grace period: a learner that keeps its
+    // channel open must not keep the replay alive.
+    let (stopping_tx, stopping_rx) = tokio::sync::oneshot::channel::<()>();
+    let core_for_signal = Arc::clone(&core);
+    let signal = async move {
+        shutdown.await;
+        core_for_signal.shutdown.store(true, Ordering::Relaxed);
+        let _ = stopping_tx.send(());
+    };
+    let serve = Server::builder()
         .add_service(health_service)
         .add_service(service)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
-        .await;
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), signal);
+    let grace = async {
+        if stopping_rx.await.is_ok() {
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    let served = tokio::select! {
+        served = serve => served,
+        () = grace => {
+            tracing::warn!(grace = ?SHUTDOWN_GRACE, "grpc connections still open after shutdown; closing them");
+            Ok(())
+        }
+    };
 
     info!("replay stopping");
     core.shutdown.store(true, Ordering::Relaxed);
     if let Some(ingest) = ingest {
-        tokio::task::spawn_blocking(move || ingest.join()).await.ok();
+        tokio::task::spawn_blocking(move || ingest.join())
+            .await
+            .ok();
     }
     if let Some(recorder) = core.take_recorder() {
         report.recorded = tokio::task::spawn_blocking(move || recorder.finish())

@@ -6,18 +6,27 @@
 //! `memcpy` copies it. Layout errors (a payload shorter than its header says)
 //! are rejected here, before a view exists.
 //!
+//! After each drain the replay publishes a receipt ([`ChunkAck`]) per actor
+//! whose chunks it consumed; an actor waits for the receipt of its last chunk
+//! before it exits, since iceoryx2 drops samples that a subscriber has not yet
+//! opened when their publisher goes away.
+//!
 //! # Layout
 //! - [`ShmIngest`] — the thread handle; stops when the core's shutdown is set.
+//! - `Receipts` — per-actor consumed sequence numbers and their publication.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
-use stride_proto::ChunkView;
-use stride_proto::chunk_channel::{ChannelNames, open_chunk_service, open_ready_event};
-use tracing::{error, info};
+use stride_proto::chunk_channel::{
+    ChannelNames, open_ack_service, open_chunk_service, open_ready_event,
+};
+use stride_proto::{ChunkAck, ChunkView};
+use tracing::{error, info, warn};
 
 use crate::core::ReplayCore;
 use crate::error::{ReplayError, Result};
@@ -45,17 +54,33 @@ impl ShmIngest {
                         .signal_handling_mode(SignalHandlingMode::Disabled)
                         .create::<ipc::Service>()
                         .map_err(|e| ipc(&e))?;
-                    let chunks = open_chunk_service(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
-                    let ready = open_ready_event(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let chunks = open_chunk_service(&node, &names)
+                        .map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let ready = open_ready_event(&node, &names)
+                        .map_err(|e| ReplayError::Ipc(e.to_string()))?;
                     let subscriber = chunks.subscriber_builder().create().map_err(|e| ipc(&e))?;
                     let listener = ready.listener_builder().create().map_err(|e| ipc(&e))?;
-                    Ok((node, chunks, ready, subscriber, listener))
+                    let acks = open_ack_service(&node, &names)
+                        .map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let ack_publisher = acks.publisher_builder().create().map_err(|e| ipc(&e))?;
+                    Ok((
+                        node,
+                        chunks,
+                        ready,
+                        subscriber,
+                        listener,
+                        (acks, ack_publisher),
+                    ))
                 };
                 match setup() {
-                    Ok((_node, _chunks, _ready, subscriber, listener)) => {
+                    Ok((_node, _chunks, _ready, subscriber, listener, (_acks, ack_publisher))) => {
                         let _ = ready_tx.send(Ok(()));
                         info!(service = %names.chunks, "iceoryx2 ingest ready");
-                        drain_loop(&core, &subscriber, &listener, wake);
+                        let mut receipts = Receipts {
+                            publisher: ack_publisher,
+                            actors: HashMap::new(),
+                        };
+                        drain_loop(&core, &subscriber, &listener, &mut receipts, wake);
                     }
                     Err(e) => {
                         let _ = ready_tx.send(Err(e));
@@ -64,7 +89,9 @@ impl ShmIngest {
             })
             .map_err(|e| ReplayError::io("spawning the ingest thread", e))?;
         match ready_rx.recv() {
-            Ok(Ok(())) => Ok(Self { thread: Some(thread) }),
+            Ok(Ok(())) => Ok(Self {
+                thread: Some(thread),
+            }),
             Ok(Err(e)) => {
                 let _ = thread.join();
                 Err(e)
@@ -81,35 +108,91 @@ impl ShmIngest {
     }
 }
 
-type Subscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], stride_proto::ChunkHeader>;
+type Subscriber =
+    iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], stride_proto::ChunkHeader>;
 type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
+type AckPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, ChunkAck, ()>;
 
-fn drain_loop(core: &ReplayCore, subscriber: &Subscriber, listener: &Listener, wake: Duration) {
-    let origin = Origin::Live;
-    while !core.shutdown.load(Ordering::Relaxed) {
+/// Consumed sequence numbers per actor, and the publisher of their receipts.
+struct Receipts {
+    publisher: AckPublisher,
+    /// actor → (highest consumed sequence, chunks consumed, changed since last publish)
+    actors: HashMap<u32, (u64, u64, bool)>,
+}
+
+impl Receipts {
+    fn consumed(&mut self, actor_id: u32, sequence: u64) {
+        let entry = self.actors.entry(actor_id).or_insert((sequence, 0, true));
+        entry.0 = entry.0.max(sequence);
+        entry.1 += 1;
+        entry.2 = true;
+    }
+
+    fn publish(&mut self) {
+        for (&actor_id, (highest, chunks, dirty)) in &mut self.actors {
+            if !*dirty {
+                continue;
+            }
+            let ack = ChunkAck {
+                actor_id,
+                reserved: 0,
+                highest_sequence: *highest,
+                chunks: *chunks,
+            };
+            match self.publisher.send_copy(ack) {
+                Ok(_) => *dirty = false,
+                Err(e) => warn!(actor_id, error = ?e, "receipt not sent"),
+            }
+        }
+    }
+}
+
+fn drain_loop(
+    core: &ReplayCore,
+    subscriber: &Subscriber,
+    listener: &Listener,
+    receipts: &mut Receipts,
+    wake: Duration,
+) {
+    loop {
+        // Read the flag before draining: chunks sent before shutdown are still stored.
+        let stopping = core.shutdown.load(Ordering::Relaxed);
+        let completed = drain(core, subscriber, receipts);
+        receipts.publish();
+        if !completed || stopping {
+            return;
+        }
         // Sleep until an actor signals, or `wake` passes; either way drain all.
         if let Err(e) = listener.timed_wait(|_| {}, wake) {
             error!(error = ?e, "iceoryx2 listener failed; falling back to polling");
             std::thread::sleep(wake);
         }
-        loop {
-            let sample = match subscriber.receive() {
-                Ok(Some(sample)) => sample,
-                Ok(None) => break,
-                Err(e) => {
-                    error!(error = ?e, "iceoryx2 receive failed");
-                    break;
+    }
+}
+
+/// Offers every queued sample; false if a blocked insert was interrupted by shutdown.
+fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) -> bool {
+    let origin = Origin::Live;
+    loop {
+        let sample = match subscriber.receive() {
+            Ok(Some(sample)) => sample,
+            Ok(None) => return true,
+            Err(e) => {
+                error!(error = ?e, "iceoryx2 receive failed");
+                return true;
+            }
+        };
+        let header = sample.user_header();
+        match ChunkView::from_shm(header, sample.payload()) {
+            Ok(view) => {
+                if core.offer(&origin, &view, true).is_none() {
+                    return false;
                 }
-            };
-            let header = sample.user_header();
-            match ChunkView::from_shm(header, sample.payload()) {
-                Ok(view) => {
-                    if core.offer(&origin, &view, true).is_none() {
-                        return;
-                    }
-                }
-                Err(layout) => core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout)),
+            }
+            Err(layout) => {
+                core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout))
             }
         }
+        receipts.consumed(header.actor_id, header.sequence);
     }
 }

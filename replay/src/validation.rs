@@ -179,7 +179,8 @@ mod tests {
     #[test]
     fn each_bad_field_is_named() {
         assert_eq!(reason(&good()), "ok");
-        let cases: Vec<(Box<dyn Fn(&mut Chunk)>, &str)> = vec![
+        type Mutation = Box<dyn Fn(&mut Chunk)>;
+        let cases: Vec<(Mutation, &str)> = vec![
             (
                 Box::new(|c| c.schema_version = 9),
                 "schema_version:unsupported",

@@ -1,1 +1,204 @@
-//! placeholder
+//! Harness for the multi-process tests: the real `stride` binary, unique
+//! iceoryx2 names per test, children killed on drop (pass or fail), readiness
+//! by ready file and gRPC health, never by sleeping.
+//!
+//! # Layout
+//! - [`stride_bin`] — the built `stride` executable.
+//! - [`unique_prefix`] — an iceoryx2 service prefix no other test uses.
+//! - [`ChildGuard`] — a child process that is SIGTERMed, then killed, on drop.
+//! - [`wait_for_file`], [`connect_replay`] — readiness.
+//! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use iceoryx2::prelude::*;
+use stride_proto::pb::replay_service_client::ReplayServiceClient;
+use stride_proto::tonic::transport::Channel;
+
+/// The `stride` binary built by `cargo test --workspace` (the deploy package's
+/// integration tests make cargo build it); `STRIDE_BIN` overrides.
+pub fn stride_bin() -> PathBuf {
+    if let Some(path) = std::env::var_os("STRIDE_BIN") {
+        return PathBuf::from(path);
+    }
+    // target/<profile>/deps/<test-exe> → target/<profile>/stride
+    let exe = std::env::current_exe().expect("test executable path");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>");
+    let bin = profile_dir.join("stride");
+    assert!(
+        bin.exists(),
+        "{} not found: run the tests with `cargo test --workspace` (it builds the stride binary) or set STRIDE_BIN",
+        bin.display()
+    );
+    bin
+}
+
+/// An iceoryx2 prefix unique to this process and call.
+pub fn unique_prefix(test: &str) -> String {
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!(
+        "stride-test/{test}-{}-{}-{nanos}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A child that cannot outlive its test.
+#[derive(Debug)]
+pub struct ChildGuard {
+    name: String,
+    child: Option<Child>,
+    log: PathBuf,
+}
+
+impl ChildGuard {
+    /// Starts `stride <args>` with output in `log`.
+    pub fn spawn(name: &str, args: &[&str], log: &Path) -> anyhow::Result<Self> {
+        let out = std::fs::File::create(log)?;
+        let child = Command::new(stride_bin())
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(out.try_clone()?)
+            .stderr(out)
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        Ok(Self {
+            name: name.into(),
+            child: Some(child),
+            log: log.into(),
+        })
+    }
+
+    /// Its log so far (for failure messages).
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Waits for a normal exit within `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> anyhow::Result<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut().context("already reaped")?;
+        loop {
+            if let Some(status) = child.try_wait()? {
+                self.child = None;
+                return Ok(status);
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "{} did not exit within {timeout:?}; log:\n{}",
+                    self.name,
+                    self.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// SIGTERM, then wait for the exit.
+    pub fn terminate(&mut self, timeout: Duration) -> anyhow::Result<ExitStatus> {
+        if let Some(child) = &self.child {
+            Command::new("kill")
+                .arg("-TERM")
+                .arg(child.id().to_string())
+                .status()?;
+        }
+        self.wait(timeout)
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(child.id().to_string())
+                .status();
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Waits until `path` exists and returns its content; fails early if `guard` exits.
+pub fn wait_for_file(
+    path: &Path,
+    guard: &mut ChildGuard,
+    timeout: Duration,
+) -> anyhow::Result<String> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            return Ok(text.trim().to_owned());
+        }
+        if let Some(child) = guard.child.as_mut()
+            && let Some(status) = child.try_wait()?
+        {
+            guard.child = None;
+            bail!(
+                "{} exited ({status}) before writing {}; log:\n{}",
+                guard.name,
+                path.display(),
+                guard.log()
+            );
+        }
+        if Instant::now() > deadline {
+            bail!("{} not written within {timeout:?}", path.display());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A replay client once the health service reports SERVING.
+pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayServiceClient<Channel>> {
+    let url = format!("http://{addr}");
+    let channel = Channel::from_shared(url.clone())?
+        .connect()
+        .await
+        .with_context(|| format!("connecting {url}"))?;
+    let mut health =
+        stride_proto::tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let status = health
+        .check(stride_proto::tonic_health::pb::HealthCheckRequest {
+            service: "stride.v1.ReplayService".into(),
+        })
+        .await?
+        .into_inner()
+        .status;
+    anyhow::ensure!(
+        status
+            == stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
+    Ok(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20))
+}
+
+/// Names of iceoryx2 services whose name starts with `prefix`.
+pub fn services_with_prefix(prefix: &str) -> Vec<String> {
+    let mut names = Vec::new();
+    let _ = ipc::Service::list(Config::global_config(), |service| {
+        let name = service.static_details.name().as_str().to_owned();
+        if name.starts_with(prefix) {
+            names.push(name);
+        }
+        CallbackProgression::Continue
+    });
+    names
+}

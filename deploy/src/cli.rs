@@ -1,0 +1,220 @@
+//! Command-line definitions. Each option says what it does in `--help`; config
+//! files hold everything else, and the options here override a few fields.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use crate::logging::LogFormat;
+
+/// stride: offline RL from robot data at different control frequencies.
+#[derive(Debug, Parser)]
+#[command(name = "stride", version, about, long_about = None)]
+pub struct Cli {
+    /// Log filter (tracing `EnvFilter` syntax); `RUST_LOG` takes precedence.
+    #[arg(long = "log", global = true, default_value = "info")]
+    pub log_filter: String,
+    /// Log line format.
+    #[arg(long, global = true, value_enum, default_value = "text")]
+    pub log_format: LogFormat,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Launch a replay and one actor per δt from one config (embedded default:
+    /// the pendulum at δt 0.02 / 0.01 / 0.005) and show a live per-δt table.
+    Run(RunArgs),
+    /// Serve the replay: iceoryx2 ingest, MCAP recording, n-step batches over gRPC.
+    Replay(ReplayArgs),
+    /// Run one actor: an environment at one δt publishing chunks over iceoryx2.
+    Actor(ActorArgs),
+    /// Pull one batch from a replay and print a per-δt summary (or write JSON).
+    Sample(SampleArgs),
+    /// Summarise MCAP datasets: tables, δt, episodes, transitions, returns.
+    Inspect(InspectArgs),
+    /// Show a running replay's tables, actors and rejection counters.
+    Info(InfoArgs),
+    /// Measure ingest, sampling and memory; prints a Markdown report.
+    Bench(BenchArgs),
+}
+
+/// `stride run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Run config (TOML); without it the embedded default is used.
+    pub config: Option<PathBuf>,
+    /// Directory for logs, configs and data of this run (overrides the config).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Print the effective config (the embedded default if no file) and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// `stride replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// Replay config (TOML, see `deploy/replay.toml`); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// gRPC listen address, e.g. 127.0.0.1:50051 (port 0: any free port).
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// MCAP datasets to load before serving (glob, repeatable), e.g. 'data/*.mcap'.
+    #[arg(long)]
+    pub load: Vec<String>,
+    /// Record every accepted chunk to MCAP segments in this directory.
+    #[arg(long)]
+    pub record_dir: Option<PathBuf>,
+    /// iceoryx2 service prefix the actors publish under.
+    #[arg(long)]
+    pub service_prefix: Option<String>,
+    /// Do not take chunks from iceoryx2 (serve loaded datasets only).
+    #[arg(long)]
+    pub no_shm: bool,
+    /// Transitions a table needs before it is sampled.
+    #[arg(long)]
+    pub min_size: Option<u64>,
+    /// Write the bound address to this file once the replay serves.
+    #[arg(long)]
+    pub ready_file: Option<PathBuf>,
+}
+
+/// `stride actor`.
+#[derive(Debug, Args)]
+pub struct ActorArgs {
+    /// Actor config (TOML, see `deploy/actor.toml`); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Actor id (unique per replay).
+    #[arg(long)]
+    pub actor_id: Option<u32>,
+    /// Control time step δt in seconds.
+    #[arg(long)]
+    pub dt: Option<f64>,
+    /// Seed of every random draw of this actor.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Episodes to run, then exit (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Behaviour policy.
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyArg>,
+    /// iceoryx2 service prefix of the replay.
+    #[arg(long)]
+    pub service_prefix: Option<String>,
+}
+
+/// Behaviour policy choices on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PolicyArg {
+    /// Energy swing-up and balance with OU / ε-random noise.
+    Scripted,
+    /// Uniform random actions.
+    Random,
+}
+
+/// Sampling modes on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    /// Naive mixing: 1-step for every row.
+    OneStep,
+    /// n = N / δt.
+    Adaptive,
+    /// n = N / min δt for every row.
+    MaxN,
+    /// n = --fixed-n.
+    Fixed,
+}
+
+/// `stride sample`.
+#[derive(Debug, Args)]
+pub struct SampleArgs {
+    /// Replay address.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub addr: String,
+    /// Rows in the batch.
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: u32,
+    /// Horizon rule.
+    #[arg(long, value_enum, default_value = "adaptive")]
+    pub mode: ModeArg,
+    /// Horizon N in seconds (0: the largest δt present).
+    #[arg(long, default_value_t = 0.0)]
+    pub horizon: f64,
+    /// n for `--mode fixed`.
+    #[arg(long, default_value_t = 0)]
+    pub fixed_n: u32,
+    /// Round fractional n down instead of by a Bernoulli draw.
+    #[arg(long)]
+    pub floor: bool,
+    /// γ per step of the coarsest δt.
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f64,
+    /// Same γ per step for every δt (instead of γ^(δt / max δt)).
+    #[arg(long)]
+    pub constant_gamma: bool,
+    /// Rows in proportion to table sizes (instead of equal per δt).
+    #[arg(long)]
+    pub proportional: bool,
+    /// Only tables with this δt (repeatable).
+    #[arg(long = "dt")]
+    pub dt_filter: Vec<f64>,
+    /// Seed for reproducible draws.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Wait up to this many seconds for tables to reach their minimum size.
+    #[arg(long, default_value_t = 10.0)]
+    pub wait: f64,
+    /// Write the whole batch as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `stride info`.
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// Replay address.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub addr: String,
+}
+
+/// `stride inspect`.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// MCAP files or glob patterns, e.g. 'data/*.mcap'.
+    #[arg(required = true)]
+    pub patterns: Vec<String>,
+}
+
+/// `stride bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Which benchmark.
+    #[arg(value_enum, default_value = "all")]
+    pub which: BenchKind,
+    /// Seconds each measurement runs.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Write the Markdown report to this file as well.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Benchmarks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchKind {
+    /// Every benchmark.
+    All,
+    /// iceoryx2 ingest with 3 actors next to bare pub/sub.
+    Ingest,
+    /// Adaptive-N sampling over loopback gRPC.
+    Sample,
+    /// Bytes per stored transition.
+    Memory,
+}

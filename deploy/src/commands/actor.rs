@@ -1,0 +1,62 @@
+//! `stride actor`: config file plus overrides, then [`stride_actor::run`] until
+//! its episode budget or SIGINT/SIGTERM.
+
+use anyhow::Context;
+use stride_actor::{ActorConfig, PolicyKind};
+use tracing::info;
+
+use crate::cli::{ActorArgs, PolicyArg};
+use crate::shutdown;
+
+/// Reads an actor config file (or defaults) and applies the overrides.
+pub fn config_from_args(args: &ActorArgs) -> anyhow::Result<ActorConfig> {
+    let mut config = match &args.config {
+        Some(path) => toml::from_str(
+            &std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("parsing actor config {}", path.display()))?,
+        None => ActorConfig::new(args.actor_id.unwrap_or(0), args.seed.unwrap_or(0)),
+    };
+    if let Some(id) = args.actor_id {
+        config.actor_id = id;
+    }
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    if let Some(dt) = args.dt {
+        config.env.dt = dt;
+    }
+    if let Some(episodes) = args.episodes {
+        config.episodes = Some(episodes);
+    }
+    if let Some(policy) = args.policy {
+        config.policy.kind = match policy {
+            PolicyArg::Scripted => PolicyKind::Scripted,
+            PolicyArg::Random => PolicyKind::Random,
+        };
+    }
+    if let Some(prefix) = &args.service_prefix {
+        config.service_prefix = prefix.clone();
+    }
+    config.validate().context("invalid actor config")?;
+    Ok(config)
+}
+
+/// Runs the actor.
+pub fn run(args: ActorArgs) -> anyhow::Result<()> {
+    let config = config_from_args(&args)?;
+    let flag = shutdown::signal_flag()?;
+    let report = stride_actor::run(&config, &flag).context("actor failed")?;
+    info!(
+        actor_id = report.actor_id,
+        dt = report.dt,
+        episodes = report.episodes,
+        steps = report.steps,
+        chunks = report.chunks,
+        mean_return = report.mean_return.unwrap_or(f64::NAN),
+        stop = ?report.stop,
+        "actor stopped"
+    );
+    Ok(())
+}

@@ -1,0 +1,454 @@
+//! `stride bench`: the data-plane benchmarks of `docs/BENCHMARKS.md`.
+//!
+//! - ingest: 3 publisher threads send 64-step chunks of 8 floats per transition
+//!   (obs 6, act 1, reward 1) over iceoryx2 with the replay's zero-loss QoS; the
+//!   replay's real ingest stores them. Next to it, in the same run, a bare
+//!   subscriber that only receives the same chunks.
+//! - sample: adaptive-N batches of 256 rows over loopback gRPC from a real
+//!   replay server, unary and streamed.
+//! - memory: bytes held per stored pendulum transition against the raw payload.
+//!
+//! Measurements are wall-clock over `--seconds`; the report states the machine's
+//! CPU count and the CPU steal seen during the run (the machine is shared).
+
+use std::fmt::Write as _;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use iceoryx2::prelude::*;
+use stride_actor::{ChunkPublisher, PublisherSettings};
+use stride_proto::chunk_channel::{ChannelNames, open_chunk_service};
+use stride_proto::pb::{self, Chunk, replay_service_client::ReplayServiceClient};
+use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkView};
+use stride_replay::core::ReplayCore;
+use stride_replay::rate_limiter::RateLimiter;
+use stride_replay::shm_ingest::ShmIngest;
+use stride_replay::{Origin, ReplayConfig, ReplayStore, SampleLimits};
+use tokio_stream::StreamExt;
+
+use crate::cli::{BenchArgs, BenchKind};
+use crate::commands::emit;
+
+const CHUNK_STEPS: u32 = 64;
+const BENCH_OBS: u32 = 6;
+const BENCH_ACT: u32 = 1;
+const PUBLISHERS: u32 = 3;
+
+/// Steal ticks and total ticks from /proc/stat, for the steal share of a run.
+fn cpu_ticks() -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let line = stat.lines().next()?;
+    let fields: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|f| f.parse().ok())
+        .collect();
+    Some((*fields.get(7)?, fields.iter().take(8).sum()))
+}
+
+fn steal_since(start: Option<(u64, u64)>) -> String {
+    match (start, cpu_ticks()) {
+        (Some((s0, t0)), Some((s1, t1))) if t1 > t0 => {
+            format!("{:.1} %", 100.0 * (s1 - s0) as f64 / (t1 - t0) as f64)
+        }
+        _ => "n/a".into(),
+    }
+}
+
+fn bench_chunk(actor: u32, seq: u64, dt: f64) -> Chunk {
+    let s = CHUNK_STEPS as usize;
+    let ends = seq % 8 == 7;
+    Chunk {
+        schema_version: CHUNK_SCHEMA_VERSION,
+        actor_id: actor,
+        sequence: seq,
+        episode_id: seq / 8,
+        first_step: (seq % 8) * u64::from(CHUNK_STEPS),
+        env_id: "bench".into(),
+        dt,
+        obs_dim: BENCH_OBS,
+        act_dim: BENCH_ACT,
+        step_count: CHUNK_STEPS,
+        episode_start: seq.is_multiple_of(8),
+        terminal: false,
+        truncated: ends,
+        obs: (0..s * BENCH_OBS as usize)
+            .map(|i| (i % 97) as f32 * 0.01)
+            .collect(),
+        act: vec![0.1; s],
+        reward: vec![0.5; s],
+        final_obs: if ends {
+            vec![0.0; BENCH_OBS as usize]
+        } else {
+            vec![]
+        },
+    }
+}
+
+/// Publishes pre-built chunks from `PUBLISHERS` threads until `stop`.
+/// `await_receipt`: wait for the replay's receipt of the last chunk before the
+/// publisher is dropped (a bare subscriber sends none).
+fn publishers(
+    prefix: &str,
+    stop: &Arc<AtomicBool>,
+    await_receipt: bool,
+) -> Vec<std::thread::JoinHandle<anyhow::Result<u64>>> {
+    (0..PUBLISHERS)
+        .map(|actor| {
+            let prefix = prefix.to_owned();
+            let stop = Arc::clone(stop);
+            std::thread::spawn(move || {
+                let dt = [0.02, 0.01, 0.005][actor as usize % 3];
+                let chunks: Vec<Chunk> = (0..8).map(|seq| bench_chunk(actor, seq, dt)).collect();
+                let mut publisher = ChunkPublisher::new(&PublisherSettings {
+                    actor_id: actor,
+                    service_prefix: prefix,
+                    max_payload_len: (CHUNK_STEPS * (BENCH_OBS + BENCH_ACT + 1) + BENCH_OBS)
+                        as usize,
+                    notify_interval: Duration::from_millis(1),
+                })?;
+                publisher.wait_for_subscriber(Duration::from_secs(10), &stop)?;
+                let mut seq = 0u64;
+                let mut payload = Vec::new();
+                while !stop.load(Ordering::Relaxed) {
+                    let template = &chunks[(seq % 8) as usize];
+                    let view = ChunkView::from_proto(template)?;
+                    let mut header = view.header().context("env id fits")?;
+                    header.sequence = seq;
+                    header.episode_id = seq / 8;
+                    view.write_payload(&mut payload);
+                    publisher.publish_raw(&header, &payload)?;
+                    seq += 1;
+                }
+                if await_receipt {
+                    publisher.wait_for_receipt(Duration::from_secs(10), &AtomicBool::new(false))?;
+                }
+                Ok(seq * u64::from(CHUNK_STEPS))
+            })
+        })
+        .collect()
+}
+
+fn unique_prefix(kind: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("stride/bench-{kind}-{}-{nanos}", std::process::id())
+}
+
+/// Transitions per second received by a bare subscriber.
+fn bare_pubsub(seconds: f64) -> anyhow::Result<f64> {
+    let prefix = unique_prefix("bare");
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let service = open_chunk_service(&node, &ChannelNames::new(&prefix))?;
+    let subscriber = service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let threads = publishers(&prefix, &stop, false);
+    let mut received = 0u64;
+    let mut started = None;
+    let deadline = Instant::now() + Duration::from_secs_f64(seconds + 10.0);
+    while Instant::now() < deadline {
+        match subscriber.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            Some(sample) => {
+                let start = *started.get_or_insert_with(Instant::now);
+                received += u64::from(sample.user_header().step_count);
+                if start.elapsed().as_secs_f64() >= seconds {
+                    break;
+                }
+            }
+            None => std::hint::spin_loop(),
+        }
+    }
+    let elapsed = started.map_or(0.0, |s| s.elapsed().as_secs_f64());
+    stop.store(true, Ordering::Relaxed);
+    // Keep draining so blocked publishers can see the stop flag.
+    while threads.iter().any(|t| !t.is_finished()) {
+        while let Ok(Some(_)) = subscriber.receive() {}
+        std::thread::yield_now();
+    }
+    for t in threads {
+        t.join()
+            .map_err(|_| anyhow::anyhow!("publisher panicked"))??;
+    }
+    Ok(received as f64 / elapsed.max(1e-9))
+}
+
+/// Transitions per second stored by the replay's iceoryx2 ingest.
+fn replay_ingest(seconds: f64) -> anyhow::Result<(f64, usize)> {
+    let prefix = unique_prefix("ingest");
+    let limits = SampleLimits {
+        max_batch_size: 65536,
+        max_n: 256,
+        min_size: 1,
+    };
+    let core = Arc::new(ReplayCore::new(
+        ReplayStore::new(20_000_000),
+        RateLimiter::new(None, 1),
+        limits,
+    ));
+    let ingest = ShmIngest::start(Arc::clone(&core), &prefix, Duration::from_millis(20))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let threads = publishers(&prefix, &stop, true);
+    // Start timing at the first stored transition.
+    let wait_start = Instant::now();
+    while core.store.read().inserted_transitions() == 0
+        && wait_start.elapsed() < Duration::from_secs(10)
+    {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let (t0, n0) = (Instant::now(), core.store.read().inserted_transitions());
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    let (t1, n1) = (Instant::now(), core.store.read().inserted_transitions());
+    stop.store(true, Ordering::Relaxed);
+    for t in threads {
+        t.join()
+            .map_err(|_| anyhow::anyhow!("publisher panicked"))??;
+    }
+    core.shutdown.store(true, Ordering::Relaxed);
+    ingest.join();
+    let rejected: u64 = core.store.read().rejected().values().sum();
+    anyhow::ensure!(
+        rejected == 0,
+        "bench chunks were rejected: {:?}",
+        core.store.read().rejected()
+    );
+    let tables = core.store.read().tables().len();
+    Ok(((n1 - n0) as f64 / (t1 - t0).as_secs_f64(), tables))
+}
+
+/// A store of pendulum-shaped episodes: 3 tables, 500-step episodes.
+fn pendulum_store(episodes_per_table: u64) -> ReplayStore {
+    let mut store = ReplayStore::new(u64::MAX);
+    for (actor, dt) in [(0u32, 0.02), (1, 0.01), (2, 0.005)] {
+        for episode in 0..episodes_per_table {
+            let steps = 500usize;
+            let chunk = Chunk {
+                schema_version: CHUNK_SCHEMA_VERSION,
+                actor_id: actor,
+                sequence: episode,
+                episode_id: episode,
+                env_id: "pendulum".into(),
+                dt,
+                obs_dim: 3,
+                act_dim: 1,
+                step_count: steps as u32,
+                episode_start: true,
+                truncated: true,
+                obs: (0..steps * 3).map(|i| (i % 7) as f32).collect(),
+                act: vec![0.5; steps],
+                reward: (0..steps)
+                    .map(|i| if i % 3 == 0 { 1.0 } else { 0.0 })
+                    .collect(),
+                final_obs: vec![1.0, 0.0, 0.0],
+                ..Chunk::default()
+            };
+            store.ingest(
+                &Origin::Live,
+                &ChunkView::from_proto(&chunk).expect("valid bench chunk"),
+            );
+        }
+    }
+    store
+}
+
+fn memory() -> (f64, f64) {
+    let store = pendulum_store(400);
+    let transitions: u64 = store.tables().iter().map(|t| t.transitions()).sum();
+    let raw = (3 + 1 + 1) as f64 * 4.0;
+    (store.memory_bytes() as f64 / transitions as f64, raw)
+}
+
+/// Rows per second over loopback gRPC: unary Sample and SampleStream.
+fn sample_grpc(seconds: f64) -> anyhow::Result<(f64, f64)> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let dir = std::env::temp_dir().join(unique_prefix("sample").replace('/', "-"));
+        std::fs::create_dir_all(&dir)?;
+        // Serve a recorded dataset, like an offline learner would see it.
+        let store = pendulum_store(200);
+        let path = dir.join("bench.mcap");
+        write_store_mcap(&store, &path)?;
+        let config = ReplayConfig {
+            listen: "127.0.0.1:0".into(),
+            ingest_shm: false,
+            load: vec![path.display().to_string()],
+            ..ReplayConfig::default()
+        };
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
+        let server = tokio::spawn(stride_replay::run(
+            config,
+            listener,
+            move |_| {
+                let _ = ready_tx.send(());
+            },
+            async {
+                let _ = stop_rx.await;
+            },
+        ));
+        ready_rx.await.context("replay did not start")?;
+        let mut client = ReplayServiceClient::connect(format!("http://{addr}")).await?;
+        let request = pb::SampleRequest {
+            batch_size: 256,
+            mode: pb::SampleMode::Adaptive as i32,
+            ..Default::default()
+        };
+        let window = Duration::from_secs_f64(seconds);
+        let start = Instant::now();
+        let mut rows = 0u64;
+        while start.elapsed() < window {
+            rows += u64::from(
+                client
+                    .sample(request.clone())
+                    .await?
+                    .into_inner()
+                    .reward
+                    .map_or(0, |t| t.shape[0]),
+            );
+        }
+        let unary = rows as f64 / start.elapsed().as_secs_f64();
+        let mut stream = client
+            .sample_stream(pb::SampleRequest {
+                prefetch: 8,
+                ..request
+            })
+            .await?
+            .into_inner();
+        let start = Instant::now();
+        let mut rows = 0u64;
+        while start.elapsed() < window {
+            let batch = stream.next().await.context("stream ended")??;
+            rows += u64::from(batch.reward.map_or(0, |t| t.shape[0]));
+        }
+        let streamed = rows as f64 / start.elapsed().as_secs_f64();
+        drop(stream);
+        let _ = stop_tx.send(());
+        server.await??;
+        let _ = std::fs::remove_dir_all(&dir);
+        anyhow::Ok((unary, streamed))
+    })
+}
+
+fn write_store_mcap(store: &ReplayStore, path: &std::path::Path) -> anyhow::Result<()> {
+    use prost::Message as _;
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut writer = mcap::Writer::new(file)?;
+    let schema = writer.add_schema(
+        stride_proto::CHUNK_MESSAGE_NAME,
+        "protobuf",
+        stride_proto::FILE_DESCRIPTOR_SET,
+    )?;
+    let channel = writer.add_channel(schema, "/stride/bench", "protobuf", &Default::default())?;
+    let mut seq = 0u32;
+    for table in store.tables() {
+        for e in table.episodes() {
+            let chunk = Chunk {
+                schema_version: CHUNK_SCHEMA_VERSION,
+                actor_id: e.actor_id,
+                sequence: e.episode_id,
+                episode_id: e.episode_id,
+                env_id: table.key().env_id.clone(),
+                dt: table.key().dt,
+                obs_dim: table.obs_dim() as u32,
+                act_dim: table.act_dim() as u32,
+                step_count: e.steps() as u32,
+                episode_start: true,
+                truncated: true,
+                obs: e.obs[..e.steps() * table.obs_dim()].to_vec(),
+                act: e.act.clone(),
+                reward: e.reward.clone(),
+                final_obs: e.obs[e.steps() * table.obs_dim()..].to_vec(),
+                ..Chunk::default()
+            };
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: seq,
+                log_time: u64::from(seq),
+                publish_time: u64::from(seq),
+            };
+            writer.write_to_known_channel(&header, &chunk.encode_to_vec())?;
+            seq += 1;
+        }
+    }
+    writer.finish()?;
+    Ok(())
+}
+
+/// Runs the selected benchmarks and prints a Markdown report.
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let mut report = String::new();
+    let _ = writeln!(
+        report,
+        "machine: {cpus} CPUs; command: `stride bench {:?} --seconds {}`",
+        args.which, args.seconds
+    );
+    let all = args.which == BenchKind::All;
+    if all || args.which == BenchKind::Ingest {
+        let t = cpu_ticks();
+        let bare = bare_pubsub(args.seconds)?;
+        let (ingest, tables) = replay_ingest(args.seconds)?;
+        let _ = writeln!(
+            report,
+            "\n| ingest, {PUBLISHERS} publishers, 64-step chunks, 8 floats/transition | transitions/s |\n|---|---|"
+        );
+        let _ = writeln!(
+            report,
+            "| bare iceoryx2 pub/sub (receive only) | {bare:.0} |"
+        );
+        let _ = writeln!(
+            report,
+            "| replay ingest (validate + store, {tables} tables) | {ingest:.0} |"
+        );
+        let _ = writeln!(report, "| ratio | {:.1} % |", 100.0 * ingest / bare);
+        let _ = writeln!(report, "steal during ingest benchmarks: {}", steal_since(t));
+    }
+    if all || args.which == BenchKind::Sample {
+        let t = cpu_ticks();
+        let (unary, streamed) = sample_grpc(args.seconds)?;
+        let _ = writeln!(
+            report,
+            "\n| adaptive-N sampling over loopback gRPC, 256 rows | transitions/s |\n|---|---|"
+        );
+        let _ = writeln!(report, "| unary `Sample` | {unary:.0} |");
+        let _ = writeln!(report, "| `SampleStream` (prefetch 8) | {streamed:.0} |");
+        let _ = writeln!(
+            report,
+            "steal during sampling benchmarks: {}",
+            steal_since(t)
+        );
+    }
+    if all || args.which == BenchKind::Memory {
+        let (per, raw) = memory();
+        let _ = writeln!(
+            report,
+            "\n| memory, pendulum (obs 3, act 1), 500-step episodes | bytes/transition |\n|---|---|"
+        );
+        let _ = writeln!(
+            report,
+            "| raw payload (obs + act + reward, f32) | {raw:.1} |"
+        );
+        let _ = writeln!(
+            report,
+            "| stored (columns, final obs, bookkeeping) | {per:.2} |"
+        );
+    }
+    if let Some(path) = &args.out {
+        std::fs::write(path, &report).with_context(|| format!("writing {}", path.display()))?;
+    }
+    emit(&report)
+}

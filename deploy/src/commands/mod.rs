@@ -1,0 +1,33 @@
+//! One module per subcommand; [`dispatch`] picks it.
+
+pub mod actor;
+pub mod bench;
+pub mod info;
+pub mod inspect;
+pub mod replay;
+pub mod run;
+pub mod sample;
+
+use crate::cli::Command;
+
+/// Runs a parsed subcommand.
+pub fn dispatch(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Run(args) => run::run(args),
+        Command::Replay(args) => replay::run(args),
+        Command::Actor(args) => actor::run(args),
+        Command::Sample(args) => sample::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Info(args) => info::run(args),
+        Command::Bench(args) => bench::run(args),
+    }
+}
+
+/// Writes text to stdout (the command's output, not a log line).
+pub(crate) fn emit(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())?;
+    out.flush()?;
+    Ok(())
+}

@@ -1,0 +1,87 @@
+//! `stride replay`: config file plus overrides, then [`stride_replay::run`]
+//! until SIGINT/SIGTERM.
+
+use std::path::Path;
+
+use anyhow::Context;
+use stride_replay::ReplayConfig;
+use stride_replay::config::RecordConfig;
+use tracing::info;
+
+use crate::cli::ReplayArgs;
+use crate::shutdown;
+
+/// Reads a replay config file (or the defaults) and applies the overrides.
+pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
+    let mut config = match &args.config {
+        Some(path) => toml::from_str(
+            &std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("parsing replay config {}", path.display()))?,
+        None => ReplayConfig::default(),
+    };
+    if let Some(listen) = &args.listen {
+        config.listen = listen.clone();
+    }
+    if !args.load.is_empty() {
+        config.load = args.load.clone();
+    }
+    if let Some(dir) = &args.record_dir {
+        let record = config.record.get_or_insert_with(RecordConfig::default);
+        record.dir = dir.clone();
+    }
+    if let Some(prefix) = &args.service_prefix {
+        config.service_prefix = prefix.clone();
+    }
+    if args.no_shm {
+        config.ingest_shm = false;
+    }
+    if let Some(min_size) = args.min_size {
+        config.min_size = min_size;
+    }
+    config
+        .validate()
+        .map_err(|p| anyhow::anyhow!("invalid replay config: {}", p.join("; ")))?;
+    Ok(config)
+}
+
+fn write_ready_file(path: &Path, addr: std::net::SocketAddr) -> std::io::Result<()> {
+    // Write then rename, so a reader never sees a half-written address.
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, addr.to_string())?;
+    std::fs::rename(tmp, path)
+}
+
+/// Runs the replay until a signal.
+pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
+    let config = config_from_args(&args)?;
+    let flag = shutdown::signal_flag()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting tokio")?;
+    let ready_file = args.ready_file.clone();
+    let report = runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&config.listen)
+            .await
+            .with_context(|| format!("binding {}", config.listen))?;
+        let on_ready = move |addr| {
+            if let Some(path) = &ready_file
+                && let Err(e) = write_ready_file(path, addr)
+            {
+                tracing::error!(error = %e, path = %path.display(), "cannot write the ready file");
+            }
+        };
+        stride_replay::run(config, listener, on_ready, shutdown::flag_set(flag))
+            .await
+            .context("replay failed")
+    })?;
+    info!(
+        accepted_chunks = report.info.accepted_chunks,
+        transitions = report.info.inserted_transitions,
+        segments = report.recorded.segments.len(),
+        "replay stopped"
+    );
+    Ok(())
+}

@@ -1,0 +1,110 @@
+//! `stride sample`: pull one batch over gRPC, print a per-δt summary, or write
+//! the batch as JSON (tensors decoded to nested number arrays).
+
+use std::time::Duration;
+
+use anyhow::Context;
+use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
+use stride_proto::tensor;
+
+use crate::cli::{ModeArg, SampleArgs};
+use crate::commands::emit;
+use crate::summary;
+
+/// The request the arguments describe.
+pub fn request_from_args(args: &SampleArgs) -> pb::SampleRequest {
+    let mode = match args.mode {
+        ModeArg::OneStep => pb::SampleMode::OneStep,
+        ModeArg::Adaptive => pb::SampleMode::Adaptive,
+        ModeArg::MaxN => pb::SampleMode::MaxN,
+        ModeArg::Fixed => pb::SampleMode::Fixed,
+    };
+    pb::SampleRequest {
+        batch_size: args.batch_size,
+        mode: mode as i32,
+        horizon_seconds: args.horizon,
+        rounding: if args.floor {
+            pb::Rounding::Floor
+        } else {
+            pb::Rounding::Bernoulli
+        } as i32,
+        gamma: args.gamma,
+        discount_scaling: if args.constant_gamma {
+            pb::DiscountScaling::Constant
+        } else {
+            pb::DiscountScaling::PerDt
+        } as i32,
+        mix: if args.proportional {
+            pb::Mix::Proportional
+        } else {
+            pb::Mix::EqualPerDt
+        } as i32,
+        dt_filter: args.dt_filter.clone(),
+        env_id: String::new(),
+        fixed_n: args.fixed_n,
+        seed: args.seed,
+        prefetch: 0,
+    }
+}
+
+fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
+    let t = |name: &str, t: &Option<pb::Tensor>| -> anyhow::Result<serde_json::Value> {
+        let t = t
+            .as_ref()
+            .with_context(|| format!("batch has no `{name}`"))?;
+        let values = tensor::to_f32(name, t)?;
+        let width = t.shape.get(1).copied().unwrap_or(1).max(1) as usize;
+        Ok(if t.shape.len() == 2 {
+            serde_json::json!(
+                values
+                    .chunks(width)
+                    .map(<[f32]>::to_vec)
+                    .collect::<Vec<_>>()
+            )
+        } else {
+            serde_json::json!(values)
+        })
+    };
+    Ok(serde_json::json!({
+        "obs": t("obs", &batch.obs)?,
+        "act": t("act", &batch.act)?,
+        "reward": t("reward", &batch.reward)?,
+        "discount": t("discount", &batch.discount)?,
+        "next_obs": t("next_obs", &batch.next_obs)?,
+        "next_act": t("next_act", &batch.next_act)?,
+        "next_act_valid": t("next_act_valid", &batch.next_act_valid)?,
+        "dt": t("dt", &batch.dt)?,
+        "gamma": t("gamma", &batch.gamma)?,
+        "n": batch.n,
+        "window": batch.window,
+        "actor_id": batch.actor_id,
+        "episode_id": batch.episode_id,
+        "step_index": batch.step_index,
+    }))
+}
+
+/// Pulls and prints one batch.
+pub fn run(args: SampleArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let batch = runtime.block_on(async {
+        let mut client = ReplayServiceClient::connect(args.addr.clone())
+            .await
+            .with_context(|| format!("connecting to {}", args.addr))?
+            .max_decoding_message_size(64 << 20);
+        let mut request = stride_proto::tonic::Request::new(request_from_args(&args));
+        request.set_timeout(Duration::from_secs_f64(args.wait.max(0.001)));
+        let batch = client
+            .sample(request)
+            .await
+            .context("sample failed")?
+            .into_inner();
+        anyhow::Ok(batch)
+    })?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_vec_pretty(&batch_json(&batch)?)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    emit(&summary::batch_table(&summary::batch_stats(&batch)?))
+}

@@ -1,0 +1,132 @@
+//! The config of a multi-process run: one replay, many actors, one run dir.
+//!
+//! `stride run` without a file uses [`DEFAULT_RUN_CONFIG`] (compiled in from
+//! `deploy/configs/default.toml`), so the main job needs no file on disk.
+//!
+//! # Layout
+//! - [`RunConfig`] — replay config, actor configs, run dir.
+//! - [`RunConfig::load`] — a file or the embedded default, then validation.
+//! - [`RunConfig::resolve`] — paths under the run dir and one service prefix.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use stride_actor::ActorConfig;
+use stride_replay::ReplayConfig;
+
+/// The embedded default run.
+pub const DEFAULT_RUN_CONFIG: &str = include_str!("../configs/default.toml");
+
+/// A multi-process run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Logs, per-process configs and data of the run go here.
+    #[serde(default = "default_run_dir")]
+    pub run_dir: PathBuf,
+    /// The replay.
+    #[serde(default)]
+    pub replay: ReplayConfig,
+    /// One actor per entry (typically one per δt).
+    #[serde(default)]
+    pub actors: Vec<ActorConfig>,
+}
+
+fn default_run_dir() -> PathBuf {
+    PathBuf::from("runs/default")
+}
+
+impl RunConfig {
+    /// Parses `path`, or the embedded default when `None`, and validates it.
+    pub fn load(path: Option<&Path>) -> anyhow::Result<Self> {
+        let text = match path {
+            Some(p) => std::fs::read_to_string(p)
+                .with_context(|| format!("reading run config {}", p.display()))?,
+            None => DEFAULT_RUN_CONFIG.to_owned(),
+        };
+        let name = path.map_or_else(
+            || "embedded default".to_string(),
+            |p| p.display().to_string(),
+        );
+        let config: RunConfig =
+            toml::from_str(&text).with_context(|| format!("parsing run config {name}"))?;
+        config
+            .validate()
+            .with_context(|| format!("validating run config {name}"))?;
+        Ok(config)
+    }
+
+    /// Every problem at once.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let mut problems = Vec::new();
+        if let Err(p) = self.replay.validate() {
+            problems.extend(p.into_iter().map(|p| format!("replay.{p}")));
+        }
+        if self.actors.is_empty() {
+            problems.push("actors: at least one actor is needed".into());
+        }
+        for (i, actor) in self.actors.iter().enumerate() {
+            if let Err(e) = actor.validate() {
+                problems.push(format!("actors[{i}]: {e}"));
+            }
+            if self.actors[..i]
+                .iter()
+                .any(|a| a.actor_id == actor.actor_id)
+            {
+                problems.push(format!(
+                    "actors[{i}].actor_id: {} is used twice",
+                    actor.actor_id
+                ));
+            }
+        }
+        if !problems.is_empty() {
+            bail!("{}", problems.join("; "));
+        }
+        Ok(())
+    }
+
+    /// Makes relative record paths live under the run dir and gives replay and
+    /// actors one service prefix unique to this run (so two runs never share
+    /// iceoryx2 services).
+    pub fn resolve(&mut self, run_tag: &str) {
+        if let Some(record) = &mut self.replay.record
+            && record.dir.is_relative()
+        {
+            record.dir = self.run_dir.join(&record.dir);
+        }
+        if self.replay.service_prefix == ReplayConfig::default().service_prefix {
+            self.replay.service_prefix = format!("stride/{run_tag}");
+        }
+        for actor in &mut self.actors {
+            actor.service_prefix = self.replay.service_prefix.clone();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_is_the_paper_pendulum_setup() {
+        let config = RunConfig::load(None).expect("default parses and validates");
+        let dts: Vec<f64> = config.actors.iter().map(|a| a.env.dt).collect();
+        assert_eq!(dts, vec![0.02, 0.01, 0.005]);
+        assert!(config.replay.record.is_some());
+    }
+
+    #[test]
+    fn resolve_shares_one_prefix_and_roots_paths() {
+        let mut config = RunConfig::load(None).expect("default");
+        config.resolve("test-1");
+        assert!(
+            config
+                .actors
+                .iter()
+                .all(|a| a.service_prefix == "stride/test-1")
+        );
+        let dir = &config.replay.record.as_ref().expect("recording").dir;
+        assert!(dir.starts_with(&config.run_dir));
+    }
+}

@@ -117,8 +117,7 @@ pub fn build_env(config: &EnvConfig) -> Result<Box<dyn Env>> {
 pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     config.validate()?;
     let spec = build_env(&config.env)?.spec().clone();
-    let max_payload_len =
-        ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len();
+    let max_payload_len = ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len();
     let mut publisher = ChunkPublisher::new(&PublisherSettings {
         actor_id: config.actor_id,
         service_prefix: config.service_prefix.clone(),
@@ -127,9 +126,7 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     })?;
     let actor_id = config.actor_id;
     info!(actor_id, dt = spec.dt, service = %publisher.names().chunks, "waiting for the replay to subscribe");
-    if publisher.wait_for_subscriber(config.wait_for_replay(), shutdown)?
-        == SubscriberWait::Shutdown
-    {
+    if publisher.wait_for_subscriber(config.wait_for_replay(), shutdown)? == SubscriberWait::Shutdown {
         info!(actor_id, "shutdown before the replay subscribed");
         return Ok(empty_report(config, spec.dt, StopReason::Shutdown));
     }
@@ -187,11 +184,7 @@ struct Tally {
 }
 
 /// The actor loop: steps the configured env and policy and sends every chunk to `sink`.
-pub fn collect(
-    config: &ActorConfig,
-    sink: &mut dyn ChunkSink,
-    shutdown: &AtomicBool,
-) -> Result<ActorReport> {
+pub fn collect(config: &ActorConfig, sink: &mut dyn ChunkSink, shutdown: &AtomicBool) -> Result<ActorReport> {
     config.validate()?;
     let started = Instant::now();
     let mut tally = Tally::default();
@@ -256,12 +249,7 @@ fn collect_into(
                     sink.send_chunk(&chunk)?;
                     tally.chunks += 1;
                 }
-                debug!(
-                    actor_id,
-                    episode,
-                    steps = t,
-                    "shutdown mid-episode, unfinished episode published"
-                );
+                debug!(actor_id, episode, steps = t, "shutdown mid-episode, unfinished episode published");
                 return Ok(StopReason::Shutdown);
             }
             policy.act(&obs, &mut rng, &mut act)?;
@@ -276,12 +264,7 @@ fn collect_into(
             } else {
                 None
             };
-            if let Some(chunk) = builder.push_step(
-                &obs,
-                &act,
-                result.reward,
-                end.map(|e| (e, next_obs.as_slice())),
-            )? {
+            if let Some(chunk) = builder.push_step(&obs, &act, result.reward, end.map(|e| (e, next_obs.as_slice())))? {
                 sink.send_chunk(&chunk)?;
                 tally.chunks += 1;
             }
@@ -298,24 +281,9 @@ fn collect_into(
         let due = last_info.is_none_or(|at| at.elapsed() >= log_interval);
         if due {
             last_info = Some(Instant::now());
-            info!(
-                actor_id,
-                dt,
-                episode,
-                episode_return,
-                steps = t,
-                total_steps = tally.steps,
-                "episode finished"
-            );
+            info!(actor_id, dt, episode, episode_return, steps = t, total_steps = tally.steps, "episode finished");
         } else {
-            debug!(
-                actor_id,
-                dt,
-                episode,
-                episode_return,
-                steps = t,
-                "episode finished"
-            );
+            debug!(actor_id, dt, episode, episode_return, steps = t, "episode finished");
         }
     }
 }
@@ -345,10 +313,7 @@ struct Pacer {
 
 impl Pacer {
     fn new(dt: f64) -> Self {
-        Self {
-            start: Instant::now(),
-            dt,
-        }
+        Self { start: Instant::now(), dt }
     }
 
     fn wait(&mut self, steps: u64) {
@@ -376,11 +341,7 @@ mod tests {
 
     impl ChunkSink for Collector {
         fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
-            self.chunks.push((
-                chunk.meta.clone(),
-                chunk.reward.to_vec(),
-                chunk.obs.to_vec(),
-            ));
+            self.chunks.push((chunk.meta.clone(), chunk.reward.to_vec(), chunk.obs.to_vec()));
             if let Some((n, flag)) = self.stop_after
                 && self.chunks.len() >= n
             {
@@ -414,18 +375,9 @@ mod tests {
         assert!(sink.finished);
         let counts: Vec<u32> = sink.chunks.iter().map(|(m, ..)| m.step_count).collect();
         assert_eq!(counts, [64, 64, 22, 64, 64, 22, 64, 64, 22]);
-        let total: f64 = sink
-            .chunks
-            .iter()
-            .flat_map(|(_, r, _)| r)
-            .map(|&r| f64::from(r))
-            .sum();
+        let total: f64 = sink.chunks.iter().flat_map(|(_, r, _)| r).map(|&r| f64::from(r)).sum();
         let mean = report.mean_return.expect("episodes");
-        assert!(
-            (mean - total / 3.0).abs() < 1e-6,
-            "{mean} vs {}",
-            total / 3.0
-        );
+        assert!((mean - total / 3.0).abs() < 1e-6, "{mean} vs {}", total / 3.0);
     }
 
     #[test]
@@ -435,11 +387,7 @@ mod tests {
         let mut sink = Collector::default();
         let report = collect(&config, &mut sink, &AtomicBool::new(false)).expect("runs");
         assert_eq!((report.episodes, report.steps), (2, 300));
-        assert!(
-            sink.chunks
-                .last()
-                .is_some_and(|(m, ..)| m.flags.truncated())
-        );
+        assert!(sink.chunks.last().is_some_and(|(m, ..)| m.flags.truncated()));
     }
 
     #[test]
@@ -447,25 +395,11 @@ mod tests {
         static SHUTDOWN: AtomicBool = AtomicBool::new(false);
         let mut config = config();
         config.chunk_steps = 10;
-        let mut sink = Collector {
-            stop_after: Some((4, &SHUTDOWN)),
-            ..Collector::default()
-        };
+        let mut sink = Collector { stop_after: Some((4, &SHUTDOWN)), ..Collector::default() };
         let report = collect(&config, &mut sink, &SHUTDOWN).expect("runs");
         assert_eq!(report.stop, StopReason::Shutdown);
-        assert_eq!(
-            (
-                report.episodes,
-                report.steps,
-                report.unfinished_episode_steps
-            ),
-            (0, 40, 40)
-        );
-        assert_eq!(
-            sink.chunks.len(),
-            4,
-            "nothing pending after a full chunk, so no extra chunk"
-        );
+        assert_eq!((report.episodes, report.steps, report.unfinished_episode_steps), (0, 40, 40));
+        assert_eq!(sink.chunks.len(), 4, "nothing pending after a full chunk, so no extra chunk");
         assert!(sink.chunks.iter().all(|(m, ..)| !m.flags.ends_episode()));
         assert_eq!(report.mean_return, None);
     }
@@ -494,10 +428,7 @@ mod tests {
         let err = collect(&config, &mut sink, &AtomicBool::new(false)).unwrap_err();
         assert!(err.to_string().contains("needs a learner"), "{err}");
         assert!(sink.chunks.is_empty());
-        assert!(matches!(
-            run(&config, &AtomicBool::new(false)),
-            Err(ActorError::InvalidConfig { .. })
-        ));
+        assert!(matches!(run(&config, &AtomicBool::new(false)), Err(ActorError::InvalidConfig { .. })));
     }
 
     #[test]
@@ -507,12 +438,7 @@ mod tests {
         config.env.dt = 0.005;
         config.env.episode_steps = Some(20);
         config.episodes = Some(1);
-        let report =
-            collect(&config, &mut Collector::default(), &AtomicBool::new(false)).expect("runs");
-        assert!(
-            report.elapsed >= Duration::from_millis(100),
-            "{:?}",
-            report.elapsed
-        );
+        let report = collect(&config, &mut Collector::default(), &AtomicBool::new(false)).expect("runs");
+        assert!(report.elapsed >= Duration::from_millis(100), "{:?}", report.elapsed);
     }
 }

@@ -216,10 +216,7 @@ impl ChunkBuilder {
             obs: &self.obs,
             act: &self.act,
             reward: &self.reward,
-            final_obs: self
-                .chunk_end
-                .is_some()
-                .then_some(self.final_obs.as_slice()),
+            final_obs: self.chunk_end.is_some().then_some(self.final_obs.as_slice()),
         }
     }
 }
@@ -275,14 +272,8 @@ mod tests {
         for ep in &episodes {
             let len = ep.reward.len();
             for k in 0..len {
-                let end = (k + 1 == len).then(|| {
-                    (
-                        ep.end.unwrap_or(EpisodeEnd::Truncated),
-                        ep.final_obs.as_slice(),
-                    )
-                });
-                let emitted =
-                    builder.push_step(&ep.obs[2 * k..2 * k + 2], &ep.act[k..=k], ep.reward[k], end);
+                let end = (k + 1 == len).then(|| (ep.end.unwrap_or(EpisodeEnd::Truncated), ep.final_obs.as_slice()));
+                let emitted = builder.push_step(&ep.obs[2 * k..2 * k + 2], &ep.act[k..=k], ep.reward[k], end);
                 if let Some(view) = emitted.expect("push") {
                     let header = view.header().expect("env fits");
                     let mut payload = Vec::new();
@@ -316,21 +307,13 @@ mod tests {
                 rebuilt.push(Episode::default());
             }
             let ep = rebuilt.last_mut().expect("first chunk starts an episode");
-            assert_eq!(
-                meta.first_step,
-                ep.reward.len() as u64,
-                "chunks continue where the last ended"
-            );
+            assert_eq!(meta.first_step, ep.reward.len() as u64, "chunks continue where the last ended");
             ep.obs.extend(obs);
             ep.act.extend(act);
             ep.reward.extend(reward);
             assert_eq!(meta.flags.ends_episode(), final_obs.is_some());
             if let Some(f) = final_obs {
-                ep.end = Some(if meta.flags.terminal() {
-                    EpisodeEnd::Terminal
-                } else {
-                    EpisodeEnd::Truncated
-                });
+                ep.end = Some(if meta.flags.terminal() { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated });
                 assert!(!(meta.flags.terminal() && meta.flags.truncated()));
                 ep.final_obs.clone_from(f);
             }
@@ -343,40 +326,16 @@ mod tests {
         let mut builder = ChunkBuilder::new(1, &spec(), 64).expect("valid");
         assert!(builder.flush().is_none());
         for k in 0..3 {
-            assert!(
-                builder
-                    .push_step(&[0.0, 1.0], &[0.5], k as f32, None)
-                    .expect("push")
-                    .is_none()
-            );
+            assert!(builder.push_step(&[0.0, 1.0], &[0.5], k as f32, None).expect("push").is_none());
         }
         let view = builder.flush().expect("pending steps");
-        assert_eq!(
-            (
-                view.meta.sequence,
-                view.meta.step_count,
-                view.meta.first_step
-            ),
-            (0, 3, 0)
-        );
+        assert_eq!((view.meta.sequence, view.meta.step_count, view.meta.first_step), (0, 3, 0));
         assert!(view.meta.flags.episode_start() && !view.meta.flags.ends_episode());
         assert!(view.final_obs.is_none());
         assert!(builder.flush().is_none(), "nothing new to flush");
-        let view = builder.push_step(
-            &[0.0, 1.0],
-            &[0.5],
-            3.0,
-            Some((EpisodeEnd::Truncated, &[9.0, 9.0])),
-        );
+        let view = builder.push_step(&[0.0, 1.0], &[0.5], 3.0, Some((EpisodeEnd::Truncated, &[9.0, 9.0])));
         let view = view.expect("push").expect("episode end emits");
-        assert_eq!(
-            (
-                view.meta.sequence,
-                view.meta.step_count,
-                view.meta.first_step
-            ),
-            (1, 1, 3)
-        );
+        assert_eq!((view.meta.sequence, view.meta.step_count, view.meta.first_step), (1, 1, 3));
         assert!(!view.meta.flags.episode_start() && view.meta.flags.truncated());
         assert_eq!(view.meta.episode_id, 0);
     }
@@ -386,16 +345,7 @@ mod tests {
         let mut builder = ChunkBuilder::new(1, &spec(), 64).expect("valid");
         assert!(builder.push_step(&[0.0], &[0.5], 0.0, None).is_err());
         assert!(builder.push_step(&[0.0, 0.0], &[], 0.0, None).is_err());
-        assert!(
-            builder
-                .push_step(
-                    &[0.0, 0.0],
-                    &[0.5],
-                    0.0,
-                    Some((EpisodeEnd::Terminal, &[1.0]))
-                )
-                .is_err()
-        );
+        assert!(builder.push_step(&[0.0, 0.0], &[0.5], 0.0, Some((EpisodeEnd::Terminal, &[1.0]))).is_err());
         assert_eq!(builder.pending_steps(), 0);
         assert_eq!(builder.episodes_started(), 0);
         assert!(ChunkBuilder::new(1, &spec(), 0).is_err());

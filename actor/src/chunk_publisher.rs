@@ -44,8 +44,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
 use iceoryx2::prelude::*;
 use stride_proto::chunk_channel::{
-    AckService, ChannelNames, ChunkService, ReadyEvent, open_ack_service, open_chunk_service,
-    open_ready_event,
+    AckService, ChannelNames, ChunkService, ReadyEvent, open_ack_service, open_chunk_service, open_ready_event,
 };
 use stride_proto::{ChunkAck, ChunkFlags, ChunkHeader, ChunkView};
 use tracing::{debug, warn};
@@ -138,8 +137,8 @@ impl ChunkPublisher {
     pub fn new(settings: &PublisherSettings) -> Result<Self> {
         let actor_id = settings.actor_id;
         let names = ChannelNames::new(&settings.service_prefix);
-        let node_name = NodeName::new(&format!("stride-actor-{actor_id}"))
-            .map_err(|e| ActorError::transport("name node", e))?;
+        let node_name =
+            NodeName::new(&format!("stride-actor-{actor_id}")).map_err(|e| ActorError::transport("name node", e))?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -171,10 +170,8 @@ impl ChunkPublisher {
             .set_backpressure_handler(backpressure_handler(actor_id, Arc::clone(&abort)))
             .create()
             .map_err(|e| ActorError::transport("create publisher", e))?;
-        let notifier = ready_event
-            .notifier_builder()
-            .create()
-            .map_err(|e| ActorError::transport("create notifier", e))?;
+        let notifier =
+            ready_event.notifier_builder().create().map_err(|e| ActorError::transport("create notifier", e))?;
         debug!(actor_id, service = %names.chunks, "chunk publisher ready");
         Ok(Self {
             publisher,
@@ -221,11 +218,7 @@ impl ChunkPublisher {
 
     /// Blocks until a subscriber is connected, `shutdown` is set, or `timeout` passes
     /// (then [`ActorError::NoReplay`]), so that chunks are not published into the void.
-    pub fn wait_for_subscriber(
-        &self,
-        timeout: Duration,
-        shutdown: &AtomicBool,
-    ) -> Result<SubscriberWait> {
+    pub fn wait_for_subscriber(&self, timeout: Duration, shutdown: &AtomicBool) -> Result<SubscriberWait> {
         let start = Instant::now();
         loop {
             if self.subscriber_count() > 0 {
@@ -236,10 +229,7 @@ impl ChunkPublisher {
             }
             let waited = start.elapsed();
             if waited >= timeout {
-                return Err(ActorError::NoReplay {
-                    service: self.names.chunks.clone(),
-                    waited,
-                });
+                return Err(ActorError::NoReplay { service: self.names.chunks.clone(), waited });
             }
             std::thread::sleep(SUBSCRIBER_POLL.min(timeout - waited));
         }
@@ -247,9 +237,7 @@ impl ChunkPublisher {
 
     /// Publishes a chunk built by [`crate::ChunkBuilder`].
     pub fn publish(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
-        let header = chunk
-            .header()
-            .ok_or_else(|| ActorError::EnvId(chunk.meta.env_id.clone()))?;
+        let header = chunk.header().ok_or_else(|| ActorError::EnvId(chunk.meta.env_id.clone()))?;
         let mut payload = std::mem::take(&mut self.scratch);
         chunk.write_payload(&mut payload);
         let sent = self.publish_raw(&header, &payload);
@@ -278,11 +266,7 @@ impl ChunkPublisher {
             if self.subscriber_count() == 0 {
                 // Nobody to deliver to (the replay is gone): the chunk is lost, and counted.
                 self.stats.chunks_unreceived += 1;
-                debug!(
-                    actor_id = self.actor_id,
-                    seq = header.sequence,
-                    "chunk sent with no subscriber connected"
-                );
+                debug!(actor_id = self.actor_id, seq = header.sequence, "chunk sent with no subscriber connected");
                 break;
             }
             // A subscriber exists but has not opened its end of the connection while the
@@ -304,14 +288,9 @@ impl ChunkPublisher {
             std::thread::sleep(RESEND_PAUSE);
         }
         self.stats.chunks_sent += 1;
-        self.last_sequence = Some(
-            self.last_sequence
-                .map_or(header.sequence, |s| s.max(header.sequence)),
-        );
+        self.last_sequence = Some(self.last_sequence.map_or(header.sequence, |s| s.max(header.sequence)));
         self.notify_pending = true;
-        let due = self
-            .last_notify
-            .is_none_or(|at| at.elapsed() >= self.notify_interval);
+        let due = self.last_notify.is_none_or(|at| at.elapsed() >= self.notify_interval);
         if due || ChunkFlags(header.flags).ends_episode() {
             self.notify()?;
         }
@@ -320,17 +299,13 @@ impl ChunkPublisher {
 
     /// Loans, fills and sends one sample; returns how many subscribers received it.
     fn send_once(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<usize> {
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(payload.len())
-            .map_err(|e| ActorError::transport("loan chunk", e))?;
+        let mut sample =
+            self.publisher.loan_slice_uninit(payload.len()).map_err(|e| ActorError::transport("loan chunk", e))?;
         *sample.user_header_mut() = *header;
         let sample = sample.write_from_slice(payload);
         match sample.send() {
             Ok(receivers) => Ok(receivers),
-            Err(SendError::UnableToDeliver) if self.abort.load(Ordering::Relaxed) => {
-                Err(ActorError::Interrupted)
-            }
+            Err(SendError::UnableToDeliver) if self.abort.load(Ordering::Relaxed) => Err(ActorError::Interrupted),
             Err(e) => Err(ActorError::transport("send chunk", e)),
         }
     }
@@ -350,11 +325,7 @@ impl ChunkPublisher {
         loop {
             self.take_receipts()?;
             if self.acknowledged.is_some_and(|acked| acked >= last) {
-                debug!(
-                    actor_id = self.actor_id,
-                    seq = last,
-                    "replay confirmed the last chunk"
-                );
+                debug!(actor_id = self.actor_id, seq = last, "replay confirmed the last chunk");
                 return Ok(true);
             }
             let waited = start.elapsed();
@@ -379,17 +350,11 @@ impl ChunkPublisher {
     }
 
     fn take_receipts(&mut self) -> Result<()> {
-        while let Some(ack) = self
-            .receipts
-            .receive()
-            .map_err(|e| ActorError::transport("receive receipt", e))?
-        {
+        while let Some(ack) = self.receipts.receive().map_err(|e| ActorError::transport("receive receipt", e))? {
             let ack: &ChunkAck = ack.payload();
             if ack.actor_id == self.actor_id {
-                self.acknowledged = Some(
-                    self.acknowledged
-                        .map_or(ack.highest_sequence, |a| a.max(ack.highest_sequence)),
-                );
+                self.acknowledged =
+                    Some(self.acknowledged.map_or(ack.highest_sequence, |a| a.max(ack.highest_sequence)));
             }
         }
         Ok(())
@@ -397,17 +362,11 @@ impl ChunkPublisher {
 
     /// Sends a notification if a published chunk has not been notified yet.
     pub fn flush_notify(&mut self) -> Result<()> {
-        if self.notify_pending {
-            self.notify()
-        } else {
-            Ok(())
-        }
+        if self.notify_pending { self.notify() } else { Ok(()) }
     }
 
     fn notify(&mut self) -> Result<()> {
-        self.notifier
-            .notify()
-            .map_err(|e| ActorError::transport("notify", e))?;
+        self.notifier.notify().map_err(|e| ActorError::transport("notify", e))?;
         self.last_notify = Some(Instant::now());
         self.notify_pending = false;
         self.stats.notifications += 1;
@@ -439,11 +398,7 @@ fn backpressure_handler(
         let stalled = info.elapsed_time.as_secs();
         if stalled > warned_at_secs.load(Ordering::Relaxed) {
             warned_at_secs.store(stalled, Ordering::Relaxed);
-            warn!(
-                actor_id,
-                stalled_seconds = stalled,
-                "replay queue full, actor waiting (back-pressure)"
-            );
+            warn!(actor_id, stalled_seconds = stalled, "replay queue full, actor waiting (back-pressure)");
         }
         BackpressureAction::Retry
     }
@@ -454,13 +409,7 @@ mod tests {
     use super::*;
 
     fn info(retries: u64, elapsed: Duration) -> BackpressureInfo {
-        BackpressureInfo {
-            service_id: 0,
-            sender_port_id: 0,
-            receiver_port_id: 0,
-            retries,
-            elapsed_time: elapsed,
-        }
+        BackpressureInfo { service_id: 0, sender_port_id: 0, receiver_port_id: 0, retries, elapsed_time: elapsed }
     }
 
     #[test]
@@ -468,14 +417,8 @@ mod tests {
         let abort = Arc::new(AtomicBool::new(false));
         let handler = backpressure_handler(3, Arc::clone(&abort));
         assert_eq!(handler(&info(0, Duration::ZERO)), BackpressureAction::Retry);
-        assert_eq!(
-            handler(&info(10_000, Duration::from_secs(2))),
-            BackpressureAction::Retry
-        );
+        assert_eq!(handler(&info(10_000, Duration::from_secs(2))), BackpressureAction::Retry);
         abort.store(true, Ordering::Relaxed);
-        assert_eq!(
-            handler(&info(10_001, Duration::from_secs(2))),
-            BackpressureAction::DiscardDataAndFail
-        );
+        assert_eq!(handler(&info(10_001, Duration::from_secs(2))), BackpressureAction::DiscardDataAndFail);
     }
 }

@@ -147,15 +147,10 @@ impl EnvConfig {
     fn problems(&self, field: &str) -> Vec<String> {
         let mut problems = Vec::new();
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            problems.push(format!(
-                "{field}.dt: must be finite and > 0, got {}",
-                self.dt
-            ));
+            problems.push(format!("{field}.dt: must be finite and > 0, got {}", self.dt));
         }
         if self.episode_seconds.is_some() && self.episode_steps.is_some() {
-            problems.push(format!(
-                "{field}: give `episode_seconds` or `episode_steps`, not both"
-            ));
+            problems.push(format!("{field}: give `episode_seconds` or `episode_steps`, not both"));
         } else if let Err(ActorError::InvalidConfig { problems: length }) =
             TimeLimit::new(self.episode_length(), self.dt)
         {
@@ -190,17 +185,13 @@ impl ActorConfig {
         let mut problems = self.env.problems("env");
         problems.extend(self.policy.problems("policy"));
         if !(1..=MAX_CHUNK_STEPS).contains(&self.chunk_steps) {
-            problems.push(format!(
-                "chunk_steps: must be in 1..={MAX_CHUNK_STEPS}, got {}",
-                self.chunk_steps
-            ));
+            problems.push(format!("chunk_steps: must be in 1..={MAX_CHUNK_STEPS}, got {}", self.chunk_steps));
         }
         if self.episodes == Some(0) {
             problems.push("episodes: must be >= 1 (leave it out to run until shutdown)".to_owned());
         }
         if self.total_steps == Some(0) {
-            problems
-                .push("total_steps: must be >= 1 (leave it out to run until shutdown)".to_owned());
+            problems.push("total_steps: must be >= 1 (leave it out to run until shutdown)".to_owned());
         }
         if self.service_prefix.is_empty() {
             problems.push("service_prefix: must not be empty".to_owned());
@@ -208,9 +199,7 @@ impl ActorConfig {
         let names = ChannelNames::new(&self.service_prefix);
         for name in [&names.chunks, &names.ready] {
             if let Err(e) = ServiceName::new(name) {
-                problems.push(format!(
-                    "service_prefix: `{name}` is not a valid iceoryx2 service name ({e:?})"
-                ));
+                problems.push(format!("service_prefix: `{name}` is not a valid iceoryx2 service name ({e:?})"));
             }
         }
         for (field, value) in [
@@ -219,16 +208,10 @@ impl ActorConfig {
             ("log_interval_seconds", self.log_interval_seconds),
         ] {
             if Duration::try_from_secs_f64(value).is_err() {
-                problems.push(format!(
-                    "{field}: must be a finite duration >= 0, got {value}"
-                ));
+                problems.push(format!("{field}: must be a finite duration >= 0, got {value}"));
             }
         }
-        if problems.is_empty() {
-            Ok(())
-        } else {
-            Err(ActorError::InvalidConfig { problems })
-        }
+        if problems.is_empty() { Ok(()) } else { Err(ActorError::InvalidConfig { problems }) }
     }
 
     /// [`Self::notify_interval_ms`] as a duration (0 if invalid; validate first).
@@ -278,21 +261,14 @@ mod tests {
     fn parses_a_toml_example() {
         let config: ActorConfig = toml::from_str(EXAMPLE).expect("valid toml");
         config.validate().expect("valid config");
-        assert_eq!(
-            (config.actor_id, config.seed, config.chunk_steps),
-            (3, 1234, 32)
-        );
+        assert_eq!((config.actor_id, config.seed, config.chunk_steps), (3, 1234, 32));
         assert_eq!(config.episodes, Some(100));
         assert_eq!(config.total_steps, None);
         assert_eq!(config.env.dt, 0.005);
         assert_eq!(config.env.episode_length(), EpisodeLength::Seconds(10.0));
         assert_eq!(
             config.env.reward,
-            PendulumReward::Sparse {
-                scale: 100.0,
-                theta_window: 0.1,
-                theta_dot_window: 0.5
-            }
+            PendulumReward::Sparse { scale: 100.0, theta_window: 0.1, theta_dot_window: 0.5 }
         );
         assert_eq!(config.policy.kind, PolicyKind::Scripted);
         assert_eq!(config.policy.scripted.balance, BalanceGains::Pd);
@@ -306,10 +282,7 @@ mod tests {
         let config: ActorConfig = toml::from_str("actor_id = 0\nseed = 7").expect("valid toml");
         config.validate().expect("valid config");
         assert_eq!(config, ActorConfig::new(0, 7));
-        assert_eq!(
-            config.env.episode_length(),
-            EpisodeLength::Seconds(DEFAULT_EPISODE_SECONDS)
-        );
+        assert_eq!(config.env.episode_length(), EpisodeLength::Seconds(DEFAULT_EPISODE_SECONDS));
         assert_eq!(config.service_prefix, "stride/default");
         assert_eq!(config.chunk_steps, 64);
         assert!(!config.realtime);
@@ -320,16 +293,11 @@ mod tests {
         assert!(toml::from_str::<ActorConfig>("actor_id = 0").is_err());
         assert!(toml::from_str::<ActorConfig>("actor_id = 0\nseed = 1\nchunk_step = 3").is_err());
         assert!(toml::from_str::<ActorConfig>("actor_id = 0\nseed = 1\n[env]\ndtt = 0.1").is_err());
-        let bad_reward =
-            "actor_id = 0\nseed = 1\n[env]\nreward = { kind = \"dense\", scale = 2.0 }";
+        let bad_reward = "actor_id = 0\nseed = 1\n[env]\nreward = { kind = \"dense\", scale = 2.0 }";
         assert!(toml::from_str::<ActorConfig>(bad_reward).is_err());
-        let dense =
-            "actor_id = 0\nseed = 1\n[env]\nreward = { kind = \"dense\", scale_by_dt = true }";
+        let dense = "actor_id = 0\nseed = 1\n[env]\nreward = { kind = \"dense\", scale_by_dt = true }";
         let config: ActorConfig = toml::from_str(dense).expect("valid toml");
-        assert_eq!(
-            config.env.reward,
-            PendulumReward::Dense { scale_by_dt: true }
-        );
+        assert_eq!(config.env.reward, PendulumReward::Dense { scale_by_dt: true });
     }
 
     #[test]
@@ -357,10 +325,7 @@ mod tests {
             "service_prefix",
             "notify_interval_ms",
         ] {
-            assert!(
-                problems.iter().any(|p| p.contains(needle)),
-                "no `{needle}` in {problems:#?}"
-            );
+            assert!(problems.iter().any(|p| p.contains(needle)), "no `{needle}` in {problems:#?}");
         }
     }
 }

@@ -69,25 +69,14 @@ impl EnvSpec {
             problems.push("action bounds must be finite with low < high".to_owned());
         }
         if stride_proto::chunk_layout::encode_env_id(&self.env_id).is_none() {
-            problems.push(format!(
-                "env_id `{}` does not fit the chunk header",
-                self.env_id
-            ));
+            problems.push(format!("env_id `{}` does not fit the chunk header", self.env_id));
         }
-        if problems.is_empty() {
-            Ok(())
-        } else {
-            Err(ActorError::InvalidConfig { problems })
-        }
+        if problems.is_empty() { Ok(()) } else { Err(ActorError::InvalidConfig { problems }) }
     }
 
     /// Clamps `action` into the bounds in place (NaN stays NaN; the env rejects it).
     pub fn clamp_action(&self, action: &mut [f32]) {
-        for ((a, lo), hi) in action
-            .iter_mut()
-            .zip(&self.action_low)
-            .zip(&self.action_high)
-        {
+        for ((a, lo), hi) in action.iter_mut().zip(&self.action_low).zip(&self.action_high) {
             *a = a.clamp(*lo, *hi);
         }
     }
@@ -137,12 +126,7 @@ mod tests {
 
     #[test]
     fn every_problem_is_reported() {
-        let bad = EnvSpec {
-            dt: 0.0,
-            action_low: vec![3.0],
-            env_id: "x".repeat(40),
-            ..spec()
-        };
+        let bad = EnvSpec { dt: 0.0, action_low: vec![3.0], env_id: "x".repeat(40), ..spec() };
         let Err(ActorError::InvalidConfig { problems }) = bad.validate() else {
             panic!("expected config error");
         };

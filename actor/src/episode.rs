@@ -46,9 +46,7 @@ impl TimeLimit {
     /// # Ok::<(), stride_actor::ActorError>(())
     /// ```
     pub fn new(length: EpisodeLength, dt: f64) -> Result<Self> {
-        let invalid = |problem: String| ActorError::InvalidConfig {
-            problems: vec![problem],
-        };
+        let invalid = |problem: String| ActorError::InvalidConfig { problems: vec![problem] };
         let max_steps = match length {
             EpisodeLength::Steps(0) => {
                 return Err(invalid("episode length must be at least 1 step".into()));
@@ -56,9 +54,7 @@ impl TimeLimit {
             EpisodeLength::Steps(n) => n,
             EpisodeLength::Seconds(s) => {
                 if !(s.is_finite() && s > 0.0 && dt.is_finite() && dt > 0.0) {
-                    return Err(invalid(format!(
-                        "episode of {s} s at dt = {dt} s is not a positive length"
-                    )));
+                    return Err(invalid(format!("episode of {s} s at dt = {dt} s is not a positive length")));
                 }
                 let exact = s / dt;
                 let nearest = exact.round();
@@ -68,9 +64,7 @@ impl TimeLimit {
                     exact.ceil()
                 };
                 if steps > u64::MAX as f64 {
-                    return Err(invalid(format!(
-                        "episode of {s} s at dt = {dt} s has too many steps"
-                    )));
+                    return Err(invalid(format!("episode of {s} s at dt = {dt} s has too many steps")));
                 }
                 // Truncation is intended: `steps` is a positive whole number below u64::MAX.
                 (steps as u64).max(1)
@@ -115,11 +109,7 @@ mod tests {
 
     #[test]
     fn seconds_convert_with_ceil_and_no_float_noise() {
-        let steps = |s, dt| {
-            TimeLimit::new(EpisodeLength::Seconds(s), dt)
-                .expect("valid")
-                .max_steps()
-        };
+        let steps = |s, dt| TimeLimit::new(EpisodeLength::Seconds(s), dt).expect("valid").max_steps();
         assert_eq!(steps(10.0, 0.02), 500);
         assert_eq!(steps(10.0, 0.01), 1000);
         assert_eq!(steps(10.0, 0.005), 2000);

@@ -84,32 +84,19 @@ pub enum ActorError {
     Thread(#[source] std::io::Error),
 
     /// The policy kind `learned` was requested but no learner supplies weights.
-    #[error(
-        "policy kind `learned` needs a learner that supplies policy weights; none is connected"
-    )]
+    #[error("policy kind `learned` needs a learner that supplies policy weights; none is connected")]
     NeedsLearner,
 }
 
 impl ActorError {
     /// Wraps an iceoryx2 error of any type.
     pub(crate) fn transport(operation: &'static str, err: impl std::fmt::Debug) -> Self {
-        Self::Transport {
-            operation,
-            reason: format!("{err:?}"),
-        }
+        Self::Transport { operation, reason: format!("{err:?}") }
     }
 
     /// Checks a buffer length, the most common input check of the crate.
     pub(crate) fn check_len(what: &'static str, expected: usize, actual: usize) -> Result<()> {
-        if expected == actual {
-            Ok(())
-        } else {
-            Err(Self::Dimension {
-                what,
-                expected,
-                actual,
-            })
-        }
+        if expected == actual { Ok(()) } else { Err(Self::Dimension { what, expected, actual }) }
     }
 }
 
@@ -122,14 +109,9 @@ mod tests {
 
     #[test]
     fn config_error_lists_every_problem() {
-        let err = ActorError::InvalidConfig {
-            problems: vec!["env.dt: must be > 0".into(), "seed: missing".into()],
-        };
+        let err = ActorError::InvalidConfig { problems: vec!["env.dt: must be > 0".into(), "seed: missing".into()] };
         let text = err.to_string();
-        assert!(
-            text.contains("env.dt: must be > 0") && text.contains("seed: missing"),
-            "{text}"
-        );
+        assert!(text.contains("env.dt: must be > 0") && text.contains("seed: missing"), "{text}");
     }
 
     #[test]

@@ -88,21 +88,12 @@ impl PendulumReward {
     /// Problems with the parameters, one line each, prefixed with `field`.
     pub fn problems(&self, field: &str) -> Vec<String> {
         let mut problems = Vec::new();
-        if let PendulumReward::Sparse {
-            scale,
-            theta_window,
-            theta_dot_window,
-        } = self
-        {
-            for (name, value) in [
-                ("scale", scale),
-                ("theta_window", theta_window),
-                ("theta_dot_window", theta_dot_window),
-            ] {
+        if let PendulumReward::Sparse { scale, theta_window, theta_dot_window } = self {
+            for (name, value) in
+                [("scale", scale), ("theta_window", theta_window), ("theta_dot_window", theta_dot_window)]
+            {
                 if !(value.is_finite() && *value > 0.0) {
-                    problems.push(format!(
-                        "{field}.{name}: must be finite and > 0, got {value}"
-                    ));
+                    problems.push(format!("{field}.{name}: must be finite and > 0, got {value}"));
                 }
             }
         }
@@ -112,13 +103,8 @@ impl PendulumReward {
     /// Reward for taking torque `u` (already clipped) from state (θ, θ̇) with period `dt`.
     pub fn evaluate(&self, theta: f64, theta_dot: f64, u: f64, dt: f64) -> f64 {
         match *self {
-            PendulumReward::Sparse {
-                scale,
-                theta_window,
-                theta_dot_window,
-            } => {
-                let upright = normalize_angle(theta).abs() < theta_window
-                    && theta_dot.abs() < theta_dot_window;
+            PendulumReward::Sparse { scale, theta_window, theta_dot_window } => {
+                let upright = normalize_angle(theta).abs() < theta_window && theta_dot.abs() < theta_dot_window;
                 if upright { scale * dt } else { 0.0 }
             }
             PendulumReward::Dense { scale_by_dt } => {
@@ -156,21 +142,13 @@ impl Pendulum {
             action_high: vec![MAX_TORQUE as f32],
         };
         let mut problems = reward.problems("reward");
-        if let Err(ActorError::InvalidConfig {
-            problems: spec_problems,
-        }) = spec.validate()
-        {
+        if let Err(ActorError::InvalidConfig { problems: spec_problems }) = spec.validate() {
             problems.extend(spec_problems);
         }
         if !problems.is_empty() {
             return Err(ActorError::InvalidConfig { problems });
         }
-        Ok(Self {
-            spec,
-            reward,
-            theta: PI,
-            theta_dot: 0.0,
-        })
+        Ok(Self { spec, reward, theta: PI, theta_dot: 0.0 })
     }
 
     /// The state (θ unwrapped, θ̇).
@@ -189,8 +167,7 @@ impl Pendulum {
         let dt = self.spec.dt;
         let u = u.clamp(-MAX_TORQUE, MAX_TORQUE);
         let reward = self.reward.evaluate(self.theta, self.theta_dot, u, dt);
-        let accel =
-            3.0 * GRAVITY / (2.0 * LENGTH) * self.theta.sin() + 3.0 / (MASS * LENGTH * LENGTH) * u;
+        let accel = 3.0 * GRAVITY / (2.0 * LENGTH) * self.theta.sin() + 3.0 / (MASS * LENGTH * LENGTH) * u;
         self.theta_dot = (self.theta_dot + accel * dt).clamp(-MAX_SPEED, MAX_SPEED);
         self.theta += self.theta_dot * dt;
         reward
@@ -226,10 +203,7 @@ impl Env for Pendulum {
         }
         let reward = self.step_f64(u);
         self.write_obs(obs_out)?;
-        Ok(StepResult {
-            reward: reward as f32,
-            terminal: false,
-        })
+        Ok(StepResult { reward: reward as f32, terminal: false })
     }
 }
 
@@ -247,79 +221,15 @@ mod tests {
     #[allow(clippy::approx_constant)]
     const STEP_CASES: [[f64; 7]; 10] = [
         [0.05, 0.0, 0.0, 0.0, 0.0, 0.0, -0.0],
-        [
-            0.05,
-            3.141592653589793,
-            0.0,
-            1.0,
-            3.149092653589793,
-            0.1500000000000001,
-            -9.870604401089357,
-        ],
-        [
-            0.05,
-            0.3,
-            -0.7,
-            5.0,
-            0.2910820077498002,
-            -0.17835984500399527,
-            -0.1429999999999999,
-        ],
-        [
-            0.02,
-            -2.0,
-            1.5,
-            -3.0,
-            -1.9778557845609541,
-            1.1072107719522954,
-            -4.228999999999999,
-        ],
-        [
-            0.02,
-            1.2,
-            7.9,
-            2.0,
-            1.3599999999999999,
-            8.0,
-            -7.6850000000000005,
-        ],
+        [0.05, 3.141592653589793, 0.0, 1.0, 3.149092653589793, 0.1500000000000001, -9.870604401089357],
+        [0.05, 0.3, -0.7, 5.0, 0.2910820077498002, -0.17835984500399527, -0.1429999999999999],
+        [0.02, -2.0, 1.5, -3.0, -1.9778557845609541, 1.1072107719522954, -4.228999999999999],
+        [0.02, 1.2, 7.9, 2.0, 1.3599999999999999, 8.0, -7.6850000000000005],
         [0.01, -1.2, -7.95, -2.0, -1.28, -8.0, -7.7642500000000005],
-        [
-            0.01,
-            7.0,
-            0.4,
-            0.5,
-            7.005135479898078,
-            0.5135479898078184,
-            -0.5300733038432242,
-        ],
-        [
-            0.005,
-            -4.0,
-            -0.2,
-            -0.25,
-            -4.00073494906426,
-            -0.1469898128519054,
-            -5.216997646920741,
-        ],
-        [
-            0.005,
-            0.05,
-            0.3,
-            0.0,
-            0.051518742188476505,
-            0.30374843769530085,
-            -0.011499999999999982,
-        ],
-        [
-            0.02,
-            9.42477796076938,
-            2.0,
-            1.0,
-            9.46597796076938,
-            2.06,
-            -10.270604401089358,
-        ],
+        [0.01, 7.0, 0.4, 0.5, 7.005135479898078, 0.5135479898078184, -0.5300733038432242],
+        [0.005, -4.0, -0.2, -0.25, -4.00073494906426, -0.1469898128519054, -5.216997646920741],
+        [0.005, 0.05, 0.3, 0.0, 0.051518742188476505, 0.30374843769530085, -0.011499999999999982],
+        [0.02, 9.42477796076938, 2.0, 1.0, 9.46597796076938, 2.06, -10.270604401089358],
     ];
     // 200 steps at dt = 0.01 from (2.5, -0.3) with u_k = 2.5 sin(0.05 k):
     // final theta, theta_dot, summed dense reward (same script and versions).
@@ -333,40 +243,26 @@ mod tests {
     fn single_steps_match_gymnasium() {
         for row in STEP_CASES {
             let [dt, th, thdot, u, next_th, next_thdot, gym_reward] = row;
-            let mut env =
-                Pendulum::new(dt, PendulumReward::Dense { scale_by_dt: false }).expect("valid");
+            let mut env = Pendulum::new(dt, PendulumReward::Dense { scale_by_dt: false }).expect("valid");
             env.set_state(th, thdot);
             let reward = env.step_f64(u);
             let (got_th, got_thdot) = env.state();
-            assert!(
-                close(got_th, next_th),
-                "theta {got_th} vs {next_th} for {row:?}"
-            );
-            assert!(
-                close(got_thdot, next_thdot),
-                "theta_dot {got_thdot} vs {next_thdot} for {row:?}"
-            );
-            assert!(
-                close(reward, gym_reward),
-                "reward {reward} vs {gym_reward} for {row:?}"
-            );
+            assert!(close(got_th, next_th), "theta {got_th} vs {next_th} for {row:?}");
+            assert!(close(got_thdot, next_thdot), "theta_dot {got_thdot} vs {next_thdot} for {row:?}");
+            assert!(close(reward, gym_reward), "reward {reward} vs {gym_reward} for {row:?}");
         }
     }
 
     #[test]
     fn rollout_matches_gymnasium() {
-        let mut env =
-            Pendulum::new(0.01, PendulumReward::Dense { scale_by_dt: false }).expect("valid");
+        let mut env = Pendulum::new(0.01, PendulumReward::Dense { scale_by_dt: false }).expect("valid");
         env.set_state(2.5, -0.3);
         let mut total = 0.0;
         for k in 0..200 {
             total += env.step_f64(2.5 * (0.05 * f64::from(k)).sin());
         }
         let (th, thdot) = env.state();
-        assert!(
-            close(th, ROLLOUT[0]) && close(thdot, ROLLOUT[1]),
-            "{th} {thdot}"
-        );
+        assert!(close(th, ROLLOUT[0]) && close(thdot, ROLLOUT[1]), "{th} {thdot}");
         assert!(close(total, ROLLOUT[2]), "{total}");
     }
 
@@ -389,8 +285,7 @@ mod tests {
 
     #[test]
     fn dense_reward_can_scale_by_dt() {
-        let mut env =
-            Pendulum::new(0.02, PendulumReward::Dense { scale_by_dt: true }).expect("valid");
+        let mut env = Pendulum::new(0.02, PendulumReward::Dense { scale_by_dt: true }).expect("valid");
         env.set_state(-2.0, 1.5);
         assert!(close(env.step_f64(-3.0), -4.228999999999999 * 0.02));
     }
@@ -414,24 +309,11 @@ mod tests {
     fn bad_inputs_are_errors_not_panics() {
         let mut env = Pendulum::new(0.02, PendulumReward::default()).expect("valid");
         let mut obs = [0.0_f32; 3];
-        assert!(matches!(
-            env.step(&[1.0, 2.0], &mut obs),
-            Err(ActorError::Dimension { what: "action", .. })
-        ));
-        assert!(matches!(
-            env.step(&[f32::NAN], &mut obs),
-            Err(ActorError::NonFinite { .. })
-        ));
-        assert!(matches!(
-            env.step(&[0.0], &mut [0.0; 2]),
-            Err(ActorError::Dimension { .. })
-        ));
+        assert!(matches!(env.step(&[1.0, 2.0], &mut obs), Err(ActorError::Dimension { what: "action", .. })));
+        assert!(matches!(env.step(&[f32::NAN], &mut obs), Err(ActorError::NonFinite { .. })));
+        assert!(matches!(env.step(&[0.0], &mut [0.0; 2]), Err(ActorError::Dimension { .. })));
         assert!(Pendulum::new(-0.01, PendulumReward::default()).is_err());
-        let bad = PendulumReward::Sparse {
-            scale: 100.0,
-            theta_window: -1.0,
-            theta_dot_window: f64::NAN,
-        };
+        let bad = PendulumReward::Sparse { scale: 100.0, theta_window: -1.0, theta_dot_window: f64::NAN };
         assert_eq!(bad.problems("env.reward").len(), 2);
     }
 

@@ -15,12 +15,10 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use stride_actor::{
-    ActorConfig, ActorError, ActorReport, ChunkPublisher, PublisherSettings, StopReason,
-    SubscriberWait,
+    ActorConfig, ActorError, ActorReport, ChunkPublisher, PublisherSettings, StopReason, SubscriberWait,
 };
 use stride_proto::chunk_channel::{
-    AckService, ChannelNames, ChunkService, ReadyEvent, open_ack_service, open_chunk_service,
-    open_ready_event,
+    AckService, ChannelNames, ChunkService, ReadyEvent, open_ack_service, open_chunk_service, open_ready_event,
 };
 use stride_proto::chunk_layout::encode_env_id;
 use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkAck, ChunkFlags, ChunkHeader, ChunkView};
@@ -30,10 +28,7 @@ const TEST_TIMEOUT: Duration = Duration::from_secs(60);
 
 fn unique_prefix() -> String {
     static COUNTER: AtomicU32 = AtomicU32::new(0);
-    let nanos = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
+    let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     format!("stride-test/actor-{}-{n}-{nanos}", std::process::id())
 }
@@ -62,19 +57,10 @@ impl FakeReplay {
         let names = ChannelNames::new(prefix);
         let chunks = open_chunk_service(&node, &names)?;
         let ready = open_ready_event(&node, &names)?;
-        let subscriber = chunks
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let listener = ready
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let subscriber = chunks.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let listener = ready.listener_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let acks = open_ack_service(&node, &names)?;
-        let receipts = acks
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let receipts = acks.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
         Ok(Self {
             subscriber,
             listener,
@@ -101,38 +87,24 @@ impl FakeReplay {
         waited.map_err(|e| anyhow::anyhow!("{e:?}"))?;
         self.wakeups += woke;
         let before = self.received.len();
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?
-        {
-            self.received
-                .push((*sample.user_header(), sample.payload().to_vec()));
+        while let Some(sample) = self.subscriber.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            self.received.push((*sample.user_header(), sample.payload().to_vec()));
         }
-        if let Some((last, _)) = self
-            .received
-            .last()
-            .filter(|_| self.received.len() > before)
-        {
+        if let Some((last, _)) = self.received.last().filter(|_| self.received.len() > before) {
             let ack = ChunkAck {
                 actor_id: last.actor_id,
                 reserved: 0,
                 highest_sequence: last.sequence,
                 chunks: self.received.len() as u64,
             };
-            self.receipts
-                .send_copy(ack)
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            self.receipts.send_copy(ack).map_err(|e| anyhow::anyhow!("{e:?}"))?;
         }
         Ok(self.received.len() - before)
     }
 }
 
 /// Runs the actor on its own thread; the receiver yields its result.
-fn spawn_actor(
-    config: ActorConfig,
-    shutdown: Arc<AtomicBool>,
-) -> mpsc::Receiver<stride_actor::Result<ActorReport>> {
+fn spawn_actor(config: ActorConfig, shutdown: Arc<AtomicBool>) -> mpsc::Receiver<stride_actor::Result<ActorReport>> {
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
         // The receiver may have given up already; nothing to do then.
@@ -168,39 +140,18 @@ fn reassemble(chunks: &[(ChunkHeader, Vec<f32>)], actor_id: u32) -> Result<Vec<(
     for (i, (header, payload)) in chunks.iter().enumerate() {
         let view = ChunkView::from_shm(header, payload).context("layout")?;
         let meta = &view.meta;
-        ensure!(
-            meta.sequence == i as u64,
-            "chunk {i} has sequence {}",
-            meta.sequence
-        );
+        ensure!(meta.sequence == i as u64, "chunk {i} has sequence {}", meta.sequence);
         ensure!(meta.actor_id == actor_id && meta.schema_version == CHUNK_SCHEMA_VERSION);
         ensure!(meta.env_id == "pendulum" && (meta.obs_dim, meta.act_dim) == (3, 1));
-        ensure!(
-            view.obs
-                .iter()
-                .chain(view.act)
-                .chain(view.reward)
-                .all(|x| x.is_finite())
-        );
+        ensure!(view.obs.iter().chain(view.act).chain(view.reward).all(|x| x.is_finite()));
         if meta.flags.episode_start() {
-            ensure!(
-                episodes.last().is_none_or(|&(_, ended)| ended),
-                "episode {} never ended",
-                episodes.len()
-            );
+            ensure!(episodes.last().is_none_or(|&(_, ended)| ended), "episode {} never ended", episodes.len());
             ensure!(meta.first_step == 0 && meta.episode_id == episodes.len() as u64);
             episodes.push((0, false));
         }
-        let Some(episode) = episodes.last_mut() else {
-            bail!("first chunk does not start an episode")
-        };
+        let Some(episode) = episodes.last_mut() else { bail!("first chunk does not start an episode") };
         ensure!(!episode.1, "chunk {i} continues an ended episode");
-        ensure!(
-            meta.first_step == episode.0,
-            "chunk {i} starts at {} not {}",
-            meta.first_step,
-            episode.0
-        );
+        ensure!(meta.first_step == episode.0, "chunk {i} starts at {} not {}", meta.first_step, episode.0);
         episode.0 += u64::from(meta.step_count);
         episode.1 = meta.flags.ends_episode();
         ensure!(view.final_obs.is_some() == meta.flags.ends_episode());
@@ -229,28 +180,18 @@ fn two_episodes_arrive_complete_and_in_order() -> Result<()> {
     let report = receive_until_done(&mut replay, &actor, |_| {})?;
 
     assert_eq!(report.stop, StopReason::Budget);
-    assert!(
-        report.confirmed,
-        "the actor saw the receipt of its last chunk"
-    );
+    assert!(report.confirmed, "the actor saw the receipt of its last chunk");
     assert_eq!((report.episodes, report.steps, report.chunks), (2, 300, 6));
     let episodes = reassemble(&replay.received, 11)?;
     assert_eq!(episodes, [(150, true), (150, true)]);
     for (header, _) in &replay.received {
         let flags = ChunkFlags(header.flags);
         assert!(!flags.terminal(), "the pendulum never terminates");
-        assert_eq!(
-            flags.truncated(),
-            header.step_count == 22,
-            "only the last chunk of each episode is cut"
-        );
+        assert_eq!(flags.truncated(), header.step_count == 22, "only the last chunk of each episode is cut");
     }
     let stats = report.publisher.context("run reports publisher stats")?;
     assert_eq!((stats.chunks_sent, stats.chunks_unreceived), (6, 0));
-    assert!(
-        stats.notifications >= 2,
-        "every episode end is notified: {stats:?}"
-    );
+    assert!(stats.notifications >= 2, "every episode end is notified: {stats:?}");
     assert!(replay.wakeups >= 1, "the replay was woken");
     Ok(())
 }
@@ -276,10 +217,7 @@ fn shutdown_publishes_the_unfinished_episode_and_returns() -> Result<()> {
     let complete: Vec<_> = episodes.iter().filter(|(_, ended)| *ended).collect();
     assert_eq!(complete.len() as u64, report.episodes);
     assert!(complete.iter().all(|(len, _)| *len == 150));
-    let unfinished = episodes
-        .last()
-        .filter(|(_, ended)| !ended)
-        .map_or(0, |(len, _)| *len);
+    let unfinished = episodes.last().filter(|(_, ended)| !ended).map_or(0, |(len, _)| *len);
     assert_eq!(unfinished, report.unfinished_episode_steps);
     assert_eq!(report.steps, report.episodes * 150 + unfinished);
     Ok(())
@@ -299,14 +237,9 @@ fn stall_then_shutdown(read_first: usize) -> Result<(ActorReport, usize)> {
     }
     // The queue fills and the actor blocks.
     std::thread::sleep(Duration::from_millis(500));
-    ensure!(
-        actor.try_recv().is_err(),
-        "an unbudgeted actor only stops on shutdown"
-    );
+    ensure!(actor.try_recv().is_err(), "an unbudgeted actor only stops on shutdown");
     shutdown.store(true, Ordering::Relaxed);
-    let report = actor
-        .recv_timeout(Duration::from_secs(10))
-        .context("actor stuck in back-pressure")??;
+    let report = actor.recv_timeout(Duration::from_secs(10)).context("actor stuck in back-pressure")??;
     let read = replay.received.len();
     drop(replay);
     Ok((report, read))
@@ -320,15 +253,8 @@ fn shutdown_unblocks_an_actor_held_by_backpressure() -> Result<()> {
     assert_eq!(report.stop, StopReason::Shutdown);
     let stats = report.publisher.context("stats")?;
     assert_eq!(stats.chunks_unreceived, 0, "{stats:?}");
-    assert_eq!(
-        report.chunks,
-        read as u64 + queue,
-        "read + a full queue; the blocked chunk is abandoned"
-    );
-    assert!(
-        !report.confirmed,
-        "the stalled replay never confirmed the queued chunks"
-    );
+    assert_eq!(report.chunks, read as u64 + queue, "read + a full queue; the blocked chunk is abandoned");
+    assert!(!report.confirmed, "the stalled replay never confirmed the queued chunks");
     // A replay that subscribed but never received: iceoryx2 drops, the publisher resends.
     let (report, read) = stall_then_shutdown(0)?;
     assert_eq!((report.stop, read), (StopReason::Shutdown, 0));
@@ -350,10 +276,7 @@ fn raw_chunks_arrive_unchecked() -> Result<()> {
         notify_interval: Duration::from_secs(3600),
     })?;
     let never = AtomicBool::new(false);
-    assert_eq!(
-        publisher.wait_for_subscriber(Duration::from_secs(5), &never)?,
-        SubscriberWait::Connected
-    );
+    assert_eq!(publisher.wait_for_subscriber(Duration::from_secs(5), &never)?, SubscriberWait::Connected);
     let header = ChunkHeader {
         schema_version: CHUNK_SCHEMA_VERSION,
         actor_id: 12,
@@ -369,38 +292,12 @@ fn raw_chunks_arrive_unchecked() -> Result<()> {
     };
     let good = [1.0, 0.0, 0.1, 0.9, 0.1, 0.2, 0.5, -0.5, 0.0, 1.0];
     publisher.publish_raw(&header, &good)?;
-    publisher.publish_raw(
-        &ChunkHeader {
-            sequence: 1,
-            ..header
-        },
-        &good[..7],
-    )?; // truncated
-    publisher.publish_raw(
-        &ChunkHeader {
-            sequence: 2,
-            obs_dim: 4,
-            ..header
-        },
-        &good,
-    )?; // wrong dims
+    publisher.publish_raw(&ChunkHeader { sequence: 1, ..header }, &good[..7])?; // truncated
+    publisher.publish_raw(&ChunkHeader { sequence: 2, obs_dim: 4, ..header }, &good)?; // wrong dims
     let mut nan = good;
     nan[3] = f32::NAN;
-    publisher.publish_raw(
-        &ChunkHeader {
-            sequence: 3,
-            ..header
-        },
-        &nan,
-    )?;
-    publisher.publish_raw(
-        &ChunkHeader {
-            sequence: 4,
-            step_count: 100,
-            ..header
-        },
-        &[0.0; 500],
-    )?; // grows the segment
+    publisher.publish_raw(&ChunkHeader { sequence: 3, ..header }, &nan)?;
+    publisher.publish_raw(&ChunkHeader { sequence: 4, step_count: 100, ..header }, &[0.0; 500])?; // grows the segment
     // One notification for the first chunk; the throttle holds the rest until flushed.
     assert_eq!(publisher.stats().notifications, 1);
     publisher.flush_notify()?;
@@ -413,20 +310,11 @@ fn raw_chunks_arrive_unchecked() -> Result<()> {
     let got = &replay.received;
     assert_eq!(got.len(), 5);
     assert!(ChunkView::from_shm(&got[0].0, &got[0].1).is_ok());
-    assert_eq!(
-        ChunkView::from_shm(&got[1].0, &got[1].1).map_err(|e| e.field()),
-        Err("payload")
-    );
+    assert_eq!(ChunkView::from_shm(&got[1].0, &got[1].1).map_err(|e| e.field()), Err("payload"));
     assert!(ChunkView::from_shm(&got[2].0, &got[2].1).is_err());
-    assert!(
-        got[3].1[3].is_nan(),
-        "NaN arrives as sent; the replay must reject it"
-    );
+    assert!(got[3].1[3].is_nan(), "NaN arrives as sent; the replay must reject it");
     assert_eq!(got[4].1.len(), 500);
-    assert_eq!(
-        got.iter().map(|(h, _)| h.sequence).collect::<Vec<_>>(),
-        [0, 1, 2, 3, 4]
-    );
+    assert_eq!(got.iter().map(|(h, _)| h.sequence).collect::<Vec<_>>(), [0, 1, 2, 3, 4]);
     drop(publisher);
     drop(replay);
     Ok(())
@@ -442,15 +330,10 @@ fn waiting_for_a_missing_replay_times_out_or_stops_on_shutdown() -> Result<()> {
         notify_interval: Duration::from_millis(1),
     })?;
     let started = Instant::now();
-    let err = publisher
-        .wait_for_subscriber(Duration::from_millis(100), &AtomicBool::new(false))
-        .unwrap_err();
+    let err = publisher.wait_for_subscriber(Duration::from_millis(100), &AtomicBool::new(false)).unwrap_err();
     assert!(matches!(err, ActorError::NoReplay { .. }), "{err}");
     assert!(started.elapsed() < Duration::from_secs(5));
     let shutdown = AtomicBool::new(true);
-    assert_eq!(
-        publisher.wait_for_subscriber(Duration::from_secs(30), &shutdown)?,
-        SubscriberWait::Shutdown
-    );
+    assert_eq!(publisher.wait_for_subscriber(Duration::from_secs(30), &shutdown)?, SubscriberWait::Shutdown);
     Ok(())
 }

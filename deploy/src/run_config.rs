@@ -41,19 +41,12 @@ impl RunConfig {
     /// Parses `path`, or the embedded default when `None`, and validates it.
     pub fn load(path: Option<&Path>) -> anyhow::Result<Self> {
         let text = match path {
-            Some(p) => std::fs::read_to_string(p)
-                .with_context(|| format!("reading run config {}", p.display()))?,
+            Some(p) => std::fs::read_to_string(p).with_context(|| format!("reading run config {}", p.display()))?,
             None => DEFAULT_RUN_CONFIG.to_owned(),
         };
-        let name = path.map_or_else(
-            || "embedded default".to_string(),
-            |p| p.display().to_string(),
-        );
-        let config: RunConfig =
-            toml::from_str(&text).with_context(|| format!("parsing run config {name}"))?;
-        config
-            .validate()
-            .with_context(|| format!("validating run config {name}"))?;
+        let name = path.map_or_else(|| "embedded default".to_string(), |p| p.display().to_string());
+        let config: RunConfig = toml::from_str(&text).with_context(|| format!("parsing run config {name}"))?;
+        config.validate().with_context(|| format!("validating run config {name}"))?;
         Ok(config)
     }
 
@@ -70,14 +63,8 @@ impl RunConfig {
             if let Err(e) = actor.validate() {
                 problems.push(format!("actors[{i}]: {e}"));
             }
-            if self.actors[..i]
-                .iter()
-                .any(|a| a.actor_id == actor.actor_id)
-            {
-                problems.push(format!(
-                    "actors[{i}].actor_id: {} is used twice",
-                    actor.actor_id
-                ));
+            if self.actors[..i].iter().any(|a| a.actor_id == actor.actor_id) {
+                problems.push(format!("actors[{i}].actor_id: {} is used twice", actor.actor_id));
             }
         }
         if !problems.is_empty() {
@@ -120,12 +107,7 @@ mod tests {
     fn resolve_shares_one_prefix_and_roots_paths() {
         let mut config = RunConfig::load(None).expect("default");
         config.resolve("test-1");
-        assert!(
-            config
-                .actors
-                .iter()
-                .all(|a| a.service_prefix == "stride/test-1")
-        );
+        assert!(config.actors.iter().all(|a| a.service_prefix == "stride/test-1"));
         let dir = &config.replay.record.as_ref().expect("recording").dir;
         assert!(dir.starts_with(&config.run_dir));
     }

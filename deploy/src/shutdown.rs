@@ -12,8 +12,7 @@ use anyhow::Context;
 pub fn signal_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&flag))
-            .context("registering a signal handler")?;
+        signal_hook::flag::register(signal, Arc::clone(&flag)).context("registering a signal handler")?;
     }
     Ok(flag)
 }

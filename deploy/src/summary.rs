@@ -16,11 +16,7 @@ pub fn replay_table(info: &pb::ReplayInfo) -> String {
         "env", "dt [s]", "transitions", "episodes", "complete", "evicted"
     );
     let mut tables = info.tables.clone();
-    tables.sort_by(|a, b| {
-        (&a.env_id, -a.dt)
-            .partial_cmp(&(&b.env_id, -b.dt))
-            .unwrap_or(std::cmp::Ordering::Equal)
-    });
+    tables.sort_by(|a, b| (&a.env_id, -a.dt).partial_cmp(&(&b.env_id, -b.dt)).unwrap_or(std::cmp::Ordering::Equal));
     for t in &tables {
         let _ = writeln!(
             out,
@@ -65,22 +61,17 @@ pub struct BatchRowStats {
 }
 
 /// Per-δt statistics of a batch.
-pub fn batch_stats(batch: &pb::Batch) -> anyhow::Result<BTreeMap<u64, (f64, BatchRowStats)>> {
+pub fn batch_stats(batch: &pb::Batch) -> anyhow::Result<BTreeMap<u32, (f32, BatchRowStats)>> {
     let tensor = |name: &str, t: &Option<pb::Tensor>| -> anyhow::Result<Vec<f32>> {
-        let t = t
-            .as_ref()
-            .ok_or_else(|| anyhow::anyhow!("batch has no `{name}` tensor"))?;
+        let t = t.as_ref().ok_or_else(|| anyhow::anyhow!("batch has no `{name}` tensor"))?;
         Ok(stride_proto::tensor::to_f32(name, t)?)
     };
     let dt = tensor("dt", &batch.dt)?;
     let reward = tensor("reward", &batch.reward)?;
     let discount = tensor("discount", &batch.discount)?;
-    let mut per_dt: BTreeMap<u64, (f64, BatchRowStats)> = BTreeMap::new();
+    let mut per_dt: BTreeMap<u32, (f32, BatchRowStats)> = BTreeMap::new();
     for row in 0..dt.len() {
-        let key = f64::from(dt[row]).to_bits();
-        let (_, stats) = per_dt
-            .entry(key)
-            .or_insert_with(|| (f64::from(dt[row]), BatchRowStats::default()));
+        let (_, stats) = per_dt.entry(dt[row].to_bits()).or_insert_with(|| (dt[row], BatchRowStats::default()));
         stats.rows += 1;
         *stats.n.entry(batch.n[row]).or_insert(0) += 1;
         stats.mean_reward += f64::from(reward[row]);
@@ -100,7 +91,7 @@ pub fn batch_stats(batch: &pb::Batch) -> anyhow::Result<BTreeMap<u64, (f64, Batc
 }
 
 /// The batch statistics as a table, coarsest δt first.
-pub fn batch_table(stats: &BTreeMap<u64, (f64, BatchRowStats)>) -> String {
+pub fn batch_table(stats: &BTreeMap<u32, (f32, BatchRowStats)>) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,

@@ -32,21 +32,13 @@ pub struct Supervisor {
 
 impl std::fmt::Debug for Supervisor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_list()
-            .entries(self.children.iter().map(|c| &c.name))
-            .finish()
+        f.debug_list().entries(self.children.iter().map(|c| &c.name)).finish()
     }
 }
 
 impl Supervisor {
     /// Starts `program args`, stdout and stderr appended to `log`; returns its index.
-    pub fn spawn(
-        &mut self,
-        name: &str,
-        program: &Path,
-        args: &[String],
-        log: &Path,
-    ) -> anyhow::Result<usize> {
+    pub fn spawn(&mut self, name: &str, program: &Path, args: &[String], log: &Path) -> anyhow::Result<usize> {
         let out = File::create(log).with_context(|| format!("creating log {}", log.display()))?;
         let err = out.try_clone().context("cloning the log handle")?;
         let child = Command::new(program)
@@ -57,12 +49,7 @@ impl Supervisor {
             .spawn()
             .with_context(|| format!("starting {name} ({})", program.display()))?;
         info!(name, pid = child.id(), log = %log.display(), "process started");
-        self.children.push(Managed {
-            name: name.into(),
-            child,
-            log: log.into(),
-            status: None,
-        });
+        self.children.push(Managed { name: name.into(), child, log: log.into(), status: None });
         Ok(self.children.len() - 1)
     }
 
@@ -70,10 +57,7 @@ impl Supervisor {
     pub fn poll(&mut self, idx: usize) -> anyhow::Result<Option<ExitStatus>> {
         let managed = &mut self.children[idx];
         if managed.status.is_none() {
-            managed.status = managed
-                .child
-                .try_wait()
-                .with_context(|| format!("polling {}", managed.name))?;
+            managed.status = managed.child.try_wait().with_context(|| format!("polling {}", managed.name))?;
         }
         Ok(managed.status)
     }
@@ -100,9 +84,7 @@ impl Supervisor {
         loop {
             match self.poll(idx) {
                 Ok(Some(status)) => return Some(status),
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(20))
-                }
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
                 _ => break,
             }
         }

@@ -81,17 +81,11 @@ pub enum ChannelError {
 }
 
 fn service_name(name: &str) -> Result<ServiceName, ChannelError> {
-    ServiceName::new(name).map_err(|e| ChannelError::Name {
-        name: name.into(),
-        reason: format!("{e:?}"),
-    })
+    ServiceName::new(name).map_err(|e| ChannelError::Name { name: name.into(), reason: format!("{e:?}") })
 }
 
 /// Opens (or creates) the chunk publish-subscribe service with the zero-loss QoS.
-pub fn open_chunk_service(
-    node: &Node<ipc::Service>,
-    names: &ChannelNames,
-) -> Result<ChunkService, ChannelError> {
+pub fn open_chunk_service(node: &Node<ipc::Service>, names: &ChannelNames) -> Result<ChunkService, ChannelError> {
     node.service_builder(&service_name(&names.chunks)?)
         .publish_subscribe::<[f32]>()
         .user_header::<ChunkHeader>()
@@ -102,27 +96,18 @@ pub fn open_chunk_service(
         .history_size(0)
         .enable_safe_overflow(false)
         .open_or_create()
-        .map_err(|e| ChannelError::Open {
-            name: names.chunks.clone(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| ChannelError::Open { name: names.chunks.clone(), reason: format!("{e:?}") })
 }
 
 /// Opens (or creates) the "chunks ready" event service.
-pub fn open_ready_event(
-    node: &Node<ipc::Service>,
-    names: &ChannelNames,
-) -> Result<ReadyEvent, ChannelError> {
+pub fn open_ready_event(node: &Node<ipc::Service>, names: &ChannelNames) -> Result<ReadyEvent, ChannelError> {
     node.service_builder(&service_name(&names.ready)?)
         .event()
         .max_notifiers(MAX_PUBLISHERS)
         .max_listeners(MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .open_or_create()
-        .map_err(|e| ChannelError::Open {
-            name: names.ready.clone(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| ChannelError::Open { name: names.ready.clone(), reason: format!("{e:?}") })
 }
 
 /// Receipts kept per actor subscriber; only the newest matters, so the oldest
@@ -131,10 +116,7 @@ pub const ACK_BUFFER: usize = 8;
 
 /// Opens (or creates) the receipt service: one publisher (the replay), one
 /// subscriber per actor.
-pub fn open_ack_service(
-    node: &Node<ipc::Service>,
-    names: &ChannelNames,
-) -> Result<AckService, ChannelError> {
+pub fn open_ack_service(node: &Node<ipc::Service>, names: &ChannelNames) -> Result<AckService, ChannelError> {
     node.service_builder(&service_name(&names.acks)?)
         .publish_subscribe::<ChunkAck>()
         .max_publishers(MAX_SUBSCRIBERS)
@@ -144,8 +126,5 @@ pub fn open_ack_service(
         .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(|e| ChannelError::Open {
-            name: names.acks.clone(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| ChannelError::Open { name: names.acks.clone(), reason: format!("{e:?}") })
 }

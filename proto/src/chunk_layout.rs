@@ -119,21 +119,10 @@ impl ChunkFlags {
 }
 
 /// Payload floats implied by the dims, step count and flags, or `None` on overflow.
-pub fn payload_len(
-    obs_dim: u32,
-    act_dim: u32,
-    step_count: u32,
-    flags: ChunkFlags,
-) -> Option<usize> {
-    let per_step = (obs_dim as usize)
-        .checked_add(act_dim as usize)?
-        .checked_add(1)?;
+pub fn payload_len(obs_dim: u32, act_dim: u32, step_count: u32, flags: ChunkFlags) -> Option<usize> {
+    let per_step = (obs_dim as usize).checked_add(act_dim as usize)?.checked_add(1)?;
     let steps = per_step.checked_mul(step_count as usize)?;
-    let tail = if flags.ends_episode() {
-        obs_dim as usize
-    } else {
-        0
-    };
+    let tail = if flags.ends_episode() { obs_dim as usize } else { 0 };
     steps.checked_add(tail)
 }
 

@@ -110,17 +110,8 @@ impl ChunkMeta {
         chunk_layout::payload_len(self.obs_dim, self.act_dim, self.step_count, self.flags)
             .ok_or(LayoutError::Overflow)?;
         let steps = self.step_count as usize;
-        let final_len = if self.flags.ends_episode() {
-            self.obs_dim as usize
-        } else {
-            0
-        };
-        Ok((
-            steps * self.obs_dim as usize,
-            steps * self.act_dim as usize,
-            steps,
-            final_len,
-        ))
+        let final_len = if self.flags.ends_episode() { self.obs_dim as usize } else { 0 };
+        Ok((steps * self.obs_dim as usize, steps * self.act_dim as usize, steps, final_len))
     }
 }
 
@@ -131,23 +122,13 @@ impl<'a> ChunkView<'a> {
         let (obs_len, act_len, rew_len, final_len) = meta.block_lens()?;
         let expected = obs_len + act_len + rew_len + final_len;
         if payload.len() != expected {
-            return Err(LayoutError::Length {
-                field: "payload",
-                expected,
-                actual: payload.len(),
-            });
+            return Err(LayoutError::Length { field: "payload", expected, actual: payload.len() });
         }
         let (obs, rest) = payload.split_at(obs_len);
         let (act, rest) = rest.split_at(act_len);
         let (reward, rest) = rest.split_at(rew_len);
         let final_obs = meta.flags.ends_episode().then_some(rest);
-        Ok(Self {
-            meta,
-            obs,
-            act,
-            reward,
-            final_obs,
-        })
+        Ok(Self { meta, obs, act, reward, final_obs })
     }
 
     /// Views a protobuf chunk, checking each array against the header.
@@ -170,17 +151,8 @@ impl<'a> ChunkView<'a> {
         check_len("act", act_len, chunk.act.len())?;
         check_len("reward", rew_len, chunk.reward.len())?;
         check_len("final_obs", final_len, chunk.final_obs.len())?;
-        let final_obs = meta
-            .flags
-            .ends_episode()
-            .then_some(chunk.final_obs.as_slice());
-        Ok(Self {
-            meta,
-            obs: &chunk.obs,
-            act: &chunk.act,
-            reward: &chunk.reward,
-            final_obs,
-        })
+        let final_obs = meta.flags.ends_episode().then_some(chunk.final_obs.as_slice());
+        Ok(Self { meta, obs: &chunk.obs, act: &chunk.act, reward: &chunk.reward, final_obs })
     }
 
     /// The protobuf form of this chunk (what MCAP records and `Insert` carries).
@@ -238,15 +210,7 @@ impl<'a> ChunkView<'a> {
 }
 
 fn check_len(field: &'static str, expected: usize, actual: usize) -> Result<(), LayoutError> {
-    if expected == actual {
-        Ok(())
-    } else {
-        Err(LayoutError::Length {
-            field,
-            expected,
-            actual,
-        })
-    }
+    if expected == actual { Ok(()) } else { Err(LayoutError::Length { field, expected, actual }) }
 }
 
 #[cfg(test)]
@@ -298,19 +262,13 @@ mod tests {
         assert_eq!(err.field(), "act");
         let mut chunk = sample_chunk(true);
         chunk.final_obs.clear();
-        assert_eq!(
-            ChunkView::from_proto(&chunk).unwrap_err().field(),
-            "final_obs"
-        );
+        assert_eq!(ChunkView::from_proto(&chunk).unwrap_err().field(), "final_obs");
         let view_chunk = sample_chunk(false);
         let view = ChunkView::from_proto(&view_chunk).expect("valid");
         let header = view.header().expect("fits");
         let mut payload = Vec::new();
         view.write_payload(&mut payload);
         payload.pop();
-        assert_eq!(
-            ChunkView::from_shm(&header, &payload).unwrap_err().field(),
-            "payload"
-        );
+        assert_eq!(ChunkView::from_shm(&header, &payload).unwrap_err().field(), "payload");
     }
 }

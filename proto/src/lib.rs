@@ -33,8 +33,7 @@ pub mod pb {
 }
 
 /// Binary `FileDescriptorSet` of every stride message (schema data for MCAP).
-pub const FILE_DESCRIPTOR_SET: &[u8] =
-    include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
 
 /// Fully-qualified protobuf name of the chunk message (the MCAP schema name).
 pub const CHUNK_MESSAGE_NAME: &str = "stride.v1.Chunk";

@@ -35,10 +35,7 @@ pub enum ServiceError {
 impl ServiceError {
     /// Shorthand for [`ServiceError::InvalidArgument`].
     pub fn invalid(field: &'static str, message: impl Into<String>) -> Self {
-        Self::InvalidArgument {
-            field,
-            message: message.into(),
-        }
+        Self::InvalidArgument { field, message: message.into() }
     }
 
     /// The gRPC code of this error (the mapping table).

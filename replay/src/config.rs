@@ -86,20 +86,13 @@ impl Default for ReplayConfig {
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self {
-            dir: PathBuf::from("data"),
-            segment_bytes: 256 << 20,
-            compression: "zstd".into(),
-        }
+        Self { dir: PathBuf::from("data"), segment_bytes: 256 << 20, compression: "zstd".into() }
     }
 }
 
 impl Default for RateLimitConfig {
     fn default() -> Self {
-        Self {
-            samples_per_insert: 8.0,
-            error_buffer: 4096.0,
-        }
+        Self { samples_per_insert: 8.0, error_buffer: 4096.0 }
     }
 }
 
@@ -108,10 +101,7 @@ impl ReplayConfig {
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut problems = Vec::new();
         if self.listen.parse::<std::net::SocketAddr>().is_err() {
-            problems.push(format!(
-                "listen: `{}` is not an ip:port address",
-                self.listen
-            ));
+            problems.push(format!("listen: `{}` is not an ip:port address", self.listen));
         }
         if self.service_prefix.is_empty() {
             problems.push("service_prefix: must not be empty".into());
@@ -133,30 +123,21 @@ impl ReplayConfig {
                 problems.push("record.segment_bytes: must be at least 4096".into());
             }
             if !matches!(record.compression.as_str(), "zstd" | "lz4" | "none") {
-                problems.push(format!(
-                    "record.compression: `{}` is not zstd, lz4 or none",
-                    record.compression
-                ));
+                problems.push(format!("record.compression: `{}` is not zstd, lz4 or none", record.compression));
             }
         }
         if let Some(limit) = &self.rate_limit {
             if !(limit.samples_per_insert.is_finite() && limit.samples_per_insert > 0.0) {
                 problems.push("rate_limit.samples_per_insert: must be finite and > 0".into());
             }
-            if !(limit.error_buffer.is_finite()
-                && limit.error_buffer >= f64::from(self.max_batch_size.min(1 << 20)))
-            {
+            if !(limit.error_buffer.is_finite() && limit.error_buffer >= f64::from(self.max_batch_size.min(1 << 20))) {
                 problems.push(format!(
                     "rate_limit.error_buffer: must be finite and at least max_batch_size ({}), or a full batch could never be sampled",
                     self.max_batch_size
                 ));
             }
         }
-        if problems.is_empty() {
-            Ok(())
-        } else {
-            Err(problems)
-        }
+        if problems.is_empty() { Ok(()) } else { Err(problems) }
     }
 
     /// [`Self::ingest_wake_ms`] as a duration.
@@ -172,13 +153,9 @@ mod tests {
     #[test]
     fn defaults_are_valid_and_unknown_fields_refused() {
         ReplayConfig::default().validate().expect("defaults valid");
-        let parsed: ReplayConfig =
-            toml::from_str("min_size = 10\n[record]\ndir = \"x\"\n").expect("parses");
+        let parsed: ReplayConfig = toml::from_str("min_size = 10\n[record]\ndir = \"x\"\n").expect("parses");
         assert_eq!(parsed.min_size, 10);
-        assert_eq!(
-            parsed.record.as_ref().map(|r| r.compression.as_str()),
-            Some("zstd")
-        );
+        assert_eq!(parsed.record.as_ref().map(|r| r.compression.as_str()), Some("zstd"));
         assert!(toml::from_str::<ReplayConfig>("min_sise = 10").is_err());
     }
 
@@ -188,10 +165,7 @@ mod tests {
             listen: "nowhere".into(),
             max_batch_size: 0,
             max_n: 0,
-            rate_limit: Some(RateLimitConfig {
-                samples_per_insert: -1.0,
-                error_buffer: 1.0,
-            }),
+            rate_limit: Some(RateLimitConfig { samples_per_insert: -1.0, error_buffer: 1.0 }),
             ..ReplayConfig::default()
         };
         let problems = config.validate().unwrap_err();

@@ -70,12 +70,7 @@ impl ReplayCore {
 
     /// Validates, stores and (if `record`) records one chunk. Blocks while the
     /// rate limiter holds inserts back; returns `None` if shutdown interrupted that.
-    pub fn offer(
-        &self,
-        origin: &Origin,
-        chunk: &ChunkView<'_>,
-        record: bool,
-    ) -> Option<IngestOutcome> {
+    pub fn offer(&self, origin: &Origin, chunk: &ChunkView<'_>, record: bool) -> Option<IngestOutcome> {
         if !self.limiter.wait_to_insert(&self.shutdown) {
             return None;
         }
@@ -91,11 +86,7 @@ impl ReplayCore {
                 self.limiter.inserted(*transitions);
             }
             IngestOutcome::Duplicate => {
-                debug!(
-                    actor_id = chunk.meta.actor_id,
-                    seq = chunk.meta.sequence,
-                    "duplicate chunk dropped"
-                );
+                debug!(actor_id = chunk.meta.actor_id, seq = chunk.meta.sequence, "duplicate chunk dropped");
             }
             IngestOutcome::Rejected(rejection) => {
                 self.log_rejection(chunk.meta.actor_id, chunk.meta.sequence, rejection)
@@ -114,9 +105,7 @@ impl ReplayCore {
         let reason = rejection.reason();
         let mut log = self.reject_log.lock();
         let now = Instant::now();
-        let entry = log
-            .entry(reason.clone())
-            .or_insert((now - REJECT_LOG_INTERVAL, 0));
+        let entry = log.entry(reason.clone()).or_insert((now - REJECT_LOG_INTERVAL, 0));
         entry.1 += 1;
         if now.duration_since(entry.0) >= REJECT_LOG_INTERVAL {
             let since_last = entry.1;

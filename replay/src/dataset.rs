@@ -39,25 +39,17 @@ pub struct LoadStats {
 pub fn expand_patterns(patterns: &[String]) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for pattern in patterns {
-        let paths = glob::glob(pattern).map_err(|e| ReplayError::Dataset {
-            pattern: pattern.clone(),
-            message: e.to_string(),
-        })?;
+        let paths = glob::glob(pattern)
+            .map_err(|e| ReplayError::Dataset { pattern: pattern.clone(), message: e.to_string() })?;
         let before = files.len();
         for path in paths {
-            let path = path.map_err(|e| ReplayError::Dataset {
-                pattern: pattern.clone(),
-                message: e.to_string(),
-            })?;
+            let path = path.map_err(|e| ReplayError::Dataset { pattern: pattern.clone(), message: e.to_string() })?;
             if path.is_file() {
                 files.push(path);
             }
         }
         if files.len() == before {
-            return Err(ReplayError::Dataset {
-                pattern: pattern.clone(),
-                message: "matches no file".into(),
-            });
+            return Err(ReplayError::Dataset { pattern: pattern.clone(), message: "matches no file".into() });
         }
     }
     files.sort();
@@ -66,24 +58,11 @@ pub fn expand_patterns(patterns: &[String]) -> Result<Vec<PathBuf>> {
 }
 
 /// Calls `f` with each chunk of one MCAP file and its origin.
-pub fn for_each_chunk(
-    path: &Path,
-    stats: &mut LoadStats,
-    mut f: impl FnMut(&Origin, &pb::Chunk),
-) -> Result<()> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| ReplayError::io(format!("reading {}", path.display()), e))?;
-    let fallback = Origin::Recording(
-        path.file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-    );
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| ReplayError::Mcap {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+pub fn for_each_chunk(path: &Path, stats: &mut LoadStats, mut f: impl FnMut(&Origin, &pb::Chunk)) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(|e| ReplayError::io(format!("reading {}", path.display()), e))?;
+    let fallback = Origin::Recording(path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
+    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
     stats.files += 1;
     for message in stream {
         let message = match message {
@@ -94,11 +73,7 @@ pub fn for_each_chunk(
                 break;
             }
         };
-        let is_chunk = message
-            .channel
-            .schema
-            .as_ref()
-            .is_some_and(|s| s.name == stride_proto::CHUNK_MESSAGE_NAME);
+        let is_chunk = message.channel.schema.as_ref().is_some_and(|s| s.name == stride_proto::CHUNK_MESSAGE_NAME);
         if !is_chunk {
             continue;
         }
@@ -111,11 +86,7 @@ pub fn for_each_chunk(
             }
         };
         stats.chunks += 1;
-        let origin = message
-            .channel
-            .metadata
-            .get("run_id")
-            .map(|run| Origin::Recording(run.clone()));
+        let origin = message.channel.metadata.get("run_id").map(|run| Origin::Recording(run.clone()));
         f(origin.as_ref().unwrap_or(&fallback), &chunk);
     }
     Ok(())

@@ -43,10 +43,7 @@ pub struct ReplayGrpc {
 impl ReplayGrpc {
     /// A service over `core`.
     pub fn new(core: Arc<ReplayCore>, default_prefetch: u32) -> Self {
-        Self {
-            core,
-            default_prefetch,
-        }
+        Self { core, default_prefetch }
     }
 }
 
@@ -116,8 +113,7 @@ async fn next_batch(
                         *rng = moved;
                         batch
                     }?;
-                    core.samples_served
-                        .fetch_add(rows as u64, Ordering::Relaxed);
+                    core.samples_served.fetch_add(rows as u64, Ordering::Relaxed);
                     return Ok(batch);
                 }
                 "the samples-per-insert limit is waiting for inserts".to_string()
@@ -129,14 +125,8 @@ async fn next_batch(
         match wait {
             Wait::Never => return Err(ServiceError::FailedPrecondition(blocked).into()),
             Wait::Until(deadline) => {
-                if tokio::time::timeout_at(deadline.into(), arrived)
-                    .await
-                    .is_err()
-                {
-                    return Err(ServiceError::DeadlineExceeded(format!(
-                        "deadline passed: {blocked}"
-                    ))
-                    .into());
+                if tokio::time::timeout_at(deadline.into(), arrived).await.is_err() {
+                    return Err(ServiceError::DeadlineExceeded(format!("deadline passed: {blocked}")).into());
                 }
             }
             Wait::Forever => {
@@ -147,11 +137,7 @@ async fn next_batch(
     }
 }
 
-fn build(
-    core: &ReplayCore,
-    plan: &crate::sample_spec::SamplePlan,
-    rng: &mut Pcg64Mcg,
-) -> Result<Batch, Status> {
+fn build(core: &ReplayCore, plan: &crate::sample_spec::SamplePlan, rng: &mut Pcg64Mcg) -> Result<Batch, Status> {
     let mut buffers = BatchBuffers::default();
     let store = core.store.read();
     sample_into(&store, plan, rng, &mut buffers)
@@ -166,27 +152,19 @@ type BatchStream = Pin<Box<dyn Stream<Item = Result<Batch, Status>> + Send>>;
 impl ReplayService for ReplayGrpc {
     #[instrument(skip_all, fields(batch_size = request.get_ref().batch_size, mode = request.get_ref().mode))]
     async fn sample(&self, request: Request<SampleRequest>) -> Result<Response<Batch>, Status> {
-        let wait = grpc_timeout(request.metadata())
-            .map_or(Wait::Never, |t| Wait::Until(Instant::now() + t));
-        let spec =
-            SampleSpec::from_request(request.get_ref(), &self.core.limits).inspect_err(|e| {
-                warn!(error = %e, "sample request refused");
-            })?;
+        let wait = grpc_timeout(request.metadata()).map_or(Wait::Never, |t| Wait::Until(Instant::now() + t));
+        let spec = SampleSpec::from_request(request.get_ref(), &self.core.limits).inspect_err(|e| {
+            warn!(error = %e, "sample request refused");
+        })?;
         let mut rng = new_rng(spec.seed);
-        next_batch(&self.core, &spec, &mut rng, wait)
-            .await
-            .map(Response::new)
+        next_batch(&self.core, &spec, &mut rng, wait).await.map(Response::new)
     }
 
     type SampleStreamStream = BatchStream;
 
     #[instrument(skip_all, fields(batch_size = request.get_ref().batch_size, mode = request.get_ref().mode))]
-    async fn sample_stream(
-        &self,
-        request: Request<SampleRequest>,
-    ) -> Result<Response<BatchStream>, Status> {
-        let wait = grpc_timeout(request.metadata())
-            .map_or(Wait::Forever, |t| Wait::Until(Instant::now() + t));
+    async fn sample_stream(&self, request: Request<SampleRequest>) -> Result<Response<BatchStream>, Status> {
+        let wait = grpc_timeout(request.metadata()).map_or(Wait::Forever, |t| Wait::Until(Instant::now() + t));
         let spec = SampleSpec::from_request(request.get_ref(), &self.core.limits)?;
         let prefetch = spec.prefetch.unwrap_or(self.default_prefetch).max(1) as usize;
         let (tx, rx) = tokio::sync::mpsc::channel(prefetch);
@@ -202,9 +180,7 @@ impl ReplayService for ReplayGrpc {
                 }
             }
         });
-        Ok(Response::new(Box::pin(
-            tokio_stream::wrappers::ReceiverStream::new(rx),
-        )))
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }
 
     async fn info(&self, _request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
@@ -214,22 +190,16 @@ impl ReplayService for ReplayGrpc {
     }
 
     #[instrument(skip_all)]
-    async fn insert(
-        &self,
-        request: Request<Streaming<pb::Chunk>>,
-    ) -> Result<Response<InsertAck>, Status> {
+    async fn insert(&self, request: Request<Streaming<pb::Chunk>>) -> Result<Response<InsertAck>, Status> {
         let mut stream = request.into_inner();
         let mut ack = InsertAck::default();
         while let Some(chunk) = stream.next().await {
             let chunk = chunk?;
             let outcome = match ChunkView::from_proto(&chunk) {
-                Ok(view) => {
-                    tokio::task::block_in_place(|| self.core.offer(&Origin::Live, &view, true))
-                }
+                Ok(view) => tokio::task::block_in_place(|| self.core.offer(&Origin::Live, &view, true)),
                 Err(layout) => {
                     let rejection = Rejection::from(layout);
-                    self.core
-                        .reject_unviewable(chunk.actor_id, chunk.sequence, &rejection);
+                    self.core.reject_unviewable(chunk.actor_id, chunk.sequence, &rejection);
                     Some(IngestOutcome::Rejected(rejection))
                 }
             };

@@ -62,10 +62,7 @@ impl StepsDraw {
         let real = match rule {
             HorizonRule::OneStep => 1.0,
             HorizonRule::Adaptive { horizon_seconds } => horizon_seconds / dt,
-            HorizonRule::MaxN {
-                horizon_seconds,
-                min_dt,
-            } => horizon_seconds / min_dt,
+            HorizonRule::MaxN { horizon_seconds, min_dt } => horizon_seconds / min_dt,
             HorizonRule::Fixed(n) => f64::from(n),
         };
         let nearest = real.round();
@@ -75,25 +72,13 @@ impl StepsDraw {
             (real.floor(), real - real.floor())
         };
         // At least one step: a horizon shorter than δt still needs one reward.
-        let (floor, frac) = if floor < 1.0 {
-            (1.0, 0.0)
-        } else {
-            (floor, frac)
-        };
-        Self {
-            floor: floor.min(f64::from(u32::MAX)) as u32,
-            frac,
-            rounding,
-        }
+        let (floor, frac) = if floor < 1.0 { (1.0, 0.0) } else { (floor, frac) };
+        Self { floor: floor.min(f64::from(u32::MAX)) as u32, frac, rounding }
     }
 
     /// The largest n this table can draw.
     pub fn max(&self) -> u32 {
-        if self.frac > 0.0 && self.rounding == Rounding::Bernoulli {
-            self.floor.saturating_add(1)
-        } else {
-            self.floor
-        }
+        if self.frac > 0.0 && self.rounding == Rounding::Bernoulli { self.floor.saturating_add(1) } else { self.floor }
     }
 
     /// The expected n.
@@ -106,10 +91,7 @@ impl StepsDraw {
 
     /// One draw.
     pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> u32 {
-        if self.frac > 0.0
-            && self.rounding == Rounding::Bernoulli
-            && rng.random::<f64>() < self.frac
-        {
+        if self.frac > 0.0 && self.rounding == Rounding::Bernoulli && rng.random::<f64>() < self.frac {
             self.floor + 1
         } else {
             self.floor
@@ -120,11 +102,7 @@ impl StepsDraw {
 /// γ_δt: with per-δt scaling γ^(δt / reference δt) so that a second of time is
 /// discounted the same in every table; otherwise γ per step.
 pub fn per_step_gamma(gamma: f64, dt: f64, reference_dt: f64, per_dt: bool) -> f64 {
-    if per_dt {
-        gamma.powf(dt / reference_dt)
-    } else {
-        gamma
-    }
+    if per_dt { gamma.powf(dt / reference_dt) } else { gamma }
 }
 
 #[cfg(test)]
@@ -135,34 +113,21 @@ mod tests {
 
     #[test]
     fn pendulum_horizons_are_exact_integers() {
-        let rule = HorizonRule::Adaptive {
-            horizon_seconds: 0.02,
-        };
+        let rule = HorizonRule::Adaptive { horizon_seconds: 0.02 };
         for (dt, n) in [(0.02, 1), (0.01, 2), (0.005, 4)] {
             let draw = StepsDraw::new(rule, dt, Rounding::Bernoulli);
             assert_eq!((draw.max(), draw.mean()), (n, f64::from(n)), "dt {dt}");
         }
-        let max_n = HorizonRule::MaxN {
-            horizon_seconds: 0.02,
-            min_dt: 0.005,
-        };
+        let max_n = HorizonRule::MaxN { horizon_seconds: 0.02, min_dt: 0.005 };
         assert_eq!(StepsDraw::new(max_n, 0.02, Rounding::Bernoulli).max(), 4);
-        assert_eq!(
-            StepsDraw::new(HorizonRule::OneStep, 0.005, Rounding::Bernoulli).max(),
-            1
-        );
-        assert_eq!(
-            StepsDraw::new(HorizonRule::Fixed(7), 0.005, Rounding::Bernoulli).max(),
-            7
-        );
+        assert_eq!(StepsDraw::new(HorizonRule::OneStep, 0.005, Rounding::Bernoulli).max(), 1);
+        assert_eq!(StepsDraw::new(HorizonRule::Fixed(7), 0.005, Rounding::Bernoulli).max(), 7);
     }
 
     #[test]
     fn kitchen_fraction_rounds_by_bernoulli_or_floor() {
         // Kitchen: frame skip 30 with N = frame skip 40 → n = 4/3.
-        let rule = HorizonRule::Adaptive {
-            horizon_seconds: 40.0 * 0.002,
-        };
+        let rule = HorizonRule::Adaptive { horizon_seconds: 40.0 * 0.002 };
         let bern = StepsDraw::new(rule, 30.0 * 0.002, Rounding::Bernoulli);
         assert_eq!(bern.max(), 2);
         assert!((bern.mean() - 4.0 / 3.0).abs() < 1e-12);
@@ -175,19 +140,14 @@ mod tests {
     #[test]
     fn bernoulli_frequency_within_binomial_bound() {
         // p = 1/3; 60_000 draws; 5 standard deviations of the binomial count.
-        let rule = HorizonRule::Adaptive {
-            horizon_seconds: 0.08,
-        };
+        let rule = HorizonRule::Adaptive { horizon_seconds: 0.08 };
         let draw = StepsDraw::new(rule, 0.06, Rounding::Bernoulli);
         let mut rng = Pcg64Mcg::seed_from_u64(7);
         let trials = 60_000u32;
         let ceil = (0..trials).filter(|_| draw.draw(&mut rng) == 2).count() as f64;
         let p = 1.0 / 3.0;
         let sd = (f64::from(trials) * p * (1.0 - p)).sqrt();
-        assert!(
-            (ceil - f64::from(trials) * p).abs() < 5.0 * sd,
-            "ceil count {ceil}"
-        );
+        assert!((ceil - f64::from(trials) * p).abs() < 5.0 * sd, "ceil count {ceil}");
     }
 
     #[test]

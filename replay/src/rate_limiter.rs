@@ -50,8 +50,7 @@ impl RateLimiter {
         match &self.ratio {
             None => true,
             Some(r) => {
-                c.inserted * r.samples_per_insert - c.sampled
-                    <= self.min_size * r.samples_per_insert + r.error_buffer
+                c.inserted * r.samples_per_insert - c.sampled <= self.min_size * r.samples_per_insert + r.error_buffer
             }
         }
     }
@@ -59,25 +58,32 @@ impl RateLimiter {
     /// Blocks the ingest thread while inserting would run ahead of sampling.
     /// Returns false if `shutdown` was set while waiting.
     pub fn wait_to_insert(&self, shutdown: &AtomicBool) -> bool {
+        if self.ratio.is_none() {
+            return true;
+        }
         let mut counts = self.counts.lock();
         while !self.may_insert(&counts) {
             if shutdown.load(Ordering::Relaxed) {
                 return false;
             }
-            self.insert_ready
-                .wait_for(&mut counts, Duration::from_millis(50));
+            self.insert_ready.wait_for(&mut counts, Duration::from_millis(50));
         }
         true
     }
 
     /// Records inserted transitions and wakes waiting samplers.
     pub fn inserted(&self, transitions: u64) {
-        self.counts.lock().inserted += transitions as f64;
+        if self.ratio.is_some() {
+            self.counts.lock().inserted += transitions as f64;
+        }
         self.data_arrived.notify_waiters();
     }
 
     /// Takes `rows` from the sampling budget if the ratio allows it now.
     pub fn try_sample(&self, rows: usize) -> bool {
+        if self.ratio.is_none() {
+            return true;
+        }
         let mut counts = self.counts.lock();
         let allowed = match &self.ratio {
             None => true,
@@ -108,20 +114,11 @@ mod tests {
 
     #[test]
     fn ratio_bounds_both_sides() {
-        let limiter = RateLimiter::new(
-            Some(RateLimitConfig {
-                samples_per_insert: 2.0,
-                error_buffer: 100.0,
-            }),
-            50,
-        );
+        let limiter = RateLimiter::new(Some(RateLimitConfig { samples_per_insert: 2.0, error_buffer: 100.0 }), 50);
         let stop = AtomicBool::new(false);
         assert!(!limiter.try_sample(10), "below min size");
         limiter.inserted(50);
-        assert!(
-            limiter.try_sample(100),
-            "error buffer allows 100 rows at min size"
-        );
+        assert!(limiter.try_sample(100), "error buffer allows 100 rows at min size");
         assert!(!limiter.try_sample(1));
         limiter.inserted(10);
         assert!(limiter.try_sample(20), "10 inserts buy 20 rows");
@@ -130,10 +127,7 @@ mod tests {
         assert!(limiter.wait_to_insert(&stop));
         limiter.inserted(101);
         stop.store(true, Ordering::Relaxed);
-        assert!(
-            !limiter.wait_to_insert(&stop),
-            "blocked inserter gives up on shutdown"
-        );
+        assert!(!limiter.wait_to_insert(&stop), "blocked inserter gives up on shutdown");
     }
 
     #[test]

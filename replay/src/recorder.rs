@@ -51,9 +51,8 @@ pub struct Recorder {
 impl Recorder {
     /// Starts recording into `config.dir`, files named `<run_id>-<index>.mcap`.
     pub fn start(config: &RecordConfig, run_id: &str) -> Result<Self> {
-        std::fs::create_dir_all(&config.dir).map_err(|e| {
-            ReplayError::io(format!("creating record dir {}", config.dir.display()), e)
-        })?;
+        std::fs::create_dir_all(&config.dir)
+            .map_err(|e| ReplayError::io(format!("creating record dir {}", config.dir.display()), e))?;
         let (tx, rx) = sync_channel(QUEUE_CHUNKS);
         let mut writer = SegmentWriter::new(config.clone(), run_id.to_owned());
         // Open the first segment now so a bad directory fails at start, not later.
@@ -62,22 +61,16 @@ impl Recorder {
             .name("mcap-recorder".into())
             .spawn(move || writer.run(rx))
             .map_err(|e| ReplayError::io("spawning the recorder thread", e))?;
-        Ok(Self {
-            tx: Some(tx),
-            thread: Some(thread),
-        })
+        Ok(Self { tx: Some(tx), thread: Some(thread) })
     }
 
     /// Queues one accepted chunk; blocks while the queue is full.
     pub fn record(&self, chunk: pb::Chunk) -> Result<()> {
-        let tx = self.tx.as_ref().ok_or_else(|| ReplayError::Mcap {
-            path: "-".into(),
-            message: "recorder finished".into(),
-        })?;
-        tx.send(chunk).map_err(|_| ReplayError::Mcap {
-            path: "-".into(),
-            message: "recorder thread stopped".into(),
-        })
+        let tx = self
+            .tx
+            .as_ref()
+            .ok_or_else(|| ReplayError::Mcap { path: "-".into(), message: "recorder finished".into() })?;
+        tx.send(chunk).map_err(|_| ReplayError::Mcap { path: "-".into(), message: "recorder thread stopped".into() })
     }
 
     /// Drains the queue, closes the last segment and reports what was written.
@@ -88,10 +81,9 @@ impl Recorder {
     fn finish_inner(&mut self) -> Result<RecordStats> {
         drop(self.tx.take());
         match self.thread.take() {
-            Some(thread) => thread.join().map_err(|_| ReplayError::Mcap {
-                path: "-".into(),
-                message: "recorder thread panicked".into(),
-            })?,
+            Some(thread) => thread
+                .join()
+                .map_err(|_| ReplayError::Mcap { path: "-".into(), message: "recorder thread panicked".into() })?,
             None => Ok(RecordStats::default()),
         }
     }
@@ -136,10 +128,7 @@ impl SegmentWriter {
         let mut buf = Vec::new();
         while let Ok(chunk) = rx.recv() {
             buf.clear();
-            chunk.encode(&mut buf).map_err(|e| ReplayError::Mcap {
-                path: "-".into(),
-                message: e.to_string(),
-            })?;
+            chunk.encode(&mut buf).map_err(|e| ReplayError::Mcap { path: "-".into(), message: e.to_string() })?;
             if self.bytes >= self.config.segment_bytes {
                 self.close_segment()?;
             }
@@ -147,52 +136,32 @@ impl SegmentWriter {
                 self.open_segment()?;
             }
             let channel_id = self.channel(&chunk)?;
-            let now = SystemTime::now()
-                .duration_since(UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .unwrap_or(0);
-            let header = MessageHeader {
-                channel_id,
-                sequence: chunk.sequence as u32,
-                log_time: now,
-                publish_time: now,
-            };
+            let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+            let header =
+                MessageHeader { channel_id, sequence: chunk.sequence as u32, log_time: now, publish_time: now };
             let (path, writer) = self.current.as_mut().expect("opened above");
             writer
                 .write_to_known_channel(&header, &buf)
-                .map_err(|e| ReplayError::Mcap {
-                    path: path.display().to_string(),
-                    message: e.to_string(),
-                })?;
+                .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
             self.bytes += buf.len() as u64;
             self.stats.messages += 1;
         }
         self.close_segment()?;
-        info!(
-            segments = self.stats.segments.len(),
-            messages = self.stats.messages,
-            "mcap recording finished"
-        );
+        info!(segments = self.stats.segments.len(), messages = self.stats.messages, "mcap recording finished");
         Ok(self.stats)
     }
 
     fn open_segment(&mut self) -> Result<()> {
-        let path = self
-            .config
-            .dir
-            .join(format!("{}-{:05}.mcap", self.run_id, self.index));
+        let path = self.config.dir.join(format!("{}-{:05}.mcap", self.run_id, self.index));
         self.index += 1;
-        let file = File::create(&path)
-            .map_err(|e| ReplayError::io(format!("creating {}", path.display()), e))?;
+        let file = File::create(&path).map_err(|e| ReplayError::io(format!("creating {}", path.display()), e))?;
         let compression = match self.config.compression.as_str() {
             "zstd" => Some(mcap::Compression::Zstd),
             "lz4" => Some(mcap::Compression::Lz4),
             _ => None,
         };
-        let mcap_err = |e: mcap::McapError| ReplayError::Mcap {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        };
+        let mcap_err =
+            |e: mcap::McapError| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() };
         let mut writer = mcap::WriteOptions::new()
             .compression(compression)
             .profile("")
@@ -200,11 +169,7 @@ impl SegmentWriter {
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
         self.schema_id = writer
-            .add_schema(
-                stride_proto::CHUNK_MESSAGE_NAME,
-                "protobuf",
-                stride_proto::FILE_DESCRIPTOR_SET,
-            )
+            .add_schema(stride_proto::CHUNK_MESSAGE_NAME, "protobuf", stride_proto::FILE_DESCRIPTOR_SET)
             .map_err(mcap_err)?;
         let metadata = mcap::records::Metadata {
             name: "stride".into(),
@@ -224,11 +189,7 @@ impl SegmentWriter {
             return Ok(id);
         }
         let (path, writer) = self.current.as_mut().expect("segment open");
-        let topic = TableKey {
-            env_id: chunk.env_id.clone(),
-            dt: chunk.dt,
-        }
-        .topic();
+        let topic = TableKey { env_id: chunk.env_id.clone(), dt: chunk.dt }.topic();
         let metadata = BTreeMap::from([
             ("run_id".to_string(), self.run_id.clone()),
             ("env_id".to_string(), chunk.env_id.clone()),
@@ -236,20 +197,16 @@ impl SegmentWriter {
         ]);
         let id = writer
             .add_channel(self.schema_id, &topic, "protobuf", &metadata)
-            .map_err(|e| ReplayError::Mcap {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
+            .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
         self.channels.insert(key, id);
         Ok(id)
     }
 
     fn close_segment(&mut self) -> Result<()> {
         if let Some((path, mut writer)) = self.current.take() {
-            writer.finish().map_err(|e| ReplayError::Mcap {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
+            writer
+                .finish()
+                .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
             info!(path = %path.display(), bytes = self.bytes, "mcap segment closed");
             self.stats.segments.push(path);
         }

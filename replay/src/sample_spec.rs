@@ -80,20 +80,14 @@ pub struct SampleSpec {
 
 impl SampleSpec {
     /// Checks a request against the limits and applies defaults.
-    pub fn from_request(
-        req: &pb::SampleRequest,
-        limits: &SampleLimits,
-    ) -> Result<Self, ServiceError> {
+    pub fn from_request(req: &pb::SampleRequest, limits: &SampleLimits) -> Result<Self, ServiceError> {
         if req.batch_size == 0 {
             return Err(ServiceError::invalid("batch_size", "must be > 0"));
         }
         if req.batch_size > limits.max_batch_size {
             return Err(ServiceError::invalid(
                 "batch_size",
-                format!(
-                    "{} is above the server's maximum {}",
-                    req.batch_size, limits.max_batch_size
-                ),
+                format!("{} is above the server's maximum {}", req.batch_size, limits.max_batch_size),
             ));
         }
         let mode = match SampleMode::try_from(req.mode) {
@@ -102,37 +96,25 @@ impl SampleSpec {
             Ok(SampleMode::MaxN) => ModeKind::MaxN,
             Ok(SampleMode::Fixed) => {
                 if req.fixed_n == 0 {
-                    return Err(ServiceError::invalid(
-                        "fixed_n",
-                        "SAMPLE_MODE_FIXED needs fixed_n >= 1",
-                    ));
+                    return Err(ServiceError::invalid("fixed_n", "SAMPLE_MODE_FIXED needs fixed_n >= 1"));
                 }
                 if req.fixed_n > limits.max_n {
                     return Err(ServiceError::invalid(
                         "fixed_n",
-                        format!(
-                            "{} is beyond the window limit {}",
-                            req.fixed_n, limits.max_n
-                        ),
+                        format!("{} is beyond the window limit {}", req.fixed_n, limits.max_n),
                     ));
                 }
                 ModeKind::Fixed(req.fixed_n)
             }
             Err(_) => {
-                return Err(ServiceError::invalid(
-                    "mode",
-                    format!("unknown sample mode {}", req.mode),
-                ));
+                return Err(ServiceError::invalid("mode", format!("unknown sample mode {}", req.mode)));
             }
         };
         let rounding = match pb::Rounding::try_from(req.rounding) {
             Ok(pb::Rounding::Unspecified | pb::Rounding::Bernoulli) => Rounding::Bernoulli,
             Ok(pb::Rounding::Floor) => Rounding::Floor,
             Err(_) => {
-                return Err(ServiceError::invalid(
-                    "rounding",
-                    format!("unknown rounding {}", req.rounding),
-                ));
+                return Err(ServiceError::invalid("rounding", format!("unknown rounding {}", req.rounding)));
             }
         };
         let per_dt_discount = match DiscountScaling::try_from(req.discount_scaling) {
@@ -149,34 +131,18 @@ impl SampleSpec {
             Ok(Mix::Unspecified | Mix::EqualPerDt) => MixRule::EqualPerDt,
             Ok(Mix::Proportional) => MixRule::Proportional,
             Err(_) => {
-                return Err(ServiceError::invalid(
-                    "mix",
-                    format!("unknown mix {}", req.mix),
-                ));
+                return Err(ServiceError::invalid("mix", format!("unknown mix {}", req.mix)));
             }
         };
         if !req.horizon_seconds.is_finite() || req.horizon_seconds < 0.0 {
-            return Err(ServiceError::invalid(
-                "horizon_seconds",
-                "must be finite and >= 0 (0: largest δt)",
-            ));
+            return Err(ServiceError::invalid("horizon_seconds", "must be finite and >= 0 (0: largest δt)"));
         }
         let gamma = if req.gamma == 0.0 { 0.99 } else { req.gamma };
         if !gamma.is_finite() || gamma <= 0.0 || gamma > 1.0 {
-            return Err(ServiceError::invalid(
-                "gamma",
-                format!("{} is not in (0, 1]", req.gamma),
-            ));
+            return Err(ServiceError::invalid("gamma", format!("{} is not in (0, 1]", req.gamma)));
         }
-        if let Some(bad) = req
-            .dt_filter
-            .iter()
-            .find(|dt| !dt.is_finite() || **dt <= 0.0)
-        {
-            return Err(ServiceError::invalid(
-                "dt_filter",
-                format!("{bad} is not a time step > 0"),
-            ));
+        if let Some(bad) = req.dt_filter.iter().find(|dt| !dt.is_finite() || **dt <= 0.0) {
+            return Err(ServiceError::invalid("dt_filter", format!("{bad} is not a time step > 0")));
         }
         Ok(Self {
             batch_size: req.batch_size as usize,
@@ -229,44 +195,31 @@ pub enum PlanError {
 
 impl SampleSpec {
     /// Selects tables and fixes each table's n.
-    pub fn plan(
-        &self,
-        store: &ReplayStore,
-        limits: &SampleLimits,
-    ) -> Result<SamplePlan, PlanError> {
+    pub fn plan(&self, store: &ReplayStore, limits: &SampleLimits) -> Result<SamplePlan, PlanError> {
         let tables = store.tables();
         let selected: Vec<usize> = (0..tables.len())
             .filter(|&i| {
                 let key = tables[i].key();
                 self.env_id.as_ref().is_none_or(|env| &key.env_id == env)
                     && (self.dt_filter.is_empty()
-                        || self
-                            .dt_filter
-                            .iter()
-                            .any(|dt| (dt - key.dt).abs() <= DT_MATCH_TOLERANCE))
+                        || self.dt_filter.iter().any(|dt| (dt - key.dt).abs() <= DT_MATCH_TOLERANCE))
             })
             .collect();
         if selected.is_empty() {
             if tables.is_empty() {
-                return Err(PlanError::TooSmall(
-                    "no data yet: the replay holds no table".into(),
-                ));
+                return Err(PlanError::TooSmall("no data yet: the replay holds no table".into()));
             }
             let have: Vec<String> = tables.iter().map(|t| t.key().topic()).collect();
-            let field = if self.dt_filter.is_empty() {
-                "env_id"
-            } else {
-                "dt_filter"
-            };
+            let field = if self.dt_filter.is_empty() { "env_id" } else { "dt_filter" };
             return Err(PlanError::Invalid(ServiceError::invalid(
                 field,
                 format!("matches no table; tables are {}", have.join(", ")),
             )));
         }
         let first = &tables[selected[0]];
-        if let Some(&odd) = selected.iter().find(|&&i| {
-            tables[i].obs_dim() != first.obs_dim() || tables[i].act_dim() != first.act_dim()
-        }) {
+        if let Some(&odd) =
+            selected.iter().find(|&&i| tables[i].obs_dim() != first.obs_dim() || tables[i].act_dim() != first.act_dim())
+        {
             return Err(PlanError::Invalid(ServiceError::invalid(
                 "env_id",
                 format!(
@@ -280,19 +233,10 @@ impl SampleSpec {
         let small: Vec<String> = selected
             .iter()
             .filter(|&&i| tables[i].transitions() < min_size)
-            .map(|&i| {
-                format!(
-                    "{} has {} of {min_size}",
-                    tables[i].key().topic(),
-                    tables[i].transitions()
-                )
-            })
+            .map(|&i| format!("{} has {} of {min_size}", tables[i].key().topic(), tables[i].transitions()))
             .collect();
         if !small.is_empty() {
-            return Err(PlanError::TooSmall(format!(
-                "tables below the minimum size: {}",
-                small.join(", ")
-            )));
+            return Err(PlanError::TooSmall(format!("tables below the minimum size: {}", small.join(", "))));
         }
         let dts = selected.iter().map(|&i| tables[i].key().dt);
         let max_dt = dts.clone().fold(f64::MIN, f64::max);
@@ -301,10 +245,7 @@ impl SampleSpec {
         let rule = match self.mode {
             ModeKind::OneStep => HorizonRule::OneStep,
             ModeKind::Adaptive => HorizonRule::Adaptive { horizon_seconds },
-            ModeKind::MaxN => HorizonRule::MaxN {
-                horizon_seconds,
-                min_dt,
-            },
+            ModeKind::MaxN => HorizonRule::MaxN { horizon_seconds, min_dt },
             ModeKind::Fixed(n) => HorizonRule::Fixed(n),
         };
         let mut plans = Vec::with_capacity(selected.len());
@@ -324,23 +265,11 @@ impl SampleSpec {
             }
             // γ per second is fixed by the coarsest table of the environment in the
             // whole replay, so a δt filter (individual training) keeps the same γ_δt.
-            let reference_dt = tables
-                .iter()
-                .filter(|t| t.key().env_id == key.env_id)
-                .map(|t| t.key().dt)
-                .fold(f64::MIN, f64::max);
+            let reference_dt =
+                tables.iter().filter(|t| t.key().env_id == key.env_id).map(|t| t.key().dt).fold(f64::MIN, f64::max);
             let gamma = per_step_gamma(self.gamma, key.dt, reference_dt, self.per_dt_discount);
-            plans.push(TablePlan {
-                table: i,
-                steps,
-                gamma,
-            });
+            plans.push(TablePlan { table: i, steps, gamma });
         }
-        Ok(SamplePlan {
-            tables: plans,
-            mix: self.mix,
-            batch_size: self.batch_size,
-            horizon_seconds,
-        })
+        Ok(SamplePlan { tables: plans, mix: self.mix, batch_size: self.batch_size, horizon_seconds })
     }
 }

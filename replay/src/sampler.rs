@@ -152,11 +152,7 @@ fn split_rows<R: Rng + ?Sized>(plan: &SamplePlan, store: &ReplayStore, rng: &mut
         }
         MixRule::Proportional => {
             rows.iter_mut().for_each(|r| *r = 0);
-            let counts: Vec<u64> = plan
-                .tables
-                .iter()
-                .map(|t| store.tables()[t.table].transitions())
-                .collect();
+            let counts: Vec<u64> = plan.tables.iter().map(|t| store.tables()[t.table].transitions()).collect();
             let total: u64 = counts.iter().sum();
             for _ in 0..plan.batch_size {
                 let mut u = rng.random_range(0..total);
@@ -189,10 +185,7 @@ pub fn sample_into<R: Rng + ?Sized>(
     let rows = split_rows(plan, store, rng);
     for (ti, (table_plan, &count)) in plan.tables.iter().zip(&rows).enumerate() {
         let table = &store.tables()[table_plan.table];
-        out.table_refs.push(pb::TableRef {
-            env_id: table.key().env_id.clone(),
-            dt: table.key().dt,
-        });
+        out.table_refs.push(pb::TableRef { env_id: table.key().env_id.clone(), dt: table.key().dt });
         for _ in 0..count {
             let n = table_plan.steps.draw(rng);
             let (episode, start) = draw_start(table, n, rng)?;
@@ -203,11 +196,7 @@ pub fn sample_into<R: Rng + ?Sized>(
 }
 
 /// A uniform start among the table's transitions whose n-window fits.
-fn draw_start<R: Rng + ?Sized>(
-    table: &Table,
-    n: u32,
-    rng: &mut R,
-) -> Result<(usize, usize), NoWindow> {
+fn draw_start<R: Rng + ?Sized>(table: &Table, n: u32, rng: &mut R) -> Result<(usize, usize), NoWindow> {
     let episodes = table.episodes();
     let max_len = table.max_transitions();
     if max_len > 0 {
@@ -225,22 +214,10 @@ fn draw_start<R: Rng + ?Sized>(
             return Ok((e, t));
         }
     }
-    Err(NoWindow {
-        topic: table.key().topic(),
-        n,
-        tries: MAX_TRIES_PER_ROW,
-    })
+    Err(NoWindow { topic: table.key().topic(), n, tries: MAX_TRIES_PER_ROW })
 }
 
-fn push_row(
-    out: &mut BatchBuffers,
-    table: &Table,
-    e: usize,
-    t: usize,
-    n: u32,
-    gamma: f64,
-    table_index: u32,
-) {
+fn push_row(out: &mut BatchBuffers, table: &Table, e: usize, t: usize, n: u32, gamma: f64, table_index: u32) {
     let (od, ad) = (table.obs_dim(), table.act_dim());
     let episode = &table.episodes()[e];
     let steps = episode.steps();
@@ -253,18 +230,13 @@ fn push_row(
         discount *= gamma;
     }
     let terminal = episode.end == EpisodeEnd::Terminal && end == steps;
-    out.obs
-        .extend_from_slice(&episode.obs[t * od..(t + 1) * od]);
-    out.act
-        .extend_from_slice(&episode.act[t * ad..(t + 1) * ad]);
+    out.obs.extend_from_slice(&episode.obs[t * od..(t + 1) * od]);
+    out.act.extend_from_slice(&episode.act[t * ad..(t + 1) * ad]);
     out.reward.push(reward as f32);
-    out.discount
-        .push(if terminal { 0.0 } else { discount as f32 });
-    out.next_obs
-        .extend_from_slice(&episode.obs[end * od..(end + 1) * od]);
+    out.discount.push(if terminal { 0.0 } else { discount as f32 });
+    out.next_obs.extend_from_slice(&episode.obs[end * od..(end + 1) * od]);
     if end < steps {
-        out.next_act
-            .extend_from_slice(&episode.act[end * ad..(end + 1) * ad]);
+        out.next_act.extend_from_slice(&episode.act[end * ad..(end + 1) * ad]);
         out.next_act_valid.push(1.0);
     } else {
         out.next_act.extend(std::iter::repeat_n(0.0, ad));

@@ -17,7 +17,6 @@ use stride_proto::ChunkView;
 use stride_proto::pb::replay_service_server::ReplayServiceServer;
 use stride_proto::tonic::transport::Server;
 use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
 use tracing::info;
 
 use crate::config::ReplayConfig;
@@ -51,10 +50,7 @@ pub struct ReplayReport {
 
 /// A fresh id for this run's recording (names its segments).
 pub fn new_run_id() -> String {
-    let ms = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_millis())
-        .unwrap_or(0);
+    let ms = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis()).unwrap_or(0);
     format!("run-{ms}-{}", std::process::id())
 }
 
@@ -63,18 +59,12 @@ pub fn load_datasets(core: &ReplayCore, patterns: &[String]) -> Result<LoadStats
     let mut stats = LoadStats::default();
     let started = Instant::now();
     for path in dataset::expand_patterns(patterns)? {
-        dataset::for_each_chunk(
-            &path,
-            &mut stats,
-            |origin, chunk| match ChunkView::from_proto(chunk) {
-                Ok(view) => {
-                    core.offer(origin, &view, false);
-                }
-                Err(layout) => {
-                    core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout))
-                }
-            },
-        )?;
+        dataset::for_each_chunk(&path, &mut stats, |origin, chunk| match ChunkView::from_proto(chunk) {
+            Ok(view) => {
+                core.offer(origin, &view, false);
+            }
+            Err(layout) => core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
+        })?;
     }
     let store = core.store.read();
     info!(
@@ -98,11 +88,7 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<ReplayReport> {
     config.validate().map_err(ReplayError::Config)?;
-    let limits = SampleLimits {
-        max_batch_size: config.max_batch_size,
-        max_n: config.max_n,
-        min_size: config.min_size,
-    };
+    let limits = SampleLimits { max_batch_size: config.max_batch_size, max_n: config.max_n, min_size: config.min_size };
     let core = Arc::new(ReplayCore::new(
         ReplayStore::new(config.capacity_per_table),
         RateLimiter::new(config.rate_limit.clone(), config.min_size),
@@ -120,26 +106,17 @@ pub async fn run(
         core.set_recorder(Recorder::start(record, &new_run_id())?);
     }
     let ingest = if config.ingest_shm {
-        Some(ShmIngest::start(
-            Arc::clone(&core),
-            &config.service_prefix,
-            config.ingest_wake(),
-        )?)
+        Some(ShmIngest::start(Arc::clone(&core), &config.service_prefix, config.ingest_wake())?)
     } else {
         None
     };
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter
-        .set_serving::<ReplayServiceServer<ReplayGrpc>>()
-        .await;
-    let service =
-        ReplayServiceServer::new(ReplayGrpc::new(Arc::clone(&core), config.default_prefetch))
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    let addr = listener
-        .local_addr()
-        .map_err(|e| ReplayError::io("reading the listen address", e))?;
+    health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
+    let service = ReplayServiceServer::new(ReplayGrpc::new(Arc::clone(&core), config.default_prefetch))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open
@@ -152,10 +129,11 @@ pub async fn run(
         core_for_signal.shutdown.store(true, Ordering::Relaxed);
         let _ = stopping_tx.send(());
     };
-    let serve = Server::builder()
-        .add_service(health_service)
-        .add_service(service)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), signal);
+    let serve = Server::builder().add_service(health_service).add_service(service).serve_with_incoming_shutdown(
+        // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
+        stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
+        signal,
+    );
     let grace = async {
         if stopping_rx.await.is_ok() {
             tokio::time::sleep(SHUTDOWN_GRACE).await;
@@ -174,9 +152,7 @@ pub async fn run(
     info!("replay stopping");
     core.shutdown.store(true, Ordering::Relaxed);
     if let Some(ingest) = ingest {
-        tokio::task::spawn_blocking(move || ingest.join())
-            .await
-            .ok();
+        tokio::task::spawn_blocking(move || ingest.join()).await.ok();
     }
     if let Some(recorder) = core.take_recorder() {
         report.recorded = tokio::task::spawn_blocking(move || recorder.finish())

@@ -22,9 +22,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
-use stride_proto::chunk_channel::{
-    ChannelNames, open_ack_service, open_chunk_service, open_ready_event,
-};
+use stride_proto::chunk_channel::{ChannelNames, open_ack_service, open_chunk_service, open_ready_event};
 use stride_proto::{ChunkAck, ChunkView};
 use tracing::{error, info, warn};
 
@@ -54,32 +52,19 @@ impl ShmIngest {
                         .signal_handling_mode(SignalHandlingMode::Disabled)
                         .create::<ipc::Service>()
                         .map_err(|e| ipc(&e))?;
-                    let chunks = open_chunk_service(&node, &names)
-                        .map_err(|e| ReplayError::Ipc(e.to_string()))?;
-                    let ready = open_ready_event(&node, &names)
-                        .map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let chunks = open_chunk_service(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let ready = open_ready_event(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
                     let subscriber = chunks.subscriber_builder().create().map_err(|e| ipc(&e))?;
                     let listener = ready.listener_builder().create().map_err(|e| ipc(&e))?;
-                    let acks = open_ack_service(&node, &names)
-                        .map_err(|e| ReplayError::Ipc(e.to_string()))?;
+                    let acks = open_ack_service(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
                     let ack_publisher = acks.publisher_builder().create().map_err(|e| ipc(&e))?;
-                    Ok((
-                        node,
-                        chunks,
-                        ready,
-                        subscriber,
-                        listener,
-                        (acks, ack_publisher),
-                    ))
+                    Ok((node, chunks, ready, subscriber, listener, (acks, ack_publisher)))
                 };
                 match setup() {
                     Ok((_node, _chunks, _ready, subscriber, listener, (_acks, ack_publisher))) => {
                         let _ = ready_tx.send(Ok(()));
                         info!(service = %names.chunks, "iceoryx2 ingest ready");
-                        let mut receipts = Receipts {
-                            publisher: ack_publisher,
-                            actors: HashMap::new(),
-                        };
+                        let mut receipts = Receipts { publisher: ack_publisher, actors: HashMap::new() };
                         drain_loop(&core, &subscriber, &listener, &mut receipts, wake);
                     }
                     Err(e) => {
@@ -89,9 +74,7 @@ impl ShmIngest {
             })
             .map_err(|e| ReplayError::io("spawning the ingest thread", e))?;
         match ready_rx.recv() {
-            Ok(Ok(())) => Ok(Self {
-                thread: Some(thread),
-            }),
+            Ok(Ok(())) => Ok(Self { thread: Some(thread) }),
             Ok(Err(e)) => {
                 let _ = thread.join();
                 Err(e)
@@ -108,8 +91,7 @@ impl ShmIngest {
     }
 }
 
-type Subscriber =
-    iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], stride_proto::ChunkHeader>;
+type Subscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], stride_proto::ChunkHeader>;
 type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 type AckPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, ChunkAck, ()>;
 
@@ -133,12 +115,7 @@ impl Receipts {
             if !*dirty {
                 continue;
             }
-            let ack = ChunkAck {
-                actor_id,
-                reserved: 0,
-                highest_sequence: *highest,
-                chunks: *chunks,
-            };
+            let ack = ChunkAck { actor_id, reserved: 0, highest_sequence: *highest, chunks: *chunks };
             match self.publisher.send_copy(ack) {
                 Ok(_) => *dirty = false,
                 Err(e) => warn!(actor_id, error = ?e, "receipt not sent"),
@@ -189,9 +166,7 @@ fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) ->
                     return false;
                 }
             }
-            Err(layout) => {
-                core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout))
-            }
+            Err(layout) => core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout)),
         }
         receipts.consumed(header.actor_id, header.sequence);
     }

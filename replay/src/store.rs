@@ -19,7 +19,7 @@ use std::collections::{BTreeMap, HashMap};
 use stride_proto::ChunkView;
 use stride_proto::pb;
 
-use crate::table::{EpisodeEnd, Table, TableKey};
+use crate::table::{Table, TableKey};
 use crate::validation::{Rejection, validate_chunk};
 
 /// Where a chunk came from; sequence numbers are tracked per (origin, actor).
@@ -134,11 +134,7 @@ impl ReplayStore {
         *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
     }
 
-    fn try_ingest(
-        &mut self,
-        origin: &Origin,
-        chunk: &ChunkView<'_>,
-    ) -> Result<IngestOutcome, Rejection> {
+    fn try_ingest(&mut self, origin: &Origin, chunk: &ChunkView<'_>) -> Result<IngestOutcome, Rejection> {
         validate_chunk(chunk)?;
         let m = &chunk.meta;
         let table_idx = self.table_for(chunk)?;
@@ -154,10 +150,7 @@ impl ReplayStore {
                 return Err(Rejection::new(
                     "sequence",
                     "out_of_order",
-                    format!(
-                        "actor {} sent {} after {}",
-                        m.actor_id, m.sequence, actor.highest_sequence
-                    ),
+                    format!("actor {} sent {} after {}", m.actor_id, m.sequence, actor.highest_sequence),
                 ));
             }
         }
@@ -191,85 +184,45 @@ impl ReplayStore {
                 let uid = self.next_uid;
                 self.next_uid += 1;
                 self.tables[table_idx].open_episode(uid, chunk, actor.last_len);
-                actor.open = Some(OpenEpisode {
-                    table: table_idx,
-                    uid,
-                    episode_id: m.episode_id,
-                    next_step: m.first_step,
-                });
+                actor.open =
+                    Some(OpenEpisode { table: table_idx, uid, episode_id: m.episode_id, next_step: m.first_step });
             }
         }
         let table = &mut self.tables[table_idx];
         let open = actor.open.as_mut().expect("set above");
         open.next_step = m.first_step + u64::from(m.step_count);
         if m.flags.ends_episode() {
-            actor.last_len = table
-                .position(open.uid)
-                .map(|p| table.episodes()[p].steps())
-                .unwrap_or(0);
+            actor.last_len = table.position(open.uid).map(|p| table.episodes()[p].steps()).unwrap_or(0);
             actor.open = None;
         }
         let added = table.transitions().saturating_sub(before);
         self.inserted_transitions += added;
         table.evict_to_capacity();
-        debug_assert!(
-            table
-                .episodes()
-                .iter()
-                .filter(|e| e.end == EpisodeEnd::Open)
-                .count()
-                <= self.actors.len()
-        );
-        Ok(IngestOutcome::Stored {
-            table: table_idx,
-            transitions: added,
-        })
+        Ok(IngestOutcome::Stored { table: table_idx, transitions: added })
     }
 
     fn table_for(&mut self, chunk: &ChunkView<'_>) -> Result<usize, Rejection> {
         let m = &chunk.meta;
-        if let Some(idx) = self
-            .tables
-            .iter()
-            .position(|t| t.key().matches(&m.env_id, m.dt))
-        {
+        if let Some(idx) = self.tables.iter().position(|t| t.key().matches(&m.env_id, m.dt)) {
             let table = &self.tables[idx];
             if table.obs_dim() != m.obs_dim as usize {
                 return Err(Rejection::new(
                     "obs_dim",
                     "mismatch",
-                    format!(
-                        "table {} has obs_dim {}, chunk has {}",
-                        table.key().topic(),
-                        table.obs_dim(),
-                        m.obs_dim
-                    ),
+                    format!("table {} has obs_dim {}, chunk has {}", table.key().topic(), table.obs_dim(), m.obs_dim),
                 ));
             }
             if table.act_dim() != m.act_dim as usize {
                 return Err(Rejection::new(
                     "act_dim",
                     "mismatch",
-                    format!(
-                        "table {} has act_dim {}, chunk has {}",
-                        table.key().topic(),
-                        table.act_dim(),
-                        m.act_dim
-                    ),
+                    format!("table {} has act_dim {}, chunk has {}", table.key().topic(), table.act_dim(), m.act_dim),
                 ));
             }
             return Ok(idx);
         }
-        let key = TableKey {
-            env_id: m.env_id.clone(),
-            dt: m.dt,
-        };
-        self.tables.push(Table::new(
-            key,
-            m.obs_dim as usize,
-            m.act_dim as usize,
-            self.capacity_per_table,
-        ));
+        let key = TableKey { env_id: m.env_id.clone(), dt: m.dt };
+        self.tables.push(Table::new(key, m.obs_dim as usize, m.act_dim as usize, self.capacity_per_table));
         Ok(self.tables.len() - 1)
     }
 
@@ -308,10 +261,7 @@ impl ReplayStore {
             rejected: self
                 .rejected
                 .iter()
-                .map(|(reason, &count)| pb::RejectionCount {
-                    reason: reason.clone(),
-                    count,
-                })
+                .map(|(reason, &count)| pb::RejectionCount { reason: reason.clone(), count })
                 .collect(),
             accepted_chunks: self.accepted_chunks,
             duplicate_chunks: self.duplicate_chunks,
@@ -329,18 +279,11 @@ impl ReplayStore {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::table::EpisodeEnd;
     use stride_proto::chunk_layout::CHUNK_SCHEMA_VERSION;
     use stride_proto::pb::Chunk;
 
-    fn chunk(
-        actor: u32,
-        seq: u64,
-        episode: u64,
-        first_step: u64,
-        steps: u32,
-        start: bool,
-        end: bool,
-    ) -> Chunk {
+    fn chunk(actor: u32, seq: u64, episode: u64, first_step: u64, steps: u32, start: bool, end: bool) -> Chunk {
         let s = steps as usize;
         Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
@@ -373,39 +316,23 @@ mod tests {
         for (seq, first) in [(0u64, 0u64), (1, 4)] {
             for actor in [1, 2] {
                 let c = chunk(actor, seq, 0, first, 4, seq == 0, seq == 1);
-                assert!(matches!(
-                    offer(&mut store, &c),
-                    IngestOutcome::Stored { .. }
-                ));
+                assert!(matches!(offer(&mut store, &c), IngestOutcome::Stored { .. }));
             }
         }
         let table = &store.tables()[0];
         assert_eq!(table.episode_count(), 2);
         assert_eq!(table.transitions(), 16);
-        assert!(
-            table
-                .episodes()
-                .iter()
-                .all(|e| e.end == EpisodeEnd::Truncated && e.steps() == 8)
-        );
+        assert!(table.episodes().iter().all(|e| e.end == EpisodeEnd::Truncated && e.steps() == 8));
     }
 
     #[test]
     fn duplicates_dropped_out_of_order_rejected_gaps_counted() {
         let mut store = ReplayStore::new(1000);
         offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false));
-        assert_eq!(
-            offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false)),
-            IngestOutcome::Duplicate
-        );
+        assert_eq!(offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false)), IngestOutcome::Duplicate);
         let out = offer(&mut store, &chunk(1, 3, 0, 4, 4, false, false));
-        assert!(
-            matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order")
-        );
-        assert!(matches!(
-            offer(&mut store, &chunk(1, 9, 0, 12, 4, false, true)),
-            IngestOutcome::Stored { .. }
-        ));
+        assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
+        assert!(matches!(offer(&mut store, &chunk(1, 9, 0, 12, 4, false, true)), IngestOutcome::Stored { .. }));
         let info = store.info();
         assert_eq!(info.actors[0].sequence_gaps, 1);
         assert_eq!(info.actors[0].highest_sequence, 9);

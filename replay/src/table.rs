@@ -93,8 +93,7 @@ impl Episode {
     }
 
     fn bytes(&self) -> usize {
-        (self.obs.capacity() + self.act.capacity() + self.reward.capacity()) * 4
-            + std::mem::size_of::<Self>()
+        (self.obs.capacity() + self.act.capacity() + self.reward.capacity()) * 4 + std::mem::size_of::<Self>()
     }
 }
 
@@ -213,11 +212,7 @@ impl Table {
         episode.reward.extend_from_slice(chunk.reward);
         if let Some(final_obs) = chunk.final_obs {
             episode.obs.extend_from_slice(final_obs);
-            episode.end = if chunk.meta.flags.terminal() {
-                EpisodeEnd::Terminal
-            } else {
-                EpisodeEnd::Truncated
-            };
+            episode.end = if chunk.meta.flags.terminal() { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
         }
         self.after_change(pos, before);
     }
@@ -315,33 +310,17 @@ mod tests {
             obs: (0..s * 2).map(|i| i as f32).collect(),
             act: vec![0.5; s],
             reward: vec![1.0; s],
-            final_obs: if end.is_some() {
-                vec![9.0, 9.0]
-            } else {
-                vec![]
-            },
+            final_obs: if end.is_some() { vec![9.0, 9.0] } else { vec![] },
             ..Chunk::default()
         }
     }
 
     #[test]
     fn transitions_follow_episode_state() {
-        let mut table = Table::new(
-            TableKey {
-                env_id: "e".into(),
-                dt: 0.1,
-            },
-            2,
-            1,
-            100,
-        );
+        let mut table = Table::new(TableKey { env_id: "e".into(), dt: 0.1 }, 2, 1, 100);
         let c = chunk(4, None);
         table.open_episode(1, &ChunkView::from_proto(&c).unwrap(), 8);
-        assert_eq!(
-            table.transitions(),
-            3,
-            "open: the last step's next obs is unknown"
-        );
+        assert_eq!(table.transitions(), 3, "open: the last step's next obs is unknown");
         let c = chunk(2, Some(false));
         table.append(0, &ChunkView::from_proto(&c).unwrap());
         assert_eq!(table.transitions(), 6);
@@ -352,55 +331,29 @@ mod tests {
 
     #[test]
     fn abandon_turns_last_state_into_final_state() {
-        let mut table = Table::new(
-            TableKey {
-                env_id: "e".into(),
-                dt: 0.1,
-            },
-            2,
-            1,
-            100,
-        );
+        let mut table = Table::new(TableKey { env_id: "e".into(), dt: 0.1 }, 2, 1, 100);
         let c = chunk(5, None);
         table.open_episode(1, &ChunkView::from_proto(&c).unwrap(), 0);
         table.abandon(0);
         let e = &table.episodes()[0];
-        assert_eq!(
-            (e.steps(), e.obs.len() / 2, e.end),
-            (4, 5, EpisodeEnd::Truncated)
-        );
+        assert_eq!((e.steps(), e.obs.len() / 2, e.end), (4, 5, EpisodeEnd::Truncated));
         assert_eq!(table.transitions(), 4);
         let c = chunk(1, None);
         table.open_episode(2, &ChunkView::from_proto(&c).unwrap(), 0);
         table.abandon(1);
-        assert_eq!(
-            table.episode_count(),
-            1,
-            "a one-step open episode has nothing to keep"
-        );
+        assert_eq!(table.episode_count(), 1, "a one-step open episode has nothing to keep");
     }
 
     #[test]
     fn eviction_is_fifo_of_whole_episodes() {
-        let mut table = Table::new(
-            TableKey {
-                env_id: "e".into(),
-                dt: 0.1,
-            },
-            2,
-            1,
-            10,
-        );
+        let mut table = Table::new(TableKey { env_id: "e".into(), dt: 0.1 }, 2, 1, 10);
         for uid in 0..4 {
             let c = chunk(4, Some(true));
             table.open_episode(uid, &ChunkView::from_proto(&c).unwrap(), 4);
             table.evict_to_capacity();
         }
         assert_eq!(table.transitions(), 8);
-        assert_eq!(
-            table.episodes().iter().map(|e| e.uid).collect::<Vec<_>>(),
-            vec![2, 3]
-        );
+        assert_eq!(table.episodes().iter().map(|e| e.uid).collect::<Vec<_>>(), vec![2, 3]);
         assert_eq!(table.evicted_episodes(), 2);
         assert_eq!(table.position(3), Some(1));
         assert_eq!(table.position(0), None);

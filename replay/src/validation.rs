@@ -27,11 +27,7 @@ pub struct Rejection {
 impl Rejection {
     /// Builds a rejection.
     pub fn new(field: &'static str, kind: &'static str, detail: impl Into<String>) -> Self {
-        Self {
-            field,
-            kind,
-            detail: detail.into(),
-        }
+        Self { field, kind, detail: detail.into() }
     }
 
     /// The counter key, `field:kind`.
@@ -42,11 +38,7 @@ impl Rejection {
 
 impl fmt::Display for Rejection {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "chunk field `{}` ({}): {}",
-            self.field, self.kind, self.detail
-        )
+        write!(f, "chunk field `{}` ({}): {}", self.field, self.kind, self.detail)
     }
 }
 
@@ -68,32 +60,17 @@ pub fn validate_chunk(chunk: &ChunkView<'_>) -> Result<(), Rejection> {
         return Err(Rejection::new(
             "schema_version",
             "unsupported",
-            format!(
-                "version {} (this replay reads {CHUNK_SCHEMA_VERSION})",
-                m.schema_version
-            ),
+            format!("version {} (this replay reads {CHUNK_SCHEMA_VERSION})", m.schema_version),
         ));
     }
     if m.flags.0 & !ChunkFlags::KNOWN != 0 {
-        return Err(Rejection::new(
-            "flags",
-            "unknown_bits",
-            format!("{:#x}", m.flags.0),
-        ));
+        return Err(Rejection::new("flags", "unknown_bits", format!("{:#x}", m.flags.0)));
     }
     if m.flags.terminal() && m.flags.truncated() {
-        return Err(Rejection::new(
-            "flags",
-            "terminal_and_truncated",
-            "an episode ends one way",
-        ));
+        return Err(Rejection::new("flags", "terminal_and_truncated", "an episode ends one way"));
     }
     if m.env_id.is_empty() {
-        return Err(Rejection::new(
-            "env_id",
-            "empty",
-            "an environment name is required",
-        ));
+        return Err(Rejection::new("env_id", "empty", "an environment name is required"));
     }
     if !m.dt.is_finite() {
         return Err(Rejection::new("dt", "non_finite", format!("{}", m.dt)));
@@ -102,25 +79,13 @@ pub fn validate_chunk(chunk: &ChunkView<'_>) -> Result<(), Rejection> {
         return Err(Rejection::new("dt", "not_positive", format!("{}", m.dt)));
     }
     if m.obs_dim == 0 {
-        return Err(Rejection::new(
-            "obs_dim",
-            "zero",
-            "observations need at least one float",
-        ));
+        return Err(Rejection::new("obs_dim", "zero", "observations need at least one float"));
     }
     if m.act_dim == 0 {
-        return Err(Rejection::new(
-            "act_dim",
-            "zero",
-            "actions need at least one float",
-        ));
+        return Err(Rejection::new("act_dim", "zero", "actions need at least one float"));
     }
     if m.step_count == 0 && !m.flags.ends_episode() {
-        return Err(Rejection::new(
-            "step_count",
-            "zero",
-            "an empty chunk must end its episode",
-        ));
+        return Err(Rejection::new("step_count", "zero", "an empty chunk must end its episode"));
     }
     check_finite("obs", chunk.obs)?;
     check_finite("act", chunk.act)?;
@@ -132,14 +97,12 @@ pub fn validate_chunk(chunk: &ChunkView<'_>) -> Result<(), Rejection> {
 }
 
 fn check_finite(field: &'static str, values: &[f32]) -> Result<(), Rejection> {
-    match values.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(i) => Err(Rejection::new(
-            field,
-            "non_finite",
-            format!("element {i} is {}", values[i]),
-        )),
+    // A branch-free pass (vectorised) first; the position only for the error.
+    if values.iter().fold(true, |ok, v| ok & v.is_finite()) {
+        return Ok(());
     }
+    let i = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
+    Err(Rejection::new(field, "non_finite", format!("element {i} is {}", values[i])))
 }
 
 #[cfg(test)]
@@ -171,9 +134,7 @@ mod tests {
 
     fn reason(chunk: &Chunk) -> String {
         let view = ChunkView::from_proto(chunk).expect("layout ok");
-        validate_chunk(&view)
-            .map(|_| "ok".to_string())
-            .unwrap_or_else(|r| r.reason())
+        validate_chunk(&view).map(|_| "ok".to_string()).unwrap_or_else(|r| r.reason())
     }
 
     #[test]
@@ -181,19 +142,13 @@ mod tests {
         assert_eq!(reason(&good()), "ok");
         type Mutation = Box<dyn Fn(&mut Chunk)>;
         let cases: Vec<(Mutation, &str)> = vec![
-            (
-                Box::new(|c| c.schema_version = 9),
-                "schema_version:unsupported",
-            ),
+            (Box::new(|c| c.schema_version = 9), "schema_version:unsupported"),
             (Box::new(|c| c.dt = 0.0), "dt:not_positive"),
             (Box::new(|c| c.dt = -0.01), "dt:not_positive"),
             (Box::new(|c| c.dt = f64::NAN), "dt:non_finite"),
             (Box::new(|c| c.obs[1] = f32::NAN), "obs:non_finite"),
             (Box::new(|c| c.act[0] = f32::INFINITY), "act:non_finite"),
-            (
-                Box::new(|c| c.reward[0] = f32::NEG_INFINITY),
-                "reward:non_finite",
-            ),
+            (Box::new(|c| c.reward[0] = f32::NEG_INFINITY), "reward:non_finite"),
             (Box::new(|c| c.env_id.clear()), "env_id:empty"),
             (
                 Box::new(|c| {

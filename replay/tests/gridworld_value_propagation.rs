@@ -50,10 +50,7 @@ fn store_chain(store: &mut ReplayStore, actor: u32, dt: f64, speed: usize) {
             final_obs: vec![0.0],
             ..pb::Chunk::default()
         };
-        let out = store.ingest(
-            &Origin::Live,
-            &ChunkView::from_proto(&chunk).expect("layout"),
-        );
+        let out = store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).expect("layout"));
         assert!(matches!(out, stride_replay::IngestOutcome::Stored { .. }));
     }
 }
@@ -62,11 +59,7 @@ fn store_chain(store: &mut ReplayStore, actor: u32, dt: f64, speed: usize) {
 /// reward + discount · V_k(s'), with V(goal) = 0 after arrival (the arrival reward
 /// already carries the goal's worth).
 fn value_iteration(store: &ReplayStore, req: pb::SampleRequest, sweeps: usize) -> Vec<f64> {
-    let limits = SampleLimits {
-        max_batch_size: 1 << 16,
-        max_n: 16,
-        min_size: 1,
-    };
+    let limits = SampleLimits { max_batch_size: 1 << 16, max_n: 16, min_size: 1 };
     let spec = SampleSpec::from_request(&req, &limits).expect("valid");
     let plan = spec.plan(store, &limits).expect("plannable");
     let mut rng = Pcg64Mcg::seed_from_u64(0);
@@ -90,11 +83,7 @@ fn value_iteration(store: &ReplayStore, req: pb::SampleRequest, sweeps: usize) -
 
 fn assert_values(name: &str, got: &[f64], expected: &[f64]) {
     for (cell, (g, e)) in got.iter().zip(expected).enumerate() {
-        assert!(
-            (g - e).abs() < 1e-4,
-            "{name}: cell {} is {g}, expected {e} ({got:?})",
-            cell + 1
-        );
+        assert!((g - e).abs() < 1e-4, "{name}: cell {} is {g}, expected {e} ({got:?})", cell + 1);
     }
 }
 
@@ -117,25 +106,13 @@ fn paper_values_after_three_iterations() {
     store_chain(&mut store, 1, 2.0, 2);
 
     let fine_one_step = value_iteration(&store, request(SampleMode::OneStep, 1.0), 3);
-    assert_values(
-        "fine 1-step",
-        &fine_one_step,
-        &[9.0, 8.1, 7.29, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    assert_values("fine 1-step", &fine_one_step, &[9.0, 8.1, 7.29, 0.0, 0.0, 0.0, 0.0, 0.0]);
 
     let coarse = value_iteration(&store, request(SampleMode::OneStep, 2.0), 3);
-    assert_values(
-        "coarse",
-        &coarse,
-        &[8.1, 8.1, 6.561, 6.561, 5.3144, 5.3144, 0.0, 0.0],
-    );
+    assert_values("coarse", &coarse, &[8.1, 8.1, 6.561, 6.561, 5.3144, 5.3144, 0.0, 0.0]);
 
     let fine_adaptive = value_iteration(&store, request(SampleMode::Adaptive, 1.0), 3);
-    assert_values(
-        "fine N=2",
-        &fine_adaptive,
-        &[9.0, 8.1, 7.29, 6.561, 5.9049, 5.3144, 0.0, 0.0],
-    );
+    assert_values("fine N=2", &fine_adaptive, &[9.0, 8.1, 7.29, 6.561, 5.9049, 5.3144, 0.0, 0.0]);
 
     // The paper's quoted figures.
     assert!((coarse[5] - 10.0 * 0.9f64.powi(6)).abs() < 1e-4 && (coarse[5] - 5.3).abs() < 0.05);
@@ -152,19 +129,11 @@ fn adaptive_fine_matches_coarse_on_even_cells_at_every_k() {
         let coarse = value_iteration(&store, request(SampleMode::OneStep, 2.0), k);
         let naive = value_iteration(&store, request(SampleMode::OneStep, 1.0), k);
         for cell in (2..=CELLS).step_by(2) {
-            assert!(
-                (fine[cell - 1] - coarse[cell - 1]).abs() < 1e-4,
-                "k {k} cell {cell}: {fine:?} vs {coarse:?}"
-            );
+            assert!((fine[cell - 1] - coarse[cell - 1]).abs() < 1e-4, "k {k} cell {cell}: {fine:?} vs {coarse:?}");
         }
         // Naive 1-step fine data lags: at k iterations it reaches only k cells.
         if 2 * k <= CELLS {
-            assert_eq!(
-                naive[2 * k - 1],
-                0.0,
-                "k {k}: 1-step value has not reached cell {}",
-                2 * k
-            );
+            assert_eq!(naive[2 * k - 1], 0.0, "k {k}: 1-step value has not reached cell {}", 2 * k);
             assert!(coarse[2 * k - 1] > 0.0);
         }
     }

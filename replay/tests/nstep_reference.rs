@@ -43,9 +43,8 @@ fn generate(rng: &mut Pcg64Mcg) -> (ReplayStore, HashMap<(u32, u64), Trajectory>
                 (_, 0) => End::Terminal,
                 _ => End::Truncated,
             };
-            let obs: Vec<[f32; OBS]> = (0..=len)
-                .map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-8.0..8.0)])
-                .collect();
+            let obs: Vec<[f32; OBS]> =
+                (0..=len).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-8.0..8.0)]).collect();
             let act: Vec<f32> = (0..len).map(|_| rng.random_range(-2.0..2.0)).collect();
             let reward: Vec<f32> = (0..len).map(|_| rng.random_range(0.0..2.0)).collect();
             let mut first = 0;
@@ -67,50 +66,26 @@ fn generate(rng: &mut Pcg64Mcg) -> (ReplayStore, HashMap<(u32, u64), Trajectory>
                     episode_start: first == 0,
                     terminal: ends && end == End::Terminal,
                     truncated: ends && end == End::Truncated,
-                    obs: obs[first..first + steps]
-                        .iter()
-                        .flatten()
-                        .copied()
-                        .collect(),
+                    obs: obs[first..first + steps].iter().flatten().copied().collect(),
                     act: act[first..first + steps].to_vec(),
                     reward: reward[first..first + steps].to_vec(),
                     final_obs: if ends { obs[len].to_vec() } else { vec![] },
                 };
                 seq += 1;
-                let out = store.ingest(
-                    &Origin::Live,
-                    &ChunkView::from_proto(&chunk).expect("layout"),
-                );
-                assert!(
-                    matches!(out, stride_replay::IngestOutcome::Stored { .. }),
-                    "{out:?}"
-                );
+                let out = store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).expect("layout"));
+                assert!(matches!(out, stride_replay::IngestOutcome::Stored { .. }), "{out:?}");
                 first += steps;
             }
             // An open episode followed by a new one is abandoned: its last state
             // becomes a truncation point. Only the actor's last episode stays open.
             let (obs, act, reward, end) = if end == End::Open && episode < 11 {
-                (
-                    obs[..len].to_vec(),
-                    act[..len - 1].to_vec(),
-                    reward[..len - 1].to_vec(),
-                    End::Truncated,
-                )
+                (obs[..len].to_vec(), act[..len - 1].to_vec(), reward[..len - 1].to_vec(), End::Truncated)
             } else if end == End::Open {
                 (obs[..len].to_vec(), act, reward, End::Open)
             } else {
                 (obs, act, reward, end)
             };
-            trajectories.insert(
-                (actor, episode),
-                Trajectory {
-                    dt,
-                    obs,
-                    act,
-                    reward,
-                    end,
-                },
-            );
+            trajectories.insert((actor, episode), Trajectory { dt, obs, act, reward, end });
         }
     }
     (store, trajectories)
@@ -124,40 +99,21 @@ fn check_row(batch: &BatchBuffers, row: usize, traj: &Trajectory, gamma_dt: f64)
     let window = n.min(steps - t);
     assert_eq!(batch.window[row] as usize, window, "row {row}");
     if traj.end == End::Open {
-        assert!(
-            t + n < traj.obs.len(),
-            "open episode window must end at a stored state"
-        );
+        assert!(t + n < traj.obs.len(), "open episode window must end at a stored state");
     }
     let mut expected_reward = 0.0f64;
     for i in 0..window {
         expected_reward += gamma_dt.powi(i as i32) * f64::from(traj.reward[t + i]);
     }
     let terminal = traj.end == End::Terminal && t + window == steps;
-    let expected_discount = if terminal {
-        0.0
-    } else {
-        gamma_dt.powi(window as i32)
-    };
-    assert!(
-        (f64::from(batch.reward[row]) - expected_reward).abs() < 1e-4,
-        "reward row {row}"
-    );
-    assert!(
-        (f64::from(batch.discount[row]) - expected_discount).abs() < 1e-5,
-        "discount row {row}"
-    );
+    let expected_discount = if terminal { 0.0 } else { gamma_dt.powi(window as i32) };
+    assert!((f64::from(batch.reward[row]) - expected_reward).abs() < 1e-4, "reward row {row}");
+    assert!((f64::from(batch.discount[row]) - expected_discount).abs() < 1e-5, "discount row {row}");
     assert_eq!(&batch.obs[row * OBS..(row + 1) * OBS], &traj.obs[t]);
     assert_eq!(batch.act[row], traj.act[t]);
-    assert_eq!(
-        &batch.next_obs[row * OBS..(row + 1) * OBS],
-        &traj.obs[t + window]
-    );
+    assert_eq!(&batch.next_obs[row * OBS..(row + 1) * OBS], &traj.obs[t + window]);
     if t + window < steps {
-        assert_eq!(
-            (batch.next_act[row], batch.next_act_valid[row]),
-            (traj.act[t + window], 1.0)
-        );
+        assert_eq!((batch.next_act[row], batch.next_act_valid[row]), (traj.act[t + window], 1.0));
     } else {
         assert_eq!((batch.next_act[row], batch.next_act_valid[row]), (0.0, 0.0));
     }
@@ -165,21 +121,11 @@ fn check_row(batch: &BatchBuffers, row: usize, traj: &Trajectory, gamma_dt: f64)
 }
 
 fn limits() -> SampleLimits {
-    SampleLimits {
-        max_batch_size: 4096,
-        max_n: 64,
-        min_size: 1,
-    }
+    SampleLimits { max_batch_size: 4096, max_n: 64, min_size: 1 }
 }
 
 fn request(mode: SampleMode) -> pb::SampleRequest {
-    pb::SampleRequest {
-        batch_size: 999,
-        mode: mode as i32,
-        gamma: 0.9,
-        seed: Some(3),
-        ..pb::SampleRequest::default()
-    }
+    pb::SampleRequest { batch_size: 999, mode: mode as i32, gamma: 0.9, seed: Some(3), ..pb::SampleRequest::default() }
 }
 
 #[test]
@@ -191,13 +137,7 @@ fn every_mode_matches_brute_force() {
     let cases = [
         (request(SampleMode::OneStep), "one_step"),
         (request(SampleMode::Adaptive), "adaptive"),
-        (
-            pb::SampleRequest {
-                horizon_seconds: 0.05,
-                ..request(SampleMode::Adaptive)
-            },
-            "adaptive_fractional",
-        ),
+        (pb::SampleRequest { horizon_seconds: 0.05, ..request(SampleMode::Adaptive) }, "adaptive_fractional"),
         (
             pb::SampleRequest {
                 rounding: pb::Rounding::Floor as i32,
@@ -207,34 +147,13 @@ fn every_mode_matches_brute_force() {
             "adaptive_floor",
         ),
         (request(SampleMode::MaxN), "max_n"),
+        (pb::SampleRequest { fixed_n: 5, ..request(SampleMode::Fixed) }, "fixed"),
         (
-            pb::SampleRequest {
-                fixed_n: 5,
-                ..request(SampleMode::Fixed)
-            },
-            "fixed",
-        ),
-        (
-            pb::SampleRequest {
-                discount_scaling: DiscountScaling::Constant as i32,
-                ..request(SampleMode::Adaptive)
-            },
+            pb::SampleRequest { discount_scaling: DiscountScaling::Constant as i32, ..request(SampleMode::Adaptive) },
             "constant_gamma",
         ),
-        (
-            pb::SampleRequest {
-                mix: Mix::Proportional as i32,
-                ..request(SampleMode::Adaptive)
-            },
-            "proportional",
-        ),
-        (
-            pb::SampleRequest {
-                dt_filter: vec![0.01],
-                ..request(SampleMode::Adaptive)
-            },
-            "filtered",
-        ),
+        (pb::SampleRequest { mix: Mix::Proportional as i32, ..request(SampleMode::Adaptive) }, "proportional"),
+        (pb::SampleRequest { dt_filter: vec![0.01], ..request(SampleMode::Adaptive) }, "filtered"),
     ];
     for (req, name) in cases {
         let spec = SampleSpec::from_request(&req, &limits()).expect("valid request");
@@ -246,11 +165,7 @@ fn every_mode_matches_brute_force() {
         for row in 0..batch.len() {
             let traj = &trajectories[&(batch.actor_id[row], batch.episode_id[row])];
             let per_dt = req.discount_scaling != DiscountScaling::Constant as i32;
-            let gamma_dt = if per_dt {
-                0.9f64.powf(traj.dt / max_dt)
-            } else {
-                0.9
-            };
+            let gamma_dt = if per_dt { 0.9f64.powf(traj.dt / max_dt) } else { 0.9 };
             check_row(&batch, row, traj, gamma_dt);
             let horizon = if req.horizon_seconds > 0.0 {
                 req.horizon_seconds
@@ -274,10 +189,7 @@ fn every_mode_matches_brute_force() {
             assert!(ok, "{name}: n {n} for real n {real_n}");
         }
         if name == "filtered" {
-            assert!(
-                batch.dt.iter().all(|&dt| dt == 0.01),
-                "filter keeps one table"
-            );
+            assert!(batch.dt.iter().all(|&dt| dt == 0.01), "filter keeps one table");
         }
         if name != "proportional" && name != "filtered" {
             // EQUAL_PER_DT: 999 rows over 4 tables → 249 or 250 each.
@@ -286,10 +198,7 @@ fn every_mode_matches_brute_force() {
                 *per_dt.entry(dt.to_bits()).or_default() += 1;
             }
             assert_eq!(per_dt.len(), 4, "{name}");
-            assert!(
-                per_dt.values().all(|&c| c == 249 || c == 250),
-                "{name}: {per_dt:?}"
-            );
+            assert!(per_dt.values().all(|&c| c == 249 || c == 250), "{name}: {per_dt:?}");
         }
     }
 }
@@ -320,11 +229,7 @@ fn starts_are_uniform_over_transitions() {
         };
         store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).unwrap());
     }
-    let req = pb::SampleRequest {
-        batch_size: 4096,
-        mode: SampleMode::OneStep as i32,
-        ..Default::default()
-    };
+    let req = pb::SampleRequest { batch_size: 4096, mode: SampleMode::OneStep as i32, ..Default::default() };
     let spec = SampleSpec::from_request(&req, &limits()).unwrap();
     let plan = spec.plan(&store, &limits()).unwrap();
     let mut rng = Pcg64Mcg::seed_from_u64(5);
@@ -342,11 +247,7 @@ fn starts_are_uniform_over_transitions() {
         let p = len as f64 / all as f64;
         let expected = total as f64 * p;
         let sd = (total as f64 * p * (1.0 - p)).sqrt();
-        assert!(
-            (counts[i] as f64 - expected).abs() < 5.0 * sd,
-            "episode {i}: {} vs {expected}",
-            counts[i]
-        );
+        assert!((counts[i] as f64 - expected).abs() < 5.0 * sd, "episode {i}: {} vs {expected}", counts[i]);
     }
 }
 
@@ -363,67 +264,13 @@ fn requests_are_checked_field_by_field() {
         }
     };
     let base = request(SampleMode::Adaptive);
-    assert!(
-        bad(pb::SampleRequest {
-            batch_size: 0,
-            ..base.clone()
-        })
-        .contains("`batch_size`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            batch_size: 5000,
-            ..base.clone()
-        })
-        .contains("`batch_size`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            mode: 42,
-            ..base.clone()
-        })
-        .contains("`mode`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            dt_filter: vec![0.3],
-            ..base.clone()
-        })
-        .contains("`dt_filter`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            dt_filter: vec![-1.0],
-            ..base.clone()
-        })
-        .contains("`dt_filter`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            horizon_seconds: 10.0,
-            ..base.clone()
-        })
-        .contains("`horizon_seconds`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            fixed_n: 65,
-            ..request(SampleMode::Fixed)
-        })
-        .contains("`fixed_n`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            gamma: 1.5,
-            ..base.clone()
-        })
-        .contains("`gamma`")
-    );
-    assert!(
-        bad(pb::SampleRequest {
-            env_id: "nope".into(),
-            ..base
-        })
-        .contains("`env_id`")
-    );
+    assert!(bad(pb::SampleRequest { batch_size: 0, ..base.clone() }).contains("`batch_size`"));
+    assert!(bad(pb::SampleRequest { batch_size: 5000, ..base.clone() }).contains("`batch_size`"));
+    assert!(bad(pb::SampleRequest { mode: 42, ..base.clone() }).contains("`mode`"));
+    assert!(bad(pb::SampleRequest { dt_filter: vec![0.3], ..base.clone() }).contains("`dt_filter`"));
+    assert!(bad(pb::SampleRequest { dt_filter: vec![-1.0], ..base.clone() }).contains("`dt_filter`"));
+    assert!(bad(pb::SampleRequest { horizon_seconds: 10.0, ..base.clone() }).contains("`horizon_seconds`"));
+    assert!(bad(pb::SampleRequest { fixed_n: 65, ..request(SampleMode::Fixed) }).contains("`fixed_n`"));
+    assert!(bad(pb::SampleRequest { gamma: 1.5, ..base.clone() }).contains("`gamma`"));
+    assert!(bad(pb::SampleRequest { env_id: "nope".into(), ..base }).contains("`env_id`"));
 }

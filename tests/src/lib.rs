@@ -27,10 +27,7 @@ pub fn stride_bin() -> PathBuf {
     }
     // target/<profile>/deps/<test-exe> → target/<profile>/stride
     let exe = std::env::current_exe().expect("test executable path");
-    let profile_dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>");
+    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
     let bin = profile_dir.join("stride");
     assert!(
         bin.exists(),
@@ -43,15 +40,9 @@ pub fn stride_bin() -> PathBuf {
 /// An iceoryx2 prefix unique to this process and call.
 pub fn unique_prefix(test: &str) -> String {
     static COUNTER: AtomicU32 = AtomicU32::new(0);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!(
-        "stride-test/{test}-{}-{}-{nanos}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    )
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
+    format!("stride-test/{test}-{}-{}-{nanos}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed))
 }
 
 /// A child that cannot outlive its test.
@@ -74,11 +65,7 @@ impl ChildGuard {
             .stderr(out)
             .spawn()
             .with_context(|| format!("starting {name}"))?;
-        Ok(Self {
-            name: name.into(),
-            child: Some(child),
-            log: log.into(),
-        })
+        Ok(Self { name: name.into(), child: Some(child), log: log.into() })
     }
 
     /// Its log so far (for failure messages).
@@ -96,11 +83,7 @@ impl ChildGuard {
                 return Ok(status);
             }
             if Instant::now() > deadline {
-                bail!(
-                    "{} did not exit within {timeout:?}; log:\n{}",
-                    self.name,
-                    self.log()
-                );
+                bail!("{} did not exit within {timeout:?}; log:\n{}", self.name, self.log());
             }
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -109,10 +92,7 @@ impl ChildGuard {
     /// SIGTERM, then wait for the exit.
     pub fn terminate(&mut self, timeout: Duration) -> anyhow::Result<ExitStatus> {
         if let Some(child) = &self.child {
-            Command::new("kill")
-                .arg("-TERM")
-                .arg(child.id().to_string())
-                .status()?;
+            Command::new("kill").arg("-TERM").arg(child.id().to_string()).status()?;
         }
         self.wait(timeout)
     }
@@ -121,10 +101,7 @@ impl ChildGuard {
 impl Drop for ChildGuard {
     fn drop(&mut self) {
         if let Some(mut child) = self.child.take() {
-            let _ = Command::new("kill")
-                .arg("-TERM")
-                .arg(child.id().to_string())
-                .status();
+            let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
             let deadline = Instant::now() + Duration::from_secs(5);
             while Instant::now() < deadline {
                 if let Ok(Some(_)) = child.try_wait() {
@@ -139,11 +116,7 @@ impl Drop for ChildGuard {
 }
 
 /// Waits until `path` exists and returns its content; fails early if `guard` exits.
-pub fn wait_for_file(
-    path: &Path,
-    guard: &mut ChildGuard,
-    timeout: Duration,
-) -> anyhow::Result<String> {
+pub fn wait_for_file(path: &Path, guard: &mut ChildGuard, timeout: Duration) -> anyhow::Result<String> {
     let deadline = Instant::now() + timeout;
     loop {
         if let Ok(text) = std::fs::read_to_string(path) {
@@ -153,12 +126,7 @@ pub fn wait_for_file(
             && let Some(status) = child.try_wait()?
         {
             guard.child = None;
-            bail!(
-                "{} exited ({status}) before writing {}; log:\n{}",
-                guard.name,
-                path.display(),
-                guard.log()
-            );
+            bail!("{} exited ({status}) before writing {}; log:\n{}", guard.name, path.display(), guard.log());
         }
         if Instant::now() > deadline {
             bail!("{} not written within {timeout:?}", path.display());
@@ -170,23 +138,14 @@ pub fn wait_for_file(
 /// A replay client once the health service reports SERVING.
 pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayServiceClient<Channel>> {
     let url = format!("http://{addr}");
-    let channel = Channel::from_shared(url.clone())?
-        .connect()
-        .await
-        .with_context(|| format!("connecting {url}"))?;
-    let mut health =
-        stride_proto::tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let channel = Channel::from_shared(url.clone())?.connect().await.with_context(|| format!("connecting {url}"))?;
+    let mut health = stride_proto::tonic_health::pb::health_client::HealthClient::new(channel.clone());
     let status = health
-        .check(stride_proto::tonic_health::pb::HealthCheckRequest {
-            service: "stride.v1.ReplayService".into(),
-        })
+        .check(stride_proto::tonic_health::pb::HealthCheckRequest { service: "stride.v1.ReplayService".into() })
         .await?
         .into_inner()
         .status;
-    anyhow::ensure!(
-        status
-            == stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32
-    );
+    anyhow::ensure!(status == stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
     Ok(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20))
 }
 

@@ -31,10 +31,7 @@ fn chunk(seq: u64, first_step: u64, steps: usize) -> Chunk {
 }
 
 fn rejected(info: &pb::ReplayInfo, reason: &str) -> u64 {
-    info.rejected
-        .iter()
-        .find(|r| r.reason == reason)
-        .map_or(0, |r| r.count)
+    info.rejected.iter().find(|r| r.reason == reason).map_or(0, |r| r.count)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -68,10 +65,7 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
             max_payload_len: 1024,
             notify_interval: Duration::ZERO,
         })?;
-        publisher.wait_for_subscriber(
-            Duration::from_secs(10),
-            &std::sync::atomic::AtomicBool::new(false),
-        )?;
+        publisher.wait_for_subscriber(Duration::from_secs(10), &std::sync::atomic::AtomicBool::new(false))?;
         let send = |publisher: &mut ChunkPublisher, c: &Chunk| -> anyhow::Result<()> {
             let view = ChunkView::from_proto(c)?;
             publisher.publish(&view)?;
@@ -105,10 +99,9 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
         send(&mut publisher, &chunk(6, 16, 16))?;
         send(&mut publisher, &chunk(7, 32, 16))?;
         // Dropping the publisher before the replay has opened its samples would discard them.
-        anyhow::ensure!(publisher.wait_for_receipt(
-            Duration::from_secs(20),
-            &std::sync::atomic::AtomicBool::new(false)
-        )?);
+        anyhow::ensure!(
+            publisher.wait_for_receipt(Duration::from_secs(20), &std::sync::atomic::AtomicBool::new(false))?
+        );
         Ok(())
     })
     .await??;
@@ -116,17 +109,10 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs(20);
     let info = loop {
         let info = client.info(pb::InfoRequest {}).await?.into_inner();
-        if info.accepted_chunks
-            + info.duplicate_chunks
-            + info.rejected.iter().map(|r| r.count).sum::<u64>()
-            >= 10
-        {
+        if info.accepted_chunks + info.duplicate_chunks + info.rejected.iter().map(|r| r.count).sum::<u64>() >= 10 {
             break info;
         }
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "replay did not see every chunk: {info:?}"
-        );
+        anyhow::ensure!(Instant::now() < deadline, "replay did not see every chunk: {info:?}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
     assert_eq!(rejected(&info, "obs:non_finite"), 1);
@@ -139,18 +125,11 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
     // Only the three good chunks (48 steps, one open episode) are stored.
     assert_eq!(info.tables.len(), 1);
     assert_eq!(info.tables[0].transitions, 47);
-    assert!(
-        replay.log().contains("chunk rejected"),
-        "rejections are logged"
-    );
+    assert!(replay.log().contains("chunk rejected"), "rejections are logged");
 
     // Still serving, with every value finite.
     let batch = client
-        .sample(pb::SampleRequest {
-            batch_size: 64,
-            mode: SampleMode::OneStep as i32,
-            ..Default::default()
-        })
+        .sample(pb::SampleRequest { batch_size: 64, mode: SampleMode::OneStep as i32, ..Default::default() })
         .await?
         .into_inner();
     let obs = stride_proto::tensor::to_f32("obs", batch.obs.as_ref().expect("obs"))?;
@@ -161,10 +140,7 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
     nan.reward[0] = f32::INFINITY;
     let mut short = chunk(9, 48, 4);
     short.act.pop();
-    let ack = client
-        .insert(tokio_stream::iter(vec![nan, short, chunk(10, 48, 4)]))
-        .await?
-        .into_inner();
+    let ack = client.insert(tokio_stream::iter(vec![nan, short, chunk(10, 48, 4)])).await?.into_inner();
     assert_eq!((ack.accepted, ack.rejected), (1, 2));
     assert!(ack.first_error.contains("reward"), "{}", ack.first_error);
     let info = client.info(pb::InfoRequest {}).await?.into_inner();
@@ -198,103 +174,37 @@ async fn bad_requests_name_the_field() -> anyhow::Result<()> {
     let mut client = connect_replay(&addr).await?;
 
     // Empty replay: a precondition, not an argument error; with a deadline it waits then says so.
-    let base = pb::SampleRequest {
-        batch_size: 32,
-        mode: SampleMode::Adaptive as i32,
-        ..Default::default()
-    };
+    let base = pb::SampleRequest { batch_size: 32, mode: SampleMode::Adaptive as i32, ..Default::default() };
     let err = client.sample(base.clone()).await.unwrap_err();
     assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
     let mut waiting = stride_proto::tonic::Request::new(base.clone());
     waiting.set_timeout(Duration::from_millis(300));
     let err = client.sample(waiting).await.unwrap_err();
-    assert!(
-        matches!(err.code(), Code::DeadlineExceeded | Code::Cancelled),
-        "{err:?}"
-    );
+    assert!(matches!(err.code(), Code::DeadlineExceeded | Code::Cancelled), "{err:?}");
 
     // 50 transitions: below min size 100.
-    let few = Chunk {
-        truncated: true,
-        final_obs: vec![0.0; 3],
-        ..chunk(0, 0, 50)
-    };
+    let few = Chunk { truncated: true, final_obs: vec![0.0; 3], ..chunk(0, 0, 50) };
     client.insert(tokio_stream::iter(vec![few])).await?;
     let err = client.sample(base.clone()).await.unwrap_err();
     assert_eq!(err.code(), Code::FailedPrecondition);
     assert!(err.message().contains("minimum size"), "{}", err.message());
-    let more = Chunk {
-        actor_id: 6,
-        truncated: true,
-        final_obs: vec![0.0; 3],
-        ..chunk(0, 0, 60)
-    };
+    let more = Chunk { actor_id: 6, truncated: true, final_obs: vec![0.0; 3], ..chunk(0, 0, 60) };
     client.insert(tokio_stream::iter(vec![more])).await?;
-    client
-        .sample(base.clone())
-        .await
-        .expect("110 transitions are enough");
+    client.sample(base.clone()).await.expect("110 transitions are enough");
 
     let cases = [
-        (
-            pb::SampleRequest {
-                batch_size: 0,
-                ..base.clone()
-            },
-            "batch_size",
-        ),
-        (
-            pb::SampleRequest {
-                batch_size: 1 << 20,
-                ..base.clone()
-            },
-            "batch_size",
-        ),
-        (
-            pb::SampleRequest {
-                mode: 99,
-                ..base.clone()
-            },
-            "mode",
-        ),
-        (
-            pb::SampleRequest {
-                dt_filter: vec![0.5],
-                ..base.clone()
-            },
-            "dt_filter",
-        ),
-        (
-            pb::SampleRequest {
-                mode: SampleMode::Fixed as i32,
-                fixed_n: 100_000,
-                ..base.clone()
-            },
-            "fixed_n",
-        ),
-        (
-            pb::SampleRequest {
-                horizon_seconds: 1e6,
-                ..base.clone()
-            },
-            "horizon_seconds",
-        ),
-        (
-            pb::SampleRequest {
-                gamma: 2.0,
-                ..base.clone()
-            },
-            "gamma",
-        ),
+        (pb::SampleRequest { batch_size: 0, ..base.clone() }, "batch_size"),
+        (pb::SampleRequest { batch_size: 1 << 20, ..base.clone() }, "batch_size"),
+        (pb::SampleRequest { mode: 99, ..base.clone() }, "mode"),
+        (pb::SampleRequest { dt_filter: vec![0.5], ..base.clone() }, "dt_filter"),
+        (pb::SampleRequest { mode: SampleMode::Fixed as i32, fixed_n: 100_000, ..base.clone() }, "fixed_n"),
+        (pb::SampleRequest { horizon_seconds: 1e6, ..base.clone() }, "horizon_seconds"),
+        (pb::SampleRequest { gamma: 2.0, ..base.clone() }, "gamma"),
     ];
     for (request, field) in cases {
         let err = client.sample(request).await.unwrap_err();
         assert_eq!(err.code(), Code::InvalidArgument, "{field}: {err:?}");
-        assert!(
-            err.message().contains(&format!("`{field}`")),
-            "{field}: {}",
-            err.message()
-        );
+        assert!(err.message().contains(&format!("`{field}`")), "{field}: {}", err.message());
     }
     // And it keeps serving.
     client.sample(base).await.expect("still serving");

@@ -11,9 +11,7 @@ use anyhow::Context;
 use prost::Message as _;
 use stride_proto::pb::{self, Chunk, SampleMode};
 use stride_proto::tensor;
-use stride_tests::{
-    ChildGuard, connect_replay, services_with_prefix, unique_prefix, wait_for_file,
-};
+use stride_tests::{ChildGuard, connect_replay, services_with_prefix, unique_prefix, wait_for_file};
 
 const DTS: [f64; 3] = [0.02, 0.01, 0.005];
 const EPISODES: u64 = 2;
@@ -25,48 +23,25 @@ const GAMMA: f64 = 0.99;
 type Trajectories = HashMap<(u32, u64), (Vec<Vec<f32>>, Vec<f32>, Vec<f32>)>;
 
 fn read_segments(dir: &Path) -> anyhow::Result<Trajectories> {
-    let mut files: Vec<_> = std::fs::read_dir(dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .collect();
+    let mut files: Vec<_> = std::fs::read_dir(dir)?.filter_map(|e| e.ok().map(|e| e.path())).collect();
     files.sort();
     let mut out: Trajectories = HashMap::new();
-    for file in files
-        .iter()
-        .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
-    {
+    for file in files.iter().filter(|f| f.extension().is_some_and(|e| e == "mcap")) {
         let bytes = std::fs::read(file)?;
         for message in mcap::MessageStream::new(&bytes)? {
             let message = message?;
             let schema = message.channel.schema.as_ref().context("schema")?;
-            assert_eq!(
-                (schema.name.as_str(), schema.encoding.as_str()),
-                ("stride.v1.Chunk", "protobuf")
-            );
+            assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("stride.v1.Chunk", "protobuf"));
             assert_eq!(message.channel.message_encoding, "protobuf");
             let chunk = Chunk::decode(message.data.as_ref())?;
-            assert!(
-                message.channel.topic.contains(&format!("dt_{}", chunk.dt)),
-                "topic shows δt"
-            );
+            assert!(message.channel.topic.contains(&format!("dt_{}", chunk.dt)), "topic shows δt");
             let entry = out.entry((chunk.actor_id, chunk.episode_id)).or_default();
-            assert_eq!(
-                entry.1.len() as u64,
-                chunk.first_step,
-                "chunks of an episode arrive in order"
-            );
-            entry.0.extend(
-                chunk
-                    .obs
-                    .chunks(chunk.obs_dim as usize)
-                    .map(<[f32]>::to_vec),
-            );
+            assert_eq!(entry.1.len() as u64, chunk.first_step, "chunks of an episode arrive in order");
+            entry.0.extend(chunk.obs.chunks(chunk.obs_dim as usize).map(<[f32]>::to_vec));
             entry.1.extend_from_slice(&chunk.reward);
             entry.2.extend_from_slice(&chunk.act);
             if chunk.truncated || chunk.terminal {
-                assert!(
-                    chunk.truncated && !chunk.terminal,
-                    "the pendulum only truncates"
-                );
+                assert!(chunk.truncated && !chunk.terminal, "the pendulum only truncates");
                 entry.0.push(chunk.final_obs.clone());
             }
         }
@@ -75,9 +50,7 @@ fn read_segments(dir: &Path) -> anyhow::Result<Trajectories> {
 }
 
 fn check_batch(batch: &pb::Batch, trajectories: &Trajectories) -> anyhow::Result<()> {
-    let f = |name: &str, t: &Option<pb::Tensor>| {
-        tensor::to_f32(name, t.as_ref().expect("tensor present"))
-    };
+    let f = |name: &str, t: &Option<pb::Tensor>| tensor::to_f32(name, t.as_ref().expect("tensor present"));
     let (obs, next_obs, reward, discount, dt) = (
         f("obs", &batch.obs)?,
         f("next_obs", &batch.next_obs)?,
@@ -85,46 +58,24 @@ fn check_batch(batch: &pb::Batch, trajectories: &Trajectories) -> anyhow::Result
         f("discount", &batch.discount)?,
         f("dt", &batch.dt)?,
     );
-    let (act, next_act, valid) = (
-        f("act", &batch.act)?,
-        f("next_act", &batch.next_act)?,
-        f("next_act_valid", &batch.next_act_valid)?,
-    );
+    let (act, next_act, valid) =
+        (f("act", &batch.act)?, f("next_act", &batch.next_act)?, f("next_act_valid", &batch.next_act_valid)?);
     let mut per_dt: HashMap<u32, usize> = HashMap::new();
     for row in 0..batch.n.len() {
         let row_dt = f64::from(dt[row]);
-        let k = DTS
-            .iter()
-            .position(|&d| (d as f32) == dt[row])
-            .context("known δt")?;
+        let k = DTS.iter().position(|&d| (d as f32) == dt[row]).context("known δt")?;
         *per_dt.entry(k as u32).or_default() += 1;
-        assert_eq!(
-            batch.n[row],
-            [1, 2, 4][k],
-            "δt {row_dt}: n = N / δt with N = 0.02"
-        );
+        assert_eq!(batch.n[row], [1, 2, 4][k], "δt {row_dt}: n = N / δt with N = 0.02");
         let (states, rewards, acts) = &trajectories[&(batch.actor_id[row], batch.episode_id[row])];
         let t = batch.step_index[row] as usize;
         let window = (batch.n[row] as usize).min(rewards.len() - t);
         assert_eq!(batch.window[row] as usize, window);
         let gamma_dt = GAMMA.powf(DTS[k] / 0.02);
-        let expected: f64 = (0..window)
-            .map(|i| gamma_dt.powi(i as i32) * f64::from(rewards[t + i]))
-            .sum();
-        assert!(
-            (f64::from(reward[row]) - expected).abs() < 1e-3,
-            "row {row}: reward {} vs {expected}",
-            reward[row]
-        );
-        assert!(
-            (f64::from(discount[row]) - gamma_dt.powi(window as i32)).abs() < 1e-5,
-            "truncation bootstraps"
-        );
+        let expected: f64 = (0..window).map(|i| gamma_dt.powi(i as i32) * f64::from(rewards[t + i])).sum();
+        assert!((f64::from(reward[row]) - expected).abs() < 1e-3, "row {row}: reward {} vs {expected}", reward[row]);
+        assert!((f64::from(discount[row]) - gamma_dt.powi(window as i32)).abs() < 1e-5, "truncation bootstraps");
         assert_eq!(&obs[row * 3..row * 3 + 3], states[t].as_slice());
-        assert_eq!(
-            &next_obs[row * 3..row * 3 + 3],
-            states[t + window].as_slice()
-        );
+        assert_eq!(&next_obs[row * 3..row * 3 + 3], states[t + window].as_slice());
         assert_eq!(act[row], acts[t]);
         if t + window < acts.len() {
             assert_eq!((next_act[row], valid[row]), (acts[t + window], 1.0));
@@ -133,11 +84,7 @@ fn check_batch(batch: &pb::Batch, trajectories: &Trajectories) -> anyhow::Result
         }
     }
     assert_eq!(
-        per_dt
-            .values()
-            .copied()
-            .collect::<std::collections::BTreeSet<_>>()
-            .len(),
+        per_dt.values().copied().collect::<std::collections::BTreeSet<_>>().len(),
         1,
         "equal rows per δt: {per_dt:?}"
     );
@@ -148,15 +95,7 @@ fn table_counts(info: &pb::ReplayInfo) -> Vec<(String, u64, u64, u64, u64)> {
     let mut v: Vec<_> = info
         .tables
         .iter()
-        .map(|t| {
-            (
-                t.env_id.clone(),
-                t.dt.to_bits(),
-                t.transitions,
-                t.episodes,
-                t.complete_episodes,
-            )
-        })
+        .map(|t| (t.env_id.clone(), t.dt.to_bits(), t.transitions, t.episodes, t.complete_episodes))
         .collect();
     v.sort();
     v
@@ -191,24 +130,9 @@ async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result
     let mut actors = Vec::new();
     for (i, dt) in DTS.iter().enumerate() {
         let (id, seed, dt) = (i.to_string(), (40 + i).to_string(), dt.to_string());
-        let args = [
-            "actor",
-            "--actor-id",
-            &id,
-            "--dt",
-            &dt,
-            "--seed",
-            &seed,
-            "--episodes",
-            "2",
-            "--service-prefix",
-            &prefix,
-        ];
-        actors.push(ChildGuard::spawn(
-            &format!("actor-{i}"),
-            &args,
-            &dir.path().join(format!("actor-{i}.log")),
-        )?);
+        let args =
+            ["actor", "--actor-id", &id, "--dt", &dt, "--seed", &seed, "--episodes", "2", "--service-prefix", &prefix];
+        actors.push(ChildGuard::spawn(&format!("actor-{i}"), &args, &dir.path().join(format!("actor-{i}.log")))?);
     }
     for actor in &mut actors {
         let status = actor.wait(Duration::from_secs(120))?;
@@ -218,49 +142,28 @@ async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result
     let deadline = Instant::now() + Duration::from_secs(30);
     let live_info = loop {
         let info = client.info(pb::InfoRequest {}).await?.into_inner();
-        let complete = info
-            .tables
-            .iter()
-            .filter(|t| t.complete_episodes == EPISODES)
-            .count();
+        let complete = info.tables.iter().filter(|t| t.complete_episodes == EPISODES).count();
         if complete == DTS.len() {
             break info;
         }
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "replay did not store every episode: {info:?}\n{}",
-            replay.log()
-        );
+        anyhow::ensure!(Instant::now() < deadline, "replay did not store every episode: {info:?}\n{}", replay.log());
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
     for t in &live_info.tables {
         let steps = (EPISODE_SECONDS / t.dt).round() as u64;
-        assert_eq!(
-            t.transitions,
-            EPISODES * steps,
-            "δt {}: no transition lost",
-            t.dt
-        );
+        assert_eq!(t.transitions, EPISODES * steps, "δt {}: no transition lost", t.dt);
     }
     assert!(live_info.actors.iter().all(|a| a.sequence_gaps == 0));
     assert!(live_info.rejected.is_empty(), "{:?}", live_info.rejected);
 
-    let request = pb::SampleRequest {
-        batch_size: 768,
-        mode: SampleMode::Adaptive as i32,
-        seed: Some(11),
-        ..Default::default()
-    };
+    let request =
+        pb::SampleRequest { batch_size: 768, mode: SampleMode::Adaptive as i32, seed: Some(11), ..Default::default() };
     let live_batch = client.sample(request.clone()).await?.into_inner();
     drop(client);
 
     let status = replay.terminate(Duration::from_secs(20))?;
     assert!(status.success(), "replay stopped cleanly: {}", replay.log());
-    assert!(
-        services_with_prefix(&prefix).is_empty(),
-        "iceoryx2 services left: {:?}",
-        services_with_prefix(&prefix)
-    );
+    assert!(services_with_prefix(&prefix).is_empty(), "iceoryx2 services left: {:?}", services_with_prefix(&prefix));
 
     let trajectories = read_segments(&data)?;
     assert_eq!(trajectories.len(), DTS.len() * EPISODES as usize);

@@ -104,11 +104,7 @@ pub fn build_policy(
     if !config.noise.is_active() {
         return Ok(base);
     }
-    Ok(Box::new(Noisy::new(
-        base,
-        ActionNoise::new(&config.noise, spec)?,
-        spec.clone(),
-    )))
+    Ok(Box::new(Noisy::new(base, ActionNoise::new(&config.noise, spec)?, spec.clone())))
 }
 
 #[cfg(test)]
@@ -120,27 +116,15 @@ mod tests {
     use rand_pcg::Pcg64Mcg;
 
     fn spec() -> EnvSpec {
-        Pendulum::new(0.02, PendulumReward::default())
-            .expect("valid")
-            .spec()
-            .clone()
+        Pendulum::new(0.02, PendulumReward::default()).expect("valid").spec().clone()
     }
 
     #[test]
     fn learned_without_source_is_a_clear_error() {
-        let config = PolicyConfig {
-            kind: PolicyKind::Learned,
-            ..PolicyConfig::default()
-        };
-        assert!(matches!(
-            build_policy(&config, &spec(), None),
-            Err(ActorError::NeedsLearner)
-        ));
+        let config = PolicyConfig { kind: PolicyKind::Learned, ..PolicyConfig::default() };
+        assert!(matches!(build_policy(&config, &spec(), None), Err(ActorError::NeedsLearner)));
         let problems = config.problems("policy");
-        assert!(
-            problems.iter().any(|p| p.contains("needs a learner")),
-            "{problems:?}"
-        );
+        assert!(problems.iter().any(|p| p.contains("needs a learner")), "{problems:?}");
     }
 
     struct ZeroSource;
@@ -160,16 +144,11 @@ mod tests {
 
     #[test]
     fn learned_with_source_uses_it() {
-        let config = PolicyConfig {
-            kind: PolicyKind::Learned,
-            ..PolicyConfig::default()
-        };
+        let config = PolicyConfig { kind: PolicyKind::Learned, ..PolicyConfig::default() };
         let mut source = ZeroSource;
         let mut policy = build_policy(&config, &spec(), Some(&mut source)).expect("built");
         let mut out = [1.0_f32];
-        policy
-            .act(&[1.0, 0.0, 0.0], &mut Pcg64Mcg::seed_from_u64(0), &mut out)
-            .expect("act");
+        policy.act(&[1.0, 0.0, 0.0], &mut Pcg64Mcg::seed_from_u64(0), &mut out).expect("act");
         assert_eq!(out, [0.0]);
     }
 
@@ -177,16 +156,8 @@ mod tests {
     fn every_kind_builds_and_stays_in_bounds() {
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         for kind in [PolicyKind::Scripted, PolicyKind::Random] {
-            let noise = NoiseConfig {
-                ou_sigma: 3.0,
-                epsilon: 0.2,
-                ..NoiseConfig::default()
-            };
-            let config = PolicyConfig {
-                kind,
-                noise,
-                ..PolicyConfig::default()
-            };
+            let noise = NoiseConfig { ou_sigma: 3.0, epsilon: 0.2, ..NoiseConfig::default() };
+            let config = PolicyConfig { kind, noise, ..PolicyConfig::default() };
             assert!(config.problems("policy").is_empty());
             let mut policy = build_policy(&config, &spec(), None).expect("built");
             policy.reset();

@@ -86,36 +86,11 @@ impl NoiseConfig {
                 problems.push(format!("{field}.{name}: must be {rule}, got {value}"));
             }
         };
-        check(
-            "ou_theta",
-            self.ou_theta,
-            self.ou_theta > 0.0,
-            "finite and > 0",
-        );
-        check(
-            "ou_sigma",
-            self.ou_sigma,
-            self.ou_sigma >= 0.0,
-            "finite and >= 0",
-        );
-        check(
-            "epsilon",
-            self.epsilon,
-            (0.0..=1.0).contains(&self.epsilon),
-            "in [0, 1]",
-        );
-        check(
-            "segment_rate_hz",
-            self.segment_rate_hz,
-            self.segment_rate_hz >= 0.0,
-            "finite and >= 0",
-        );
-        check(
-            "segment_seconds",
-            self.segment_seconds,
-            self.segment_seconds > 0.0,
-            "finite and > 0",
-        );
+        check("ou_theta", self.ou_theta, self.ou_theta > 0.0, "finite and > 0");
+        check("ou_sigma", self.ou_sigma, self.ou_sigma >= 0.0, "finite and >= 0");
+        check("epsilon", self.epsilon, (0.0..=1.0).contains(&self.epsilon), "in [0, 1]");
+        check("segment_rate_hz", self.segment_rate_hz, self.segment_rate_hz >= 0.0, "finite and >= 0");
+        check("segment_seconds", self.segment_seconds, self.segment_seconds > 0.0, "finite and > 0");
         problems
     }
 }
@@ -131,27 +106,15 @@ pub struct OrnsteinUhlenbeck {
 impl OrnsteinUhlenbeck {
     /// A process with rate `theta` (1/s) and diffusion `sigma`, stepped every `dt` s.
     pub fn new(theta: f64, sigma: f64, dt: f64, dims: usize) -> Result<Self> {
-        if !(theta.is_finite()
-            && theta > 0.0
-            && sigma.is_finite()
-            && sigma >= 0.0
-            && dt.is_finite()
-            && dt > 0.0)
-        {
+        if !(theta.is_finite() && theta > 0.0 && sigma.is_finite() && sigma >= 0.0 && dt.is_finite() && dt > 0.0) {
             return Err(ActorError::InvalidConfig {
-                problems: vec![format!(
-                    "OU noise needs theta > 0, sigma >= 0, dt > 0; got {theta}, {sigma}, {dt}"
-                )],
+                problems: vec![format!("OU noise needs theta > 0, sigma >= 0, dt > 0; got {theta}, {sigma}, {dt}")],
             });
         }
         let decay = (-theta * dt).exp();
         // 1 − e^{−2θδt} via exp_m1 keeps precision for small θδt.
         let step_std = sigma * (-(-2.0 * theta * dt).exp_m1() / (2.0 * theta)).sqrt();
-        Ok(Self {
-            decay,
-            step_std,
-            state: vec![0.0; dims],
-        })
+        Ok(Self { decay, step_std, state: vec![0.0; dims] })
     }
 
     /// Advances every dimension by one period.
@@ -202,12 +165,9 @@ impl ActionNoise {
             return Err(ActorError::InvalidConfig { problems });
         }
         let ou = (config.ou_sigma > 0.0)
-            .then(|| {
-                OrnsteinUhlenbeck::new(config.ou_theta, config.ou_sigma, spec.dt, spec.act_dim)
-            })
+            .then(|| OrnsteinUhlenbeck::new(config.ou_theta, config.ou_sigma, spec.dt, spec.act_dim))
             .transpose()?;
-        let segment_steps =
-            TimeLimit::new(EpisodeLength::Seconds(config.segment_seconds), spec.dt)?.max_steps();
+        let segment_steps = TimeLimit::new(EpisodeLength::Seconds(config.segment_seconds), spec.dt)?.max_steps();
         Ok(Self {
             ou,
             epsilon: config.epsilon,
@@ -218,12 +178,7 @@ impl ActionNoise {
     }
 
     /// Replaces or perturbs `action` (the base policy's output) and clamps it into bounds.
-    pub fn apply(
-        &mut self,
-        spec: &EnvSpec,
-        rng: &mut dyn RngCore,
-        action: &mut [f32],
-    ) -> ActionOrigin {
+    pub fn apply(&mut self, spec: &EnvSpec, rng: &mut dyn RngCore, action: &mut [f32]) -> ActionOrigin {
         // OU advances every step so that its statistics do not depend on the other mechanisms.
         if let Some(ou) = &mut self.ou {
             ou.step(rng);
@@ -233,9 +188,7 @@ impl ActionNoise {
             sample_uniform(spec, rng, action);
             return ActionOrigin::Segment;
         }
-        if self.segment_start_probability > 0.0
-            && rng.random::<f64>() < self.segment_start_probability
-        {
+        if self.segment_start_probability > 0.0 && rng.random::<f64>() < self.segment_start_probability {
             self.segment_steps_left = self.segment_steps - 1;
             sample_uniform(spec, rng, action);
             return ActionOrigin::Segment;
@@ -308,13 +261,7 @@ mod tests {
     }
 
     /// Sample std and lag-τ autocorrelation of one long OU path (after burn-in).
-    fn ou_statistics(
-        theta: f64,
-        sigma: f64,
-        dt: f64,
-        seconds: f64,
-        lag_seconds: f64,
-    ) -> (f64, f64) {
+    fn ou_statistics(theta: f64, sigma: f64, dt: f64, seconds: f64, lag_seconds: f64) -> (f64, f64) {
         let mut ou = OrnsteinUhlenbeck::new(theta, sigma, dt, 1).expect("valid");
         let mut rng = Pcg64Mcg::seed_from_u64(42);
         for _ in 0..(10.0 / (theta * dt)) as usize {
@@ -340,15 +287,9 @@ mod tests {
         // i.e. ≈ 0.8 % on the std; 4 % is a 5σ bound.
         for dt in [0.02, 0.005] {
             let (std, rho) = ou_statistics(theta, sigma, dt, 2000.0, 0.5);
-            assert!(
-                (std / expected_std - 1.0).abs() < 0.04,
-                "dt {dt}: std {std} vs {expected_std}"
-            );
+            assert!((std / expected_std - 1.0).abs() < 0.04, "dt {dt}: std {std} vs {expected_std}");
             let expected_rho = (-theta * 0.5_f64).exp();
-            assert!(
-                (rho - expected_rho).abs() < 0.04,
-                "dt {dt}: rho {rho} vs {expected_rho}"
-            );
+            assert!((rho - expected_rho).abs() < 0.04, "dt {dt}: rho {rho} vs {expected_rho}");
         }
     }
 
@@ -372,10 +313,7 @@ mod tests {
 
     #[test]
     fn epsilon_fraction_is_epsilon_at_every_dt() {
-        let config = NoiseConfig {
-            epsilon: 0.1,
-            ..NoiseConfig::default()
-        };
+        let config = NoiseConfig { epsilon: 0.1, ..NoiseConfig::default() };
         for dt in [0.02, 0.005] {
             let (eps, seg) = origin_fractions(&config, dt, 2000.0);
             assert!((eps - 0.1).abs() < 0.01, "dt {dt}: {eps}");
@@ -387,11 +325,7 @@ mod tests {
     fn random_segments_cover_the_same_time_fraction_at_every_dt() {
         // Renewal process: a segment of D s after an exponential gap of mean 1/r s,
         // so the time fraction is rD / (1 + rD) = 0.2 / 1.2.
-        let config = NoiseConfig {
-            segment_rate_hz: 0.5,
-            segment_seconds: 0.4,
-            ..NoiseConfig::default()
-        };
+        let config = NoiseConfig { segment_rate_hz: 0.5, segment_seconds: 0.4, ..NoiseConfig::default() };
         for dt in [0.02, 0.005] {
             let (eps, seg) = origin_fractions(&config, dt, 20_000.0);
             assert_eq!(eps, 0.0);
@@ -401,11 +335,7 @@ mod tests {
 
     #[test]
     fn reset_clears_state_and_bad_settings_are_listed() {
-        let config = NoiseConfig {
-            ou_sigma: 1.0,
-            segment_rate_hz: 100.0,
-            ..NoiseConfig::default()
-        };
+        let config = NoiseConfig { ou_sigma: 1.0, segment_rate_hz: 100.0, ..NoiseConfig::default() };
         let spec = spec(0.02);
         let mut noise = ActionNoise::new(&config, &spec).expect("valid");
         let mut rng = Pcg64Mcg::seed_from_u64(1);

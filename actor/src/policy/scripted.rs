@@ -99,9 +99,7 @@ impl ScriptedConfig {
             ("balance_theta_dot", self.balance_theta_dot),
         ] {
             if !(value.is_finite() && value > 0.0) {
-                problems.push(format!(
-                    "{field}.{name}: must be finite and > 0, got {value}"
-                ));
+                problems.push(format!("{field}.{name}: must be finite and > 0, got {value}"));
             }
         }
         problems
@@ -133,10 +131,7 @@ impl ScriptedSwingUp {
             return Err(ActorError::InvalidConfig { problems });
         }
         let (kp, kd) = config.balance.gains();
-        debug_assert!(
-            MODEL_B * kp > MODEL_A,
-            "balance gains cannot hold the pendulum up"
-        );
+        debug_assert!(MODEL_B * kp > MODEL_A, "balance gains cannot hold the pendulum up");
         Ok(Self {
             config: config.clone(),
             kp,
@@ -148,9 +143,7 @@ impl ScriptedSwingUp {
 
     /// The torque for angle `theta` in (−π, π] and speed `theta_dot`.
     pub fn torque(&self, theta: f64, theta_dot: f64) -> f64 {
-        let u = if theta.abs() < self.config.balance_theta
-            && theta_dot.abs() < self.config.balance_theta_dot
-        {
+        let u = if theta.abs() < self.config.balance_theta && theta_dot.abs() < self.config.balance_theta_dot {
             -(self.kp * theta + self.kd * theta_dot)
         } else {
             let energy = 0.5 * theta_dot * theta_dot + MODEL_A * (theta.cos() - 1.0);
@@ -167,9 +160,7 @@ impl BehaviourPolicy for ScriptedSwingUp {
         ActorError::check_len("observation", 3, obs.len())?;
         ActorError::check_len("action", 1, action_out.len())?;
         if obs.iter().any(|x| !x.is_finite()) {
-            return Err(ActorError::NonFinite {
-                what: "observation",
-            });
+            return Err(ActorError::NonFinite { what: "observation" });
         }
         let theta = f64::from(obs[1]).atan2(f64::from(obs[0]));
         action_out[0] = self.torque(theta, f64::from(obs[2])) as f32;
@@ -189,11 +180,7 @@ mod tests {
     use rand_pcg::Pcg64Mcg;
 
     /// (first entry time into the sparse window in s, fraction of the 10 s spent in it).
-    fn rollout(
-        policy: &mut dyn BehaviourPolicy,
-        dt: f64,
-        rng: &mut Pcg64Mcg,
-    ) -> (Option<f64>, f64) {
+    fn rollout(policy: &mut dyn BehaviourPolicy, dt: f64, rng: &mut Pcg64Mcg) -> (Option<f64>, f64) {
         let mut env = Pendulum::new(dt, PendulumReward::default()).expect("valid");
         let mut obs = [0.0_f32; 3];
         let mut next = [0.0_f32; 3];
@@ -215,15 +202,8 @@ mod tests {
     }
 
     fn policy(noise: NoiseConfig, dt: f64) -> Box<dyn BehaviourPolicy> {
-        let spec = Pendulum::new(dt, PendulumReward::default())
-            .expect("valid")
-            .spec()
-            .clone();
-        let config = PolicyConfig {
-            kind: PolicyKind::Scripted,
-            noise,
-            ..PolicyConfig::default()
-        };
+        let spec = Pendulum::new(dt, PendulumReward::default()).expect("valid").spec().clone();
+        let config = PolicyConfig { kind: PolicyKind::Scripted, noise, ..PolicyConfig::default() };
         build_policy(&config, &spec, None).expect("built")
     }
 
@@ -237,25 +217,15 @@ mod tests {
             for start in 0..40 {
                 let (first, fraction) = rollout(p.as_mut(), dt, &mut rng);
                 let first = first.unwrap_or_else(|| panic!("dt {dt} start {start}: never upright"));
-                assert!(
-                    first < 5.0,
-                    "dt {dt} start {start}: first entry at {first} s"
-                );
-                assert!(
-                    fraction > 0.5,
-                    "dt {dt} start {start}: only {fraction} of the time upright"
-                );
+                assert!(first < 5.0, "dt {dt} start {start}: first entry at {first} s");
+                assert!(fraction > 0.5, "dt {dt} start {start}: only {fraction} of the time upright");
             }
         }
     }
 
     #[test]
     fn noisy_controller_still_reaches_the_window_mostly() {
-        let noise = NoiseConfig {
-            ou_sigma: 1.0,
-            epsilon: 0.1,
-            ..NoiseConfig::default()
-        };
+        let noise = NoiseConfig { ou_sigma: 1.0, epsilon: 0.1, ..NoiseConfig::default() };
         for dt in [0.02, 0.005] {
             let mut rng = Pcg64Mcg::seed_from_u64(12);
             let mut p = policy(noise.clone(), dt);
@@ -263,23 +233,14 @@ mod tests {
             let reached = runs.iter().filter(|(first, _)| first.is_some()).count();
             let mean_fraction = runs.iter().map(|(_, f)| f).sum::<f64>() / 40.0;
             // Seen over 200 starts: all reach it, ~67 % of the time upright (82 % without noise).
-            assert!(
-                reached >= 32,
-                "dt {dt}: only {reached}/40 episodes reached the window"
-            );
-            assert!(
-                mean_fraction > 0.5,
-                "dt {dt}: upright {mean_fraction} of the time"
-            );
+            assert!(reached >= 32, "dt {dt}: only {reached}/40 episodes reached the window");
+            assert!(mean_fraction > 0.5, "dt {dt}: upright {mean_fraction} of the time");
         }
     }
 
     #[test]
     fn torque_law_matches_the_formulas() {
-        let spec = Pendulum::new(0.02, PendulumReward::default())
-            .expect("valid")
-            .spec()
-            .clone();
+        let spec = Pendulum::new(0.02, PendulumReward::default()).expect("valid").spec().clone();
         let p = ScriptedSwingUp::new(&spec, &ScriptedConfig::default()).expect("valid");
         // Balance region: −(10.92 · 0.1 + 2.88 · −0.2) = −0.516.
         assert!((p.torque(0.1, -0.2) + 0.516).abs() < 1e-12);

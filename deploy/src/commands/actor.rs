@@ -11,11 +11,10 @@ use crate::shutdown;
 /// Reads an actor config file (or defaults) and applies the overrides.
 pub fn config_from_args(args: &ActorArgs) -> anyhow::Result<ActorConfig> {
     let mut config = match &args.config {
-        Some(path) => toml::from_str(
-            &std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?,
-        )
-        .with_context(|| format!("parsing actor config {}", path.display()))?,
+        Some(path) => {
+            toml::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+                .with_context(|| format!("parsing actor config {}", path.display()))?
+        }
         None => ActorConfig::new(args.actor_id.unwrap_or(0), args.seed.unwrap_or(0)),
     };
     if let Some(id) = args.actor_id {

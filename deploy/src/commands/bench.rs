@@ -40,11 +40,7 @@ const PUBLISHERS: u32 = 3;
 fn cpu_ticks() -> Option<(u64, u64)> {
     let stat = std::fs::read_to_string("/proc/stat").ok()?;
     let line = stat.lines().next()?;
-    let fields: Vec<u64> = line
-        .split_whitespace()
-        .skip(1)
-        .filter_map(|f| f.parse().ok())
-        .collect();
+    let fields: Vec<u64> = line.split_whitespace().skip(1).filter_map(|f| f.parse().ok()).collect();
     Some((*fields.get(7)?, fields.iter().take(8).sum()))
 }
 
@@ -74,16 +70,10 @@ fn bench_chunk(actor: u32, seq: u64, dt: f64) -> Chunk {
         episode_start: seq.is_multiple_of(8),
         terminal: false,
         truncated: ends,
-        obs: (0..s * BENCH_OBS as usize)
-            .map(|i| (i % 97) as f32 * 0.01)
-            .collect(),
+        obs: (0..s * BENCH_OBS as usize).map(|i| (i % 97) as f32 * 0.01).collect(),
         act: vec![0.1; s],
         reward: vec![0.5; s],
-        final_obs: if ends {
-            vec![0.0; BENCH_OBS as usize]
-        } else {
-            vec![]
-        },
+        final_obs: if ends { vec![0.0; BENCH_OBS as usize] } else { vec![] },
     }
 }
 
@@ -105,8 +95,7 @@ fn publishers(
                 let mut publisher = ChunkPublisher::new(&PublisherSettings {
                     actor_id: actor,
                     service_prefix: prefix,
-                    max_payload_len: (CHUNK_STEPS * (BENCH_OBS + BENCH_ACT + 1) + BENCH_OBS)
-                        as usize,
+                    max_payload_len: (CHUNK_STEPS * (BENCH_OBS + BENCH_ACT + 1) + BENCH_OBS) as usize,
                     notify_interval: Duration::from_millis(1),
                 })?;
                 publisher.wait_for_subscriber(Duration::from_secs(10), &stop)?;
@@ -132,10 +121,8 @@ fn publishers(
 }
 
 fn unique_prefix(kind: &str) -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
     format!("stride/bench-{kind}-{}-{nanos}", std::process::id())
 }
 
@@ -147,10 +134,7 @@ fn bare_pubsub(seconds: f64) -> anyhow::Result<f64> {
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let service = open_chunk_service(&node, &ChannelNames::new(&prefix))?;
-    let subscriber = service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let subscriber = service.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let stop = Arc::new(AtomicBool::new(false));
     let threads = publishers(&prefix, &stop, false);
     let mut received = 0u64;
@@ -176,33 +160,31 @@ fn bare_pubsub(seconds: f64) -> anyhow::Result<f64> {
         std::thread::yield_now();
     }
     for t in threads {
-        t.join()
-            .map_err(|_| anyhow::anyhow!("publisher panicked"))??;
+        t.join().map_err(|_| anyhow::anyhow!("publisher panicked"))??;
     }
     Ok(received as f64 / elapsed.max(1e-9))
 }
 
 /// Transitions per second stored by the replay's iceoryx2 ingest.
-fn replay_ingest(seconds: f64) -> anyhow::Result<(f64, usize)> {
+fn replay_ingest(seconds: f64, record: Option<&str>) -> anyhow::Result<(f64, usize)> {
     let prefix = unique_prefix("ingest");
-    let limits = SampleLimits {
-        max_batch_size: 65536,
-        max_n: 256,
-        min_size: 1,
-    };
-    let core = Arc::new(ReplayCore::new(
-        ReplayStore::new(20_000_000),
-        RateLimiter::new(None, 1),
-        limits,
-    ));
+    let limits = SampleLimits { max_batch_size: 65536, max_n: 256, min_size: 1 };
+    let core = Arc::new(ReplayCore::new(ReplayStore::new(20_000_000), RateLimiter::new(None, 1), limits));
+    let record_dir = std::env::temp_dir().join(prefix.replace('/', "-"));
+    if let Some(compression) = record {
+        let config = stride_replay::config::RecordConfig {
+            dir: record_dir.clone(),
+            segment_bytes: 1 << 30,
+            compression: compression.into(),
+        };
+        core.set_recorder(stride_replay::recorder::Recorder::start(&config, "bench")?);
+    }
     let ingest = ShmIngest::start(Arc::clone(&core), &prefix, Duration::from_millis(20))?;
     let stop = Arc::new(AtomicBool::new(false));
     let threads = publishers(&prefix, &stop, true);
     // Start timing at the first stored transition.
     let wait_start = Instant::now();
-    while core.store.read().inserted_transitions() == 0
-        && wait_start.elapsed() < Duration::from_secs(10)
-    {
+    while core.store.read().inserted_transitions() == 0 && wait_start.elapsed() < Duration::from_secs(10) {
         std::thread::sleep(Duration::from_millis(1));
     }
     let (t0, n0) = (Instant::now(), core.store.read().inserted_transitions());
@@ -210,17 +192,16 @@ fn replay_ingest(seconds: f64) -> anyhow::Result<(f64, usize)> {
     let (t1, n1) = (Instant::now(), core.store.read().inserted_transitions());
     stop.store(true, Ordering::Relaxed);
     for t in threads {
-        t.join()
-            .map_err(|_| anyhow::anyhow!("publisher panicked"))??;
+        t.join().map_err(|_| anyhow::anyhow!("publisher panicked"))??;
     }
     core.shutdown.store(true, Ordering::Relaxed);
     ingest.join();
+    if let Some(recorder) = core.take_recorder() {
+        recorder.finish()?;
+        let _ = std::fs::remove_dir_all(&record_dir);
+    }
     let rejected: u64 = core.store.read().rejected().values().sum();
-    anyhow::ensure!(
-        rejected == 0,
-        "bench chunks were rejected: {:?}",
-        core.store.read().rejected()
-    );
+    anyhow::ensure!(rejected == 0, "bench chunks were rejected: {:?}", core.store.read().rejected());
     let tables = core.store.read().tables().len();
     Ok(((n1 - n0) as f64 / (t1 - t0).as_secs_f64(), tables))
 }
@@ -245,19 +226,89 @@ fn pendulum_store(episodes_per_table: u64) -> ReplayStore {
                 truncated: true,
                 obs: (0..steps * 3).map(|i| (i % 7) as f32).collect(),
                 act: vec![0.5; steps],
-                reward: (0..steps)
-                    .map(|i| if i % 3 == 0 { 1.0 } else { 0.0 })
-                    .collect(),
+                reward: (0..steps).map(|i| if i % 3 == 0 { 1.0 } else { 0.0 }).collect(),
                 final_obs: vec![1.0, 0.0, 0.0],
                 ..Chunk::default()
             };
-            store.ingest(
-                &Origin::Live,
-                &ChunkView::from_proto(&chunk).expect("valid bench chunk"),
-            );
+            store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).expect("valid bench chunk"));
         }
     }
     store
+}
+
+/// The same tensor as packed `repeated float` (the alternative wire format).
+#[derive(Clone, PartialEq, prost::Message)]
+struct PackedTensor {
+    #[prost(uint32, repeated, tag = "1")]
+    shape: Vec<u32>,
+    #[prost(float, repeated, tag = "2")]
+    data: Vec<f32>,
+}
+
+/// Encode + decode time per 256-row pendulum batch: tensors as little-endian
+/// bytes (what stride uses) against packed repeated floats.
+fn wire_format(seconds: f64) -> anyhow::Result<(f64, f64)> {
+    use prost::Message as _;
+    let store = pendulum_store(20);
+    let request = pb::SampleRequest {
+        batch_size: 256,
+        mode: pb::SampleMode::Adaptive as i32,
+        seed: Some(1),
+        ..Default::default()
+    };
+    let limits = SampleLimits { max_batch_size: 256, max_n: 16, min_size: 1 };
+    let plan = stride_replay::SampleSpec::from_request(&request, &limits)?
+        .plan(&store, &limits)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut buffers = stride_replay::BatchBuffers::default();
+    let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(1);
+    stride_replay::sample_into(&store, &plan, &mut rng, &mut buffers)?;
+    let columns: Vec<(Vec<u32>, &[f32])> = vec![
+        (vec![256, 3], &buffers.obs),
+        (vec![256, 1], &buffers.act),
+        (vec![256], &buffers.reward),
+        (vec![256], &buffers.discount),
+        (vec![256, 3], &buffers.next_obs),
+        (vec![256, 1], &buffers.next_act),
+        (vec![256], &buffers.next_act_valid),
+        (vec![256], &buffers.dt),
+        (vec![256], &buffers.gamma),
+    ];
+    let time = |f: &mut dyn FnMut() -> anyhow::Result<()>| -> anyhow::Result<f64> {
+        let start = Instant::now();
+        let mut iterations = 0u64;
+        while start.elapsed().as_secs_f64() < seconds / 4.0 {
+            f()?;
+            iterations += 1;
+        }
+        Ok(start.elapsed().as_secs_f64() * 1e6 / iterations as f64)
+    };
+    // Both variants carry the same nine f32 columns (provenance fields are
+    // identical in both formats and left out).
+    let bytes_us = time(&mut || {
+        let mut encoded = Vec::new();
+        for (shape, data) in &columns {
+            stride_proto::tensor::from_f32(shape, data).encode_length_delimited(&mut encoded)?;
+        }
+        let mut cursor = encoded.as_slice();
+        while !cursor.is_empty() {
+            let t = pb::Tensor::decode_length_delimited(&mut cursor)?;
+            std::hint::black_box(stride_proto::tensor::to_f32("t", &t)?);
+        }
+        Ok(())
+    })?;
+    let packed_us = time(&mut || {
+        let mut encoded = Vec::new();
+        for (shape, data) in &columns {
+            PackedTensor { shape: shape.clone(), data: data.to_vec() }.encode_length_delimited(&mut encoded)?;
+        }
+        let mut cursor = encoded.as_slice();
+        while !cursor.is_empty() {
+            std::hint::black_box(PackedTensor::decode_length_delimited(&mut cursor)?);
+        }
+        Ok(())
+    })?;
+    Ok((bytes_us, packed_us))
 }
 
 fn memory() -> (f64, f64) {
@@ -269,10 +320,7 @@ fn memory() -> (f64, f64) {
 
 /// Rows per second over loopback gRPC: unary Sample and SampleStream.
 fn sample_grpc(seconds: f64) -> anyhow::Result<(f64, f64)> {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async {
         let dir = std::env::temp_dir().join(unique_prefix("sample").replace('/', "-"));
         std::fs::create_dir_all(&dir)?;
@@ -302,32 +350,16 @@ fn sample_grpc(seconds: f64) -> anyhow::Result<(f64, f64)> {
         ));
         ready_rx.await.context("replay did not start")?;
         let mut client = ReplayServiceClient::connect(format!("http://{addr}")).await?;
-        let request = pb::SampleRequest {
-            batch_size: 256,
-            mode: pb::SampleMode::Adaptive as i32,
-            ..Default::default()
-        };
+        let request =
+            pb::SampleRequest { batch_size: 256, mode: pb::SampleMode::Adaptive as i32, ..Default::default() };
         let window = Duration::from_secs_f64(seconds);
         let start = Instant::now();
         let mut rows = 0u64;
         while start.elapsed() < window {
-            rows += u64::from(
-                client
-                    .sample(request.clone())
-                    .await?
-                    .into_inner()
-                    .reward
-                    .map_or(0, |t| t.shape[0]),
-            );
+            rows += u64::from(client.sample(request.clone()).await?.into_inner().reward.map_or(0, |t| t.shape[0]));
         }
         let unary = rows as f64 / start.elapsed().as_secs_f64();
-        let mut stream = client
-            .sample_stream(pb::SampleRequest {
-                prefetch: 8,
-                ..request
-            })
-            .await?
-            .into_inner();
+        let mut stream = client.sample_stream(pb::SampleRequest { prefetch: 8, ..request }).await?.into_inner();
         let start = Instant::now();
         let mut rows = 0u64;
         while start.elapsed() < window {
@@ -347,11 +379,7 @@ fn write_store_mcap(store: &ReplayStore, path: &std::path::Path) -> anyhow::Resu
     use prost::Message as _;
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);
     let mut writer = mcap::Writer::new(file)?;
-    let schema = writer.add_schema(
-        stride_proto::CHUNK_MESSAGE_NAME,
-        "protobuf",
-        stride_proto::FILE_DESCRIPTOR_SET,
-    )?;
+    let schema = writer.add_schema(stride_proto::CHUNK_MESSAGE_NAME, "protobuf", stride_proto::FILE_DESCRIPTOR_SET)?;
     let channel = writer.add_channel(schema, "/stride/bench", "protobuf", &Default::default())?;
     let mut seq = 0u32;
     for table in store.tables() {
@@ -392,60 +420,57 @@ fn write_store_mcap(store: &ReplayStore, path: &std::path::Path) -> anyhow::Resu
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
     let mut report = String::new();
+    let which = clap::ValueEnum::to_possible_value(&args.which).map(|v| v.get_name().to_owned()).unwrap_or_default();
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
     let _ = writeln!(
         report,
-        "machine: {cpus} CPUs; command: `stride bench {:?} --seconds {}`",
-        args.which, args.seconds
+        "machine: {cpus} CPUs ({model}); command: `stride bench {which} --seconds {}` (release build)",
+        args.seconds
     );
     let all = args.which == BenchKind::All;
     if all || args.which == BenchKind::Ingest {
         let t = cpu_ticks();
         let bare = bare_pubsub(args.seconds)?;
-        let (ingest, tables) = replay_ingest(args.seconds)?;
+        let (ingest, tables) = replay_ingest(args.seconds, None)?;
+        let (recorded_none, _) = replay_ingest(args.seconds, Some("none"))?;
+        let (recorded_zstd, _) = replay_ingest(args.seconds, Some("zstd"))?;
         let _ = writeln!(
             report,
             "\n| ingest, {PUBLISHERS} publishers, 64-step chunks, 8 floats/transition | transitions/s |\n|---|---|"
         );
-        let _ = writeln!(
-            report,
-            "| bare iceoryx2 pub/sub (receive only) | {bare:.0} |"
-        );
-        let _ = writeln!(
-            report,
-            "| replay ingest (validate + store, {tables} tables) | {ingest:.0} |"
-        );
-        let _ = writeln!(report, "| ratio | {:.1} % |", 100.0 * ingest / bare);
+        let _ = writeln!(report, "| bare iceoryx2 pub/sub (receive only) | {bare:.0} |");
+        let _ = writeln!(report, "| replay ingest (validate + store, {tables} tables) | {ingest:.0} |");
+        let _ = writeln!(report, "| ratio (target ≥ 50 %) | {:.1} % |", 100.0 * ingest / bare);
+        let _ = writeln!(report, "| replay ingest + MCAP recording, uncompressed | {recorded_none:.0} |");
+        let _ = writeln!(report, "| replay ingest + MCAP recording, zstd | {recorded_zstd:.0} |");
         let _ = writeln!(report, "steal during ingest benchmarks: {}", steal_since(t));
     }
     if all || args.which == BenchKind::Sample {
         let t = cpu_ticks();
         let (unary, streamed) = sample_grpc(args.seconds)?;
-        let _ = writeln!(
-            report,
-            "\n| adaptive-N sampling over loopback gRPC, 256 rows | transitions/s |\n|---|---|"
-        );
+        let _ = writeln!(report, "\n| adaptive-N sampling over loopback gRPC, 256 rows | transitions/s |\n|---|---|");
         let _ = writeln!(report, "| unary `Sample` | {unary:.0} |");
         let _ = writeln!(report, "| `SampleStream` (prefetch 8) | {streamed:.0} |");
-        let _ = writeln!(
-            report,
-            "steal during sampling benchmarks: {}",
-            steal_since(t)
-        );
+        let _ = writeln!(report, "steal during sampling benchmarks: {}", steal_since(t));
+    }
+    if all || args.which == BenchKind::Sample {
+        let (bytes_us, packed_us) = wire_format(args.seconds)?;
+        let _ =
+            writeln!(report, "\n| wire format, 256-row pendulum batch, encode + decode | µs per batch |\n|---|---|");
+        let _ = writeln!(report, "| f32 little-endian `bytes` tensors (used) | {bytes_us:.1} |");
+        let _ = writeln!(report, "| packed `repeated float` | {packed_us:.1} |");
     }
     if all || args.which == BenchKind::Memory {
         let (per, raw) = memory();
-        let _ = writeln!(
-            report,
-            "\n| memory, pendulum (obs 3, act 1), 500-step episodes | bytes/transition |\n|---|---|"
-        );
-        let _ = writeln!(
-            report,
-            "| raw payload (obs + act + reward, f32) | {raw:.1} |"
-        );
-        let _ = writeln!(
-            report,
-            "| stored (columns, final obs, bookkeeping) | {per:.2} |"
-        );
+        let _ =
+            writeln!(report, "\n| memory, pendulum (obs 3, act 1), 500-step episodes | bytes/transition |\n|---|---|");
+        let _ = writeln!(report, "| raw payload (obs + act + reward, f32) | {raw:.1} |");
+        let _ = writeln!(report, "| stored (columns, final obs, bookkeeping) | {per:.2} |");
     }
     if let Some(path) = &args.out {
         std::fs::write(path, &report).with_context(|| format!("writing {}", path.display()))?;

@@ -55,12 +55,8 @@ pub fn report(store: &ReplayStore, stats: &LoadStats, rejected: u64) -> String {
         "topic", "dt [s]", "episodes", "complete", "transitions", "return", "std", "min", "max"
     );
     for table in store.tables() {
-        let returns: Vec<f64> = table
-            .episodes()
-            .iter()
-            .filter(|e| e.end != EpisodeEnd::Open)
-            .map(|e| e.undiscounted_return())
-            .collect();
+        let returns: Vec<f64> =
+            table.episodes().iter().filter(|e| e.end != EpisodeEnd::Open).map(|e| e.undiscounted_return()).collect();
         let (mean, std, min, max) = moments(&returns);
         let _ = writeln!(
             out,

@@ -14,11 +14,10 @@ use crate::shutdown;
 /// Reads a replay config file (or the defaults) and applies the overrides.
 pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     let mut config = match &args.config {
-        Some(path) => toml::from_str(
-            &std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?,
-        )
-        .with_context(|| format!("parsing replay config {}", path.display()))?,
+        Some(path) => {
+            toml::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+                .with_context(|| format!("parsing replay config {}", path.display()))?
+        }
         None => ReplayConfig::default(),
     };
     if let Some(listen) = &args.listen {
@@ -40,9 +39,7 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if let Some(min_size) = args.min_size {
         config.min_size = min_size;
     }
-    config
-        .validate()
-        .map_err(|p| anyhow::anyhow!("invalid replay config: {}", p.join("; ")))?;
+    config.validate().map_err(|p| anyhow::anyhow!("invalid replay config: {}", p.join("; ")))?;
     Ok(config)
 }
 
@@ -57,10 +54,7 @@ fn write_ready_file(path: &Path, addr: std::net::SocketAddr) -> std::io::Result<
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let config = config_from_args(&args)?;
     let flag = shutdown::signal_flag()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting tokio")?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
     let ready_file = args.ready_file.clone();
     let report = runtime.block_on(async move {
         let listener = tokio::net::TcpListener::bind(&config.listen)
@@ -73,9 +67,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                 tracing::error!(error = %e, path = %path.display(), "cannot write the ready file");
             }
         };
-        stride_replay::run(config, listener, on_ready, shutdown::flag_set(flag))
-            .await
-            .context("replay failed")
+        stride_replay::run(config, listener, on_ready, shutdown::flag_set(flag)).await.context("replay failed")
     })?;
     info!(
         accepted_chunks = report.info.accepted_chunks,

@@ -32,8 +32,7 @@ const POLL: Duration = Duration::from_millis(500);
 const LOG_EVERY: Duration = Duration::from_secs(10);
 
 fn write_toml<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
-    std::fs::write(path, toml::to_string_pretty(value)?)
-        .with_context(|| format!("writing {}", path.display()))
+    std::fs::write(path, toml::to_string_pretty(value)?).with_context(|| format!("writing {}", path.display()))
 }
 
 fn wait_for_ready(
@@ -49,10 +48,7 @@ fn wait_for_ready(
         }
         if let Some(status) = sup.poll(replay)? {
             let (_, log) = sup.describe(replay);
-            bail!(
-                "replay exited before serving ({status}); see {}",
-                log.display()
-            );
+            bail!("replay exited before serving ({status}); see {}", log.display());
         }
         if flag.load(Ordering::Relaxed) {
             bail!("interrupted while the replay was starting");
@@ -77,34 +73,21 @@ impl Progress {
         let terminal = std::io::stderr().is_terminal();
         let multi = MultiProgress::new();
         let mut bars = BTreeMap::new();
-        let style = ProgressStyle::with_template(
-            "dt {prefix:>6} s [{bar:30}] {pos:>4}/{len} episodes  {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ");
+        let style = ProgressStyle::with_template("dt {prefix:>6} s [{bar:30}] {pos:>4}/{len} episodes  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
         let mut budgets: BTreeMap<u64, (f64, u64)> = BTreeMap::new();
         for actor in &config.actors {
-            let entry = budgets
-                .entry(actor.env.dt.to_bits())
-                .or_insert((actor.env.dt, 0));
+            let entry = budgets.entry(actor.env.dt.to_bits()).or_insert((actor.env.dt, 0));
             entry.1 += actor.episodes.unwrap_or(0);
         }
         for (key, (dt, episodes)) in budgets {
-            let bar = if terminal {
-                multi.add(ProgressBar::new(episodes))
-            } else {
-                ProgressBar::hidden()
-            };
+            let bar = if terminal { multi.add(ProgressBar::new(episodes)) } else { ProgressBar::hidden() };
             bar.set_style(style.clone());
             bar.set_prefix(dt.to_string());
             bars.insert(key, bar);
         }
-        Self {
-            multi,
-            bars,
-            terminal,
-            last_log: Instant::now(),
-        }
+        Self { multi, bars, terminal, last_log: Instant::now() }
     }
 
     fn update(&mut self, info: &pb::ReplayInfo) {
@@ -117,12 +100,7 @@ impl Progress {
         if !self.terminal && self.last_log.elapsed() >= LOG_EVERY {
             self.last_log = Instant::now();
             for t in &info.tables {
-                info!(
-                    dt = t.dt,
-                    transitions = t.transitions,
-                    episodes = t.complete_episodes,
-                    "collecting"
-                );
+                info!(dt = t.dt, transitions = t.transitions, episodes = t.complete_episodes, "collecting");
             }
         }
     }
@@ -173,17 +151,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         let path = run_dir.join(format!("actor-{}.toml", actor.actor_id));
         write_toml(&path, actor)?;
         let name = format!("actor-{}", actor.actor_id);
-        let args = vec![
-            "actor".into(),
-            "--config".into(),
-            path.display().to_string(),
-        ];
+        let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
         actors.push(sup.spawn(&name, &exe, &args, &logs.join(format!("{name}.log")))?);
     }
 
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let mut client = runtime
         .block_on(ReplayServiceClient::connect(format!("http://{addr}")))
         .with_context(|| format!("connecting to the replay at {addr}"))?;
@@ -197,10 +169,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             break Err(anyhow::anyhow!("interrupted"));
         }
         if let Some(status) = sup.poll(replay)? {
-            break Err(anyhow::anyhow!(
-                "replay exited early ({status}); see {}",
-                logs.join("replay.log").display()
-            ));
+            break Err(anyhow::anyhow!("replay exited early ({status}); see {}", logs.join("replay.log").display()));
         }
         let mut running = 0;
         let mut failed = None;
@@ -213,10 +182,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
         if let Some((idx, status)) = failed {
             let (name, log) = sup.describe(idx);
-            break Err(anyhow::anyhow!(
-                "{name} failed ({status}); see {}",
-                log.display()
-            ));
+            break Err(anyhow::anyhow!("{name} failed ({status}); see {}", log.display()));
         }
         if running == 0 {
             break Ok(());
@@ -229,20 +195,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut stable = 0;
     while outcome.is_ok() && stable < 3 {
         std::thread::sleep(Duration::from_millis(100));
-        let info = runtime
-            .block_on(client.info(pb::InfoRequest {}))
-            .map(|r| r.into_inner())
-            .ok();
-        let same = info.as_ref().map(|i| i.accepted_chunks)
-            == final_info.as_ref().map(|i| i.accepted_chunks);
+        let info = runtime.block_on(client.info(pb::InfoRequest {})).map(|r| r.into_inner()).ok();
+        let same = info.as_ref().map(|i| i.accepted_chunks) == final_info.as_ref().map(|i| i.accepted_chunks);
         stable = if same { stable + 1 } else { 0 };
         final_info = info;
     }
     if final_info.is_none() {
-        final_info = runtime
-            .block_on(client.info(pb::InfoRequest {}))
-            .map(|r| r.into_inner())
-            .ok();
+        final_info = runtime.block_on(client.info(pb::InfoRequest {})).map(|r| r.into_inner()).ok();
     }
     if let Some(info) = &final_info {
         progress.update(info);
@@ -272,10 +231,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     outcome?;
     if !replay_status.is_some_and(|s| s.success()) {
-        bail!(
-            "replay did not stop cleanly ({replay_status:?}); see {}",
-            logs.join("replay.log").display()
-        );
+        bail!("replay did not stop cleanly ({replay_status:?}); see {}", logs.join("replay.log").display());
     }
     Ok(())
 }

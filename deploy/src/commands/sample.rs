@@ -23,22 +23,11 @@ pub fn request_from_args(args: &SampleArgs) -> pb::SampleRequest {
         batch_size: args.batch_size,
         mode: mode as i32,
         horizon_seconds: args.horizon,
-        rounding: if args.floor {
-            pb::Rounding::Floor
-        } else {
-            pb::Rounding::Bernoulli
-        } as i32,
+        rounding: if args.floor { pb::Rounding::Floor } else { pb::Rounding::Bernoulli } as i32,
         gamma: args.gamma,
-        discount_scaling: if args.constant_gamma {
-            pb::DiscountScaling::Constant
-        } else {
-            pb::DiscountScaling::PerDt
-        } as i32,
-        mix: if args.proportional {
-            pb::Mix::Proportional
-        } else {
-            pb::Mix::EqualPerDt
-        } as i32,
+        discount_scaling: if args.constant_gamma { pb::DiscountScaling::Constant } else { pb::DiscountScaling::PerDt }
+            as i32,
+        mix: if args.proportional { pb::Mix::Proportional } else { pb::Mix::EqualPerDt } as i32,
         dt_filter: args.dt_filter.clone(),
         env_id: String::new(),
         fixed_n: args.fixed_n,
@@ -49,18 +38,11 @@ pub fn request_from_args(args: &SampleArgs) -> pb::SampleRequest {
 
 fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
     let t = |name: &str, t: &Option<pb::Tensor>| -> anyhow::Result<serde_json::Value> {
-        let t = t
-            .as_ref()
-            .with_context(|| format!("batch has no `{name}`"))?;
+        let t = t.as_ref().with_context(|| format!("batch has no `{name}`"))?;
         let values = tensor::to_f32(name, t)?;
         let width = t.shape.get(1).copied().unwrap_or(1).max(1) as usize;
         Ok(if t.shape.len() == 2 {
-            serde_json::json!(
-                values
-                    .chunks(width)
-                    .map(<[f32]>::to_vec)
-                    .collect::<Vec<_>>()
-            )
+            serde_json::json!(values.chunks(width).map(<[f32]>::to_vec).collect::<Vec<_>>())
         } else {
             serde_json::json!(values)
         })
@@ -85,9 +67,7 @@ fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
 
 /// Pulls and prints one batch.
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let batch = runtime.block_on(async {
         let mut client = ReplayServiceClient::connect(args.addr.clone())
             .await
@@ -95,11 +75,7 @@ pub fn run(args: SampleArgs) -> anyhow::Result<()> {
             .max_decoding_message_size(64 << 20);
         let mut request = stride_proto::tonic::Request::new(request_from_args(&args));
         request.set_timeout(Duration::from_secs_f64(args.wait.max(0.001)));
-        let batch = client
-            .sample(request)
-            .await
-            .context("sample failed")?
-            .into_inner();
+        let batch = client.sample(request).await.context("sample failed")?.into_inner();
         anyhow::Ok(batch)
     })?;
     if let Some(path) = &args.json {

@@ -8,6 +8,8 @@
 //! Sequence rules per actor (and origin): `seq == highest` is a duplicate
 //! (dropped, counted); `seq < highest` is out of order (rejected); `seq >
 //! highest + 1` is a gap (stored, counted: data was lost before the replay).
+//! Sequence 0 with an episode start from a known actor is a restarted actor
+//! process (stored, counted in `restarts`).
 //!
 //! # Layout
 //! - [`Origin`] — where chunks come from (live, or a recording's run id).
@@ -61,6 +63,7 @@ struct ActorState {
     highest_sequence: u64,
     chunks: u64,
     gaps: u64,
+    restarts: u64,
     /// The episode this actor is writing: (table, uid, episode id, next step).
     open: Option<OpenEpisode>,
     /// Steps of the actor's last finished episode, to size the next one.
@@ -146,7 +149,10 @@ impl ReplayStore {
                 self.duplicate_chunks += 1;
                 return Ok(IngestOutcome::Duplicate);
             }
-            if m.sequence < actor.highest_sequence {
+            // An actor process that restarts counts from 0 again with a new
+            // episode: a new incarnation, not a chunk from the past.
+            let restarted = m.sequence == 0 && m.flags.episode_start();
+            if m.sequence < actor.highest_sequence && !restarted {
                 return Err(Rejection::new(
                     "sequence",
                     "out_of_order",
@@ -156,6 +162,9 @@ impl ReplayStore {
         }
         // Every check passed: from here on the chunk is stored.
         let actor = self.actors.entry(actor_key).or_default();
+        if actor.chunks > 0 && m.sequence < actor.highest_sequence {
+            actor.restarts += 1;
+        }
         if actor.chunks > 0 && m.sequence > actor.highest_sequence + 1 {
             actor.gaps += 1;
         }
@@ -251,6 +260,7 @@ impl ReplayStore {
                 highest_sequence: a.highest_sequence,
                 chunks: a.chunks,
                 sequence_gaps: a.gaps,
+                restarts: a.restarts,
                 origin: origin.label(),
             })
             .collect();
@@ -342,6 +352,23 @@ mod tests {
         let table = &store.tables()[0];
         assert_eq!(table.episode_count(), 2);
         assert_eq!(table.transitions(), 3 + 4);
+    }
+
+    #[test]
+    fn a_restarted_actor_is_accepted_again() {
+        let mut store = ReplayStore::new(1000);
+        offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false));
+        offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
+        // The process restarts: sequence and episode counters start over.
+        assert!(matches!(offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false)), IngestOutcome::Stored { .. }));
+        let info = store.info();
+        assert_eq!((info.actors[0].restarts, info.actors[0].highest_sequence), (1, 0));
+        // The unfinished episode of the first incarnation is kept, cut at its last state.
+        assert_eq!(store.tables()[0].episode_count(), 2);
+        // A stale chunk (not a restart) is still refused.
+        offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
+        let stale = offer(&mut store, &chunk(1, 0, 0, 8, 4, false, false));
+        assert!(matches!(stale, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
     }
 
     #[test]

@@ -190,8 +190,19 @@ async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result
     let mut client2 = connect_replay(&addr2).await?;
     let offline_info = client2.info(pb::InfoRequest {}).await?.into_inner();
     assert_eq!(table_counts(&offline_info), table_counts(&live_info));
-    let offline_batch = client2.sample(request).await?.into_inner();
+    let offline_batch = client2.sample(request.clone()).await?.into_inner();
     check_batch(&offline_batch, &trajectories)?;
+
+    // A stream keeps delivering correct batches; the server counts the rows.
+    let mut stream =
+        client2.sample_stream(pb::SampleRequest { prefetch: 2, seed: Some(12), ..request }).await?.into_inner();
+    for _ in 0..5 {
+        let batch = stream.message().await?.context("stream ended early")?;
+        check_batch(&batch, &trajectories)?;
+    }
+    drop(stream);
+    let served = client2.info(pb::InfoRequest {}).await?.into_inner().samples_served;
+    assert!(served >= 768 * 6, "rows served {served}");
     drop(client2);
     assert!(offline.terminate(Duration::from_secs(20))?.success());
     Ok(())

@@ -289,6 +289,9 @@ impl ChunkPublisher {
         }
         self.stats.chunks_sent += 1;
         self.last_sequence = Some(self.last_sequence.map_or(header.sequence, |s| s.max(header.sequence)));
+        // Keep the receipt queue drained (and its connection open): a queue
+        // left full would make iceoryx2 drop the newest receipts.
+        self.take_receipts()?;
         self.notify_pending = true;
         let due = self.last_notify.is_none_or(|at| at.elapsed() >= self.notify_interval);
         if due || ChunkFlags(header.flags).ends_episode() {
@@ -339,6 +342,8 @@ impl ChunkPublisher {
                 );
                 return Ok(false);
             }
+            // Wake the replay: it re-sends every receipt when it finds nothing new.
+            self.notify()?;
             std::thread::sleep(RECEIPT_POLL.min(timeout - waited));
         }
     }

@@ -110,9 +110,11 @@ impl Receipts {
         entry.2 = true;
     }
 
-    fn publish(&mut self) {
+    /// Sends the receipts that changed, or all of them with `resend_all` (an
+    /// actor waiting for its last receipt may have missed one).
+    fn publish(&mut self, resend_all: bool) {
         for (&actor_id, (highest, chunks, dirty)) in &mut self.actors {
-            if !*dirty {
+            if !*dirty && !resend_all {
                 continue;
             }
             let ack = ChunkAck { actor_id, reserved: 0, highest_sequence: *highest, chunks: *chunks };
@@ -134,8 +136,10 @@ fn drain_loop(
     loop {
         // Read the flag before draining: chunks sent before shutdown are still stored.
         let stopping = core.shutdown.load(Ordering::Relaxed);
-        let completed = drain(core, subscriber, receipts);
-        receipts.publish();
+        let (completed, consumed) = drain(core, subscriber, receipts);
+        // Nothing new: the wake-up came from a timeout or from an actor waiting
+        // for its receipt, so send every receipt again.
+        receipts.publish(consumed == 0);
         if !completed || stopping {
             return;
         }
@@ -147,23 +151,26 @@ fn drain_loop(
     }
 }
 
-/// Offers every queued sample; false if a blocked insert was interrupted by shutdown.
-fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) -> bool {
+/// Offers every queued sample. Returns false if a blocked insert was interrupted
+/// by shutdown, and the number of samples consumed.
+fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) -> (bool, usize) {
     let origin = Origin::Live;
+    let mut consumed = 0;
     loop {
         let sample = match subscriber.receive() {
             Ok(Some(sample)) => sample,
-            Ok(None) => return true,
+            Ok(None) => return (true, consumed),
             Err(e) => {
                 error!(error = ?e, "iceoryx2 receive failed");
-                return true;
+                return (true, consumed);
             }
         };
+        consumed += 1;
         let header = sample.user_header();
         match ChunkView::from_shm(header, sample.payload()) {
             Ok(view) => {
                 if core.offer(&origin, &view, true).is_none() {
-                    return false;
+                    return (false, consumed);
                 }
             }
             Err(layout) => core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout)),

@@ -2,7 +2,7 @@
 //! its episode budget or SIGINT/SIGTERM.
 
 use anyhow::Context;
-use stride_actor::{ActorConfig, PolicyKind};
+use stride_actor::{ActorConfig, PolicyKind, StopReason};
 use tracing::info;
 
 use crate::cli::{ActorArgs, PolicyArg};
@@ -57,5 +57,10 @@ pub fn run(args: ActorArgs) -> anyhow::Result<()> {
         stop = ?report.stop,
         "actor stopped"
     );
+    // Unconfirmed chunks may be lost; a launcher must see that. After a signal the
+    // replay may be stopping too, so there it is only logged (by the actor).
+    if !report.confirmed && report.stop == StopReason::Budget {
+        anyhow::bail!("the replay did not confirm the last chunks of actor {}; they may be lost", report.actor_id);
+    }
     Ok(())
 }

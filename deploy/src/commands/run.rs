@@ -209,6 +209,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     progress.finish();
     // Close the connection so the replay's graceful stop does not wait on it.
     drop(client);
+    // The connection task lives on this runtime: dropping it closes the socket.
+    drop(runtime);
     // Stop the actors first, then the replay, so the replay records everything.
     for &idx in &actors {
         sup.terminate(idx);

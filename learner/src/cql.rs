@@ -1,0 +1,697 @@
+//! One CQL(H) update on an n-step batch, as in the paper and its public code
+//! (young-geng/JaxCQL as used by stanford-iris-lab/offline_rl_at_multiple_freqs).
+//!
+//! Every loss uses the parameters from before the update; then all optimiser
+//! steps run; then the target networks move by Polyak averaging.
+//!
+//! - α: `L_α = −log α · mean(log π(ã|s) + H̄)`, H̄ = −|A|.
+//! - Policy: `L_π = mean(α · log π(ã|s) − min(Q₁, Q₂)(s, ã))`, ã ~ π(s) reparameterised.
+//! - Target (no gradient, no entropy backup): `y = r + discount · min(Q̄₁, Q̄₂)(s′, a′)`,
+//!   a′ ~ π(s′), with the batch's `discount` = γ_δt^n (0 at terminals).
+//! - Critics: `mean((Qᵢ(s, a) − y)²)` plus `w · mean(T · logsumexp(cat / T) − Qᵢ(s_c, a_c))`,
+//!   where `cat` holds, for 10 actions each, `Qᵢ(s_c, a_rand) − log 0.5^|A|`,
+//!   `Qᵢ(s_c, a_π) − log π(a_π|·)` and `Qᵢ(s_c, a_π′) − log π(a_π′|·)`: the
+//!   importance-sampled logsumexp of CQL(H). `(s_c, a_c)` is the bootstrap state
+//!   with its data action (`s_{t+n}`, `a_{t+n}`: the paper's objective; rows
+//!   without a data action there are left out of the term) or the first state
+//!   with the batch action (the public code), see [`RegulariserState`].
+//!
+//! # Layout
+//! - [`CqlConfig`], [`RegulariserState`] — settings, with the paper's defaults.
+//! - [`Batch`] — the columns of one n-step batch.
+//! - [`Cql`] — networks, optimisers and the reusable buffers of an update.
+//! - [`UpdateMetrics`] — what one update reports.
+
+// Index loops over row-major buffers read closer to the formulas than iterator chains.
+#![allow(clippy::needless_range_loop)]
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use crate::adam::{Adam, AdamConfig};
+use crate::linear::Init;
+use crate::mlp::{Mlp, MlpCache, MlpGrads};
+use crate::tanh_gaussian::{HeadCache, TanhGaussianHead, standard_normal};
+
+/// Where the CQL regulariser is evaluated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RegulariserState {
+    /// At the bootstrap state `s_{t+n}` with the data action `a_{t+n}` (the
+    /// paper's complete objective). The policy actions of the logsumexp are two
+    /// independent sets drawn at `s_{t+n}` (the batch holds no later state).
+    Bootstrap,
+    /// At the first state `s_t` with the batch action (the public code); policy
+    /// actions are drawn at `s_t` and at `s_{t+n}`.
+    First,
+}
+
+/// CQL settings; [`CqlConfig::paper`] gives the pendulum defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CqlConfig {
+    /// Observation features (δt feature included, if used).
+    pub obs_dim: usize,
+    /// Action dimensions (actions live in [−1, 1]).
+    pub act_dim: usize,
+    /// Hidden widths of every network.
+    pub hidden: Vec<usize>,
+    /// Critic learning rate.
+    pub q_lr: f32,
+    /// Policy (and α) learning rate.
+    pub policy_lr: f32,
+    /// Polyak rate of the target critics.
+    pub tau: f32,
+    /// Weight of the CQL regulariser.
+    pub cql_weight: f32,
+    /// Sampled actions per set (three sets: random, π, π′).
+    pub cql_actions: usize,
+    /// logsumexp temperature.
+    pub cql_temperature: f32,
+    /// Entropy target; `None` means −|A|.
+    pub target_entropy: Option<f32>,
+    /// Where the regulariser is evaluated.
+    pub regulariser_state: RegulariserState,
+    /// Seed of initialisation and every draw.
+    pub seed: u64,
+}
+
+impl CqlConfig {
+    /// The paper's pendulum settings at these sizes.
+    pub fn paper(obs_dim: usize, act_dim: usize, hidden: Vec<usize>) -> Self {
+        Self {
+            obs_dim,
+            act_dim,
+            hidden,
+            q_lr: 3e-4,
+            policy_lr: 3e-4,
+            tau: 5e-3,
+            cql_weight: 5.0,
+            cql_actions: 10,
+            cql_temperature: 1.0,
+            target_entropy: None,
+            regulariser_state: RegulariserState::Bootstrap,
+            seed: 0,
+        }
+    }
+}
+
+/// The columns of one n-step batch (row-major, `rows` rows).
+#[derive(Debug, Clone, Copy)]
+pub struct Batch<'a> {
+    /// Rows.
+    pub rows: usize,
+    /// `[rows, obs_dim]` s_t.
+    pub obs: &'a [f32],
+    /// `[rows, act_dim]` a_t.
+    pub act: &'a [f32],
+    /// `[rows]` n-step discounted reward.
+    pub reward: &'a [f32],
+    /// `[rows]` γ_δt^n, 0 at terminals.
+    pub discount: &'a [f32],
+    /// `[rows, obs_dim]` s_{t+n}.
+    pub next_obs: &'a [f32],
+    /// `[rows, act_dim]` a_{t+n} (zeros where invalid).
+    pub next_act: &'a [f32],
+    /// `[rows]` 1 where a_{t+n} exists.
+    pub next_act_valid: &'a [f32],
+}
+
+/// What one update reports (all computed before the parameters moved).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateMetrics {
+    /// TD loss of each critic.
+    pub td_loss: [f32; 2],
+    /// CQL regulariser of each critic (weighted).
+    pub cql_loss: [f32; 2],
+    /// Policy loss.
+    pub policy_loss: f32,
+    /// α loss.
+    pub alpha_loss: f32,
+    /// α = exp(log α).
+    pub alpha: f32,
+    /// Mean of Q₁(s, a) over the batch.
+    pub mean_q: f32,
+    /// Mean log π(ã|s).
+    pub mean_log_pi: f32,
+}
+
+/// Networks, optimisers and the buffers one update reuses.
+#[derive(Debug, Clone)]
+pub struct Cql {
+    /// Settings.
+    pub config: CqlConfig,
+    /// Online critics.
+    pub q: [Mlp; 2],
+    /// Target critics.
+    pub q_target: [Mlp; 2],
+    /// Policy network (outputs mean and raw log-std).
+    pub policy: Mlp,
+    /// Policy head (tanh-squashed Gaussian with learned log-std scale and offset).
+    pub head: TanhGaussianHead,
+    /// log α.
+    pub log_alpha: f32,
+    /// Updates done.
+    pub step: u64,
+    q_opt: [Adam; 2],
+    policy_opt: Adam,
+    head_opt: Adam,
+    alpha_opt: Adam,
+    rng: Pcg64Mcg,
+    s: Scratch,
+}
+
+/// Buffers sized on the first update and reused.
+#[derive(Debug, Clone)]
+struct Scratch {
+    q_in: Vec<f32>,
+    q_pi_in: Vec<f32>,
+    q_t_in: Vec<f32>,
+    q_cache: [MlpCache; 2],
+    q_pi_cache: [MlpCache; 2],
+    q_t_cache: MlpCache,
+    q_grads: Vec<MlpGrads>,
+    d_q: Vec<f32>,
+    d_q_pi: [Vec<f32>; 2],
+    d_q_pi_in: Vec<f32>,
+    pi_cache: MlpCache,
+    pi_next_cache: MlpCache,
+    pi_grads: Vec<MlpGrads>,
+    head_cache: HeadCache,
+    head_aux_cache: HeadCache,
+    eps: Vec<f32>,
+    eps_aux: Vec<f32>,
+    a_new: Vec<f32>,
+    logp_new: Vec<f32>,
+    d_a_new: Vec<f32>,
+    d_logp_new: Vec<f32>,
+    d_pi_out: Vec<f32>,
+    a_aux: Vec<f32>,
+    logp_aux: Vec<f32>,
+    net_rep: Vec<f32>,
+    cql_logp: Vec<f32>,
+    cql_act: Vec<f32>,
+    target: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(act_dim: usize) -> Self {
+        Self {
+            q_in: Vec::new(),
+            q_pi_in: Vec::new(),
+            q_t_in: Vec::new(),
+            q_cache: Default::default(),
+            q_pi_cache: Default::default(),
+            q_t_cache: MlpCache::default(),
+            q_grads: Vec::new(),
+            d_q: Vec::new(),
+            d_q_pi: Default::default(),
+            d_q_pi_in: Vec::new(),
+            pi_cache: MlpCache::default(),
+            pi_next_cache: MlpCache::default(),
+            pi_grads: Vec::new(),
+            head_cache: HeadCache::new(0, act_dim),
+            head_aux_cache: HeadCache::new(0, act_dim),
+            eps: Vec::new(),
+            eps_aux: Vec::new(),
+            a_new: Vec::new(),
+            logp_new: Vec::new(),
+            d_a_new: Vec::new(),
+            d_logp_new: Vec::new(),
+            d_pi_out: Vec::new(),
+            a_aux: Vec::new(),
+            logp_aux: Vec::new(),
+            net_rep: Vec::new(),
+            cql_logp: Vec::new(),
+            cql_act: Vec::new(),
+            target: Vec::new(),
+        }
+    }
+}
+
+fn concat_rows(out: &mut Vec<f32>, start_row: usize, obs: &[f32], od: usize, act: &[f32], ad: usize, rows: usize) {
+    let w = od + ad;
+    out.resize(out.len().max((start_row + rows) * w), 0.0);
+    for r in 0..rows {
+        let dst = &mut out[(start_row + r) * w..(start_row + r + 1) * w];
+        dst[..od].copy_from_slice(&obs[r * od..(r + 1) * od]);
+        dst[od..].copy_from_slice(&act[r * ad..(r + 1) * ad]);
+    }
+}
+
+impl Cql {
+    /// Fresh networks initialised as the reference code does (hidden layers
+    /// LeCun normal, last layers variance scaling 1e-2, zero biases).
+    pub fn new(config: CqlConfig) -> Self {
+        let mut rng = Pcg64Mcg::seed_from_u64(config.seed);
+        let (od, ad) = (config.obs_dim, config.act_dim);
+        let mut q_widths = vec![od + ad];
+        q_widths.extend(&config.hidden);
+        q_widths.push(1);
+        let mut pi_widths = vec![od];
+        pi_widths.extend(&config.hidden);
+        pi_widths.push(2 * ad);
+        let last = Init::VarianceScalingUniform(1e-2);
+        let q = [
+            Mlp::new(&q_widths, Init::LecunNormal, last, &mut rng),
+            Mlp::new(&q_widths, Init::LecunNormal, last, &mut rng),
+        ];
+        let policy = Mlp::new(&pi_widths, Init::LecunNormal, last, &mut rng);
+        let q_cfg = AdamConfig::with_lr(config.q_lr);
+        let pi_cfg = AdamConfig::with_lr(config.policy_lr);
+        Self {
+            q_target: q.clone(),
+            q_opt: [Adam::for_mlp(q_cfg, &q[0]), Adam::for_mlp(q_cfg, &q[1])],
+            policy_opt: Adam::for_mlp(pi_cfg, &policy),
+            head_opt: Adam::new(pi_cfg, &[2]),
+            alpha_opt: Adam::new(pi_cfg, &[1]),
+            head: TanhGaussianHead::new(ad),
+            log_alpha: 0.0,
+            step: 0,
+            q,
+            policy,
+            rng,
+            s: Scratch::new(ad),
+            config,
+        }
+    }
+
+    fn target_entropy(&self) -> f32 {
+        self.config.target_entropy.unwrap_or(-(self.config.act_dim as f32))
+    }
+
+    /// One update on `batch`.
+    pub fn update(&mut self, batch: &Batch<'_>) -> UpdateMetrics {
+        let grads = self.gradients(batch);
+        self.apply(&grads);
+        grads.metrics
+    }
+
+    /// Every gradient of one update, with the current parameters.
+    pub fn gradients(&mut self, batch: &Batch<'_>) -> Gradients {
+        let (od, ad, b) = (self.config.obs_dim, self.config.act_dim, batch.rows);
+        let k = self.config.cql_actions;
+        let temp = self.config.cql_temperature;
+        let target_entropy = self.target_entropy();
+        let s = &mut self.s;
+        let alpha = self.log_alpha.exp();
+
+        // π(s): reparameterised actions for the policy and α losses.
+        s.eps.resize(b * ad, 0.0);
+        standard_normal(&mut self.rng, &mut s.eps);
+        s.a_new.resize(b * ad, 0.0);
+        s.logp_new.resize(b, 0.0);
+        let pi_out = self.policy.forward(batch.obs, b, &mut s.pi_cache).to_vec();
+        self.head.forward(&pi_out, &s.eps, b, false, &mut s.head_cache, &mut s.a_new, &mut s.logp_new);
+        // π(s′) for the target and the CQL sets.
+        let pi_next_out = self.policy.forward(batch.next_obs, b, &mut s.pi_next_cache).to_vec();
+
+        // Target: y = r + discount · min(Q̄₁, Q̄₂)(s′, a′).
+        s.eps_aux.resize(b * ad, 0.0);
+        standard_normal(&mut self.rng, &mut s.eps_aux);
+        s.a_aux.resize(b * ad, 0.0);
+        s.logp_aux.resize(b, 0.0);
+        self.head.forward(&pi_next_out, &s.eps_aux, b, false, &mut s.head_aux_cache, &mut s.a_aux, &mut s.logp_aux);
+        s.q_t_in.clear();
+        concat_rows(&mut s.q_t_in, 0, batch.next_obs, od, &s.a_aux, ad, b);
+        s.target.resize(b, 0.0);
+        let t1 = self.q_target[0].forward(&s.q_t_in, b, &mut s.q_t_cache).to_vec();
+        let t2 = self.q_target[1].forward(&s.q_t_in, b, &mut s.q_t_cache);
+        for r in 0..b {
+            s.target[r] = batch.reward[r] + batch.discount[r] * t1[r].min(t2[r]);
+        }
+
+        // Critic rows: [0, b) TD at (s, a); [b, 2b) data term at (s_c, a_c);
+        // then 3k actions per state at s_c: k random, k π(·), k π′(·).
+        let bootstrap = self.config.regulariser_state == RegulariserState::Bootstrap;
+        let (sc_obs, sc_act) = if bootstrap { (batch.next_obs, batch.next_act) } else { (batch.obs, batch.act) };
+        let sc_valid = bootstrap.then_some(batch.next_act_valid);
+        let cur_out: &[f32] = if bootstrap { &pi_next_out } else { &pi_out };
+        let next_out: &[f32] = &pi_next_out;
+        let rows = 2 * b + 3 * k * b;
+        s.q_in.clear();
+        concat_rows(&mut s.q_in, 0, batch.obs, od, batch.act, ad, b);
+        concat_rows(&mut s.q_in, b, sc_obs, od, sc_act, ad, b);
+        // CQL actions: row (2b + state·3k + j).
+        s.cql_act.resize(b * 3 * k * ad, 0.0);
+        s.cql_logp.resize(b * 3 * k, 0.0);
+        let random_logp = (ad as f32) * 0.5f32.ln();
+        for st in 0..b {
+            for j in 0..k {
+                let row = st * 3 * k + j;
+                for d in 0..ad {
+                    s.cql_act[row * ad + d] = self.rng.random_range(-1.0f32..1.0);
+                }
+                s.cql_logp[row] = random_logp;
+            }
+        }
+        for (set, out) in [(1usize, cur_out), (2usize, next_out)] {
+            // Repeat each state's policy output k times, then sample through the head.
+            s.net_rep.resize(b * k * 2 * ad, 0.0);
+            for st in 0..b {
+                for j in 0..k {
+                    let dst = (st * k + j) * 2 * ad;
+                    s.net_rep[dst..dst + 2 * ad].copy_from_slice(&out[st * 2 * ad..(st + 1) * 2 * ad]);
+                }
+            }
+            s.eps_aux.resize(b * k * ad, 0.0);
+            standard_normal(&mut self.rng, &mut s.eps_aux);
+            s.a_aux.resize(b * k * ad, 0.0);
+            s.logp_aux.resize(b * k, 0.0);
+            self.head.forward(
+                &s.net_rep,
+                &s.eps_aux,
+                b * k,
+                false,
+                &mut s.head_aux_cache,
+                &mut s.a_aux,
+                &mut s.logp_aux,
+            );
+            for st in 0..b {
+                for j in 0..k {
+                    let src = st * k + j;
+                    let row = st * 3 * k + set * k + j;
+                    s.cql_act[row * ad..(row + 1) * ad].copy_from_slice(&s.a_aux[src * ad..(src + 1) * ad]);
+                    s.cql_logp[row] = s.logp_aux[src];
+                }
+            }
+        }
+        // Observations of the CQL rows: s_c repeated 3k times.
+        let w = od + ad;
+        s.q_in.resize(rows * w, 0.0);
+        for st in 0..b {
+            for j in 0..3 * k {
+                let row = 2 * b + st * 3 * k + j;
+                let dst = &mut s.q_in[row * w..(row + 1) * w];
+                dst[..od].copy_from_slice(&sc_obs[st * od..(st + 1) * od]);
+                let a = st * 3 * k + j;
+                dst[od..].copy_from_slice(&s.cql_act[a * ad..(a + 1) * ad]);
+            }
+        }
+        let valid_count: f32 = sc_valid.map_or(b as f32, |v| v.iter().sum::<f32>()).max(1.0);
+
+        let mut metrics = UpdateMetrics { alpha, ..UpdateMetrics::default() };
+        s.q_grads.resize_with(2, || self.q[0].zero_grads());
+        s.d_q.resize(rows, 0.0);
+        let weight = self.config.cql_weight;
+        let mut cat = vec![0.0f32; 3 * k];
+        for i in 0..2 {
+            let qv = self.q[i].forward(&s.q_in, rows, &mut s.q_cache[i]).to_vec();
+            let mut td = 0.0f64;
+            let mut cql = 0.0f64;
+            for r in 0..b {
+                let err = qv[r] - s.target[r];
+                td += f64::from(err * err);
+                s.d_q[r] = 2.0 * err / b as f32;
+            }
+            for st in 0..b {
+                let valid = sc_valid.map_or(1.0, |v| v[st]);
+                let base = 2 * b + st * 3 * k;
+                for j in 0..3 * k {
+                    cat[j] = (qv[base + j] - s.cql_logp[st * 3 * k + j]) / temp;
+                }
+                let max = cat.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let sum: f32 = cat.iter().map(|c| (c - max).exp()).sum();
+                let lse = temp * (max + sum.ln());
+                cql += f64::from(valid * (lse - qv[b + st]));
+                // d(T · lse)/dq_j = softmax_j; d/dq(s_c, a_c) = −1.
+                let scale = weight * valid / valid_count;
+                for j in 0..3 * k {
+                    s.d_q[base + j] = scale * (cat[j] - max).exp() / sum;
+                }
+                s.d_q[b + st] = -scale;
+            }
+            metrics.td_loss[i] = (td / b as f64) as f32;
+            metrics.cql_loss[i] = (f64::from(weight) * cql / f64::from(valid_count)) as f32;
+            if i == 0 {
+                metrics.mean_q = qv[..b].iter().sum::<f32>() / b as f32;
+            }
+            self.q[i].backward(&s.q_in, &mut s.q_cache[i], &s.d_q, &mut s.q_grads[i], false, None);
+        }
+
+        // Policy loss through both critics (their parameters are not trained by it).
+        s.q_pi_in.clear();
+        concat_rows(&mut s.q_pi_in, 0, batch.obs, od, &s.a_new, ad, b);
+        let qp1 = self.q[0].forward(&s.q_pi_in, b, &mut s.q_pi_cache[0]).to_vec();
+        let qp2 = self.q[1].forward(&s.q_pi_in, b, &mut s.q_pi_cache[1]).to_vec();
+        s.d_logp_new.resize(b, 0.0);
+        s.d_a_new.resize(b * ad, 0.0);
+        s.d_a_new.iter_mut().for_each(|v| *v = 0.0);
+        let mut policy_loss = 0.0f64;
+        let mut logp_sum = 0.0f64;
+        for i in 0..2 {
+            s.d_q_pi[i].resize(b, 0.0);
+        }
+        for r in 0..b {
+            let min = qp1[r].min(qp2[r]);
+            policy_loss += f64::from(alpha * s.logp_new[r] - min);
+            logp_sum += f64::from(s.logp_new[r]);
+            s.d_logp_new[r] = alpha / b as f32;
+            // d(−min)/dQ goes to the smaller critic.
+            let first = qp1[r] <= qp2[r];
+            s.d_q_pi[0][r] = if first { -1.0 / b as f32 } else { 0.0 };
+            s.d_q_pi[1][r] = if first { 0.0 } else { -1.0 / b as f32 };
+        }
+        s.d_q_pi_in.resize(b * w, 0.0);
+        for i in 0..2 {
+            self.q[i].backward_input(&mut s.q_pi_cache[i], &s.d_q_pi[i], &mut s.d_q_pi_in);
+            for r in 0..b {
+                for d in 0..ad {
+                    s.d_a_new[r * ad + d] += s.d_q_pi_in[r * w + od + d];
+                }
+            }
+        }
+        metrics.policy_loss = (policy_loss / b as f64) as f32;
+        metrics.mean_log_pi = (logp_sum / b as f64) as f32;
+        s.d_pi_out.resize(b * 2 * ad, 0.0);
+        let (d_mult, d_off) = self.head.backward(&pi_out, b, &s.head_cache, &s.d_a_new, &s.d_logp_new, &mut s.d_pi_out);
+        s.pi_grads.resize_with(1, || self.policy.zero_grads());
+        self.policy.backward(batch.obs, &mut s.pi_cache, &s.d_pi_out, &mut s.pi_grads[0], false, None);
+
+        // α: L = −log α · mean(log π + H̄).
+        let entropy_gap = metrics.mean_log_pi + target_entropy;
+        metrics.alpha_loss = -self.log_alpha * entropy_gap;
+
+        Gradients {
+            q: [s.q_grads[0].clone(), s.q_grads[1].clone()],
+            policy: s.pi_grads[0].clone(),
+            head: [d_mult, d_off],
+            log_alpha: -entropy_gap,
+            metrics,
+        }
+    }
+
+    /// Optimiser steps with `grads`, then the Polyak update of the targets.
+    pub fn apply(&mut self, grads: &Gradients) {
+        for i in 0..2 {
+            self.q_opt[i].step_mlp(&mut self.q[i], &grads.q[i]);
+        }
+        self.policy_opt.step_mlp(&mut self.policy, &grads.policy);
+        let mut head = [self.head.log_std_multiplier, self.head.log_std_offset];
+        self.head_opt.step([(&mut head[..], &grads.head[..])]);
+        self.head.log_std_multiplier = head[0];
+        self.head.log_std_offset = head[1];
+        let mut log_alpha = [self.log_alpha];
+        self.alpha_opt.step([(&mut log_alpha[..], &[grads.log_alpha][..])]);
+        self.log_alpha = log_alpha[0];
+        for i in 0..2 {
+            self.q_target[i].polyak_from(&self.q[i], self.config.tau);
+        }
+        self.step += 1;
+    }
+}
+
+/// Gradients of one update.
+#[derive(Debug, Clone)]
+pub struct Gradients {
+    /// Critic gradients (TD + CQL).
+    pub q: [MlpGrads; 2],
+    /// Policy network gradient.
+    pub policy: MlpGrads,
+    /// d/d(log-std multiplier, log-std offset).
+    pub head: [f32; 2],
+    /// d L_α / d log α.
+    pub log_alpha: f32,
+    /// Losses and statistics.
+    pub metrics: UpdateMetrics,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct OwnedBatch {
+        rows: usize,
+        obs: Vec<f32>,
+        act: Vec<f32>,
+        reward: Vec<f32>,
+        discount: Vec<f32>,
+        next_obs: Vec<f32>,
+        next_act: Vec<f32>,
+        valid: Vec<f32>,
+    }
+
+    impl OwnedBatch {
+        fn random(rows: usize, od: usize, ad: usize, seed: u64) -> Self {
+            let mut rng = Pcg64Mcg::seed_from_u64(seed);
+            let mut v = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(lo..hi)).collect() };
+            let mut valid = v(rows, 0.0, 1.0);
+            valid.iter_mut().for_each(|x| *x = if *x < 0.8 { 1.0 } else { 0.0 });
+            Self {
+                rows,
+                obs: v(rows * od, -1.0, 1.0),
+                act: v(rows * ad, -0.99, 0.99),
+                reward: v(rows, 0.0, 1.0),
+                discount: v(rows, 0.9, 0.99),
+                next_obs: v(rows * od, -1.0, 1.0),
+                next_act: v(rows * ad, -0.99, 0.99),
+                valid,
+            }
+        }
+
+        fn view(&self) -> Batch<'_> {
+            Batch {
+                rows: self.rows,
+                obs: &self.obs,
+                act: &self.act,
+                reward: &self.reward,
+                discount: &self.discount,
+                next_obs: &self.next_obs,
+                next_act: &self.next_act,
+                next_act_valid: &self.valid,
+            }
+        }
+    }
+
+    fn small(state: RegulariserState) -> Cql {
+        let mut config = CqlConfig::paper(3, 2, vec![8, 8]);
+        config.cql_actions = 3;
+        config.regulariser_state = state;
+        config.seed = 5;
+        let mut cql = Cql::new(config);
+        // Larger last layers than the 1e-2 init, so every term has a visible
+        // gradient; hidden layers keep every ReLU well inside its active side
+        // (|Σ w·x| ≤ 0.5 · max|x| < bias), so finite differences never straddle
+        // a kink (ReLU masking has its own check in `mlp`).
+        let mut rng = Pcg64Mcg::seed_from_u64(9);
+        for net in cql.q.iter_mut().chain(std::iter::once(&mut cql.policy)) {
+            let last = net.layers.len() - 1;
+            for (l, layer) in net.layers.iter_mut().enumerate() {
+                let (w, b) = if l == last { (0.6, 0.2) } else { (0.5 / layer.in_dim as f32, 0.0) };
+                layer.w.iter_mut().for_each(|x| *x = rng.random_range(-w..w));
+                if l == last {
+                    layer.b.iter_mut().for_each(|x| *x = rng.random_range(-b..b));
+                } else {
+                    layer.b.iter_mut().for_each(|x| *x = rng.random_range(1.5..2.5));
+                }
+            }
+        }
+        cql.q_target = cql.q.clone();
+        cql
+    }
+
+    fn critic_loss(m: &UpdateMetrics, i: usize) -> f64 {
+        f64::from(m.td_loss[i]) + f64::from(m.cql_loss[i])
+    }
+
+    /// Central differences of `loss` under `perturb(cql, +h / −h)`; each
+    /// evaluation clones the learner, so every random draw is the same.
+    fn fd(
+        cql: &Cql,
+        batch: &Batch<'_>,
+        h: f32,
+        perturb: &dyn Fn(&mut Cql, f32),
+        loss: &dyn Fn(&UpdateMetrics) -> f64,
+    ) -> f64 {
+        let mut plus = cql.clone();
+        perturb(&mut plus, h);
+        let mut minus = cql.clone();
+        perturb(&mut minus, -h);
+        (loss(&plus.gradients(batch).metrics) - loss(&minus.gradients(batch).metrics)) / (2.0 * f64::from(h))
+    }
+
+    fn assert_close(analytic: f32, numeric: f64, what: &str) {
+        // The losses are f32 sums of O(10) terms: at h = 1e-2 their rounding
+        // moves a central difference by ~1e-4; curvature adds O(h²). Both are
+        // far below a wrong factor or a missing term.
+        let tol = 1e-2 * numeric.abs() + 3e-4;
+        assert!(
+            (f64::from(analytic) - numeric).abs() <= tol,
+            "{what}: analytic {analytic}, finite difference {numeric}"
+        );
+    }
+
+    #[test]
+    fn every_loss_gradient_matches_finite_differences() {
+        for state in [RegulariserState::Bootstrap, RegulariserState::First] {
+            let batch = OwnedBatch::random(6, 3, 2, 1);
+            let batch = batch.view();
+            let cql = small(state);
+            let grads = cql.clone().gradients(&batch);
+            let h = 1e-2;
+            for i in 0..2 {
+                for (l, p) in [(0usize, 0usize), (0, 7), (1, 3), (1, 30), (2, 2), (2, 5)] {
+                    let n = fd(&cql, &batch, h, &|c, d| c.q[i].layers[l].w[p] += d, &|m| critic_loss(m, i));
+                    assert_close(grads.q[i].layers[l].w[p], n, &format!("{state:?} q{i} layer {l} w[{p}]"));
+                }
+                let n = fd(&cql, &batch, h, &|c, d| c.q[i].layers[2].b[0] += d, &|m| critic_loss(m, i));
+                assert_close(grads.q[i].layers[2].b[0], n, &format!("{state:?} q{i} last bias"));
+            }
+            let policy_loss = |m: &UpdateMetrics| f64::from(m.policy_loss);
+            for (l, p) in [(0usize, 1usize), (0, 11), (1, 5), (2, 0), (2, 9)] {
+                let n = fd(&cql, &batch, h, &|c, d| c.policy.layers[l].w[p] += d, &policy_loss);
+                assert_close(grads.policy.layers[l].w[p], n, &format!("{state:?} policy layer {l} w[{p}]"));
+            }
+            let n = fd(&cql, &batch, h, &|c, d| c.head.log_std_multiplier += d, &policy_loss);
+            assert_close(grads.head[0], n, "log-std multiplier");
+            let n = fd(&cql, &batch, h, &|c, d| c.head.log_std_offset += d, &policy_loss);
+            assert_close(grads.head[1], n, "log-std offset");
+            let n = fd(&cql, &batch, h, &|c, d| c.log_alpha += d, &|m| f64::from(m.alpha_loss));
+            assert_close(grads.log_alpha, n, "log alpha");
+        }
+    }
+
+    #[test]
+    fn terminal_rows_do_not_bootstrap_and_targets_trail_by_polyak() {
+        let owned = OwnedBatch::random(4, 3, 2, 2);
+        let mut terminal = OwnedBatch { discount: vec![0.0; 4], ..owned };
+        terminal.reward = vec![0.25; 4];
+        let mut cql = small(RegulariserState::First);
+        cql.config.cql_weight = 0.0;
+        let before = cql.q_target[0].layers[0].w[0];
+        let online_before = cql.q[0].layers[0].w[0];
+        let grads = cql.clone().gradients(&terminal.view());
+        // With discount 0 the TD target is the reward: the loss is mean((Q − r)²).
+        let mut cache = MlpCache::default();
+        let mut q_in = Vec::new();
+        concat_rows(&mut q_in, 0, &terminal.obs, 3, &terminal.act, 2, 4);
+        let q = cql.q[0].forward(&q_in, 4, &mut cache).to_vec();
+        let want: f32 = q.iter().map(|v| (v - 0.25).powi(2)).sum::<f32>() / 4.0;
+        assert!((grads.metrics.td_loss[0] - want).abs() < 1e-5);
+        cql.update(&terminal.view());
+        let after = cql.q_target[0].layers[0].w[0];
+        let online_after = cql.q[0].layers[0].w[0];
+        let expected = before + cql.config.tau * (online_after - before);
+        assert!((after - expected).abs() < 1e-7, "target moves by τ towards the updated online network");
+        assert_ne!(online_before, online_after);
+    }
+
+    #[test]
+    fn a_fixed_batch_is_fit() {
+        // Sanity of the whole step on one batch: without the regulariser the TD
+        // loss falls; with it, the regulariser (OOD values above data values) falls.
+        let owned = OwnedBatch::random(32, 3, 2, 3);
+        let mut config = CqlConfig::paper(3, 2, vec![32, 32]);
+        config.q_lr = 3e-3;
+        config.cql_weight = 0.0;
+        let mut plain = Cql::new(config.clone());
+        let first = plain.update(&owned.view());
+        let last = (0..300).map(|_| plain.update(&owned.view())).last().expect("ran");
+        assert!(last.td_loss[0] < 0.5 * first.td_loss[0], "{first:?} → {last:?}");
+        assert!(last.alpha < 1.0, "α moves");
+
+        config.cql_weight = 5.0;
+        let mut cql = Cql::new(config);
+        let first = cql.update(&owned.view());
+        let last = (0..300).map(|_| cql.update(&owned.view())).last().expect("ran");
+        assert!(last.cql_loss[0] < 0.5 * first.cql_loss[0], "{first:?} → {last:?}");
+    }
+}

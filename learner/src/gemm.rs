@@ -1,0 +1,145 @@
+//! The one matrix-multiply entry point of the learner.
+//!
+//! `C = alpha · op(A) · op(B) + beta · C` on row-major f32 buffers, where `op`
+//! is the identity or a transpose. Transposes cost nothing: they are expressed
+//! as strides to `matrixmultiply::sgemm`, whose AVX kernels with its
+//! `threading` feature reached 271 GFLOP/s on a 7936 × 256 · 256 × 256 product
+//! on this project's 2-core machine (`docs/BENCHMARKS.md`), near the FLOP peak.
+//!
+//! # Layout
+//! - [`Mat`] — a row-major matrix view with an optional transpose.
+//! - [`gemm`] — the checked, safe wrapper around the raw kernel.
+
+/// A row-major `rows × cols` matrix, used as itself or transposed.
+#[derive(Debug, Clone, Copy)]
+pub struct Mat<'a> {
+    /// Row-major elements, `rows · cols` of them.
+    pub data: &'a [f32],
+    /// Rows as stored.
+    pub rows: usize,
+    /// Columns as stored.
+    pub cols: usize,
+    /// Use the transpose.
+    pub transposed: bool,
+}
+
+impl<'a> Mat<'a> {
+    /// The matrix as stored.
+    pub fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self { data, rows, cols, transposed: false }
+    }
+
+    /// Its transpose (no copy).
+    pub fn t(self) -> Self {
+        Self { transposed: !self.transposed, ..self }
+    }
+
+    /// Rows of op(M).
+    fn op_rows(&self) -> usize {
+        if self.transposed { self.cols } else { self.rows }
+    }
+
+    /// Columns of op(M).
+    fn op_cols(&self) -> usize {
+        if self.transposed { self.rows } else { self.cols }
+    }
+
+    /// (row stride, column stride) of op(M) in elements.
+    fn strides(&self) -> (isize, isize) {
+        if self.transposed { (1, self.cols as isize) } else { (self.cols as isize, 1) }
+    }
+}
+
+/// `c = alpha · op(a) · op(b) + beta · c`, with `c` row-major `m × n`.
+///
+/// # Panics
+/// If the shapes disagree or a buffer is shorter than its shape: a shape bug
+/// in the learner, never a consequence of input data.
+pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
+    let (m, k) = (a.op_rows(), a.op_cols());
+    let n = b.op_cols();
+    assert_eq!(b.op_rows(), k, "gemm: inner dimensions differ ({m}×{k} · {}×{n})", b.op_rows());
+    assert!(a.data.len() >= a.rows * a.cols, "gemm: A shorter than its shape");
+    assert!(b.data.len() >= b.rows * b.cols, "gemm: B shorter than its shape");
+    assert!(c.len() >= m * n, "gemm: C shorter than {m}×{n}");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        c[..m * n].iter_mut().for_each(|v| *v *= beta);
+        return;
+    }
+    let (rsa, csa) = a.strides();
+    let (rsb, csb) = b.strides();
+    #[allow(unsafe_code)]
+    // SAFETY: the asserts above guarantee that every element addressed through
+    // these strides lies inside `a.data`, `b.data` and `c`, and `c` is borrowed
+    // mutably, so it cannot alias `a` or `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.data.as_ptr(),
+            rsa,
+            csa,
+            b.data.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                c[i * n + j] = (0..k).map(|p| a[i * k + p] * b[p * n + j]).sum();
+            }
+        }
+        c
+    }
+
+    fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+        (0..cols).flat_map(|j| (0..rows).map(move |i| x[i * cols + j])).collect()
+    }
+
+    #[test]
+    fn all_transpose_combinations_match_the_naive_product() {
+        let (m, k, n) = (5, 3, 4);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+        let expected = naive(&a, &b, m, k, n);
+        let at = transpose(&a, m, k);
+        let bt = transpose(&b, k, n);
+        for (am, bm) in [
+            (Mat::new(&a, m, k), Mat::new(&b, k, n)),
+            (Mat::new(&at, k, m).t(), Mat::new(&b, k, n)),
+            (Mat::new(&a, m, k), Mat::new(&bt, n, k).t()),
+            (Mat::new(&at, k, m).t(), Mat::new(&bt, n, k).t()),
+        ] {
+            let mut c = vec![1.0; m * n];
+            gemm(2.0, am, bm, 0.5, &mut c);
+            for (got, want) in c.iter().zip(&expected) {
+                assert!((got - (2.0 * want + 0.5)).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "inner dimensions")]
+    fn shape_errors_are_caught() {
+        let a = [0.0; 6];
+        let mut c = [0.0; 4];
+        gemm(1.0, Mat::new(&a, 2, 3), Mat::new(&a, 2, 3), 0.0, &mut c);
+    }
+}

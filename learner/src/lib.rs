@@ -1,0 +1,20 @@
+//! CQL with adaptive N-step returns: the numeric core of the learner.
+//!
+//! Everything is hand-fused f32 on row-major buffers over one GEMM kernel
+//! (`matrixmultiply`, measured in `docs/BENCHMARKS.md`), with analytic
+//! backward passes checked against finite differences in each module's tests.
+//!
+//! # Layout
+//! - [`gemm`] — the one matrix-multiply entry point (transposes by strides).
+//! - [`linear`] — a dense layer: forward, backward, parameter access.
+//! - [`mlp`] — ReLU multi-layer perceptrons with activation caches.
+//! - [`adam`] — the Adam optimiser over a layer's buffers.
+//! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
+//! - [`cql`] — one CQL(H) update: losses, gradients, optimiser and target steps.
+
+pub mod adam;
+pub mod cql;
+pub mod gemm;
+pub mod linear;
+pub mod mlp;
+pub mod tanh_gaussian;

@@ -1,0 +1,140 @@
+//! A dense layer `y = x · W + b` on row-major batches, with its backward pass.
+//!
+//! `W` is stored `[in, out]` so the forward pass is one GEMM without transposes
+//! and the weight gradient `xᵀ · dy` is one GEMM with a stride transpose.
+//!
+//! # Layout
+//! - [`Init`] — initialisation schemes of the reference CQL code.
+//! - [`Linear`], [`LinearGrads`] — parameters and their gradients.
+
+use rand::Rng;
+use rand_distr::{Distribution, Normal, Uniform};
+
+use crate::gemm::{Mat, gemm};
+
+/// How weights start (biases start at zero).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Init {
+    /// N(0, 1/fan_in): LeCun normal, the default of flax `Dense` used by JaxCQL
+    /// for hidden layers (untruncated here).
+    LecunNormal,
+    /// U(−√(3s/fan_in), √(3s/fan_in)): `variance_scaling(s, fan_in, uniform)`,
+    /// JaxCQL's last layers with s = 1e-2.
+    VarianceScalingUniform(f64),
+}
+
+/// A dense layer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Linear {
+    /// Input features.
+    pub in_dim: usize,
+    /// Output features.
+    pub out_dim: usize,
+    /// `[in_dim, out_dim]`, row-major.
+    pub w: Vec<f32>,
+    /// `[out_dim]`.
+    pub b: Vec<f32>,
+}
+
+/// Gradients of a [`Linear`], same shapes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearGrads {
+    /// dL/dW.
+    pub w: Vec<f32>,
+    /// dL/db.
+    pub b: Vec<f32>,
+}
+
+impl Linear {
+    /// A layer initialised by `init`.
+    pub fn new<R: Rng + ?Sized>(in_dim: usize, out_dim: usize, init: Init, rng: &mut R) -> Self {
+        let fan_in = in_dim.max(1) as f64;
+        let w = match init {
+            Init::LecunNormal => {
+                let normal = Normal::new(0.0, (1.0 / fan_in).sqrt()).expect("finite std");
+                (0..in_dim * out_dim).map(|_| normal.sample(rng) as f32).collect()
+            }
+            Init::VarianceScalingUniform(scale) => {
+                let limit = (3.0 * scale / fan_in).sqrt();
+                let uniform = Uniform::new_inclusive(-limit, limit).expect("finite limit");
+                (0..in_dim * out_dim).map(|_| uniform.sample(rng) as f32).collect()
+            }
+        };
+        Self { in_dim, out_dim, w, b: vec![0.0; out_dim] }
+    }
+
+    /// Zero gradients shaped like this layer.
+    pub fn zero_grads(&self) -> LinearGrads {
+        LinearGrads { w: vec![0.0; self.w.len()], b: vec![0.0; self.b.len()] }
+    }
+
+    /// `y[rows, out] = x[rows, in] · W + b`.
+    pub fn forward(&self, x: &[f32], rows: usize, y: &mut [f32]) {
+        let out = &mut y[..rows * self.out_dim];
+        for row in out.chunks_exact_mut(self.out_dim) {
+            row.copy_from_slice(&self.b);
+        }
+        gemm(1.0, Mat::new(x, rows, self.in_dim), Mat::new(&self.w, self.in_dim, self.out_dim), 1.0, out);
+    }
+
+    /// Backward of [`Self::forward`] for upstream `dy[rows, out]`: writes (or,
+    /// with `accumulate`, adds) dL/dW and dL/db into `grads`, and dL/dx into `dx`.
+    pub fn backward(
+        &self,
+        x: &[f32],
+        rows: usize,
+        dy: &[f32],
+        grads: &mut LinearGrads,
+        accumulate: bool,
+        dx: Option<&mut [f32]>,
+    ) {
+        let dy = &dy[..rows * self.out_dim];
+        let beta = if accumulate { 1.0 } else { 0.0 };
+        gemm(1.0, Mat::new(x, rows, self.in_dim).t(), Mat::new(dy, rows, self.out_dim), beta, &mut grads.w);
+        if !accumulate {
+            grads.b.iter_mut().for_each(|g| *g = 0.0);
+        }
+        for row in dy.chunks_exact(self.out_dim) {
+            for (g, d) in grads.b.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+        if let Some(dx) = dx {
+            gemm(1.0, Mat::new(dy, rows, self.out_dim), Mat::new(&self.w, self.in_dim, self.out_dim).t(), 0.0, dx);
+        }
+    }
+}
+
+impl Linear {
+    /// dL/dx only, for `dy[rows, out]` (no parameter gradients): how a loss
+    /// reaches a network's input without training the network.
+    pub fn backward_input(&self, rows: usize, dy: &[f32], dx: &mut [f32]) {
+        let dy = &dy[..rows * self.out_dim];
+        gemm(1.0, Mat::new(dy, rows, self.out_dim), Mat::new(&self.w, self.in_dim, self.out_dim).t(), 0.0, dx);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_pcg::Pcg64Mcg;
+
+    #[test]
+    fn forward_is_affine_and_init_scales_hold() {
+        let mut rng = Pcg64Mcg::seed_from_u64(1);
+        let layer = Linear::new(256, 256, Init::LecunNormal, &mut rng);
+        let var: f64 = layer.w.iter().map(|&w| f64::from(w).powi(2)).sum::<f64>() / layer.w.len() as f64;
+        assert!((var * 256.0 - 1.0).abs() < 0.05, "LeCun variance 1/fan_in, got {var}");
+        let last = Linear::new(256, 1, Init::VarianceScalingUniform(1e-2), &mut rng);
+        let limit = (3.0 * 1e-2f64 / 256.0).sqrt() as f32;
+        assert!(last.w.iter().all(|w| w.abs() <= limit));
+
+        let mut small = Linear::new(2, 2, Init::LecunNormal, &mut rng);
+        small.w = vec![1.0, 2.0, 3.0, 4.0];
+        small.b = vec![0.5, -0.5];
+        let mut y = vec![0.0; 2];
+        small.forward(&[1.0, 1.0], 1, &mut y);
+        assert_eq!(y, vec![4.5, 5.5]);
+    }
+}

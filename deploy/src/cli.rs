@@ -217,4 +217,6 @@ pub enum BenchKind {
     Sample,
     /// Bytes per stored transition.
     Memory,
+    /// CQL updates per second at 256-256 and 64-64 (obs 4, act 1, batch 256).
+    Learner,
 }

@@ -169,7 +169,7 @@ struct Scratch {
     q_pi_cache: [MlpCache; 2],
     q_t_cache: MlpCache,
     q_grads: Vec<MlpGrads>,
-    d_q: Vec<f32>,
+    d_q: [Vec<f32>; 2],
     d_q_pi: [Vec<f32>; 2],
     d_q_pi_in: Vec<f32>,
     pi_cache: MlpCache,
@@ -192,6 +192,71 @@ struct Scratch {
     target: Vec<f32>,
 }
 
+/// What both critic passes read.
+struct CriticInputs<'a> {
+    q_in: &'a [f32],
+    rows: usize,
+    batch_rows: usize,
+    actions_per_state: usize,
+    target: &'a [f32],
+    cql_logp: &'a [f32],
+    valid: Option<&'a [f32]>,
+    valid_count: f32,
+    weight: f32,
+    temperature: f32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CriticResult {
+    td: f32,
+    cql: f32,
+    mean_q: f32,
+}
+
+/// Forward, losses and backward of one critic over every critic row: TD rows
+/// `[0, b)`, data rows of the regulariser `[b, 2b)`, then `actions_per_state`
+/// sampled actions per state.
+fn critic_pass(
+    q: &Mlp,
+    x: &CriticInputs<'_>,
+    cache: &mut MlpCache,
+    d_q: &mut Vec<f32>,
+    grads: &mut MlpGrads,
+) -> CriticResult {
+    let (b, n, temp) = (x.batch_rows, x.actions_per_state, x.temperature);
+    d_q.resize(x.rows, 0.0);
+    let qv = q.forward(x.q_in, x.rows, cache);
+    let mut td = 0.0f64;
+    for r in 0..b {
+        let err = qv[r] - x.target[r];
+        td += f64::from(err * err);
+        d_q[r] = 2.0 * err / b as f32;
+    }
+    let mut cql = 0.0f64;
+    for st in 0..b {
+        let valid = x.valid.map_or(1.0, |v| v[st]);
+        let base = 2 * b + st * n;
+        let cat = |j: usize| (qv[base + j] - x.cql_logp[st * n + j]) / temp;
+        let max = (0..n).map(cat).fold(f32::NEG_INFINITY, f32::max);
+        let sum: f32 = (0..n).map(|j| (cat(j) - max).exp()).sum();
+        let lse = temp * (max + sum.ln());
+        cql += f64::from(valid * (lse - qv[b + st]));
+        // d(T · lse)/dq_j = softmax_j; d/dq(s_c, a_c) = −1.
+        let scale = x.weight * valid / x.valid_count;
+        for j in 0..n {
+            d_q[base + j] = scale * (cat(j) - max).exp() / sum;
+        }
+        d_q[b + st] = -scale;
+    }
+    let mean_q = qv[..b].iter().sum::<f32>() / b as f32;
+    q.backward(x.q_in, cache, d_q, grads, false, None);
+    CriticResult {
+        td: (td / b as f64) as f32,
+        cql: (f64::from(x.weight) * cql / f64::from(x.valid_count)) as f32,
+        mean_q,
+    }
+}
+
 impl Scratch {
     fn new(act_dim: usize) -> Self {
         Self {
@@ -202,7 +267,7 @@ impl Scratch {
             q_pi_cache: Default::default(),
             q_t_cache: MlpCache::default(),
             q_grads: Vec::new(),
-            d_q: Vec::new(),
+            d_q: Default::default(),
             d_q_pi: Default::default(),
             d_q_pi_in: Vec::new(),
             pi_cache: MlpCache::default(),
@@ -390,42 +455,34 @@ impl Cql {
 
         let mut metrics = UpdateMetrics { alpha, ..UpdateMetrics::default() };
         s.q_grads.resize_with(2, || self.q[0].zero_grads());
-        s.d_q.resize(rows, 0.0);
-        let weight = self.config.cql_weight;
-        let mut cat = vec![0.0f32; 3 * k];
-        for i in 0..2 {
-            let qv = self.q[i].forward(&s.q_in, rows, &mut s.q_cache[i]).to_vec();
-            let mut td = 0.0f64;
-            let mut cql = 0.0f64;
-            for r in 0..b {
-                let err = qv[r] - s.target[r];
-                td += f64::from(err * err);
-                s.d_q[r] = 2.0 * err / b as f32;
-            }
-            for st in 0..b {
-                let valid = sc_valid.map_or(1.0, |v| v[st]);
-                let base = 2 * b + st * 3 * k;
-                for j in 0..3 * k {
-                    cat[j] = (qv[base + j] - s.cql_logp[st * 3 * k + j]) / temp;
-                }
-                let max = cat.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let sum: f32 = cat.iter().map(|c| (c - max).exp()).sum();
-                let lse = temp * (max + sum.ln());
-                cql += f64::from(valid * (lse - qv[b + st]));
-                // d(T · lse)/dq_j = softmax_j; d/dq(s_c, a_c) = −1.
-                let scale = weight * valid / valid_count;
-                for j in 0..3 * k {
-                    s.d_q[base + j] = scale * (cat[j] - max).exp() / sum;
-                }
-                s.d_q[b + st] = -scale;
-            }
-            metrics.td_loss[i] = (td / b as f64) as f32;
-            metrics.cql_loss[i] = (f64::from(weight) * cql / f64::from(valid_count)) as f32;
-            if i == 0 {
-                metrics.mean_q = qv[..b].iter().sum::<f32>() / b as f32;
-            }
-            self.q[i].backward(&s.q_in, &mut s.q_cache[i], &s.d_q, &mut s.q_grads[i], false, None);
+        let shared = CriticInputs {
+            q_in: &s.q_in,
+            rows,
+            batch_rows: b,
+            actions_per_state: 3 * k,
+            target: &s.target,
+            cql_logp: &s.cql_logp,
+            valid: sc_valid,
+            valid_count,
+            weight: self.config.cql_weight,
+            temperature: temp,
+        };
+        // The two critics are independent and hold ~90 % of the FLOPs: one each
+        // per core, every GEMM inside single-threaded (see docs/BENCHMARKS.md).
+        let [q0, q1] = &self.q;
+        let [c0, c1] = &mut s.q_cache;
+        let [d0, d1] = &mut s.d_q;
+        let (g0, g1) = s.q_grads.split_at_mut(1);
+        let (r0, r1) = std::thread::scope(|scope| {
+            let second = scope.spawn(|| critic_pass(q1, &shared, c1, d1, &mut g1[0]));
+            let first = critic_pass(q0, &shared, c0, d0, &mut g0[0]);
+            (first, second.join().expect("critic thread panicked"))
+        });
+        for (i, r) in [r0, r1].into_iter().enumerate() {
+            metrics.td_loss[i] = r.td;
+            metrics.cql_loss[i] = r.cql;
         }
+        metrics.mean_q = r0.mean_q;
 
         // Policy loss through both critics (their parameters are not trained by it).
         s.q_pi_in.clear();

@@ -70,11 +70,26 @@ impl Linear {
 
     /// `y[rows, out] = x[rows, in] · W + b`.
     pub fn forward(&self, x: &[f32], rows: usize, y: &mut [f32]) {
+        self.forward_activated(x, rows, y, false);
+    }
+
+    /// [`Self::forward`], then ReLU if `relu`. The bias and the activation are
+    /// one pass over the output after a `beta = 0` GEMM, instead of a bias
+    /// broadcast the GEMM must read back (measured: a few % of a 64-64 update).
+    pub fn forward_activated(&self, x: &[f32], rows: usize, y: &mut [f32], relu: bool) {
         let out = &mut y[..rows * self.out_dim];
+        gemm(1.0, Mat::new(x, rows, self.in_dim), Mat::new(&self.w, self.in_dim, self.out_dim), 0.0, out);
         for row in out.chunks_exact_mut(self.out_dim) {
-            row.copy_from_slice(&self.b);
+            if relu {
+                for (v, b) in row.iter_mut().zip(&self.b) {
+                    *v = (*v + b).max(0.0);
+                }
+            } else {
+                for (v, b) in row.iter_mut().zip(&self.b) {
+                    *v += b;
+                }
+            }
         }
-        gemm(1.0, Mat::new(x, rows, self.in_dim), Mat::new(&self.w, self.in_dim, self.out_dim), 1.0, out);
     }
 
     /// Backward of [`Self::forward`] for upstream `dy[rows, out]`: writes (or,

@@ -85,8 +85,7 @@ impl Mlp {
             let input: &[f32] = if i == 0 { x } else { &before[i - 1] };
             let h = &mut after[0];
             h.resize(rows * layer.out_dim, 0.0);
-            layer.forward(input, rows, h);
-            h.iter_mut().for_each(|v| *v = v.max(0.0));
+            layer.forward_activated(input, rows, h, true);
         }
         let last = &self.layers[hidden_layers];
         let input: &[f32] = if hidden_layers == 0 { x } else { &cache.hidden[hidden_layers - 1] };
@@ -124,12 +123,9 @@ impl Mlp {
             }
             let d_in = &mut cache.delta_next[..rows * layer.in_dim];
             layer.backward(input, rows, delta, &mut grads.layers[i], accumulate, Some(d_in));
-            // Through the ReLU of the layer below: zero where it was inactive.
-            for (d, &h) in d_in.iter_mut().zip(&cache.hidden[i - 1]) {
-                if h <= 0.0 {
-                    *d = 0.0;
-                }
-            }
+            // Through the ReLU of the layer below: zero where it was inactive
+            // (an unconditional select, so the loop vectorises).
+            relu_mask(d_in, &cache.hidden[i - 1]);
             std::mem::swap(&mut cache.delta, &mut cache.delta_next);
         }
     }
@@ -153,11 +149,7 @@ impl Mlp {
             }
             let d_in = &mut cache.delta_next[..rows * layer.in_dim];
             layer.backward_input(rows, &cache.delta, d_in);
-            for (d, &h) in d_in.iter_mut().zip(&cache.hidden[i - 1]) {
-                if h <= 0.0 {
-                    *d = 0.0;
-                }
-            }
+            relu_mask(d_in, &cache.hidden[i - 1]);
             std::mem::swap(&mut cache.delta, &mut cache.delta_next);
         }
     }
@@ -172,6 +164,13 @@ impl Mlp {
                 *tb += tau * (ob - *tb);
             }
         }
+    }
+}
+
+/// `d ← d · 1[h > 0]`: ReLU's derivative read from its output.
+fn relu_mask(d: &mut [f32], h: &[f32]) {
+    for (d, &h) in d.iter_mut().zip(h) {
+        *d = if h > 0.0 { *d } else { 0.0 };
     }
 }
 

@@ -311,6 +311,58 @@ fn wire_format(seconds: f64) -> anyhow::Result<(f64, f64)> {
     Ok((bytes_us, packed_us))
 }
 
+/// CQL updates per second on a fixed random batch (obs 4, act 1, batch 256,
+/// 10 actions per CQL set), after 10 warm-up updates.
+fn learner_updates(hidden: usize, seconds: f64) -> f64 {
+    use rand::Rng as _;
+    use stride_learner::cql::{Batch, Cql, CqlConfig};
+    let (od, ad, rows) = (4usize, 1usize, 256usize);
+    let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0);
+    let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-0.9f32..0.9)).collect() };
+    let (obs, act, reward, next_obs, next_act) = (v(rows * od), v(rows * ad), v(rows), v(rows * od), v(rows * ad));
+    let discount = vec![0.99f32; rows];
+    let valid = vec![1.0f32; rows];
+    let batch = Batch {
+        rows,
+        obs: &obs,
+        act: &act,
+        reward: &reward,
+        discount: &discount,
+        next_obs: &next_obs,
+        next_act: &next_act,
+        next_act_valid: &valid,
+    };
+    let mut cql = Cql::new(CqlConfig::paper(od, ad, vec![hidden, hidden]));
+    for _ in 0..10 {
+        cql.update(&batch);
+    }
+    let start = Instant::now();
+    let mut updates = 0u64;
+    while start.elapsed().as_secs_f64() < seconds {
+        cql.update(&batch);
+        updates += 1;
+    }
+    updates as f64 / start.elapsed().as_secs_f64()
+}
+
+/// GFLOP/s of the learner's GEMM on the shape that dominates a 256-256 update
+/// (7936 × 256 · 256 × 256: the critics' second layer over B·31 rows).
+fn gemm_gflops(seconds: f64) -> f64 {
+    use stride_learner::gemm::{Mat, gemm};
+    let (m, k, n) = (7936usize, 256usize, 256usize);
+    let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
+    let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
+    let mut c = vec![0.0f32; m * n];
+    let start = Instant::now();
+    let mut calls = 0u64;
+    while start.elapsed().as_secs_f64() < seconds {
+        gemm(1.0, Mat::new(&a, m, k), Mat::new(&b, k, n), 0.0, &mut c);
+        calls += 1;
+    }
+    std::hint::black_box(&c);
+    2.0 * (m * k * n) as f64 * calls as f64 / start.elapsed().as_secs_f64() / 1e9
+}
+
 fn memory() -> (f64, f64) {
     let store = pendulum_store(400);
     let transitions: u64 = store.tables().iter().map(|t| t.transitions()).sum();
@@ -471,6 +523,19 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             writeln!(report, "\n| memory, pendulum (obs 3, act 1), 500-step episodes | bytes/transition |\n|---|---|");
         let _ = writeln!(report, "| raw payload (obs + act + reward, f32) | {raw:.1} |");
         let _ = writeln!(report, "| stored (columns, final obs, bookkeeping) | {per:.2} |");
+    }
+    if all || args.which == BenchKind::Learner {
+        let t = cpu_ticks();
+        // STRIDE_BENCH_HIDDEN=64 (or 256) runs one size only, for profiling.
+        let only: Option<usize> = std::env::var("STRIDE_BENCH_HIDDEN").ok().and_then(|v| v.parse().ok());
+        let big = if only.is_none_or(|h| h == 256) { learner_updates(256, args.seconds) } else { f64::NAN };
+        let small = if only.is_none_or(|h| h == 64) { learner_updates(64, args.seconds) } else { f64::NAN };
+        let gflops = gemm_gflops(args.seconds.min(3.0));
+        let _ = writeln!(report, "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s |\n|---|---|");
+        let _ = writeln!(report, "| 256-256 (bar ≥ 24) | {big:.1} |");
+        let _ = writeln!(report, "| 64-64 (bar ≥ 200) | {small:.1} |");
+        let _ = writeln!(report, "GEMM 7936×256·256×256, one thread: {gflops:.1} GFLOP/s");
+        let _ = writeln!(report, "steal during learner benchmarks: {}", steal_since(t));
     }
     if let Some(path) = &args.out {
         std::fs::write(path, &report).with_context(|| format!("writing {}", path.display()))?;

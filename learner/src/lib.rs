@@ -11,10 +11,12 @@
 //! - [`adam`] — the Adam optimiser over a layer's buffers.
 //! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
 //! - [`cql`] — one CQL(H) update: losses, gradients, optimiser and target steps.
+//! - [`policy_weights`] — the policy as safetensors: export, import, act.
 
 pub mod adam;
 pub mod cql;
 pub mod gemm;
 pub mod linear;
 pub mod mlp;
+pub mod policy_weights;
 pub mod tanh_gaussian;

@@ -12,7 +12,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .file_descriptor_set_path(out_dir.join("stride_descriptor.bin"))
         .bytes(".stride.v1.Tensor.data")
-        .compile_protos(&["proto/stride/v1/chunk.proto", "proto/stride/v1/replay.proto"], &["proto"])?;
+        .bytes(".stride.v1.PolicyVersion.safetensors")
+        .compile_protos(
+            &["proto/stride/v1/chunk.proto", "proto/stride/v1/replay.proto", "proto/stride/v1/policy.proto"],
+            &["proto"],
+        )?;
     println!("cargo:rerun-if-changed=proto");
     Ok(())
 }

@@ -38,6 +38,10 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Show a running replay's tables, actors and rejection counters.
     Info(InfoArgs),
+    /// Train CQL on batches streamed from a replay and serve the policy over gRPC.
+    Learner(LearnerArgs),
+    /// Ask a learner for actions (the `Act` RPC).
+    Query(QueryArgs),
     /// Measure ingest, sampling and memory; prints a Markdown report.
     Bench(BenchArgs),
 }
@@ -174,6 +178,43 @@ pub struct SampleArgs {
     /// Write the whole batch as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+}
+
+/// `stride learner`.
+#[derive(Debug, Args)]
+pub struct LearnerArgs {
+    /// Learner config (TOML, see `deploy/learner.toml`); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Replay address, e.g. http://127.0.0.1:50051.
+    #[arg(long)]
+    pub replay: Option<String>,
+    /// PolicyService listen address (port 0: any free port).
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// Updates to run.
+    #[arg(long)]
+    pub updates: Option<u64>,
+    /// Write the bound address to this file once the learner serves.
+    #[arg(long)]
+    pub ready_file: Option<PathBuf>,
+}
+
+/// `stride query`.
+#[derive(Debug, Args)]
+pub struct QueryArgs {
+    /// Learner address.
+    #[arg(long, default_value = "http://127.0.0.1:50052")]
+    pub addr: String,
+    /// Observation(s), comma-separated floats (a whole number of observations).
+    #[arg(long, allow_hyphen_values = true)]
+    pub obs: String,
+    /// Control time step of the observation, seconds.
+    #[arg(long)]
+    pub dt: f64,
+    /// Sample with exploration noise instead of the deterministic action.
+    #[arg(long)]
+    pub stochastic: bool,
 }
 
 /// `stride info`.

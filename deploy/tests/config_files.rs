@@ -33,6 +33,10 @@ fn every_shipped_config_parses_and_validates() {
         if name == "replay.toml" || name.starts_with("replay-") {
             let config: ReplayConfig = toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             config.validate().unwrap_or_else(|p| panic!("{}: {p:?}", path.display()));
+        } else if name == "learner.toml" {
+            let config: stride_learner::LearnerConfig =
+                toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            config.validate().unwrap_or_else(|p| panic!("{}: {p:?}", path.display()));
         } else if name == "actor.toml" || name.starts_with("actor-") {
             let config: ActorConfig = toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             config.validate().unwrap_or_else(|e| panic!("{}: {e}", path.display()));

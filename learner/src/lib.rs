@@ -12,11 +12,26 @@
 //! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
 //! - [`cql`] — one CQL(H) update: losses, gradients, optimiser and target steps.
 //! - [`policy_weights`] — the policy as safetensors: export, import, act.
+//! - [`batch_decode`] — replay batches to learner columns (action scale, δt feature).
+//! - [`config`] — [`LearnerConfig`].
+//! - [`policy_service`] — versions to subscribers; `Act`.
+//! - [`trainer`] — stream batches, update, publish.
+//! - [`server`] — [`run`]: serve policies and train until shutdown.
 
 pub mod adam;
+pub mod batch_decode;
+pub mod config;
 pub mod cql;
+pub mod error;
 pub mod gemm;
 pub mod linear;
 pub mod mlp;
+pub mod policy_service;
 pub mod policy_weights;
+pub mod server;
 pub mod tanh_gaussian;
+pub mod trainer;
+
+pub use config::LearnerConfig;
+pub use error::{LearnerError, Result};
+pub use server::run;

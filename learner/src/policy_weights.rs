@@ -11,9 +11,10 @@
 //! | `policy.log_std_offset` | `[1]` | |
 //!
 //! Hidden layers use ReLU; the last layer emits `[mean | raw_log_std]`, and the
-//! action is `tanh(mean)` (deterministic) or `tanh(mean + std · ε)`. Metadata
+//! action is `action_scale · tanh(mean)` (deterministic) or
+//! `action_scale · tanh(mean + std · ε)`. Metadata
 //! (string map): `format = stride-tanh-gaussian-v1`, `obs_dim` (without the δt
-//! feature), `act_dim`, `layers`, `version`, `step`, and with δt conditioning
+//! feature), `act_dim`, `layers`, `action_scale`, `version`, `step`, and with δt conditioning
 //! `dt_values` (comma-separated training δts), `dt_mean`, `dt_std`: the policy's
 //! input is then `obs ++ [(δt − dt_mean) / dt_std]`.
 //!
@@ -97,6 +98,9 @@ pub struct PolicyWeights {
     pub obs_dim: usize,
     /// δt conditioning, if trained with it.
     pub dt: Option<DtFeature>,
+    /// Environment units per policy unit: the policy acts in (−1, 1), the
+    /// environment gets `action_scale · a` (pendulum: 2 N·m).
+    pub action_scale: f32,
     /// Publication counter.
     pub version: u64,
     /// Learner step at publication.
@@ -135,6 +139,7 @@ impl PolicyWeights {
             ("act_dim".to_string(), self.head.act_dim.to_string()),
             ("layers".to_string(), self.net.layers.len().to_string()),
             ("version".to_string(), self.version.to_string()),
+            ("action_scale".to_string(), self.action_scale.to_string()),
             ("step".to_string(), self.step.to_string()),
         ]);
         if let Some(dt) = &self.dt {
@@ -201,7 +206,16 @@ impl PolicyWeights {
         if layers[0].in_dim != expected_in {
             return Err(format(format!("the first layer takes {} inputs, expected {expected_in}", layers[0].in_dim)));
         }
-        Ok(Self { net: Mlp { layers }, head, obs_dim, dt, version: number("version")?, step: number("step")? })
+        let action_scale = meta.get("action_scale").and_then(|v| v.parse().ok()).unwrap_or(1.0);
+        Ok(Self {
+            net: Mlp { layers },
+            head,
+            obs_dim,
+            dt,
+            action_scale,
+            version: number("version")?,
+            step: number("step")?,
+        })
     }
 
     /// Actions for `obs [rows, obs_dim]` at time step `dt` (noise `eps [rows,
@@ -235,6 +249,7 @@ impl PolicyWeights {
         let mut action = vec![0.0; rows * ad];
         let mut log_prob = vec![0.0; rows];
         self.head.forward(&out, eps, rows, deterministic, &mut head_cache, &mut action, &mut log_prob);
+        action.iter_mut().for_each(|a| *a *= self.action_scale);
         Ok(action)
     }
 }
@@ -254,6 +269,7 @@ mod tests {
             head: TanhGaussianHead::new(1),
             obs_dim: 3,
             dt,
+            action_scale: 2.0,
             version: 7,
             step: 700,
         }
@@ -279,7 +295,7 @@ mod tests {
         let obs = [0.1, -0.2, 0.3, 1.0, 0.0, -4.0];
         let a = p.act(&obs, 0.01, true, &[]).unwrap();
         assert_eq!(q.act(&obs, 0.01, true, &[]).unwrap(), a);
-        assert!(a.iter().all(|v| v.abs() < 1.0));
+        assert!(a.iter().all(|v| v.abs() < 2.0), "actions in the environment's range");
         // The δt feature changes the action.
         assert_ne!(q.act(&obs, 0.02, true, &[]).unwrap(), a);
     }

@@ -4,6 +4,8 @@ pub mod actor;
 pub mod bench;
 pub mod info;
 pub mod inspect;
+pub mod learner;
+pub mod query;
 pub mod replay;
 pub mod run;
 pub mod sample;
@@ -19,6 +21,8 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Sample(args) => sample::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Info(args) => info::run(args),
+        Command::Learner(args) => learner::run(args),
+        Command::Query(args) => query::run(args),
         Command::Bench(args) => bench::run(args),
     }
 }

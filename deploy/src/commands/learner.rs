@@ -1,0 +1,55 @@
+//! `stride learner`: config file plus overrides, then [`stride_learner::run`]
+//! until SIGINT/SIGTERM.
+
+use anyhow::Context;
+use stride_learner::LearnerConfig;
+use tracing::info;
+
+use crate::cli::LearnerArgs;
+use crate::shutdown;
+
+/// Reads a learner config (or defaults) and applies the overrides.
+pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
+    let mut config: LearnerConfig = match &args.config {
+        Some(path) => {
+            toml::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+                .with_context(|| format!("parsing learner config {}", path.display()))?
+        }
+        None => LearnerConfig::default(),
+    };
+    if let Some(replay) = &args.replay {
+        config.replay = replay.clone();
+    }
+    if let Some(listen) = &args.listen {
+        config.listen = listen.clone();
+    }
+    if let Some(updates) = args.updates {
+        config.updates = updates;
+    }
+    config.validate().map_err(|p| anyhow::anyhow!("invalid learner config: {}", p.join("; ")))?;
+    Ok(config)
+}
+
+/// Runs the learner until a signal.
+pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
+    let config = config_from_args(&args)?;
+    let flag = shutdown::signal_flag()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
+    let ready_file = args.ready_file.clone();
+    let report = runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&config.listen)
+            .await
+            .with_context(|| format!("binding {}", config.listen))?;
+        let on_ready = move |addr: std::net::SocketAddr| {
+            if let Some(path) = &ready_file {
+                let tmp = path.with_extension("tmp");
+                if let Err(e) = std::fs::write(&tmp, addr.to_string()).and_then(|()| std::fs::rename(&tmp, path)) {
+                    tracing::error!(error = %e, path = %path.display(), "cannot write the ready file");
+                }
+            }
+        };
+        stride_learner::run(config, listener, on_ready, shutdown::flag_set(flag)).await.context("learner failed")
+    })?;
+    info!(updates = report.updates, versions = report.versions, "learner stopped");
+    Ok(())
+}

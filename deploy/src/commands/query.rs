@@ -1,0 +1,26 @@
+//! `stride query`: the `Act` RPC from the command line.
+
+use anyhow::Context;
+use stride_proto::pb::{ActRequest, policy_service_client::PolicyServiceClient};
+
+use crate::cli::QueryArgs;
+use crate::commands::emit;
+
+/// Prints the action(s) and the policy version that answered.
+pub fn run(args: QueryArgs) -> anyhow::Result<()> {
+    let obs: Vec<f32> = args
+        .obs
+        .split(',')
+        .map(|v| v.trim().parse::<f32>().with_context(|| format!("`{v}` in --obs is not a number")))
+        .collect::<anyhow::Result<_>>()?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let response = runtime.block_on(async {
+        let mut client = PolicyServiceClient::connect(args.addr.clone())
+            .await
+            .with_context(|| format!("connecting to {}", args.addr))?;
+        let request = ActRequest { obs, dt: args.dt, deterministic: !args.stochastic, seed: None };
+        anyhow::Ok(client.act(request).await.context("act failed")?.into_inner())
+    })?;
+    let actions: Vec<String> = response.action.iter().map(|a| format!("{a:.6}")).collect();
+    emit(&format!("action [{}]  (policy version {})\n", actions.join(", "), response.version))
+}

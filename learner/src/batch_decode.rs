@@ -1,0 +1,178 @@
+//! From a replay `Batch` to the learner's columns: tensors checked against
+//! their shapes, actions scaled into the policy's (−1, 1) and clipped to ±0.999
+//! (as the reference code does for dataset actions), and the δt feature appended
+//! to observations and next observations when the learner conditions on δt.
+//!
+//! # Layout
+//! - [`OwnedBatch`] — decoded columns, viewable as a [`crate::cql::Batch`].
+//! - [`decode`] — the conversion, with errors naming the tensor.
+
+use stride_proto::pb;
+use stride_proto::tensor;
+
+use crate::cql::Batch;
+use crate::policy_weights::{DtFeature, WeightsError};
+
+/// Dataset actions are clipped to this magnitude in policy units.
+const ACTION_CLIP: f32 = 0.999;
+
+/// Decoded batch columns.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct OwnedBatch {
+    /// Rows.
+    pub rows: usize,
+    /// Observation width including the δt feature.
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+    /// `[rows, obs_dim]`
+    pub obs: Vec<f32>,
+    /// `[rows, act_dim]` in policy units.
+    pub act: Vec<f32>,
+    /// `[rows]`
+    pub reward: Vec<f32>,
+    /// `[rows]`
+    pub discount: Vec<f32>,
+    /// `[rows, obs_dim]`
+    pub next_obs: Vec<f32>,
+    /// `[rows, act_dim]` in policy units.
+    pub next_act: Vec<f32>,
+    /// `[rows]`
+    pub next_act_valid: Vec<f32>,
+    /// `[rows]` δt of each row, seconds.
+    pub dt: Vec<f32>,
+}
+
+impl OwnedBatch {
+    /// The columns as the update reads them.
+    pub fn view(&self) -> Batch<'_> {
+        Batch {
+            rows: self.rows,
+            obs: &self.obs,
+            act: &self.act,
+            reward: &self.reward,
+            discount: &self.discount,
+            next_obs: &self.next_obs,
+            next_act: &self.next_act,
+            next_act_valid: &self.next_act_valid,
+        }
+    }
+}
+
+fn column(name: &'static str, t: &Option<pb::Tensor>) -> Result<(Vec<u32>, Vec<f32>), WeightsError> {
+    let t = t.as_ref().ok_or(WeightsError::Input { field: name, message: "missing".into() })?;
+    let values = tensor::to_f32(name, t).map_err(|e| WeightsError::Input { field: name, message: e.to_string() })?;
+    Ok((t.shape.clone(), values))
+}
+
+fn with_feature(
+    values: Vec<f32>,
+    width: usize,
+    dt: &[f32],
+    feature: Option<&DtFeature>,
+) -> Result<Vec<f32>, WeightsError> {
+    let Some(feature) = feature else { return Ok(values) };
+    let mut out = Vec::with_capacity(values.len() + dt.len());
+    for (row, &d) in values.chunks_exact(width).zip(dt) {
+        out.extend_from_slice(row);
+        out.push(feature.feature(f64::from(d)).or_else(|_| {
+            // Batch δts are f32: match them at f32 precision.
+            feature
+                .values
+                .iter()
+                .find(|v| (**v as f32) == d)
+                .map(|&v| ((v - feature.mean) / feature.std) as f32)
+                .ok_or(WeightsError::Input { field: "dt", message: format!("{d} is not a training δt") })
+        })?);
+    }
+    Ok(out)
+}
+
+/// Decodes and normalises one batch.
+pub fn decode(batch: &pb::Batch, action_scale: f32, feature: Option<&DtFeature>) -> Result<OwnedBatch, WeightsError> {
+    let (obs_shape, obs) = column("obs", &batch.obs)?;
+    let (act_shape, act) = column("act", &batch.act)?;
+    let (_, reward) = column("reward", &batch.reward)?;
+    let (_, discount) = column("discount", &batch.discount)?;
+    let (_, next_obs) = column("next_obs", &batch.next_obs)?;
+    let (_, next_act) = column("next_act", &batch.next_act)?;
+    let (_, next_act_valid) = column("next_act_valid", &batch.next_act_valid)?;
+    let (_, dt) = column("dt", &batch.dt)?;
+    let [rows, od] = obs_shape[..] else {
+        return Err(WeightsError::Input { field: "obs", message: format!("shape {obs_shape:?} is not 2-D") });
+    };
+    let [_, ad] = act_shape[..] else {
+        return Err(WeightsError::Input { field: "act", message: format!("shape {act_shape:?} is not 2-D") });
+    };
+    let (rows, od, ad) = (rows as usize, od as usize, ad as usize);
+    for (name, len, want) in [
+        ("reward", reward.len(), rows),
+        ("discount", discount.len(), rows),
+        ("next_obs", next_obs.len(), rows * od),
+        ("next_act", next_act.len(), rows * ad),
+        ("next_act_valid", next_act_valid.len(), rows),
+        ("dt", dt.len(), rows),
+    ] {
+        if len != want {
+            return Err(WeightsError::Input { field: name, message: format!("{len} values, expected {want}") });
+        }
+    }
+    let scale = |v: Vec<f32>| -> Vec<f32> {
+        v.into_iter().map(|a| (a / action_scale).clamp(-ACTION_CLIP, ACTION_CLIP)).collect()
+    };
+    Ok(OwnedBatch {
+        rows,
+        obs_dim: od + usize::from(feature.is_some()),
+        act_dim: ad,
+        obs: with_feature(obs, od, &dt, feature)?,
+        act: scale(act),
+        reward,
+        discount,
+        next_obs: with_feature(next_obs, od, &dt, feature)?,
+        next_act: scale(next_act),
+        next_act_valid,
+        dt,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_proto::tensor::from_f32;
+
+    fn batch() -> pb::Batch {
+        pb::Batch {
+            obs: Some(from_f32(&[2, 3], &[1.0, 0.0, 0.5, 0.0, 1.0, -0.5])),
+            act: Some(from_f32(&[2, 1], &[2.0, -1.0])),
+            reward: Some(from_f32(&[2], &[1.0, 0.0])),
+            discount: Some(from_f32(&[2], &[0.99, 0.0])),
+            next_obs: Some(from_f32(&[2, 3], &[1.0, 0.1, 0.4, 0.1, 0.9, -0.4])),
+            next_act: Some(from_f32(&[2, 1], &[0.5, 0.0])),
+            next_act_valid: Some(from_f32(&[2], &[1.0, 0.0])),
+            dt: Some(from_f32(&[2], &[0.02, 0.005])),
+            ..pb::Batch::default()
+        }
+    }
+
+    #[test]
+    fn actions_scaled_and_dt_feature_appended() {
+        let feature = DtFeature::new(&[0.02, 0.01, 0.005]);
+        let b = decode(&batch(), 2.0, Some(&feature)).expect("valid");
+        assert_eq!((b.rows, b.obs_dim, b.act_dim), (2, 4, 1));
+        assert_eq!(b.act, vec![0.999, -0.5], "scaled to policy units and clipped");
+        assert!((b.obs[3] - 1.336).abs() < 1e-3 && (b.obs[7] + 1.069).abs() < 1e-3, "{:?}", b.obs);
+        assert_eq!(b.next_obs[4..7], [0.1, 0.9, -0.4]);
+        let plain = decode(&batch(), 2.0, None).expect("valid");
+        assert_eq!(plain.obs_dim, 3);
+    }
+
+    #[test]
+    fn malformed_batches_name_the_tensor() {
+        let mut b = batch();
+        b.reward = Some(from_f32(&[3], &[0.0; 3]));
+        assert!(matches!(decode(&b, 1.0, None), Err(WeightsError::Input { field: "reward", .. })));
+        let mut b = batch();
+        b.obs = None;
+        assert!(matches!(decode(&b, 1.0, None), Err(WeightsError::Input { field: "obs", .. })));
+    }
+}

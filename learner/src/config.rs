@@ -1,0 +1,167 @@
+//! Learner configuration: one serde struct, every option one field of the run
+//! config, defaults from the paper (pendulum), unknown fields refused.
+//!
+//! # Layout
+//! - [`LearnerConfig`] — the service.
+//! - [`SamplerConfig`] — which n-step batches to request.
+//! - [`RegulariserAt`] — where the CQL regulariser is evaluated.
+
+use serde::{Deserialize, Serialize};
+
+use crate::cql::RegulariserState;
+
+/// Which batches the learner asks the replay for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplerConfig {
+    /// `one_step` (naive mixing), `adaptive` (n = N/δt), `max_n`, or `fixed`.
+    pub mode: String,
+    /// n for `fixed`.
+    pub fixed_n: u32,
+    /// Horizon N in seconds (0: the largest δt).
+    pub horizon_seconds: f64,
+    /// γ per step of the coarsest δt.
+    pub gamma: f64,
+    /// Only these δts (individual training); empty: all.
+    pub dt_filter: Vec<f64>,
+    /// Batches in flight on the stream.
+    pub prefetch: u32,
+}
+
+impl Default for SamplerConfig {
+    fn default() -> Self {
+        Self {
+            mode: "adaptive".into(),
+            fixed_n: 0,
+            horizon_seconds: 0.0,
+            gamma: 0.99,
+            dt_filter: Vec::new(),
+            prefetch: 8,
+        }
+    }
+}
+
+/// Where the CQL regulariser is evaluated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegulariserAt {
+    /// `s_{t+n}` with the data action `a_{t+n}` (the paper).
+    Bootstrap,
+    /// `s_t` with the batch action (the public code).
+    First,
+}
+
+impl From<RegulariserAt> for RegulariserState {
+    fn from(value: RegulariserAt) -> Self {
+        match value {
+            RegulariserAt::Bootstrap => RegulariserState::Bootstrap,
+            RegulariserAt::First => RegulariserState::First,
+        }
+    }
+}
+
+/// The learner service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// Replay address, e.g. `http://127.0.0.1:50051`.
+    pub replay: String,
+    /// PolicyService listen address (port 0: any free port).
+    pub listen: String,
+    /// The batches to train on.
+    pub sampler: SamplerConfig,
+    /// Append the normalised δt to observations (the paper does for pendulum).
+    pub dt_conditioning: bool,
+    /// Where the CQL regulariser is evaluated.
+    pub regulariser: RegulariserAt,
+    /// Hidden widths of every network.
+    pub hidden: Vec<usize>,
+    /// Critic learning rate.
+    pub q_lr: f32,
+    /// Policy and α learning rate.
+    pub policy_lr: f32,
+    /// CQL regulariser weight.
+    pub cql_weight: f32,
+    /// Rows per batch.
+    pub batch_size: u32,
+    /// Updates to run (then the learner keeps serving its last policy until stopped).
+    pub updates: u64,
+    /// Publish a new policy version every this many updates.
+    pub publish_every: u64,
+    /// Environment action units per policy unit (symmetric bound; pendulum: 2 N·m).
+    pub action_scale: f32,
+    /// Seed of initialisation, noise and sampling.
+    pub seed: u64,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            replay: "http://127.0.0.1:50051".into(),
+            listen: "127.0.0.1:50052".into(),
+            sampler: SamplerConfig::default(),
+            dt_conditioning: true,
+            regulariser: RegulariserAt::Bootstrap,
+            hidden: vec![256, 256],
+            q_lr: 3e-4,
+            policy_lr: 3e-4,
+            cql_weight: 5.0,
+            batch_size: 256,
+            updates: 100_000,
+            publish_every: 1000,
+            action_scale: 2.0,
+            seed: 0,
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// Every problem at once, each naming its field.
+    pub fn validate(&self) -> Result<(), Vec<String>> {
+        let mut problems = Vec::new();
+        if !matches!(self.sampler.mode.as_str(), "one_step" | "adaptive" | "max_n" | "fixed") {
+            problems.push(format!("sampler.mode: `{}` is not one_step, adaptive, max_n or fixed", self.sampler.mode));
+        }
+        if self.sampler.mode == "fixed" && self.sampler.fixed_n == 0 {
+            problems.push("sampler.fixed_n: mode fixed needs fixed_n >= 1".into());
+        }
+        if self.listen.parse::<std::net::SocketAddr>().is_err() {
+            problems.push(format!("listen: `{}` is not an ip:port address", self.listen));
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            problems.push("hidden: at least one hidden layer, none of width 0".into());
+        }
+        for (name, lr) in [("q_lr", self.q_lr), ("policy_lr", self.policy_lr)] {
+            if !(lr.is_finite() && lr > 0.0) {
+                problems.push(format!("{name}: must be finite and > 0"));
+            }
+        }
+        if self.batch_size == 0 {
+            problems.push("batch_size: must be > 0".into());
+        }
+        if !(self.action_scale.is_finite() && self.action_scale > 0.0) {
+            problems.push("action_scale: must be finite and > 0".into());
+        }
+        if self.publish_every == 0 {
+            problems.push("publish_every: must be > 0".into());
+        }
+        if problems.is_empty() { Ok(()) } else { Err(problems) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_paper_and_validate() {
+        let c = LearnerConfig::default();
+        c.validate().expect("valid");
+        assert_eq!((c.hidden.as_slice(), c.cql_weight, c.batch_size), (&[256, 256][..], 5.0, 256));
+        let parsed: LearnerConfig = toml::from_str("updates = 10\n[sampler]\nmode = \"max_n\"\n").expect("parses");
+        assert_eq!(parsed.sampler.mode, "max_n");
+        assert!(toml::from_str::<LearnerConfig>("update = 10").is_err());
+        let bad = LearnerConfig { batch_size: 0, hidden: vec![], ..LearnerConfig::default() };
+        assert_eq!(bad.validate().unwrap_err().len(), 2);
+    }
+}

@@ -1,0 +1,154 @@
+//! The `PolicyService`: the latest policy version for actors, evaluators and
+//! anyone with a gRPC client.
+//!
+//! The trainer publishes into a [`PolicyHub`] (a `tokio::sync::watch` of the
+//! latest version); `WatchPolicy` streams every new version to each subscriber
+//! without restart, `GetPolicy` returns the latest bytes, `Act` runs the latest
+//! weights on the caller's observations.
+//!
+//! # Layout
+//! - [`Published`], [`PolicyHub`] — versions and their distribution.
+//! - [`PolicyGrpc`] — the tonic service.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use stride_proto::ServiceError;
+use stride_proto::pb::policy_service_server::PolicyService;
+use stride_proto::pb::{ActRequest, ActResponse, GetPolicyRequest, PolicyVersion, WatchPolicyRequest};
+use stride_proto::tonic::{self, Request, Response, Status};
+use tokio::sync::watch;
+use tokio_stream::Stream;
+use tracing::instrument;
+
+use crate::policy_weights::{PolicyWeights, WeightsError};
+use crate::tanh_gaussian::standard_normal;
+
+/// One published version.
+#[derive(Debug)]
+pub struct Published {
+    /// Its wire form.
+    pub version: PolicyVersion,
+    /// Its weights, ready to act.
+    pub weights: PolicyWeights,
+}
+
+/// The latest version and its subscribers.
+#[derive(Debug)]
+pub struct PolicyHub {
+    tx: watch::Sender<Option<Arc<Published>>>,
+}
+
+impl Default for PolicyHub {
+    fn default() -> Self {
+        Self { tx: watch::channel(None).0 }
+    }
+}
+
+impl PolicyHub {
+    /// Publishes `weights` (its `version` and `step` fields say which).
+    pub fn publish(&self, weights: PolicyWeights) -> Result<(), WeightsError> {
+        let bytes = weights.to_safetensors()?;
+        let version = PolicyVersion { version: weights.version, step: weights.step, safetensors: bytes.into() };
+        self.tx.send_replace(Some(Arc::new(Published { version, weights })));
+        Ok(())
+    }
+
+    /// The latest version, if any.
+    pub fn latest(&self) -> Option<Arc<Published>> {
+        self.tx.borrow().clone()
+    }
+
+    fn subscribe(&self) -> watch::Receiver<Option<Arc<Published>>> {
+        self.tx.subscribe()
+    }
+}
+
+/// The tonic service over a hub.
+#[derive(Debug, Clone)]
+pub struct PolicyGrpc {
+    hub: Arc<PolicyHub>,
+}
+
+impl PolicyGrpc {
+    /// A service answering from `hub`.
+    pub fn new(hub: Arc<PolicyHub>) -> Self {
+        Self { hub }
+    }
+
+    fn latest(&self) -> Result<Arc<Published>, Status> {
+        self.hub.latest().ok_or_else(|| ServiceError::FailedPrecondition("no policy published yet".into()).into())
+    }
+}
+
+fn to_status(e: WeightsError) -> Status {
+    match e {
+        WeightsError::Input { field, message } => ServiceError::invalid(field, message).into(),
+        WeightsError::Format(m) => ServiceError::Internal(m).into(),
+    }
+}
+
+type VersionStream = Pin<Box<dyn Stream<Item = Result<PolicyVersion, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl PolicyService for PolicyGrpc {
+    type WatchPolicyStream = VersionStream;
+
+    async fn watch_policy(&self, request: Request<WatchPolicyRequest>) -> Result<Response<VersionStream>, Status> {
+        let mut after = request.get_ref().after_version;
+        let mut rx = self.hub.subscribe();
+        let stream = async_stream_versions(move |tx| async move {
+            loop {
+                let current = rx.borrow_and_update().clone();
+                if let Some(p) = current
+                    && p.version.version > after
+                {
+                    after = p.version.version;
+                    if tx.send(Ok(p.version.clone())).await.is_err() {
+                        return;
+                    }
+                }
+                if rx.changed().await.is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(stream))
+    }
+
+    async fn get_policy(&self, _request: Request<GetPolicyRequest>) -> Result<Response<PolicyVersion>, Status> {
+        Ok(Response::new(self.latest()?.version.clone()))
+    }
+
+    #[instrument(skip_all, fields(rows = request.get_ref().obs.len()))]
+    async fn act(&self, request: Request<ActRequest>) -> Result<Response<ActResponse>, Status> {
+        let req = request.into_inner();
+        let published = self.latest()?;
+        let w = &published.weights;
+        let ad = w.head.act_dim;
+        let rows = req.obs.len().checked_div(w.obs_dim).unwrap_or(0);
+        let mut eps = vec![0.0f32; if req.deterministic { 0 } else { rows * ad }];
+        if !req.deterministic {
+            let mut rng = match req.seed {
+                Some(seed) => Pcg64Mcg::seed_from_u64(seed),
+                None => Pcg64Mcg::from_rng(&mut rand::rng()),
+            };
+            standard_normal(&mut rng, &mut eps);
+        }
+        let action = w.act(&req.obs, req.dt, req.deterministic, &eps).map_err(to_status)?;
+        Ok(Response::new(ActResponse { action, act_dim: ad as u32, version: published.version.version }))
+    }
+}
+
+/// A stream fed by a spawned task through a small channel.
+fn async_stream_versions<F, Fut>(f: F) -> VersionStream
+where
+    F: FnOnce(tokio::sync::mpsc::Sender<Result<PolicyVersion, Status>>) -> Fut,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tokio::spawn(f(tx));
+    Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
+}

@@ -1,0 +1,81 @@
+//! `run`: the learner service from config to shutdown. The `PolicyService`
+//! answers from the start (version 0 is the untrained policy); training runs
+//! beside it until its update budget, after which the last policy keeps being
+//! served until `shutdown`.
+//!
+//! # Layout
+//! - [`run`] — serve, train, stop.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use stride_proto::pb::policy_service_server::PolicyServiceServer;
+use stride_proto::tonic::transport::Server;
+use stride_proto::tonic::transport::server::TcpIncoming;
+use tokio::net::TcpListener;
+use tracing::{error, info};
+
+use crate::config::LearnerConfig;
+use crate::error::{LearnerError, Result};
+use crate::policy_service::{PolicyGrpc, PolicyHub};
+use crate::trainer::{TrainReport, train};
+
+/// How long open streams may take to close after shutdown.
+const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Serves policies on `listener` and trains until `shutdown` resolves.
+pub async fn run(
+    config: LearnerConfig,
+    listener: TcpListener,
+    on_ready: impl FnOnce(SocketAddr) + Send,
+    shutdown: impl Future<Output = ()>,
+) -> Result<TrainReport> {
+    config.validate().map_err(LearnerError::Config)?;
+    let hub = Arc::new(PolicyHub::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let addr = listener.local_addr().map_err(|e| LearnerError::Transport(e.to_string()))?;
+    let training = {
+        let (config, hub, stop) = (config.clone(), Arc::clone(&hub), Arc::clone(&stop));
+        tokio::spawn(async move { train(&config, hub, stop).await })
+    };
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
+    info!(%addr, replay = %config.replay, "learner ready");
+    on_ready(addr);
+    let stop_signal = Arc::clone(&stop);
+    let (stopping_tx, stopping_rx) = tokio::sync::oneshot::channel::<()>();
+    let serve = Server::builder()
+        .add_service(health_service)
+        .add_service(PolicyServiceServer::new(PolicyGrpc::new(hub)).max_encoding_message_size(64 << 20))
+        .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), async move {
+            shutdown.await;
+            stop_signal.store(true, Ordering::Relaxed);
+            let _ = stopping_tx.send(());
+        });
+    // Watchers (actors, evaluators) keep streams open forever: after shutdown
+    // they get a bounded grace period, then the server stops anyway.
+    let grace = async {
+        if stopping_rx.await.is_ok() {
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    let served = tokio::select! {
+        served = serve => served,
+        () = grace => Ok(()),
+    };
+    stop.store(true, Ordering::Relaxed);
+    let report = match training.await {
+        Ok(Ok(report)) => report,
+        Ok(Err(e)) => {
+            error!(error = %e, "training failed");
+            return Err(e);
+        }
+        Err(e) => return Err(LearnerError::Transport(format!("training task failed: {e}"))),
+    };
+    served.map_err(|e| LearnerError::Transport(e.to_string()))?;
+    Ok(report)
+}

@@ -1,0 +1,219 @@
+//! The training loop: n-step batches streamed from the replay, CQL updates on
+//! a blocking thread, a new policy version every `publish_every` updates.
+//!
+//! Batches arrive on `SampleStream` (the replay keeps `prefetch` in flight) and
+//! are decoded on the async side into a bounded queue, so the update thread
+//! waits only when the replay cannot keep up; that wait is measured and
+//! reported as the batch-wait fraction of wall time.
+//!
+//! # Layout
+//! - [`TrainReport`] — what a run did.
+//! - [`train`] — connect, discover tables, stream, update, publish.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
+use tracing::{info, warn};
+
+use crate::batch_decode::{OwnedBatch, decode};
+use crate::config::LearnerConfig;
+use crate::cql::{Cql, CqlConfig, UpdateMetrics};
+use crate::error::{LearnerError, Result};
+use crate::policy_service::PolicyHub;
+use crate::policy_weights::{DtFeature, PolicyWeights};
+
+/// How long the learner waits for the replay to answer and hold data.
+const REPLAY_WAIT: Duration = Duration::from_secs(120);
+/// Updates between two progress log lines.
+const LOG_EVERY: u64 = 500;
+
+/// What a training run did.
+#[derive(Debug, Clone, Default)]
+pub struct TrainReport {
+    /// Updates done.
+    pub updates: u64,
+    /// Policy versions published.
+    pub versions: u64,
+    /// Fraction of the update thread's wall time spent waiting for a batch.
+    pub batch_wait_fraction: f64,
+    /// Updates per second over the run.
+    pub updates_per_second: f64,
+    /// Metrics of the last update.
+    pub last: UpdateMetrics,
+}
+
+fn sample_mode(name: &str) -> pb::SampleMode {
+    match name {
+        "one_step" => pb::SampleMode::OneStep,
+        "max_n" => pb::SampleMode::MaxN,
+        "fixed" => pb::SampleMode::Fixed,
+        _ => pb::SampleMode::Adaptive,
+    }
+}
+
+async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<ReplayServiceClient<tonic::transport::Channel>> {
+    let deadline = Instant::now() + REPLAY_WAIT;
+    loop {
+        match ReplayServiceClient::connect(config.replay.clone()).await {
+            Ok(client) => return Ok(client.max_decoding_message_size(64 << 20)),
+            Err(e) if Instant::now() < deadline && !stop.load(Ordering::Relaxed) => {
+                warn!(replay = %config.replay, error = %e, "replay not reachable yet");
+                tokio::time::sleep(Duration::from_millis(500)).await;
+            }
+            Err(e) => return Err(LearnerError::Replay(format!("cannot reach {}: {e}", config.replay))),
+        }
+    }
+}
+
+/// The selected tables' δts and dims, once the replay holds data.
+async fn discover(
+    client: &mut ReplayServiceClient<tonic::transport::Channel>,
+    config: &LearnerConfig,
+    stop: &AtomicBool,
+) -> Result<(Vec<f64>, usize, usize)> {
+    let deadline = Instant::now() + REPLAY_WAIT;
+    loop {
+        let info = client.info(pb::InfoRequest {}).await.map_err(|e| LearnerError::Replay(e.to_string()))?.into_inner();
+        let tables: Vec<&pb::TableInfo> = info
+            .tables
+            .iter()
+            .filter(|t| {
+                config.sampler.dt_filter.is_empty() || config.sampler.dt_filter.iter().any(|d| (d - t.dt).abs() < 1e-9)
+            })
+            .collect();
+        if let Some(first) = tables.first() {
+            let dts = tables.iter().map(|t| t.dt).collect();
+            return Ok((dts, first.obs_dim as usize, first.act_dim as usize));
+        }
+        if Instant::now() > deadline || stop.load(Ordering::Relaxed) {
+            return Err(LearnerError::Replay("the replay holds no table to train on".into()));
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Trains until `config.updates` or `stop`, publishing into `hub`.
+pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<AtomicBool>) -> Result<TrainReport> {
+    config.validate().map_err(LearnerError::Config)?;
+    let mut client = connect(config, &stop).await?;
+    let (dts, obs_dim, act_dim) = discover(&mut client, config, &stop).await?;
+    let feature = config.dt_conditioning.then(|| DtFeature::new(&dts));
+    info!(?dts, obs_dim, act_dim, dt_conditioning = config.dt_conditioning, mode = %config.sampler.mode, "learner training");
+    let mut cql_config = CqlConfig::paper(obs_dim + usize::from(feature.is_some()), act_dim, config.hidden.clone());
+    cql_config.q_lr = config.q_lr;
+    cql_config.policy_lr = config.policy_lr;
+    cql_config.cql_weight = config.cql_weight;
+    cql_config.regulariser_state = config.regulariser.into();
+    cql_config.seed = config.seed;
+
+    let request = pb::SampleRequest {
+        batch_size: config.batch_size,
+        mode: sample_mode(&config.sampler.mode) as i32,
+        horizon_seconds: config.sampler.horizon_seconds,
+        gamma: config.sampler.gamma,
+        dt_filter: config.sampler.dt_filter.clone(),
+        fixed_n: config.sampler.fixed_n,
+        seed: Some(config.seed),
+        prefetch: config.sampler.prefetch,
+        ..pb::SampleRequest::default()
+    };
+    let mut stream = client.sample_stream(request).await.map_err(|e| LearnerError::Replay(e.to_string()))?.into_inner();
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<OwnedBatch>>(config.sampler.prefetch.max(1) as usize);
+    let action_scale = config.action_scale;
+    let decode_feature = feature.clone();
+    let feeder_stop = Arc::clone(&stop);
+    let feeder = tokio::spawn(async move {
+        while !feeder_stop.load(Ordering::Relaxed) {
+            let item = match stream.message().await {
+                Ok(Some(batch)) => decode(&batch, action_scale, decode_feature.as_ref()).map_err(LearnerError::from),
+                Ok(None) => Err(LearnerError::Replay("sample stream ended".into())),
+                Err(status) => Err(LearnerError::Replay(status.to_string())),
+            };
+            let failed = item.is_err();
+            // The update thread applies back-pressure through the bounded queue.
+            let tx = tx.clone();
+            let sent = tokio::task::spawn_blocking(move || tx.send(item).is_ok()).await.unwrap_or(false);
+            if !sent || failed {
+                break;
+            }
+        }
+    });
+
+    let updates = config.updates;
+    let publish_every = config.publish_every;
+    let base = PolicyWeights {
+        net: crate::mlp::Mlp { layers: Vec::new() },
+        head: crate::tanh_gaussian::TanhGaussianHead::new(act_dim),
+        obs_dim,
+        dt: feature,
+        action_scale,
+        version: 0,
+        step: 0,
+    };
+    let report = tokio::task::spawn_blocking(move || -> Result<TrainReport> {
+        let mut cql = Cql::new(cql_config);
+        let mut report = TrainReport::default();
+        let publish = |cql: &Cql, version: u64| -> Result<()> {
+            let weights =
+                PolicyWeights { net: cql.policy.clone(), head: cql.head, version, step: cql.step, ..base.clone() };
+            hub.publish(weights)?;
+            Ok(())
+        };
+        publish(&cql, 0)?;
+        let start = Instant::now();
+        let mut waited = Duration::ZERO;
+        while report.updates < updates && !stop.load(Ordering::Relaxed) {
+            let wait_start = Instant::now();
+            let batch = match rx.recv_timeout(Duration::from_millis(200)) {
+                Ok(batch) => batch?,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    waited += wait_start.elapsed();
+                    continue;
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(LearnerError::Replay("batch feed stopped".into()));
+                }
+            };
+            waited += wait_start.elapsed();
+            report.last = cql.update(&batch.view());
+            report.updates += 1;
+            if report.updates.is_multiple_of(publish_every) || report.updates == updates {
+                report.versions += 1;
+                publish(&cql, report.versions)?;
+            }
+            if report.updates.is_multiple_of(LOG_EVERY) {
+                let elapsed = start.elapsed().as_secs_f64();
+                let m = &report.last;
+                info!(
+                    step = report.updates,
+                    td_loss = m.td_loss[0],
+                    cql_loss = m.cql_loss[0],
+                    policy_loss = m.policy_loss,
+                    alpha = m.alpha,
+                    mean_q = m.mean_q,
+                    updates_per_second = report.updates as f64 / elapsed,
+                    batch_wait_fraction = waited.as_secs_f64() / elapsed,
+                    version = report.versions,
+                    "training"
+                );
+            }
+        }
+        let elapsed = start.elapsed().as_secs_f64().max(1e-9);
+        report.updates_per_second = report.updates as f64 / elapsed;
+        report.batch_wait_fraction = waited.as_secs_f64() / elapsed;
+        Ok(report)
+    })
+    .await
+    .map_err(|e| LearnerError::Transport(format!("training thread failed: {e}")))??;
+    feeder.abort();
+    info!(
+        updates = report.updates,
+        versions = report.versions,
+        updates_per_second = report.updates_per_second,
+        batch_wait_fraction = report.batch_wait_fraction,
+        "training finished"
+    );
+    Ok(report)
+}

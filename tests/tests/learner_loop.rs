@@ -1,0 +1,122 @@
+//! The learner across real processes: `stride replay` fed by three `stride
+//! actor`s, `stride learner` training small networks on adaptive-N batches,
+//! policy versions over `WatchPolicy` / `GetPolicy`, and `Act` answering with
+//! the new version while refusing bad requests by field.
+
+use std::time::{Duration, Instant};
+
+use stride_learner::policy_weights::PolicyWeights;
+use stride_proto::pb::{
+    self, ActRequest, GetPolicyRequest, WatchPolicyRequest, policy_service_client::PolicyServiceClient,
+};
+use stride_proto::tonic::Code;
+use stride_tests::{ChildGuard, connect_replay, services_with_prefix, unique_prefix, wait_for_file};
+
+const UPDATES: u64 = 400;
+const PUBLISH_EVERY: u64 = 100;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let prefix = unique_prefix("learner");
+    let ready = dir.path().join("replay.addr");
+    let mut replay = ChildGuard::spawn(
+        "replay",
+        &[
+            "replay",
+            "--listen",
+            "127.0.0.1:0",
+            "--ready-file",
+            ready.to_str().unwrap(),
+            "--service-prefix",
+            &prefix,
+            "--min-size",
+            "64",
+        ],
+        &dir.path().join("replay.log"),
+    )?;
+    let replay_addr = wait_for_file(&ready, &mut replay, Duration::from_secs(30))?;
+    let mut actors = Vec::new();
+    for (i, dt) in ["0.02", "0.01", "0.005"].iter().enumerate() {
+        let (id, seed) = (i.to_string(), (7 + i).to_string());
+        let args =
+            ["actor", "--actor-id", &id, "--dt", dt, "--seed", &seed, "--episodes", "2", "--service-prefix", &prefix];
+        actors.push(ChildGuard::spawn(&format!("actor-{i}"), &args, &dir.path().join(format!("actor-{i}.log")))?);
+    }
+    for actor in &mut actors {
+        assert!(actor.wait(Duration::from_secs(120))?.success(), "{}", actor.log());
+    }
+    let mut replay_client = connect_replay(&replay_addr).await?;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while replay_client
+        .info(pb::InfoRequest {})
+        .await?
+        .into_inner()
+        .tables
+        .iter()
+        .filter(|t| t.complete_episodes == 2)
+        .count()
+        < 3
+    {
+        anyhow::ensure!(Instant::now() < deadline, "episodes not stored");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
+    let config = dir.path().join("learner.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "replay = \"http://{replay_addr}\"\nlisten = \"127.0.0.1:0\"\nhidden = [32, 32]\nbatch_size = 64\n\
+             updates = {UPDATES}\npublish_every = {PUBLISH_EVERY}\nseed = 3\n[sampler]\nmode = \"adaptive\"\nprefetch = 4\n"
+        ),
+    )?;
+    let learner_ready = dir.path().join("learner.addr");
+    let mut learner = ChildGuard::spawn(
+        "learner",
+        &["learner", "--config", config.to_str().unwrap(), "--ready-file", learner_ready.to_str().unwrap()],
+        &dir.path().join("learner.log"),
+    )?;
+    let learner_addr = wait_for_file(&learner_ready, &mut learner, Duration::from_secs(30))?;
+    let mut policy =
+        PolicyServiceClient::connect(format!("http://{learner_addr}")).await?.max_decoding_message_size(64 << 20);
+
+    // Every version arrives on the watch stream, in order, without restart.
+    let mut watch = policy.watch_policy(WatchPolicyRequest { after_version: 0 }).await?.into_inner();
+    let final_version = UPDATES / PUBLISH_EVERY;
+    let mut seen = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(240);
+    while seen.last().copied().unwrap_or(0) < final_version {
+        anyhow::ensure!(Instant::now() < deadline, "versions seen {seen:?}; log:\n{}", learner.log());
+        let version = tokio::time::timeout(Duration::from_secs(60), watch.message()).await??.expect("stream open");
+        let weights = PolicyWeights::from_safetensors(&version.safetensors)?;
+        assert_eq!(weights.version, version.version);
+        assert_eq!(weights.step, version.version * PUBLISH_EVERY, "published every {PUBLISH_EVERY} updates");
+        seen.push(version.version);
+    }
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "increasing versions {seen:?}");
+
+    let latest = policy.get_policy(GetPolicyRequest {}).await?.into_inner();
+    assert_eq!(latest.version, final_version);
+    let act = policy
+        .act(ActRequest { obs: vec![1.0, 0.0, 0.0, 0.0, 1.0, -2.0], dt: 0.01, deterministic: true, seed: None })
+        .await?
+        .into_inner();
+    assert_eq!((act.version, act.act_dim, act.action.len()), (final_version, 1, 2));
+    assert!(act.action.iter().all(|a| a.is_finite() && a.abs() <= 2.0), "torques within ±2: {:?}", act.action);
+
+    for (request, field) in [
+        (ActRequest { obs: vec![1.0, 0.0], dt: 0.01, deterministic: true, seed: None }, "obs"),
+        (ActRequest { obs: vec![1.0, f32::NAN, 0.0], dt: 0.01, deterministic: true, seed: None }, "obs"),
+        (ActRequest { obs: vec![1.0, 0.0, 0.0], dt: 0.07, deterministic: false, seed: Some(1) }, "dt"),
+    ] {
+        let err = policy.act(request).await.unwrap_err();
+        assert_eq!(err.code(), Code::InvalidArgument, "{field}: {err:?}");
+        assert!(err.message().contains(&format!("`{field}`")), "{}", err.message());
+    }
+    drop((policy, watch, replay_client));
+    assert!(learner.terminate(Duration::from_secs(20))?.success(), "{}", learner.log());
+    assert!(learner.log().contains("training finished"));
+    assert!(replay.terminate(Duration::from_secs(20))?.success());
+    assert!(services_with_prefix(&prefix).is_empty());
+    Ok(())
+}

@@ -69,6 +69,15 @@ impl ChunkSink for ChunkPublisher {
     }
 }
 
+/// A sink that keeps nothing (evaluators).
+struct DiscardSink;
+
+impl ChunkSink for DiscardSink {
+    fn send_chunk(&mut self, _chunk: &ChunkView<'_>) -> Result<()> {
+        Ok(())
+    }
+}
+
 /// Why a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
@@ -116,6 +125,10 @@ pub fn build_env(config: &EnvConfig) -> Result<Box<dyn Env>> {
 /// `shutdown` is set.
 pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     config.validate()?;
+    if !config.publish {
+        // An evaluator: episodes and their returns, no data for the replay.
+        return collect(config, &mut DiscardSink, shutdown);
+    }
     let spec = build_env(&config.env)?.spec().clone();
     let max_payload_len = ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len();
     let mut publisher = ChunkPublisher::new(&PublisherSettings {
@@ -206,6 +219,30 @@ pub fn collect(config: &ActorConfig, sink: &mut dyn ChunkSink, shutdown: &Atomic
     })
 }
 
+/// One JSON line per episode; a failed write is logged, not fatal.
+fn append_metrics(
+    path: &std::path::Path,
+    actor_id: u32,
+    dt: f64,
+    episode: u64,
+    episode_return: f64,
+    steps: u64,
+    version: Option<u64>,
+) {
+    use std::io::Write as _;
+    let time =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+    let line = serde_json::json!({
+        "kind": "episode", "actor_id": actor_id, "dt": dt, "episode": episode,
+        "return": episode_return, "steps": steps, "policy_version": version, "time": time,
+    });
+    let written =
+        std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| writeln!(f, "{line}"));
+    if let Err(e) = written {
+        tracing::warn!(path = %path.display(), error = %e, "episode metrics not written");
+    }
+}
+
 fn collect_into(
     config: &ActorConfig,
     sink: &mut dyn ChunkSink,
@@ -216,7 +253,23 @@ fn collect_into(
     let mut env = build_env(&config.env)?;
     let spec = env.spec().clone();
     let dt = spec.dt;
-    let mut policy = build_policy(&config.policy, &spec, None)?;
+    // A learned policy follows the learner's newest version (switching at
+    // episode starts); wait for the first one rather than act without it.
+    let mut watch = match (&config.policy.kind, &config.policy.learner) {
+        (crate::policy::PolicyKind::Learned, Some(addr)) => {
+            let watch = crate::policy::PolicyWatch::start(addr, config.policy.deterministic)?;
+            if !watch.wait_for_first(config.wait_for_replay(), shutdown) {
+                if shutdown.load(Ordering::Relaxed) {
+                    return Ok(StopReason::Shutdown);
+                }
+                return Err(ActorError::NeedsLearner);
+            }
+            Some(watch)
+        }
+        _ => None,
+    };
+    let source = watch.as_mut().map(|w| w as &mut dyn crate::policy::PolicySource);
+    let mut policy = build_policy(&config.policy, &spec, source)?;
     let limit = TimeLimit::new(config.env.episode_length(), dt)?;
     let mut builder = ChunkBuilder::new(actor_id, &spec, config.chunk_steps)?;
     let mut rng = Pcg64Mcg::seed_from_u64(config.seed);
@@ -278,10 +331,23 @@ fn collect_into(
         }
         tally.episodes += 1;
         tally.return_sum += episode_return;
+        let policy_version = policy.version();
+        if let Some(path) = &config.metrics_path {
+            append_metrics(path, actor_id, dt, episode, episode_return, t, policy_version);
+        }
         let due = last_info.is_none_or(|at| at.elapsed() >= log_interval);
         if due {
             last_info = Some(Instant::now());
-            info!(actor_id, dt, episode, episode_return, steps = t, total_steps = tally.steps, "episode finished");
+            info!(
+                actor_id,
+                dt,
+                episode,
+                episode_return,
+                steps = t,
+                total_steps = tally.steps,
+                ?policy_version,
+                "episode finished"
+            );
         } else {
             debug!(actor_id, dt, episode, episode_return, steps = t, "episode finished");
         }

@@ -70,6 +70,18 @@ pub struct ActorConfig {
     /// Minimum gap between two per-episode info log lines, seconds (0 logs every episode).
     #[serde(default = "default_log_interval_seconds")]
     pub log_interval_seconds: f64,
+    /// Publish chunks to the replay. Off for evaluators: they only play
+    /// episodes and report returns.
+    #[serde(default = "default_publish")]
+    pub publish: bool,
+    /// Append one JSON line per finished episode here (actor, δt, episode,
+    /// return, steps, policy version, time): evaluation return over training.
+    #[serde(default)]
+    pub metrics_path: Option<std::path::PathBuf>,
+}
+
+fn default_publish() -> bool {
+    true
 }
 
 /// Environments an actor can run.
@@ -177,6 +189,8 @@ impl ActorConfig {
             notify_interval_ms: default_notify_interval_ms(),
             wait_for_replay_seconds: default_wait_for_replay_seconds(),
             log_interval_seconds: default_log_interval_seconds(),
+            publish: true,
+            metrics_path: None,
         }
     }
 

@@ -86,6 +86,10 @@ pub enum ActorError {
     /// The policy kind `learned` was requested but no learner supplies weights.
     #[error("policy kind `learned` needs a learner that supplies policy weights; none is connected")]
     NeedsLearner,
+
+    /// The learned policy refused the observation (or its weights are unusable).
+    #[error("learned policy: {0}")]
+    Policy(String),
 }
 
 impl ActorError {

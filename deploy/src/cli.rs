@@ -112,6 +112,18 @@ pub struct ActorArgs {
     /// iceoryx2 service prefix of the replay.
     #[arg(long)]
     pub service_prefix: Option<String>,
+    /// Act with the learner's latest policy from this PolicyService address.
+    #[arg(long)]
+    pub learner: Option<String>,
+    /// With a learned policy: deterministic actions (evaluation).
+    #[arg(long)]
+    pub deterministic: bool,
+    /// Do not publish chunks (an evaluator: play episodes, report returns).
+    #[arg(long)]
+    pub no_publish: bool,
+    /// Append one JSON line per episode (return, policy version, …) to this file.
+    #[arg(long)]
+    pub metrics: Option<PathBuf>,
 }
 
 /// Behaviour policy choices on the command line.

@@ -80,6 +80,32 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     let mut policy =
         PolicyServiceClient::connect(format!("http://{learner_addr}")).await?.max_decoding_message_size(64 << 20);
 
+    // An evaluator follows the learner while it trains: deterministic episodes,
+    // nothing published, one metrics line per episode.
+    let eval_metrics = dir.path().join("eval.jsonl");
+    let learner_url = format!("http://{learner_addr}");
+    let mut evaluator = ChildGuard::spawn(
+        "evaluator",
+        &[
+            "actor",
+            "--actor-id",
+            "9",
+            "--dt",
+            "0.01",
+            "--seed",
+            "1",
+            "--learner",
+            &learner_url,
+            "--deterministic",
+            "--no-publish",
+            "--metrics",
+            eval_metrics.to_str().unwrap(),
+            "--service-prefix",
+            &prefix,
+        ],
+        &dir.path().join("evaluator.log"),
+    )?;
+
     // Every version arrives on the watch stream, in order, without restart.
     let mut watch = policy.watch_policy(WatchPolicyRequest { after_version: 0 }).await?.into_inner();
     let final_version = UPDATES / PUBLISH_EVERY;
@@ -113,6 +139,30 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
         assert_eq!(err.code(), Code::InvalidArgument, "{field}: {err:?}");
         assert!(err.message().contains(&format!("`{field}`")), "{}", err.message());
     }
+    // The evaluator switched versions without restart and ends on the last one.
+    let versions_played = |text: &str| -> Vec<u64> {
+        text.lines()
+            .filter_map(|l| l.split("\"policy_version\":").nth(1))
+            .filter_map(|v| v.split([',', '}']).next()?.trim().parse().ok())
+            .collect()
+    };
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let played = versions_played(&std::fs::read_to_string(&eval_metrics).unwrap_or_default());
+        if played.last() == Some(&final_version) {
+            assert!(played.windows(2).all(|w| w[0] <= w[1]), "versions only move forward: {played:?}");
+            assert!(played.first() < played.last(), "the evaluator saw an earlier version first: {played:?}");
+            break;
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "evaluator never played the final version; log:\n{}",
+            evaluator.log()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(evaluator.terminate(Duration::from_secs(20))?.success(), "{}", evaluator.log());
+
     drop((policy, watch, replay_client));
     assert!(learner.terminate(Duration::from_secs(20))?.success(), "{}", learner.log());
     assert!(learner.log().contains("training finished"));

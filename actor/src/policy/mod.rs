@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::EnvSpec;
 use crate::error::{ActorError, Result};
 
-pub use learned::PolicySource;
+pub use learned::{LearnedPolicy, PolicySource, PolicyWatch};
 pub use noise::{ActionNoise, ActionOrigin, NoiseConfig, Noisy, OrnsteinUhlenbeck};
 pub use random::UniformRandom;
 pub use scripted::{BalanceGains, ScriptedConfig, ScriptedSwingUp};
@@ -37,6 +37,11 @@ pub trait BehaviourPolicy: Send {
 
     /// Called at the start of every episode (clears noise state and the like).
     fn reset(&mut self);
+
+    /// The learner's policy version acting, for learned policies.
+    fn version(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// Which base policy an actor runs.
@@ -56,9 +61,15 @@ pub enum PolicyKind {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PolicyConfig {
-    /// Base policy: `scripted`, `random` or `learned` (learned needs a learner; not yet available).
+    /// Base policy: `scripted`, `random` or `learned` (the learner's latest version).
     #[serde(default)]
     pub kind: PolicyKind,
+    /// PolicyService address for `learned`, e.g. `http://127.0.0.1:50052`.
+    #[serde(default)]
+    pub learner: Option<String>,
+    /// `learned` only: act with `tanh(mean)` (evaluation) instead of sampling.
+    #[serde(default)]
+    pub deterministic: bool,
     /// Gains of the scripted controller (used when `kind = "scripted"`).
     #[serde(default)]
     pub scripted: ScriptedConfig,
@@ -70,15 +81,14 @@ pub struct PolicyConfig {
 impl PolicyConfig {
     /// Every problem with the settings, fields prefixed with `field`.
     ///
-    /// `learned` is rejected here: this version of the actor has no learner to
-    /// take weights from, and acting randomly instead would silently produce the
-    /// wrong dataset.
+    /// `learned` needs the learner's address: acting randomly instead would
+    /// silently produce the wrong dataset.
     pub fn problems(&self, field: &str) -> Vec<String> {
         let mut problems = Vec::new();
-        if self.kind == PolicyKind::Learned {
+        if self.kind == PolicyKind::Learned && self.learner.as_deref().is_none_or(str::is_empty) {
             problems.push(format!(
-                "{field}.kind: `learned` needs a learner that supplies policy weights, and this actor has none; \
-                 use `scripted` or `random`"
+                "{field}.learner: `kind = \"learned\"` needs a learner: set `learner` to its PolicyService \
+                 address, e.g. learner = \"http://127.0.0.1:50052\""
             ));
         }
         problems.extend(self.scripted.problems(&format!("{field}.scripted")));

@@ -241,6 +241,10 @@ impl BehaviourPolicy for Noisy {
         self.base.reset();
         self.noise.reset();
     }
+
+    fn version(&self) -> Option<u64> {
+        self.base.version()
+    }
 }
 
 #[cfg(test)]

@@ -38,6 +38,19 @@ pub fn config_from_args(args: &ActorArgs) -> anyhow::Result<ActorConfig> {
     if let Some(prefix) = &args.service_prefix {
         config.service_prefix = prefix.clone();
     }
+    if let Some(learner) = &args.learner {
+        config.policy.kind = PolicyKind::Learned;
+        config.policy.learner = Some(learner.clone());
+    }
+    if args.deterministic {
+        config.policy.deterministic = true;
+    }
+    if args.no_publish {
+        config.publish = false;
+    }
+    if let Some(path) = &args.metrics {
+        config.metrics_path = Some(path.clone());
+    }
     config.validate().context("invalid actor config")?;
     Ok(config)
 }

@@ -210,6 +210,15 @@ pub struct LearnerArgs {
     /// Write the bound address to this file once the learner serves.
     #[arg(long)]
     pub ready_file: Option<PathBuf>,
+    /// Checkpoint directory.
+    #[arg(long)]
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Continue from the checkpoint in the checkpoint directory.
+    #[arg(long)]
+    pub resume: bool,
+    /// Append training metrics (JSON lines) to this file.
+    #[arg(long)]
+    pub metrics: Option<PathBuf>,
 }
 
 /// `stride query`.

@@ -55,6 +55,16 @@ impl Adam {
         Self::new(config, &lens)
     }
 
+    /// First and second moments, one buffer per parameter buffer (checkpoints).
+    pub fn moments(&self) -> (&[Vec<f32>], &[Vec<f32>]) {
+        (&self.m, &self.v)
+    }
+
+    /// Mutable moments (restoring a checkpoint).
+    pub fn moments_mut(&mut self) -> (&mut [Vec<f32>], &mut [Vec<f32>]) {
+        (&mut self.m, &mut self.v)
+    }
+
     /// One step over `(param, grad)` pairs, in the order of construction.
     pub fn step<'a>(&mut self, pairs: impl IntoIterator<Item = (&'a mut [f32], &'a [f32])>) {
         self.step += 1;

@@ -90,6 +90,17 @@ pub struct LearnerConfig {
     pub publish_every: u64,
     /// Environment action units per policy unit (symmetric bound; pendulum: 2 N·m).
     pub action_scale: f32,
+    /// Checkpoint directory (absent: no checkpoints).
+    pub checkpoint_dir: Option<std::path::PathBuf>,
+    /// Write a checkpoint every this many updates (and at the end).
+    pub checkpoint_every: u64,
+    /// Continue from the checkpoint in `checkpoint_dir` if there is one.
+    pub resume: bool,
+    /// Append training metrics as JSON lines here (losses, α, mean Q per δt,
+    /// updates/s, batch-wait fraction, policy version).
+    pub metrics_path: Option<std::path::PathBuf>,
+    /// Updates between two metrics lines.
+    pub metrics_every: u64,
     /// Seed of initialisation, noise and sampling.
     pub seed: u64,
 }
@@ -110,6 +121,11 @@ impl Default for LearnerConfig {
             updates: 100_000,
             publish_every: 1000,
             action_scale: 2.0,
+            checkpoint_dir: None,
+            checkpoint_every: 5000,
+            resume: false,
+            metrics_path: None,
+            metrics_every: 500,
             seed: 0,
         }
     }
@@ -141,6 +157,12 @@ impl LearnerConfig {
         }
         if !(self.action_scale.is_finite() && self.action_scale > 0.0) {
             problems.push("action_scale: must be finite and > 0".into());
+        }
+        if self.checkpoint_every == 0 || self.metrics_every == 0 {
+            problems.push("checkpoint_every, metrics_every: must be > 0".into());
+        }
+        if self.resume && self.checkpoint_dir.is_none() {
+            problems.push("resume: needs checkpoint_dir".into());
         }
         if self.publish_every == 0 {
             problems.push("publish_every: must be > 0".into());

@@ -151,10 +151,14 @@ pub struct Cql {
     pub log_alpha: f32,
     /// Updates done.
     pub step: u64,
-    q_opt: [Adam; 2],
-    policy_opt: Adam,
-    head_opt: Adam,
-    alpha_opt: Adam,
+    /// Critic optimisers.
+    pub q_opt: [Adam; 2],
+    /// Policy network optimiser.
+    pub policy_opt: Adam,
+    /// Optimiser of the head's two scalars.
+    pub head_opt: Adam,
+    /// Optimiser of log α.
+    pub alpha_opt: Adam,
     rng: Pcg64Mcg,
     s: Scratch,
 }
@@ -341,6 +345,15 @@ impl Cql {
 
     fn target_entropy(&self) -> f32 {
         self.config.target_entropy.unwrap_or(-(self.config.act_dim as f32))
+    }
+
+    /// Q₁(s, a) for the batch's rows (monitoring: mean Q per δt).
+    pub fn q_values(&self, batch: &Batch<'_>) -> Vec<f32> {
+        let (od, ad) = (self.config.obs_dim, self.config.act_dim);
+        let mut input = Vec::new();
+        concat_rows(&mut input, 0, batch.obs, od, batch.act, ad, batch.rows);
+        let mut cache = MlpCache::default();
+        self.q[0].forward(&input, batch.rows, &mut cache).to_vec()
     }
 
     /// One update on `batch`.

@@ -12,6 +12,7 @@
 //! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
 //! - [`cql`] — one CQL(H) update: losses, gradients, optimiser and target steps.
 //! - [`policy_weights`] — the policy as safetensors: export, import, act.
+//! - [`checkpoint`] — save and resume everything a learner needs.
 //! - [`batch_decode`] — replay batches to learner columns (action scale, δt feature).
 //! - [`config`] — [`LearnerConfig`].
 //! - [`policy_service`] — versions to subscribers; `Act`.
@@ -20,6 +21,7 @@
 
 pub mod adam;
 pub mod batch_decode;
+pub mod checkpoint;
 pub mod config;
 pub mod cql;
 pub mod error;

@@ -18,6 +18,7 @@ use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::{info, warn};
 
 use crate::batch_decode::{OwnedBatch, decode};
+use crate::checkpoint;
 use crate::config::LearnerConfig;
 use crate::cql::{Cql, CqlConfig, UpdateMetrics};
 use crate::error::{LearnerError, Result};
@@ -42,6 +43,66 @@ pub struct TrainReport {
     pub updates_per_second: f64,
     /// Metrics of the last update.
     pub last: UpdateMetrics,
+}
+
+/// Mean Q₁(s, a) of the batch rows of each δt (the paper's figure 5).
+fn mean_q_per_dt(cql: &Cql, batch: &OwnedBatch) -> Vec<(f32, f32)> {
+    let q = cql.q_values(&batch.view());
+    let mut sums: Vec<(f32, f64, usize)> = Vec::new();
+    for (value, &dt) in q.iter().zip(&batch.dt) {
+        match sums.iter_mut().find(|(d, _, _)| *d == dt) {
+            Some(entry) => {
+                entry.1 += f64::from(*value);
+                entry.2 += 1;
+            }
+            None => sums.push((dt, f64::from(*value), 1)),
+        }
+    }
+    sums.into_iter().map(|(dt, sum, n)| (dt, (sum / n as f64) as f32)).collect()
+}
+
+/// Training metrics as JSON lines; a failing file is logged once, not fatal.
+struct MetricsSink {
+    file: Option<std::fs::File>,
+}
+
+impl MetricsSink {
+    fn open(path: Option<&std::path::Path>) -> Self {
+        let file = path.and_then(|p| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(p)
+                .inspect_err(|e| warn!(path = %p.display(), error = %e, "training metrics disabled"))
+                .ok()
+        });
+        Self { file }
+    }
+
+    fn train_line(
+        &mut self,
+        step: u64,
+        m: &UpdateMetrics,
+        q_per_dt: &[(f32, f32)],
+        rate: f64,
+        wait: f64,
+        version: u64,
+    ) {
+        use std::io::Write as _;
+        let Some(file) = &mut self.file else { return };
+        let q: serde_json::Map<String, serde_json::Value> =
+            q_per_dt.iter().map(|(dt, q)| (dt.to_string(), serde_json::json!(q))).collect();
+        let line = serde_json::json!({
+            "kind": "train", "step": step, "td_loss": m.td_loss, "cql_loss": m.cql_loss,
+            "policy_loss": m.policy_loss, "alpha_loss": m.alpha_loss, "alpha": m.alpha,
+            "mean_q": m.mean_q, "mean_q_per_dt": q, "mean_log_pi": m.mean_log_pi,
+            "updates_per_second": rate, "batch_wait_fraction": wait, "policy_version": version,
+        });
+        if let Err(e) = writeln!(file, "{line}") {
+            warn!(error = %e, "training metrics line not written");
+            self.file = None;
+        }
+    }
 }
 
 fn sample_mode(name: &str) -> pb::SampleMode {
@@ -152,19 +213,29 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
         version: 0,
         step: 0,
     };
+    let checkpoint_dir = config.checkpoint_dir.clone();
+    let (checkpoint_every, metrics_every, resume) = (config.checkpoint_every, config.metrics_every, config.resume);
+    let mut metrics = MetricsSink::open(config.metrics_path.as_deref());
     let report = tokio::task::spawn_blocking(move || -> Result<TrainReport> {
         let mut cql = Cql::new(cql_config);
         let mut report = TrainReport::default();
+        if resume && let Some(dir) = &checkpoint_dir {
+            if let Some(resumed) = checkpoint::load(&mut cql, dir)? {
+                info!(step = resumed.step, version = resumed.version, "resumed from checkpoint");
+                report.versions = resumed.version;
+            }
+        }
         let publish = |cql: &Cql, version: u64| -> Result<()> {
             let weights =
                 PolicyWeights { net: cql.policy.clone(), head: cql.head, version, step: cql.step, ..base.clone() };
             hub.publish(weights)?;
             Ok(())
         };
-        publish(&cql, 0)?;
+        publish(&cql, report.versions)?;
         let start = Instant::now();
+        let first_step = cql.step;
         let mut waited = Duration::ZERO;
-        while report.updates < updates && !stop.load(Ordering::Relaxed) {
+        while cql.step < updates && !stop.load(Ordering::Relaxed) {
             let wait_start = Instant::now();
             let batch = match rx.recv_timeout(Duration::from_millis(200)) {
                 Ok(batch) => batch?,
@@ -178,30 +249,43 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
             };
             waited += wait_start.elapsed();
             report.last = cql.update(&batch.view());
-            report.updates += 1;
-            if report.updates.is_multiple_of(publish_every) || report.updates == updates {
+            report.updates = cql.step;
+            let step = cql.step;
+            if step.is_multiple_of(publish_every) || step == updates {
                 report.versions += 1;
                 publish(&cql, report.versions)?;
             }
-            if report.updates.is_multiple_of(LOG_EVERY) {
+            if let Some(dir) = &checkpoint_dir
+                && (step.is_multiple_of(checkpoint_every) || step == updates)
+            {
+                checkpoint::save(&cql, report.versions, dir)?;
+            }
+            if step.is_multiple_of(metrics_every) || step.is_multiple_of(LOG_EVERY) {
                 let elapsed = start.elapsed().as_secs_f64();
+                let rate = (step - first_step) as f64 / elapsed;
+                let wait_fraction = waited.as_secs_f64() / elapsed;
                 let m = &report.last;
-                info!(
-                    step = report.updates,
-                    td_loss = m.td_loss[0],
-                    cql_loss = m.cql_loss[0],
-                    policy_loss = m.policy_loss,
-                    alpha = m.alpha,
-                    mean_q = m.mean_q,
-                    updates_per_second = report.updates as f64 / elapsed,
-                    batch_wait_fraction = waited.as_secs_f64() / elapsed,
-                    version = report.versions,
-                    "training"
-                );
+                if step.is_multiple_of(metrics_every) {
+                    metrics.train_line(step, m, &mean_q_per_dt(&cql, &batch), rate, wait_fraction, report.versions);
+                }
+                if step.is_multiple_of(LOG_EVERY) {
+                    info!(
+                        step,
+                        td_loss = m.td_loss[0],
+                        cql_loss = m.cql_loss[0],
+                        policy_loss = m.policy_loss,
+                        alpha = m.alpha,
+                        mean_q = m.mean_q,
+                        updates_per_second = rate,
+                        batch_wait_fraction = wait_fraction,
+                        version = report.versions,
+                        "training"
+                    );
+                }
             }
         }
         let elapsed = start.elapsed().as_secs_f64().max(1e-9);
-        report.updates_per_second = report.updates as f64 / elapsed;
+        report.updates_per_second = (cql.step - first_step) as f64 / elapsed;
         report.batch_wait_fraction = waited.as_secs_f64() / elapsed;
         Ok(report)
     })

@@ -63,11 +63,15 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     }
 
     let config = dir.path().join("learner.toml");
+    let checkpoints = dir.path().join("checkpoints");
     std::fs::write(
         &config,
         format!(
             "replay = \"http://{replay_addr}\"\nlisten = \"127.0.0.1:0\"\nhidden = [32, 32]\nbatch_size = 64\n\
-             updates = {UPDATES}\npublish_every = {PUBLISH_EVERY}\nseed = 3\n[sampler]\nmode = \"adaptive\"\nprefetch = 4\n"
+             updates = {UPDATES}\npublish_every = {PUBLISH_EVERY}\nseed = 3\nmetrics_every = 100\ncheckpoint_every = 200\n\
+             checkpoint_dir = \"{}\"\nmetrics_path = \"{}\"\n[sampler]\nmode = \"adaptive\"\nprefetch = 4\n",
+            checkpoints.display(),
+            dir.path().join("train.jsonl").display()
         ),
     )?;
     let learner_ready = dir.path().join("learner.addr");
@@ -166,6 +170,45 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     drop((policy, watch, replay_client));
     assert!(learner.terminate(Duration::from_secs(20))?.success(), "{}", learner.log());
     assert!(learner.log().contains("training finished"));
+
+    // Metrics and a checkpoint were written; --resume continues the step count.
+    let metrics = std::fs::read_to_string(dir.path().join("train.jsonl"))?;
+    let train_lines = metrics.lines().filter(|l| l.contains("\"kind\":\"train\"")).count() as u64;
+    assert_eq!(train_lines, UPDATES / 100, "one line per 100 updates");
+    assert!(metrics.contains("mean_q_per_dt") && metrics.contains("batch_wait_fraction"));
+    assert!(checkpoints.join("checkpoint.safetensors").exists());
+    let ready2 = dir.path().join("learner2.addr");
+    let more = (UPDATES + 2 * PUBLISH_EVERY).to_string();
+    let mut resumed = ChildGuard::spawn(
+        "learner-resumed",
+        &[
+            "learner",
+            "--config",
+            config.to_str().unwrap(),
+            "--ready-file",
+            ready2.to_str().unwrap(),
+            "--resume",
+            "--updates",
+            &more,
+        ],
+        &dir.path().join("learner2.log"),
+    )?;
+    let addr2 = wait_for_file(&ready2, &mut resumed, Duration::from_secs(30))?;
+    let mut policy2 = PolicyServiceClient::connect(format!("http://{addr2}")).await?;
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let latest = policy2.get_policy(GetPolicyRequest {}).await?.into_inner();
+        if latest.version == final_version + 2 {
+            assert_eq!(latest.step, UPDATES + 2 * PUBLISH_EVERY, "the step count continued");
+            break;
+        }
+        assert!(latest.version >= final_version, "a resumed learner starts from its checkpoint's version");
+        anyhow::ensure!(Instant::now() < deadline, "resumed learner stalled:\n{}", resumed.log());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    drop(policy2);
+    assert!(resumed.log().contains("resumed from checkpoint"), "{}", resumed.log());
+    assert!(resumed.terminate(Duration::from_secs(20))?.success());
     assert!(replay.terminate(Duration::from_secs(20))?.success());
     assert!(services_with_prefix(&prefix).is_empty());
     Ok(())

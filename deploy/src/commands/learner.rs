@@ -26,6 +26,15 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
     if let Some(updates) = args.updates {
         config.updates = updates;
     }
+    if let Some(dir) = &args.checkpoint_dir {
+        config.checkpoint_dir = Some(dir.clone());
+    }
+    if args.resume {
+        config.resume = true;
+    }
+    if let Some(path) = &args.metrics {
+        config.metrics_path = Some(path.clone());
+    }
     config.validate().map_err(|p| anyhow::anyhow!("invalid learner config: {}", p.join("; ")))?;
     Ok(config)
 }

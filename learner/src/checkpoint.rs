@@ -133,10 +133,10 @@ pub fn load(cql: &mut Cql, dir: &Path) -> Result<Option<Resumed>, WeightsError> 
     if steps.len() != 5 {
         return Err(err("metadata `adam_steps` malformed".into()));
     }
-    for i in 0..2 {
+    for (i, &step) in steps.iter().take(2).enumerate() {
         fill_mlp(&format!("q{i}"), &mut cql.q[i])?;
         fill_mlp(&format!("q{i}_target"), &mut cql.q_target[i])?;
-        fill_adam(&format!("q{i}_adam"), &mut cql.q_opt[i], steps[i])?;
+        fill_adam(&format!("q{i}_adam"), &mut cql.q_opt[i], step)?;
     }
     fill_mlp("policy", &mut cql.policy)?;
     fill_adam("policy_adam", &mut cql.policy_opt, steps[2])?;

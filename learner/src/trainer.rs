@@ -219,11 +219,12 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
     let report = tokio::task::spawn_blocking(move || -> Result<TrainReport> {
         let mut cql = Cql::new(cql_config);
         let mut report = TrainReport::default();
-        if resume && let Some(dir) = &checkpoint_dir {
-            if let Some(resumed) = checkpoint::load(&mut cql, dir)? {
-                info!(step = resumed.step, version = resumed.version, "resumed from checkpoint");
-                report.versions = resumed.version;
-            }
+        if resume
+            && let Some(dir) = &checkpoint_dir
+            && let Some(resumed) = checkpoint::load(&mut cql, dir)?
+        {
+            info!(step = resumed.step, version = resumed.version, "resumed from checkpoint");
+            report.versions = resumed.version;
         }
         let publish = |cql: &Cql, version: u64| -> Result<()> {
             let weights =

@@ -279,6 +279,7 @@ fn collect_into(
     let mut pacer = config.realtime.then(|| Pacer::new(dt));
     let log_interval = config.log_interval();
     let mut last_info: Option<Instant> = None;
+    let (mut last_version, mut played_of_version) = (None, 0u64);
     debug!(actor_id, dt, max_steps = limit.max_steps(), "collecting");
 
     loop {
@@ -290,7 +291,26 @@ fn collect_into(
         if shutdown.load(Ordering::Relaxed) {
             return Ok(StopReason::Shutdown);
         }
+        // An evaluator plays `episodes_per_version` episodes of each policy
+        // version, then idles until the learner publishes a newer one, so it
+        // does not take CPU from the learner for repeated measurements.
+        if let (Some(per_version), Some(watch)) = (config.policy.episodes_per_version, watch.as_ref()) {
+            let played = policy.version();
+            if played.is_some() && played_of_version >= per_version {
+                while watch.latest().map(|w| w.version) == played {
+                    if shutdown.load(Ordering::Relaxed) {
+                        return Ok(StopReason::Shutdown);
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }
+        }
         policy.reset();
+        if policy.version() != last_version {
+            last_version = policy.version();
+            played_of_version = 0;
+        }
+        played_of_version += 1;
         env.reset(&mut rng, &mut obs)?;
         let episode = builder.episodes_started();
         let mut episode_return = 0.0_f64;

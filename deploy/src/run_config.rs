@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use stride_actor::ActorConfig;
+use stride_learner::LearnerConfig;
 use stride_replay::ReplayConfig;
 
 /// The embedded default run.
@@ -31,6 +32,28 @@ pub struct RunConfig {
     /// One actor per entry (typically one per δt).
     #[serde(default)]
     pub actors: Vec<ActorConfig>,
+    /// Train on the collected data (absent: collect only). The launcher sets
+    /// its replay address, listen address, metrics and checkpoint paths.
+    #[serde(default)]
+    pub learner: Option<LearnerConfig>,
+    /// How the trained policy is compared with the behaviour and random policies.
+    #[serde(default)]
+    pub evaluation: EvaluationConfig,
+}
+
+/// Evaluation of a run: deterministic episodes of the final policy at every δt
+/// next to the behaviour policy's episodes and uniform random ones.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvaluationConfig {
+    /// Episodes per δt for the final policy and for the random baseline.
+    pub episodes: u64,
+}
+
+impl Default for EvaluationConfig {
+    fn default() -> Self {
+        Self { episodes: 5 }
+    }
 }
 
 fn default_run_dir() -> PathBuf {
@@ -58,6 +81,14 @@ impl RunConfig {
         }
         if self.actors.is_empty() {
             problems.push("actors: at least one actor is needed".into());
+        }
+        if let Some(learner) = &self.learner
+            && let Err(p) = learner.validate()
+        {
+            problems.extend(p.into_iter().map(|p| format!("learner.{p}")));
+        }
+        if self.evaluation.episodes == 0 {
+            problems.push("evaluation.episodes: must be > 0".into());
         }
         for (i, actor) in self.actors.iter().enumerate() {
             if let Err(e) = actor.validate() {
@@ -87,6 +118,13 @@ impl RunConfig {
         }
         for actor in &mut self.actors {
             actor.service_prefix = self.replay.service_prefix.clone();
+            // The behaviour policy's returns, for the final comparison.
+            actor.metrics_path = Some(self.run_dir.join(format!("behaviour-{}.jsonl", actor.actor_id)));
+        }
+        if let Some(learner) = &mut self.learner {
+            learner.listen = "127.0.0.1:0".into();
+            learner.metrics_path = Some(self.run_dir.join("learner-metrics.jsonl"));
+            learner.checkpoint_dir = Some(self.run_dir.join("checkpoints"));
         }
     }
 }

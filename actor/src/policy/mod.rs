@@ -70,6 +70,10 @@ pub struct PolicyConfig {
     /// `learned` only: act with `tanh(mean)` (evaluation) instead of sampling.
     #[serde(default)]
     pub deterministic: bool,
+    /// `learned` only: play this many episodes per policy version, then wait
+    /// for the next version (evaluators); absent: play continuously.
+    #[serde(default)]
+    pub episodes_per_version: Option<u64>,
     /// Gains of the scripted controller (used when `kind = "scripted"`).
     #[serde(default)]
     pub scripted: ScriptedConfig,

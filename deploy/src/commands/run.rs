@@ -8,6 +8,7 @@
 //! error path by the [`Supervisor`]'s drop.
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
@@ -113,6 +114,181 @@ impl Progress {
     }
 }
 
+/// Mean `return` of the JSON lines in `path` (per-episode actor metrics),
+/// restricted to `version` if given; also the number of episodes used.
+fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> (f64, usize) {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut returns: Vec<f64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| version.is_none_or(|want| v["policy_version"].as_u64() == Some(want)))
+        .filter_map(|v| v["return"].as_f64())
+        .collect();
+    if let Some(n) = last {
+        let skip = returns.len().saturating_sub(n);
+        returns.drain(..skip);
+    }
+    let n = returns.len();
+    (if n == 0 { f64::NAN } else { returns.iter().sum::<f64>() / n as f64 }, n)
+}
+
+/// Trains the learner on the collected data while evaluators follow it, then
+/// compares the final policy with the behaviour and random policies per δt.
+#[allow(clippy::too_many_arguments)]
+fn train_and_evaluate(
+    sup: &mut Supervisor,
+    config: &RunConfig,
+    learner: &stride_learner::LearnerConfig,
+    replay_addr: &str,
+    logs: &Path,
+    exe: &Path,
+    flag: &std::sync::atomic::AtomicBool,
+    runtime: &tokio::runtime::Runtime,
+) -> anyhow::Result<String> {
+    use stride_actor::PolicyKind;
+    use stride_proto::pb::{GetPolicyRequest, policy_service_client::PolicyServiceClient};
+    let run_dir = &config.run_dir;
+    let mut learner = learner.clone();
+    learner.replay = format!("http://{replay_addr}");
+    let learner_toml = run_dir.join("learner.toml");
+    write_toml(&learner_toml, &learner)?;
+    let ready = run_dir.join("learner.addr");
+    let _ = std::fs::remove_file(&ready);
+    let args = vec![
+        "learner".into(),
+        "--config".into(),
+        learner_toml.display().to_string(),
+        "--ready-file".into(),
+        ready.display().to_string(),
+    ];
+    let learner_idx = sup.spawn("learner", exe, &args, &logs.join("learner.log"))?;
+    let learner_addr = wait_for_ready(sup, learner_idx, &ready, flag)?;
+    let learner_url = format!("http://{learner_addr}");
+
+    // One evaluator (deterministic, learned, not recording) and one random
+    // baseline per collection actor, i.e. per δt.
+    let mut evaluators = Vec::new();
+    let mut rows = Vec::new();
+    for (i, actor) in config.actors.iter().enumerate() {
+        let mut eval = actor.clone();
+        eval.actor_id = 1000 + i as u32;
+        eval.seed = actor.seed + 1000;
+        eval.episodes = None;
+        eval.publish = false;
+        eval.policy = stride_actor::PolicyConfig {
+            kind: PolicyKind::Learned,
+            learner: Some(learner_url.clone()),
+            deterministic: true,
+            episodes_per_version: Some(config.evaluation.episodes),
+            ..stride_actor::PolicyConfig::default()
+        };
+        let eval_metrics = run_dir.join(format!("eval-{}.jsonl", actor.actor_id));
+        let _ = std::fs::remove_file(&eval_metrics);
+        eval.metrics_path = Some(eval_metrics.clone());
+        let mut random = actor.clone();
+        random.actor_id = 2000 + i as u32;
+        random.seed = actor.seed + 2000;
+        random.episodes = Some(config.evaluation.episodes);
+        random.publish = false;
+        random.policy =
+            stride_actor::PolicyConfig { kind: PolicyKind::Random, ..stride_actor::PolicyConfig::default() };
+        let random_metrics = run_dir.join(format!("random-{}.jsonl", actor.actor_id));
+        let _ = std::fs::remove_file(&random_metrics);
+        random.metrics_path = Some(random_metrics.clone());
+        for (name, cfg) in
+            [(format!("eval-{}", actor.actor_id), &eval), (format!("random-{}", actor.actor_id), &random)]
+        {
+            let path = run_dir.join(format!("{name}.toml"));
+            write_toml(&path, cfg)?;
+            let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
+            let idx = sup.spawn(&name, exe, &args, &logs.join(format!("{name}.log")))?;
+            if name.starts_with("eval") {
+                evaluators.push(idx);
+            }
+        }
+        rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
+    }
+
+    let bar = if std::io::stderr().is_terminal() { ProgressBar::new(learner.updates) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("training [{bar:40}] {pos}/{len} updates  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let mut policy = runtime
+        .block_on(PolicyServiceClient::connect(learner_url.clone()))
+        .with_context(|| format!("connecting to the learner at {learner_addr}"))?;
+    let started = Instant::now();
+    let mut last_log = Instant::now();
+    let final_version = loop {
+        if flag.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        if let Some(status) = sup.poll(learner_idx)? {
+            bail!("learner exited early ({status}); see {}", logs.join("learner.log").display());
+        }
+        if let Ok(latest) = runtime.block_on(policy.get_policy(GetPolicyRequest {})) {
+            let latest = latest.into_inner();
+            bar.set_position(latest.step);
+            bar.set_message(format!("policy version {}", latest.version));
+            if !bar.is_hidden() || last_log.elapsed() >= LOG_EVERY {
+                last_log = Instant::now();
+                if bar.is_hidden() {
+                    info!(step = latest.step, version = latest.version, "training");
+                }
+            }
+            if latest.step >= learner.updates {
+                break latest.version;
+            }
+        }
+        std::thread::sleep(POLL);
+    };
+    bar.finish_and_clear();
+    drop(policy);
+    info!(seconds = started.elapsed().as_secs_f64(), version = final_version, "training done; evaluating");
+
+    // Wait for every evaluator to play its episodes with the final version.
+    let want = config.evaluation.episodes as usize;
+    let deadline = Instant::now() + Duration::from_secs(600);
+    while rows.iter().any(|(_, _, eval, _)| mean_return(eval, Some(final_version), None).1 < want) {
+        if flag.load(Ordering::Relaxed) || Instant::now() > deadline {
+            bail!("evaluation did not finish");
+        }
+        std::thread::sleep(POLL);
+    }
+    for &idx in &evaluators {
+        sup.terminate(idx);
+    }
+    for &idx in &evaluators {
+        sup.wait(idx, GRACE);
+    }
+    sup.terminate(learner_idx);
+    sup.wait(learner_idx, GRACE);
+
+    let mut table = String::new();
+    let _ = writeln!(
+        table,
+        "\nundiscounted return per episode ({} s episodes, sparse reward 100·δt inside the upright window), mean over episodes",
+        config.actors.first().and_then(|a| a.env.episode_seconds).unwrap_or(f64::NAN)
+    );
+    let _ = writeln!(
+        table,
+        "{:>8} {:>22} {:>14} {:>26}",
+        "dt [s]",
+        "behaviour (dataset)",
+        "random",
+        format!("CQL adaptive v{final_version}")
+    );
+    for (dt, behaviour, eval, random) in &rows {
+        let (b, nb) = behaviour.as_deref().map_or((f64::NAN, 0), |p| mean_return(p, None, None));
+        let (r, nr) = mean_return(random, None, None);
+        let (l, nl) = mean_return(eval, Some(final_version), Some(want));
+        let _ = writeln!(table, "{dt:>8} {:>14.1} ({nb:>3} ep) {:>7.1} ({nr} ep) {:>18.1} ({nl} ep)", b, r, l);
+    }
+    let _ = writeln!(table, "metrics: {}/learner-metrics.jsonl, {}/eval-*.jsonl", run_dir.display(), run_dir.display());
+    Ok(table)
+}
+
 /// Runs the whole multi-process job.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut config = RunConfig::load(args.config.as_deref())?;
@@ -209,7 +385,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     progress.finish();
     // Close the connection so the replay's graceful stop does not wait on it.
     drop(client);
-    // The connection task lives on this runtime: dropping it closes the socket.
+    let comparison = match (&outcome, &config.learner) {
+        (Ok(()), Some(learner)) => {
+            Some(train_and_evaluate(&mut sup, &config, learner, &addr, &logs, &exe, &flag, &runtime))
+        }
+        _ => None,
+    };
+    // The connection tasks live on this runtime: dropping it closes the sockets.
     drop(runtime);
     // Stop the actors first, then the replay, so the replay records everything.
     for &idx in &actors {
@@ -232,6 +414,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         ))?;
     }
     outcome?;
+    if let Some(comparison) = comparison {
+        emit(&comparison?)?;
+    }
     if !replay_status.is_some_and(|s| s.success()) {
         bail!("replay did not stop cleanly ({replay_status:?}); see {}", logs.join("replay.log").display());
     }

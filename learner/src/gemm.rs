@@ -50,6 +50,32 @@ impl<'a> Mat<'a> {
     }
 }
 
+/// Up to this many output rows skip the packing GEMM: for one observation (a
+/// policy query) packing the weight matrix costs more than the product.
+const SMALL_ROWS: usize = 4;
+
+/// `c = alpha · op(a) · op(b) + beta · c` for a few rows, as row-wise axpy over
+/// the rows of `b` (contiguous, so the inner loop vectorises).
+#[allow(clippy::too_many_arguments)]
+fn small_rows(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], m: usize, k: usize, n: usize) {
+    let (rsa, csa) = a.strides();
+    for i in 0..m {
+        let out = &mut c[i * n..(i + 1) * n];
+        if beta == 0.0 {
+            out.iter_mut().for_each(|v| *v = 0.0);
+        } else {
+            out.iter_mut().for_each(|v| *v *= beta);
+        }
+        for p in 0..k {
+            let x = alpha * a.data[i * rsa as usize + p * csa as usize];
+            let row = &b.data[p * n..(p + 1) * n];
+            for (o, &w) in out.iter_mut().zip(row) {
+                *o += x * w;
+            }
+        }
+    }
+}
+
 /// `c = alpha · op(a) · op(b) + beta · c`, with `c` row-major `m × n`.
 ///
 /// # Panics
@@ -67,6 +93,10 @@ pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
     }
     if k == 0 {
         c[..m * n].iter_mut().for_each(|v| *v *= beta);
+        return;
+    }
+    if m <= SMALL_ROWS && !b.transposed {
+        small_rows(alpha, a, b, beta, c, m, k, n);
         return;
     }
     let (rsa, csa) = a.strides();
@@ -131,6 +161,22 @@ mod tests {
             gemm(2.0, am, bm, 0.5, &mut c);
             for (got, want) in c.iter().zip(&expected) {
                 assert!((got - (2.0 * want + 0.5)).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn the_few_rows_path_matches_the_naive_product() {
+        let (m, k, n) = (2, 7, 5);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.5).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.3).cos()).collect();
+        let expected = naive(&a, &b, m, k, n);
+        let at = transpose(&a, m, k);
+        for am in [Mat::new(&a, m, k), Mat::new(&at, k, m).t()] {
+            let mut c = vec![2.0; m * n];
+            gemm(1.5, am, Mat::new(&b, k, n), 0.25, &mut c);
+            for (got, want) in c.iter().zip(&expected) {
+                assert!((got - (1.5 * want + 0.5)).abs() < 1e-5);
             }
         }
     }

@@ -57,6 +57,13 @@ pub struct RunArgs {
     /// Print the effective config (the embedded default if no file) and exit.
     #[arg(long)]
     pub print_config: bool,
+    /// Offline: train on these MCAP datasets (glob, repeatable) instead of collecting.
+    #[arg(long)]
+    pub dataset: Vec<String>,
+    /// Online: during training, actors act with the learner's latest policy
+    /// (with their configured noise) and keep adding data.
+    #[arg(long)]
+    pub online: bool,
 }
 
 /// `stride replay`.

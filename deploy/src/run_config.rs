@@ -39,6 +39,14 @@ pub struct RunConfig {
     /// How the trained policy is compared with the behaviour and random policies.
     #[serde(default)]
     pub evaluation: EvaluationConfig,
+    /// Offline mode: MCAP datasets (globs) to train on; no data is collected and
+    /// `actors` only describe the δts (and environments) to evaluate.
+    #[serde(default)]
+    pub dataset: Vec<String>,
+    /// Online mode: while the learner trains, one actor per δt follows its latest
+    /// policy (with the actor's noise) and publishes to the replay.
+    #[serde(default)]
+    pub online: bool,
 }
 
 /// Evaluation of a run: deterministic episodes of the final policy at every δt
@@ -87,6 +95,12 @@ impl RunConfig {
         {
             problems.extend(p.into_iter().map(|p| format!("learner.{p}")));
         }
+        if self.online && self.learner.is_none() {
+            problems.push("online: needs a [learner] section".into());
+        }
+        if self.online && !self.dataset.is_empty() {
+            problems.push("online, dataset: choose one mode".into());
+        }
         if self.evaluation.episodes == 0 {
             problems.push("evaluation.episodes: must be > 0".into());
         }
@@ -112,6 +126,11 @@ impl RunConfig {
             && record.dir.is_relative()
         {
             record.dir = self.run_dir.join(&record.dir);
+        }
+        if !self.dataset.is_empty() {
+            // Serve the given dataset; recording it again would only duplicate it.
+            self.replay.load = self.dataset.clone();
+            self.replay.record = None;
         }
         if self.replay.service_prefix == ReplayConfig::default().service_prefix {
             self.replay.service_prefix = format!("stride/{run_tag}");

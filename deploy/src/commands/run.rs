@@ -206,8 +206,49 @@ fn train_and_evaluate(
                 evaluators.push(idx);
             }
         }
+        if config.online {
+            // Online: the same actor, now following the learner, adds data while it trains.
+            let mut online = actor.clone();
+            online.actor_id = 3000 + i as u32;
+            online.seed = actor.seed + 3000;
+            online.episodes = None;
+            online.policy = stride_actor::PolicyConfig {
+                kind: PolicyKind::Learned,
+                learner: Some(learner_url.clone()),
+                noise: actor.policy.noise.clone(),
+                ..stride_actor::PolicyConfig::default()
+            };
+            online.metrics_path = Some(run_dir.join(format!("online-{}.jsonl", actor.actor_id)));
+            // Like a robot: one step per δt of wall-clock time, so online data
+            // arrives at the rate the control frequency implies.
+            online.realtime = true;
+            let name = format!("online-{}", actor.actor_id);
+            let path = run_dir.join(format!("{name}.toml"));
+            write_toml(&path, &online)?;
+            let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
+            evaluators.push(sup.spawn(&name, exe, &args, &logs.join(format!("{name}.log")))?);
+        }
         rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
     }
+    // Offline mode: the behaviour policy's returns are the dataset's episodes.
+    let dataset_returns: Vec<(f64, f64, usize)> = if config.dataset.is_empty() {
+        Vec::new()
+    } else {
+        let (store, _, _) = crate::commands::inspect::load(&config.dataset)?;
+        store
+            .tables()
+            .iter()
+            .map(|t| {
+                let r: Vec<f64> = t
+                    .episodes()
+                    .iter()
+                    .filter(|e| e.end != stride_replay::table::EpisodeEnd::Open)
+                    .map(|e| e.undiscounted_return())
+                    .collect();
+                (t.key().dt, r.iter().sum::<f64>() / r.len().max(1) as f64, r.len())
+            })
+            .collect()
+    };
 
     let bar = if std::io::stderr().is_terminal() { ProgressBar::new(learner.updates) } else { ProgressBar::hidden() };
     bar.set_style(
@@ -280,7 +321,10 @@ fn train_and_evaluate(
         format!("CQL adaptive v{final_version}")
     );
     for (dt, behaviour, eval, random) in &rows {
-        let (b, nb) = behaviour.as_deref().map_or((f64::NAN, 0), |p| mean_return(p, None, None));
+        let (b, nb) = match dataset_returns.iter().find(|(d, _, _)| (d - dt).abs() < 1e-9) {
+            Some(&(_, mean, n)) => (mean, n),
+            None => behaviour.as_deref().map_or((f64::NAN, 0), |p| mean_return(p, None, None)),
+        };
         let (r, nr) = mean_return(random, None, None);
         let (l, nl) = mean_return(eval, Some(final_version), Some(want));
         let _ = writeln!(table, "{dt:>8} {:>14.1} ({nb:>3} ep) {:>7.1} ({nr} ep) {:>18.1} ({nl} ep)", b, r, l);
@@ -295,6 +339,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.run_dir {
         config.run_dir = dir.clone();
     }
+    if !args.dataset.is_empty() {
+        config.dataset = args.dataset.clone();
+    }
+    if args.online {
+        config.online = true;
+    }
+    config.validate()?;
     if args.print_config {
         return emit(&toml::to_string_pretty(&config)?);
     }
@@ -323,7 +374,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     info!(%addr, run_dir = %run_dir.display(), prefix = %config.replay.service_prefix, "replay serving");
 
     let mut actors = Vec::new();
-    for actor in &config.actors {
+    // Offline mode collects nothing: the replay serves the dataset.
+    let collectors = if config.dataset.is_empty() { config.actors.as_slice() } else { &[] };
+    for actor in collectors {
         let path = run_dir.join(format!("actor-{}.toml", actor.actor_id));
         write_toml(&path, actor)?;
         let name = format!("actor-{}", actor.actor_id);

@@ -68,6 +68,11 @@ impl ChildGuard {
         Ok(Self { name: name.into(), child: Some(child), log: log.into() })
     }
 
+    /// Process id (while running).
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
     /// Its log so far (for failure messages).
     pub fn log(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()

@@ -6,7 +6,7 @@
 //! - [`stride_bin`] — the built `stride` executable.
 //! - [`unique_prefix`] — an iceoryx2 service prefix no other test uses.
 //! - [`ChildGuard`] — a child process that is SIGTERMed, then killed, on drop.
-//! - [`wait_for_file`], [`connect_replay`] — readiness.
+//! - [`start_service`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
 
 use std::path::{Path, PathBuf};
@@ -138,6 +138,18 @@ pub fn wait_for_file(path: &Path, guard: &mut ChildGuard, timeout: Duration) -> 
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Starts `stride <args…> --listen 127.0.0.1:0 --ready-file <dir>/<name>.addr`
+/// (a replay or a learner) and waits until it serves; returns it and its address.
+pub fn start_service(name: &str, dir: &Path, args: &[&str]) -> anyhow::Result<(ChildGuard, String)> {
+    let ready = dir.join(format!("{name}.addr"));
+    let ready_arg = ready.to_str().context("utf-8 temp path")?.to_owned();
+    let mut all: Vec<&str> = args.to_vec();
+    all.extend(["--listen", "127.0.0.1:0", "--ready-file", &ready_arg]);
+    let mut guard = ChildGuard::spawn(name, &all, &dir.join(format!("{name}.log")))?;
+    let addr = wait_for_file(&ready, &mut guard, Duration::from_secs(30))?;
+    Ok((guard, addr))
 }
 
 /// A replay client once the health service reports SERVING.

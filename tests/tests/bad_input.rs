@@ -8,7 +8,7 @@ use stride_actor::{ChunkPublisher, PublisherSettings};
 use stride_proto::pb::{self, Chunk, SampleMode};
 use stride_proto::tonic::Code;
 use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkView};
-use stride_tests::{ChildGuard, connect_replay, unique_prefix, wait_for_file};
+use stride_tests::{connect_replay, start_service, unique_prefix};
 
 fn chunk(seq: u64, first_step: u64, steps: usize) -> Chunk {
     Chunk {
@@ -38,23 +38,8 @@ fn rejected(info: &pb::ReplayInfo, reason: &str) -> u64 {
 async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let prefix = unique_prefix("bad-chunks");
-    let ready = dir.path().join("addr");
-    let mut replay = ChildGuard::spawn(
-        "replay",
-        &[
-            "replay",
-            "--listen",
-            "127.0.0.1:0",
-            "--ready-file",
-            ready.to_str().unwrap(),
-            "--service-prefix",
-            &prefix,
-            "--min-size",
-            "1",
-        ],
-        &dir.path().join("replay.log"),
-    )?;
-    let addr = wait_for_file(&ready, &mut replay, Duration::from_secs(30))?;
+    let (mut replay, addr) =
+        start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--min-size", "1"])?;
     let mut client = connect_replay(&addr).await?;
 
     let publisher_prefix = prefix.clone();
@@ -154,23 +139,11 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_name_the_field() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
-    let ready = dir.path().join("addr");
-    let mut replay = ChildGuard::spawn(
+    let (mut replay, addr) = start_service(
         "replay",
-        &[
-            "replay",
-            "--listen",
-            "127.0.0.1:0",
-            "--ready-file",
-            ready.to_str().unwrap(),
-            "--service-prefix",
-            &unique_prefix("bad-requests"),
-            "--min-size",
-            "100",
-        ],
-        &dir.path().join("replay.log"),
+        dir.path(),
+        &["replay", "--service-prefix", &unique_prefix("bad-requests"), "--min-size", "100"],
     )?;
-    let addr = wait_for_file(&ready, &mut replay, Duration::from_secs(30))?;
     let mut client = connect_replay(&addr).await?;
 
     // Empty replay: a precondition, not an argument error; with a deadline it waits then says so.

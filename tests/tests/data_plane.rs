@@ -11,7 +11,7 @@ use anyhow::Context;
 use prost::Message as _;
 use stride_proto::pb::{self, Chunk, SampleMode};
 use stride_proto::tensor;
-use stride_tests::{ChildGuard, connect_replay, services_with_prefix, unique_prefix, wait_for_file};
+use stride_tests::{ChildGuard, connect_replay, services_with_prefix, start_service, unique_prefix};
 
 const DTS: [f64; 3] = [0.02, 0.01, 0.005];
 const EPISODES: u64 = 2;
@@ -106,25 +106,11 @@ async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result
     let dir = tempfile::tempdir()?;
     let prefix = unique_prefix("data-plane");
     let data = dir.path().join("data");
-    let ready = dir.path().join("replay.addr");
-    let mut replay = ChildGuard::spawn(
+    let (mut replay, addr) = start_service(
         "replay",
-        &[
-            "replay",
-            "--listen",
-            "127.0.0.1:0",
-            "--ready-file",
-            ready.to_str().unwrap(),
-            "--service-prefix",
-            &prefix,
-            "--record-dir",
-            data.to_str().unwrap(),
-            "--min-size",
-            "64",
-        ],
-        &dir.path().join("replay.log"),
+        dir.path(),
+        &["replay", "--service-prefix", &prefix, "--record-dir", data.to_str().unwrap(), "--min-size", "64"],
     )?;
-    let addr = wait_for_file(&ready, &mut replay, Duration::from_secs(30))?;
     let mut client = connect_replay(&addr).await?;
 
     let mut actors = Vec::new();
@@ -170,23 +156,9 @@ async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result
     check_batch(&live_batch, &trajectories)?;
 
     // A new replay serving the recording alone has the same tables.
-    let ready2 = dir.path().join("replay2.addr");
     let pattern = format!("{}/*.mcap", data.display());
-    let mut offline = ChildGuard::spawn(
-        "replay-offline",
-        &[
-            "replay",
-            "--listen",
-            "127.0.0.1:0",
-            "--ready-file",
-            ready2.to_str().unwrap(),
-            "--no-shm",
-            "--load",
-            &pattern,
-        ],
-        &dir.path().join("replay2.log"),
-    )?;
-    let addr2 = wait_for_file(&ready2, &mut offline, Duration::from_secs(30))?;
+    let (mut offline, addr2) =
+        start_service("replay-offline", dir.path(), &["replay", "--no-shm", "--load", &pattern])?;
     let mut client2 = connect_replay(&addr2).await?;
     let offline_info = client2.info(pb::InfoRequest {}).await?.into_inner();
     assert_eq!(table_counts(&offline_info), table_counts(&live_info));

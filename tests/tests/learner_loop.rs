@@ -10,7 +10,7 @@ use stride_proto::pb::{
     self, ActRequest, GetPolicyRequest, WatchPolicyRequest, policy_service_client::PolicyServiceClient,
 };
 use stride_proto::tonic::Code;
-use stride_tests::{ChildGuard, connect_replay, services_with_prefix, unique_prefix, wait_for_file};
+use stride_tests::{ChildGuard, connect_replay, services_with_prefix, start_service, unique_prefix};
 
 const UPDATES: u64 = 400;
 const PUBLISH_EVERY: u64 = 100;
@@ -19,23 +19,8 @@ const PUBLISH_EVERY: u64 = 100;
 async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let prefix = unique_prefix("learner");
-    let ready = dir.path().join("replay.addr");
-    let mut replay = ChildGuard::spawn(
-        "replay",
-        &[
-            "replay",
-            "--listen",
-            "127.0.0.1:0",
-            "--ready-file",
-            ready.to_str().unwrap(),
-            "--service-prefix",
-            &prefix,
-            "--min-size",
-            "64",
-        ],
-        &dir.path().join("replay.log"),
-    )?;
-    let replay_addr = wait_for_file(&ready, &mut replay, Duration::from_secs(30))?;
+    let (mut replay, replay_addr) =
+        start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--min-size", "64"])?;
     let mut actors = Vec::new();
     for (i, dt) in ["0.02", "0.01", "0.005"].iter().enumerate() {
         let (id, seed) = (i.to_string(), (7 + i).to_string());
@@ -74,13 +59,8 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
             dir.path().join("train.jsonl").display()
         ),
     )?;
-    let learner_ready = dir.path().join("learner.addr");
-    let mut learner = ChildGuard::spawn(
-        "learner",
-        &["learner", "--config", config.to_str().unwrap(), "--ready-file", learner_ready.to_str().unwrap()],
-        &dir.path().join("learner.log"),
-    )?;
-    let learner_addr = wait_for_file(&learner_ready, &mut learner, Duration::from_secs(30))?;
+    let (mut learner, learner_addr) =
+        start_service("learner", dir.path(), &["learner", "--config", config.to_str().unwrap()])?;
     let mut policy =
         PolicyServiceClient::connect(format!("http://{learner_addr}")).await?.max_decoding_message_size(64 << 20);
 
@@ -177,23 +157,12 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     assert_eq!(train_lines, UPDATES / 100, "one line per 100 updates");
     assert!(metrics.contains("mean_q_per_dt") && metrics.contains("batch_wait_fraction"));
     assert!(checkpoints.join("checkpoint.safetensors").exists());
-    let ready2 = dir.path().join("learner2.addr");
     let more = (UPDATES + 2 * PUBLISH_EVERY).to_string();
-    let mut resumed = ChildGuard::spawn(
+    let (mut resumed, addr2) = start_service(
         "learner-resumed",
-        &[
-            "learner",
-            "--config",
-            config.to_str().unwrap(),
-            "--ready-file",
-            ready2.to_str().unwrap(),
-            "--resume",
-            "--updates",
-            &more,
-        ],
-        &dir.path().join("learner2.log"),
+        dir.path(),
+        &["learner", "--config", config.to_str().unwrap(), "--resume", "--updates", &more],
     )?;
-    let addr2 = wait_for_file(&ready2, &mut resumed, Duration::from_secs(30))?;
     let mut policy2 = PolicyServiceClient::connect(format!("http://{addr2}")).await?;
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {

@@ -49,14 +49,7 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(&config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
-        let on_ready = move |addr: std::net::SocketAddr| {
-            if let Some(path) = &ready_file {
-                let tmp = path.with_extension("tmp");
-                if let Err(e) = std::fs::write(&tmp, addr.to_string()).and_then(|()| std::fs::rename(&tmp, path)) {
-                    tracing::error!(error = %e, path = %path.display(), "cannot write the ready file");
-                }
-            }
-        };
+        let on_ready = shutdown::ready_file_writer(ready_file);
         stride_learner::run(config, listener, on_ready, shutdown::flag_set(flag)).await.context("learner failed")
     })?;
     info!(updates = report.updates, versions = report.versions, "learner stopped");

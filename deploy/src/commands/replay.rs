@@ -1,8 +1,6 @@
 //! `stride replay`: config file plus overrides, then [`stride_replay::run`]
 //! until SIGINT/SIGTERM.
 
-use std::path::Path;
-
 use anyhow::Context;
 use stride_replay::ReplayConfig;
 use stride_replay::config::RecordConfig;
@@ -43,13 +41,6 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     Ok(config)
 }
 
-fn write_ready_file(path: &Path, addr: std::net::SocketAddr) -> std::io::Result<()> {
-    // Write then rename, so a reader never sees a half-written address.
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, addr.to_string())?;
-    std::fs::rename(tmp, path)
-}
-
 /// Runs the replay until a signal.
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let config = config_from_args(&args)?;
@@ -60,13 +51,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(&config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
-        let on_ready = move |addr| {
-            if let Some(path) = &ready_file
-                && let Err(e) = write_ready_file(path, addr)
-            {
-                tracing::error!(error = %e, path = %path.display(), "cannot write the ready file");
-            }
-        };
+        let on_ready = shutdown::ready_file_writer(ready_file);
         stride_replay::run(config, listener, on_ready, shutdown::flag_set(flag)).await.context("replay failed")
     })?;
     info!(

@@ -358,13 +358,30 @@ impl Cql {
 
     /// One update on `batch`.
     pub fn update(&mut self, batch: &Batch<'_>) -> UpdateMetrics {
-        let grads = self.gradients(batch);
-        self.apply(&grads);
-        grads.metrics
+        // The network gradients stay in the scratch buffers: no copy per update.
+        let small = self.compute(batch);
+        let s = &self.s;
+        let (q0, q1, pi) = (&s.q_grads[0], &s.q_grads[1], &s.pi_grads[0]);
+        step_all(&mut self.q_opt, &mut self.q, [q0, q1], (&mut self.policy_opt, &mut self.policy, pi));
+        self.finish_step(&small);
+        small.metrics
     }
 
-    /// Every gradient of one update, with the current parameters.
+    /// Every gradient of one update, with the current parameters (a copy, for
+    /// inspection and tests; [`Self::update`] does not copy).
     pub fn gradients(&mut self, batch: &Batch<'_>) -> Gradients {
+        let small = self.compute(batch);
+        Gradients {
+            q: [self.s.q_grads[0].clone(), self.s.q_grads[1].clone()],
+            policy: self.s.pi_grads[0].clone(),
+            head: small.head,
+            log_alpha: small.log_alpha,
+            metrics: small.metrics,
+        }
+    }
+
+    /// Computes every gradient into the scratch buffers; returns the scalar ones.
+    fn compute(&mut self, batch: &Batch<'_>) -> ScalarGrads {
         let (od, ad, b) = (self.config.obs_dim, self.config.act_dim, batch.rows);
         let k = self.config.cql_actions;
         let temp = self.config.cql_temperature;
@@ -540,33 +557,54 @@ impl Cql {
         let entropy_gap = metrics.mean_log_pi + target_entropy;
         metrics.alpha_loss = -self.log_alpha * entropy_gap;
 
-        Gradients {
-            q: [s.q_grads[0].clone(), s.q_grads[1].clone()],
-            policy: s.pi_grads[0].clone(),
-            head: [d_mult, d_off],
-            log_alpha: -entropy_gap,
-            metrics,
-        }
+        ScalarGrads { head: [d_mult, d_off], log_alpha: -entropy_gap, metrics }
     }
 
     /// Optimiser steps with `grads`, then the Polyak update of the targets.
     pub fn apply(&mut self, grads: &Gradients) {
-        for i in 0..2 {
-            self.q_opt[i].step_mlp(&mut self.q[i], &grads.q[i]);
-        }
-        self.policy_opt.step_mlp(&mut self.policy, &grads.policy);
+        step_all(
+            &mut self.q_opt,
+            &mut self.q,
+            [&grads.q[0], &grads.q[1]],
+            (&mut self.policy_opt, &mut self.policy, &grads.policy),
+        );
+        self.finish_step(&ScalarGrads { head: grads.head, log_alpha: grads.log_alpha, metrics: grads.metrics });
+    }
+
+    /// The scalar optimiser steps, the Polyak update and the step count.
+    fn finish_step(&mut self, small: &ScalarGrads) {
         let mut head = [self.head.log_std_multiplier, self.head.log_std_offset];
-        self.head_opt.step([(&mut head[..], &grads.head[..])]);
+        self.head_opt.step([(&mut head[..], &small.head[..])]);
         self.head.log_std_multiplier = head[0];
         self.head.log_std_offset = head[1];
         let mut log_alpha = [self.log_alpha];
-        self.alpha_opt.step([(&mut log_alpha[..], &[grads.log_alpha][..])]);
+        self.alpha_opt.step([(&mut log_alpha[..], &[small.log_alpha][..])]);
         self.log_alpha = log_alpha[0];
         for i in 0..2 {
             self.q_target[i].polyak_from(&self.q[i], self.config.tau);
         }
         self.step += 1;
     }
+}
+
+/// The gradients that are not network buffers, and the metrics.
+struct ScalarGrads {
+    head: [f32; 2],
+    log_alpha: f32,
+    metrics: UpdateMetrics,
+}
+
+/// Adam steps of both critics and the policy network.
+fn step_all(
+    opts: &mut [Adam; 2],
+    nets: &mut [Mlp; 2],
+    grads: [&MlpGrads; 2],
+    policy: (&mut Adam, &mut Mlp, &MlpGrads),
+) {
+    for ((opt, net), grad) in opts.iter_mut().zip(nets.iter_mut()).zip(grads) {
+        opt.step_mlp(net, grad);
+    }
+    policy.0.step_mlp(policy.1, policy.2);
 }
 
 /// Gradients of one update.
@@ -742,6 +780,19 @@ mod tests {
         let expected = before + cql.config.tau * (online_after - before);
         assert!((after - expected).abs() < 1e-7, "target moves by τ towards the updated online network");
         assert_ne!(online_before, online_after);
+    }
+
+    #[test]
+    fn update_equals_gradients_then_apply() {
+        let owned = OwnedBatch::random(6, 3, 2, 4);
+        let mut a = small(RegulariserState::Bootstrap);
+        let mut b = a.clone();
+        let ma = a.update(&owned.view());
+        let grads = b.gradients(&owned.view());
+        b.apply(&grads);
+        assert_eq!(ma, grads.metrics);
+        assert_eq!((&a.q, &a.q_target, &a.policy), (&b.q, &b.q_target, &b.policy));
+        assert_eq!((a.head, a.log_alpha, a.step), (b.head, b.log_alpha, b.step));
     }
 
     #[test]

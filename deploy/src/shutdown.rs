@@ -36,3 +36,23 @@ pub fn ready_file_writer(path: Option<std::path::PathBuf>) -> impl FnOnce(std::n
         }
     }
 }
+
+/// Runs a gRPC service binary's body: a tokio runtime, the listener bound on
+/// `listen`, the ready file, and SIGINT/SIGTERM as its shutdown future.
+pub fn serve<T, E, F, Fut>(listen: &str, ready_file: Option<std::path::PathBuf>, service: F) -> anyhow::Result<T>
+where
+    F: FnOnce(tokio::net::TcpListener, Box<dyn FnOnce(std::net::SocketAddr) + Send>, BoxedShutdown) -> Fut,
+    Fut: std::future::Future<Output = Result<T, E>>,
+    E: std::error::Error + Send + Sync + 'static,
+{
+    let flag = signal_flag()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(listen).await.with_context(|| format!("binding {listen}"))?;
+        let shutdown: BoxedShutdown = Box::pin(flag_set(flag));
+        Ok(service(listener, Box::new(ready_file_writer(ready_file)), shutdown).await?)
+    })
+}
+
+/// The shutdown future handed to a service.
+pub type BoxedShutdown = std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>;

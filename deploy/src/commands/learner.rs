@@ -42,16 +42,11 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
 /// Runs the learner until a signal.
 pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
     let config = config_from_args(&args)?;
-    let flag = shutdown::signal_flag()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
-    let ready_file = args.ready_file.clone();
-    let report = runtime.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(&config.listen)
-            .await
-            .with_context(|| format!("binding {}", config.listen))?;
-        let on_ready = shutdown::ready_file_writer(ready_file);
-        stride_learner::run(config, listener, on_ready, shutdown::flag_set(flag)).await.context("learner failed")
-    })?;
+    let listen = config.listen.clone();
+    let report = shutdown::serve(&listen, args.ready_file.clone(), |listener, on_ready, stop| {
+        stride_learner::run(config, listener, on_ready, stop)
+    })
+    .context("learner failed")?;
     info!(updates = report.updates, versions = report.versions, "learner stopped");
     Ok(())
 }

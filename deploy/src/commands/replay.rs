@@ -44,16 +44,11 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
 /// Runs the replay until a signal.
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let config = config_from_args(&args)?;
-    let flag = shutdown::signal_flag()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
-    let ready_file = args.ready_file.clone();
-    let report = runtime.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(&config.listen)
-            .await
-            .with_context(|| format!("binding {}", config.listen))?;
-        let on_ready = shutdown::ready_file_writer(ready_file);
-        stride_replay::run(config, listener, on_ready, shutdown::flag_set(flag)).await.context("replay failed")
-    })?;
+    let listen = config.listen.clone();
+    let report = shutdown::serve(&listen, args.ready_file.clone(), |listener, on_ready, stop| {
+        stride_replay::run(config, listener, on_ready, stop)
+    })
+    .context("replay failed")?;
     info!(
         accepted_chunks = report.info.accepted_chunks,
         transitions = report.info.inserted_transitions,

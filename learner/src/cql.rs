@@ -625,47 +625,26 @@ pub struct Gradients {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::batch_decode::OwnedBatch;
 
-    struct OwnedBatch {
-        rows: usize,
-        obs: Vec<f32>,
-        act: Vec<f32>,
-        reward: Vec<f32>,
-        discount: Vec<f32>,
-        next_obs: Vec<f32>,
-        next_act: Vec<f32>,
-        valid: Vec<f32>,
-    }
-
-    impl OwnedBatch {
-        fn random(rows: usize, od: usize, ad: usize, seed: u64) -> Self {
-            let mut rng = Pcg64Mcg::seed_from_u64(seed);
-            let mut v = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(lo..hi)).collect() };
-            let mut valid = v(rows, 0.0, 1.0);
-            valid.iter_mut().for_each(|x| *x = if *x < 0.8 { 1.0 } else { 0.0 });
-            Self {
-                rows,
-                obs: v(rows * od, -1.0, 1.0),
-                act: v(rows * ad, -0.99, 0.99),
-                reward: v(rows, 0.0, 1.0),
-                discount: v(rows, 0.9, 0.99),
-                next_obs: v(rows * od, -1.0, 1.0),
-                next_act: v(rows * ad, -0.99, 0.99),
-                valid,
-            }
-        }
-
-        fn view(&self) -> Batch<'_> {
-            Batch {
-                rows: self.rows,
-                obs: &self.obs,
-                act: &self.act,
-                reward: &self.reward,
-                discount: &self.discount,
-                next_obs: &self.next_obs,
-                next_act: &self.next_act,
-                next_act_valid: &self.valid,
-            }
+    /// A random batch in the learner's decoded form.
+    fn random_batch(rows: usize, od: usize, ad: usize, seed: u64) -> OwnedBatch {
+        let mut rng = Pcg64Mcg::seed_from_u64(seed);
+        let mut v = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(lo..hi)).collect() };
+        let mut valid = v(rows, 0.0, 1.0);
+        valid.iter_mut().for_each(|x| *x = if *x < 0.8 { 1.0 } else { 0.0 });
+        OwnedBatch {
+            rows,
+            obs_dim: od,
+            act_dim: ad,
+            obs: v(rows * od, -1.0, 1.0),
+            act: v(rows * ad, -0.99, 0.99),
+            reward: v(rows, 0.0, 1.0),
+            discount: v(rows, 0.9, 0.99),
+            next_obs: v(rows * od, -1.0, 1.0),
+            next_act: v(rows * ad, -0.99, 0.99),
+            next_act_valid: valid,
+            dt: vec![0.01; rows],
         }
     }
 
@@ -730,7 +709,7 @@ mod tests {
     #[test]
     fn every_loss_gradient_matches_finite_differences() {
         for state in [RegulariserState::Bootstrap, RegulariserState::First] {
-            let batch = OwnedBatch::random(6, 3, 2, 1);
+            let batch = random_batch(6, 3, 2, 1);
             let batch = batch.view();
             let cql = small(state);
             let grads = cql.clone().gradients(&batch);
@@ -759,7 +738,7 @@ mod tests {
 
     #[test]
     fn terminal_rows_do_not_bootstrap_and_targets_trail_by_polyak() {
-        let owned = OwnedBatch::random(4, 3, 2, 2);
+        let owned = random_batch(4, 3, 2, 2);
         let mut terminal = OwnedBatch { discount: vec![0.0; 4], ..owned };
         terminal.reward = vec![0.25; 4];
         let mut cql = small(RegulariserState::First);
@@ -784,7 +763,7 @@ mod tests {
 
     #[test]
     fn update_equals_gradients_then_apply() {
-        let owned = OwnedBatch::random(6, 3, 2, 4);
+        let owned = random_batch(6, 3, 2, 4);
         let mut a = small(RegulariserState::Bootstrap);
         let mut b = a.clone();
         let ma = a.update(&owned.view());
@@ -799,7 +778,7 @@ mod tests {
     fn a_fixed_batch_is_fit() {
         // Sanity of the whole step on one batch: without the regulariser the TD
         // loss falls; with it, the regulariser (OOD values above data values) falls.
-        let owned = OwnedBatch::random(32, 3, 2, 3);
+        let owned = random_batch(32, 3, 2, 3);
         let mut config = CqlConfig::paper(3, 2, vec![32, 32]);
         config.q_lr = 3e-3;
         config.cql_weight = 0.0;

@@ -173,16 +173,7 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     };
     report.confirmed = confirmed;
     report.publisher = Some(publisher.stats());
-    info!(
-        actor_id,
-        dt = report.dt,
-        episodes = report.episodes,
-        steps = report.steps,
-        chunks = report.chunks,
-        mean_return = report.mean_return.unwrap_or(f64::NAN),
-        stop = ?report.stop,
-        "actor finished"
-    );
+    info!(actor_id, confirmed, "chunks confirmed by the replay");
     Ok(report)
 }
 
@@ -208,7 +199,7 @@ pub fn collect(config: &ActorConfig, sink: &mut dyn ChunkSink, shutdown: &Atomic
         Err(e) => return Err(e),
     };
     sink.finish()?;
-    Ok(ActorReport {
+    let report = ActorReport {
         episodes: tally.episodes,
         steps: tally.steps,
         unfinished_episode_steps: tally.unfinished_episode_steps,
@@ -216,7 +207,19 @@ pub fn collect(config: &ActorConfig, sink: &mut dyn ChunkSink, shutdown: &Atomic
         mean_return: (tally.episodes > 0).then(|| tally.return_sum / tally.episodes as f64),
         elapsed: started.elapsed(),
         ..empty_report(config, config.env.dt, stop)
-    })
+    };
+    // The one summary line of a run, for publishing actors and evaluators alike.
+    info!(
+        actor_id = config.actor_id,
+        dt = report.dt,
+        episodes = report.episodes,
+        steps = report.steps,
+        chunks = report.chunks,
+        mean_return = report.mean_return.unwrap_or(f64::NAN),
+        stop = ?report.stop,
+        "actor finished"
+    );
+    Ok(report)
 }
 
 /// One JSON line per episode; a failed write is logged, not fatal.

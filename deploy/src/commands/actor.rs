@@ -3,7 +3,6 @@
 
 use anyhow::Context;
 use stride_actor::{ActorConfig, PolicyKind, StopReason};
-use tracing::info;
 
 use crate::cli::{ActorArgs, PolicyArg};
 use crate::shutdown;
@@ -60,16 +59,6 @@ pub fn run(args: ActorArgs) -> anyhow::Result<()> {
     let config = config_from_args(&args)?;
     let flag = shutdown::signal_flag()?;
     let report = stride_actor::run(&config, &flag).context("actor failed")?;
-    info!(
-        actor_id = report.actor_id,
-        dt = report.dt,
-        episodes = report.episodes,
-        steps = report.steps,
-        chunks = report.chunks,
-        mean_return = report.mean_return.unwrap_or(f64::NAN),
-        stop = ?report.stop,
-        "actor stopped"
-    );
     // Unconfirmed chunks may be lost; a launcher must see that. After a signal the
     // replay may be stopping too, so there it is only logged (by the actor).
     if !report.confirmed && report.stop == StopReason::Budget {

@@ -30,7 +30,7 @@ pub async fn run(
     config: LearnerConfig,
     listener: TcpListener,
     on_ready: impl FnOnce(SocketAddr) + Send,
-    shutdown: impl Future<Output = ()>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<TrainReport> {
     config.validate().map_err(LearnerError::Config)?;
     let hub = Arc::new(PolicyHub::default());
@@ -44,29 +44,20 @@ pub async fn run(
     health_reporter.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
     info!(%addr, replay = %config.replay, "learner ready");
     on_ready(addr);
-    let stop_signal = Arc::clone(&stop);
-    let (stopping_tx, stopping_rx) = tokio::sync::oneshot::channel::<()>();
-    let serve = Server::builder()
-        .add_service(health_service)
-        .add_service(PolicyServiceServer::new(PolicyGrpc::new(hub)).max_encoding_message_size(64 << 20))
-        .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), async move {
-            shutdown.await;
-            stop_signal.store(true, Ordering::Relaxed);
-            let _ = stopping_tx.send(());
-        });
     // Watchers (actors, evaluators) keep streams open forever: after shutdown
     // they get a bounded grace period, then the server stops anyway.
-    let grace = async {
-        if stopping_rx.await.is_ok() {
-            tokio::time::sleep(SHUTDOWN_GRACE).await;
-        } else {
-            std::future::pending::<()>().await;
-        }
+    let stop_signal = Arc::clone(&stop);
+    let shutdown = async move {
+        shutdown.await;
+        stop_signal.store(true, Ordering::Relaxed);
     };
-    let served = tokio::select! {
-        served = serve => served,
-        () = grace => Ok(()),
-    };
+    let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
+        Server::builder()
+            .add_service(health_service)
+            .add_service(PolicyServiceServer::new(PolicyGrpc::new(hub)).max_encoding_message_size(64 << 20))
+            .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal)
+    })
+    .await;
     stop.store(true, Ordering::Relaxed);
     let report = match training.await {
         Ok(Ok(report)) => report,

@@ -15,10 +15,12 @@
 //!   and the replay must agree on.
 //! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
+//! - [`serving`] — how every stride gRPC server stops (bounded grace).
 
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
+pub mod serving;
 pub mod status;
 pub mod tensor;
 

@@ -85,7 +85,7 @@ pub async fn run(
     config: ReplayConfig,
     listener: TcpListener,
     on_ready: impl FnOnce(std::net::SocketAddr) + Send,
-    shutdown: impl Future<Output = ()>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<ReplayReport> {
     config.validate().map_err(ReplayError::Config)?;
     let limits = SampleLimits { max_batch_size: config.max_batch_size, max_n: config.max_n, min_size: config.min_size };
@@ -122,32 +122,19 @@ pub async fn run(
     // The shutdown signal also stops sample streams (they see the flag), and open
     // client connections get a bounded grace period: a learner that keeps its
     // channel open must not keep the replay alive.
-    let (stopping_tx, stopping_rx) = tokio::sync::oneshot::channel::<()>();
     let core_for_signal = Arc::clone(&core);
-    let signal = async move {
+    let shutdown = async move {
         shutdown.await;
         core_for_signal.shutdown.store(true, Ordering::Relaxed);
-        let _ = stopping_tx.send(());
     };
-    let serve = Server::builder().add_service(health_service).add_service(service).serve_with_incoming_shutdown(
-        // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
-        stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
-        signal,
-    );
-    let grace = async {
-        if stopping_rx.await.is_ok() {
-            tokio::time::sleep(SHUTDOWN_GRACE).await;
-        } else {
-            std::future::pending::<()>().await;
-        }
-    };
-    let served = tokio::select! {
-        served = serve => served,
-        () = grace => {
-            tracing::warn!(grace = ?SHUTDOWN_GRACE, "grpc connections still open after shutdown; closing them");
-            Ok(())
-        }
-    };
+    let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
+        Server::builder().add_service(health_service).add_service(service).serve_with_incoming_shutdown(
+            // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
+            stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
+            signal,
+        )
+    })
+    .await;
 
     info!("replay stopping");
     core.shutdown.store(true, Ordering::Relaxed);

@@ -1,0 +1,1 @@
+//! Results of stride runs and experiments, computed from their JSONL metrics alone.

@@ -1,0 +1,141 @@
+//! Learning curves for the figures: per-seed series reduced to mean ± 95 % CI per step.
+//!
+//! Curves use every readable unit, complete or not, so that plotting a running experiment
+//! shows its progress; the table scores complete units only. Seeds are aligned on update
+//! steps: a step's point summarises the seeds that have it.
+
+use std::collections::BTreeMap;
+
+use crate::dt::Dt;
+use crate::experiment::{Experiment, Unit};
+use crate::normalize::normalized_return;
+use crate::run::{EvalPoint, RunData};
+use crate::stats::{self, Summary};
+
+/// A curve: (update step, summary over seeds or episodes) in step order.
+pub type Curve = Vec<(u64, Summary)>;
+
+/// Step → value for one seed.
+type SeedSeries = BTreeMap<u64, f64>;
+
+/// Summarises per-seed series at every step any of them has.
+fn over_seeds<'a>(seeds: impl IntoIterator<Item = &'a SeedSeries>) -> Curve {
+    let mut at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for series in seeds {
+        for (step, value) in series {
+            at.entry(*step).or_default().push(*value);
+        }
+    }
+    at.into_iter().map(|(step, values)| (step, Summary::of(&values))).collect()
+}
+
+/// Mean normalized return of each evaluation point of `unit` at `dt`.
+fn normalized_series(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedSeries> {
+    let points = unit.data.evals.get(&dt)?;
+    let series = points
+        .iter()
+        .filter_map(|p| {
+            let seconds = experiment.episode_seconds(unit, p.episode_seconds)?;
+            let normalized: Vec<f64> = p.returns.iter().map(|r| normalized_return(*r, seconds)).collect();
+            Some((p.step, stats::mean(&normalized)))
+        })
+        .collect();
+    Some(series)
+}
+
+/// δt → seed → series of one method, the first unit winning where two overlap.
+fn per_dt_per_seed(experiment: &Experiment, method: &str) -> BTreeMap<Dt, BTreeMap<u64, SeedSeries>> {
+    let mut out: BTreeMap<Dt, BTreeMap<u64, SeedSeries>> = BTreeMap::new();
+    for unit in experiment.units_of(method) {
+        for dt in unit.scored_dts() {
+            let Some(series) = normalized_series(experiment, unit, dt) else { continue };
+            out.entry(dt).or_default().entry(unit.spec.seed).or_insert(series);
+        }
+    }
+    out
+}
+
+/// Normalized evaluation return per δt for `method`, mean ± CI over seeds.
+pub fn eval_per_dt(experiment: &Experiment, method: &str) -> BTreeMap<Dt, Curve> {
+    per_dt_per_seed(experiment, method).into_iter().map(|(dt, seeds)| (dt, over_seeds(seeds.values()))).collect()
+}
+
+/// The average over δt of the normalized evaluation return for `method`: each seed's mean
+/// over δt at steps where it has every δt, then mean ± CI over seeds.
+pub fn eval_average(experiment: &Experiment, method: &str) -> Curve {
+    let per_dt = per_dt_per_seed(experiment, method);
+    let n_dts = per_dt.len();
+    let mut per_seed: BTreeMap<u64, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    for seeds in per_dt.values() {
+        for (seed, series) in seeds {
+            for (step, value) in series {
+                per_seed.entry(*seed).or_default().entry(*step).or_default().push(*value);
+            }
+        }
+    }
+    let averaged: Vec<SeedSeries> = per_seed
+        .into_values()
+        .map(|steps| {
+            steps.into_iter().filter(|(_, v)| v.len() == n_dts).map(|(step, v)| (step, stats::mean(&v))).collect()
+        })
+        .collect();
+    over_seeds(&averaged)
+}
+
+/// Mean Q per δt over training for `method`, mean ± CI over seeds.
+pub fn q_per_dt(experiment: &Experiment, method: &str) -> BTreeMap<Dt, Curve> {
+    let mut per_dt: BTreeMap<Dt, BTreeMap<u64, SeedSeries>> = BTreeMap::new();
+    for unit in experiment.units_of(method) {
+        for (dt, series) in &unit.data.mean_q {
+            per_dt.entry(*dt).or_default().entry(unit.spec.seed).or_insert_with(|| series.iter().copied().collect());
+        }
+    }
+    per_dt.into_iter().map(|(dt, seeds)| (dt, over_seeds(seeds.values()))).collect()
+}
+
+/// Episode length of a single run at `dt`, from its episodes (`steps × δt`).
+pub fn run_episode_seconds(points: &[EvalPoint]) -> Option<f64> {
+    points.iter().filter_map(|p| p.episode_seconds).reduce(f64::max)
+}
+
+/// Evaluation return per δt of a single run, mean ± CI over each point's episodes:
+/// normalized where the episode length is known, raw otherwise (the flag says which).
+pub fn run_eval_per_dt(run: &RunData) -> (BTreeMap<Dt, Curve>, bool) {
+    let mut normalized_all = true;
+    let curves = run
+        .evals
+        .iter()
+        .map(|(dt, points)| {
+            let seconds = run_episode_seconds(points);
+            normalized_all &= seconds.is_some();
+            let curve = points
+                .iter()
+                .map(|p| {
+                    let values: Vec<f64> = match seconds {
+                        Some(t) => p.returns.iter().map(|r| normalized_return(*r, t)).collect(),
+                        None => p.returns.clone(),
+                    };
+                    (p.step, Summary::of(&values))
+                })
+                .collect();
+            (*dt, curve)
+        })
+        .collect();
+    (curves, normalized_all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_align_on_steps() {
+        let a: SeedSeries = [(0, 1.0), (10, 3.0)].into_iter().collect();
+        let b: SeedSeries = [(10, 5.0), (20, 7.0)].into_iter().collect();
+        let curve = over_seeds([&a, &b]);
+        assert_eq!(curve.iter().map(|(s, _)| *s).collect::<Vec<_>>(), vec![0, 10, 20]);
+        assert_eq!(curve[1].1.mean, 4.0);
+        assert_eq!(curve[1].1.n, 2);
+        assert_eq!(curve[2].1.n, 1);
+    }
+}

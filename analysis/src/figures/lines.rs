@@ -1,0 +1,139 @@
+//! Panels of learning curves: a line per series, mean with a shaded 95 % CI band.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::{Area, DrawResult, FONT, grid_for, render};
+use crate::curves::Curve;
+use crate::error::Result;
+
+/// One line of a panel.
+pub(crate) struct Series {
+    /// Legend text.
+    pub label: String,
+    /// Line and band colour.
+    pub colour: RGBColor,
+    /// The curve; points with a NaN half-width get no band.
+    pub curve: Curve,
+}
+
+/// Where a panel's legend sits; curves that rise want it low, and the reverse.
+#[derive(Clone, Copy)]
+pub(crate) enum Legend {
+    /// Lower right corner.
+    LowerRight,
+    /// Upper left corner.
+    UpperLeft,
+}
+
+/// One chart of a figure.
+pub(crate) struct Panel {
+    /// Title above the chart.
+    pub title: String,
+    /// X axis description.
+    pub x_label: String,
+    /// Y axis description.
+    pub y_label: String,
+    /// The lines.
+    pub series: Vec<Series>,
+    /// Legend corner.
+    pub legend: Legend,
+}
+
+/// Pads a range so lines do not sit on the frame, and widens an empty one.
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    if !lo.is_finite() || !hi.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        return (lo - 1.0, hi + 1.0);
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+fn half_width(ci: f64) -> f64 {
+    if ci.is_finite() { ci } else { 0.0 }
+}
+
+fn draw_panel(area: &Area<'_>, panel: &Panel) -> DrawResult {
+    let points = || panel.series.iter().flat_map(|s| s.curve.iter()).filter(|(_, s)| s.mean.is_finite());
+    let (x_lo, x_hi) =
+        points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (x, _)| (lo.min(*x as f64), hi.max(*x as f64)));
+    let (y_lo, y_hi) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, s)| {
+        let w = half_width(s.ci95);
+        (lo.min(s.mean - w), hi.max(s.mean + w))
+    });
+    let (x_lo, x_hi) = if x_lo.is_finite() && x_hi > x_lo { (x_lo, x_hi) } else { padded(x_lo, x_hi) };
+    let (y_lo, y_hi) = padded(y_lo, y_hi);
+
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, (FONT, 22))
+        .margin(12)
+        .x_label_area_size(48)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)?;
+    chart
+        .configure_mesh()
+        .x_desc(panel.x_label.as_str())
+        .y_desc(panel.y_label.as_str())
+        .label_style((FONT, 15))
+        .axis_desc_style((FONT, 17))
+        .x_labels(6)
+        .y_labels(6)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .draw()?;
+
+    for series in &panel.series {
+        let finite: Vec<(f64, f64, f64)> = series
+            .curve
+            .iter()
+            .filter(|(_, s)| s.mean.is_finite())
+            .map(|(x, s)| (*x as f64, s.mean, half_width(s.ci95)))
+            .collect();
+        if finite.iter().any(|(_, _, w)| *w > 0.0) {
+            let mut band: Vec<(f64, f64)> = finite.iter().map(|(x, m, w)| (*x, m + w)).collect();
+            band.extend(finite.iter().rev().map(|(x, m, w)| (*x, m - w)));
+            chart.draw_series(std::iter::once(Polygon::new(band, series.colour.mix(0.2).filled())))?;
+        }
+        let colour = series.colour;
+        let line = finite.iter().map(|(x, m, _)| (*x, *m));
+        chart
+            .draw_series(LineSeries::new(line, colour.stroke_width(2)))?
+            .label(series.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3)));
+        if finite.len() == 1 {
+            // A single point draws no line; mark it so it is visible.
+            chart.draw_series(finite.iter().map(|(x, m, _)| Circle::new((*x, *m), 4, colour.filled())))?;
+        }
+    }
+    if !panel.series.is_empty() {
+        let position = match panel.legend {
+            Legend::LowerRight => SeriesLabelPosition::LowerRight,
+            Legend::UpperLeft => SeriesLabelPosition::UpperLeft,
+        };
+        chart
+            .configure_series_labels()
+            .position(position)
+            .label_font((FONT, 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    Ok(())
+}
+
+/// Draws `panels` in a grid under `title` and writes the figure to `path`.
+pub(crate) fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> Result<()> {
+    let (rows, cols) = grid_for(panels.len());
+    let (panel_w, panel_h) = if panels.len() <= 1 { (1000, 560) } else { (620, 480) };
+    let size = (panel_w * cols as u32, panel_h * rows as u32 + 50);
+    render(path, size, |root| {
+        let body = root.titled(title, (FONT, 26))?;
+        for (area, panel) in body.split_evenly((rows, cols)).iter().zip(panels) {
+            draw_panel(area, panel)?;
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,69 @@
+//! `reference.json`: returns of reference policies per δt, the scale's anchors.
+//!
+//! `behaviour` is the dataset's own episodes, `scripted` the noise-free swing-up
+//! controller (near the ceiling), `random` uniform random torques (the floor). Every key
+//! is optional; a missing file only loses those columns.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::dt::Dt;
+use crate::error::{AnalysisError, Result};
+
+/// File name of the reference returns in an experiment directory.
+pub const REFERENCE_FILE: &str = "reference.json";
+
+/// Reference policies in the order the table shows them; others follow by name.
+pub const POLICY_ORDER: [&str; 3] = ["behaviour", "scripted", "random"];
+
+#[derive(Debug, Deserialize)]
+struct RawReference {
+    #[serde(default)]
+    episode_seconds: Option<f64>,
+    #[serde(default)]
+    dts: Vec<f64>,
+    #[serde(default)]
+    policies: BTreeMap<String, BTreeMap<String, Vec<f64>>>,
+}
+
+/// The parsed reference file.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Reference {
+    /// Episode length in seconds used to collect the returns.
+    pub episode_seconds: Option<f64>,
+    /// The experiment's δts.
+    pub dts: Vec<Dt>,
+    /// Policy name → δt → undiscounted episode returns, policies in table order.
+    pub policies: Vec<(String, BTreeMap<Dt, Vec<f64>>)>,
+}
+
+impl Reference {
+    /// Reads `dir/reference.json`; `Ok(None)` if there is none.
+    pub fn load(dir: &Path) -> Result<Option<Self>> {
+        let path = dir.join(REFERENCE_FILE);
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| AnalysisError::io("reading", &path, e))?;
+        let raw: RawReference = serde_json::from_str(&text).map_err(|source| AnalysisError::Json { path, source })?;
+        let mut policies: Vec<(String, BTreeMap<Dt, Vec<f64>>)> = raw
+            .policies
+            .into_iter()
+            .map(|(name, per_dt)| {
+                let per_dt =
+                    per_dt.into_iter().filter_map(|(key, returns)| Some((Dt::parse(&key)?, returns))).collect();
+                (name, per_dt)
+            })
+            .collect();
+        policies.sort_by_key(|(name, _)| {
+            (POLICY_ORDER.iter().position(|p| p == name).unwrap_or(POLICY_ORDER.len()), name.clone())
+        });
+        Ok(Some(Self {
+            episode_seconds: raw.episode_seconds,
+            dts: raw.dts.into_iter().map(Dt::new).collect(),
+            policies,
+        }))
+    }
+}

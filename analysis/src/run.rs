@@ -1,0 +1,229 @@
+//! The metrics of one run directory, grouped for analysis: training lines, evaluation
+//! points per δt, and Q-grids per δt.
+//!
+//! An evaluation point is the set of episodes played by one policy version; its x position
+//! is the update step of that policy (`policy_step`, else `policy_version × eval_every`,
+//! else the version itself, flagged so axes can say so).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use tracing::warn;
+
+use crate::dt::Dt;
+use crate::error::{AnalysisError, Result};
+use crate::jsonl::read_kind;
+use crate::metrics::{EpisodeLine, QGridLine, TrainLine};
+
+/// Name of the learner's metrics file in a run directory.
+pub const LEARNER_METRICS: &str = "learner-metrics.jsonl";
+/// Name of the optional Q-grid file in a run directory.
+pub const Q_GRID: &str = "q-grid.jsonl";
+
+/// One evaluation of one policy version at one δt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalPoint {
+    /// Update step of the evaluated policy (or its version; see [`RunData::step_is_version`]).
+    pub step: u64,
+    /// Undiscounted returns of its episodes, in file order.
+    pub returns: Vec<f64>,
+    /// Longest episode seen, in seconds (`steps × δt`); `None` if no line had `steps`.
+    pub episode_seconds: Option<f64>,
+}
+
+/// Q(s, π(s)) over the (θ, θ̇) grid at one δt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QGrid {
+    /// Update step the grid was taken at, if written.
+    pub step: Option<u64>,
+    /// Angle of each column.
+    pub theta: Vec<f64>,
+    /// Angular velocity of each row.
+    pub theta_dot: Vec<f64>,
+    /// `q[row][column]`; NaN where the writer had no finite value.
+    pub q: Vec<Vec<f64>>,
+}
+
+/// Everything read from one run directory.
+#[derive(Debug, Clone, Default)]
+pub struct RunData {
+    /// The directory read.
+    pub dir: PathBuf,
+    /// `(update step, mean Q)` per δt from the learner's train lines, in step order.
+    pub mean_q: BTreeMap<Dt, Vec<(u64, f64)>>,
+    /// Evaluation points per δt, in step order.
+    pub evals: BTreeMap<Dt, Vec<EvalPoint>>,
+    /// The last Q-grid written per δt.
+    pub q_grids: BTreeMap<Dt, QGrid>,
+    /// True when some evaluation point's step had to be taken from its policy version.
+    pub step_is_version: bool,
+    /// Lines skipped as malformed across all files.
+    pub malformed_lines: usize,
+}
+
+impl RunData {
+    /// True when the directory has anything to analyse.
+    pub fn is_empty(&self) -> bool {
+        self.mean_q.is_empty() && self.evals.is_empty() && self.q_grids.is_empty()
+    }
+
+    /// The evaluation point with the highest step at `dt`.
+    pub fn final_eval(&self, dt: Dt) -> Option<&EvalPoint> {
+        self.evals.get(&dt).and_then(|points| points.last())
+    }
+}
+
+/// True if `dir` looks like a run directory: it has learner metrics or an evaluation file.
+pub fn is_run_dir(dir: &Path) -> bool {
+    dir.join(LEARNER_METRICS).is_file() || !eval_files(dir).unwrap_or_default().is_empty()
+}
+
+/// The `eval-*.jsonl` files of `dir`, sorted by name.
+fn eval_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| AnalysisError::io("reading", dir, e))?;
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|path| {
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            path.is_file() && name.starts_with("eval-") && name.ends_with(".jsonl")
+        })
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// Reads a run directory. Missing files are simply absent from the result; `eval_every`
+/// turns policy versions into steps when episodes lack `policy_step`.
+pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
+    let mut run = RunData { dir: dir.to_path_buf(), ..RunData::default() };
+
+    let learner = dir.join(LEARNER_METRICS);
+    if learner.is_file() {
+        let lines = read_kind::<TrainLine>(&learner, "train", |_| Ok(()))?;
+        run.malformed_lines += lines.malformed;
+        for line in lines.records {
+            for (key, q) in line.mean_q_per_dt {
+                let (Some(dt), Some(q)) = (Dt::parse(&key), q) else { continue };
+                run.mean_q.entry(dt).or_default().push((line.step, q));
+            }
+        }
+        for series in run.mean_q.values_mut() {
+            series.sort_by_key(|(step, _)| *step);
+        }
+    }
+
+    // (δt, policy version or step) → episodes; versions are what group episodes.
+    let mut groups: BTreeMap<(Dt, u64), EvalPoint> = BTreeMap::new();
+    for file in eval_files(dir)? {
+        let lines = read_kind::<EpisodeLine>(&file, "episode", |e| {
+            if e.policy_version.is_none() && e.policy_step.is_none() {
+                return Err("neither policy_version nor policy_step".into());
+            }
+            if !e.dt.is_finite() || e.dt <= 0.0 {
+                return Err(format!("dt {} is not positive", e.dt));
+            }
+            Ok(())
+        })?;
+        run.malformed_lines += lines.malformed;
+        for e in lines.records {
+            let dt = Dt::new(e.dt);
+            let group_key = e.policy_version.or(e.policy_step).unwrap_or_default();
+            let step = match (e.policy_step, e.policy_version) {
+                (Some(step), _) => step,
+                (None, Some(version)) => match eval_every {
+                    Some(every) => version * every,
+                    None => {
+                        run.step_is_version = true;
+                        version
+                    }
+                },
+                (None, None) => continue,
+            };
+            let seconds = e.steps.map(|s| s as f64 * e.dt);
+            let point = groups.entry((dt, group_key)).or_insert_with(|| EvalPoint {
+                step,
+                returns: Vec::new(),
+                episode_seconds: None,
+            });
+            point.step = point.step.max(step);
+            point.returns.push(e.episode_return);
+            point.episode_seconds = match (point.episode_seconds, seconds) {
+                (Some(a), Some(b)) => Some(a.max(b)),
+                (a, b) => a.or(b),
+            };
+        }
+    }
+    for ((dt, _), point) in groups {
+        run.evals.entry(dt).or_default().push(point);
+    }
+    for points in run.evals.values_mut() {
+        points.sort_by_key(|p| p.step);
+    }
+
+    let grid_file = dir.join(Q_GRID);
+    if grid_file.is_file() {
+        let lines = read_kind::<QGridLine>(&grid_file, "q_grid", QGridLine::check)?;
+        run.malformed_lines += lines.malformed;
+        for line in lines.records {
+            let dt = Dt::new(line.dt);
+            let grid = QGrid {
+                step: line.step,
+                theta: line.theta,
+                theta_dot: line.theta_dot,
+                q: line.q.into_iter().map(|row| row.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()).collect(),
+            };
+            // Later lines at a higher (or equal) step replace earlier ones: the figure shows
+            // the end of training.
+            let replace = run.q_grids.get(&dt).is_none_or(|old| grid.step >= old.step);
+            if replace {
+                run.q_grids.insert(dt, grid);
+            }
+        }
+    }
+    if run.is_empty() {
+        warn!(dir = %dir.display(), "no metrics found in run directory");
+    }
+    Ok(run)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_episodes_by_version_and_falls_back_to_version_times_interval() {
+        let dir = tempfile::tempdir().unwrap();
+        let lines = [
+            r#"{"kind":"episode","dt":0.02,"episode":0,"return":100.0,"steps":500,"policy_version":1}"#,
+            r#"{"kind":"episode","dt":0.02,"episode":1,"return":300.0,"steps":500,"policy_version":1}"#,
+            r#"{"kind":"episode","dt":0.02,"episode":2,"return":500.0,"steps":500,"policy_version":2}"#,
+            r#"{"kind":"summary","episodes":3}"#,
+        ];
+        std::fs::write(dir.path().join("eval-a.jsonl"), lines.join("\n")).unwrap();
+        let run = load_run(dir.path(), Some(1000)).unwrap();
+        let points = &run.evals[&Dt::new(0.02)];
+        assert_eq!(points.len(), 2);
+        assert_eq!((points[0].step, points[0].returns.clone()), (1000, vec![100.0, 300.0]));
+        assert_eq!(points[1].step, 2000);
+        assert_eq!(points[0].episode_seconds, Some(10.0));
+        assert!(!run.step_is_version);
+
+        let without_interval = load_run(dir.path(), None).unwrap();
+        assert!(without_interval.step_is_version);
+        assert_eq!(without_interval.evals[&Dt::new(0.02)][1].step, 2);
+    }
+
+    #[test]
+    fn reads_mean_q_per_dt_from_f32_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let lines = [
+            r#"{"kind":"train","step":1000,"mean_q_per_dt":{"0.02":2.0,"0.005":1.0}}"#,
+            r#"{"kind":"train","step":500,"mean_q_per_dt":{"0.02":1.5,"0.005":null}}"#,
+        ];
+        std::fs::write(dir.path().join(LEARNER_METRICS), lines.join("\n")).unwrap();
+        let run = load_run(dir.path(), None).unwrap();
+        assert_eq!(run.mean_q[&Dt::new(0.02)], vec![(500, 1.5), (1000, 2.0)]);
+        assert_eq!(run.mean_q[&Dt::new(0.005)], vec![(1000, 1.0)]);
+        assert!(is_run_dir(dir.path()));
+    }
+}

@@ -1,8 +1,9 @@
 //! Learning curves for the figures: per-seed series reduced to mean ± 95 % CI per step.
 //!
-//! Curves use every readable unit, complete or not, so that plotting a running experiment
-//! shows its progress; the table scores complete units only. Seeds are aligned on update
-//! steps: a step's point summarises the seeds that have it.
+//! A method's curves use its complete units, like the table, so figures and table agree;
+//! a method with no complete unit yet is drawn from all its units, so plotting a running
+//! experiment still shows its progress. Seeds are aligned on update steps: a step's point
+//! summarises the seeds that have it.
 
 use std::collections::BTreeMap;
 
@@ -43,10 +44,16 @@ fn normalized_series(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<See
     Some(series)
 }
 
+/// The units a method's curves are drawn from: its complete ones, or all while none is.
+pub fn curve_units<'a>(experiment: &'a Experiment, method: &'a str) -> Vec<&'a Unit> {
+    let complete: Vec<&Unit> = experiment.units_of(method).filter(|u| u.spec.complete).collect();
+    if complete.is_empty() { experiment.units_of(method).collect() } else { complete }
+}
+
 /// δt → seed → series of one method, the first unit winning where two overlap.
 fn per_dt_per_seed(experiment: &Experiment, method: &str) -> BTreeMap<Dt, BTreeMap<u64, SeedSeries>> {
     let mut out: BTreeMap<Dt, BTreeMap<u64, SeedSeries>> = BTreeMap::new();
-    for unit in experiment.units_of(method) {
+    for unit in curve_units(experiment, method) {
         for dt in unit.scored_dts() {
             let Some(series) = normalized_series(experiment, unit, dt) else { continue };
             out.entry(dt).or_default().entry(unit.spec.seed).or_insert(series);
@@ -85,7 +92,7 @@ pub fn eval_average(experiment: &Experiment, method: &str) -> Curve {
 /// Mean Q per δt over training for `method`, mean ± CI over seeds.
 pub fn q_per_dt(experiment: &Experiment, method: &str) -> BTreeMap<Dt, Curve> {
     let mut per_dt: BTreeMap<Dt, BTreeMap<u64, SeedSeries>> = BTreeMap::new();
-    for unit in experiment.units_of(method) {
+    for unit in curve_units(experiment, method) {
         for (dt, series) in &unit.data.mean_q {
             per_dt.entry(*dt).or_default().entry(unit.spec.seed).or_insert_with(|| series.iter().copied().collect());
         }

@@ -145,14 +145,14 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
 
     // Appendix figure 9: Q over the state grid, from the lowest seed that has grids.
     for m in &methods {
-        let Some(seed) = experiment.units_of(m).filter(|u| !u.data.q_grids.is_empty()).map(|u| u.spec.seed).min()
-        else {
+        let units = curves::curve_units(experiment, m);
+        let Some(seed) = units.iter().filter(|u| !u.data.q_grids.is_empty()).map(|u| u.spec.seed).min() else {
             warn!(method = %m, "no q-grid.jsonl: skipping its Q-grid figure");
             continue;
         };
         let mut grids: Vec<(String, &crate::run::QGrid)> = Vec::new();
         let mut seen: Vec<Dt> = Vec::new();
-        for unit in experiment.units_of(m).filter(|u| u.spec.seed == seed) {
+        for unit in units.iter().filter(|u| u.spec.seed == seed) {
             for (dt, grid) in unit.data.q_grids.iter().rev() {
                 if seen.contains(dt) {
                     continue;

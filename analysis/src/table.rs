@@ -85,7 +85,7 @@ impl ExperimentResults {
         for m in &self.methods {
             let _ = writeln!(
                 md,
-                "- {}: seeds {} ({}); final evaluation at update step {}; eval episodes per final point: {}.",
+                "- {}: {} seeds ({}); final evaluation at update step {}; eval episodes per final point: {}.",
                 m.display_name,
                 m.seeds.len(),
                 list(&m.seeds),

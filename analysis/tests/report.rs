@@ -165,6 +165,14 @@ fn experiment_report_has_hand_computed_table_and_every_figure() -> Result<()> {
         assert_png(&exp.join("figures").join(expected));
     }
     assert!(!names.iter().any(|n| n == "q_grid_naive.png"), "naive has no q-grid: {names:?}");
+
+    // Curves, like the table, leave out the incomplete adaptive seed 2 (it scored 0).
+    let experiment = stride_analysis::load_experiment(exp)?;
+    let curves = stride_analysis::curves::eval_per_dt(&experiment, "adaptive");
+    let (step, last) = *curves[&stride_analysis::Dt::new(0.02)].last().context("adaptive has a curve")?;
+    assert_eq!((step, last.n, last.mean), (3000, 2, 91.0));
+    let average = stride_analysis::curves::eval_average(&experiment, "individual");
+    assert!((average.last().unwrap().1.mean - 200.0 / 3.0).abs() < 1e-9, "{average:?}");
     Ok(())
 }
 

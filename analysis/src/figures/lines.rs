@@ -71,6 +71,8 @@ fn draw_panel(area: &Area<'_>, panel: &Panel) -> DrawResult {
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, (FONT, 22))
         .margin(12)
+        // Room for the last x label, which is centred on the right edge.
+        .margin_right(36)
         .x_label_area_size(48)
         .y_label_area_size(70)
         .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)?;
@@ -85,27 +87,33 @@ fn draw_panel(area: &Area<'_>, panel: &Panel) -> DrawResult {
         .x_label_formatter(&|x| format!("{x:.0}"))
         .draw()?;
 
-    for series in &panel.series {
-        let finite: Vec<(f64, f64, f64)> = series
+    let finite = |series: &Series| -> Vec<(f64, f64, f64)> {
+        series
             .curve
             .iter()
             .filter(|(_, s)| s.mean.is_finite())
             .map(|(x, s)| (*x as f64, s.mean, half_width(s.ci95)))
-            .collect();
-        if finite.iter().any(|(_, _, w)| *w > 0.0) {
-            let mut band: Vec<(f64, f64)> = finite.iter().map(|(x, m, w)| (*x, m + w)).collect();
-            band.extend(finite.iter().rev().map(|(x, m, w)| (*x, m - w)));
+            .collect()
+    };
+    // Every band before any line, so no band tints another series' line.
+    for series in &panel.series {
+        let points = finite(series);
+        if points.iter().any(|(_, _, w)| *w > 0.0) {
+            let mut band: Vec<(f64, f64)> = points.iter().map(|(x, m, w)| (*x, m + w)).collect();
+            band.extend(points.iter().rev().map(|(x, m, w)| (*x, m - w)));
             chart.draw_series(std::iter::once(Polygon::new(band, series.colour.mix(0.2).filled())))?;
         }
+    }
+    for series in &panel.series {
+        let points = finite(series);
         let colour = series.colour;
-        let line = finite.iter().map(|(x, m, _)| (*x, *m));
         chart
-            .draw_series(LineSeries::new(line, colour.stroke_width(2)))?
+            .draw_series(LineSeries::new(points.iter().map(|(x, m, _)| (*x, *m)), colour.stroke_width(2)))?
             .label(series.label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3)));
-        if finite.len() == 1 {
+        if points.len() == 1 {
             // A single point draws no line; mark it so it is visible.
-            chart.draw_series(finite.iter().map(|(x, m, _)| Circle::new((*x, *m), 4, colour.filled())))?;
+            chart.draw_series(points.iter().map(|(x, m, _)| Circle::new((*x, *m), 4, colour.filled())))?;
         }
     }
     if !panel.series.is_empty() {

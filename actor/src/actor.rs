@@ -40,7 +40,7 @@ use crate::env::Env;
 use crate::episode::{EpisodeEnd, TimeLimit};
 use crate::error::{ActorError, Result};
 use crate::pendulum::Pendulum;
-use crate::policy::build_policy;
+use crate::policy::{BehaviourPolicy, build_policy};
 
 /// How often the watcher thread forwards `shutdown` to a blocked publisher.
 const SHUTDOWN_POLL: Duration = Duration::from_millis(10);
@@ -230,14 +230,15 @@ fn append_metrics(
     episode: u64,
     episode_return: f64,
     steps: u64,
-    version: Option<u64>,
+    policy: &dyn BehaviourPolicy,
 ) {
     use std::io::Write as _;
     let time =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
     let line = serde_json::json!({
         "kind": "episode", "actor_id": actor_id, "dt": dt, "episode": episode,
-        "return": episode_return, "steps": steps, "policy_version": version, "time": time,
+        "return": episode_return, "steps": steps, "policy_version": policy.version(),
+        "policy_step": policy.policy_step(), "time": time,
     });
     let written =
         std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| writeln!(f, "{line}"));
@@ -356,7 +357,7 @@ fn collect_into(
         tally.return_sum += episode_return;
         let policy_version = policy.version();
         if let Some(path) = &config.metrics_path {
-            append_metrics(path, actor_id, dt, episode, episode_return, t, policy_version);
+            append_metrics(path, actor_id, dt, episode, episode_return, t, policy.as_ref());
         }
         let due = last_info.is_none_or(|at| at.elapsed() >= log_interval);
         if due {

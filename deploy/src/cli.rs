@@ -44,6 +44,39 @@ pub enum Command {
     Query(QueryArgs),
     /// Measure ingest, sampling and memory; prints a Markdown report.
     Bench(BenchArgs),
+    /// Reproduce the paper's comparison: one dataset per δt, naive / adaptive /
+    /// max-N / individual learners × seeds, results table and figures (resumable).
+    Experiment(ExperimentArgs),
+    /// Redraw every figure of a run or experiment directory from its JSONL metrics.
+    Plot(PlotArgs),
+}
+
+/// `stride experiment`.
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// Built-in spec (`pendulum`: about an hour on two cores; `pendulum-paper`:
+    /// the paper's scale) or a TOML file.
+    #[arg(default_value = "pendulum")]
+    pub spec: String,
+    /// Experiment directory (overrides the spec's `dir`).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// Learners at once (overrides the spec; 0: one per core).
+    #[arg(long)]
+    pub slots: Option<usize>,
+    /// Print the effective spec and exit.
+    #[arg(long)]
+    pub print_spec: bool,
+}
+
+/// `stride plot`.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// A run directory (`stride run`) or an experiment directory.
+    pub dir: PathBuf,
+    /// Where the PNGs go (default: `<dir>/figures`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// `stride run`.

@@ -8,10 +8,12 @@
 //! - [`run_config`] — the TOML of a multi-process run, with the embedded default.
 //! - [`supervisor`] — child processes of a run, killed when dropped.
 //! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
+//! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.
 
 pub mod cli;
 pub mod commands;
+pub mod experiment;
 pub mod logging;
 pub mod run_config;
 pub mod shutdown;

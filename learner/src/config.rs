@@ -103,6 +103,9 @@ pub struct LearnerConfig {
     pub metrics_every: u64,
     /// Seed of initialisation, noise and sampling.
     pub seed: u64,
+    /// Run the two critics on two threads; turn off when several learners
+    /// share the machine's cores.
+    pub parallel_critics: bool,
 }
 
 impl Default for LearnerConfig {
@@ -127,11 +130,26 @@ impl Default for LearnerConfig {
             metrics_path: None,
             metrics_every: 500,
             seed: 0,
+            parallel_critics: true,
         }
     }
 }
 
 impl LearnerConfig {
+    /// The CQL settings this config trains with, for `obs_dim` observation
+    /// features (before the δt feature) and `act_dim` actions.
+    pub fn cql_config(&self, obs_dim: usize, act_dim: usize) -> crate::cql::CqlConfig {
+        let mut cql =
+            crate::cql::CqlConfig::paper(obs_dim + usize::from(self.dt_conditioning), act_dim, self.hidden.clone());
+        cql.q_lr = self.q_lr;
+        cql.policy_lr = self.policy_lr;
+        cql.cql_weight = self.cql_weight;
+        cql.regulariser_state = self.regulariser.into();
+        cql.seed = self.seed;
+        cql.parallel_critics = self.parallel_critics;
+        cql
+    }
+
     /// Every problem at once, each naming its field.
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut problems = Vec::new();

@@ -72,6 +72,9 @@ pub struct CqlConfig {
     pub regulariser_state: RegulariserState,
     /// Seed of initialisation and every draw.
     pub seed: u64,
+    /// Run the two critics' passes on two threads (one learner per machine);
+    /// off when several learners share the cores (an experiment's scheduler).
+    pub parallel_critics: bool,
 }
 
 impl CqlConfig {
@@ -90,6 +93,7 @@ impl CqlConfig {
             target_entropy: None,
             regulariser_state: RegulariserState::Bootstrap,
             seed: 0,
+            parallel_critics: true,
         }
     }
 }
@@ -503,11 +507,15 @@ impl Cql {
         let [c0, c1] = &mut s.q_cache;
         let [d0, d1] = &mut s.d_q;
         let (g0, g1) = s.q_grads.split_at_mut(1);
-        let (r0, r1) = std::thread::scope(|scope| {
-            let second = scope.spawn(|| critic_pass(q1, &shared, c1, d1, &mut g1[0]));
-            let first = critic_pass(q0, &shared, c0, d0, &mut g0[0]);
-            (first, second.join().expect("critic thread panicked"))
-        });
+        let (r0, r1) = if self.config.parallel_critics {
+            std::thread::scope(|scope| {
+                let second = scope.spawn(|| critic_pass(q1, &shared, c1, d1, &mut g1[0]));
+                let first = critic_pass(q0, &shared, c0, d0, &mut g0[0]);
+                (first, second.join().expect("critic thread panicked"))
+            })
+        } else {
+            (critic_pass(q0, &shared, c0, d0, &mut g0[0]), critic_pass(q1, &shared, c1, d1, &mut g1[0]))
+        };
         for (i, r) in [r0, r1].into_iter().enumerate() {
             metrics.td_loss[i] = r.td;
             metrics.cql_loss[i] = r.cql;

@@ -20,7 +20,7 @@ use tracing::{info, warn};
 use crate::batch_decode::{OwnedBatch, decode};
 use crate::checkpoint;
 use crate::config::LearnerConfig;
-use crate::cql::{Cql, CqlConfig, UpdateMetrics};
+use crate::cql::{Cql, UpdateMetrics};
 use crate::error::{LearnerError, Result};
 use crate::policy_service::PolicyHub;
 use crate::policy_weights::{DtFeature, PolicyWeights};
@@ -162,12 +162,7 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
     let (dts, obs_dim, act_dim) = discover(&mut client, config, &stop).await?;
     let feature = config.dt_conditioning.then(|| DtFeature::new(&dts));
     info!(?dts, obs_dim, act_dim, dt_conditioning = config.dt_conditioning, mode = %config.sampler.mode, "learner training");
-    let mut cql_config = CqlConfig::paper(obs_dim + usize::from(feature.is_some()), act_dim, config.hidden.clone());
-    cql_config.q_lr = config.q_lr;
-    cql_config.policy_lr = config.policy_lr;
-    cql_config.cql_weight = config.cql_weight;
-    cql_config.regulariser_state = config.regulariser.into();
-    cql_config.seed = config.seed;
+    let cql_config = config.cql_config(obs_dim, act_dim);
 
     let request = pb::SampleRequest {
         batch_size: config.batch_size,

@@ -187,4 +187,8 @@ impl BehaviourPolicy for LearnedPolicy {
     fn version(&self) -> Option<u64> {
         Some(LearnedPolicy::version(self))
     }
+
+    fn policy_step(&self) -> Option<u64> {
+        self.current.as_ref().map(|w| w.step)
+    }
 }

@@ -42,6 +42,11 @@ pub trait BehaviourPolicy: Send {
     fn version(&self) -> Option<u64> {
         None
     }
+
+    /// The learner's update step at which the acting version was published.
+    fn policy_step(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// Which base policy an actor runs.

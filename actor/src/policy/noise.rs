@@ -245,6 +245,10 @@ impl BehaviourPolicy for Noisy {
     fn version(&self) -> Option<u64> {
         self.base.version()
     }
+
+    fn policy_step(&self) -> Option<u64> {
+        self.base.policy_step()
+    }
 }
 
 #[cfg(test)]

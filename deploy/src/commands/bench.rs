@@ -312,8 +312,9 @@ fn wire_format(seconds: f64) -> anyhow::Result<(f64, f64)> {
 }
 
 /// CQL updates per second on a fixed random batch (obs 4, act 1, batch 256,
-/// 10 actions per CQL set), after 10 warm-up updates.
-fn learner_updates(hidden: usize, seconds: f64) -> f64 {
+/// 10 actions per CQL set), after 10 warm-up updates; the critics on two
+/// threads or (as in an experiment, one learner per core) on one.
+fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> f64 {
     use rand::Rng as _;
     use stride_learner::cql::{Batch, Cql, CqlConfig};
     let (od, ad, rows) = (4usize, 1usize, 256usize);
@@ -332,7 +333,7 @@ fn learner_updates(hidden: usize, seconds: f64) -> f64 {
         next_act: &next_act,
         next_act_valid: &valid,
     };
-    let mut cql = Cql::new(CqlConfig::paper(od, ad, vec![hidden, hidden]));
+    let mut cql = Cql::new(CqlConfig { parallel_critics, ..CqlConfig::paper(od, ad, vec![hidden, hidden]) });
     for _ in 0..10 {
         cql.update(&batch);
     }
@@ -616,12 +617,14 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         let t = cpu_ticks();
         // STRIDE_BENCH_HIDDEN=64 (or 256) runs one size only, for profiling.
         let only: Option<usize> = std::env::var("STRIDE_BENCH_HIDDEN").ok().and_then(|v| v.parse().ok());
-        let big = if only.is_none_or(|h| h == 256) { learner_updates(256, args.seconds) } else { f64::NAN };
-        let small = if only.is_none_or(|h| h == 64) { learner_updates(64, args.seconds) } else { f64::NAN };
+        let big = if only.is_none_or(|h| h == 256) { learner_updates(256, args.seconds, true) } else { f64::NAN };
+        let small = if only.is_none_or(|h| h == 64) { learner_updates(64, args.seconds, true) } else { f64::NAN };
+        let small_one = if only.is_none_or(|h| h == 64) { learner_updates(64, args.seconds, false) } else { f64::NAN };
         let gflops = gemm_gflops(args.seconds.min(3.0));
         let _ = writeln!(report, "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s |\n|---|---|");
         let _ = writeln!(report, "| 256-256 (bar ≥ 24) | {big:.1} |");
         let _ = writeln!(report, "| 64-64 (bar ≥ 200) | {small:.1} |");
+        let _ = writeln!(report, "| 64-64, critics on one thread (an experiment's learner) | {small_one:.1} |");
         let _ = writeln!(report, "GEMM 7936×256·256×256, one thread: {gflops:.1} GFLOP/s");
         let _ = writeln!(report, "steal during learner benchmarks: {}", steal_since(t));
     }

@@ -2,9 +2,11 @@
 
 pub mod actor;
 pub mod bench;
+pub mod experiment;
 pub mod info;
 pub mod inspect;
 pub mod learner;
+pub mod plot;
 pub mod query;
 pub mod replay;
 pub mod run;
@@ -24,6 +26,8 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Learner(args) => learner::run(args),
         Command::Query(args) => query::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Experiment(args) => experiment::run(args),
+        Command::Plot(args) => plot::run(args),
     }
 }
 

@@ -32,11 +32,13 @@ const POLL: Duration = Duration::from_millis(500);
 /// How often the table is logged when stderr is not a terminal.
 const LOG_EVERY: Duration = Duration::from_secs(10);
 
-fn write_toml<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
+/// Writes `value` as TOML (the per-process config files of a run).
+pub(crate) fn write_toml<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     std::fs::write(path, toml::to_string_pretty(value)?).with_context(|| format!("writing {}", path.display()))
 }
 
-fn wait_for_ready(
+/// Waits until child `replay` (a replay or learner) writes its address to `ready`.
+pub(crate) fn wait_for_ready(
     sup: &mut Supervisor,
     replay: usize,
     ready: &Path,
@@ -132,6 +134,33 @@ fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> (f64, 
     (if n == 0 { f64::NAN } else { returns.iter().sum::<f64>() / n as f64 }, n)
 }
 
+/// An evaluator for `actor`'s environment: deterministic episodes of every
+/// policy version the learner at `learner_url` publishes (`episodes` per
+/// version), returns appended to `metrics` (emptied first), nothing published.
+pub(crate) fn evaluator(
+    actor: &stride_actor::ActorConfig,
+    actor_id: u32,
+    learner_url: &str,
+    episodes: u64,
+    metrics: &Path,
+) -> stride_actor::ActorConfig {
+    let mut eval = actor.clone();
+    eval.seed = actor.seed + u64::from(actor_id);
+    eval.actor_id = actor_id;
+    eval.episodes = None;
+    eval.publish = false;
+    eval.policy = stride_actor::PolicyConfig {
+        kind: stride_actor::PolicyKind::Learned,
+        learner: Some(learner_url.to_owned()),
+        deterministic: true,
+        episodes_per_version: Some(episodes),
+        ..stride_actor::PolicyConfig::default()
+    };
+    let _ = std::fs::remove_file(metrics);
+    eval.metrics_path = Some(metrics.to_owned());
+    eval
+}
+
 /// Trains the learner on the collected data while evaluators follow it, then
 /// compares the final policy with the behaviour and random policies per δt.
 #[allow(clippy::too_many_arguments)]
@@ -170,21 +199,8 @@ fn train_and_evaluate(
     let mut evaluators = Vec::new();
     let mut rows = Vec::new();
     for (i, actor) in config.actors.iter().enumerate() {
-        let mut eval = actor.clone();
-        eval.actor_id = 1000 + i as u32;
-        eval.seed = actor.seed + 1000;
-        eval.episodes = None;
-        eval.publish = false;
-        eval.policy = stride_actor::PolicyConfig {
-            kind: PolicyKind::Learned,
-            learner: Some(learner_url.clone()),
-            deterministic: true,
-            episodes_per_version: Some(config.evaluation.episodes),
-            ..stride_actor::PolicyConfig::default()
-        };
         let eval_metrics = run_dir.join(format!("eval-{}.jsonl", actor.actor_id));
-        let _ = std::fs::remove_file(&eval_metrics);
-        eval.metrics_path = Some(eval_metrics.clone());
+        let eval = evaluator(actor, 1000 + i as u32, &learner_url, config.evaluation.episodes, &eval_metrics);
         let mut random = actor.clone();
         random.actor_id = 2000 + i as u32;
         random.seed = actor.seed + 2000;
@@ -333,7 +349,7 @@ fn train_and_evaluate(
     Ok(table)
 }
 
-/// Runs the whole multi-process job.
+/// `stride run`: the config (file or embedded default) with the options applied.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut config = RunConfig::load(args.config.as_deref())?;
     if let Some(dir) = &args.run_dir {
@@ -349,6 +365,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if args.print_config {
         return emit(&toml::to_string_pretty(&config)?);
     }
+    execute(config)
+}
+
+/// Runs the whole multi-process job of a validated `config`.
+pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let tag = format!("run-{}", std::process::id());
     config.resolve(&tag);
     let run_dir = config.run_dir.clone();

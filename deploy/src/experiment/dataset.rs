@@ -1,0 +1,121 @@
+//! The data every run of an experiment shares: the behaviour dataset, recorded
+//! once to MCAP through the real replay and actors (`stride run` without a
+//! learner), and reference returns of the noise-free scripted controller and of
+//! uniform random torques at each δt.
+//!
+//! Both are skipped when a previous invocation finished them (`dataset/` has
+//! `summary.txt`, `reference.json` exists).
+//!
+//! # Layout
+//! - [`ensure_dataset`] — collect and record once; print `stride inspect`'s table.
+//! - [`ensure_reference`] — `reference.json` (behaviour, scripted, random returns per δt).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use anyhow::Context;
+use stride_actor::{PolicyConfig, PolicyKind};
+use stride_replay::table::EpisodeEnd;
+use tracing::info;
+
+use crate::commands::{emit, inspect, run};
+use crate::experiment::spec::ExperimentSpec;
+use crate::run_config::{EvaluationConfig, RunConfig};
+
+/// The MCAP glob of the experiment's dataset.
+pub fn dataset_glob(dir: &Path) -> String {
+    dir.join("dataset").join("data").join("*.mcap").display().to_string()
+}
+
+/// Records the dataset unless a finished one is there; returns the glob.
+pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<String> {
+    let run_dir = dir.join("dataset");
+    let summary = run_dir.join("summary.txt");
+    let glob = dataset_glob(dir);
+    if summary.exists() {
+        info!(dataset = %glob, "dataset already recorded; reusing it");
+        return Ok(glob);
+    }
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir).with_context(|| format!("clearing {}", run_dir.display()))?;
+    }
+    let mut replay = spec.replay.clone();
+    replay.record = Some(stride_replay::config::RecordConfig { dir: PathBuf::from("data"), ..Default::default() });
+    let config = RunConfig {
+        run_dir: run_dir.clone(),
+        replay,
+        actors: spec.dataset.actors.clone(),
+        learner: None,
+        evaluation: EvaluationConfig::default(),
+        dataset: Vec::new(),
+        online: false,
+    };
+    config.validate()?;
+    info!(dir = %run_dir.display(), "recording the behaviour dataset");
+    run::execute(config)?;
+    let (store, stats, rejected) = inspect::load(std::slice::from_ref(&glob))?;
+    let report = inspect::report(&store, &stats, rejected);
+    emit(&format!("\ndataset (stride inspect '{glob}'):\n{report}"))?;
+    std::fs::write(&summary, &report).with_context(|| format!("writing {}", summary.display()))?;
+    Ok(glob)
+}
+
+/// Undiscounted returns of `episodes` episodes of `policy` at `actor`'s δt, played in-process.
+fn play(
+    actor: &stride_actor::ActorConfig,
+    policy: PolicyConfig,
+    episodes: u64,
+    metrics: &Path,
+    stop: &AtomicBool,
+) -> anyhow::Result<Vec<f64>> {
+    let mut config = actor.clone();
+    config.policy = policy;
+    config.episodes = Some(episodes);
+    config.publish = false;
+    let _ = std::fs::remove_file(metrics);
+    config.metrics_path = Some(metrics.to_owned());
+    stride_actor::run(&config, stop)?;
+    let text = std::fs::read_to_string(metrics).with_context(|| format!("reading {}", metrics.display()))?;
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["return"].as_f64())
+        .collect())
+}
+
+/// Writes `reference.json` unless it exists: the dataset's episode returns and
+/// `reference_episodes` episodes of the noise-free scripted and the random policy per δt.
+pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &AtomicBool) -> anyhow::Result<()> {
+    let path = dir.join("reference.json");
+    if path.exists() {
+        return Ok(());
+    }
+    let (store, _, _) = inspect::load(&[glob.to_owned()])?;
+    let mut behaviour: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for table in store.tables() {
+        let returns = table.episodes().iter().filter(|e| e.end != EpisodeEnd::Open).map(|e| e.undiscounted_return());
+        behaviour.entry(table.key().dt.to_string()).or_default().extend(returns);
+    }
+    let scratch = dir.join("reference");
+    std::fs::create_dir_all(&scratch)?;
+    let (mut scripted, mut random) = (BTreeMap::new(), BTreeMap::new());
+    for dt in spec.dts() {
+        let Some(actor) = spec.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12) else { continue };
+        let clean = PolicyConfig { noise: Default::default(), ..actor.policy.clone() };
+        let uniform = PolicyConfig { kind: PolicyKind::Random, ..PolicyConfig::default() };
+        let n = spec.reference_episodes;
+        scripted.insert(dt.to_string(), play(actor, clean, n, &scratch.join(format!("scripted-{dt}.jsonl")), stop)?);
+        random.insert(dt.to_string(), play(actor, uniform, n, &scratch.join(format!("random-{dt}.jsonl")), stop)?);
+    }
+    let episode_seconds =
+        spec.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS);
+    let reference = serde_json::json!({
+        "episode_seconds": episode_seconds,
+        "dts": spec.dts(),
+        "policies": { "behaviour": behaviour, "scripted": scripted, "random": random },
+    });
+    std::fs::write(&path, serde_json::to_string_pretty(&reference)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

@@ -1,0 +1,121 @@
+//! The grid of an experiment: one unit per learner to train.
+//!
+//! A unit is (method, seed) for the mixing methods and (individual, seed, δt)
+//! for individual training; each has its own directory under `runs/`, whose
+//! `unit.json` says whether it finished, so a rerun skips finished units.
+//!
+//! # Layout
+//! - [`Unit`] — one learner with its evaluators.
+//! - [`units`] — the grid of a spec.
+//! - [`UnitRecord`] — `unit.json`.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::experiment::spec::{ExperimentSpec, Method};
+
+/// One learner with its evaluators.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Unit {
+    /// How it trains.
+    pub method: Method,
+    /// Learner seed.
+    pub seed: u64,
+    /// Individual training: the one δt it trains on.
+    pub dt_filter: Option<f64>,
+    /// δts its policy is evaluated at.
+    pub eval_dts: Vec<f64>,
+}
+
+impl Unit {
+    /// Directory name under `runs/`, e.g. `adaptive-s0` or `individual-s1-dt0.005`.
+    pub fn name(&self) -> String {
+        match self.dt_filter {
+            Some(dt) => format!("{}-s{}-dt{dt}", self.method.name(), self.seed),
+            None => format!("{}-s{}", self.method.name(), self.seed),
+        }
+    }
+
+    /// `<experiment>/runs/<name>`.
+    pub fn dir(&self, experiment: &Path) -> PathBuf {
+        experiment.join("runs").join(self.name())
+    }
+}
+
+/// Every unit of `spec`, seed-major so that a partial grid has every method.
+pub fn units(spec: &ExperimentSpec) -> Vec<Unit> {
+    let dts = spec.dts();
+    let mut out = Vec::new();
+    for seed in 0..spec.seeds {
+        for &method in &spec.methods {
+            if method == Method::Individual {
+                for &dt in &dts {
+                    out.push(Unit { method, seed, dt_filter: Some(dt), eval_dts: vec![dt] });
+                }
+            } else {
+                out.push(Unit { method, seed, dt_filter: None, eval_dts: dts.clone() });
+            }
+        }
+    }
+    out
+}
+
+/// `unit.json`: what the analysis reads about a unit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitRecord {
+    /// Method name.
+    pub method: String,
+    /// Learner seed.
+    pub seed: u64,
+    /// The one δt of individual training.
+    pub dt_filter: Option<f64>,
+    /// δts evaluated.
+    pub eval_dts: Vec<f64>,
+    /// Update budget.
+    pub updates: u64,
+    /// Updates between evaluations.
+    pub eval_every: u64,
+    /// Episode length of the evaluations.
+    pub episode_seconds: f64,
+    /// True once training and the last evaluation finished.
+    pub complete: bool,
+    /// Wall-clock seconds the unit took.
+    #[serde(default)]
+    pub seconds: f64,
+}
+
+impl UnitRecord {
+    /// Reads `dir/unit.json`; `None` if missing or unreadable.
+    pub fn read(dir: &Path) -> Option<Self> {
+        let text = std::fs::read_to_string(dir.join("unit.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    /// Writes `dir/unit.json` (atomically: a crash never leaves half a file).
+    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        let tmp = dir.join("unit.json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(self)?)?;
+        std::fs::rename(&tmp, dir.join("unit.json"))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn individual_training_is_one_unit_per_dt() {
+        let spec = ExperimentSpec::load("pendulum").expect("pendulum");
+        let grid = units(&spec);
+        // 3 seeds × (3 mixing methods + 3 individual learners).
+        assert_eq!(grid.len(), 18);
+        let individual: Vec<_> = grid.iter().filter(|u| u.method == Method::Individual && u.seed == 0).collect();
+        assert_eq!(individual.len(), 3);
+        assert!(individual.iter().all(|u| u.eval_dts == vec![u.dt_filter.expect("dt")]));
+        assert_eq!(individual[2].name(), "individual-s0-dt0.005");
+        let names: std::collections::HashSet<_> = grid.iter().map(Unit::name).collect();
+        assert_eq!(names.len(), grid.len(), "unit directories are distinct");
+    }
+}

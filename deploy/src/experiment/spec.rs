@@ -1,0 +1,196 @@
+//! The spec of an experiment: a dataset per δt, the methods and seeds to
+//! compare, one update budget and one evaluation schedule for all.
+//!
+//! `stride experiment pendulum` uses [`PENDULUM`] (compiled in from
+//! `deploy/configs/experiments/pendulum.toml`); `pendulum-paper` is the paper's
+//! scale for bigger machines.
+//!
+//! # Layout
+//! - [`ExperimentSpec`] — everything one experiment needs.
+//! - [`Method`] — naive mixing, adaptive N-step, max-N, individual training.
+//! - [`ExperimentSpec::load`] — a built-in name or a file, then validation.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use stride_actor::ActorConfig;
+use stride_learner::LearnerConfig;
+use stride_replay::ReplayConfig;
+
+/// The embedded default experiment (fits 60 minutes on two cores).
+pub const PENDULUM: &str = include_str!("../../configs/experiments/pendulum.toml");
+/// The paper's scale (256-256, 500 k updates, 5 seeds): for bigger machines.
+pub const PENDULUM_PAPER: &str = include_str!("../../configs/experiments/pendulum-paper.toml");
+
+/// How one learner trains; every method is δt-conditioned except individual
+/// training, whose learners each see one δt.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// One-step targets on the mixed data.
+    Naive,
+    /// n = N/δt (the paper's method).
+    Adaptive,
+    /// n = N / min δt for every δt.
+    MaxN,
+    /// One learner per δt on that δt's data alone (one-step).
+    Individual,
+}
+
+impl Method {
+    /// The name used in unit directories and `unit.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Naive => "naive",
+            Self::Adaptive => "adaptive",
+            Self::MaxN => "max_n",
+            Self::Individual => "individual",
+        }
+    }
+
+    /// The replay's sample mode for this method.
+    pub fn sample_mode(self) -> &'static str {
+        match self {
+            Self::Naive | Self::Individual => "one_step",
+            Self::Adaptive => "adaptive",
+            Self::MaxN => "max_n",
+        }
+    }
+}
+
+/// The behaviour data: one collection actor (or more) per δt, recorded once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetSpec {
+    /// The collection actors (their `episodes` budgets set the dataset size).
+    pub actors: Vec<ActorConfig>,
+}
+
+/// Everything one experiment needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentSpec {
+    /// Experiment directory: dataset, runs, results, figures.
+    pub dir: PathBuf,
+    /// Methods to compare.
+    pub methods: Vec<Method>,
+    /// Seeds per method (0, 1, …).
+    pub seeds: u64,
+    /// Updates per learner, the same for every method.
+    pub updates: u64,
+    /// A policy version, and an evaluation, every this many updates.
+    pub eval_every: u64,
+    /// Deterministic episodes per δt at each evaluation.
+    pub eval_episodes: u64,
+    /// Learners trained at once (0: one per core).
+    #[serde(default)]
+    pub slots: usize,
+    /// Episodes per δt of each reference policy (noise-free scripted, random).
+    pub reference_episodes: u64,
+    /// The behaviour data.
+    pub dataset: DatasetSpec,
+    /// The replay serving the dataset to every learner.
+    #[serde(default)]
+    pub replay: ReplayConfig,
+    /// The learner settings shared by every method (sampler mode, δt filter,
+    /// seed, budget and paths are set per run).
+    pub learner: LearnerConfig,
+}
+
+impl ExperimentSpec {
+    /// `pendulum`, `pendulum-paper`, or a TOML file.
+    pub fn load(name_or_path: &str) -> anyhow::Result<Self> {
+        let text = match name_or_path {
+            "pendulum" => PENDULUM.to_owned(),
+            "pendulum-paper" => PENDULUM_PAPER.to_owned(),
+            path => std::fs::read_to_string(Path::new(path))
+                .with_context(|| format!("reading experiment spec {path} (built in: pendulum, pendulum-paper)"))?,
+        };
+        let spec: Self = toml::from_str(&text).with_context(|| format!("parsing experiment spec {name_or_path}"))?;
+        spec.validate().with_context(|| format!("validating experiment spec {name_or_path}"))?;
+        Ok(spec)
+    }
+
+    /// Every problem at once, each naming its field.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let mut problems = Vec::new();
+        if self.methods.is_empty() {
+            problems.push("methods: at least one method is needed".to_owned());
+        }
+        if self.seeds == 0 {
+            problems.push("seeds: must be > 0".to_owned());
+        }
+        if self.updates == 0 {
+            problems.push("updates: must be > 0".to_owned());
+        }
+        if self.eval_every == 0 || self.eval_every > self.updates {
+            problems.push("eval_every: must be in 1..=updates".to_owned());
+        }
+        if self.eval_episodes == 0 {
+            problems.push("eval_episodes: must be > 0".to_owned());
+        }
+        if self.dataset.actors.is_empty() {
+            problems.push("dataset.actors: at least one actor is needed".to_owned());
+        }
+        for (i, actor) in self.dataset.actors.iter().enumerate() {
+            if let Err(e) = actor.validate() {
+                problems.push(format!("dataset.actors[{i}]: {e}"));
+            }
+            if actor.episodes.is_none() {
+                problems.push(format!("dataset.actors[{i}].episodes: a dataset needs an episode budget"));
+            }
+        }
+        if let Err(p) = self.learner.validate() {
+            problems.extend(p.into_iter().map(|p| format!("learner.{p}")));
+        }
+        if !problems.is_empty() {
+            bail!("{}", problems.join("; "));
+        }
+        Ok(())
+    }
+
+    /// The distinct δts of the dataset, coarsest first.
+    pub fn dts(&self) -> Vec<f64> {
+        let mut dts: Vec<f64> = Vec::new();
+        for actor in &self.dataset.actors {
+            if !dts.iter().any(|d| (d - actor.env.dt).abs() < 1e-12) {
+                dts.push(actor.env.dt);
+            }
+        }
+        dts.sort_by(|a, b| b.total_cmp(a));
+        dts
+    }
+
+    /// Learners at once: `slots`, or one per core.
+    pub fn slots(&self) -> usize {
+        if self.slots > 0 { self.slots } else { std::thread::available_parallelism().map_or(1, |n| n.get()) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_specs_parse_and_validate() {
+        for name in ["pendulum", "pendulum-paper"] {
+            let spec = ExperimentSpec::load(name).expect(name);
+            assert_eq!(spec.dts(), vec![0.02, 0.01, 0.005], "{name}");
+            assert_eq!(spec.methods.len(), 4, "{name}");
+            assert!(spec.seeds >= 3, "{name}");
+        }
+        let paper = ExperimentSpec::load("pendulum-paper").expect("paper");
+        assert_eq!(paper.learner.hidden, vec![256, 256]);
+        assert_eq!(paper.updates, 500_000);
+    }
+
+    #[test]
+    fn problems_name_their_fields() {
+        let mut spec = ExperimentSpec::load("pendulum").expect("pendulum");
+        spec.seeds = 0;
+        spec.eval_every = spec.updates + 1;
+        let message = spec.validate().expect_err("invalid").to_string();
+        assert!(message.contains("seeds:") && message.contains("eval_every:"), "{message}");
+    }
+}

@@ -1,0 +1,205 @@
+//! Trains one unit: a learner process pulling batches from the experiment's
+//! replay, one evaluator actor process per evaluated δt following its
+//! versions, then Q over the state grid from the final checkpoint and
+//! `unit.json`.
+//!
+//! A unit that does not finish (error, Ctrl-C) leaves `complete: false`, and
+//! the next `stride experiment` trains it again from scratch.
+//!
+//! # Layout
+//! - [`UnitContext`] — what every unit shares (replay, spec, binary, stop flag).
+//! - [`run_unit`] — one unit, start to `unit.json`.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use stride_proto::pb::GetPolicyRequest;
+use stride_proto::pb::policy_service_client::PolicyServiceClient;
+use tracing::info;
+
+use crate::commands::run::{evaluator, wait_for_ready, write_toml};
+use crate::experiment::grid::{Unit, UnitRecord};
+use crate::experiment::q_grid;
+use crate::experiment::spec::{ExperimentSpec, Method};
+use crate::supervisor::{GRACE, Supervisor};
+
+/// How often a unit checks on its processes.
+const POLL: Duration = Duration::from_millis(500);
+/// How long evaluators may take to play the final version after training.
+const FINAL_EVAL_TIMEOUT: Duration = Duration::from_secs(600);
+
+/// What every unit of one experiment shares.
+#[derive(Debug)]
+pub struct UnitContext<'a> {
+    /// The spec.
+    pub spec: &'a ExperimentSpec,
+    /// The experiment directory.
+    pub dir: &'a Path,
+    /// The replay serving the dataset, `http://host:port`.
+    pub replay_url: String,
+    /// The stride binary (children run its subcommands).
+    pub exe: PathBuf,
+    /// Set on Ctrl-C / SIGTERM.
+    pub stop: &'a AtomicBool,
+    /// Learners training at once (each gets its own core when > 1).
+    pub slots: usize,
+}
+
+/// Episodes in `path` played by the version published at `step`.
+fn episodes_at_step(path: &Path, step: u64) -> usize {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["policy_step"].as_u64() == Some(step))
+        .count()
+}
+
+/// The learner config of `unit`.
+pub fn learner_config(ctx: &UnitContext<'_>, unit: &Unit, dir: &Path) -> stride_learner::LearnerConfig {
+    let spec = ctx.spec;
+    let mut learner = spec.learner.clone();
+    learner.replay = ctx.replay_url.clone();
+    learner.listen = "127.0.0.1:0".into();
+    learner.sampler.mode = unit.method.sample_mode().into();
+    learner.sampler.dt_filter = unit.dt_filter.into_iter().collect();
+    // One δt alone needs no δt feature (it would be constant).
+    learner.dt_conditioning = spec.learner.dt_conditioning && unit.method != Method::Individual;
+    learner.seed = unit.seed;
+    learner.updates = spec.updates;
+    learner.publish_every = spec.eval_every;
+    learner.checkpoint_dir = Some(dir.join("checkpoints"));
+    learner.checkpoint_every = spec.updates;
+    learner.resume = false;
+    learner.metrics_path = Some(dir.join("learner-metrics.jsonl"));
+    // Several learners at once: one core each, no oversubscription.
+    learner.parallel_critics = ctx.slots == 1;
+    learner
+}
+
+/// Trains `unit` and writes its `unit.json`; `progress` follows its update step.
+pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> anyhow::Result<UnitRecord> {
+    let spec = ctx.spec;
+    let dir = unit.dir(ctx.dir);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("clearing the unfinished run {}", dir.display()))?;
+    }
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let episode_seconds =
+        spec.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS);
+    let mut record = UnitRecord {
+        method: unit.method.name().into(),
+        seed: unit.seed,
+        dt_filter: unit.dt_filter,
+        eval_dts: unit.eval_dts.clone(),
+        updates: spec.updates,
+        eval_every: spec.eval_every,
+        episode_seconds,
+        complete: false,
+        seconds: 0.0,
+    };
+    record.write(&dir)?;
+    let started = Instant::now();
+
+    let learner = learner_config(ctx, unit, &dir);
+    let learner_toml = dir.join("learner.toml");
+    write_toml(&learner_toml, &learner)?;
+    let ready = dir.join("learner.addr");
+    let mut sup = Supervisor::default();
+    let args: Vec<String> = vec![
+        "learner".into(),
+        "--config".into(),
+        learner_toml.display().to_string(),
+        "--ready-file".into(),
+        ready.display().to_string(),
+    ];
+    let learner_idx = sup.spawn("learner", &ctx.exe, &args, &logs.join("learner.log"))?;
+    let addr = wait_for_ready(&mut sup, learner_idx, &ready, ctx.stop)?;
+    let url = format!("http://{addr}");
+
+    let mut evaluators = Vec::new();
+    let mut eval_files = Vec::new();
+    for (i, &dt) in unit.eval_dts.iter().enumerate() {
+        let Some(actor) = spec.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12) else {
+            bail!("no dataset actor at δt {dt} to evaluate with");
+        };
+        let metrics = dir.join(format!("eval-{dt}.jsonl"));
+        let eval = evaluator(actor, 1000 + i as u32, &url, spec.eval_episodes, &metrics);
+        let name = format!("eval-{dt}");
+        let path = dir.join(format!("{name}.toml"));
+        write_toml(&path, &eval)?;
+        let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
+        evaluators.push(sup.spawn(&name, &ctx.exe, &args, &logs.join(format!("{name}.log")))?);
+        eval_files.push(metrics);
+    }
+
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let mut policy =
+        runtime.block_on(PolicyServiceClient::connect(url.clone())).context("connecting to the learner")?;
+    let mut trained_at: Option<Instant> = None;
+    loop {
+        if ctx.stop.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        for &idx in std::iter::once(&learner_idx).chain(&evaluators) {
+            if let Some(status) = sup.poll(idx)? {
+                let (name, log) = sup.describe(idx);
+                bail!("{} of {} exited early ({status}); see {}", name, unit.name(), log.display());
+            }
+        }
+        if trained_at.is_none()
+            && let Ok(latest) = runtime.block_on(policy.get_policy(GetPolicyRequest {}))
+        {
+            let step = latest.into_inner().step;
+            progress.store(step, Ordering::Relaxed);
+            if step >= spec.updates {
+                trained_at = Some(Instant::now());
+            }
+        }
+        if let Some(at) = trained_at {
+            let want = spec.eval_episodes as usize;
+            if eval_files.iter().all(|f| episodes_at_step(f, spec.updates) >= want) {
+                break;
+            }
+            if at.elapsed() > FINAL_EVAL_TIMEOUT {
+                bail!("evaluators of {} did not play the final version within {FINAL_EVAL_TIMEOUT:?}", unit.name());
+            }
+        }
+        std::thread::sleep(POLL);
+    }
+    drop(policy);
+    drop(runtime);
+    // Stop evaluators, then the learner (its final checkpoint is written
+    // right after the last version is published).
+    for &idx in &evaluators {
+        sup.terminate(idx);
+    }
+    for &idx in &evaluators {
+        sup.wait(idx, GRACE);
+    }
+    sup.terminate(learner_idx);
+    sup.wait(learner_idx, GRACE);
+
+    let train_dts: Vec<f64> = unit.dt_filter.map_or_else(|| spec.dts(), |dt| vec![dt]);
+    // The final checkpoint follows the final version by a few milliseconds.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let grids = loop {
+        let grids = q_grid::pendulum_q_grid(&learner, &dir.join("checkpoints"), &train_dts, &unit.eval_dts)
+            .with_context(|| format!("Q over the state grid of {}", unit.name()));
+        match grids {
+            Ok(g) if g.first().is_some_and(|g| g.step == spec.updates) => break g,
+            Ok(_) | Err(_) if Instant::now() < deadline => std::thread::sleep(POLL),
+            Ok(_) => bail!("the last checkpoint of {} is not at step {}", unit.name(), spec.updates),
+            Err(e) => return Err(e),
+        }
+    };
+    q_grid::write_q_grid(&dir.join("q-grid.jsonl"), &grids)?;
+    record.complete = true;
+    record.seconds = started.elapsed().as_secs_f64();
+    record.write(&dir)?;
+    info!(unit = %unit.name(), seconds = record.seconds, "unit finished");
+    Ok(record)
+}

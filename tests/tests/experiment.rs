@@ -1,0 +1,103 @@
+//! `stride experiment` end to end on a tiny spec (2 methods × 1 seed × a few
+//! hundred updates): the dataset is recorded once, both learners train through
+//! the replay and push versions to evaluators, and the results table and every
+//! figure are written; a rerun reuses everything; `stride plot` redraws the
+//! figures from the JSONL metrics alone; no iceoryx2 service is left behind.
+
+use std::time::Duration;
+
+use stride_tests::{ChildGuard, services_with_prefix};
+
+fn tiny_spec(dir: &std::path::Path) -> String {
+    let actor = |id: u32, dt: f64| {
+        format!(
+            "[[dataset.actors]]\nactor_id = {id}\nseed = {}\nepisodes = 2\n[dataset.actors.env]\nname = \"pendulum\"\n\
+             dt = {dt}\nepisode_seconds = 5.0\n[dataset.actors.policy]\nkind = \"scripted\"\n\
+             noise = {{ ou_theta = 2.0, ou_sigma = 1.0, epsilon = 0.1, segment_rate_hz = 0.3, segment_seconds = 1.0 }}\n\n",
+            20 + id
+        )
+    };
+    format!(
+        "dir = \"{}\"\nmethods = [\"naive\", \"adaptive\"]\nseeds = 1\nupdates = 300\neval_every = 100\n\
+         eval_episodes = 2\nslots = 2\nreference_episodes = 2\n\n[replay]\nlisten = \"127.0.0.1:0\"\nmin_size = 64\n\n\
+         [learner]\nhidden = [16, 16]\nbatch_size = 64\nmetrics_every = 100\n\n{}{}{}",
+        dir.display(),
+        actor(0, 0.02),
+        actor(1, 0.01),
+        actor(2, 0.005)
+    )
+}
+
+const FIGURES: [&str; 6] =
+    ["q_per_dt.png", "eval_average.png", "eval_per_dt.png", "gridworld.png", "q_grid_naive.png", "q_grid_adaptive.png"];
+
+fn is_png(path: &std::path::Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| b.len() > 1000 && b.starts_with(b"\x89PNG\r\n\x1a\n"))
+}
+
+#[test]
+fn a_tiny_experiment_produces_the_table_and_every_figure_and_resumes() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path().join("exp");
+    let spec = tmp.path().join("tiny.toml");
+    std::fs::write(&spec, tiny_spec(&exp))?;
+    let args = ["experiment", spec.to_str().unwrap()];
+    let mut first = ChildGuard::spawn("experiment", &args, &tmp.path().join("first.log"))?;
+    let pid = first.pid().expect("running");
+    let status = first.wait(Duration::from_secs(400))?;
+    let log = first.log();
+    assert!(status.success(), "{log}");
+
+    // The table: both methods, every δt and the average, with the normalization stated.
+    let results = std::fs::read_to_string(exp.join("results.md"))?;
+    for needle in ["Naive mixing", "Adaptive N-step", "0.02", "0.01", "0.005", "Average"] {
+        assert!(results.contains(needle), "`{needle}` missing from results.md:\n{results}");
+    }
+    assert!(exp.join("results.json").exists());
+    for figure in FIGURES {
+        assert!(is_png(&exp.join("figures").join(figure)), "{figure} missing or not a PNG");
+    }
+    // Each unit finished, and its evaluators played the last version at every δt.
+    for unit in ["naive-s0", "adaptive-s0"] {
+        let dir = exp.join("runs").join(unit);
+        let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("unit.json"))?)?;
+        assert_eq!(record["complete"], true, "{unit}");
+        for dt in ["0.02", "0.01", "0.005"] {
+            let evals = std::fs::read_to_string(dir.join(format!("eval-{dt}.jsonl")))?;
+            let last = evals.lines().filter(|l| l.contains("\"policy_step\":300")).count();
+            assert!(last >= 2, "{unit} δt {dt}: {last} episodes of the final version");
+        }
+        assert!(std::fs::read_to_string(dir.join("q-grid.jsonl"))?.lines().count() == 3, "{unit}: one grid per δt");
+    }
+    let summary = exp.join("dataset").join("summary.txt");
+    let recorded_at = std::fs::metadata(&summary)?.modified()?;
+    assert!(std::fs::read_to_string(&summary)?.contains("dt_0.005"), "inspect table of the dataset");
+
+    // A rerun trains nothing and records nothing again.
+    let mut second = ChildGuard::spawn("experiment", &args, &tmp.path().join("second.log"))?;
+    let status = second.wait(Duration::from_secs(200))?;
+    let log = second.log();
+    assert!(status.success(), "{log}");
+    assert!(log.contains("0 units trained now, 2 reused, 0 failed"), "{log}");
+    assert_eq!(std::fs::metadata(&summary)?.modified()?, recorded_at, "the dataset was recorded again");
+
+    // `stride plot` redraws every figure from the metrics alone.
+    std::fs::remove_dir_all(exp.join("figures"))?;
+    let mut plot = ChildGuard::spawn("plot", &["plot", exp.to_str().unwrap()], &tmp.path().join("plot.log"))?;
+    let status = plot.wait(Duration::from_secs(120))?;
+    assert!(status.success(), "{}", plot.log());
+    for figure in FIGURES {
+        assert!(is_png(&exp.join("figures").join(figure)), "{figure} not redrawn");
+    }
+    // A single unit's directory is a run directory too.
+    let unit = exp.join("runs").join("adaptive-s0");
+    let mut plot = ChildGuard::spawn("plot", &["plot", unit.to_str().unwrap()], &tmp.path().join("plot-run.log"))?;
+    assert!(plot.wait(Duration::from_secs(120))?.success(), "{}", plot.log());
+    assert!(is_png(&unit.join("figures").join("q_per_dt.png")));
+
+    for prefix in [format!("stride/experiment-{pid}"), format!("stride/run-{pid}")] {
+        let left = services_with_prefix(&prefix);
+        assert!(left.is_empty(), "iceoryx2 services left behind: {left:?}");
+    }
+    Ok(())
+}

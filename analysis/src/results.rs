@@ -65,6 +65,19 @@ pub struct MethodResults {
     pub final_steps: Vec<u64>,
     /// Distinct episode counts of the final evaluation points.
     pub eval_episodes: Vec<usize>,
+    /// Learning speed: per seed and δt the mean normalized return over every
+    /// evaluation point of training (the area under figure 7's curve over its
+    /// length), then mean ± CI over seeds like the final scores.
+    pub over_training: OverTraining,
+}
+
+/// The over-training (learning speed) scores of a method.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OverTraining {
+    /// One cell per δt, coarse first.
+    pub per_dt: Vec<Cell>,
+    /// Mean ± CI over seeds of each seed's mean over δt.
+    pub average: Summary,
 }
 
 impl MethodResults {
@@ -200,12 +213,41 @@ fn unit_score(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore>
     })
 }
 
-fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> MethodResults {
+/// The mean normalized return of `unit` at `dt` over all its evaluation points.
+fn unit_over_training(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore> {
+    let points = unit.data.evals.get(&dt)?;
+    let last = points.last()?;
+    let means: Vec<f64> = points
+        .iter()
+        .filter_map(|p| {
+            let seconds = experiment.episode_seconds(unit, p.episode_seconds)?;
+            let normalized: Vec<f64> = p.returns.iter().map(|r| normalized_return(*r, seconds)).collect();
+            (!normalized.is_empty()).then(|| stats::mean(&normalized))
+        })
+        .collect();
+    (!means.is_empty()).then(|| SeedScore {
+        seed: unit.spec.seed,
+        score: stats::mean(&means),
+        step: last.step,
+        episodes: points.iter().map(|p| p.returns.len()).sum(),
+        unit: unit.name.clone(),
+    })
+}
+
+type Scorer = fn(&Experiment, &Unit, Dt) -> Option<SeedScore>;
+
+/// Per-δt cells of `scorer`'s per-seed scores, each seed's average over δt, and their summary.
+fn score_cells(
+    experiment: &Experiment,
+    method_key: &str,
+    dts: &[Dt],
+    scorer: Scorer,
+) -> (Vec<Cell>, Vec<(u64, f64)>, Summary) {
     // δt → seed → score; the first unit (in name order) wins if two claim the same cell.
     let mut by_dt: BTreeMap<Dt, BTreeMap<u64, SeedScore>> = BTreeMap::new();
     for unit in experiment.units_of(method_key).filter(|u| u.spec.complete) {
         for dt in unit.scored_dts() {
-            let Some(score) = unit_score(experiment, unit, dt) else { continue };
+            let Some(score) = scorer(experiment, unit, dt) else { continue };
             let cell = by_dt.entry(dt).or_default();
             if let Some(kept) = cell.get(&score.seed) {
                 warn!(method = method_key, seed = score.seed, %dt, kept = %kept.unit, ignored = %score.unit,
@@ -223,9 +265,7 @@ fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> Meth
             Cell { dt: *dt, summary: Summary::of(&values), scores }
         })
         .collect();
-    let mut seeds: Vec<u64> = per_dt.iter().flat_map(|c| c.scores.iter().map(|s| s.seed)).collect();
-    seeds.sort_unstable();
-    seeds.dedup();
+    let seeds = seeds_of(&per_dt);
     let average_scores: Vec<(u64, f64)> = seeds
         .iter()
         .filter_map(|seed| {
@@ -235,6 +275,21 @@ fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> Meth
         })
         .collect();
     let averages: Vec<f64> = average_scores.iter().map(|(_, a)| *a).collect();
+    let average = Summary::of(&averages);
+    (per_dt, average_scores, average)
+}
+
+fn seeds_of(per_dt: &[Cell]) -> Vec<u64> {
+    let mut seeds: Vec<u64> = per_dt.iter().flat_map(|c| c.scores.iter().map(|s| s.seed)).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    seeds
+}
+
+fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> MethodResults {
+    let (per_dt, average_scores, average) = score_cells(experiment, method_key, dts, unit_score);
+    let (learning_per_dt, _, learning_average) = score_cells(experiment, method_key, dts, unit_over_training);
+    let seeds = seeds_of(&per_dt);
     let mut final_steps: Vec<u64> = per_dt.iter().flat_map(|c| c.scores.iter().map(|s| s.step)).collect();
     final_steps.sort_unstable();
     final_steps.dedup();
@@ -246,10 +301,11 @@ fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> Meth
         display_name: method::display_name(method_key),
         seeds,
         per_dt,
-        average: Summary::of(&averages),
+        average,
         average_scores,
         final_steps,
         eval_episodes,
+        over_training: OverTraining { per_dt: learning_per_dt, average: learning_average },
     }
 }
 

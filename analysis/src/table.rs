@@ -49,9 +49,49 @@ impl ExperimentResults {
         self.write_table(&mut md);
         md.push('\n');
         self.write_details(&mut md);
+        self.write_over_training(&mut md);
+        self.write_orderings(&mut md);
         self.write_references(&mut md);
         write_paper_table(&mut md);
         md
+    }
+
+    /// The paper's claim is an ordering (adaptive N-step above the other
+    /// methods), so say per row whether it holds here and whether the 95 %
+    /// intervals separate.
+    fn write_orderings(&self, md: &mut String) {
+        let others: Vec<&str> = self.methods.iter().map(|m| m.method.as_str()).filter(|m| *m != "adaptive").collect();
+        let comparisons: Vec<_> = others.iter().filter_map(|w| self.compare("adaptive", w)).collect();
+        if comparisons.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            md,
+            "Ordering (the paper's claim: adaptive N-step above the others). \"yes\" = higher mean here,              \"yes, separated\" = and the 95 % intervals do not overlap:\n"
+        );
+        let mut header = String::from("| adaptive vs |");
+        let mut rule = String::from("|---|");
+        for dt in &self.dts {
+            header.push_str(&format!(" {dt} |"));
+            rule.push_str("---|");
+        }
+        header.push_str(" Average |");
+        rule.push_str("---|");
+        let _ = writeln!(md, "{header}\n{rule}");
+        for c in comparisons {
+            let cells: Vec<&str> = c
+                .rows
+                .iter()
+                .map(|r| match (r.holds, r.separated) {
+                    (true, true) => "yes, separated",
+                    (true, false) => "yes",
+                    (false, _) if r.better_mean.is_nan() || r.worse_mean.is_nan() => "–",
+                    (false, _) => "no",
+                })
+                .collect();
+            let _ = writeln!(md, "| {} | {} |", crate::method::display_name(&c.worse), cells.join(" | "));
+        }
+        md.push('\n');
     }
 
     fn write_table(&self, md: &mut String) {
@@ -76,6 +116,37 @@ impl ExperimentResults {
                 .map(|r| if r.average.is_nan() { "–".to_string() } else { format!("{:.1}", r.average) }),
         );
         let _ = writeln!(md, "| {} |", row.join(" | "));
+    }
+
+    /// Final scores hide how fast a method gets there (the paper's figure 7
+    /// argument for adaptive over max-N), so the mean over training is shown too.
+    fn write_over_training(&self, md: &mut String) {
+        if self.methods.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            md,
+            "Learning speed: per seed and δt, the mean normalized return over every evaluation point of training \
+             (the area under the curves of figure 7 divided by their length); mean ± 95 % CI over seeds:\n"
+        );
+        let mut header = vec!["δt".to_string()];
+        header.extend(self.methods.iter().map(|m| m.display_name.clone()));
+        let _ = writeln!(md, "| {} |", header.join(" | "));
+        let _ = writeln!(md, "|{}|", vec!["---"; header.len()].join("|"));
+        for dt in &self.dts {
+            let mut row = vec![dt.to_string()];
+            row.extend(self.methods.iter().map(|m| {
+                m.over_training
+                    .per_dt
+                    .iter()
+                    .find(|c| c.dt == *dt)
+                    .map_or_else(|| "–".to_string(), |c| c.summary.format())
+            }));
+            let _ = writeln!(md, "| {} |", row.join(" | "));
+        }
+        let mut row = vec!["Average".to_string()];
+        row.extend(self.methods.iter().map(|m| m.over_training.average.format()));
+        let _ = writeln!(md, "| {} |\n", row.join(" | "));
     }
 
     fn write_details(&self, md: &mut String) {

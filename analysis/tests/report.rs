@@ -139,6 +139,18 @@ fn experiment_report_has_hand_computed_table_and_every_figure() -> Result<()> {
     // The values the helper produced, spelled out once so a broken helper cannot hide.
     assert!(md.contains("| 0.02 | 65.0 ± 63.5 | 91.0 ± 12.7 |"), "{md}");
     assert!(md.contains("| Average | 50.7 ± 50.8 | 78.3 ± 21.2 |"), "{md}");
+    // Learning speed: each unit's points score f/2, 3f/4 and f, so its mean over training is 3f/4.
+    let learning = format!(
+        "| 0.02 | {} | {} | {} |",
+        two_seed_cell(0.75 * 60.0, 0.75 * 70.0),
+        two_seed_cell(0.75 * 90.0, 0.75 * 92.0),
+        "60.0 ± –"
+    );
+    assert!(md.contains(&learning), "missing learning-speed row {learning:?} in\n{md}");
+    let over = &report.results.method("adaptive").unwrap().over_training;
+    assert!((over.average.mean - 0.75 * (91.0 + 82.0 + 62.0) / 3.0).abs() < 1e-9, "{over:?}");
+    // Adaptive is above naive everywhere, but the two-seed intervals overlap.
+    assert!(md.contains("| Naive mixing | yes | yes | yes | yes |"), "{md}");
     assert!(md.contains("Incomplete runs excluded: 1."), "{md}");
     assert!(md.contains("Malformed metrics lines skipped: 1."), "{md}");
     assert!(md.contains("| 0.005 | 37.5 ± 3.5 | 62.0 ± 6.3 |"), "paper table missing:\n{md}");

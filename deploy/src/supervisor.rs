@@ -95,14 +95,21 @@ impl Supervisor {
         managed.status
     }
 
-    /// SIGTERM to every running child, then wait for all (SIGKILL after `grace`).
-    pub fn shutdown_all(&mut self, grace: Duration) {
-        for idx in 0..self.children.len() {
+    /// SIGTERM to each of `children` at once, then wait for each (SIGKILL after
+    /// `grace`), so they stop in parallel rather than one after another.
+    pub fn stop_all(&mut self, children: &[usize], grace: Duration) {
+        for &idx in children {
             self.terminate(idx);
         }
-        for idx in 0..self.children.len() {
+        for &idx in children {
             self.wait(idx, grace);
         }
+    }
+
+    /// SIGTERM to every running child, then wait for all (SIGKILL after `grace`).
+    pub fn shutdown_all(&mut self, grace: Duration) {
+        let all: Vec<usize> = (0..self.children.len()).collect();
+        self.stop_all(&all, grace);
     }
 }
 

@@ -38,7 +38,7 @@ pub(crate) fn write_toml<T: serde::Serialize>(path: &Path, value: &T) -> anyhow:
 }
 
 /// Waits until child `replay` (a replay or learner) writes its address to `ready`.
-pub(crate) fn wait_for_ready(
+fn wait_for_ready(
     sup: &mut Supervisor,
     replay: usize,
     ready: &Path,
@@ -61,6 +61,34 @@ pub(crate) fn wait_for_ready(
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Starts `stride <subcommand>` (a replay or a learner) with `config` written
+/// to `<dir>/<subcommand>.toml`, logging to `<logs>/<subcommand>.log`, and
+/// waits for the address it serves on; returns the child and the address.
+pub(crate) fn start_server<T: serde::Serialize>(
+    sup: &mut Supervisor,
+    exe: &Path,
+    subcommand: &str,
+    config: &T,
+    dir: &Path,
+    logs: &Path,
+    flag: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<(usize, String)> {
+    let toml_path = dir.join(format!("{subcommand}.toml"));
+    write_toml(&toml_path, config)?;
+    let ready = dir.join(format!("{subcommand}.addr"));
+    let _ = std::fs::remove_file(&ready);
+    let args = vec![
+        subcommand.to_owned(),
+        "--config".into(),
+        toml_path.display().to_string(),
+        "--ready-file".into(),
+        ready.display().to_string(),
+    ];
+    let idx = sup.spawn(subcommand, exe, &args, &logs.join(format!("{subcommand}.log")))?;
+    let addr = wait_for_ready(sup, idx, &ready, flag)?;
+    Ok((idx, addr))
 }
 
 /// Live per-δt bars: complete episodes of the budget, transitions as message.
@@ -179,19 +207,7 @@ fn train_and_evaluate(
     let run_dir = &config.run_dir;
     let mut learner = learner.clone();
     learner.replay = format!("http://{replay_addr}");
-    let learner_toml = run_dir.join("learner.toml");
-    write_toml(&learner_toml, &learner)?;
-    let ready = run_dir.join("learner.addr");
-    let _ = std::fs::remove_file(&ready);
-    let args = vec![
-        "learner".into(),
-        "--config".into(),
-        learner_toml.display().to_string(),
-        "--ready-file".into(),
-        ready.display().to_string(),
-    ];
-    let learner_idx = sup.spawn("learner", exe, &args, &logs.join("learner.log"))?;
-    let learner_addr = wait_for_ready(sup, learner_idx, &ready, flag)?;
+    let (learner_idx, learner_addr) = start_server(sup, exe, "learner", &learner, run_dir, logs, flag)?;
     let learner_url = format!("http://{learner_addr}");
 
     // One evaluator (deterministic, learned, not recording) and one random
@@ -313,14 +329,8 @@ fn train_and_evaluate(
         }
         std::thread::sleep(POLL);
     }
-    for &idx in &evaluators {
-        sup.terminate(idx);
-    }
-    for &idx in &evaluators {
-        sup.wait(idx, GRACE);
-    }
-    sup.terminate(learner_idx);
-    sup.wait(learner_idx, GRACE);
+    sup.stop_all(&evaluators, GRACE);
+    sup.stop_all(&[learner_idx], GRACE);
 
     let mut table = String::new();
     let _ = writeln!(
@@ -375,23 +385,11 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let run_dir = config.run_dir.clone();
     let logs = run_dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
-    let ready = run_dir.join("replay.addr");
-    let _ = std::fs::remove_file(&ready);
     let exe: PathBuf = std::env::current_exe().context("locating the stride binary")?;
     let flag = shutdown::signal_flag()?;
 
     let mut sup = Supervisor::default();
-    let replay_toml = run_dir.join("replay.toml");
-    write_toml(&replay_toml, &config.replay)?;
-    let replay_args = vec![
-        "replay".into(),
-        "--config".into(),
-        replay_toml.display().to_string(),
-        "--ready-file".into(),
-        ready.display().to_string(),
-    ];
-    let replay = sup.spawn("replay", &exe, &replay_args, &logs.join("replay.log"))?;
-    let addr = wait_for_ready(&mut sup, replay, &ready, &flag)?;
+    let (replay, addr) = start_server(&mut sup, &exe, "replay", &config.replay, &run_dir, &logs, &flag)?;
     info!(%addr, run_dir = %run_dir.display(), prefix = %config.replay.service_prefix, "replay serving");
 
     let mut actors = Vec::new();
@@ -468,12 +466,7 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     // The connection tasks live on this runtime: dropping it closes the sockets.
     drop(runtime);
     // Stop the actors first, then the replay, so the replay records everything.
-    for &idx in &actors {
-        sup.terminate(idx);
-    }
-    for &idx in &actors {
-        sup.wait(idx, GRACE);
-    }
+    sup.stop_all(&actors, GRACE);
     sup.terminate(replay);
     let replay_status = sup.wait(replay, GRACE);
     if let Some(info) = &final_info {

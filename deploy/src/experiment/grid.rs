@@ -109,8 +109,8 @@ mod tests {
     fn individual_training_is_one_unit_per_dt() {
         let spec = ExperimentSpec::load("pendulum").expect("pendulum");
         let grid = units(&spec);
-        // 3 seeds × (3 mixing methods + 3 individual learners).
-        assert_eq!(grid.len(), 18);
+        // 5 seeds × (3 mixing methods + 3 individual learners).
+        assert_eq!(grid.len(), 30);
         let individual: Vec<_> = grid.iter().filter(|u| u.method == Method::Individual && u.seed == 0).collect();
         assert_eq!(individual.len(), 3);
         assert!(individual.iter().all(|u| u.eval_dts == vec![u.dt_filter.expect("dt")]));

@@ -35,7 +35,7 @@ use anyhow::{Context, bail};
 use tracing::info;
 
 use crate::commands::emit;
-use crate::commands::run::{wait_for_ready, write_toml};
+use crate::commands::run::{start_server, write_toml};
 use crate::shutdown;
 use crate::supervisor::{GRACE, Supervisor};
 
@@ -58,21 +58,9 @@ pub fn run(spec: &ExperimentSpec) -> anyhow::Result<()> {
     replay.load = vec![glob];
     replay.record = None;
     replay.service_prefix = format!("stride/experiment-{}", std::process::id());
-    let replay_toml = dir.join("replay.toml");
-    write_toml(&replay_toml, &replay)?;
-    let ready = dir.join("replay.addr");
-    let _ = std::fs::remove_file(&ready);
     let exe: PathBuf = std::env::current_exe().context("locating the stride binary")?;
     let mut sup = Supervisor::default();
-    let args = vec![
-        "replay".into(),
-        "--config".into(),
-        replay_toml.display().to_string(),
-        "--ready-file".into(),
-        ready.display().to_string(),
-    ];
-    let replay_idx = sup.spawn("replay", &exe, &args, &logs.join("replay.log"))?;
-    let addr = wait_for_ready(&mut sup, replay_idx, &ready, &stop)?;
+    let (replay_idx, addr) = start_server(&mut sup, &exe, "replay", &replay, &dir, &logs, &stop)?;
     info!(%addr, "replay serving the dataset");
 
     let ctx = unit_run::UnitContext {
@@ -85,8 +73,7 @@ pub fn run(spec: &ExperimentSpec) -> anyhow::Result<()> {
     };
     let units = grid::units(spec);
     let outcome = scheduler::run_grid(&ctx, &units);
-    sup.terminate(replay_idx);
-    sup.wait(replay_idx, GRACE);
+    sup.stop_all(&[replay_idx], GRACE);
     for (name, reason) in &outcome.failed {
         emit(&format!("failed: {name}: {reason}\n"))?;
     }

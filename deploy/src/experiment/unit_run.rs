@@ -19,7 +19,7 @@ use stride_proto::pb::GetPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
 use tracing::info;
 
-use crate::commands::run::{evaluator, wait_for_ready, write_toml};
+use crate::commands::run::{evaluator, start_server, write_toml};
 use crate::experiment::grid::{Unit, UnitRecord};
 use crate::experiment::q_grid;
 use crate::experiment::spec::{ExperimentSpec, Method};
@@ -105,19 +105,8 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
     let started = Instant::now();
 
     let learner = learner_config(ctx, unit, &dir);
-    let learner_toml = dir.join("learner.toml");
-    write_toml(&learner_toml, &learner)?;
-    let ready = dir.join("learner.addr");
     let mut sup = Supervisor::default();
-    let args: Vec<String> = vec![
-        "learner".into(),
-        "--config".into(),
-        learner_toml.display().to_string(),
-        "--ready-file".into(),
-        ready.display().to_string(),
-    ];
-    let learner_idx = sup.spawn("learner", &ctx.exe, &args, &logs.join("learner.log"))?;
-    let addr = wait_for_ready(&mut sup, learner_idx, &ready, ctx.stop)?;
+    let (learner_idx, addr) = start_server(&mut sup, &ctx.exe, "learner", &learner, &dir, &logs, ctx.stop)?;
     let url = format!("http://{addr}");
 
     let mut evaluators = Vec::new();
@@ -174,14 +163,8 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
     drop(runtime);
     // Stop evaluators, then the learner (its final checkpoint is written
     // right after the last version is published).
-    for &idx in &evaluators {
-        sup.terminate(idx);
-    }
-    for &idx in &evaluators {
-        sup.wait(idx, GRACE);
-    }
-    sup.terminate(learner_idx);
-    sup.wait(learner_idx, GRACE);
+    sup.stop_all(&evaluators, GRACE);
+    sup.stop_all(&[learner_idx], GRACE);
 
     let train_dts: Vec<f64> = unit.dt_filter.map_or_else(|| spec.dts(), |dt| vec![dt]);
     // The final checkpoint follows the final version by a few milliseconds.

@@ -111,6 +111,10 @@ pub struct ComparisonRow {
     pub holds: bool,
     /// The 95 % intervals do not overlap (false where an interval is unknown).
     pub separated: bool,
+    /// better − worse per seed, over the seeds both methods have: seed k of
+    /// every method uses the same seed and the same evaluation start states,
+    /// so the paired difference is the sharper test.
+    pub paired_difference: Summary,
 }
 
 /// Whether one method beats another at every δt and on average.
@@ -166,7 +170,12 @@ impl ExperimentResults {
     /// both methods are present.
     pub fn compare(&self, better: &str, worse: &str) -> Option<Comparison> {
         let (b, w) = (self.method(better)?, self.method(worse)?);
-        let row = |dt: Option<Dt>, bs: Summary, ws: Summary| {
+        let paired = |bs: &[(u64, f64)], ws: &[(u64, f64)]| {
+            let diffs: Vec<f64> =
+                bs.iter().filter_map(|(seed, x)| ws.iter().find(|(s, _)| s == seed).map(|(_, y)| x - y)).collect();
+            Summary::of(&diffs)
+        };
+        let row = |dt: Option<Dt>, bs: Summary, ws: Summary, paired_difference: Summary| {
             let holds = bs.mean > ws.mean;
             ComparisonRow {
                 dt,
@@ -174,18 +183,22 @@ impl ExperimentResults {
                 worse_mean: ws.mean,
                 holds,
                 separated: holds && bs.mean - bs.ci95 > ws.mean + ws.ci95,
+                paired_difference,
             }
         };
         let empty = Summary::of(&[]);
+        let seed_scores =
+            |c: Option<&Cell>| c.map(|c| c.scores.iter().map(|s| (s.seed, s.score)).collect()).unwrap_or_default();
         let mut rows: Vec<ComparisonRow> = self
             .dts
             .iter()
             .map(|dt| {
                 let summary = |m: &MethodResults| m.at(*dt).map_or(empty, |c| c.summary);
-                row(Some(*dt), summary(b), summary(w))
+                let (bs, ws): (Vec<_>, Vec<_>) = (seed_scores(b.at(*dt)), seed_scores(w.at(*dt)));
+                row(Some(*dt), summary(b), summary(w), paired(&bs, &ws))
             })
             .collect();
-        rows.push(row(None, b.average, w.average));
+        rows.push(row(None, b.average, w.average, paired(&b.average_scores, &w.average_scores)));
         Some(Comparison { better: better.to_string(), worse: worse.to_string(), rows })
     }
 }

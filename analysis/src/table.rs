@@ -67,7 +67,10 @@ impl ExperimentResults {
         }
         let _ = writeln!(
             md,
-            "Ordering (the paper's claim: adaptive N-step above the others). \"yes\" = higher mean here,              \"yes, separated\" = and the 95 % intervals do not overlap:\n"
+            "Ordering (the paper's claim: adaptive N-step above the others). \"yes\" = higher mean here, \
+             \"yes, separated\" = and the 95 % intervals do not overlap. In brackets the paired difference \
+             adaptive − other over seeds (seed k of every method uses the same seed and the same evaluation start \
+             states), mean ± 95 % CI; an interval above 0 means adaptive is better in a paired test:\n"
         );
         let mut header = String::from("| adaptive vs |");
         let mut rule = String::from("|---|");
@@ -79,14 +82,24 @@ impl ExperimentResults {
         rule.push_str("---|");
         let _ = writeln!(md, "{header}\n{rule}");
         for c in comparisons {
-            let cells: Vec<&str> = c
+            let cells: Vec<String> = c
                 .rows
                 .iter()
-                .map(|r| match (r.holds, r.separated) {
-                    (true, true) => "yes, separated",
-                    (true, false) => "yes",
-                    (false, _) if r.better_mean.is_nan() || r.worse_mean.is_nan() => "–",
-                    (false, _) => "no",
+                .map(|r| {
+                    let verdict = match (r.holds, r.separated) {
+                        (true, true) => "yes, separated",
+                        (true, false) => "yes",
+                        (false, _) if r.better_mean.is_nan() || r.worse_mean.is_nan() => "–",
+                        (false, _) => "no",
+                    };
+                    let d = &r.paired_difference;
+                    if d.n == 0 || d.mean.is_nan() {
+                        verdict.to_string()
+                    } else if d.ci95.is_nan() {
+                        format!("{verdict} ({:+.1})", d.mean)
+                    } else {
+                        format!("{verdict} ({:+.1} ± {:.1})", d.mean, d.ci95)
+                    }
                 })
                 .collect();
             let _ = writeln!(md, "| {} | {} |", crate::method::display_name(&c.worse), cells.join(" | "));

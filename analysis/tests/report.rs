@@ -149,8 +149,10 @@ fn experiment_report_has_hand_computed_table_and_every_figure() -> Result<()> {
     assert!(md.contains(&learning), "missing learning-speed row {learning:?} in\n{md}");
     let over = &report.results.method("adaptive").unwrap().over_training;
     assert!((over.average.mean - 0.75 * (91.0 + 82.0 + 62.0) / 3.0).abs() < 1e-9, "{over:?}");
-    // Adaptive is above naive everywhere, but the two-seed intervals overlap.
-    assert!(md.contains("| Naive mixing | yes | yes | yes | yes |"), "{md}");
+    // Adaptive is above naive everywhere, but the two-seed intervals overlap; the paired
+    // differences at 0.02 are 90 − 60 and 92 − 70 (30 and 22): 26.0 ± t·4.
+    let paired = format!("yes ({:+.1} ± {:.1})", 26.0, T_975_1 * 4.0);
+    assert!(md.contains(&format!("| Naive mixing | {paired} |")), "missing {paired:?} in\n{md}");
     assert!(md.contains("Incomplete runs excluded: 1."), "{md}");
     assert!(md.contains("Malformed metrics lines skipped: 1."), "{md}");
     assert!(md.contains("| 0.005 | 37.5 ± 3.5 | 62.0 ± 6.3 |"), "paper table missing:\n{md}");

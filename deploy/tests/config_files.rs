@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use stride_actor::ActorConfig;
+use stride_deploy::experiment::ExperimentSpec;
 use stride_deploy::run_config::RunConfig;
 use stride_replay::ReplayConfig;
 
@@ -40,6 +41,8 @@ fn every_shipped_config_parses_and_validates() {
         } else if name == "actor.toml" || name.starts_with("actor-") {
             let config: ActorConfig = toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             config.validate().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        } else if path.parent().is_some_and(|d| d.ends_with("experiments")) {
+            ExperimentSpec::load(&path.display().to_string()).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
         } else {
             RunConfig::load(Some(&path)).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
         }

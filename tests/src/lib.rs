@@ -8,6 +8,7 @@
 //! - [`ChildGuard`] — a child process that is SIGTERMed, then killed, on drop.
 //! - [`start_service`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
+//! - [`children_of`] — the child processes of a process (orphan checks).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -177,4 +178,19 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
         CallbackProgression::Continue
     });
     names
+}
+
+/// The pids of processes whose parent is `parent`.
+pub fn children_of(parent: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
+        // Fields after the command name: state, ppid, …
+        let ppid = stat.rsplit(')').next().and_then(|rest| rest.split_whitespace().nth(1)).and_then(|p| p.parse().ok());
+        if ppid == Some(parent) {
+            out.push(pid);
+        }
+    }
+    out
 }

@@ -6,9 +6,13 @@
 
 use std::time::Duration;
 
-use stride_tests::{ChildGuard, services_with_prefix};
+use stride_tests::{ChildGuard, children_of, services_with_prefix};
 
 fn tiny_spec(dir: &std::path::Path) -> String {
+    spec_with_updates(dir, 300)
+}
+
+fn spec_with_updates(dir: &std::path::Path, updates: u64) -> String {
     let actor = |id: u32, dt: f64| {
         format!(
             "[[dataset.actors]]\nactor_id = {id}\nseed = {}\nepisodes = 2\n[dataset.actors.env]\nname = \"pendulum\"\n\
@@ -18,7 +22,7 @@ fn tiny_spec(dir: &std::path::Path) -> String {
         )
     };
     format!(
-        "dir = \"{}\"\nmethods = [\"naive\", \"adaptive\"]\nseeds = 1\nupdates = 300\neval_every = 100\n\
+        "dir = \"{}\"\nmethods = [\"naive\", \"adaptive\"]\nseeds = 1\nupdates = {updates}\neval_every = 100\n\
          eval_episodes = 2\nslots = 2\nreference_episodes = 2\n\n[replay]\nlisten = \"127.0.0.1:0\"\nmin_size = 64\n\n\
          [learner]\nhidden = [16, 16]\nbatch_size = 64\nmetrics_every = 100\n\n{}{}{}",
         dir.display(),
@@ -99,5 +103,54 @@ fn a_tiny_experiment_produces_the_table_and_every_figure_and_resumes() -> anyhow
         let left = services_with_prefix(&prefix);
         assert!(left.is_empty(), "iceoryx2 services left behind: {left:?}");
     }
+    Ok(())
+}
+
+#[test]
+fn sigterm_mid_grid_stops_everything_and_a_rerun_trains_the_unfinished_units() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path().join("exp");
+    let spec = tmp.path().join("long.toml");
+    std::fs::write(&spec, spec_with_updates(&exp, 1_000_000))?;
+    let args = ["experiment", spec.to_str().unwrap()];
+    let mut run = ChildGuard::spawn("experiment", &args, &tmp.path().join("long.log"))?;
+    let pid = run.pid().expect("running");
+    // Wait until both learners train (their metrics files grow).
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let training = |unit: &str| {
+        std::fs::read_to_string(exp.join("runs").join(unit).join("learner-metrics.jsonl")).is_ok_and(|m| !m.is_empty())
+    };
+    while !(training("naive-s0") && training("adaptive-s0")) {
+        anyhow::ensure!(std::time::Instant::now() < deadline, "training never started:\n{}", run.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let children = children_of(pid);
+    // The replay, two learners and three evaluators each.
+    assert!(children.len() >= 9, "{children:?}");
+    let status = run.terminate(Duration::from_secs(60))?;
+    assert!(!status.success(), "an interrupted experiment reports failure:\n{}", run.log());
+    assert!(run.log().contains("rerun the same command"), "{}", run.log());
+    for child in children {
+        assert!(!std::path::Path::new(&format!("/proc/{child}")).exists(), "child {child} left running");
+    }
+    for prefix in [format!("stride/experiment-{pid}"), format!("stride/run-{pid}")] {
+        let left = services_with_prefix(&prefix);
+        assert!(left.is_empty(), "iceoryx2 services left behind: {left:?}");
+    }
+    for unit in ["naive-s0", "adaptive-s0"] {
+        let record: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(exp.join("runs").join(unit).join("unit.json"))?)?;
+        assert_eq!(record["complete"], false, "{unit} was interrupted");
+    }
+
+    // The same experiment with a budget that finishes: the dataset is reused
+    // and both interrupted units are trained again from scratch.
+    std::fs::write(&spec, spec_with_updates(&exp, 200))?;
+    let mut rerun = ChildGuard::spawn("experiment", &args, &tmp.path().join("rerun.log"))?;
+    let status = rerun.wait(Duration::from_secs(300))?;
+    let log = rerun.log();
+    assert!(status.success(), "{log}");
+    assert!(log.contains("2 units trained now, 0 reused, 0 failed"), "{log}");
+    assert!(log.contains("dataset already recorded"), "{log}");
     Ok(())
 }

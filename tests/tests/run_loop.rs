@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use stride_tests::{ChildGuard, services_with_prefix};
+use stride_tests::{ChildGuard, children_of, services_with_prefix};
 
 fn tiny_config(run_dir: &std::path::Path, updates: u64) -> String {
     let actor = |id: u32, dt: f64| {
@@ -23,21 +23,6 @@ fn tiny_config(run_dir: &std::path::Path, updates: u64) -> String {
         actor(1, 0.01),
         actor(2, 0.005)
     )
-}
-
-/// The pids of processes whose parent is `parent`.
-fn children_of(parent: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
-        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
-        // Fields after the command name: state, ppid, …
-        let ppid = stat.rsplit(')').next().and_then(|rest| rest.split_whitespace().nth(1)).and_then(|p| p.parse().ok());
-        if ppid == Some(parent) {
-            out.push(pid);
-        }
-    }
-    out
 }
 
 #[test]

@@ -10,24 +10,17 @@
 //! `cargo run --release -- --hidden 256 --warmup 5 --iters 20 --repeats 3`
 //! `cargo run --release -- --check 200 --hidden 64`
 
-use std::time::Instant;
+use std::convert::Infallible;
 
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::relu;
 use burn::tensor::module::linear;
 use burn::tensor::{Device, Tensor, TensorData};
+use cql_bench_harness::in_f32::{CQL_WEIGHT, HALF_LN_2PI, TARGET_ENTROPY, TAU};
+use cql_bench_harness::{ACT, BATCH, HostBatch, K, Metrics, OBS, init_weights, parse_args, run};
 use rand::{Rng, SeedableRng, rngs::StdRng};
-use rand_distr::{Normal, StandardNormal};
-
-const OBS: usize = 4;
-const ACT: usize = 1;
-const BATCH: usize = 256;
-const K: usize = 10;
-const TAU: f32 = 5e-3;
-const CQL_WEIGHT: f32 = 5.0;
-const TARGET_ENTROPY: f32 = -(ACT as f32);
-const HALF_LN_2PI: f32 = 0.918_938_5;
+use rand_distr::StandardNormal;
 
 /// An MLP with `[in, out]` weights, ReLU between layers.
 #[derive(Module, Debug)]
@@ -43,16 +36,7 @@ impl Mlp {
         for l in 0..widths.len() - 1 {
             let (fi, fo) = (widths[l], widths[l + 1]);
             let last = l == widths.len() - 2;
-            let data: Vec<f32> = (0..fi * fo)
-                .map(|_| {
-                    if last {
-                        let limit = (3.0 * 1e-2 / fi as f32).sqrt();
-                        rng.random_range(-limit..limit)
-                    } else {
-                        rng.sample::<f32, _>(Normal::new(0.0, 1.0 / (fi as f32).sqrt()).expect("std > 0"))
-                    }
-                })
-                .collect();
+            let data = init_weights(fi, fi * fo, last, rng);
             w.push(Param::from_data(TensorData::new(data, [fi, fo]), dev));
             b.push(Param::from_data(TensorData::new(vec![0f32; fo], [fo]), dev));
         }
@@ -147,39 +131,6 @@ fn sample(net_out: Tensor<2>, eps: Tensor<2>, mult: Tensor<1>, off: Tensor<1>) -
     let log_jac = (abs_u + softplus).mul_scalar(-2.0).add_scalar(2.0 * std::f32::consts::LN_2);
     let log_prob = (gauss - log_jac).sum_dim(1).squeeze_dim::<1>(1);
     (action, log_prob)
-}
-
-struct HostBatch {
-    obs: Vec<f32>,
-    act: Vec<f32>,
-    reward: Vec<f32>,
-    discount: Vec<f32>,
-    next_obs: Vec<f32>,
-    next_act: Vec<f32>,
-    next_act_valid: Vec<f32>,
-}
-
-impl HostBatch {
-    fn random(rng: &mut StdRng) -> Self {
-        let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-0.9f32..0.9)).collect() };
-        HostBatch {
-            obs: v(BATCH * OBS),
-            act: v(BATCH * ACT),
-            reward: v(BATCH),
-            discount: vec![0.99; BATCH],
-            next_obs: v(BATCH * OBS),
-            next_act: v(BATCH * ACT),
-            next_act_valid: vec![1.0; BATCH],
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Metrics {
-    td: [f32; 2],
-    cql: [f32; 2],
-    policy: f32,
-    alpha: f32,
 }
 
 struct Cql {
@@ -324,52 +275,8 @@ impl Cql {
     }
 }
 
-/// `(steal, total)` jiffies of the `cpu` line of /proc/stat.
-fn cpu_ticks() -> (u64, u64) {
-    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    let line = stat.lines().next().unwrap_or_default();
-    let v: Vec<u64> = line.split_whitespace().skip(1).take(8).filter_map(|x| x.parse().ok()).collect();
-    if v.len() < 8 { (0, 0) } else { (v[7], v.iter().sum()) }
-}
-
-struct Args {
-    hidden: usize,
-    warmup: usize,
-    iters: usize,
-    repeats: usize,
-    check: usize,
-    lr: f64,
-}
-
-fn parse_args() -> Args {
-    let mut a = Args { hidden: 256, warmup: 5, iters: 20, repeats: 3, check: 0, lr: 3e-4 };
-    let argv: Vec<String> = std::env::args().skip(1).collect();
-    let mut it = argv.iter();
-    while let Some(flag) = it.next() {
-        let mut value = || it.next().unwrap_or_else(|| panic!("{flag} needs a value")).clone();
-        let num = |s: String| s.parse::<usize>().unwrap_or_else(|_| panic!("{flag}: not a number: {s}"));
-        match flag.as_str() {
-            "--hidden" => a.hidden = num(value()),
-            "--warmup" => a.warmup = num(value()),
-            "--iters" => a.iters = num(value()),
-            "--repeats" => a.repeats = num(value()),
-            "--check" => a.check = num(value()),
-            "--lr" => a.lr = value().parse().unwrap_or_else(|_| panic!("--lr: not a number")),
-            "--help" | "-h" => {
-                println!(
-                    "burn-cql-bench [--hidden N] [--warmup N] [--iters N] [--repeats N] [--check UPDATES] \
-                     [--lr LR (default 3e-4)]\nthreads: RAYON_NUM_THREADS"
-                );
-                std::process::exit(0);
-            }
-            other => panic!("unknown flag {other}"),
-        }
-    }
-    a
-}
-
 fn main() {
-    let args = parse_args();
+    let args = parse_args("burn-cql-bench", "", |_, _| false);
     let dev = Device::flex().autodiff();
     let threads = rayon::current_num_threads();
     let env = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into());
@@ -378,70 +285,11 @@ fn main() {
         h = args.hidden,
         lr = args.lr
     );
-    let mut data_rng = StdRng::seed_from_u64(1);
-    let mut cql = Cql::new(args.hidden, args.lr, 0, &dev);
-
-    if args.check > 0 {
-        let batch = HostBatch::random(&mut data_rng);
-        for i in 0..=args.check {
-            let (next, m) = cql.update(&batch);
-            cql = next;
-            let all = [m.td[0], m.td[1], m.cql[0], m.cql[1], m.policy, m.alpha];
-            assert!(all.iter().all(|v| v.is_finite()), "non-finite loss at update {i}: {m:?}");
-            if i % (args.check / 4).max(1) == 0 {
-                println!(
-                    "{config}: check update {i:4}: critic loss (TD + CQL) q1 {:.4} q2 {:.4} (TD {:.5} / {:.5}, CQL {:.4} / {:.4}), policy {:.4}, alpha {:.4}",
-                    m.td[0] + m.cql[0],
-                    m.td[1] + m.cql[1],
-                    m.td[0],
-                    m.td[1],
-                    m.cql[0],
-                    m.cql[1],
-                    m.policy,
-                    m.alpha
-                );
-            }
-        }
-        return;
-    }
-
-    let pool: Vec<HostBatch> = (0..8).map(|_| HostBatch::random(&mut data_rng)).collect();
-    let mut n = 0usize;
-    let mut step = |cql: Cql| -> (Cql, Metrics) {
-        n += 1;
-        cql.update(&pool[n % pool.len()])
-    };
-    for _ in 0..args.warmup {
-        cql = step(cql).0;
-    }
-    let (s0, t0) = cpu_ticks();
-    let mut rates = Vec::new();
-    let mut last = None;
-    for _ in 0..args.repeats {
-        let start = Instant::now();
-        for _ in 0..args.iters {
-            let (next, m) = step(cql);
-            cql = next;
-            last = Some(m);
-        }
-        rates.push(args.iters as f64 / start.elapsed().as_secs_f64());
-    }
-    let (s1, t1) = cpu_ticks();
-    let steal = 100.0 * (s1 - s0) as f64 / (t1 - t0).max(1) as f64;
-    let mut sorted = rates.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let m = last.expect("at least one timed update");
-    let rates: Vec<String> = rates.iter().map(|r| format!("{r:.2}")).collect();
-    println!(
-        "{config}: {median:.2} updates/s (median of {}×{} after {} warm-up; repeats {}), steal {steal:.1} %, last losses td {:.4}/{:.4} cql {:.3}/{:.3}",
-        args.repeats,
-        args.iters,
-        args.warmup,
-        rates.join(" "),
-        m.td[0],
-        m.td[1],
-        m.cql[0],
-        m.cql[1]
-    );
+    // `update` takes the modules by value (burn's optimisers do); hand them back each time.
+    let mut cql = Some(Cql::new(args.hidden, args.lr, 0, &dev));
+    let Ok(()) = run(&args, &config, |batch| {
+        let (next, m) = cql.take().expect("put back after every update").update(batch);
+        cql = Some(next);
+        Ok::<_, Infallible>(m)
+    });
 }

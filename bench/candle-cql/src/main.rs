@@ -30,22 +30,14 @@
 //! `cargo run --release -- --hidden 256 --warmup 5 --iters 20 --repeats 3 --critics separate`
 //! `cargo run --release -- --check 200 --hidden 64`
 
-use std::time::Instant;
-
 use candle_core::backprop::GradStore;
 use candle_core::{D, Device, Result, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use cql_bench_harness::{
+    ACT, BATCH, CQL_WEIGHT, HALF_LN_2PI, HostBatch, K, Metrics, OBS, TARGET_ENTROPY, TAU, init_weights, parse_args, run,
+};
 use rand::{Rng, SeedableRng, rngs::StdRng};
-use rand_distr::{Normal, StandardNormal};
-
-const OBS: usize = 4;
-const ACT: usize = 1;
-const BATCH: usize = 256;
-const K: usize = 10;
-const TAU: f64 = 5e-3;
-const CQL_WEIGHT: f64 = 5.0;
-const TARGET_ENTROPY: f64 = -(ACT as f64);
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+use rand_distr::StandardNormal;
 
 /// How the two critics are laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -106,16 +98,7 @@ fn init_vars(widths: &[usize], stack: usize, rng: &mut StdRng, dev: &Device) -> 
     for l in 0..widths.len() - 1 {
         let (fi, fo) = (widths[l], widths[l + 1]);
         let last = l == widths.len() - 2;
-        let data: Vec<f32> = (0..stack * fi * fo)
-            .map(|_| {
-                if last {
-                    let limit = (3.0 * 1e-2 / fi as f32).sqrt();
-                    rng.random_range(-limit..limit)
-                } else {
-                    rng.sample::<f32, _>(Normal::new(0.0, 1.0 / (fi as f32).sqrt()).expect("std > 0"))
-                }
-            })
-            .collect();
+        let data = init_weights(fi, stack * fi * fo, last, rng);
         let (wv, bv) = if stack == 1 {
             (Var::from_vec(data, (fi, fo), dev)?, Var::zeros(fo, candle_core::DType::F32, dev)?)
         } else {
@@ -166,33 +149,6 @@ impl Critics {
     }
 }
 
-/// One n-step batch on the host, as the learner receives it.
-struct HostBatch {
-    obs: Vec<f32>,
-    act: Vec<f32>,
-    reward: Vec<f32>,
-    discount: Vec<f32>,
-    next_obs: Vec<f32>,
-    next_act: Vec<f32>,
-    next_act_valid: Vec<f32>,
-}
-
-impl HostBatch {
-    /// Random columns in the ranges of `stride bench learner`.
-    fn random(rng: &mut StdRng) -> Self {
-        let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-0.9f32..0.9)).collect() };
-        HostBatch {
-            obs: v(BATCH * OBS),
-            act: v(BATCH * ACT),
-            reward: v(BATCH),
-            discount: vec![0.99; BATCH],
-            next_obs: v(BATCH * OBS),
-            next_act: v(BATCH * ACT),
-            next_act_valid: vec![1.0; BATCH],
-        }
-    }
-}
-
 /// What the critic losses read besides the critics' outputs.
 struct CriticLosses<'a> {
     /// `[1, B]` TD target.
@@ -218,15 +174,6 @@ impl CriticLosses<'_> {
         let cql = ((lse - q_data)?.broadcast_mul(self.valid)?.sum(1)? * (CQL_WEIGHT / self.valid_count))?;
         Ok((td, cql))
     }
-}
-
-/// Losses of one update (before the parameters moved).
-#[derive(Debug, Clone, Copy)]
-struct Metrics {
-    td: [f32; 2],
-    cql: [f32; 2],
-    policy: f32,
-    alpha: f32,
 }
 
 struct Cql {
@@ -425,138 +372,33 @@ impl Critics {
     }
 }
 
-/// `(steal, total)` jiffies of the `cpu` line of /proc/stat.
-fn cpu_ticks() -> (u64, u64) {
-    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    let line = stat.lines().next().unwrap_or_default();
-    let v: Vec<u64> = line.split_whitespace().skip(1).take(8).filter_map(|x| x.parse().ok()).collect();
-    if v.len() < 8 { (0, 0) } else { (v[7], v.iter().sum()) }
-}
-
-struct Args {
-    hidden: usize,
-    warmup: usize,
-    iters: usize,
-    repeats: usize,
-    layout: Layout,
-    check: usize,
-    lr: f64,
-}
-
-fn parse_args() -> Args {
-    let mut a = Args { hidden: 256, warmup: 5, iters: 20, repeats: 3, layout: Layout::Separate, check: 0, lr: 3e-4 };
-    let argv: Vec<String> = std::env::args().skip(1).collect();
-    let mut it = argv.iter();
-    while let Some(flag) = it.next() {
-        let mut value = || it.next().unwrap_or_else(|| panic!("{flag} needs a value")).clone();
-        let num = |s: String| s.parse::<usize>().unwrap_or_else(|_| panic!("{flag}: not a number: {s}"));
-        match flag.as_str() {
-            "--hidden" => a.hidden = num(value()),
-            "--warmup" => a.warmup = num(value()),
-            "--iters" => a.iters = num(value()),
-            "--repeats" => a.repeats = num(value()),
-            "--check" => a.check = num(value()),
-            "--lr" => a.lr = value().parse().unwrap_or_else(|_| panic!("--lr: not a number")),
-            "--critics" => {
-                a.layout = match value().as_str() {
-                    "separate" => Layout::Separate,
-                    "ensemble" => Layout::Ensemble,
-                    "threads" => Layout::Threads,
-                    other => panic!("--critics separate|ensemble|threads, not {other}"),
-                }
-            }
-            "--help" | "-h" => {
-                println!(
-                    "candle-cql-bench [--hidden N] [--warmup N] [--iters N] [--repeats N] \
-                     [--critics separate|ensemble|threads] [--check UPDATES] [--lr LR (default 3e-4)]\nthreads: RAYON_NUM_THREADS"
-                );
-                std::process::exit(0);
-            }
-            other => panic!("unknown flag {other}"),
-        }
-    }
-    a
-}
-
 fn main() -> Result<()> {
-    let args = parse_args();
+    let mut layout = Layout::Separate;
+    let args = parse_args("candle-cql-bench", "[--critics separate|ensemble|threads] ", |flag, value| match flag {
+        "--critics" => {
+            layout = match value().as_str() {
+                "separate" => Layout::Separate,
+                "ensemble" => Layout::Ensemble,
+                "threads" => Layout::Threads,
+                other => panic!("--critics separate|ensemble|threads, not {other}"),
+            };
+            true
+        }
+        _ => false,
+    });
     let dev = Device::Cpu;
     let threads = candle_core::utils::get_num_threads();
     let env = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into());
-    let layout = match args.layout {
+    let layout_name = match layout {
         Layout::Separate => "separate",
         Layout::Ensemble => "ensemble",
         Layout::Threads => "threads",
     };
     let config = format!(
-        "candle 0.11.1 cpu, hidden {h}-{h}, critics {layout}, lr {lr}, threads {threads} (RAYON_NUM_THREADS={env})",
+        "candle 0.11.1 cpu, hidden {h}-{h}, critics {layout_name}, lr {lr}, threads {threads} (RAYON_NUM_THREADS={env})",
         h = args.hidden,
         lr = args.lr
     );
-    let mut data_rng = StdRng::seed_from_u64(1);
-    let mut cql = Cql::new(args.hidden, args.layout, args.lr, 0, &dev)?;
-
-    if args.check > 0 {
-        // Fixed batch: losses finite, critic loss (TD + CQL) falls.
-        let batch = HostBatch::random(&mut data_rng);
-        for i in 0..=args.check {
-            let m = cql.update(&batch)?;
-            let all = [m.td[0], m.td[1], m.cql[0], m.cql[1], m.policy, m.alpha];
-            assert!(all.iter().all(|v| v.is_finite()), "non-finite loss at update {i}: {m:?}");
-            if i % (args.check / 4).max(1) == 0 {
-                println!(
-                    "{config}: check update {i:4}: critic loss (TD + CQL) q1 {:.4} q2 {:.4} (TD {:.5} / {:.5}, CQL {:.4} / {:.4}), policy {:.4}, alpha {:.4}",
-                    m.td[0] + m.cql[0],
-                    m.td[1] + m.cql[1],
-                    m.td[0],
-                    m.td[1],
-                    m.cql[0],
-                    m.cql[1],
-                    m.policy,
-                    m.alpha
-                );
-            }
-        }
-        return Ok(());
-    }
-
-    // A pool of host batches, each uploaded afresh per update.
-    let pool: Vec<HostBatch> = (0..8).map(|_| HostBatch::random(&mut data_rng)).collect();
-    let mut n = 0usize;
-    let mut step = |cql: &mut Cql| -> Result<Metrics> {
-        n += 1;
-        cql.update(&pool[n % pool.len()])
-    };
-    for _ in 0..args.warmup {
-        step(&mut cql)?;
-    }
-    let (s0, t0) = cpu_ticks();
-    let mut rates = Vec::new();
-    let mut last = None;
-    for _ in 0..args.repeats {
-        let start = Instant::now();
-        for _ in 0..args.iters {
-            last = Some(step(&mut cql)?);
-        }
-        rates.push(args.iters as f64 / start.elapsed().as_secs_f64());
-    }
-    let (s1, t1) = cpu_ticks();
-    let steal = 100.0 * (s1 - s0) as f64 / (t1 - t0).max(1) as f64;
-    let mut sorted = rates.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let m = last.expect("at least one timed update");
-    let rates: Vec<String> = rates.iter().map(|r| format!("{r:.2}")).collect();
-    println!(
-        "{config}: {median:.2} updates/s (median of {}×{} after {} warm-up; repeats {}), steal {steal:.1} %, last losses td {:.4}/{:.4} cql {:.3}/{:.3}",
-        args.repeats,
-        args.iters,
-        args.warmup,
-        rates.join(" "),
-        m.td[0],
-        m.td[1],
-        m.cql[0],
-        m.cql[1]
-    );
-    Ok(())
+    let mut cql = Cql::new(args.hidden, layout, args.lr, 0, &dev)?;
+    run(&args, &config, |batch| cql.update(batch))
 }

@@ -47,6 +47,9 @@ fn the_default_loop_runs_small() -> anyhow::Result<()> {
         let eval = std::fs::read_to_string(run_dir.join(format!("eval-{id}.jsonl")))?;
         assert!(eval.contains("\"policy_version\":3"), "evaluator {id} played the final version");
     }
+    let grid = std::fs::read_to_string(run_dir.join("q-grid.jsonl"))?;
+    assert_eq!(grid.lines().count(), 3, "one Q grid per δt from the final checkpoint");
+    assert!(grid.lines().all(|l| l.contains("\"step\":300")), "{grid}");
     assert!(services_with_prefix(&format!("stride/run-{pid}")).is_empty());
     Ok(())
 }

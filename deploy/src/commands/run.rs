@@ -331,6 +331,7 @@ fn train_and_evaluate(
     }
     sup.stop_all(&evaluators, GRACE);
     sup.stop_all(&[learner_idx], GRACE);
+    write_pendulum_q_grid(config, &learner);
 
     let mut table = String::new();
     let _ = writeln!(
@@ -376,6 +377,25 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         return emit(&toml::to_string_pretty(&config)?);
     }
     execute(config)
+}
+
+/// Q over the pendulum's state grid from the final checkpoint, for `stride
+/// plot` (the paper's figure 9); a run of another environment has none.
+fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerConfig) {
+    use crate::experiment::q_grid;
+    let (Some(dir), true) =
+        (&learner.checkpoint_dir, config.actors.iter().all(|a| a.env.name == stride_actor::EnvName::Pendulum))
+    else {
+        return;
+    };
+    let mut dts: Vec<f64> = config.actors.iter().map(|a| a.env.dt).collect();
+    dts.sort_by(|a, b| b.total_cmp(a));
+    dts.dedup();
+    let written = q_grid::pendulum_q_grid(learner, dir, &dts, &dts)
+        .and_then(|grids| q_grid::write_q_grid(&config.run_dir.join("q-grid.jsonl"), &grids));
+    if let Err(e) = written {
+        tracing::warn!(error = format!("{e:#}"), "no Q grid for this run");
+    }
 }
 
 /// Runs the whole multi-process job of a validated `config`.

@@ -16,6 +16,18 @@ use stride_actor::ActorConfig;
 use stride_learner::LearnerConfig;
 use stride_replay::ReplayConfig;
 
+/// The distinct δts of `actors`, coarsest first.
+pub fn distinct_dts(actors: &[ActorConfig]) -> Vec<f64> {
+    let mut dts: Vec<f64> = Vec::new();
+    for actor in actors {
+        if !dts.iter().any(|d| (d - actor.env.dt).abs() < 1e-12) {
+            dts.push(actor.env.dt);
+        }
+    }
+    dts.sort_by(|a, b| b.total_cmp(a));
+    dts
+}
+
 /// The embedded default run.
 pub const DEFAULT_RUN_CONFIG: &str = include_str!("../configs/default.toml");
 

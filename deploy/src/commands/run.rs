@@ -144,13 +144,21 @@ impl Progress {
     }
 }
 
+/// The per-episode JSON lines an actor appended to `path` (none if it has
+/// not written any yet; a torn last line is skipped).
+pub(crate) fn episode_records(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .collect()
+}
+
 /// Mean `return` of the JSON lines in `path` (per-episode actor metrics),
 /// restricted to `version` if given; also the number of episodes used.
 fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> (f64, usize) {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let mut returns: Vec<f64> = text
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    let mut returns: Vec<f64> = episode_records(path)
+        .into_iter()
         .filter(|v| version.is_none_or(|want| v["policy_version"].as_u64() == Some(want)))
         .filter_map(|v| v["return"].as_f64())
         .collect();
@@ -388,9 +396,7 @@ fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerCo
     else {
         return;
     };
-    let mut dts: Vec<f64> = config.actors.iter().map(|a| a.env.dt).collect();
-    dts.sort_by(|a, b| b.total_cmp(a));
-    dts.dedup();
+    let dts = crate::run_config::distinct_dts(&config.actors);
     let written = q_grid::pendulum_q_grid(learner, dir, &dts, &dts)
         .and_then(|grids| q_grid::write_q_grid(&config.run_dir.join("q-grid.jsonl"), &grids));
     if let Err(e) = written {

@@ -76,12 +76,7 @@ fn play(
     let _ = std::fs::remove_file(metrics);
     config.metrics_path = Some(metrics.to_owned());
     stride_actor::run(&config, stop)?;
-    let text = std::fs::read_to_string(metrics).with_context(|| format!("reading {}", metrics.display()))?;
-    Ok(text
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["return"].as_f64())
-        .collect())
+    Ok(run::episode_records(metrics).iter().filter_map(|v| v["return"].as_f64()).collect())
 }
 
 /// Writes `reference.json` unless it exists: the dataset's episode returns and
@@ -101,17 +96,15 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     std::fs::create_dir_all(&scratch)?;
     let (mut scripted, mut random) = (BTreeMap::new(), BTreeMap::new());
     for dt in spec.dts() {
-        let Some(actor) = spec.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12) else { continue };
+        let Some(actor) = spec.actor_at(dt) else { continue };
         let clean = PolicyConfig { noise: Default::default(), ..actor.policy.clone() };
         let uniform = PolicyConfig { kind: PolicyKind::Random, ..PolicyConfig::default() };
         let n = spec.reference_episodes;
         scripted.insert(dt.to_string(), play(actor, clean, n, &scratch.join(format!("scripted-{dt}.jsonl")), stop)?);
         random.insert(dt.to_string(), play(actor, uniform, n, &scratch.join(format!("random-{dt}.jsonl")), stop)?);
     }
-    let episode_seconds =
-        spec.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS);
     let reference = serde_json::json!({
-        "episode_seconds": episode_seconds,
+        "episode_seconds": spec.episode_seconds(),
         "dts": spec.dts(),
         "policies": { "behaviour": behaviour, "scripted": scripted, "random": random },
     });

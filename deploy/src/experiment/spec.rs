@@ -152,14 +152,18 @@ impl ExperimentSpec {
 
     /// The distinct δts of the dataset, coarsest first.
     pub fn dts(&self) -> Vec<f64> {
-        let mut dts: Vec<f64> = Vec::new();
-        for actor in &self.dataset.actors {
-            if !dts.iter().any(|d| (d - actor.env.dt).abs() < 1e-12) {
-                dts.push(actor.env.dt);
-            }
-        }
-        dts.sort_by(|a, b| b.total_cmp(a));
-        dts
+        crate::run_config::distinct_dts(&self.dataset.actors)
+    }
+
+    /// The (first) dataset actor at `dt`: evaluators and reference policies
+    /// play its environment.
+    pub fn actor_at(&self, dt: f64) -> Option<&ActorConfig> {
+        self.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12)
+    }
+
+    /// Episode length of the dataset (and of every evaluation).
+    pub fn episode_seconds(&self) -> f64 {
+        self.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS)
     }
 
     /// Learners at once: `slots`, or one per core.

@@ -19,7 +19,7 @@ use stride_proto::pb::GetPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
 use tracing::info;
 
-use crate::commands::run::{evaluator, start_server, write_toml};
+use crate::commands::run::{episode_records, evaluator, start_server, write_toml};
 use crate::experiment::grid::{Unit, UnitRecord};
 use crate::experiment::q_grid;
 use crate::experiment::spec::{ExperimentSpec, Method};
@@ -49,12 +49,7 @@ pub struct UnitContext<'a> {
 
 /// Episodes in `path` played by the version published at `step`.
 fn episodes_at_step(path: &Path, step: u64) -> usize {
-    std::fs::read_to_string(path)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["policy_step"].as_u64() == Some(step))
-        .count()
+    episode_records(path).iter().filter(|v| v["policy_step"].as_u64() == Some(step)).count()
 }
 
 /// The learner config of `unit`.
@@ -88,8 +83,7 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
     }
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
-    let episode_seconds =
-        spec.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS);
+    let episode_seconds = spec.episode_seconds();
     let mut record = UnitRecord {
         method: unit.method.name().into(),
         seed: unit.seed,
@@ -112,7 +106,7 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
     let mut evaluators = Vec::new();
     let mut eval_files = Vec::new();
     for (i, &dt) in unit.eval_dts.iter().enumerate() {
-        let Some(actor) = spec.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12) else {
+        let Some(actor) = spec.actor_at(dt) else {
             bail!("no dataset actor at δt {dt} to evaluate with");
         };
         let metrics = dir.join(format!("eval-{dt}.jsonl"));

@@ -262,11 +262,8 @@ fn collect_into(
     let mut watch = match (&config.policy.kind, &config.policy.learner) {
         (crate::policy::PolicyKind::Learned, Some(addr)) => {
             let watch = crate::policy::PolicyWatch::start(addr, config.policy.deterministic)?;
-            if !watch.wait_for_first(config.wait_for_replay(), shutdown) {
-                if shutdown.load(Ordering::Relaxed) {
-                    return Ok(StopReason::Shutdown);
-                }
-                return Err(ActorError::NeedsLearner);
+            if !watch.wait_for_first(config.wait_for_learner(), shutdown)? {
+                return Ok(StopReason::Shutdown);
             }
             Some(watch)
         }

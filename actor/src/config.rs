@@ -67,6 +67,12 @@ pub struct ActorConfig {
     /// How long to wait for the replay to subscribe before giving up, seconds.
     #[serde(default = "default_wait_for_replay_seconds")]
     pub wait_for_replay_seconds: f64,
+    /// How long a learned policy waits for a learner that does not answer
+    /// (neither its policy stream nor its gRPC health check) before the actor
+    /// gives up, seconds. A learner that answers is waited for as long as it
+    /// takes to publish its first version.
+    #[serde(default = "default_wait_for_learner_seconds")]
+    pub wait_for_learner_seconds: f64,
     /// Minimum gap between two per-episode info log lines, seconds (0 logs every episode).
     #[serde(default = "default_log_interval_seconds")]
     pub log_interval_seconds: f64,
@@ -126,6 +132,9 @@ fn default_notify_interval_ms() -> f64 {
 }
 fn default_wait_for_replay_seconds() -> f64 {
     30.0
+}
+fn default_wait_for_learner_seconds() -> f64 {
+    60.0
 }
 fn default_log_interval_seconds() -> f64 {
     5.0
@@ -188,6 +197,7 @@ impl ActorConfig {
             realtime: false,
             notify_interval_ms: default_notify_interval_ms(),
             wait_for_replay_seconds: default_wait_for_replay_seconds(),
+            wait_for_learner_seconds: default_wait_for_learner_seconds(),
             log_interval_seconds: default_log_interval_seconds(),
             publish: true,
             metrics_path: None,
@@ -219,6 +229,7 @@ impl ActorConfig {
         for (field, value) in [
             ("notify_interval_ms", self.notify_interval_ms / 1000.0),
             ("wait_for_replay_seconds", self.wait_for_replay_seconds),
+            ("wait_for_learner_seconds", self.wait_for_learner_seconds),
             ("log_interval_seconds", self.log_interval_seconds),
         ] {
             if Duration::try_from_secs_f64(value).is_err() {
@@ -236,6 +247,11 @@ impl ActorConfig {
     /// [`Self::wait_for_replay_seconds`] as a duration (0 if invalid; validate first).
     pub fn wait_for_replay(&self) -> Duration {
         Duration::try_from_secs_f64(self.wait_for_replay_seconds).unwrap_or_default()
+    }
+
+    /// [`Self::wait_for_learner_seconds`] as a duration (0 if invalid; validate first).
+    pub fn wait_for_learner(&self) -> Duration {
+        Duration::try_from_secs_f64(self.wait_for_learner_seconds).unwrap_or_default()
     }
 
     /// [`Self::log_interval_seconds`] as a duration (0 if invalid; validate first).

@@ -87,6 +87,20 @@ pub enum ActorError {
     #[error("policy kind `learned` needs a learner that supplies policy weights; none is connected")]
     NeedsLearner,
 
+    /// A learned policy's learner stopped answering before it sent a first version.
+    #[error(
+        "the learner at {learner} has not answered for {:.0} s ({reason}); no policy version to act with",
+        silent.as_secs_f64()
+    )]
+    LearnerUnreachable {
+        /// The learner's address.
+        learner: String,
+        /// How long it has been silent.
+        silent: Duration,
+        /// The last failure (connect, health check, stream).
+        reason: String,
+    },
+
     /// The learned policy refused the observation (or its weights are unusable).
     #[error("learned policy: {0}")]
     Policy(String),

@@ -7,6 +7,8 @@
 //! - [`shutdown`] — SIGINT/SIGTERM as a flag and as a future.
 //! - [`run_config`] — the TOML of a multi-process run, with the embedded default.
 //! - [`supervisor`] — child processes of a run, killed when dropped.
+//! - [`launch`] — starting services and actors, waiting for them, a learner
+//!   with its evaluators (shared by `run` and `experiment`).
 //! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
 //! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.
@@ -14,6 +16,7 @@
 pub mod cli;
 pub mod commands;
 pub mod experiment;
+pub mod launch;
 pub mod logging;
 pub mod run_config;
 pub mod shutdown;

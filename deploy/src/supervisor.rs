@@ -2,8 +2,12 @@
 //! end, error or panic) every child still running gets SIGTERM, then SIGKILL
 //! after a grace period, so no run leaves orphans behind.
 //!
+//! Every check polls every child, so a child that exits is reaped at once
+//! (no zombie waits for the end of the run), and the checks name the child
+//! that ended, its exit status and its log file.
+//!
 //! # Layout
-//! - [`Supervisor`] — spawn, poll, terminate.
+//! - [`Supervisor`] — spawn, poll, check, terminate.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -62,6 +66,40 @@ impl Supervisor {
         Ok(managed.status)
     }
 
+    /// Reaps every child that has exited (so none stays a zombie).
+    pub fn reap(&mut self) {
+        for idx in 0..self.children.len() {
+            let _ = self.poll(idx);
+        }
+    }
+
+    /// Reaps every child; an error naming the first of `needed` that has
+    /// exited at all (they must run until the supervisor stops them) and the
+    /// first of `finite` that has exited unsuccessfully (they may end, but well).
+    pub fn check(&mut self, needed: &[usize], finite: &[usize]) -> anyhow::Result<()> {
+        self.reap();
+        for &idx in needed {
+            if let Some(status) = self.children[idx].status {
+                let Managed { name, log, .. } = &self.children[idx];
+                anyhow::bail!("{name} exited early ({status}); see {}", log.display());
+            }
+        }
+        for &idx in finite {
+            if let Some(status) = self.children[idx].status
+                && !status.success()
+            {
+                let Managed { name, log, .. } = &self.children[idx];
+                anyhow::bail!("{name} failed ({status}); see {}", log.display());
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether child `idx` has exited (reaping it if so).
+    pub fn exited(&mut self, idx: usize) -> bool {
+        matches!(self.poll(idx), Ok(Some(_)))
+    }
+
     /// Name and log file of child `idx`.
     pub fn describe(&self, idx: usize) -> (&str, &Path) {
         (&self.children[idx].name, &self.children[idx].log)
@@ -116,5 +154,50 @@ impl Supervisor {
 impl Drop for Supervisor {
     fn drop(&mut self) {
         self.shutdown_all(GRACE);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sh(sup: &mut Supervisor, name: &str, script: &str, dir: &Path) -> usize {
+        let args = vec!["-c".to_owned(), script.to_owned()];
+        sup.spawn(name, Path::new("/bin/sh"), &args, &dir.join(format!("{name}.log"))).expect("spawn sh")
+    }
+
+    /// Polls `check` until it fails (the children below end within milliseconds).
+    fn first_failure(sup: &mut Supervisor, needed: &[usize], finite: &[usize]) -> String {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Err(e) = sup.check(needed, finite) {
+                return e.to_string();
+            }
+            assert!(Instant::now() < deadline, "no child ended");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    #[test]
+    fn a_needed_child_that_exits_is_named_with_status_and_log() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut sup = Supervisor::default();
+        let server = sh(&mut sup, "learner", "sleep 30", dir.path());
+        let quitter = sh(&mut sup, "eval-0", "exit 0", dir.path());
+        let err = first_failure(&mut sup, &[server, quitter], &[]);
+        assert!(err.starts_with("eval-0 exited early (exit status: 0); see "), "{err}");
+        assert!(err.ends_with("eval-0.log"), "{err}");
+        assert!(!sup.exited(server));
+    }
+
+    #[test]
+    fn a_finite_child_may_succeed_but_not_fail() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut sup = Supervisor::default();
+        let ok = sh(&mut sup, "random-0", "exit 0", dir.path());
+        let bad = sh(&mut sup, "random-1", "sleep 0.2; exit 3", dir.path());
+        let err = first_failure(&mut sup, &[], &[ok, bad]);
+        assert!(err.starts_with("random-1 failed (exit status: 3)"), "{err}");
+        assert!(sup.exited(ok) && sup.exited(bad));
     }
 }

@@ -97,15 +97,18 @@ impl PolicyService for PolicyGrpc {
     type WatchPolicyStream = VersionStream;
 
     async fn watch_policy(&self, request: Request<WatchPolicyRequest>) -> Result<Response<VersionStream>, Status> {
+        // `None` until the first send: version 0 is a version like any other
+        // (an `after = 0` default once hid it, so a subscriber waited for the
+        // first publication after update 0; issue 8).
         let mut after = request.get_ref().after_version;
         let mut rx = self.hub.subscribe();
         let stream = async_stream_versions(move |tx| async move {
             loop {
                 let current = rx.borrow_and_update().clone();
                 if let Some(p) = current
-                    && p.version.version > after
+                    && after.is_none_or(|a| p.version.version > a)
                 {
-                    after = p.version.version;
+                    after = Some(p.version.version);
                     if tx.send(Ok(p.version.clone())).await.is_err() {
                         return;
                     }
@@ -151,4 +154,74 @@ where
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     tokio::spawn(f(tx));
     Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use rand::SeedableRng;
+    use rand_pcg::Pcg64Mcg;
+    use tokio_stream::StreamExt;
+
+    use super::*;
+    use crate::linear::Init;
+    use crate::mlp::Mlp;
+    use crate::tanh_gaussian::TanhGaussianHead;
+
+    fn weights(version: u64) -> PolicyWeights {
+        let mut rng = Pcg64Mcg::seed_from_u64(version);
+        PolicyWeights {
+            net: Mlp::new(&[3, 8, 2], Init::LecunNormal, Init::LecunNormal, &mut rng),
+            head: TanhGaussianHead::new(1),
+            obs_dim: 3,
+            dt: None,
+            action_scale: 2.0,
+            version,
+            step: version * 10,
+        }
+    }
+
+    async fn next_version(stream: &mut VersionStream) -> Option<u64> {
+        match tokio::time::timeout(Duration::from_millis(300), stream.next()).await {
+            Ok(Some(Ok(v))) => Some(v.version),
+            _ => None,
+        }
+    }
+
+    #[tokio::test]
+    async fn a_new_watcher_gets_version_zero_at_once() -> Result<(), Box<dyn std::error::Error>> {
+        tokio::time::timeout(Duration::from_secs(10), async {
+            let hub = Arc::new(PolicyHub::default());
+            hub.publish(weights(0))?;
+            let service = PolicyGrpc::new(Arc::clone(&hub));
+            let mut fresh =
+                service.watch_policy(Request::new(WatchPolicyRequest { after_version: None })).await?.into_inner();
+            assert_eq!(next_version(&mut fresh).await, Some(0), "the untrained policy is a version too");
+            // A client resuming after version 0 waits for the next one.
+            let mut resumed =
+                service.watch_policy(Request::new(WatchPolicyRequest { after_version: Some(0) })).await?.into_inner();
+            assert_eq!(next_version(&mut resumed).await, None);
+            hub.publish(weights(1))?;
+            assert_eq!(next_version(&mut resumed).await, Some(1));
+            assert_eq!(next_version(&mut fresh).await, Some(1));
+            Ok(())
+        })
+        .await?
+    }
+
+    #[tokio::test]
+    async fn a_watcher_before_the_first_publication_waits_for_it() -> Result<(), Box<dyn std::error::Error>> {
+        tokio::time::timeout(Duration::from_secs(10), async {
+            let hub = Arc::new(PolicyHub::default());
+            let service = PolicyGrpc::new(Arc::clone(&hub));
+            let mut early =
+                service.watch_policy(Request::new(WatchPolicyRequest { after_version: None })).await?.into_inner();
+            assert_eq!(next_version(&mut early).await, None);
+            hub.publish(weights(0))?;
+            assert_eq!(next_version(&mut early).await, Some(0));
+            Ok(())
+        })
+        .await?
+    }
 }

@@ -8,7 +8,8 @@
 //! - [`ChildGuard`] — a child process that is SIGTERMed, then killed, on drop.
 //! - [`start_service`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
-//! - [`children_of`] — the child processes of a process (orphan checks).
+//! - [`children_of`], [`zombie_children_of`] — the child processes of a
+//!   process (orphan and reaping checks).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -182,13 +183,24 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
 
 /// The pids of processes whose parent is `parent`.
 pub fn children_of(parent: u32) -> Vec<u32> {
+    children_in_state(parent, |_| true)
+}
+
+/// The pids of exited, unreaped children of `parent` (state `Z`).
+pub fn zombie_children_of(parent: u32) -> Vec<u32> {
+    children_in_state(parent, |state| state == "Z")
+}
+
+fn children_in_state(parent: u32, keep: impl Fn(&str) -> bool) -> Vec<u32> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
         let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
         // Fields after the command name: state, ppid, …
-        let ppid = stat.rsplit(')').next().and_then(|rest| rest.split_whitespace().nth(1)).and_then(|p| p.parse().ok());
-        if ppid == Some(parent) {
+        let mut fields = stat.rsplit(')').next().unwrap_or_default().split_whitespace();
+        let state = fields.next().unwrap_or_default();
+        let ppid = fields.next().and_then(|p| p.parse().ok());
+        if ppid == Some(parent) && keep(state) {
             out.push(pid);
         }
     }

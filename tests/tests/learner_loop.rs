@@ -91,7 +91,7 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     )?;
 
     // Every version arrives on the watch stream, in order, without restart.
-    let mut watch = policy.watch_policy(WatchPolicyRequest { after_version: 0 }).await?.into_inner();
+    let mut watch = policy.watch_policy(WatchPolicyRequest { after_version: None }).await?.into_inner();
     let final_version = UPDATES / PUBLISH_EVERY;
     let mut seen = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(240);

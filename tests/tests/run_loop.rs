@@ -1,12 +1,51 @@
 //! `stride run` end to end on a tiny config: collection, training, evaluation
-//! and the comparison table; and a SIGTERM in the middle of training that stops
-//! every process and leaves no iceoryx2 service of the run behind.
+//! and the comparison table; a learner that publishes only at its end; an
+//! evaluator killed mid-run, which fails the run with its name; and a SIGTERM
+//! in the middle of training that stops every process and leaves no iceoryx2
+//! service of the run behind. No child is left a zombie in any of them.
 
 use std::time::{Duration, Instant};
 
-use stride_tests::{ChildGuard, children_of, services_with_prefix};
+use stride_tests::{ChildGuard, children_of, services_with_prefix, zombie_children_of};
+
+/// Waits until `pid` has no zombie child (an exited child the supervisor has
+/// not reaped); the supervisor polls every child several times a second.
+fn assert_no_zombies(pid: u32) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !zombie_children_of(pid).is_empty() {
+        assert!(Instant::now() < deadline, "zombie children of {pid}: {:?}", zombie_children_of(pid));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The child of `parent` whose command line names `needle`.
+fn child_running(parent: u32, needle: &str) -> Option<u32> {
+    children_of(parent).into_iter().find(|child| {
+        std::fs::read(format!("/proc/{child}/cmdline")).is_ok_and(|cmd| String::from_utf8_lossy(&cmd).contains(needle))
+    })
+}
+
+/// Starts a run in `dir` whose learner trains a million updates and waits
+/// until it trains (its learner wrote metrics); the run, its dir and its pid.
+fn start_endless_training(dir: &std::path::Path) -> anyhow::Result<(ChildGuard, std::path::PathBuf, u32)> {
+    let run_dir = dir.join("run");
+    let config = dir.join("long.toml");
+    std::fs::write(&config, tiny_config(&run_dir, 1_000_000))?;
+    let run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.join("run.log"))?;
+    let pid = run.pid().expect("running");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !std::fs::read_to_string(run_dir.join("learner-metrics.jsonl")).is_ok_and(|m| !m.is_empty()) {
+        anyhow::ensure!(Instant::now() < deadline, "training never started:\n{}", run.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok((run, run_dir, pid))
+}
 
 fn tiny_config(run_dir: &std::path::Path, updates: u64) -> String {
+    tiny_config_publishing(run_dir, updates, 100)
+}
+
+fn tiny_config_publishing(run_dir: &std::path::Path, updates: u64, publish_every: u64) -> String {
     let actor = |id: u32, dt: f64| {
         format!(
             "[[actors]]\nactor_id = {id}\nseed = {}\nepisodes = 2\n[actors.env]\nname = \"pendulum\"\ndt = {dt}\n\
@@ -16,7 +55,7 @@ fn tiny_config(run_dir: &std::path::Path, updates: u64) -> String {
     };
     format!(
         "run_dir = \"{}\"\n\n[replay]\nlisten = \"127.0.0.1:0\"\nmin_size = 64\n\n[replay.record]\ndir = \"data\"\n\n{}{}{}\
-         [learner]\nhidden = [16, 16]\nbatch_size = 64\nupdates = {updates}\npublish_every = 100\nmetrics_every = 100\n\
+         [learner]\nhidden = [16, 16]\nbatch_size = 64\nupdates = {updates}\npublish_every = {publish_every}\nmetrics_every = 100\n\
          checkpoint_every = 100\n\n[evaluation]\nepisodes = 2\n",
         run_dir.display(),
         actor(0, 0.02),
@@ -57,17 +96,8 @@ fn the_default_loop_runs_small() -> anyhow::Result<()> {
 #[test]
 fn sigterm_stops_every_process_of_a_run() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
-    let run_dir = dir.path().join("run");
-    let config = dir.path().join("long.toml");
-    std::fs::write(&config, tiny_config(&run_dir, 1_000_000))?;
-    let mut run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.path().join("run.log"))?;
-    let pid = run.pid().expect("running");
-    // Wait until training runs: the learner, evaluators and baselines are up.
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while !std::fs::read_to_string(run_dir.join("learner-metrics.jsonl")).is_ok_and(|m| !m.is_empty()) {
-        anyhow::ensure!(Instant::now() < deadline, "training never started:\n{}", run.log());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    // Training runs: the learner, evaluators and baselines are up.
+    let (mut run, _run_dir, pid) = start_endless_training(dir.path())?;
     let children = children_of(pid);
     assert!(children.len() >= 5, "replay, learner and evaluators are children: {children:?}");
     run.terminate(Duration::from_secs(60))?;
@@ -80,5 +110,57 @@ fn sigterm_stops_every_process_of_a_run() -> anyhow::Result<()> {
         "{:?}",
         services_with_prefix(&format!("stride/run-{pid}"))
     );
+    Ok(())
+}
+
+#[test]
+fn a_learner_that_publishes_only_at_its_end_is_still_evaluated() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let run_dir = dir.path().join("run");
+    let config = dir.path().join("slow.toml");
+    // Version 0 at the start, version 1 at update 5000 (some seconds later):
+    // nothing in between, so evaluators must start with version 0.
+    std::fs::write(&config, tiny_config_publishing(&run_dir, 5000, 1_000_000))?;
+    let mut run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.path().join("run.log"))?;
+    let pid = run.pid().expect("running");
+    let status = run.wait(Duration::from_secs(300))?;
+    let log = run.log();
+    assert!(status.success(), "{log}");
+    assert!(log.contains("CQL adaptive v1"), "{log}");
+    for id in 0..3 {
+        let eval = std::fs::read_to_string(run_dir.join(format!("eval-{id}.jsonl")))?;
+        let final_episodes = eval.lines().filter(|l| l.contains("\"policy_version\":1,")).count();
+        assert_eq!(final_episodes, 2, "evaluator {id} played the final version twice:\n{eval}");
+        assert!(eval.contains("\"policy_version\":0,"), "evaluator {id} played version 0 while waiting:\n{eval}");
+    }
+    assert!(children_of(pid).is_empty());
+    Ok(())
+}
+
+#[test]
+fn an_evaluator_killed_mid_run_fails_the_run_with_its_name() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (mut run, run_dir, pid) = start_endless_training(dir.path())?;
+    // The random baselines finish their episodes early: they must be reaped.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while (0..3).any(|id| {
+        std::fs::read_to_string(run_dir.join(format!("random-{id}.jsonl"))).map_or(0, |t| t.lines().count()) < 2
+    }) {
+        anyhow::ensure!(Instant::now() < deadline, "baselines did not finish:\n{}", run.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_no_zombies(pid);
+    let children = children_of(pid);
+    let eval = child_running(pid, "eval-1.toml").expect("evaluator eval-1 runs");
+    std::process::Command::new("kill").arg("-KILL").arg(eval.to_string()).status()?;
+    // Within seconds, not after the million updates.
+    let status = run.wait(Duration::from_secs(60))?;
+    let log = run.log();
+    assert!(!status.success(), "{log}");
+    assert!(log.contains("eval-1 exited early (signal: 9"), "{log}");
+    assert!(log.contains("eval-1.log"), "names the evaluator's log:\n{log}");
+    for child in children {
+        assert!(!std::path::Path::new(&format!("/proc/{child}")).exists(), "child {child} left running or unreaped");
+    }
     Ok(())
 }

@@ -6,9 +6,16 @@
 //! so an episode is played by one version (evaluation returns are per version)
 //! and no restart is needed when the learner publishes.
 //!
+//! The learner serves version 0 (the untrained policy) as soon as it has found
+//! its tables, but that can take as long as the replay needs to fill up. So an
+//! actor waits for the first version for as long as the learner is alive
+//! (its stream is open or its gRPC health check answers), says what it waits
+//! for, and gives up only on a learner that has not answered for
+//! `give_up_after`.
+//!
 //! # Layout
 //! - [`PolicySource`] — supplies a policy with the learner's parameters.
-//! - [`PolicyWatch`] — the subscription and the latest version.
+//! - [`PolicyWatch`] — the subscription, the latest version and the learner's liveness.
 //! - [`LearnedPolicy`] — a [`BehaviourPolicy`] over the watched version.
 
 use std::sync::Arc;
@@ -22,11 +29,24 @@ use stride_learner::policy_weights::PolicyWeights;
 use stride_learner::tanh_gaussian::standard_normal;
 use stride_proto::pb::WatchPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
-use tracing::{info, warn};
+use stride_proto::tonic::transport::{Channel, Endpoint};
+use stride_proto::tonic_health::pb::health_check_response::ServingStatus;
+use stride_proto::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+use tracing::{debug, info, warn};
 
 use crate::env::EnvSpec;
 use crate::error::{ActorError, Result};
 use crate::policy::BehaviourPolicy;
+
+/// How often the learner's health is checked while its stream is quiet.
+const HEALTH_EVERY: Duration = Duration::from_secs(2);
+/// Bound on one connection attempt or health check.
+const CALL_TIMEOUT: Duration = Duration::from_secs(2);
+/// When a waiting actor first says what it waits for, and how often after that.
+const WAITING_FIRST_LOG: Duration = Duration::from_secs(2);
+const WAITING_LOG_EVERY: Duration = Duration::from_secs(10);
+/// The gRPC health service name of the learner's policy service.
+const POLICY_SERVICE: &str = "stride.v1.PolicyService";
 
 /// Supplies a behaviour policy built from a learner's parameters.
 pub trait PolicySource: Send {
@@ -36,10 +56,33 @@ pub trait PolicySource: Send {
 
 type Latest = Arc<Mutex<Option<Arc<PolicyWeights>>>>;
 
+/// When the learner last answered, and why it did not since.
+#[derive(Debug)]
+struct Liveness {
+    last_answer: Instant,
+    connected: bool,
+    last_error: Option<String>,
+}
+
+impl Liveness {
+    fn answered(&mut self) {
+        self.last_answer = Instant::now();
+        self.connected = true;
+        self.last_error = None;
+    }
+
+    fn failed(&mut self, error: String) {
+        self.connected = false;
+        self.last_error = Some(error);
+    }
+}
+
 /// The learner's newest policy version, kept current by a background thread.
 #[derive(Debug)]
 pub struct PolicyWatch {
+    addr: String,
     latest: Latest,
+    liveness: Arc<Mutex<Liveness>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     deterministic: bool,
@@ -49,31 +92,57 @@ impl PolicyWatch {
     /// Subscribes to the learner at `addr` (reconnecting if it goes away).
     pub fn start(addr: &str, deterministic: bool) -> Result<Self> {
         let latest: Latest = Arc::new(Mutex::new(None));
+        let liveness =
+            Arc::new(Mutex::new(Liveness { last_answer: Instant::now(), connected: false, last_error: None }));
         let stop = Arc::new(AtomicBool::new(false));
-        let (addr, shared, flag) = (addr.to_owned(), Arc::clone(&latest), Arc::clone(&stop));
+        let shared = Shared { addr: addr.to_owned(), latest: Arc::clone(&latest), liveness: Arc::clone(&liveness) };
+        let flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
             .name("policy-watch".into())
             .spawn(move || {
                 let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
                     Ok(r) => r,
-                    Err(e) => return warn!(error = %e, "policy watch cannot start"),
+                    Err(e) => {
+                        shared.liveness.lock().failed(format!("policy watch cannot start: {e}"));
+                        return warn!(error = %e, "policy watch cannot start");
+                    }
                 };
-                runtime.block_on(watch_loop(addr, shared, flag));
+                runtime.block_on(watch_loop(shared, flag));
             })
             .map_err(ActorError::Thread)?;
-        Ok(Self { latest, stop, thread: Some(thread), deterministic })
+        Ok(Self { addr: addr.to_owned(), latest, liveness, stop, thread: Some(thread), deterministic })
     }
 
-    /// Waits until a first version arrived; false on `timeout` or `shutdown`.
-    pub fn wait_for_first(&self, timeout: Duration, shutdown: &AtomicBool) -> bool {
+    /// Waits until a first version arrived: `Ok(true)` then, `Ok(false)` on
+    /// `shutdown`. Waits as long as the learner answers; an error once it has
+    /// not answered for `give_up_after`.
+    pub fn wait_for_first(&self, give_up_after: Duration, shutdown: &AtomicBool) -> Result<bool> {
         let start = Instant::now();
+        let mut next_log = start + WAITING_FIRST_LOG;
         while self.latest.lock().is_none() {
-            if shutdown.load(Ordering::Relaxed) || start.elapsed() >= timeout {
-                return false;
+            if shutdown.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            {
+                let live = self.liveness.lock();
+                let silent = live.last_answer.elapsed();
+                let reason = live.last_error.clone().unwrap_or_else(|| "no answer yet".into());
+                if !live.connected && silent >= give_up_after {
+                    return Err(ActorError::LearnerUnreachable { learner: self.addr.clone(), silent, reason });
+                }
+                if Instant::now() >= next_log {
+                    next_log = Instant::now() + WAITING_LOG_EVERY;
+                    let waited_seconds = start.elapsed().as_secs();
+                    if live.connected {
+                        info!(learner = %self.addr, waited_seconds, "waiting for the learner's first policy version (it answers health checks; it publishes version 0 once it has found its tables)");
+                    } else {
+                        warn!(learner = %self.addr, waited_seconds, silent_seconds = silent.as_secs(), %reason, give_up_after_seconds = give_up_after.as_secs(), "waiting for the learner's first policy version; the learner does not answer");
+                    }
+                }
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        true
+        Ok(true)
     }
 
     /// The newest version received.
@@ -91,41 +160,91 @@ impl Drop for PolicyWatch {
     }
 }
 
-async fn watch_loop(addr: String, latest: Latest, stop: Arc<AtomicBool>) {
-    let mut after = 0u64;
+/// What the watch thread shares with the actor.
+struct Shared {
+    addr: String,
+    latest: Latest,
+    liveness: Arc<Mutex<Liveness>>,
+}
+
+async fn connect(addr: &str) -> std::result::Result<Channel, String> {
+    let endpoint = Endpoint::from_shared(addr.to_owned()).map_err(|e| format!("bad learner address: {e}"))?;
+    endpoint.connect_timeout(CALL_TIMEOUT).connect().await.map_err(|e| format!("connect: {e}"))
+}
+
+/// Whether the learner's health service reports its policy service serving.
+async fn healthy(health: &mut HealthClient<Channel>) -> std::result::Result<(), String> {
+    let request = HealthCheckRequest { service: POLICY_SERVICE.into() };
+    match tokio::time::timeout(CALL_TIMEOUT, health.check(request)).await {
+        Err(_) => Err(format!("health check: no answer within {CALL_TIMEOUT:?}")),
+        Ok(Err(status)) => Err(format!("health check: {status}")),
+        Ok(Ok(r)) if r.get_ref().status == ServingStatus::Serving as i32 => Ok(()),
+        Ok(Ok(r)) => Err(format!("health check: status {}", r.get_ref().status)),
+    }
+}
+
+async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
+    // `None` asks for the current version (0 included); after a reconnect,
+    // only versions newer than the last one received.
+    let mut after: Option<u64> = None;
     while !stop.load(Ordering::Relaxed) {
-        let mut client = match PolicyServiceClient::connect(addr.clone()).await {
-            Ok(c) => c.max_decoding_message_size(64 << 20),
-            Err(_) => {
+        let channel = match connect(&shared.addr).await {
+            Ok(c) => c,
+            Err(e) => {
+                debug!(learner = %shared.addr, error = %e, "learner not reachable; retrying");
+                shared.liveness.lock().failed(e);
                 tokio::time::sleep(Duration::from_millis(200)).await;
                 continue;
             }
         };
+        let mut client = PolicyServiceClient::new(channel.clone()).max_decoding_message_size(64 << 20);
+        let mut health = HealthClient::new(channel);
         let mut stream = match client.watch_policy(WatchPolicyRequest { after_version: after }).await {
             Ok(s) => s.into_inner(),
             Err(e) => {
-                warn!(learner = %addr, error = %e, "watch refused; retrying");
+                warn!(learner = %shared.addr, error = %e, "watch refused; retrying");
+                shared.liveness.lock().failed(format!("watch refused: {e}"));
                 tokio::time::sleep(Duration::from_millis(500)).await;
                 continue;
             }
         };
+        shared.liveness.lock().answered();
+        let mut last_check = Instant::now();
         loop {
-            // Wake up regularly to notice `stop`.
+            // Wake up regularly to notice `stop` and to check on a quiet learner.
             let next = tokio::time::timeout(Duration::from_millis(200), stream.message()).await;
             if stop.load(Ordering::Relaxed) {
                 return;
             }
             match next {
-                Err(_) => continue,
-                Ok(Ok(Some(version))) => match PolicyWeights::from_safetensors(&version.safetensors) {
-                    Ok(weights) => {
-                        after = version.version;
-                        info!(version = version.version, step = version.step, "policy version received");
-                        *latest.lock() = Some(Arc::new(weights));
+                Err(_) => {
+                    if last_check.elapsed() >= HEALTH_EVERY {
+                        last_check = Instant::now();
+                        match healthy(&mut health).await {
+                            Ok(()) => shared.liveness.lock().answered(),
+                            Err(e) => shared.liveness.lock().failed(e),
+                        }
                     }
-                    Err(e) => warn!(version = version.version, error = %e, "unusable policy version skipped"),
-                },
-                Ok(Ok(None)) | Ok(Err(_)) => break,
+                }
+                Ok(Ok(Some(version))) => {
+                    shared.liveness.lock().answered();
+                    match PolicyWeights::from_safetensors(&version.safetensors) {
+                        Ok(weights) => {
+                            after = Some(version.version);
+                            info!(version = version.version, step = version.step, "policy version received");
+                            *shared.latest.lock() = Some(Arc::new(weights));
+                        }
+                        Err(e) => warn!(version = version.version, error = %e, "unusable policy version skipped"),
+                    }
+                }
+                Ok(Ok(None)) => {
+                    shared.liveness.lock().failed("the watch stream ended".into());
+                    break;
+                }
+                Ok(Err(status)) => {
+                    shared.liveness.lock().failed(format!("watch stream: {status}"));
+                    break;
+                }
             }
         }
     }

@@ -568,9 +568,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
         })
         .unwrap_or_else(|| "unknown CPU".into());
+    // Which cargo profile built this binary: the README's `cargo run` is the
+    // dev profile (optimised, with this workspace's debug assertions).
+    let profile = if cfg!(debug_assertions) { "dev profile" } else { "release profile" };
     let _ = writeln!(
         report,
-        "machine: {cpus} CPUs ({model}); command: `stride bench {which} --seconds {}` (release build)",
+        "machine: {cpus} CPUs ({model}); command: `stride bench {which} --seconds {}` ({profile} build)",
         args.seconds
     );
     let all = args.which == BenchKind::All;

@@ -21,75 +21,17 @@ use tracing::info;
 
 use crate::cli::RunArgs;
 use crate::commands::emit;
+use crate::launch::{self, EvaluationPlan, Launch, episode_records};
 use crate::run_config::RunConfig;
 use crate::supervisor::{GRACE, Supervisor};
 use crate::{shutdown, summary};
 
-/// How long the replay may take to load datasets and start serving.
-const REPLAY_START_TIMEOUT: Duration = Duration::from_secs(300);
 /// How often the table refreshes.
 const POLL: Duration = Duration::from_millis(500);
 /// How often the table is logged when stderr is not a terminal.
 const LOG_EVERY: Duration = Duration::from_secs(10);
-
-/// Writes `value` as TOML (the per-process config files of a run).
-pub(crate) fn write_toml<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
-    std::fs::write(path, toml::to_string_pretty(value)?).with_context(|| format!("writing {}", path.display()))
-}
-
-/// Waits until child `replay` (a replay or learner) writes its address to `ready`.
-fn wait_for_ready(
-    sup: &mut Supervisor,
-    replay: usize,
-    ready: &Path,
-    flag: &std::sync::atomic::AtomicBool,
-) -> anyhow::Result<String> {
-    let deadline = Instant::now() + REPLAY_START_TIMEOUT;
-    loop {
-        if let Ok(addr) = std::fs::read_to_string(ready) {
-            return Ok(addr.trim().to_owned());
-        }
-        if let Some(status) = sup.poll(replay)? {
-            let (_, log) = sup.describe(replay);
-            bail!("replay exited before serving ({status}); see {}", log.display());
-        }
-        if flag.load(Ordering::Relaxed) {
-            bail!("interrupted while the replay was starting");
-        }
-        if Instant::now() > deadline {
-            bail!("replay did not serve within {REPLAY_START_TIMEOUT:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// Starts `stride <subcommand>` (a replay or a learner) with `config` written
-/// to `<dir>/<subcommand>.toml`, logging to `<logs>/<subcommand>.log`, and
-/// waits for the address it serves on; returns the child and the address.
-pub(crate) fn start_server<T: serde::Serialize>(
-    sup: &mut Supervisor,
-    exe: &Path,
-    subcommand: &str,
-    config: &T,
-    dir: &Path,
-    logs: &Path,
-    flag: &std::sync::atomic::AtomicBool,
-) -> anyhow::Result<(usize, String)> {
-    let toml_path = dir.join(format!("{subcommand}.toml"));
-    write_toml(&toml_path, config)?;
-    let ready = dir.join(format!("{subcommand}.addr"));
-    let _ = std::fs::remove_file(&ready);
-    let args = vec![
-        subcommand.to_owned(),
-        "--config".into(),
-        toml_path.display().to_string(),
-        "--ready-file".into(),
-        ready.display().to_string(),
-    ];
-    let idx = sup.spawn(subcommand, exe, &args, &logs.join(format!("{subcommand}.log")))?;
-    let addr = wait_for_ready(sup, idx, &ready, flag)?;
-    Ok((idx, addr))
-}
+/// Collection has stalled when no chunk arrives for this long while actors run.
+const COLLECTION_STALL_TIMEOUT: Duration = Duration::from_secs(300);
 
 /// Live per-δt bars: complete episodes of the budget, transitions as message.
 struct Progress {
@@ -144,16 +86,6 @@ impl Progress {
     }
 }
 
-/// The per-episode JSON lines an actor appended to `path` (none if it has
-/// not written any yet; a torn last line is skipped).
-pub(crate) fn episode_records(path: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .collect()
-}
-
 /// Mean `return` of the JSON lines in `path` (per-episode actor metrics),
 /// restricted to `version` if given; also the number of episodes used.
 fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> (f64, usize) {
@@ -170,91 +102,54 @@ fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> (f64, 
     (if n == 0 { f64::NAN } else { returns.iter().sum::<f64>() / n as f64 }, n)
 }
 
-/// An evaluator for `actor`'s environment: deterministic episodes of every
-/// policy version the learner at `learner_url` publishes (`episodes` per
-/// version), returns appended to `metrics` (emptied first), nothing published.
-pub(crate) fn evaluator(
-    actor: &stride_actor::ActorConfig,
-    actor_id: u32,
-    learner_url: &str,
-    episodes: u64,
-    metrics: &Path,
-) -> stride_actor::ActorConfig {
-    let mut eval = actor.clone();
-    eval.seed = actor.seed + u64::from(actor_id);
-    eval.actor_id = actor_id;
-    eval.episodes = None;
-    eval.publish = false;
-    eval.policy = stride_actor::PolicyConfig {
-        kind: stride_actor::PolicyKind::Learned,
-        learner: Some(learner_url.to_owned()),
-        deterministic: true,
-        episodes_per_version: Some(episodes),
-        ..stride_actor::PolicyConfig::default()
-    };
-    let _ = std::fs::remove_file(metrics);
-    eval.metrics_path = Some(metrics.to_owned());
-    eval
-}
-
 /// Trains the learner on the collected data while evaluators follow it, then
 /// compares the final policy with the behaviour and random policies per δt.
-#[allow(clippy::too_many_arguments)]
 fn train_and_evaluate(
+    launch: &Launch<'_>,
     sup: &mut Supervisor,
     config: &RunConfig,
     learner: &stride_learner::LearnerConfig,
-    replay_addr: &str,
-    logs: &Path,
-    exe: &Path,
-    flag: &std::sync::atomic::AtomicBool,
-    runtime: &tokio::runtime::Runtime,
+    (replay, replay_addr): (usize, &str),
 ) -> anyhow::Result<String> {
     use stride_actor::PolicyKind;
-    use stride_proto::pb::{GetPolicyRequest, policy_service_client::PolicyServiceClient};
     let run_dir = &config.run_dir;
     let mut learner = learner.clone();
     learner.replay = format!("http://{replay_addr}");
-    let (learner_idx, learner_addr) = start_server(sup, exe, "learner", &learner, run_dir, logs, flag)?;
-    let learner_url = format!("http://{learner_addr}");
 
     // One evaluator (deterministic, learned, not recording) and one random
     // baseline per collection actor, i.e. per δt.
-    let mut evaluators = Vec::new();
+    let mut plan = EvaluationPlan {
+        learner: learner.clone(),
+        evaluators: Vec::new(),
+        companions: Vec::new(),
+        final_episodes: config.evaluation.episodes,
+    };
     let mut rows = Vec::new();
     for (i, actor) in config.actors.iter().enumerate() {
         let eval_metrics = run_dir.join(format!("eval-{}.jsonl", actor.actor_id));
-        let eval = evaluator(actor, 1000 + i as u32, &learner_url, config.evaluation.episodes, &eval_metrics);
+        let eval = launch::evaluator(actor, 1000 + i as u32, config.evaluation.episodes, &eval_metrics);
+        plan.evaluators.push((format!("eval-{}", actor.actor_id), eval));
         let mut random = actor.clone();
         random.actor_id = 2000 + i as u32;
         random.seed = actor.seed + 2000;
         random.episodes = Some(config.evaluation.episodes);
+        random.total_steps = None;
         random.publish = false;
         random.policy =
             stride_actor::PolicyConfig { kind: PolicyKind::Random, ..stride_actor::PolicyConfig::default() };
         let random_metrics = run_dir.join(format!("random-{}.jsonl", actor.actor_id));
         let _ = std::fs::remove_file(&random_metrics);
         random.metrics_path = Some(random_metrics.clone());
-        for (name, cfg) in
-            [(format!("eval-{}", actor.actor_id), &eval), (format!("random-{}", actor.actor_id), &random)]
-        {
-            let path = run_dir.join(format!("{name}.toml"));
-            write_toml(&path, cfg)?;
-            let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
-            let idx = sup.spawn(&name, exe, &args, &logs.join(format!("{name}.log")))?;
-            if name.starts_with("eval") {
-                evaluators.push(idx);
-            }
-        }
+        plan.companions.push((format!("random-{}", actor.actor_id), random));
         if config.online {
             // Online: the same actor, now following the learner, adds data while it trains.
             let mut online = actor.clone();
             online.actor_id = 3000 + i as u32;
             online.seed = actor.seed + 3000;
             online.episodes = None;
+            online.total_steps = None;
             online.policy = stride_actor::PolicyConfig {
                 kind: PolicyKind::Learned,
-                learner: Some(learner_url.clone()),
                 noise: actor.policy.noise.clone(),
                 ..stride_actor::PolicyConfig::default()
             };
@@ -262,11 +157,7 @@ fn train_and_evaluate(
             // Like a robot: one step per δt of wall-clock time, so online data
             // arrives at the rate the control frequency implies.
             online.realtime = true;
-            let name = format!("online-{}", actor.actor_id);
-            let path = run_dir.join(format!("{name}.toml"));
-            write_toml(&path, &online)?;
-            let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
-            evaluators.push(sup.spawn(&name, exe, &args, &logs.join(format!("{name}.log")))?);
+            plan.companions.push((format!("online-{}", actor.actor_id), online));
         }
         rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
     }
@@ -296,51 +187,15 @@ fn train_and_evaluate(
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    let mut policy = runtime
-        .block_on(PolicyServiceClient::connect(learner_url.clone()))
-        .with_context(|| format!("connecting to the learner at {learner_addr}"))?;
-    let started = Instant::now();
-    let mut last_log = Instant::now();
-    let final_version = loop {
-        if flag.load(Ordering::Relaxed) {
-            bail!("interrupted");
-        }
-        if let Some(status) = sup.poll(learner_idx)? {
-            bail!("learner exited early ({status}); see {}", logs.join("learner.log").display());
-        }
-        if let Ok(latest) = runtime.block_on(policy.get_policy(GetPolicyRequest {})) {
-            let latest = latest.into_inner();
-            bar.set_position(latest.step);
-            bar.set_message(format!("policy version {}", latest.version));
-            if !bar.is_hidden() || last_log.elapsed() >= LOG_EVERY {
-                last_log = Instant::now();
-                if bar.is_hidden() {
-                    info!(step = latest.step, version = latest.version, "training");
-                }
-            }
-            if latest.step >= learner.updates {
-                break latest.version;
-            }
-        }
-        std::thread::sleep(POLL);
-    };
+    let trained = launch.train_with_evaluators(sup, &plan, &[replay], &mut |latest| {
+        bar.set_position(latest.step);
+        bar.set_message(format!("policy version {}", latest.version));
+    });
     bar.finish_and_clear();
-    drop(policy);
-    info!(seconds = started.elapsed().as_secs_f64(), version = final_version, "training done; evaluating");
-
-    // Wait for every evaluator to play its episodes with the final version.
-    let want = config.evaluation.episodes as usize;
-    let deadline = Instant::now() + Duration::from_secs(600);
-    while rows.iter().any(|(_, _, eval, _)| mean_return(eval, Some(final_version), None).1 < want) {
-        if flag.load(Ordering::Relaxed) || Instant::now() > deadline {
-            bail!("evaluation did not finish");
-        }
-        std::thread::sleep(POLL);
-    }
-    sup.stop_all(&evaluators, GRACE);
-    sup.stop_all(&[learner_idx], GRACE);
+    let final_version = trained?.version;
     write_pendulum_q_grid(config, &learner);
 
+    let want = config.evaluation.episodes as usize;
     let mut table = String::new();
     let _ = writeln!(
         table,
@@ -404,6 +259,16 @@ fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerCo
     }
 }
 
+/// The replay's `Info`, or `None` if it does not answer within a few seconds.
+fn replay_info(
+    runtime: &tokio::runtime::Runtime,
+    client: &mut ReplayServiceClient<stride_proto::tonic::transport::Channel>,
+) -> Option<pb::ReplayInfo> {
+    let call =
+        runtime.block_on(async { tokio::time::timeout(Duration::from_secs(5), client.info(pb::InfoRequest {})).await });
+    call.ok()?.ok().map(|r| r.into_inner())
+}
+
 /// Runs the whole multi-process job of a validated `config`.
 pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let tag = format!("run-{}", std::process::id());
@@ -414,19 +279,16 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let exe: PathBuf = std::env::current_exe().context("locating the stride binary")?;
     let flag = shutdown::signal_flag()?;
 
+    let launch = Launch { exe: &exe, dir: &run_dir, logs: &logs, stop: &flag };
     let mut sup = Supervisor::default();
-    let (replay, addr) = start_server(&mut sup, &exe, "replay", &config.replay, &run_dir, &logs, &flag)?;
+    let (replay, addr) = launch.start_server(&mut sup, "replay", &config.replay)?;
     info!(%addr, run_dir = %run_dir.display(), prefix = %config.replay.service_prefix, "replay serving");
 
     let mut actors = Vec::new();
     // Offline mode collects nothing: the replay serves the dataset.
     let collectors = if config.dataset.is_empty() { config.actors.as_slice() } else { &[] };
     for actor in collectors {
-        let path = run_dir.join(format!("actor-{}.toml", actor.actor_id));
-        write_toml(&path, actor)?;
-        let name = format!("actor-{}", actor.actor_id);
-        let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
-        actors.push(sup.spawn(&name, &exe, &args, &logs.join(format!("{name}.log")))?);
+        actors.push(launch.spawn_actor(&mut sup, &format!("actor-{}", actor.actor_id), actor)?);
     }
 
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
@@ -435,31 +297,28 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
         .with_context(|| format!("connecting to the replay at {addr}"))?;
     let mut progress = Progress::new(&config);
     let started = Instant::now();
+    let (mut seen_chunks, mut moved_at) = (0, Instant::now());
     let outcome = loop {
-        if let Ok(info) = runtime.block_on(client.info(pb::InfoRequest {})) {
-            progress.update(info.get_ref());
+        if let Some(info) = replay_info(&runtime, &mut client) {
+            progress.update(&info);
+            if info.accepted_chunks != seen_chunks {
+                (seen_chunks, moved_at) = (info.accepted_chunks, Instant::now());
+            }
         }
         if flag.load(Ordering::Relaxed) {
             break Err(anyhow::anyhow!("interrupted"));
         }
-        if let Some(status) = sup.poll(replay)? {
-            break Err(anyhow::anyhow!("replay exited early ({status}); see {}", logs.join("replay.log").display()));
+        if let Err(e) = sup.check(&[replay], &actors) {
+            break Err(e);
         }
-        let mut running = 0;
-        let mut failed = None;
-        for &idx in &actors {
-            match sup.poll(idx)? {
-                None => running += 1,
-                Some(status) if !status.success() => failed = Some((idx, status)),
-                Some(_) => {}
-            }
-        }
-        if let Some((idx, status)) = failed {
-            let (name, log) = sup.describe(idx);
-            break Err(anyhow::anyhow!("{name} failed ({status}); see {}", log.display()));
-        }
-        if running == 0 {
+        if actors.iter().all(|&idx| sup.exited(idx)) {
             break Ok(());
+        }
+        if moved_at.elapsed() > COLLECTION_STALL_TIMEOUT {
+            break Err(anyhow::anyhow!(
+                "no chunk reached the replay for {COLLECTION_STALL_TIMEOUT:?} while actors ran; see {}",
+                logs.display()
+            ));
         }
         std::thread::sleep(POLL);
     };
@@ -469,13 +328,13 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let mut stable = 0;
     while outcome.is_ok() && stable < 3 {
         std::thread::sleep(Duration::from_millis(100));
-        let info = runtime.block_on(client.info(pb::InfoRequest {})).map(|r| r.into_inner()).ok();
+        let info = replay_info(&runtime, &mut client);
         let same = info.as_ref().map(|i| i.accepted_chunks) == final_info.as_ref().map(|i| i.accepted_chunks);
         stable = if same { stable + 1 } else { 0 };
         final_info = info;
     }
     if final_info.is_none() {
-        final_info = runtime.block_on(client.info(pb::InfoRequest {})).map(|r| r.into_inner()).ok();
+        final_info = replay_info(&runtime, &mut client);
     }
     if let Some(info) = &final_info {
         progress.update(info);
@@ -484,9 +343,7 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     // Close the connection so the replay's graceful stop does not wait on it.
     drop(client);
     let comparison = match (&outcome, &config.learner) {
-        (Ok(()), Some(learner)) => {
-            Some(train_and_evaluate(&mut sup, &config, learner, &addr, &logs, &exe, &flag, &runtime))
-        }
+        (Ok(()), Some(learner)) => Some(train_and_evaluate(&launch, &mut sup, &config, learner, (replay, &addr))),
         _ => None,
     };
     // The connection tasks live on this runtime: dropping it closes the sockets.

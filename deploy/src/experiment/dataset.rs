@@ -76,7 +76,7 @@ fn play(
     let _ = std::fs::remove_file(metrics);
     config.metrics_path = Some(metrics.to_owned());
     stride_actor::run(&config, stop)?;
-    Ok(run::episode_records(metrics).iter().filter_map(|v| v["return"].as_f64()).collect())
+    Ok(crate::launch::episode_records(metrics).iter().filter_map(|v| v["return"].as_f64()).collect())
 }
 
 /// Writes `reference.json` unless it exists: the dataset's episode returns and

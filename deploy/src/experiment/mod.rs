@@ -35,7 +35,7 @@ use anyhow::{Context, bail};
 use tracing::info;
 
 use crate::commands::emit;
-use crate::commands::run::{start_server, write_toml};
+use crate::launch::{Launch, write_toml};
 use crate::shutdown;
 use crate::supervisor::{GRACE, Supervisor};
 
@@ -60,20 +60,24 @@ pub fn run(spec: &ExperimentSpec) -> anyhow::Result<()> {
     replay.service_prefix = format!("stride/experiment-{}", std::process::id());
     let exe: PathBuf = std::env::current_exe().context("locating the stride binary")?;
     let mut sup = Supervisor::default();
-    let (replay_idx, addr) = start_server(&mut sup, &exe, "replay", &replay, &dir, &logs, &stop)?;
+    let launch = Launch { exe: &exe, dir: &dir, logs: &logs, stop: &stop };
+    let (replay_idx, addr) = launch.start_server(&mut sup, "replay", &replay)?;
     info!(%addr, "replay serving the dataset");
 
     let ctx = unit_run::UnitContext {
         spec,
         dir: &dir,
         replay_url: format!("http://{addr}"),
-        exe,
+        exe: exe.clone(),
         stop: &stop,
         slots: spec.slots(),
     };
     let units = grid::units(spec);
-    let outcome = scheduler::run_grid(&ctx, &units);
+    let outcome = scheduler::run_grid(&ctx, &units, &mut || sup.check(&[replay_idx], &[]));
     sup.stop_all(&[replay_idx], GRACE);
+    if let Some(reason) = &outcome.aborted {
+        bail!("experiment stopped: {reason}; rerun the same command to continue (finished units are kept)");
+    }
     for (name, reason) in &outcome.failed {
         emit(&format!("failed: {name}: {reason}\n"))?;
     }

@@ -34,10 +34,14 @@ pub struct Outcome {
     pub trained: Vec<String>,
     /// Units that failed, with the reason.
     pub failed: Vec<(String, String)>,
+    /// Why the whole grid stopped early (a shared service died), if it did.
+    pub aborted: Option<String>,
 }
 
-/// Trains every unfinished unit of `units`.
-pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit]) -> Outcome {
+/// Trains every unfinished unit of `units`. `watch` is called on every poll
+/// and checks what the units share (the replay): its first error stops every
+/// unit (through `ctx.stop`) and is kept as [`Outcome::aborted`].
+pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -> anyhow::Result<()>) -> Outcome {
     let mut outcome = Outcome::default();
     let mut todo = VecDeque::new();
     for unit in units {
@@ -87,6 +91,13 @@ pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit]) -> Outcome {
             .collect();
         let mut last_log = Instant::now();
         while workers.iter().any(|w| !w.is_finished()) {
+            if outcome.aborted.is_none()
+                && let Err(e) = watch()
+            {
+                error!(error = format!("{e:#}"), "stopping the experiment");
+                outcome.aborted = Some(format!("{e:#}"));
+                ctx.stop.store(true, Ordering::Relaxed);
+            }
             let done = finished_updates.load(Ordering::Relaxed);
             let running: u64 = current.iter().map(|c| c.load(Ordering::Relaxed)).sum();
             let units_done = results.lock().len();

@@ -15,20 +15,16 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use stride_proto::pb::GetPolicyRequest;
-use stride_proto::pb::policy_service_client::PolicyServiceClient;
 use tracing::info;
 
-use crate::commands::run::{episode_records, evaluator, start_server, write_toml};
 use crate::experiment::grid::{Unit, UnitRecord};
 use crate::experiment::q_grid;
 use crate::experiment::spec::{ExperimentSpec, Method};
-use crate::supervisor::{GRACE, Supervisor};
+use crate::launch::{self, EvaluationPlan, Launch};
+use crate::supervisor::Supervisor;
 
-/// How often a unit checks on its processes.
-const POLL: Duration = Duration::from_millis(500);
-/// How long evaluators may take to play the final version after training.
-const FINAL_EVAL_TIMEOUT: Duration = Duration::from_secs(600);
+/// How often a unit looks for its final checkpoint.
+const POLL: Duration = Duration::from_millis(250);
 
 /// What every unit of one experiment shares.
 #[derive(Debug)]
@@ -45,11 +41,6 @@ pub struct UnitContext<'a> {
     pub stop: &'a AtomicBool,
     /// Learners training at once (each gets its own core when > 1).
     pub slots: usize,
-}
-
-/// Episodes in `path` played by the version published at `step`.
-fn episodes_at_step(path: &Path, step: u64) -> usize {
-    episode_records(path).iter().filter(|v| v["policy_step"].as_u64() == Some(step)).count()
 }
 
 /// The learner config of `unit`.
@@ -99,66 +90,25 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
     let started = Instant::now();
 
     let learner = learner_config(ctx, unit, &dir);
-    let mut sup = Supervisor::default();
-    let (learner_idx, addr) = start_server(&mut sup, &ctx.exe, "learner", &learner, &dir, &logs, ctx.stop)?;
-    let url = format!("http://{addr}");
-
-    let mut evaluators = Vec::new();
-    let mut eval_files = Vec::new();
+    let mut plan = EvaluationPlan {
+        learner: learner.clone(),
+        evaluators: Vec::new(),
+        companions: Vec::new(),
+        final_episodes: spec.eval_episodes,
+    };
     for (i, &dt) in unit.eval_dts.iter().enumerate() {
         let Some(actor) = spec.actor_at(dt) else {
             bail!("no dataset actor at δt {dt} to evaluate with");
         };
         let metrics = dir.join(format!("eval-{dt}.jsonl"));
-        let eval = evaluator(actor, 1000 + i as u32, &url, spec.eval_episodes, &metrics);
-        let name = format!("eval-{dt}");
-        let path = dir.join(format!("{name}.toml"));
-        write_toml(&path, &eval)?;
-        let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
-        evaluators.push(sup.spawn(&name, &ctx.exe, &args, &logs.join(format!("{name}.log")))?);
-        eval_files.push(metrics);
+        plan.evaluators
+            .push((format!("eval-{dt}"), launch::evaluator(actor, 1000 + i as u32, spec.eval_episodes, &metrics)));
     }
-
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let mut policy =
-        runtime.block_on(PolicyServiceClient::connect(url.clone())).context("connecting to the learner")?;
-    let mut trained_at: Option<Instant> = None;
-    loop {
-        if ctx.stop.load(Ordering::Relaxed) {
-            bail!("interrupted");
-        }
-        for &idx in std::iter::once(&learner_idx).chain(&evaluators) {
-            if let Some(status) = sup.poll(idx)? {
-                let (name, log) = sup.describe(idx);
-                bail!("{} of {} exited early ({status}); see {}", name, unit.name(), log.display());
-            }
-        }
-        if trained_at.is_none()
-            && let Ok(latest) = runtime.block_on(policy.get_policy(GetPolicyRequest {}))
-        {
-            let step = latest.into_inner().step;
-            progress.store(step, Ordering::Relaxed);
-            if step >= spec.updates {
-                trained_at = Some(Instant::now());
-            }
-        }
-        if let Some(at) = trained_at {
-            let want = spec.eval_episodes as usize;
-            if eval_files.iter().all(|f| episodes_at_step(f, spec.updates) >= want) {
-                break;
-            }
-            if at.elapsed() > FINAL_EVAL_TIMEOUT {
-                bail!("evaluators of {} did not play the final version within {FINAL_EVAL_TIMEOUT:?}", unit.name());
-            }
-        }
-        std::thread::sleep(POLL);
-    }
-    drop(policy);
-    drop(runtime);
-    // Stop evaluators, then the learner (its final checkpoint is written
-    // right after the last version is published).
-    sup.stop_all(&evaluators, GRACE);
-    sup.stop_all(&[learner_idx], GRACE);
+    let launch = Launch { exe: &ctx.exe, dir: &dir, logs: &logs, stop: ctx.stop };
+    let mut sup = Supervisor::default();
+    launch
+        .train_with_evaluators(&mut sup, &plan, &[], &mut |latest| progress.store(latest.step, Ordering::Relaxed))
+        .with_context(|| unit.name())?;
 
     let train_dts: Vec<f64> = unit.dt_filter.map_or_else(|| spec.dts(), |dt| vec![dt]);
     // The final checkpoint follows the final version by a few milliseconds.

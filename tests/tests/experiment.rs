@@ -2,7 +2,8 @@
 //! hundred updates): the dataset is recorded once, both learners train through
 //! the replay and push versions to evaluators, and the results table and every
 //! figure are written; a rerun reuses everything; `stride plot` redraws the
-//! figures from the JSONL metrics alone; no iceoryx2 service is left behind.
+//! figures from the JSONL metrics alone; no iceoryx2 service is left behind;
+//! an evaluator killed mid-grid stops the experiment with its name.
 
 use std::time::Duration;
 
@@ -152,5 +153,39 @@ fn sigterm_mid_grid_stops_everything_and_a_rerun_trains_the_unfinished_units() -
     assert!(status.success(), "{log}");
     assert!(log.contains("2 units trained now, 0 reused, 0 failed"), "{log}");
     assert!(log.contains("dataset already recorded"), "{log}");
+    Ok(())
+}
+
+#[test]
+fn an_evaluator_killed_mid_grid_stops_the_experiment_with_its_name() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path().join("exp");
+    let spec = tmp.path().join("long.toml");
+    std::fs::write(&spec, spec_with_updates(&exp, 1_000_000))?;
+    let args = ["experiment", spec.to_str().unwrap()];
+    let mut run = ChildGuard::spawn("experiment", &args, &tmp.path().join("long.log"))?;
+    let pid = run.pid().expect("running");
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let evaluator = loop {
+        let found = children_of(pid).into_iter().find(|child| {
+            std::fs::read(format!("/proc/{child}/cmdline"))
+                .is_ok_and(|cmd| String::from_utf8_lossy(&cmd).contains("naive-s0/eval-0.01.toml"))
+        });
+        if let Some(child) = found {
+            break child;
+        }
+        anyhow::ensure!(std::time::Instant::now() < deadline, "no evaluator started:\n{}", run.log());
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let children = children_of(pid);
+    std::process::Command::new("kill").arg("-KILL").arg(evaluator.to_string()).status()?;
+    let status = run.wait(Duration::from_secs(60))?;
+    let log = run.log();
+    assert!(!status.success(), "{log}");
+    assert!(log.contains("naive-s0: eval-0.01 exited early (signal: 9"), "{log}");
+    assert!(log.contains("eval-0.01.log"), "{log}");
+    for child in children {
+        assert!(!std::path::Path::new(&format!("/proc/{child}")).exists(), "child {child} left running");
+    }
     Ok(())
 }

@@ -2,7 +2,9 @@
 //! one learner (pinned to one core's worth of work: its critics run on one
 //! thread) with its evaluators, so the cores stay busy without being
 //! oversubscribed. Finished units (their `unit.json` says complete) are
-//! skipped; one progress bar covers the updates of the whole grid.
+//! skipped; one progress bar covers the updates of the whole grid. The first
+//! unit that fails, or the shared replay dying, stops the whole grid within
+//! a poll, so a broken run is reported in seconds, not at its end.
 //!
 //! # Layout
 //! - [`Outcome`] — what happened to each unit.
@@ -34,13 +36,15 @@ pub struct Outcome {
     pub trained: Vec<String>,
     /// Units that failed, with the reason.
     pub failed: Vec<(String, String)>,
-    /// Why the whole grid stopped early (a shared service died), if it did.
+    /// Why the whole grid stopped early (a shared service or a unit's
+    /// process died), if it did.
     pub aborted: Option<String>,
 }
 
 /// Trains every unfinished unit of `units`. `watch` is called on every poll
-/// and checks what the units share (the replay): its first error stops every
-/// unit (through `ctx.stop`) and is kept as [`Outcome::aborted`].
+/// and checks what the units share (the replay). Its first error, or the
+/// first unit that fails, stops every unit (through `ctx.stop`) and is kept
+/// as [`Outcome::aborted`].
 pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -> anyhow::Result<()>) -> Outcome {
     let mut outcome = Outcome::default();
     let mut todo = VecDeque::new();
@@ -58,6 +62,7 @@ pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -
     let finished_updates = AtomicU64::new(0);
     let current: Vec<AtomicU64> = (0..ctx.slots).map(|_| AtomicU64::new(0)).collect();
     let results: Mutex<Vec<(String, anyhow::Result<UnitRecord>)>> = Mutex::new(Vec::new());
+    let abort: Mutex<Option<String>> = Mutex::new(None);
 
     let bar = if std::io::stderr().is_terminal() { ProgressBar::new(total) } else { ProgressBar::hidden() };
     bar.set_style(
@@ -69,7 +74,7 @@ pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -
         let workers: Vec<_> = current
             .iter()
             .map(|slot| {
-                let (queue, results, finished_updates) = (&queue, &results, &finished_updates);
+                let (queue, results, finished_updates, abort) = (&queue, &results, &finished_updates, &abort);
                 scope.spawn(move || {
                     loop {
                         if ctx.stop.load(Ordering::Relaxed) {
@@ -79,8 +84,14 @@ pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -
                         slot.store(0, Ordering::Relaxed);
                         info!(unit = %unit.name(), "unit starting");
                         let result = run_unit(ctx, &unit, slot);
-                        if let Err(e) = &result {
-                            error!(unit = %unit.name(), error = format!("{e:#}"), "unit failed");
+                        if let Err(e) = &result
+                            && !ctx.stop.load(Ordering::Relaxed)
+                        {
+                            // A unit whose process died stops the grid at once (a
+                            // rerun resumes it) rather than hours later at the end.
+                            error!(unit = %unit.name(), error = format!("{e:#}"), "unit failed; stopping the experiment");
+                            abort.lock().get_or_insert_with(|| format!("{}: {e:#}", unit.name()));
+                            ctx.stop.store(true, Ordering::Relaxed);
                         }
                         slot.store(0, Ordering::Relaxed);
                         finished_updates.fetch_add(updates, Ordering::Relaxed);
@@ -91,11 +102,11 @@ pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -
             .collect();
         let mut last_log = Instant::now();
         while workers.iter().any(|w| !w.is_finished()) {
-            if outcome.aborted.is_none()
+            if abort.lock().is_none()
                 && let Err(e) = watch()
             {
                 error!(error = format!("{e:#}"), "stopping the experiment");
-                outcome.aborted = Some(format!("{e:#}"));
+                *abort.lock() = Some(format!("{e:#}"));
                 ctx.stop.store(true, Ordering::Relaxed);
             }
             let done = finished_updates.load(Ordering::Relaxed);
@@ -111,6 +122,7 @@ pub fn run_grid(ctx: &UnitContext<'_>, units: &[Unit], watch: &mut dyn FnMut() -
         }
     });
     bar.finish_and_clear();
+    outcome.aborted = abort.into_inner();
     for (name, result) in results.into_inner() {
         match result {
             Ok(_) => outcome.trained.push(name),

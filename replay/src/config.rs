@@ -5,11 +5,14 @@
 //! - [`ReplayConfig`] — the whole service.
 //! - [`RecordConfig`] — MCAP recording of accepted chunks.
 //! - [`RateLimitConfig`] — optional samples-per-insert limiter for online runs.
+//! - [`IngestLimits`] (in [`crate::ingest_limits`]) — the `[limits]` table.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
+
+use crate::ingest_limits::IngestLimits;
 
 /// Everything the replay service needs to start.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,6 +43,8 @@ pub struct ReplayConfig {
     pub rate_limit: Option<RateLimitConfig>,
     /// How long the iceoryx2 ingest sleeps when no "chunks ready" event arrives.
     pub ingest_wake_ms: u64,
+    /// Bounds on chunks and on the tables, actors and episodes they create.
+    pub limits: IngestLimits,
 }
 
 /// Rolling MCAP segments.
@@ -80,6 +85,7 @@ impl Default for ReplayConfig {
             record: None,
             rate_limit: None,
             ingest_wake_ms: 20,
+            limits: IngestLimits::default(),
         }
     }
 }
@@ -118,6 +124,7 @@ impl ReplayConfig {
         if self.default_prefetch == 0 {
             problems.push("default_prefetch: must be > 0".into());
         }
+        problems.extend(self.limits.problems());
         if let Some(record) = &self.record {
             if record.segment_bytes < 4096 {
                 problems.push("record.segment_bytes: must be at least 4096".into());

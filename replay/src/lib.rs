@@ -9,6 +9,7 @@
 //! # Layout
 //! - [`config`] — [`ReplayConfig`] and its validation.
 //! - [`validation`] — self-contained chunk checks.
+//! - [`ingest_limits`] — bounds on chunks and on the state they may create.
 //! - [`table`] — one (env, δt) table of whole episodes.
 //! - [`store`] — all tables, sequence tracking, the single ingest path.
 //! - [`horizon`] — n = N / δt, Bernoulli rounding, γ_δt.
@@ -25,6 +26,7 @@ pub mod dataset;
 pub mod error;
 pub mod grpc;
 pub mod horizon;
+pub mod ingest_limits;
 pub mod rate_limiter;
 pub mod recorder;
 pub mod sample_spec;

@@ -229,16 +229,23 @@ impl SampleSpec {
                 ),
             )));
         }
+        // Tables below the minimum size: a request that names its tables
+        // (`dt_filter`) waits for all of them; otherwise they are left out of
+        // the mix until they reach it, so a new or tiny table never holds up
+        // batches from the others.
         let min_size = limits.min_size.max(1);
-        let small: Vec<String> = selected
-            .iter()
-            .filter(|&&i| tables[i].transitions() < min_size)
-            .map(|&i| format!("{} has {} of {min_size}", tables[i].key().topic(), tables[i].transitions()))
-            .collect();
-        if !small.is_empty() {
+        let describe =
+            |&i: &usize| format!("{} has {} of {min_size}", tables[i].key().topic(), tables[i].transitions());
+        let (ready, small): (Vec<usize>, Vec<usize>) =
+            selected.iter().partition(|&&i| tables[i].transitions() >= min_size);
+        if !small.is_empty() && (!self.dt_filter.is_empty() || ready.is_empty()) {
+            let small: Vec<String> = small.iter().map(describe).collect();
             return Err(PlanError::TooSmall(format!("tables below the minimum size: {}", small.join(", "))));
         }
+        // N and the finest δt come from every matching table, small ones
+        // too, so a row's n does not change when a table joins the mix.
         let dts = selected.iter().map(|&i| tables[i].key().dt);
+        let selected = ready;
         let max_dt = dts.clone().fold(f64::MIN, f64::max);
         let min_dt = dts.fold(f64::MAX, f64::min);
         let horizon_seconds = self.horizon_seconds.unwrap_or(max_dt);
@@ -271,5 +278,63 @@ impl SampleSpec {
             plans.push(TablePlan { table: i, steps, gamma });
         }
         Ok(SamplePlan { tables: plans, mix: self.mix, batch_size: self.batch_size, horizon_seconds })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use stride_proto::pb::Chunk;
+    use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkView};
+
+    use super::*;
+    use crate::ingest_limits::IngestLimits;
+    use crate::store::Origin;
+
+    /// One finished episode of `steps` steps from `actor` at `dt`.
+    fn episode(store: &mut ReplayStore, actor: u32, dt: f64, steps: u32) {
+        let s = steps as usize;
+        let chunk = Chunk {
+            schema_version: CHUNK_SCHEMA_VERSION,
+            actor_id: actor,
+            env_id: "pendulum".into(),
+            dt,
+            obs_dim: 3,
+            act_dim: 1,
+            step_count: steps,
+            episode_start: true,
+            truncated: true,
+            obs: vec![0.1; s * 3],
+            act: vec![0.2; s],
+            reward: vec![1.0; s],
+            final_obs: vec![0.3; 3],
+            ..Chunk::default()
+        };
+        store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).expect("layout"));
+    }
+
+    fn spec(dt_filter: Vec<f64>) -> SampleSpec {
+        let request = pb::SampleRequest { batch_size: 64, dt_filter, ..pb::SampleRequest::default() };
+        SampleSpec::from_request(&request, &LIMITS).expect("valid request")
+    }
+
+    const LIMITS: SampleLimits = SampleLimits { max_batch_size: 1024, max_n: 256, min_size: 100 };
+
+    #[test]
+    fn a_table_below_the_minimum_size_is_left_out_unless_named() {
+        let mut store = ReplayStore::new(u64::MAX, IngestLimits::default());
+        episode(&mut store, 1, 0.01, 200);
+        episode(&mut store, 2, 0.02, 5);
+        // The default mix serves the table that is ready, with N from both.
+        let plan = spec(Vec::new()).plan(&store, &LIMITS).expect("the 0.01 table is ready");
+        assert_eq!(plan.tables.iter().map(|t| t.table).collect::<Vec<_>>(), vec![0]);
+        assert_eq!(plan.horizon_seconds, 0.02);
+        // Named explicitly, the small table is waited for.
+        assert!(
+            matches!(spec(vec![0.02]).plan(&store, &LIMITS), Err(PlanError::TooSmall(why)) if why.contains("dt_0.02"))
+        );
+        // Nothing ready at all: wait.
+        let mut tiny = ReplayStore::new(u64::MAX, IngestLimits::default());
+        episode(&mut tiny, 1, 0.01, 5);
+        assert!(matches!(spec(Vec::new()).plan(&tiny, &LIMITS), Err(PlanError::TooSmall(_))));
     }
 }

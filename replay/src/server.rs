@@ -90,7 +90,7 @@ pub async fn run(
     config.validate().map_err(ReplayError::Config)?;
     let limits = SampleLimits { max_batch_size: config.max_batch_size, max_n: config.max_n, min_size: config.min_size };
     let core = Arc::new(ReplayCore::new(
-        ReplayStore::new(config.capacity_per_table),
+        ReplayStore::new(config.capacity_per_table, config.limits.clone()),
         RateLimiter::new(config.rate_limit.clone(), config.min_size),
         limits,
     ));

@@ -3,7 +3,12 @@
 //!
 //! [`ReplayStore::ingest`] is the single entry point for every transport
 //! (iceoryx2, gRPC `Insert`, MCAP load): validate, de-duplicate, store. Nothing
-//! reaches a table before every check has passed.
+//! is created before every check has passed: not a table, not an actor's
+//! sequence state, not an episode ([`IngestLimits`] bounds how many of each).
+//!
+//! An open episode that reaches [`IngestLimits::episode_cut`] steps is ended
+//! there (truncated at its last stored state) and the next chunk starts a new
+//! one, so whole-episode eviction keeps every table within its capacity.
 //!
 //! Sequence rules per actor (and origin): `seq == highest` is a duplicate
 //! (dropped, counted); `seq < highest` is out of order (rejected); `seq >
@@ -21,6 +26,7 @@ use std::collections::{BTreeMap, HashMap};
 use stride_proto::ChunkView;
 use stride_proto::pb;
 
+use crate::ingest_limits::IngestLimits;
 use crate::table::{Table, TableKey};
 use crate::validation::{Rejection, validate_chunk};
 
@@ -82,6 +88,7 @@ struct OpenEpisode {
 #[derive(Debug)]
 pub struct ReplayStore {
     capacity_per_table: u64,
+    limits: IngestLimits,
     tables: Vec<Table>,
     actors: HashMap<(Origin, u32), ActorState>,
     rejected: BTreeMap<String, u64>,
@@ -92,10 +99,12 @@ pub struct ReplayStore {
 }
 
 impl ReplayStore {
-    /// An empty store whose tables each hold `capacity_per_table` transitions.
-    pub fn new(capacity_per_table: u64) -> Self {
+    /// An empty store whose tables each hold `capacity_per_table` transitions,
+    /// taking chunks within `limits`.
+    pub fn new(capacity_per_table: u64, limits: IngestLimits) -> Self {
         Self {
             capacity_per_table,
+            limits,
             tables: Vec::new(),
             actors: HashMap::new(),
             rejected: BTreeMap::new(),
@@ -140,9 +149,18 @@ impl ReplayStore {
     fn try_ingest(&mut self, origin: &Origin, chunk: &ChunkView<'_>) -> Result<IngestOutcome, Rejection> {
         validate_chunk(chunk)?;
         let m = &chunk.meta;
-        let table_idx = self.table_for(chunk)?;
+        self.limits.check(&m.env_id, m.dt, m.obs_dim, m.act_dim, m.step_count)?;
+        let existing_table = self.find_table(chunk)?;
         let actor_key = (origin.clone(), m.actor_id);
-        if let Some(actor) = self.actors.get(&actor_key)
+        let known_actor = self.actors.get(&actor_key);
+        if known_actor.is_none() && self.actors.len() >= self.limits.max_actors {
+            return Err(Rejection::new(
+                "actor_id",
+                "too_many_actors",
+                format!("the replay tracks {} actors already (limits.max_actors)", self.actors.len()),
+            ));
+        }
+        if let Some(actor) = known_actor
             && actor.chunks > 0
         {
             if m.sequence == actor.highest_sequence {
@@ -160,7 +178,24 @@ impl ReplayStore {
                 ));
             }
         }
+        if existing_table.is_none() && self.tables.len() >= self.limits.max_tables {
+            return Err(Rejection::new(
+                "env_id",
+                "too_many_tables",
+                format!(
+                    "a new table {} would be one more than limits.max_tables = {}",
+                    TableKey { env_id: m.env_id.clone(), dt: m.dt }.topic(),
+                    self.limits.max_tables
+                ),
+            ));
+        }
         // Every check passed: from here on the chunk is stored.
+        let table_idx = existing_table.unwrap_or_else(|| {
+            let key = TableKey { env_id: m.env_id.clone(), dt: m.dt };
+            self.tables.push(Table::new(key, m.obs_dim as usize, m.act_dim as usize, self.capacity_per_table));
+            self.tables.len() - 1
+        });
+        let cut = self.limits.episode_cut(self.capacity_per_table);
         let actor = self.actors.entry(actor_key).or_default();
         if actor.chunks > 0 && m.sequence < actor.highest_sequence {
             actor.restarts += 1;
@@ -180,7 +215,10 @@ impl ReplayStore {
         });
         let table = &mut self.tables[table_idx];
         let before = table.transitions();
-        let position = continues.and_then(|open| table.position(open.uid));
+        // An episode at the cut length is ended below like a stale one.
+        let position = continues
+            .and_then(|open| table.position(open.uid))
+            .filter(|&pos| (table.episodes()[pos].steps() as u64) < cut);
         match position {
             Some(pos) => table.append(pos, chunk),
             None => {
@@ -210,7 +248,8 @@ impl ReplayStore {
         Ok(IngestOutcome::Stored { table: table_idx, transitions: added })
     }
 
-    fn table_for(&mut self, chunk: &ChunkView<'_>) -> Result<usize, Rejection> {
+    /// The chunk's table if it exists, checked against the chunk's dims.
+    fn find_table(&self, chunk: &ChunkView<'_>) -> Result<Option<usize>, Rejection> {
         let m = &chunk.meta;
         if let Some(idx) = self.tables.iter().position(|t| t.key().matches(&m.env_id, m.dt)) {
             let table = &self.tables[idx];
@@ -228,11 +267,9 @@ impl ReplayStore {
                     format!("table {} has act_dim {}, chunk has {}", table.key().topic(), table.act_dim(), m.act_dim),
                 ));
             }
-            return Ok(idx);
+            return Ok(Some(idx));
         }
-        let key = TableKey { env_id: m.env_id.clone(), dt: m.dt };
-        self.tables.push(Table::new(key, m.obs_dim as usize, m.act_dim as usize, self.capacity_per_table));
-        Ok(self.tables.len() - 1)
+        Ok(None)
     }
 
     /// A snapshot for `Info`.
@@ -322,7 +359,7 @@ mod tests {
 
     #[test]
     fn interleaved_actors_build_separate_episodes() {
-        let mut store = ReplayStore::new(1000);
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
         for (seq, first) in [(0u64, 0u64), (1, 4)] {
             for actor in [1, 2] {
                 let c = chunk(actor, seq, 0, first, 4, seq == 0, seq == 1);
@@ -337,7 +374,7 @@ mod tests {
 
     #[test]
     fn duplicates_dropped_out_of_order_rejected_gaps_counted() {
-        let mut store = ReplayStore::new(1000);
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
         offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false));
         assert_eq!(offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false)), IngestOutcome::Duplicate);
         let out = offer(&mut store, &chunk(1, 3, 0, 4, 4, false, false));
@@ -356,7 +393,7 @@ mod tests {
 
     #[test]
     fn a_restarted_actor_is_accepted_again() {
-        let mut store = ReplayStore::new(1000);
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
         offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false));
         offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
         // The process restarts: sequence and episode counters start over.
@@ -373,7 +410,7 @@ mod tests {
 
     #[test]
     fn dims_must_match_the_table() {
-        let mut store = ReplayStore::new(1000);
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
         offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false));
         let mut wrong = chunk(2, 0, 0, 0, 4, true, false);
         wrong.obs_dim = 2;
@@ -381,5 +418,70 @@ mod tests {
         let out = offer(&mut store, &wrong);
         assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "obs_dim:mismatch"));
         assert_eq!(store.tables()[0].transitions(), 3);
+    }
+
+    #[test]
+    fn a_rejected_chunk_creates_no_table_and_no_actor() {
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false));
+        // Out of order, for a δt with no table yet: rejected before the table exists.
+        let mut stale = chunk(1, 3, 1, 0, 4, true, false);
+        stale.dt = 0.02;
+        let out = offer(&mut store, &stale);
+        assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
+        assert_eq!(store.tables().len(), 1);
+        // Bad limits: no table, no actor state.
+        let mut far = chunk(2, 0, 0, 0, 4, true, false);
+        far.dt = 1e300;
+        let mut path = chunk(3, 0, 0, 0, 4, true, false);
+        path.env_id = "../../x".into();
+        for bad in [far, path] {
+            assert!(matches!(offer(&mut store, &bad), IngestOutcome::Rejected(_)));
+        }
+        assert_eq!((store.tables().len(), store.info().actors.len()), (1, 1));
+    }
+
+    #[test]
+    fn tables_and_actors_are_bounded() {
+        // Actor 3 is refused for its table, so it holds no actor state: 0, 1, 2, 4 fill the four.
+        let limits = IngestLimits { max_tables: 3, max_actors: 4, ..IngestLimits::default() };
+        let mut store = ReplayStore::new(1000, limits);
+        for actor in 0..6u32 {
+            let mut c = chunk(actor, 0, 0, 0, 4, true, true);
+            c.dt = 0.01 * f64::from(actor % 4 + 1);
+            let out = offer(&mut store, &c);
+            let want = match actor {
+                0..=2 => "stored",
+                3 => "env_id:too_many_tables",
+                4 => "stored",
+                _ => "actor_id:too_many_actors",
+            };
+            let got = match out {
+                IngestOutcome::Stored { .. } => "stored".to_string(),
+                IngestOutcome::Rejected(r) => r.reason(),
+                IngestOutcome::Duplicate => "duplicate".into(),
+            };
+            assert_eq!(got, want, "actor {actor}");
+        }
+        assert_eq!(store.tables().len(), 3);
+        assert_eq!(store.rejected().get("env_id:too_many_tables"), Some(&1));
+    }
+
+    #[test]
+    fn an_endless_episode_stays_within_capacity() {
+        let capacity = 1000;
+        let mut store = ReplayStore::new(capacity, IngestLimits::default());
+        let steps = 64u32;
+        for seq in 0..500u64 {
+            let c = chunk(1, seq, 0, seq * u64::from(steps), steps, seq == 0, false);
+            assert!(matches!(offer(&mut store, &c), IngestOutcome::Stored { .. }), "chunk {seq}");
+            let table = &store.tables()[0];
+            assert!(table.transitions() <= capacity + u64::from(steps), "{} transitions", table.transitions());
+        }
+        let table = &store.tables()[0];
+        assert!(table.evicted_episodes() > 0);
+        // Cut pieces end truncated at their last stored state, at most half the capacity long.
+        assert!(table.episodes().iter().all(|e| e.steps() as u64 <= capacity / 2 + u64::from(steps)));
+        assert!(table.complete_episodes() >= 1);
     }
 }

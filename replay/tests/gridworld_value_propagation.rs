@@ -101,7 +101,7 @@ fn request(mode: SampleMode, dt: f64) -> pb::SampleRequest {
 
 #[test]
 fn paper_values_after_three_iterations() {
-    let mut store = ReplayStore::new(u64::MAX);
+    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     store_chain(&mut store, 0, 1.0, 1);
     store_chain(&mut store, 1, 2.0, 2);
 
@@ -121,7 +121,7 @@ fn paper_values_after_three_iterations() {
 
 #[test]
 fn adaptive_fine_matches_coarse_on_even_cells_at_every_k() {
-    let mut store = ReplayStore::new(u64::MAX);
+    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     store_chain(&mut store, 0, 1.0, 1);
     store_chain(&mut store, 1, 2.0, 2);
     for k in 1..=5 {

@@ -30,7 +30,7 @@ struct Trajectory {
 }
 
 fn generate(rng: &mut Pcg64Mcg) -> (ReplayStore, HashMap<(u32, u64), Trajectory>) {
-    let mut store = ReplayStore::new(u64::MAX);
+    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     let mut trajectories = HashMap::new();
     let dts = [0.02, 0.01, 0.005, 0.06];
     for actor in 0..8u32 {
@@ -206,7 +206,7 @@ fn every_mode_matches_brute_force() {
 #[test]
 fn starts_are_uniform_over_transitions() {
     // Episodes of very different lengths: a length-biased sampler would show here.
-    let mut store = ReplayStore::new(u64::MAX);
+    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     let lens = [2usize, 50, 5, 200];
     for (episode, &len) in lens.iter().enumerate() {
         let chunk = Chunk {

@@ -1,6 +1,6 @@
 //! Bad chunks and bad requests against a real `stride replay` process: each is
-//! refused with a counted reason naming the field, nothing bad is stored, and
-//! the service keeps serving.
+//! refused with a counted reason naming the field, nothing bad is stored (not
+//! even an empty table), and the service keeps serving.
 
 use std::time::{Duration, Instant};
 
@@ -184,4 +184,75 @@ async fn bad_requests_name_the_field() -> anyhow::Result<()> {
     drop(client);
     assert!(replay.terminate(Duration::from_secs(20))?.success());
     Ok(())
+}
+
+/// A chunk that breaks exactly one rule, drawn from `rng` (never a valid one).
+fn hostile(rng: &mut rand_pcg::Pcg64Mcg, seq: u64) -> Chunk {
+    use rand::Rng;
+    let actor_id = rng.random_range(100..100_000);
+    let mut c = Chunk { actor_id, truncated: true, final_obs: vec![0.0; 3], ..chunk(seq, 0, 8) };
+    match rng.random_range(0..9) {
+        0 => c.env_id = ["../../x", "/etc/passwd", "a//b", "x y", "ü"][rng.random_range(0..5)].into(),
+        1 => c.env_id = "e".repeat(rng.random_range(129..100_000)),
+        2 => c.dt = [5e-324, 1e300, 1e-9, f64::NAN, f64::INFINITY, -1.0, 0.0][rng.random_range(0..7)],
+        3 => c.obs[rng.random_range(0..24)] = f32::NAN,
+        4 => {
+            c.obs_dim = rng.random_range(16_385..1 << 20);
+        }
+        5 => c.act.truncate(rng.random_range(0..8)),
+        6 => c.schema_version = rng.random_range(2..1000),
+        7 => c.env_id.clear(),
+        _ => c.terminal = true,
+    }
+    // A fresh δt for each, so a chunk that created a table would show at once.
+    if c.dt == 0.01 {
+        c.dt = 0.001 * f64::from(rng.random_range(1..10_000u32));
+    }
+    c
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_rejected_chunk_never_blocks_sampling_and_a_burst_leaves_no_table() -> anyhow::Result<()> {
+    use rand::SeedableRng;
+    tokio::time::timeout(Duration::from_secs(120), async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("hostile");
+        let (mut replay, addr) =
+            start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--min-size", "64"])?;
+        let mut client = connect_replay(&addr).await?;
+        let episode = Chunk { truncated: true, final_obs: vec![0.0; 3], ..chunk(5, 0, 100) };
+        client.insert(tokio_stream::iter(vec![episode])).await?;
+        // Out of order for a δt with no table yet: refused, and no table is made for it.
+        let stale = Chunk { dt: 0.02, ..chunk(3, 0, 16) };
+        let ack = client.insert(tokio_stream::iter(vec![stale])).await?.into_inner();
+        assert_eq!(ack.rejected, 1, "{ack:?}");
+        assert!(ack.first_error.contains("sequence"), "{}", ack.first_error);
+        // The default equal-per-δt mix serves at once instead of waiting for a table.
+        let base = pb::SampleRequest { batch_size: 32, mode: SampleMode::Adaptive as i32, ..Default::default() };
+        let mut request = stride_proto::tonic::Request::new(base.clone());
+        request.set_timeout(Duration::from_secs(5));
+        let batch = client.sample(request).await?.into_inner();
+        let dts = stride_proto::tensor::to_f32("dt", batch.dt.as_ref().expect("dt"))?;
+        assert!(dts.len() == 32 && dts.iter().all(|&dt| (dt - 0.01).abs() < 1e-6), "{dts:?}");
+
+        // A burst of chunks that each break one rule, from thousands of actor ids.
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+        let burst: Vec<Chunk> = (0..3000).map(|i| hostile(&mut rng, i)).collect();
+        let ack = client.insert(tokio_stream::iter(burst)).await?.into_inner();
+        assert_eq!((ack.accepted, ack.rejected), (0, 3000), "{ack:?}");
+        let info = client.info(pb::InfoRequest {}).await?.into_inner();
+        assert_eq!(info.tables.len(), 1, "{:?}", info.tables);
+        assert_eq!(info.actors.len(), 1, "refused chunks create no actor state");
+        let counted: u64 = info.rejected.iter().map(|r| r.count).sum();
+        assert_eq!(counted, 3001);
+        for reason in ["env_id:bad_path", "env_id:too_long", "dt:out_of_range", "obs:non_finite", "obs:length"] {
+            assert!(rejected(&info, reason) > 0, "{reason} counted: {:?}", info.rejected);
+        }
+        assert!(prost::Message::encoded_len(&info) < 64 << 10, "Info stays small");
+        client.sample(base).await.expect("still serving");
+        drop(client);
+        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        Ok(())
+    })
+    .await?
 }

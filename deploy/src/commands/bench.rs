@@ -169,7 +169,11 @@ fn bare_pubsub(seconds: f64) -> anyhow::Result<f64> {
 fn replay_ingest(seconds: f64, record: Option<&str>) -> anyhow::Result<(f64, usize)> {
     let prefix = unique_prefix("ingest");
     let limits = SampleLimits { max_batch_size: 65536, max_n: 256, min_size: 1 };
-    let core = Arc::new(ReplayCore::new(ReplayStore::new(20_000_000), RateLimiter::new(None, 1), limits));
+    let core = Arc::new(ReplayCore::new(
+        ReplayStore::new(20_000_000, stride_replay::ingest_limits::IngestLimits::default()),
+        RateLimiter::new(None, 1),
+        limits,
+    ));
     let record_dir = std::env::temp_dir().join(prefix.replace('/', "-"));
     if let Some(compression) = record {
         let config = stride_replay::config::RecordConfig {
@@ -208,7 +212,7 @@ fn replay_ingest(seconds: f64, record: Option<&str>) -> anyhow::Result<(f64, usi
 
 /// A store of pendulum-shaped episodes: 3 tables, 500-step episodes.
 fn pendulum_store(episodes_per_table: u64) -> ReplayStore {
-    let mut store = ReplayStore::new(u64::MAX);
+    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     for (actor, dt) in [(0u32, 0.02), (1, 0.01), (2, 0.005)] {
         for episode in 0..episodes_per_table {
             let steps = 500usize;

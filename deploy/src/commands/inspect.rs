@@ -13,7 +13,7 @@ use crate::commands::emit;
 
 /// Loads the datasets into a fresh store.
 pub fn load(patterns: &[String]) -> anyhow::Result<(ReplayStore, LoadStats, u64)> {
-    let mut store = ReplayStore::new(u64::MAX);
+    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     let mut stats = LoadStats::default();
     let mut rejected = 0u64;
     for path in dataset::expand_patterns(patterns)? {

@@ -120,6 +120,9 @@ pub struct ReplayArgs {
     /// Do not take chunks from iceoryx2 (serve loaded datasets only).
     #[arg(long)]
     pub no_shm: bool,
+    /// Skip (with a warning) `--load` files that are not stride recordings instead of failing.
+    #[arg(long)]
+    pub skip_bad: bool,
     /// Transitions a table needs before it is sampled.
     #[arg(long)]
     pub min_size: Option<u64>,
@@ -292,6 +295,9 @@ pub struct InspectArgs {
     /// MCAP files or glob patterns, e.g. 'data/*.mcap'.
     #[arg(required = true)]
     pub patterns: Vec<String>,
+    /// Skip (with a warning) files that are not stride recordings instead of failing.
+    #[arg(long)]
+    pub skip_bad: bool,
 }
 
 /// `stride bench`.

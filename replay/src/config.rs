@@ -36,6 +36,9 @@ pub struct ReplayConfig {
     pub default_prefetch: u32,
     /// MCAP datasets (glob patterns) loaded before serving.
     pub load: Vec<String>,
+    /// Skip (with a warning) a `load` file that is not a stride recording
+    /// instead of refusing to start.
+    pub skip_bad_files: bool,
     /// MCAP recording; absent means accepted chunks are not recorded.
     pub record: Option<RecordConfig>,
     /// Samples-per-insert limiter; absent means sampling and inserting never block
@@ -82,6 +85,7 @@ impl Default for ReplayConfig {
             max_n: 256,
             default_prefetch: 4,
             load: Vec::new(),
+            skip_bad_files: false,
             record: None,
             rate_limit: None,
             ingest_wake_ms: 20,

@@ -55,17 +55,15 @@ pub fn new_run_id() -> String {
 }
 
 /// Loads MCAP datasets into the core (not re-recorded).
-pub fn load_datasets(core: &ReplayCore, patterns: &[String]) -> Result<LoadStats> {
+pub fn load_datasets(core: &ReplayCore, patterns: &[String], skip_bad: bool) -> Result<LoadStats> {
     let mut stats = LoadStats::default();
     let started = Instant::now();
-    for path in dataset::expand_patterns(patterns)? {
-        dataset::for_each_chunk(&path, &mut stats, |origin, chunk| match ChunkView::from_proto(chunk) {
-            Ok(view) => {
-                core.offer(origin, &view, false);
-            }
-            Err(layout) => core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
-        })?;
-    }
+    dataset::load_files(patterns, skip_bad, &mut stats, |origin, chunk| match ChunkView::from_proto(chunk) {
+        Ok(view) => {
+            core.offer(origin, &view, false);
+        }
+        Err(layout) => core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
+    })?;
     let store = core.store.read();
     info!(
         files = stats.files,
@@ -97,8 +95,8 @@ pub async fn run(
     let mut report = ReplayReport::default();
     if !config.load.is_empty() {
         let core = Arc::clone(&core);
-        let patterns = config.load.clone();
-        report.loaded = tokio::task::spawn_blocking(move || load_datasets(&core, &patterns))
+        let (patterns, skip_bad) = (config.load.clone(), config.skip_bad_files);
+        report.loaded = tokio::task::spawn_blocking(move || load_datasets(&core, &patterns, skip_bad))
             .await
             .map_err(|e| ReplayError::Transport(format!("dataset loader panicked: {e}")))??;
     }

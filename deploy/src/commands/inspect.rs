@@ -12,19 +12,18 @@ use crate::cli::InspectArgs;
 use crate::commands::emit;
 
 /// Loads the datasets into a fresh store.
-pub fn load(patterns: &[String]) -> anyhow::Result<(ReplayStore, LoadStats, u64)> {
+/// Files that are not stride recordings are errors, or skipped if `skip_bad`.
+pub fn load(patterns: &[String], skip_bad: bool) -> anyhow::Result<(ReplayStore, LoadStats, u64)> {
     let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
     let mut stats = LoadStats::default();
     let mut rejected = 0u64;
-    for path in dataset::expand_patterns(patterns)? {
-        dataset::for_each_chunk(&path, &mut stats, |origin, chunk| {
-            let accepted = match ChunkView::from_proto(chunk) {
-                Ok(view) => !matches!(store.ingest(origin, &view), IngestOutcome::Rejected(_)),
-                Err(_) => false,
-            };
-            rejected += u64::from(!accepted);
-        })?;
-    }
+    dataset::load_files(patterns, skip_bad, &mut stats, |origin, chunk| {
+        let accepted = match ChunkView::from_proto(chunk) {
+            Ok(view) => !matches!(store.ingest(origin, &view), IngestOutcome::Rejected(_)),
+            Err(_) => false,
+        };
+        rejected += u64::from(!accepted);
+    })?;
     Ok((store, stats, rejected))
 }
 
@@ -77,7 +76,7 @@ pub fn report(store: &ReplayStore, stats: &LoadStats, rejected: u64) -> String {
 
 /// Prints the report.
 pub fn run(args: InspectArgs) -> anyhow::Result<()> {
-    let (store, stats, rejected) = load(&args.patterns)?;
+    let (store, stats, rejected) = load(&args.patterns, args.skip_bad)?;
     emit(&report(&store, &stats, rejected))
 }
 

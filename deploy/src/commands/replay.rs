@@ -34,6 +34,9 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if args.no_shm {
         config.ingest_shm = false;
     }
+    if args.skip_bad {
+        config.skip_bad_files = true;
+    }
     if let Some(min_size) = args.min_size {
         config.min_size = min_size;
     }

@@ -165,7 +165,7 @@ fn train_and_evaluate(
     let dataset_returns: Vec<(f64, f64, usize)> = if config.dataset.is_empty() {
         Vec::new()
     } else {
-        let (store, _, _) = crate::commands::inspect::load(&config.dataset)?;
+        let (store, _, _) = crate::commands::inspect::load(&config.dataset, false)?;
         store
             .tables()
             .iter()

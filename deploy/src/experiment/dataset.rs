@@ -54,7 +54,7 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     config.validate()?;
     info!(dir = %run_dir.display(), "recording the behaviour dataset");
     run::execute(config)?;
-    let (store, stats, rejected) = inspect::load(std::slice::from_ref(&glob))?;
+    let (store, stats, rejected) = inspect::load(std::slice::from_ref(&glob), false)?;
     let report = inspect::report(&store, &stats, rejected);
     emit(&format!("\ndataset (stride inspect '{glob}'):\n{report}"))?;
     std::fs::write(&summary, &report).with_context(|| format!("writing {}", summary.display()))?;
@@ -86,7 +86,7 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     if path.exists() {
         return Ok(());
     }
-    let (store, _, _) = inspect::load(&[glob.to_owned()])?;
+    let (store, _, _) = inspect::load(&[glob.to_owned()], false)?;
     let mut behaviour: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for table in store.tables() {
         let returns = table.episodes().iter().filter(|e| e.end != EpisodeEnd::Open).map(|e| e.undiscounted_return());

@@ -3,9 +3,12 @@
 //! the policy version — in one safetensors file (`checkpoint.safetensors`,
 //! written to a temporary name and renamed, so a crash never leaves half a file).
 //!
-//! The random generator is not saved: a resumed run reseeds from `seed + step`,
-//! so it is reproducible from the checkpoint but not bit-identical to an
-//! uninterrupted run.
+//! The random generator's state is saved too (as JSON in the metadata), and so
+//! is the step at which the checkpoint's policy version was published: the
+//! trainer checkpoints before every publication, so every published version
+//! can be recovered and a resumed run never serves a version number with other
+//! weights. (The replay's batch stream is not part of the checkpoint: a
+//! resumed learner draws other batches than an uninterrupted one would.)
 //!
 //! # Layout
 //! - [`save`] / [`load`] — the file.
@@ -29,8 +32,13 @@ pub const FILE: &str = "checkpoint.safetensors";
 pub struct Resumed {
     /// Updates done.
     pub step: u64,
-    /// Policy versions published.
+    /// The last policy version published.
     pub version: u64,
+    /// The update step at which `version` was published (absent in
+    /// checkpoints written before it was recorded).
+    pub version_step: Option<u64>,
+    /// Whether the random generator was restored (else it is the seed's).
+    pub rng_restored: bool,
 }
 
 fn mlp_buffers<'a>(prefix: &str, mlp: &'a Mlp, out: &mut Vec<(String, &'a [f32])>) {
@@ -48,8 +56,9 @@ fn adam_buffers<'a>(prefix: &str, adam: &'a Adam, out: &mut Vec<(String, &'a [f3
     }
 }
 
-/// Writes `cql` (at `version`) to `dir/checkpoint.safetensors`.
-pub fn save(cql: &Cql, version: u64, dir: &Path) -> Result<(), WeightsError> {
+/// Writes `cql` to `dir/checkpoint.safetensors`, with `version`, the last
+/// version published, and `version_step`, the step it was published at.
+pub fn save(cql: &Cql, version: u64, version_step: u64, dir: &Path) -> Result<(), WeightsError> {
     let io = |e: std::io::Error| WeightsError::Format(format!("checkpoint {}: {e}", dir.display()));
     std::fs::create_dir_all(dir).map_err(io)?;
     let scalars = [cql.head.log_std_multiplier, cql.head.log_std_offset, cql.log_alpha];
@@ -83,11 +92,17 @@ pub fn save(cql: &Cql, version: u64, dir: &Path) -> Result<(), WeightsError> {
         ("format".to_string(), "stride-cql-checkpoint-v1".to_string()),
         ("step".to_string(), cql.step.to_string()),
         ("version".to_string(), version.to_string()),
+        ("version_step".to_string(), version_step.to_string()),
         ("adam_steps".to_string(), adam_steps),
+        ("rng".to_string(), serde_json::to_string(&cql.rng).map_err(|e| WeightsError::Format(e.to_string()))?),
     ]);
     let data = safetensors::serialize(views, Some(meta)).map_err(|e| WeightsError::Format(e.to_string()))?;
     let tmp = dir.join(format!("{FILE}.tmp"));
-    std::fs::write(&tmp, data).map_err(io)?;
+    // Written and synced before the rename: the version it holds is published
+    // right after, so the file must survive even a machine crash.
+    let mut file = std::fs::File::create(&tmp).map_err(io)?;
+    std::io::Write::write_all(&mut file, &data).map_err(io)?;
+    file.sync_all().map_err(io)?;
     std::fs::rename(&tmp, dir.join(FILE)).map_err(io)
 }
 
@@ -148,7 +163,16 @@ pub fn load(cql: &mut Cql, dir: &Path) -> Result<Option<Resumed>, WeightsError> 
     cql.head.log_std_offset = scalars[1];
     cql.log_alpha = scalars[2];
     cql.step = number("step")?;
-    Ok(Some(Resumed { step: cql.step, version: number("version")? }))
+    let rng = meta.get("rng").map(|r| serde_json::from_str(r).map_err(|e| err(format!("metadata `rng`: {e}"))));
+    let rng_restored = match rng {
+        Some(rng) => {
+            cql.rng = rng?;
+            true
+        }
+        None => false,
+    };
+    let version_step = meta.get("version_step").and_then(|v| v.parse().ok());
+    Ok(Some(Resumed { step: cql.step, version: number("version")?, version_step, rng_restored }))
 }
 
 #[cfg(test)]
@@ -179,10 +203,10 @@ mod tests {
             a.update(&batch);
         }
         let dir = tempfile::tempdir().expect("tempdir");
-        save(&a, 3, dir.path()).expect("saved");
+        save(&a, 3, 4, dir.path()).expect("saved");
         let mut b = Cql::new(CqlConfig { seed: 99, ..config });
         let resumed = load(&mut b, dir.path()).expect("loads").expect("present");
-        assert_eq!(resumed, Resumed { step: 5, version: 3 });
+        assert_eq!(resumed, Resumed { step: 5, version: 3, version_step: Some(4), rng_restored: true });
         assert_eq!(
             (b.q[1].clone(), b.q_target[0].clone(), b.policy.clone()),
             (a.q[1].clone(), a.q_target[0].clone(), a.policy.clone())
@@ -190,6 +214,9 @@ mod tests {
         assert_eq!((b.log_alpha, b.head), (a.log_alpha, a.head));
         assert_eq!(b.q_opt[0].moments(), a.q_opt[0].moments());
         assert_eq!(b.policy_opt.step, a.policy_opt.step);
+        // The generator continues where it was: the next updates are the same.
+        let (next_a, next_b) = (a.update(&batch), b.update(&batch));
+        assert_eq!(format!("{next_a:?}"), format!("{next_b:?}"));
         assert!(load(&mut b, &dir.path().join("nothing")).expect("no error").is_none());
         // A checkpoint of another network size is refused, not half-loaded.
         let mut c = Cql::new(CqlConfig::paper(3, 1, vec![16, 16]));

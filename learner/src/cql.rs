@@ -163,7 +163,8 @@ pub struct Cql {
     pub head_opt: Adam,
     /// Optimiser of log α.
     pub alpha_opt: Adam,
-    rng: Pcg64Mcg,
+    /// The update's random draws (policy samples, CQL actions); checkpointed.
+    pub(crate) rng: Pcg64Mcg,
     s: Scratch,
 }
 

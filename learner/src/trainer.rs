@@ -79,6 +79,22 @@ impl MetricsSink {
         Self { file }
     }
 
+    /// Marks a restart: lines after this one continue from `step`; lines of
+    /// the earlier run with a larger step were trained again.
+    fn resume_line(&mut self, step: u64, version: u64, last_version: u64) {
+        use std::io::Write as _;
+        let Some(file) = &mut self.file else { return };
+        let time = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+        let line = serde_json::json!({
+            "kind": "resume", "step": step, "policy_version": version,
+            "last_version_before": last_version, "time": time,
+        });
+        if let Err(e) = writeln!(file, "{line}") {
+            warn!(error = %e, "training metrics line not written");
+            self.file = None;
+        }
+    }
+
     fn train_line(
         &mut self,
         step: u64,
@@ -214,20 +230,46 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
     let report = tokio::task::spawn_blocking(move || -> Result<TrainReport> {
         let mut cql = Cql::new(cql_config);
         let mut report = TrainReport::default();
-        if resume
-            && let Some(dir) = &checkpoint_dir
-            && let Some(resumed) = checkpoint::load(&mut cql, dir)?
-        {
-            info!(step = resumed.step, version = resumed.version, "resumed from checkpoint");
-            report.versions = resumed.version;
+        let mut resumed = None;
+        if resume && let Some(dir) = &checkpoint_dir {
+            resumed = checkpoint::load(&mut cql, dir)?;
         }
+        // Every version is checkpointed before it is published, so a resumed
+        // learner can always continue the numbering without reusing a number.
         let publish = |cql: &Cql, version: u64| -> Result<()> {
+            if let Some(dir) = &checkpoint_dir {
+                checkpoint::save(cql, version, cql.step, dir)?;
+            }
             let weights =
                 PolicyWeights { net: cql.policy.clone(), head: cql.head, version, step: cql.step, ..base.clone() };
             hub.publish(weights)?;
             Ok(())
         };
-        publish(&cql, report.versions)?;
+        // The step at which the latest version was published.
+        let mut version_step = cql.step;
+        match resumed {
+            None => publish(&cql, 0)?,
+            Some(r) => {
+                info!(step = r.step, version = r.version, rng_restored = r.rng_restored, "resumed from checkpoint");
+                report.versions = r.version;
+                if r.version_step == Some(r.step) {
+                    // The checkpoint is that version: serve it again, same number, same weights.
+                    let weights = PolicyWeights {
+                        net: cql.policy.clone(),
+                        head: cql.head,
+                        version: r.version,
+                        step: cql.step,
+                        ..base.clone()
+                    };
+                    hub.publish(weights)?;
+                } else {
+                    // Trained past its last version: these weights are a new one.
+                    report.versions += 1;
+                    publish(&cql, report.versions)?;
+                }
+                metrics.resume_line(r.step, report.versions, r.version);
+            }
+        }
         let start = Instant::now();
         let first_step = cql.step;
         let mut waited = Duration::ZERO;
@@ -250,11 +292,11 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
             if step.is_multiple_of(publish_every) || step == updates {
                 report.versions += 1;
                 publish(&cql, report.versions)?;
-            }
-            if let Some(dir) = &checkpoint_dir
-                && (step.is_multiple_of(checkpoint_every) || step == updates)
+                version_step = step;
+            } else if let Some(dir) = &checkpoint_dir
+                && step.is_multiple_of(checkpoint_every)
             {
-                checkpoint::save(&cql, report.versions, dir)?;
+                checkpoint::save(&cql, report.versions, version_step, dir)?;
             }
             if step.is_multiple_of(metrics_every) || step.is_multiple_of(LOG_EVERY) {
                 let elapsed = start.elapsed().as_secs_f64();

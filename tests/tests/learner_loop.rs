@@ -19,33 +19,8 @@ const PUBLISH_EVERY: u64 = 100;
 async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let prefix = unique_prefix("learner");
-    let (mut replay, replay_addr) =
-        start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--min-size", "64"])?;
-    let mut actors = Vec::new();
-    for (i, dt) in ["0.02", "0.01", "0.005"].iter().enumerate() {
-        let (id, seed) = (i.to_string(), (7 + i).to_string());
-        let args =
-            ["actor", "--actor-id", &id, "--dt", dt, "--seed", &seed, "--episodes", "2", "--service-prefix", &prefix];
-        actors.push(ChildGuard::spawn(&format!("actor-{i}"), &args, &dir.path().join(format!("actor-{i}.log")))?);
-    }
-    for actor in &mut actors {
-        assert!(actor.wait(Duration::from_secs(120))?.success(), "{}", actor.log());
-    }
-    let mut replay_client = connect_replay(&replay_addr).await?;
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while replay_client
-        .info(pb::InfoRequest {})
-        .await?
-        .into_inner()
-        .tables
-        .iter()
-        .filter(|t| t.complete_episodes == 2)
-        .count()
-        < 3
-    {
-        anyhow::ensure!(Instant::now() < deadline, "episodes not stored");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let (mut replay, replay_addr) = replay_with_data(dir.path(), &prefix).await?;
+    let replay_client = connect_replay(&replay_addr).await?;
 
     let config = dir.path().join("learner.toml");
     let checkpoints = dir.path().join("checkpoints");
@@ -166,7 +141,16 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     let mut policy2 = PolicyServiceClient::connect(format!("http://{addr2}")).await?;
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
-        let latest = policy2.get_policy(GetPolicyRequest {}).await?.into_inner();
+        // Until it has found its tables the resumed learner has published nothing.
+        let latest = match policy2.get_policy(GetPolicyRequest {}).await {
+            Ok(latest) => latest.into_inner(),
+            Err(status) if status.code() == Code::FailedPrecondition => {
+                anyhow::ensure!(Instant::now() < deadline, "resumed learner never published:\n{}", resumed.log());
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+            Err(status) => return Err(status.into()),
+        };
         if latest.version == final_version + 2 {
             assert_eq!(latest.step, UPDATES + 2 * PUBLISH_EVERY, "the step count continued");
             break;
@@ -181,4 +165,133 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
     assert!(replay.terminate(Duration::from_secs(20))?.success());
     assert!(services_with_prefix(&prefix).is_empty());
     Ok(())
+}
+
+/// A replay under `prefix` holding two finished episodes at each of three δt.
+async fn replay_with_data(dir: &std::path::Path, prefix: &str) -> anyhow::Result<(ChildGuard, String)> {
+    let (replay, replay_addr) =
+        start_service("replay", dir, &["replay", "--service-prefix", prefix, "--min-size", "64"])?;
+    let mut actors = Vec::new();
+    for (i, dt) in ["0.02", "0.01", "0.005"].iter().enumerate() {
+        let (id, seed) = (i.to_string(), (7 + i).to_string());
+        let args =
+            ["actor", "--actor-id", &id, "--dt", dt, "--seed", &seed, "--episodes", "2", "--service-prefix", prefix];
+        actors.push(ChildGuard::spawn(&format!("actor-{i}"), &args, &dir.join(format!("actor-{i}.log")))?);
+    }
+    for actor in &mut actors {
+        assert!(actor.wait(Duration::from_secs(120))?.success(), "{}", actor.log());
+    }
+    let mut replay_client = connect_replay(&replay_addr).await?;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while replay_client
+        .info(pb::InfoRequest {})
+        .await?
+        .into_inner()
+        .tables
+        .iter()
+        .filter(|t| t.complete_episodes == 2)
+        .count()
+        < 3
+    {
+        anyhow::ensure!(Instant::now() < deadline, "episodes not stored");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    Ok((replay, replay_addr))
+}
+
+/// Every version a `WatchPolicy` stream delivers until `until` returns true or `timeout`.
+async fn watch_versions(
+    addr: &str,
+    timeout: Duration,
+    mut until: impl FnMut(&[PolicyWeights]) -> bool,
+) -> anyhow::Result<Vec<PolicyWeights>> {
+    let mut client = PolicyServiceClient::connect(format!("http://{addr}")).await?.max_decoding_message_size(64 << 20);
+    let mut stream = client.watch_policy(WatchPolicyRequest { after_version: None }).await?.into_inner();
+    let deadline = Instant::now() + timeout;
+    let mut seen = Vec::new();
+    while !until(&seen) {
+        let left = deadline.saturating_duration_since(Instant::now());
+        anyhow::ensure!(
+            !left.is_zero(),
+            "versions seen: {:?}",
+            seen.iter().map(|w: &PolicyWeights| w.version).collect::<Vec<_>>()
+        );
+        let Some(version) = tokio::time::timeout(left, stream.message()).await?? else { break };
+        seen.push(PolicyWeights::from_safetensors(&version.safetensors)?);
+    }
+    Ok(seen)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_learner_killed_and_resumed_never_reuses_a_version() -> anyhow::Result<()> {
+    tokio::time::timeout(Duration::from_secs(300), async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("learner-kill");
+        let (mut replay, replay_addr) = replay_with_data(dir.path(), &prefix).await?;
+        let config = dir.path().join("learner.toml");
+        let metrics = dir.path().join("train.jsonl");
+        // Checkpoints between publications too, so the one resumed from is
+        // usually newer than the last version.
+        std::fs::write(
+            &config,
+            format!(
+                "replay = \"http://{replay_addr}\"\nhidden = [16, 16]\nbatch_size = 64\nupdates = 6000\n\
+                 publish_every = 1000\ncheckpoint_every = 70\nmetrics_every = 100\nseed = 4\n\
+                 checkpoint_dir = \"{}\"\nmetrics_path = \"{}\"\n",
+                dir.path().join("checkpoints").display(),
+                metrics.display()
+            ),
+        )?;
+        let config_arg = config.to_str().unwrap();
+        let (mut first, addr) = start_service("learner", dir.path(), &["learner", "--config", config_arg])?;
+        let before =
+            watch_versions(&addr, Duration::from_secs(120), |seen| seen.last().is_some_and(|w| w.version >= 2)).await?;
+        // Past the last publication, so the newest checkpoint is not a published version.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !std::fs::read_to_string(&metrics)?.lines().any(|l| l.contains("\"step\":2100")) {
+            anyhow::ensure!(Instant::now() < deadline, "no step 2100:\n{}", first.log());
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        std::process::Command::new("kill").arg("-KILL").arg(first.pid().expect("running").to_string()).status()?;
+        assert!(!first.wait(Duration::from_secs(10))?.success());
+
+        let (mut second, addr) =
+            start_service("learner-resumed", dir.path(), &["learner", "--config", config_arg, "--resume"])?;
+        let after =
+            watch_versions(&addr, Duration::from_secs(120), |seen| seen.last().is_some_and(|w| w.step == 6000)).await?;
+        assert!(
+            second.log().contains("resumed from checkpoint") && second.log().contains("rng_restored=true"),
+            "{}",
+            second.log()
+        );
+        // One number, one set of weights, across both processes; numbers only grow.
+        let all: Vec<&PolicyWeights> = before.iter().chain(&after).collect();
+        for a in &all {
+            for b in &all {
+                if a.version == b.version {
+                    assert_eq!(
+                        (a.step, &a.net, a.head),
+                        (b.step, &b.net, b.head),
+                        "version {} served twice differently",
+                        a.version
+                    );
+                } else {
+                    assert_eq!(
+                        a.version < b.version,
+                        a.step < b.step,
+                        "versions {} and {} out of step order",
+                        a.version,
+                        b.version
+                    );
+                }
+            }
+        }
+        assert!(after.first().is_some_and(|w| w.version >= before.last().expect("seen").version));
+        let text = std::fs::read_to_string(&metrics)?;
+        assert_eq!(text.lines().filter(|l| l.contains("\"kind\":\"resume\"")).count(), 1, "{text}");
+        assert!(second.terminate(Duration::from_secs(20))?.success());
+        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        Ok(())
+    })
+    .await?
 }

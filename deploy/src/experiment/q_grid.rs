@@ -127,7 +127,7 @@ mod tests {
         let learner = LearnerConfig { hidden: vec![8, 8], seed: 3, ..LearnerConfig::default() };
         let dts = [0.02, 0.01, 0.005];
         let cql = Cql::new(learner.cql_config(3, 1));
-        checkpoint::save(&cql, 2, dir.path()).expect("save");
+        checkpoint::save(&cql, 2, cql.step, dir.path()).expect("save");
         let grids = pendulum_q_grid(&learner, dir.path(), &dts, &[0.01]).expect("grid");
         assert_eq!(grids.len(), 1);
         let g = &grids[0];

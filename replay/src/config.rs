@@ -60,6 +60,13 @@ pub struct RecordConfig {
     pub segment_bytes: u64,
     /// Chunk compression inside MCAP: "zstd", "lz4" or "none".
     pub compression: String,
+    /// While chunks keep arriving, the open MCAP chunk is closed and flushed
+    /// to the OS at least this often (it is flushed at once whenever the
+    /// queue runs empty); receipts wait for that flush.
+    pub flush_ms: u64,
+    /// Also `fsync` the segment at every flush, so acknowledged chunks
+    /// survive a machine crash, not only a replay crash.
+    pub fsync: bool,
 }
 
 /// Reverb-style `SampleToInsertRatio`: keeps sampled rows per inserted
@@ -96,7 +103,13 @@ impl Default for ReplayConfig {
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self { dir: PathBuf::from("data"), segment_bytes: 256 << 20, compression: "zstd".into() }
+        Self {
+            dir: PathBuf::from("data"),
+            segment_bytes: 256 << 20,
+            compression: "zstd".into(),
+            flush_ms: 20,
+            fsync: false,
+        }
     }
 }
 

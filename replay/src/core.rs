@@ -6,6 +6,12 @@
 //! store and logged here, rate limited per reason so a misbehaving actor cannot
 //! flood the log.
 //!
+//! Each offer also returns the recorder ticket after which the chunk may be
+//! confirmed to its sender ([`Offered::ticket`]): its own for a stored chunk,
+//! the last one issued for a duplicate or a rejected chunk (nothing of it will
+//! be written, and anything it duplicates was queued earlier). Without a
+//! recorder nothing is written and every ticket is 0, durable at once.
+//!
 //! # Layout
 //! - [`ReplayCore`] — shared state and the ingest path.
 //! - `RejectLog` — per-reason log rate limiting.
@@ -19,7 +25,7 @@ use stride_proto::ChunkView;
 use tracing::{debug, warn};
 
 use crate::rate_limiter::RateLimiter;
-use crate::recorder::Recorder;
+use crate::recorder::{DurableMark, Recorder};
 use crate::sample_spec::SampleLimits;
 use crate::store::{IngestOutcome, Origin, ReplayStore};
 use crate::validation::Rejection;
@@ -41,7 +47,18 @@ pub struct ReplayCore {
     /// Set when the service is stopping.
     pub shutdown: AtomicBool,
     recorder: Mutex<Option<Recorder>>,
+    mark: Mutex<Option<std::sync::Arc<DurableMark>>>,
     reject_log: Mutex<HashMap<String, (Instant, u64)>>,
+}
+
+/// What became of one offered chunk.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Offered {
+    /// Stored, duplicate or rejected.
+    pub outcome: IngestOutcome,
+    /// Confirm the chunk to its sender once this ticket is durable
+    /// ([`ReplayCore::durable_through`]).
+    pub ticket: u64,
 }
 
 impl ReplayCore {
@@ -54,13 +71,27 @@ impl ReplayCore {
             samples_served: AtomicU64::new(0),
             shutdown: AtomicBool::new(false),
             recorder: Mutex::new(None),
+            mark: Mutex::new(None),
             reject_log: Mutex::new(HashMap::new()),
         }
     }
 
     /// Installs the MCAP recorder; chunks offered with `record = true` go to it.
     pub fn set_recorder(&self, recorder: Recorder) {
+        *self.mark.lock() = Some(recorder.mark());
         *self.recorder.lock() = Some(recorder);
+    }
+
+    /// Every ticket up to this one is in a flushed segment (all of them
+    /// without a recorder).
+    pub fn durable_through(&self) -> u64 {
+        self.mark.lock().as_ref().map_or(u64::MAX, |m| m.flushed())
+    }
+
+    /// Waits until `ticket` is durable; false after `timeout`.
+    pub fn wait_durable(&self, ticket: u64, timeout: Duration) -> bool {
+        let mark = self.mark.lock().clone();
+        mark.is_none_or(|m| m.wait(ticket, timeout))
     }
 
     /// Removes the recorder (to finish it at shutdown).
@@ -70,18 +101,26 @@ impl ReplayCore {
 
     /// Validates, stores and (if `record`) records one chunk. Blocks while the
     /// rate limiter holds inserts back; returns `None` if shutdown interrupted that.
-    pub fn offer(&self, origin: &Origin, chunk: &ChunkView<'_>, record: bool) -> Option<IngestOutcome> {
+    pub fn offer(&self, origin: &Origin, chunk: &ChunkView<'_>, record: bool) -> Option<Offered> {
         if !self.limiter.wait_to_insert(&self.shutdown) {
             return None;
         }
+        // The recorder lock is held across store and queue, so tickets follow
+        // store order and a duplicate's ticket covers its original.
+        let recorder = self.recorder.lock();
         let outcome = self.store.write().ingest(origin, chunk);
+        let mut ticket = recorder.as_ref().map_or(0, |r| r.mark().last_issued());
         match &outcome {
             IngestOutcome::Stored { transitions, .. } => {
-                if record
-                    && let Some(recorder) = self.recorder.lock().as_ref()
-                    && let Err(e) = recorder.record(chunk.to_proto())
-                {
-                    warn!(error = %e, "chunk stored but not recorded");
+                if record && let Some(recorder) = recorder.as_ref() {
+                    match recorder.record(chunk.to_proto()) {
+                        Ok(t) => ticket = t,
+                        // Never confirmed: the sender keeps it and sends it again.
+                        Err(e) => {
+                            warn!(error = %e, "chunk stored but not recorded");
+                            ticket = u64::MAX;
+                        }
+                    }
                 }
                 self.limiter.inserted(*transitions);
             }
@@ -92,7 +131,7 @@ impl ReplayCore {
                 self.log_rejection(chunk.meta.actor_id, chunk.meta.sequence, rejection)
             }
         }
-        Some(outcome)
+        Some(Offered { outcome, ticket })
     }
 
     /// Counts and logs a chunk refused before it could be viewed (its layout).

@@ -3,7 +3,8 @@
 //! Sampling holds the store's read lock only while copying rows, so ingest and
 //! many samplers interleave. A request whose tables are below the minimum size
 //! waits for data up to its gRPC deadline, or fails with `FAILED_PRECONDITION`
-//! when it has none; streams wait until data arrives.
+//! when it has none; streams wait until data arrives. `Insert` replies only
+//! once its chunks are durable.
 //!
 //! # Layout
 //! - [`ReplayGrpc`] — the service implementation over a [`ReplayCore`].
@@ -24,7 +25,7 @@ use stride_proto::{ChunkView, ServiceError};
 use tokio_stream::{Stream, StreamExt};
 use tracing::{info, instrument, warn};
 
-use crate::core::ReplayCore;
+use crate::core::{Offered, ReplayCore};
 use crate::sample_spec::{PlanError, SampleSpec};
 use crate::sampler::{BatchBuffers, sample_into};
 use crate::store::{IngestOutcome, Origin};
@@ -32,6 +33,8 @@ use crate::validation::Rejection;
 
 /// Batches above this many rows are built on a blocking thread.
 const INLINE_ROWS: usize = 4096;
+/// How long an `Insert` waits for its chunks to be flushed before it fails.
+const DURABLE_WAIT: Duration = Duration::from_secs(10);
 
 /// The gRPC front end of the replay.
 #[derive(Debug, Clone)]
@@ -189,33 +192,48 @@ impl ReplayService for ReplayGrpc {
         Ok(Response::new(info))
     }
 
+    /// Stores the streamed chunks and answers once every one of them is
+    /// durable (in a flushed MCAP segment when recording): the reply is the
+    /// acknowledgement, and a client that gets none sends the chunks again.
     #[instrument(skip_all)]
     async fn insert(&self, request: Request<Streaming<pb::Chunk>>) -> Result<Response<InsertAck>, Status> {
         let mut stream = request.into_inner();
         let mut ack = InsertAck::default();
+        let mut last_ticket = 0;
         while let Some(chunk) = stream.next().await {
             let chunk = chunk?;
-            let outcome = match ChunkView::from_proto(&chunk) {
+            let offered = match ChunkView::from_proto(&chunk) {
                 Ok(view) => tokio::task::block_in_place(|| self.core.offer(&Origin::Live, &view, true)),
                 Err(layout) => {
                     let rejection = Rejection::from(layout);
                     self.core.reject_unviewable(chunk.actor_id, chunk.sequence, &rejection);
-                    Some(IngestOutcome::Rejected(rejection))
+                    Some(Offered { outcome: IngestOutcome::Rejected(rejection), ticket: 0 })
                 }
             };
+            let Some(Offered { outcome, ticket }) = offered else {
+                return Err(ServiceError::Unavailable("replay is shutting down".into()).into());
+            };
+            last_ticket = last_ticket.max(ticket);
             match outcome {
-                Some(IngestOutcome::Stored { .. }) => ack.accepted += 1,
-                Some(IngestOutcome::Duplicate) => ack.duplicates += 1,
-                Some(IngestOutcome::Rejected(r)) => {
+                IngestOutcome::Stored { .. } => ack.accepted += 1,
+                IngestOutcome::Duplicate => ack.duplicates += 1,
+                IngestOutcome::Rejected(r) => {
                     ack.rejected += 1;
                     if ack.first_error.is_empty() {
                         ack.first_error = r.to_string();
                     }
                 }
-                None => {
-                    return Err(ServiceError::Unavailable("replay is shutting down".into()).into());
-                }
             }
+        }
+        let core = Arc::clone(&self.core);
+        let durable = tokio::task::spawn_blocking(move || core.wait_durable(last_ticket, DURABLE_WAIT))
+            .await
+            .map_err(|e| Status::internal(format!("durability wait failed: {e}")))?;
+        if !durable {
+            return Err(ServiceError::Unavailable(format!(
+                "the chunks were stored but not flushed to the recording within {DURABLE_WAIT:?}; send them again"
+            ))
+            .into());
         }
         Ok(Response::new(ack))
     }

@@ -8,17 +8,32 @@
 //! bounded queue: a slow disk slows ingest (and, by back-pressure, the actors)
 //! instead of losing data.
 //!
+//! Durability: every recorded chunk gets a ticket (1, 2, 3, … in queue order).
+//! The writer closes the current MCAP chunk and flushes the file to the OS
+//! (`mcap::Writer::flush`) as soon as the queue runs empty, and at least every
+//! `flush_ms` while it is busy, then publishes the last ticket written
+//! ([`DurableMark`]). A chunk whose ticket is at or below that mark is in a
+//! segment that a reader can open even after `kill -9` of the replay (its
+//! bytes are in the page cache; with `fsync = true` they are also on the
+//! disk, which survives a machine crash). Receipts and `Insert` replies
+//! confirm only such chunks.
+//!
 //! # Layout
 //! - [`Recorder`] — the queue and the writer thread.
+//! - [`DurableMark`] — the last ticket flushed, and waiting for it.
 //! - `SegmentWriter` — one open segment; rolls to the next at `segment_bytes`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::thread::JoinHandle;
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use parking_lot::{Condvar, Mutex};
 
 use mcap::records::MessageHeader;
 use prost::Message as _;
@@ -41,11 +56,51 @@ pub struct RecordStats {
     pub messages: u64,
 }
 
+/// Tickets issued to recorded chunks and the last one flushed to the segment file.
+#[derive(Debug, Default)]
+pub struct DurableMark {
+    issued: AtomicU64,
+    flushed: AtomicU64,
+    lock: Mutex<()>,
+    changed: Condvar,
+}
+
+impl DurableMark {
+    /// The ticket of the last chunk queued (0 before the first).
+    pub fn last_issued(&self) -> u64 {
+        self.issued.load(Ordering::Acquire)
+    }
+
+    /// Every ticket up to this one is flushed.
+    pub fn flushed(&self) -> u64 {
+        self.flushed.load(Ordering::Acquire)
+    }
+
+    /// Waits until `ticket` is flushed; false after `timeout`.
+    pub fn wait(&self, ticket: u64, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        let mut guard = self.lock.lock();
+        while self.flushed() < ticket {
+            if self.changed.wait_until(&mut guard, deadline).timed_out() {
+                return self.flushed() >= ticket;
+            }
+        }
+        true
+    }
+
+    fn set_flushed(&self, ticket: u64) {
+        let _guard = self.lock.lock();
+        self.flushed.store(ticket, Ordering::Release);
+        self.changed.notify_all();
+    }
+}
+
 /// Handle to the recording thread.
 #[derive(Debug)]
 pub struct Recorder {
-    tx: Option<SyncSender<pb::Chunk>>,
+    tx: Option<SyncSender<(u64, pb::Chunk)>>,
     thread: Option<JoinHandle<Result<RecordStats>>>,
+    mark: Arc<DurableMark>,
 }
 
 impl Recorder {
@@ -54,23 +109,35 @@ impl Recorder {
         std::fs::create_dir_all(&config.dir)
             .map_err(|e| ReplayError::io(format!("creating record dir {}", config.dir.display()), e))?;
         let (tx, rx) = sync_channel(QUEUE_CHUNKS);
-        let mut writer = SegmentWriter::new(config.clone(), run_id.to_owned());
+        let mark = Arc::new(DurableMark::default());
+        let mut writer = SegmentWriter::new(config.clone(), run_id.to_owned(), Arc::clone(&mark));
         // Open the first segment now so a bad directory fails at start, not later.
         writer.open_segment()?;
         let thread = std::thread::Builder::new()
             .name("mcap-recorder".into())
             .spawn(move || writer.run(rx))
             .map_err(|e| ReplayError::io("spawning the recorder thread", e))?;
-        Ok(Self { tx: Some(tx), thread: Some(thread) })
+        Ok(Self { tx: Some(tx), thread: Some(thread), mark })
     }
 
-    /// Queues one accepted chunk; blocks while the queue is full.
-    pub fn record(&self, chunk: pb::Chunk) -> Result<()> {
+    /// The durability mark of this recording.
+    pub fn mark(&self) -> Arc<DurableMark> {
+        Arc::clone(&self.mark)
+    }
+
+    /// Queues one accepted chunk (blocking while the queue is full); returns
+    /// its ticket. Callers serialise their calls (the core holds a lock), so
+    /// tickets follow queue order.
+    pub fn record(&self, chunk: pb::Chunk) -> Result<u64> {
         let tx = self
             .tx
             .as_ref()
             .ok_or_else(|| ReplayError::Mcap { path: "-".into(), message: "recorder finished".into() })?;
-        tx.send(chunk).map_err(|_| ReplayError::Mcap { path: "-".into(), message: "recorder thread stopped".into() })
+        let ticket = self.mark.issued.load(Ordering::Acquire) + 1;
+        tx.send((ticket, chunk))
+            .map_err(|_| ReplayError::Mcap { path: "-".into(), message: "recorder thread stopped".into() })?;
+        self.mark.issued.store(ticket, Ordering::Release);
+        Ok(ticket)
     }
 
     /// Drains the queue, closes the last segment and reports what was written.
@@ -101,6 +168,7 @@ impl Drop for Recorder {
 
 struct SegmentWriter {
     config: RecordConfig,
+    mark: Arc<DurableMark>,
     run_id: String,
     index: u32,
     current: Option<(PathBuf, mcap::Writer<BufWriter<File>>)>,
@@ -108,12 +176,15 @@ struct SegmentWriter {
     channels: HashMap<(String, u64), u16>,
     bytes: u64,
     stats: RecordStats,
+    /// A second handle on the open segment, for `fsync`.
+    sync_handle: Option<File>,
 }
 
 impl SegmentWriter {
-    fn new(config: RecordConfig, run_id: String) -> Self {
+    fn new(config: RecordConfig, run_id: String, mark: Arc<DurableMark>) -> Self {
         Self {
             config,
+            mark,
             run_id,
             index: 0,
             current: None,
@@ -121,40 +192,91 @@ impl SegmentWriter {
             channels: HashMap::new(),
             bytes: 0,
             stats: RecordStats::default(),
+            sync_handle: None,
         }
     }
 
-    fn run(mut self, rx: Receiver<pb::Chunk>) -> Result<RecordStats> {
+    fn run(mut self, rx: Receiver<(u64, pb::Chunk)>) -> Result<RecordStats> {
         let mut buf = Vec::new();
-        while let Ok(chunk) = rx.recv() {
-            buf.clear();
-            chunk.encode(&mut buf).map_err(|e| ReplayError::Mcap { path: "-".into(), message: e.to_string() })?;
-            if self.bytes >= self.config.segment_bytes {
-                self.close_segment()?;
+        let flush_every = Duration::from_millis(self.config.flush_ms);
+        // The last ticket written, and whether it is flushed yet.
+        let (mut written, mut dirty, mut last_flush) = (0u64, false, Instant::now());
+        loop {
+            // Idle with unflushed chunks: flush now. Busy: at the latest every `flush_every`.
+            let next = if dirty {
+                match rx.try_recv() {
+                    Ok(item) => Some(item),
+                    Err(std::sync::mpsc::TryRecvError::Empty) => None,
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
+                }
+            } else {
+                match rx.recv_timeout(Duration::from_secs(1)) {
+                    Ok(item) => Some(item),
+                    Err(RecvTimeoutError::Timeout) => continue,
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+            };
+            let Some((ticket, chunk)) = next else {
+                self.flush(written)?;
+                (dirty, last_flush) = (false, Instant::now());
+                continue;
+            };
+            self.write(&chunk, &mut buf)?;
+            (written, dirty) = (ticket, true);
+            if last_flush.elapsed() >= flush_every {
+                self.flush(written)?;
+                (dirty, last_flush) = (false, Instant::now());
             }
-            if self.current.is_none() {
-                self.open_segment()?;
-            }
-            let channel_id = self.channel(&chunk)?;
-            let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
-            let header =
-                MessageHeader { channel_id, sequence: chunk.sequence as u32, log_time: now, publish_time: now };
-            let (path, writer) = self.current.as_mut().expect("opened above");
-            writer
-                .write_to_known_channel(&header, &buf)
-                .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
-            self.bytes += buf.len() as u64;
-            self.stats.messages += 1;
         }
         self.close_segment()?;
+        self.mark.set_flushed(written);
         info!(segments = self.stats.segments.len(), messages = self.stats.messages, "mcap recording finished");
         Ok(self.stats)
+    }
+
+    fn write(&mut self, chunk: &pb::Chunk, buf: &mut Vec<u8>) -> Result<()> {
+        buf.clear();
+        chunk.encode(buf).map_err(|e| ReplayError::Mcap { path: "-".into(), message: e.to_string() })?;
+        if self.bytes >= self.config.segment_bytes {
+            self.close_segment()?;
+        }
+        if self.current.is_none() {
+            self.open_segment()?;
+        }
+        let channel_id = self.channel(chunk)?;
+        let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+        let header = MessageHeader { channel_id, sequence: chunk.sequence as u32, log_time: now, publish_time: now };
+        let (path, writer) = self.current.as_mut().expect("opened above");
+        writer
+            .write_to_known_channel(&header, buf)
+            .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
+        self.bytes += buf.len() as u64;
+        self.stats.messages += 1;
+        Ok(())
+    }
+
+    /// Closes the open MCAP chunk and hands the file's bytes to the OS (and
+    /// the disk, with `fsync`), then marks `ticket` durable.
+    fn flush(&mut self, ticket: u64) -> Result<()> {
+        if let Some((path, writer)) = self.current.as_mut() {
+            let err = |message: String| ReplayError::Mcap { path: path.display().to_string(), message };
+            writer.flush().map_err(|e| err(e.to_string()))?;
+            if self.config.fsync {
+                // `mcap::Writer` owns the file; sync through the handle we keep.
+                if let Some(file) = &self.sync_handle {
+                    file.sync_data().map_err(|e| err(format!("fsync: {e}")))?;
+                }
+            }
+        }
+        self.mark.set_flushed(ticket);
+        Ok(())
     }
 
     fn open_segment(&mut self) -> Result<()> {
         let path = self.config.dir.join(format!("{}-{:05}.mcap", self.run_id, self.index));
         self.index += 1;
         let file = File::create(&path).map_err(|e| ReplayError::io(format!("creating {}", path.display()), e))?;
+        self.sync_handle = file.try_clone().ok();
         let compression = match self.config.compression.as_str() {
             "zstd" => Some(mcap::Compression::Zstd),
             "lz4" => Some(mcap::Compression::Lz4),
@@ -209,6 +331,7 @@ impl SegmentWriter {
                 .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
             info!(path = %path.display(), bytes = self.bytes, "mcap segment closed");
             self.stats.segments.push(path);
+            self.sync_handle = None;
         }
         Ok(())
     }

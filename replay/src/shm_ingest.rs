@@ -7,9 +7,11 @@
 //! are rejected here, before a view exists.
 //!
 //! After each drain the replay publishes a receipt ([`ChunkAck`]) per actor
-//! whose chunks it consumed; an actor waits for the receipt of its last chunk
-//! before it exits, since iceoryx2 drops samples that a subscriber has not yet
-//! opened when their publisher goes away.
+//! for the chunks that are durable by then (recorded and flushed, see
+//! [`crate::recorder`]); an actor keeps every chunk until a receipt covers it
+//! and waits for the receipt of its last chunk before it exits, since
+//! iceoryx2 drops samples that a subscriber has not yet opened when their
+//! publisher goes away.
 //!
 //! # Layout
 //! - [`ShmIngest`] — the thread handle; stops when the core's shutdown is set.
@@ -91,38 +93,64 @@ impl ShmIngest {
     }
 }
 
+/// How soon the ingest looks again for chunks that are waiting for their flush.
+const RECEIPT_RECHECK: Duration = Duration::from_millis(2);
+
 type Subscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], stride_proto::ChunkHeader>;
 type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 type AckPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, ChunkAck, ()>;
 
-/// Consumed sequence numbers per actor, and the publisher of their receipts.
+/// Consumed chunks per actor, the durable ones among them, and the publisher
+/// of their receipts.
 struct Receipts {
     publisher: AckPublisher,
-    /// actor → (highest consumed sequence, chunks consumed, changed since last publish)
-    actors: HashMap<u32, (u64, u64, bool)>,
+    actors: HashMap<u32, ActorReceipt>,
+}
+
+#[derive(Default)]
+struct ActorReceipt {
+    /// Consumed but not yet durable: (ticket, sequence), in consumption order.
+    pending: std::collections::VecDeque<(u64, u64)>,
+    /// Highest durable sequence, and how many of the actor's chunks are durable.
+    confirmed: Option<u64>,
+    chunks: u64,
+    /// Confirmed more since the last receipt.
+    dirty: bool,
 }
 
 impl Receipts {
-    fn consumed(&mut self, actor_id: u32, sequence: u64) {
-        let entry = self.actors.entry(actor_id).or_insert((sequence, 0, true));
-        entry.0 = entry.0.max(sequence);
-        entry.1 += 1;
-        entry.2 = true;
+    fn consumed(&mut self, actor_id: u32, sequence: u64, ticket: u64) {
+        self.actors.entry(actor_id).or_default().pending.push_back((ticket, sequence));
     }
 
     /// Sends the receipts that changed, or all of them with `resend_all` (an
-    /// actor waiting for its last receipt may have missed one).
-    fn publish(&mut self, resend_all: bool) {
-        for (&actor_id, (highest, chunks, dirty)) in &mut self.actors {
-            if !*dirty && !resend_all {
+    /// actor waiting for its last receipt may have missed one), confirming
+    /// what is durable up to `durable`.
+    fn publish(&mut self, resend_all: bool, durable: u64) {
+        for (&actor_id, actor) in &mut self.actors {
+            while let Some(&(ticket, sequence)) = actor.pending.front()
+                && ticket <= durable
+            {
+                actor.pending.pop_front();
+                // A restarted actor counts from 0 again: the newest confirmation wins.
+                actor.confirmed = Some(sequence);
+                actor.chunks += 1;
+                actor.dirty = true;
+            }
+            let Some(highest) = actor.confirmed else { continue };
+            if !actor.dirty && !resend_all {
                 continue;
             }
-            let ack = ChunkAck { actor_id, reserved: 0, highest_sequence: *highest, chunks: *chunks };
+            let ack = ChunkAck { actor_id, reserved: 0, highest_sequence: highest, chunks: actor.chunks };
             match self.publisher.send_copy(ack) {
-                Ok(_) => *dirty = false,
+                Ok(_) => actor.dirty = false,
                 Err(e) => warn!(actor_id, error = ?e, "receipt not sent"),
             }
         }
+    }
+
+    fn waiting_for_flush(&self) -> bool {
+        self.actors.values().any(|a| !a.pending.is_empty())
     }
 }
 
@@ -139,12 +167,14 @@ fn drain_loop(
         let (completed, consumed) = drain(core, subscriber, receipts);
         // Nothing new: the wake-up came from a timeout or from an actor waiting
         // for its receipt, so send every receipt again.
-        receipts.publish(consumed == 0);
+        receipts.publish(consumed == 0, core.durable_through());
         if !completed || stopping {
             return;
         }
-        // Sleep until an actor signals, or `wake` passes; either way drain all.
-        if let Err(e) = listener.timed_wait(|_| {}, wake) {
+        // Chunks waiting for their flush are confirmed soon: wake up early for them.
+        let wait = if receipts.waiting_for_flush() { wake.min(RECEIPT_RECHECK) } else { wake };
+        // Sleep until an actor signals, or `wait` passes; either way drain all.
+        if let Err(e) = listener.timed_wait(|_| {}, wait) {
             error!(error = ?e, "iceoryx2 listener failed; falling back to polling");
             std::thread::sleep(wake);
         }
@@ -167,14 +197,16 @@ fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) ->
         };
         consumed += 1;
         let header = sample.user_header();
-        match ChunkView::from_shm(header, sample.payload()) {
-            Ok(view) => {
-                if core.offer(&origin, &view, true).is_none() {
-                    return (false, consumed);
-                }
+        let ticket = match ChunkView::from_shm(header, sample.payload()) {
+            Ok(view) => match core.offer(&origin, &view, true) {
+                Some(offered) => offered.ticket,
+                None => return (false, consumed),
+            },
+            Err(layout) => {
+                core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout));
+                0
             }
-            Err(layout) => core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout)),
-        }
-        receipts.consumed(header.actor_id, header.sequence);
+        };
+        receipts.consumed(header.actor_id, header.sequence, ticket);
     }
 }

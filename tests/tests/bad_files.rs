@@ -2,7 +2,8 @@
 //! `stride replay --load`: each is an error naming the file and the reason
 //! with a non-zero exit, `--skip-bad` goes on without it, and a stride segment
 //! cut short (a crashed recorder) loads up to its last whole message with a
-//! warning.
+//! warning. And the other side of it: what an `Insert` reply acknowledged is
+//! in the segment after `kill -9` of the replay.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -129,4 +130,67 @@ fn a_cut_segment_loads_up_to_its_last_whole_message() -> anyhow::Result<()> {
     assert!(replay.log().contains("mcap file ends early"), "{}", replay.log());
     assert!(replay.terminate(Duration::from_secs(20))?.success());
     Ok(())
+}
+
+/// Chunk `seq` of actor 7: 16 steps, ten chunks an episode.
+fn insert_chunk(seq: u64) -> Chunk {
+    let steps = 16usize;
+    Chunk {
+        schema_version: CHUNK_SCHEMA_VERSION,
+        actor_id: 7,
+        sequence: seq,
+        episode_id: seq / 10,
+        first_step: (seq % 10) * steps as u64,
+        env_id: "pendulum".into(),
+        dt: 0.01,
+        obs_dim: 3,
+        act_dim: 1,
+        step_count: steps as u32,
+        episode_start: seq % 10 == 0,
+        truncated: seq % 10 == 9,
+        obs: (0..steps * 3).map(|i| (i as f32 + seq as f32).sin()).collect(),
+        act: vec![0.1; steps],
+        reward: vec![1.0; steps],
+        final_obs: if seq % 10 == 9 { vec![0.0; 3] } else { Vec::new() },
+        ..Chunk::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_insert_reply_means_the_chunks_survive_kill_9() -> anyhow::Result<()> {
+    tokio::time::timeout(Duration::from_secs(120), async {
+        let dir = tempfile::tempdir()?;
+        let record = dir.path().join("rec");
+        let prefix = unique_prefix("durable-insert");
+        let (mut replay, addr) = start_service(
+            "replay",
+            dir.path(),
+            &["replay", "--service-prefix", &prefix, "--no-shm", "--record-dir", record.to_str().unwrap()],
+        )?;
+        let mut client = stride_tests::connect_replay(&addr).await?;
+        // Many small inserts, each acknowledged; then kill -9 at once.
+        let mut acked = 0u64;
+        for batch in 0..40u64 {
+            let chunks: Vec<Chunk> = (batch * 5..batch * 5 + 5).map(insert_chunk).collect();
+            let ack = client.insert(tokio_stream::iter(chunks)).await?.into_inner();
+            assert_eq!(ack.accepted, 5, "{ack:?}");
+            acked += 5;
+        }
+        Command::new("kill").arg("-KILL").arg(replay.pid().expect("running").to_string()).status()?;
+        let _ = replay.wait(Duration::from_secs(10))?;
+        // Read the segment back with the mcap library alone: every acked chunk is there, once.
+        let mut sequences = Vec::new();
+        for entry in std::fs::read_dir(&record)? {
+            let bytes = std::fs::read(entry?.path())?;
+            for message in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())? {
+                let Ok(message) = message else { break };
+                let chunk: Chunk = prost::Message::decode(message.data.as_ref())?;
+                sequences.push(chunk.sequence);
+            }
+        }
+        sequences.sort_unstable();
+        assert_eq!(sequences, (0..acked).collect::<Vec<_>>(), "every acknowledged chunk, once");
+        Ok(())
+    })
+    .await?
 }

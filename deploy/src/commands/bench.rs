@@ -180,6 +180,7 @@ fn replay_ingest(seconds: f64, record: Option<&str>) -> anyhow::Result<(f64, usi
             dir: record_dir.clone(),
             segment_bytes: 1 << 30,
             compression: compression.into(),
+            ..Default::default()
         };
         core.set_recorder(stride_replay::recorder::Recorder::start(&config, "bench")?);
     }

@@ -146,7 +146,7 @@ fn insert_chunk(seq: u64) -> Chunk {
         obs_dim: 3,
         act_dim: 1,
         step_count: steps as u32,
-        episode_start: seq % 10 == 0,
+        episode_start: seq.is_multiple_of(10),
         truncated: seq % 10 == 9,
         obs: (0..steps * 3).map(|i| (i as f32 + seq as f32).sin()).collect(),
         act: vec![0.1; steps],

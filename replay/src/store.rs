@@ -10,11 +10,14 @@
 //! there (truncated at its last stored state) and the next chunk starts a new
 //! one, so whole-episode eviction keeps every table within its capacity.
 //!
-//! Sequence rules per actor (and origin): `seq == highest` is a duplicate
-//! (dropped, counted); `seq < highest` is out of order (rejected); `seq >
-//! highest + 1` is a gap (stored, counted: data was lost before the replay).
-//! Sequence 0 with an episode start from a known actor is a restarted actor
-//! process (stored, counted in `restarts`).
+//! Sequence rules per actor (and origin): a sequence already stored is a
+//! duplicate (dropped, counted) — an actor re-sends what was not confirmed, so
+//! after a replay restart it may send chunks the replay already holds; a
+//! sequence never stored but below the highest (before the first one seen, or
+//! inside a gap) is out of order (rejected); `seq > highest + 1` is a gap
+//! (stored, counted: data was lost before the replay). Sequence 0 with an
+//! episode start from a known actor is a restarted actor process (stored,
+//! counted in `restarts`).
 //!
 //! # Layout
 //! - [`Origin`] — where chunks come from (live, or a recording's run id).
@@ -58,15 +61,23 @@ pub enum IngestOutcome {
         /// Change in sampleable transitions of that table (before eviction).
         transitions: u64,
     },
-    /// Same (origin, actor, sequence) as the last stored chunk: dropped.
+    /// An (origin, actor, sequence) already stored: dropped.
     Duplicate,
     /// Refused; nothing was stored.
     Rejected(Rejection),
 }
 
+/// Gaps remembered per actor; older ones are forgotten (a late chunk from a
+/// forgotten gap then counts as a duplicate: dropped either way).
+const MAX_GAPS_REMEMBERED: usize = 64;
+
 #[derive(Debug, Default, Clone)]
 struct ActorState {
     highest_sequence: u64,
+    /// First sequence stored in this incarnation of the actor.
+    first_sequence: u64,
+    /// Sequences never stored below `highest_sequence`: inclusive ranges.
+    missing: std::collections::VecDeque<(u64, u64)>,
     chunks: u64,
     gaps: u64,
     restarts: u64,
@@ -171,6 +182,12 @@ impl ReplayStore {
             // episode: a new incarnation, not a chunk from the past.
             let restarted = m.sequence == 0 && m.flags.episode_start();
             if m.sequence < actor.highest_sequence && !restarted {
+                let never_stored = m.sequence < actor.first_sequence
+                    || actor.missing.iter().any(|&(lo, hi)| (lo..=hi).contains(&m.sequence));
+                if !never_stored {
+                    self.duplicate_chunks += 1;
+                    return Ok(IngestOutcome::Duplicate);
+                }
                 return Err(Rejection::new(
                     "sequence",
                     "out_of_order",
@@ -197,11 +214,19 @@ impl ReplayStore {
         });
         let cut = self.limits.episode_cut(self.capacity_per_table);
         let actor = self.actors.entry(actor_key).or_default();
-        if actor.chunks > 0 && m.sequence < actor.highest_sequence {
-            actor.restarts += 1;
+        if actor.chunks == 0 || m.sequence < actor.highest_sequence {
+            if actor.chunks > 0 {
+                actor.restarts += 1;
+            }
+            actor.first_sequence = m.sequence;
+            actor.missing.clear();
         }
         if actor.chunks > 0 && m.sequence > actor.highest_sequence + 1 {
             actor.gaps += 1;
+            actor.missing.push_back((actor.highest_sequence + 1, m.sequence - 1));
+            if actor.missing.len() > MAX_GAPS_REMEMBERED {
+                actor.missing.pop_front();
+            }
         }
         actor.highest_sequence = m.sequence;
         actor.chunks += 1;
@@ -402,10 +427,12 @@ mod tests {
         assert_eq!((info.actors[0].restarts, info.actors[0].highest_sequence), (1, 0));
         // The unfinished episode of the first incarnation is kept, cut at its last state.
         assert_eq!(store.tables()[0].episode_count(), 2);
-        // A stale chunk (not a restart) is still refused.
+        // A stale chunk (not a restart) with a sequence this incarnation
+        // already stored is dropped, not stored twice.
         offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
         let stale = offer(&mut store, &chunk(1, 0, 0, 8, 4, false, false));
-        assert!(matches!(stale, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
+        assert_eq!(stale, IngestOutcome::Duplicate);
+        assert_eq!(store.tables()[0].transitions(), 7 + 7, "two open 8-step episodes, nothing more");
     }
 
     #[test]
@@ -483,5 +510,24 @@ mod tests {
         // Cut pieces end truncated at their last stored state, at most half the capacity long.
         assert!(table.episodes().iter().all(|e| e.steps() as u64 <= capacity / 2 + u64::from(steps)));
         assert!(table.complete_episodes() >= 1);
+    }
+
+    #[test]
+    fn a_resent_chunk_is_a_duplicate_and_a_never_stored_one_is_out_of_order() {
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        for seq in [2u64, 3, 4, 7, 8] {
+            offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, seq == 2, false));
+        }
+        // 3 and 4 were stored: an actor re-sending them is told "duplicate".
+        for seq in [3u64, 4, 8] {
+            assert_eq!(offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, false, false)), IngestOutcome::Duplicate);
+        }
+        // 1 (before the first) and 5, 6 (the gap) never were: out of order.
+        for seq in [1u64, 5, 6] {
+            let out = offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, false, false));
+            assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"), "{seq}");
+        }
+        let info = store.info();
+        assert_eq!((info.duplicate_chunks, info.accepted_chunks, info.actors[0].sequence_gaps), (3, 5, 1));
     }
 }

@@ -137,6 +137,7 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
         max_payload_len,
         notify_interval: config.notify_interval(),
     })?;
+    publisher.set_confirm_timeout(config.wait_for_replay());
     let actor_id = config.actor_id;
     info!(actor_id, dt = spec.dt, service = %publisher.names().chunks, "waiting for the replay to subscribe");
     if publisher.wait_for_subscriber(config.wait_for_replay(), shutdown)? == SubscriberWait::Shutdown {

@@ -21,6 +21,20 @@
 //! waits for the replay's receipt ([`stride_proto::ChunkAck`]) of its last chunk
 //! ([`ChunkPublisher::wait_for_receipt`]).
 //!
+//! Across a replay crash: a receipt confirms only chunks the replay has made
+//! durable, so the publisher keeps a copy of every chunk until a receipt
+//! covers it (at most [`MAX_UNCONFIRMED`]; beyond that it waits, which
+//! back-pressures the actor). When no receipt has come for [`RESEND_AFTER`]
+//! while chunks wait, it removes dead iceoryx2 nodes (a killed replay's
+//! subscriber, whose full queue would otherwise block every send) and sends
+//! every unconfirmed chunk again, in order; a restarted replay drops the ones
+//! it already holds as duplicates. A send blocked for [`STALL_DISCARD`] is
+//! given up (the chunk stays unconfirmed and is sent again later). Once one
+//! chunk was not delivered, newer ones are only kept, not sent, until the
+//! re-send has delivered the whole backlog in order: the replay never sees a
+//! chunk before an older one, so a receipt (the highest sequence) never
+//! covers a chunk that did not arrive.
+//!
 //! Notifications cost a syscall, so they are throttled to one per
 //! `notify_interval`, except that a chunk ending an episode is always notified
 //! and a pending notification is sent on [`ChunkPublisher::flush_notify`] and on
@@ -62,6 +76,14 @@ const RECEIPT_POLL: Duration = Duration::from_millis(1);
 const RESEND_PAUSE: Duration = Duration::from_millis(1);
 /// Warn on the first and then every this many resends.
 const RESEND_WARN_EVERY: u64 = 1000;
+/// Chunks kept for re-sending before publishing waits for receipts.
+pub const MAX_UNCONFIRMED: usize = 4096;
+/// No receipt for this long while chunks wait: clean up and send them again.
+pub const RESEND_AFTER: Duration = Duration::from_secs(1);
+/// A send blocked this long (a full queue nobody drains) is given up.
+pub const STALL_DISCARD: Duration = Duration::from_secs(1);
+/// How long publishing waits for room in a full re-send buffer by default.
+const DEFAULT_CONFIRM_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// How to open a [`ChunkPublisher`].
 #[derive(Debug, Clone, PartialEq)]
@@ -91,8 +113,14 @@ pub enum SubscriberWait {
 pub struct PublisherStats {
     /// Chunks sent.
     pub chunks_sent: u64,
-    /// Chunks sent while no subscriber was connected (lost).
+    /// Chunks sent while no subscriber was connected (kept, sent again later).
     pub chunks_unreceived: u64,
+    /// Chunks sent again because no receipt came for [`RESEND_AFTER`].
+    pub resent_unconfirmed: u64,
+    /// Sends given up after [`STALL_DISCARD`] (kept, sent again later).
+    pub stalled_sends: u64,
+    /// Chunks not confirmed by the replay (when the stats were taken).
+    pub unconfirmed: u64,
     /// Sends repeated because a subscriber existed but took nothing (see [`ChunkPublisher::publish_raw`]).
     pub resends: u64,
     /// Notifications sent.
@@ -119,6 +147,17 @@ pub struct ChunkPublisher {
     stats: PublisherStats,
     last_sequence: Option<u64>,
     acknowledged: Option<u64>,
+    /// Published chunks no receipt covers yet, oldest first.
+    unconfirmed: std::collections::VecDeque<(ChunkHeader, Vec<f32>)>,
+    /// Payload buffers of confirmed chunks, for reuse.
+    spare: Vec<Vec<f32>>,
+    /// When a receipt last confirmed something (or the buffer last filled from empty).
+    last_progress: Instant,
+    /// Sends the back-pressure handler gave up on.
+    stalls: Arc<AtomicU64>,
+    confirm_timeout: Duration,
+    /// A chunk was not delivered: newer ones wait for the re-send of the backlog.
+    recovering: bool,
 }
 
 impl std::fmt::Debug for ChunkPublisher {
@@ -162,12 +201,13 @@ impl ChunkPublisher {
             .map_err(|e| ActorError::transport("create receipt subscriber", e))?;
 
         let abort = Arc::new(AtomicBool::new(false));
+        let stalls = Arc::new(AtomicU64::new(0));
         let publisher = chunk_service
             .publisher_builder()
             .initial_max_slice_len(settings.max_payload_len.max(1))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(backpressure_handler(actor_id, Arc::clone(&abort)))
+            .set_backpressure_handler(backpressure_handler(actor_id, Arc::clone(&abort), Arc::clone(&stalls)))
             .create()
             .map_err(|e| ActorError::transport("create publisher", e))?;
         let notifier =
@@ -191,7 +231,19 @@ impl ChunkPublisher {
             stats: PublisherStats::default(),
             last_sequence: None,
             acknowledged: None,
+            unconfirmed: std::collections::VecDeque::new(),
+            spare: Vec::new(),
+            last_progress: Instant::now(),
+            stalls,
+            confirm_timeout: DEFAULT_CONFIRM_TIMEOUT,
+            recovering: false,
         })
+    }
+
+    /// How long publishing may wait for receipts when [`MAX_UNCONFIRMED`]
+    /// chunks are unconfirmed before it fails.
+    pub fn set_confirm_timeout(&mut self, timeout: Duration) {
+        self.confirm_timeout = timeout;
     }
 
     /// The service names in use.
@@ -201,7 +253,7 @@ impl ChunkPublisher {
 
     /// Counters so far.
     pub fn stats(&self) -> PublisherStats {
-        self.stats
+        PublisherStats { unconfirmed: self.unconfirmed.len() as u64, ..self.stats }
     }
 
     /// Setting this flag makes a send blocked by back-pressure fail with
@@ -258,16 +310,52 @@ impl ChunkPublisher {
     /// subscriber at all the chunk is dropped and counted in
     /// [`PublisherStats::chunks_unreceived`].
     pub fn publish_raw(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<()> {
+        self.wait_for_room()?;
+        if !self.recovering && !self.deliver(header, payload)? {
+            self.recovering = true;
+        }
+        let mut copy = self.spare.pop().unwrap_or_default();
+        copy.clear();
+        copy.extend_from_slice(payload);
+        if self.unconfirmed.is_empty() {
+            self.last_progress = Instant::now();
+        }
+        self.unconfirmed.push_back((*header, copy));
+        self.stats.chunks_sent += 1;
+        self.last_sequence = Some(self.last_sequence.map_or(header.sequence, |s| s.max(header.sequence)));
+        // Keep the receipt queue drained (and its connection open): a queue
+        // left full would make iceoryx2 drop the newest receipts.
+        self.take_receipts()?;
+        self.resend_if_silent()?;
+        self.notify_pending = true;
+        let due = self.last_notify.is_none_or(|at| at.elapsed() >= self.notify_interval);
+        if due || ChunkFlags(header.flags).ends_episode() {
+            self.notify()?;
+        }
+        Ok(())
+    }
+
+    /// Sends one chunk until a subscriber takes it; false if nobody did (no
+    /// subscriber, or a send stalled on a queue nobody drains).
+    fn deliver(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<bool> {
         let mut waiting_since: Option<Instant> = None;
         loop {
-            if self.send_once(header, payload)? > 0 {
-                break;
+            let stalls = self.stalls.load(Ordering::Relaxed);
+            let receivers = self.send_once(header, payload)?;
+            if self.stalls.load(Ordering::Relaxed) != stalls {
+                // Given up after a long block: most likely a dead replay's queue.
+                self.stats.stalled_sends += 1;
+                self.remove_dead_nodes();
+                return Ok(false);
+            }
+            if receivers > 0 {
+                return Ok(true);
             }
             if self.subscriber_count() == 0 {
-                // Nobody to deliver to (the replay is gone): the chunk is lost, and counted.
+                // Nobody to deliver to (the replay is gone): kept for re-sending.
                 self.stats.chunks_unreceived += 1;
                 debug!(actor_id = self.actor_id, seq = header.sequence, "chunk sent with no subscriber connected");
-                break;
+                return Ok(false);
             }
             // A subscriber exists but has not opened its end of the connection while the
             // queue is full, so iceoryx2 dropped the chunk instead of blocking. Nobody
@@ -287,15 +375,76 @@ impl ChunkPublisher {
             }
             std::thread::sleep(RESEND_PAUSE);
         }
-        self.stats.chunks_sent += 1;
-        self.last_sequence = Some(self.last_sequence.map_or(header.sequence, |s| s.max(header.sequence)));
-        // Keep the receipt queue drained (and its connection open): a queue
-        // left full would make iceoryx2 drop the newest receipts.
-        self.take_receipts()?;
-        self.notify_pending = true;
-        let due = self.last_notify.is_none_or(|at| at.elapsed() >= self.notify_interval);
-        if due || ChunkFlags(header.flags).ends_episode() {
+    }
+
+    /// Removes the resources of dead iceoryx2 nodes (a killed replay), so
+    /// sends stop going to its queue and a restarted replay is reached.
+    fn remove_dead_nodes(&self) {
+        let cleanup = self._node.try_cleanup_dead_nodes();
+        if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
+            warn!(
+                actor_id = self.actor_id,
+                cleaned = cleanup.cleanups,
+                failed = cleanup.failed_cleanups,
+                "removed dead iceoryx2 nodes (a replay that stopped without closing)"
+            );
+        }
+    }
+
+    /// Sends every unconfirmed chunk again if no receipt came for [`RESEND_AFTER`].
+    fn resend_if_silent(&mut self) -> Result<()> {
+        if self.unconfirmed.is_empty() || self.last_progress.elapsed() < RESEND_AFTER {
+            return Ok(());
+        }
+        self.last_progress = Instant::now();
+        self.remove_dead_nodes();
+        if self.subscriber_count() == 0 {
+            return Ok(());
+        }
+        warn!(
+            actor_id = self.actor_id,
+            chunks = self.unconfirmed.len(),
+            first_sequence = self.unconfirmed.front().map(|c| c.0.sequence),
+            "no receipt for a while; sending the unconfirmed chunks again"
+        );
+        let pending = std::mem::take(&mut self.unconfirmed);
+        let mut result = Ok(());
+        let mut all_delivered = true;
+        for (header, payload) in &pending {
+            match self.deliver(header, payload) {
+                Ok(true) => self.stats.resent_unconfirmed += 1,
+                Ok(false) => {
+                    all_delivered = false;
+                    break;
+                }
+                Err(e) => {
+                    all_delivered = false;
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        self.unconfirmed = pending;
+        // The backlog is in the replay's queue in order: newer chunks may follow.
+        self.recovering = !all_delivered;
+        self.notify()?;
+        result
+    }
+
+    /// Waits while [`MAX_UNCONFIRMED`] chunks are unconfirmed.
+    fn wait_for_room(&mut self) -> Result<()> {
+        let start = Instant::now();
+        while self.unconfirmed.len() >= MAX_UNCONFIRMED {
+            self.take_receipts()?;
+            self.resend_if_silent()?;
+            if self.abort.load(Ordering::Relaxed) {
+                return Err(ActorError::Interrupted);
+            }
+            if start.elapsed() >= self.confirm_timeout {
+                return Err(ActorError::Unconfirmed { chunks: self.unconfirmed.len(), waited: start.elapsed() });
+            }
             self.notify()?;
+            std::thread::sleep(RECEIPT_POLL);
         }
         Ok(())
     }
@@ -327,6 +476,18 @@ impl ChunkPublisher {
         let start = Instant::now();
         loop {
             self.take_receipts()?;
+            match self.resend_if_silent() {
+                // Stopping while the replay holds back: the chunks stay unconfirmed.
+                Err(ActorError::Interrupted) => {
+                    warn!(
+                        actor_id = self.actor_id,
+                        unconfirmed_chunks = self.unconfirmed.len(),
+                        "stopped while re-sending"
+                    );
+                    return Ok(false);
+                }
+                other => other?,
+            }
             if self.acknowledged.is_some_and(|acked| acked >= last) {
                 debug!(actor_id = self.actor_id, seq = last, "replay confirmed the last chunk");
                 return Ok(true);
@@ -337,6 +498,7 @@ impl ChunkPublisher {
                     actor_id = self.actor_id,
                     last_sequence = last,
                     acknowledged = ?self.acknowledged,
+                    unconfirmed_chunks = self.unconfirmed.len(),
                     waited_ms = waited.as_millis(),
                     "replay did not confirm the last chunks"
                 );
@@ -361,6 +523,13 @@ impl ChunkPublisher {
                 self.acknowledged =
                     Some(self.acknowledged.map_or(ack.highest_sequence, |a| a.max(ack.highest_sequence)));
             }
+        }
+        let Some(acked) = self.acknowledged else { return Ok(()) };
+        while self.unconfirmed.front().is_some_and(|(h, _)| h.sequence <= acked) {
+            if let Some((_, payload)) = self.unconfirmed.pop_front() {
+                self.spare.push(payload);
+            }
+            self.last_progress = Instant::now();
         }
         Ok(())
     }
@@ -391,11 +560,17 @@ impl Drop for ChunkPublisher {
 fn backpressure_handler(
     actor_id: u32,
     abort: Arc<AtomicBool>,
+    stalls: Arc<AtomicU64>,
 ) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
     let warned_at_secs = AtomicU64::new(0);
     move |info: &BackpressureInfo| {
         if abort.load(Ordering::Relaxed) {
             return BackpressureAction::DiscardDataAndFail;
+        }
+        if info.elapsed_time >= STALL_DISCARD {
+            // Kept by the publisher and sent again once the replay answers.
+            stalls.fetch_add(1, Ordering::Relaxed);
+            return BackpressureAction::DiscardData;
         }
         if info.retries == 0 {
             warned_at_secs.store(0, Ordering::Relaxed);
@@ -420,10 +595,14 @@ mod tests {
     #[test]
     fn backpressure_retries_until_aborted() {
         let abort = Arc::new(AtomicBool::new(false));
-        let handler = backpressure_handler(3, Arc::clone(&abort));
+        let stalls = Arc::new(AtomicU64::new(0));
+        let handler = backpressure_handler(3, Arc::clone(&abort), Arc::clone(&stalls));
         assert_eq!(handler(&info(0, Duration::ZERO)), BackpressureAction::Retry);
-        assert_eq!(handler(&info(10_000, Duration::from_secs(2))), BackpressureAction::Retry);
+        assert_eq!(handler(&info(10_000, Duration::from_millis(500))), BackpressureAction::Retry);
+        // Stalled: given up, counted, and the chunk is sent again later.
+        assert_eq!(handler(&info(20_000, STALL_DISCARD)), BackpressureAction::DiscardData);
+        assert_eq!(stalls.load(Ordering::Relaxed), 1);
         abort.store(true, Ordering::Relaxed);
-        assert_eq!(handler(&info(10_001, Duration::from_secs(2))), BackpressureAction::DiscardDataAndFail);
+        assert_eq!(handler(&info(10_001, Duration::from_millis(500))), BackpressureAction::DiscardDataAndFail);
     }
 }

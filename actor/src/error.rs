@@ -87,6 +87,15 @@ pub enum ActorError {
     #[error("policy kind `learned` needs a learner that supplies policy weights; none is connected")]
     NeedsLearner,
 
+    /// The replay confirmed none of the oldest chunks for too long.
+    #[error("the replay confirmed none of {chunks} chunks for {:.0} s; they are not known to be stored", waited.as_secs_f64())]
+    Unconfirmed {
+        /// Chunks not confirmed.
+        chunks: usize,
+        /// How long publishing waited.
+        waited: Duration,
+    },
+
     /// A learned policy's learner stopped answering before it sent a first version.
     #[error(
         "the learner at {learner} has not answered for {:.0} s ({reason}); no policy version to act with",

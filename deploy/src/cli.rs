@@ -114,6 +114,10 @@ pub struct ReplayArgs {
     /// Record every accepted chunk to MCAP segments in this directory.
     #[arg(long)]
     pub record_dir: Option<PathBuf>,
+    /// Restart after a crash: read back the segments already in the record
+    /// directory (tables and actors' sequence state), then record on.
+    #[arg(long)]
+    pub resume: bool,
     /// iceoryx2 service prefix the actors publish under.
     #[arg(long)]
     pub service_prefix: Option<String>,

@@ -30,11 +30,18 @@ pub fn replay_table(info: &pb::ReplayInfo) -> String {
         "chunks accepted {}  duplicates {}  rejected {}  rows served {}",
         info.accepted_chunks, info.duplicate_chunks, rejected, info.samples_served
     );
+    if info.replay_restarts > 0 {
+        let _ = writeln!(
+            out,
+            "replay restarted: resumed {} chunks recorded by {} earlier run(s)",
+            info.resumed_chunks, info.replay_restarts
+        );
+    }
     for a in &info.actors {
         let _ = writeln!(
             out,
-            "  actor {:>4} ({}) chunks {} highest seq {} gaps {}",
-            a.actor_id, a.origin, a.chunks, a.highest_sequence, a.sequence_gaps
+            "  actor {:>4} ({}) chunks {} highest seq {} gaps {} restarts {}",
+            a.actor_id, a.origin, a.chunks, a.highest_sequence, a.sequence_gaps, a.restarts
         );
     }
     for r in &info.rejected {

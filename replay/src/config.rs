@@ -67,6 +67,12 @@ pub struct RecordConfig {
     /// Also `fsync` the segment at every flush, so acknowledged chunks
     /// survive a machine crash, not only a replay crash.
     pub fsync: bool,
+    /// At start, read back every segment already in `dir` as live data (the
+    /// tables and every actor's sequence state come back, so re-sent chunks
+    /// are recognised as duplicates), then record on into new segments. For
+    /// restarting a replay after a crash; off, an existing `dir` is only
+    /// added to.
+    pub resume: bool,
 }
 
 /// Reverb-style `SampleToInsertRatio`: keeps sampled rows per inserted
@@ -109,6 +115,7 @@ impl Default for RecordConfig {
             compression: "zstd".into(),
             flush_ms: 20,
             fsync: false,
+            resume: false,
         }
     }
 }

@@ -44,6 +44,10 @@ pub struct ReplayCore {
     pub limits: SampleLimits,
     /// Rows served so far.
     pub samples_served: AtomicU64,
+    /// Earlier runs whose recording was resumed at start.
+    pub replay_restarts: AtomicU64,
+    /// Chunks read back from those recordings.
+    pub resumed_chunks: AtomicU64,
     /// Set when the service is stopping.
     pub shutdown: AtomicBool,
     recorder: Mutex<Option<Recorder>>,
@@ -69,6 +73,8 @@ impl ReplayCore {
             limiter,
             limits,
             samples_served: AtomicU64::new(0),
+            replay_restarts: AtomicU64::new(0),
+            resumed_chunks: AtomicU64::new(0),
             shutdown: AtomicBool::new(false),
             recorder: Mutex::new(None),
             mark: Mutex::new(None),
@@ -135,8 +141,8 @@ impl ReplayCore {
     }
 
     /// Counts and logs a chunk refused before it could be viewed (its layout).
-    pub fn reject_unviewable(&self, actor_id: u32, sequence: u64, rejection: &Rejection) {
-        self.store.write().count_rejection(rejection);
+    pub fn reject_unviewable(&self, origin: &Origin, actor_id: u32, sequence: u64, rejection: &Rejection) {
+        self.store.write().count_rejection(origin, actor_id, sequence, rejection);
         self.log_rejection(actor_id, sequence, rejection);
     }
 

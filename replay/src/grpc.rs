@@ -189,6 +189,8 @@ impl ReplayService for ReplayGrpc {
     async fn info(&self, _request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
         let mut info = self.core.store.read().info();
         info.samples_served = self.core.samples_served.load(Ordering::Relaxed);
+        info.replay_restarts = self.core.replay_restarts.load(Ordering::Relaxed);
+        info.resumed_chunks = self.core.resumed_chunks.load(Ordering::Relaxed);
         Ok(Response::new(info))
     }
 
@@ -206,7 +208,7 @@ impl ReplayService for ReplayGrpc {
                 Ok(view) => tokio::task::block_in_place(|| self.core.offer(&Origin::Live, &view, true)),
                 Err(layout) => {
                     let rejection = Rejection::from(layout);
-                    self.core.reject_unviewable(chunk.actor_id, chunk.sequence, &rejection);
+                    self.core.reject_unviewable(&Origin::Live, chunk.actor_id, chunk.sequence, &rejection);
                     Some(Offered { outcome: IngestOutcome::Rejected(rejection), ticket: 0 })
                 }
             };

@@ -17,7 +17,7 @@ use stride_proto::ChunkView;
 use stride_proto::pb::replay_service_server::ReplayServiceServer;
 use stride_proto::tonic::transport::Server;
 use tokio::net::TcpListener;
-use tracing::info;
+use tracing::{info, warn};
 
 use crate::config::ReplayConfig;
 use crate::core::ReplayCore;
@@ -28,7 +28,7 @@ use crate::rate_limiter::RateLimiter;
 use crate::recorder::{RecordStats, Recorder};
 use crate::sample_spec::SampleLimits;
 use crate::shm_ingest::ShmIngest;
-use crate::store::ReplayStore;
+use crate::store::{Origin, ReplayStore};
 use crate::validation::Rejection;
 
 /// How long open gRPC connections may take to close after shutdown.
@@ -54,6 +54,45 @@ pub fn new_run_id() -> String {
     format!("run-{ms}-{}", std::process::id())
 }
 
+/// Reads back the segments of earlier runs in `dir` as live data, so tables
+/// and every actor's sequence state are as they were (a segment cut by a
+/// crash is read to its last whole message), and counts the runs.
+pub fn resume_recording(core: &ReplayCore, dir: &std::path::Path) -> Result<()> {
+    let has_segments = std::fs::read_dir(dir)
+        .map(|entries| entries.flatten().any(|e| e.path().extension().is_some_and(|x| x == "mcap")))
+        .unwrap_or(false);
+    if !has_segments {
+        info!(dir = %dir.display(), "no earlier recording to resume");
+        return Ok(());
+    }
+    let pattern = dir.join("*.mcap").display().to_string();
+    let (mut stats, mut runs) = (LoadStats::default(), std::collections::BTreeSet::new());
+    dataset::load_files(&[pattern], false, &mut stats, |origin, chunk| {
+        if let Origin::Recording(run) = origin {
+            runs.insert(run.clone());
+        }
+        match ChunkView::from_proto(chunk) {
+            Ok(view) => {
+                core.offer(&Origin::Live, &view, false);
+            }
+            Err(layout) => {
+                core.reject_unviewable(&Origin::Live, chunk.actor_id, chunk.sequence, &Rejection::from(layout))
+            }
+        }
+    })?;
+    core.replay_restarts.store(runs.len() as u64, Ordering::Relaxed);
+    core.resumed_chunks.store(stats.chunks, Ordering::Relaxed);
+    warn!(
+        dir = %dir.display(),
+        earlier_runs = runs.len(),
+        segments = stats.files,
+        chunks = stats.chunks,
+        damaged_segments = stats.damaged_files,
+        "replay restarted: resumed its recording; actors' sequence state is rebuilt and re-sent chunks count as duplicates"
+    );
+    Ok(())
+}
+
 /// Loads MCAP datasets into the core (not re-recorded).
 pub fn load_datasets(core: &ReplayCore, patterns: &[String], skip_bad: bool) -> Result<LoadStats> {
     let mut stats = LoadStats::default();
@@ -62,7 +101,7 @@ pub fn load_datasets(core: &ReplayCore, patterns: &[String], skip_bad: bool) -> 
         Ok(view) => {
             core.offer(origin, &view, false);
         }
-        Err(layout) => core.reject_unviewable(chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
+        Err(layout) => core.reject_unviewable(origin, chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
     })?;
     let store = core.store.read();
     info!(
@@ -101,6 +140,13 @@ pub async fn run(
             .map_err(|e| ReplayError::Transport(format!("dataset loader panicked: {e}")))??;
     }
     if let Some(record) = &config.record {
+        if record.resume {
+            let core = Arc::clone(&core);
+            let dir = record.dir.clone();
+            tokio::task::spawn_blocking(move || resume_recording(&core, &dir))
+                .await
+                .map_err(|e| ReplayError::Transport(format!("resume loader panicked: {e}")))??;
+        }
         core.set_recorder(Recorder::start(record, &new_run_id())?);
     }
     let ingest = if config.ingest_shm {

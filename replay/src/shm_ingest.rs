@@ -109,38 +109,46 @@ struct Receipts {
 
 #[derive(Default)]
 struct ActorReceipt {
-    /// Consumed but not yet durable: (ticket, sequence), in consumption order.
-    pending: std::collections::VecDeque<(u64, u64)>,
-    /// Highest durable sequence, and how many of the actor's chunks are durable.
-    confirmed: Option<u64>,
+    /// Consumed but not yet durable: (ticket, sequence, incarnation), in
+    /// consumption order; the incarnation is the actor's restart count.
+    pending: std::collections::VecDeque<(u64, u64, u64)>,
+    /// Highest durable sequence of the newest incarnation, and its incarnation.
+    confirmed: Option<(u64, u64)>,
+    /// Chunks of the actor that are durable.
     chunks: u64,
     /// Confirmed more since the last receipt.
     dirty: bool,
 }
 
 impl Receipts {
-    fn consumed(&mut self, actor_id: u32, sequence: u64, ticket: u64) {
-        self.actors.entry(actor_id).or_default().pending.push_back((ticket, sequence));
+    fn consumed(&mut self, actor_id: u32, sequence: u64, ticket: u64, incarnation: u64) {
+        self.actors.entry(actor_id).or_default().pending.push_back((ticket, sequence, incarnation));
     }
 
     /// Sends the receipts that changed, or all of them with `resend_all` (an
     /// actor waiting for its last receipt may have missed one), confirming
-    /// what is durable up to `durable`.
-    fn publish(&mut self, resend_all: bool, durable: u64) {
+    /// what is durable up to `durable` and, per actor, no further than
+    /// `contiguous(actor)` (the sequence below which nothing is missing).
+    fn publish(&mut self, resend_all: bool, durable: u64, contiguous: impl Fn(u32) -> Option<u64>) {
         for (&actor_id, actor) in &mut self.actors {
-            while let Some(&(ticket, sequence)) = actor.pending.front()
+            while let Some(&(ticket, sequence, incarnation)) = actor.pending.front()
                 && ticket <= durable
             {
                 actor.pending.pop_front();
-                // A restarted actor counts from 0 again: the newest confirmation wins.
-                actor.confirmed = Some(sequence);
+                // A restarted actor counts from 0 again: its new incarnation starts over.
+                actor.confirmed = match actor.confirmed {
+                    Some((seq, inc)) if inc == incarnation => Some((seq.max(sequence), inc)),
+                    Some((seq, inc)) if inc > incarnation => Some((seq, inc)),
+                    _ => Some((sequence, incarnation)),
+                };
                 actor.chunks += 1;
                 actor.dirty = true;
             }
-            let Some(highest) = actor.confirmed else { continue };
+            let Some((durable_seq, _)) = actor.confirmed else { continue };
             if !actor.dirty && !resend_all {
                 continue;
             }
+            let highest = contiguous(actor_id).map_or(durable_seq, |c| c.min(durable_seq));
             let ack = ChunkAck { actor_id, reserved: 0, highest_sequence: highest, chunks: actor.chunks };
             match self.publisher.send_copy(ack) {
                 Ok(_) => actor.dirty = false,
@@ -167,7 +175,11 @@ fn drain_loop(
         let (completed, consumed) = drain(core, subscriber, receipts);
         // Nothing new: the wake-up came from a timeout or from an actor waiting
         // for its receipt, so send every receipt again.
-        receipts.publish(consumed == 0, core.durable_through());
+        {
+            let store = core.store.read();
+            let contiguous = |actor: u32| store.progress(&Origin::Live, actor).map(|(_, c)| c);
+            receipts.publish(consumed == 0, core.durable_through(), contiguous);
+        }
         if !completed || stopping {
             return;
         }
@@ -203,10 +215,11 @@ fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) ->
                 None => return (false, consumed),
             },
             Err(layout) => {
-                core.reject_unviewable(header.actor_id, header.sequence, &Rejection::from(layout));
+                core.reject_unviewable(&origin, header.actor_id, header.sequence, &Rejection::from(layout));
                 0
             }
         };
-        receipts.consumed(header.actor_id, header.sequence, ticket);
+        let incarnation = core.store.read().progress(&origin, header.actor_id).map_or(0, |(restarts, _)| restarts);
+        receipts.consumed(header.actor_id, header.sequence, ticket, incarnation);
     }
 }

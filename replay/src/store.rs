@@ -10,14 +10,17 @@
 //! there (truncated at its last stored state) and the next chunk starts a new
 //! one, so whole-episode eviction keeps every table within its capacity.
 //!
-//! Sequence rules per actor (and origin): a sequence already stored is a
-//! duplicate (dropped, counted) — an actor re-sends what was not confirmed, so
-//! after a replay restart it may send chunks the replay already holds; a
-//! sequence never stored but below the highest (before the first one seen, or
-//! inside a gap) is out of order (rejected); `seq > highest + 1` is a gap
-//! (stored, counted: data was lost before the replay). Sequence 0 with an
-//! episode start from a known actor is a restarted actor process (stored,
-//! counted in `restarts`).
+//! Sequence rules per actor (and origin). A sequence already handled (stored,
+//! or rejected for its content) is a duplicate: dropped, counted — an actor
+//! re-sends what was not confirmed, so after a replay restart it may send
+//! chunks the replay already holds. `seq > highest + 1` opens a gap (stored,
+//! counted); a later chunk inside a remembered gap fills it: it is stored as
+//! an episode piece of its own (it cannot join the episode that moved on).
+//! A sequence below the first one seen is out of order (rejected). Sequence 0
+//! with an episode start from a known actor is a restarted actor process
+//! (stored, counted in `restarts`). [`ReplayStore::progress`] gives, per
+//! actor, the highest sequence below which nothing is missing: receipts
+//! confirm no further, so an actor keeps (and re-sends) every chunk of a gap.
 //!
 //! # Layout
 //! - [`Origin`] — where chunks come from (live, or a recording's run id).
@@ -95,6 +98,31 @@ struct OpenEpisode {
     next_step: u64,
 }
 
+/// Remembers a gap, forgetting the oldest beyond [`MAX_GAPS_REMEMBERED`].
+fn push_missing(missing: &mut std::collections::VecDeque<(u64, u64)>, range: (u64, u64)) {
+    missing.push_back(range);
+    if missing.len() > MAX_GAPS_REMEMBERED {
+        missing.pop_front();
+    }
+}
+
+/// Takes `sequence` out of the remembered gaps (splitting a range if needed).
+fn remove_missing(missing: &mut std::collections::VecDeque<(u64, u64)>, sequence: u64) {
+    let Some(i) = missing.iter().position(|&(lo, hi)| (lo..=hi).contains(&sequence)) else { return };
+    let (lo, hi) = missing[i];
+    match (sequence == lo, sequence == hi) {
+        (true, true) => {
+            missing.remove(i);
+        }
+        (true, false) => missing[i].0 = sequence + 1,
+        (false, true) => missing[i].1 = sequence - 1,
+        (false, false) => {
+            missing[i].1 = sequence - 1;
+            missing.insert(i + 1, (sequence + 1, hi));
+        }
+    }
+}
+
 /// Tables, actors and counters.
 #[derive(Debug)]
 pub struct ReplayStore {
@@ -147,14 +175,45 @@ impl ReplayStore {
             Ok(outcome) => outcome,
             Err(rejection) => {
                 *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
+                if rejection.field != "sequence" {
+                    self.rejected_in_sequence(origin, chunk.meta.actor_id, chunk.meta.sequence);
+                }
                 IngestOutcome::Rejected(rejection)
             }
         }
     }
 
-    /// Counts a chunk refused before it could be viewed (layout errors).
-    pub fn count_rejection(&mut self, rejection: &Rejection) {
+    /// A known actor's chunk refused for its content is handled: not a gap
+    /// to wait for, and a re-send of it is a duplicate.
+    fn rejected_in_sequence(&mut self, origin: &Origin, actor_id: u32, sequence: u64) {
+        let Some(actor) = self.actors.get_mut(&(origin.clone(), actor_id)) else { return };
+        if actor.chunks == 0 || sequence < actor.first_sequence {
+            return;
+        }
+        if sequence > actor.highest_sequence {
+            if sequence > actor.highest_sequence + 1 {
+                actor.gaps += 1;
+                push_missing(&mut actor.missing, (actor.highest_sequence + 1, sequence - 1));
+            }
+            actor.highest_sequence = sequence;
+        } else {
+            remove_missing(&mut actor.missing, sequence);
+        }
+    }
+
+    /// Per actor of `origin`: its restarts so far and the highest sequence
+    /// below which nothing is missing (what a receipt may confirm).
+    pub fn progress(&self, origin: &Origin, actor_id: u32) -> Option<(u64, u64)> {
+        let actor = self.actors.get(&(origin.clone(), actor_id))?;
+        let contiguous = actor.missing.front().map_or(actor.highest_sequence, |&(lo, _)| lo.saturating_sub(1));
+        Some((actor.restarts, contiguous))
+    }
+
+    /// Counts a chunk refused before it could be viewed (layout errors); its
+    /// sequence (from the header) is handled like any refused chunk's.
+    pub fn count_rejection(&mut self, origin: &Origin, actor_id: u32, sequence: u64, rejection: &Rejection) {
         *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
+        self.rejected_in_sequence(origin, actor_id, sequence);
     }
 
     fn try_ingest(&mut self, origin: &Origin, chunk: &ChunkView<'_>) -> Result<IngestOutcome, Rejection> {
@@ -164,6 +223,7 @@ impl ReplayStore {
         let existing_table = self.find_table(chunk)?;
         let actor_key = (origin.clone(), m.actor_id);
         let known_actor = self.actors.get(&actor_key);
+        let mut fills_gap = false;
         if known_actor.is_none() && self.actors.len() >= self.limits.max_actors {
             return Err(Rejection::new(
                 "actor_id",
@@ -182,17 +242,21 @@ impl ReplayStore {
             // episode: a new incarnation, not a chunk from the past.
             let restarted = m.sequence == 0 && m.flags.episode_start();
             if m.sequence < actor.highest_sequence && !restarted {
-                let never_stored = m.sequence < actor.first_sequence
-                    || actor.missing.iter().any(|&(lo, hi)| (lo..=hi).contains(&m.sequence));
-                if !never_stored {
+                if m.sequence < actor.first_sequence {
+                    return Err(Rejection::new(
+                        "sequence",
+                        "out_of_order",
+                        format!(
+                            "actor {} sent {} before its first stored sequence {}",
+                            m.actor_id, m.sequence, actor.first_sequence
+                        ),
+                    ));
+                }
+                if !actor.missing.iter().any(|&(lo, hi)| (lo..=hi).contains(&m.sequence)) {
                     self.duplicate_chunks += 1;
                     return Ok(IngestOutcome::Duplicate);
                 }
-                return Err(Rejection::new(
-                    "sequence",
-                    "out_of_order",
-                    format!("actor {} sent {} after {}", m.actor_id, m.sequence, actor.highest_sequence),
-                ));
+                fills_gap = true;
             }
         }
         if existing_table.is_none() && self.tables.len() >= self.limits.max_tables {
@@ -214,6 +278,26 @@ impl ReplayStore {
         });
         let cut = self.limits.episode_cut(self.capacity_per_table);
         let actor = self.actors.entry(actor_key).or_default();
+        if fills_gap {
+            remove_missing(&mut actor.missing, m.sequence);
+            actor.chunks += 1;
+            self.accepted_chunks += 1;
+            // A piece of its own: the actor's open episode has moved on.
+            let table = &mut self.tables[table_idx];
+            let before = table.transitions();
+            let uid = self.next_uid;
+            self.next_uid += 1;
+            table.open_episode(uid, chunk, 0);
+            if !m.flags.ends_episode()
+                && let Some(pos) = table.position(uid)
+            {
+                table.abandon(pos);
+            }
+            let added = table.transitions().saturating_sub(before);
+            self.inserted_transitions += added;
+            table.evict_to_capacity();
+            return Ok(IngestOutcome::Stored { table: table_idx, transitions: added });
+        }
         if actor.chunks == 0 || m.sequence < actor.highest_sequence {
             if actor.chunks > 0 {
                 actor.restarts += 1;
@@ -223,10 +307,7 @@ impl ReplayStore {
         }
         if actor.chunks > 0 && m.sequence > actor.highest_sequence + 1 {
             actor.gaps += 1;
-            actor.missing.push_back((actor.highest_sequence + 1, m.sequence - 1));
-            if actor.missing.len() > MAX_GAPS_REMEMBERED {
-                actor.missing.pop_front();
-            }
+            push_missing(&mut actor.missing, (actor.highest_sequence + 1, m.sequence - 1));
         }
         actor.highest_sequence = m.sequence;
         actor.chunks += 1;
@@ -337,8 +418,9 @@ impl ReplayStore {
                 .collect(),
             accepted_chunks: self.accepted_chunks,
             duplicate_chunks: self.duplicate_chunks,
-            samples_served: 0,
             inserted_transitions: self.inserted_transitions,
+            // Service-level counters, filled in by the gRPC front end.
+            ..pb::ReplayInfo::default()
         }
     }
 
@@ -522,12 +604,20 @@ mod tests {
         for seq in [3u64, 4, 8] {
             assert_eq!(offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, false, false)), IngestOutcome::Duplicate);
         }
-        // 1 (before the first) and 5, 6 (the gap) never were: out of order.
-        for seq in [1u64, 5, 6] {
+        // 1 is before the first: out of order. Receipts stop below the gap 5..=6.
+        let out = offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
+        assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
+        assert_eq!(store.progress(&Origin::Live, 1), Some((0, 4)));
+        // 6 then 5 fill the gap, each as a piece of its own; the open episode goes on.
+        for (seq, contiguous) in [(6u64, 4u64), (5, 8)] {
             let out = offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, false, false));
-            assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"), "{seq}");
+            assert!(matches!(out, IngestOutcome::Stored { transitions: 3, .. }), "{seq}: {out:?}");
+            assert_eq!(store.progress(&Origin::Live, 1), Some((0, contiguous)));
         }
+        assert!(matches!(offer(&mut store, &chunk(1, 9, 0, 36, 4, false, false)), IngestOutcome::Stored { .. }));
+        let joined = store.tables()[0].episodes().iter().find(|e| e.first_step == 28).map(|e| e.steps());
+        assert_eq!(joined, Some(12), "7, 8 and 9 form one piece");
         let info = store.info();
-        assert_eq!((info.duplicate_chunks, info.accepted_chunks, info.actors[0].sequence_gaps), (3, 5, 1));
+        assert_eq!((info.duplicate_chunks, info.accepted_chunks, info.actors[0].sequence_gaps), (3, 8, 1));
     }
 }

@@ -78,7 +78,7 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
         view.write_payload(&mut payload);
         payload.truncate(payload.len() - 10);
         publisher.publish_raw(&header, &payload)?;
-        // A good continuation, then one from the past.
+        // A good continuation, then a re-send of a refused sequence and of a stored one.
         send(&mut publisher, &chunk(6, 16, 16))?;
         send(&mut publisher, &chunk(2, 32, 16))?;
         send(&mut publisher, &chunk(6, 16, 16))?;
@@ -104,8 +104,9 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
     assert_eq!(rejected(&info, "obs_dim:mismatch"), 1);
     assert_eq!(rejected(&info, "dt:not_positive"), 2);
     assert_eq!(rejected(&info, "payload:length"), 1);
-    assert_eq!(rejected(&info, "sequence:out_of_order"), 1);
-    assert_eq!(info.duplicate_chunks, 1);
+    // A sequence the replay already handled (stored, or refused for its content) is a duplicate.
+    assert_eq!(rejected(&info, "sequence:out_of_order"), 0);
+    assert_eq!(info.duplicate_chunks, 2);
     assert_eq!(info.accepted_chunks, 3);
     // Only the three good chunks (48 steps, one open episode) are stored.
     assert_eq!(info.tables.len(), 1);

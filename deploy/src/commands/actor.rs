@@ -62,7 +62,11 @@ pub fn run(args: ActorArgs) -> anyhow::Result<()> {
     // Unconfirmed chunks may be lost; a launcher must see that. After a signal the
     // replay may be stopping too, so there it is only logged (by the actor).
     if !report.confirmed && report.stop == StopReason::Budget {
-        anyhow::bail!("the replay did not confirm the last chunks of actor {}; they may be lost", report.actor_id);
+        let unconfirmed = report.publisher.map_or(0, |p| p.unconfirmed);
+        anyhow::bail!(
+            "the replay did not confirm {unconfirmed} chunk(s) of actor {}; they may be lost",
+            report.actor_id
+        );
     }
     Ok(())
 }

@@ -28,6 +28,12 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
         let record = config.record.get_or_insert_with(RecordConfig::default);
         record.dir = dir.clone();
     }
+    if args.resume {
+        let Some(record) = config.record.as_mut() else {
+            anyhow::bail!("--resume needs a recording to resume: give --record-dir or [record] in the config");
+        };
+        record.resume = true;
+    }
     if let Some(prefix) = &args.service_prefix {
         config.service_prefix = prefix.clone();
     }

@@ -1,0 +1,132 @@
+//! The replay killed with `kill -9` twice while three real-time actors publish
+//! over iceoryx2, restarted each time with `--resume` on its record directory:
+//! every actor exits 0, and the MCAP segments — read back with the `mcap`
+//! library alone — hold every step the actors produced exactly once.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use stride_proto::pb::{self, Chunk};
+use stride_tests::{ChildGuard, connect_replay, start_service, unique_prefix};
+
+const EPISODES: u64 = 2;
+const EPISODE_SECONDS: f64 = 2.0;
+const DTS: [f64; 3] = [0.02, 0.01, 0.005];
+
+/// A real-time actor config (one step per δt of wall-clock time).
+fn actor_toml(id: u32, dt: f64, prefix: &str) -> String {
+    format!(
+        "actor_id = {id}\nseed = {}\nepisodes = {EPISODES}\nservice_prefix = \"{prefix}\"\nrealtime = true\n\
+         chunk_steps = 16\n[env]\nname = \"pendulum\"\ndt = {dt}\nepisode_seconds = {EPISODE_SECONDS}\n\
+         [policy]\nkind = \"scripted\"\n",
+        40 + id
+    )
+}
+
+/// (actor, episode, step) of every recorded step, with how often each occurs.
+fn recorded_steps(dir: &Path) -> anyhow::Result<BTreeMap<(u32, u64, u64), u32>> {
+    let mut steps = BTreeMap::new();
+    for entry in std::fs::read_dir(dir)? {
+        let bytes = std::fs::read(entry?.path())?;
+        for message in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())? {
+            // A killed replay's last segment ends mid-record: whole messages only.
+            let Ok(message) = message else { break };
+            let chunk: Chunk = prost::Message::decode(message.data.as_ref())?;
+            for i in 0..u64::from(chunk.step_count) {
+                *steps.entry((chunk.actor_id, chunk.episode_id, chunk.first_step + i)).or_insert(0) += 1;
+            }
+        }
+    }
+    Ok(steps)
+}
+
+/// Chunks this replay process took from actors (not read back from segments).
+async fn accepted(addr: &str) -> u64 {
+    match connect_replay(addr).await {
+        Ok(mut client) => client.info(pb::InfoRequest {}).await.map_or(0, |i| {
+            let i = i.into_inner();
+            i.accepted_chunks - i.resumed_chunks
+        }),
+        Err(_) => 0,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_9_of_the_replay_loses_and_duplicates_nothing() -> anyhow::Result<()> {
+    tokio::time::timeout(Duration::from_secs(180), async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("replay-crash");
+        let record = dir.path().join("data");
+        let record_arg = record.to_str().unwrap().to_owned();
+        let replay_args =
+            ["replay", "--service-prefix", &prefix, "--record-dir", &record_arg, "--resume", "--min-size", "1"];
+        let (mut replay, mut addr) = start_service("replay-0", dir.path(), &replay_args)?;
+        let mut actors = Vec::new();
+        for (i, dt) in DTS.iter().enumerate() {
+            let path = dir.path().join(format!("actor-{i}.toml"));
+            std::fs::write(&path, actor_toml(i as u32, *dt, &prefix))?;
+            let log = dir.path().join(format!("actor-{i}.log"));
+            actors.push(ChildGuard::spawn(
+                &format!("actor-{i}"),
+                &["actor", "--config", path.to_str().unwrap()],
+                &log,
+            )?);
+        }
+        // Two crashes while the actors publish, each after the replay took some chunks.
+        for crash in 1..=2 {
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while accepted(&addr).await < 20 {
+                anyhow::ensure!(Instant::now() < deadline, "no chunks before crash {crash}:\n{}", replay.log());
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            Command::new("kill").arg("-KILL").arg(replay.pid().expect("running").to_string()).status()?;
+            assert!(!replay.wait(Duration::from_secs(10))?.success());
+            let (next, next_addr) = start_service(&format!("replay-{crash}"), dir.path(), &replay_args)?;
+            assert!(next.log().contains("replay restarted"), "{}", next.log());
+            (replay, addr) = (next, next_addr);
+        }
+        for actor in &mut actors {
+            let status = actor.wait(Duration::from_secs(60))?;
+            assert!(status.success(), "an actor lost chunks:\n{}", actor.log());
+        }
+        let mut client = connect_replay(&addr).await?;
+        let info = client.info(pb::InfoRequest {}).await?.into_inner();
+        eprintln!("{info:?}");
+        assert_eq!(info.replay_restarts, 2, "{info:?}");
+        drop(client);
+        assert!(replay.terminate(Duration::from_secs(20))?.success());
+
+        // Counted from the files alone.
+        let steps = recorded_steps(&record)?;
+        if std::env::var_os("STRIDE_DEBUG_SEGMENTS").is_some() {
+            for entry in std::fs::read_dir(&record)? {
+                let path = entry?.path();
+                let bytes = std::fs::read(&path)?;
+                let mut seqs = Vec::new();
+                for message in
+                    mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())?
+                {
+                    let Ok(message) = message else { break };
+                    let chunk: Chunk = prost::Message::decode(message.data.as_ref())?;
+                    seqs.push((chunk.actor_id, chunk.sequence));
+                }
+                eprintln!("{}: {seqs:?}", path.display());
+            }
+        }
+        let twice: Vec<_> = steps.iter().filter(|&(_, &n)| n > 1).map(|(k, _)| k).collect();
+        assert!(twice.is_empty(), "recorded more than once: {twice:?}");
+        for (i, dt) in DTS.iter().enumerate() {
+            let per_episode = (EPISODE_SECONDS / dt).round() as u64;
+            let want: BTreeSet<(u32, u64, u64)> =
+                (0..EPISODES).flat_map(|e| (0..per_episode).map(move |s| (i as u32, e, s))).collect();
+            let have: BTreeSet<(u32, u64, u64)> = steps.keys().filter(|k| k.0 == i as u32).copied().collect();
+            let lost: Vec<_> = want.difference(&have).collect();
+            assert!(lost.is_empty(), "actor {i} lost {} steps, first {:?}", lost.len(), lost.first());
+            assert_eq!(have.len(), want.len(), "actor {i}: only the steps it produced");
+        }
+        Ok(())
+    })
+    .await?
+}

@@ -39,6 +39,7 @@ use crate::config::{ActorConfig, EnvConfig, EnvName};
 use crate::env::Env;
 use crate::episode::{EpisodeEnd, TimeLimit};
 use crate::error::{ActorError, Result};
+use crate::insert_publisher::InsertPublisher;
 use crate::pendulum::Pendulum;
 use crate::policy::{BehaviourPolicy, build_policy};
 
@@ -56,6 +57,12 @@ pub trait ChunkSink {
     /// Called once when the loop ends (e.g. to send a pending notification).
     fn finish(&mut self) -> Result<()> {
         Ok(())
+    }
+}
+
+impl ChunkSink for InsertPublisher {
+    fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
+        self.publish(chunk)
     }
 }
 
@@ -110,8 +117,10 @@ pub struct ActorReport {
     pub elapsed: Duration,
     /// The replay confirmed every chunk before exit ([`run`] only; always true for other sinks).
     pub confirmed: bool,
-    /// Publisher counters ([`run`] only).
+    /// iceoryx2 publisher counters ([`run`] over iceoryx2 only).
     pub publisher: Option<PublisherStats>,
+    /// Chunks the replay had not confirmed at exit ([`run`] only).
+    pub unconfirmed_chunks: u64,
 }
 
 /// Builds the environment `config` names.
@@ -128,6 +137,9 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     if !config.publish {
         // An evaluator: episodes and their returns, no data for the replay.
         return collect(config, &mut DiscardSink, shutdown);
+    }
+    if let Some(addr) = &config.replay {
+        return run_over_insert(config, addr, shutdown);
     }
     let spec = build_env(&config.env)?.spec().clone();
     let max_payload_len = ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len();
@@ -146,8 +158,47 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     }
 
     let abort = publisher.abort_flag();
+    let mut report =
+        with_shutdown_forwarded(config.actor_id, &abort, shutdown, || collect(config, &mut publisher, shutdown))?;
+    // Exiting drops the publisher; iceoryx2 then discards chunks the replay has
+    // not opened yet, so wait for its receipt of the last one. After a shutdown
+    // request the wait is short: the replay may be stopping too.
+    let confirmed = if shutdown.load(Ordering::Relaxed) {
+        publisher.wait_for_receipt(SHUTDOWN_RECEIPT_WAIT, &AtomicBool::new(false))?
+    } else {
+        publisher.wait_for_receipt(config.wait_for_replay(), shutdown)?
+    };
+    report.confirmed = confirmed;
+    report.publisher = Some(publisher.stats());
+    report.unconfirmed_chunks = publisher.stats().unconfirmed;
+    info!(actor_id, confirmed, "chunks confirmed by the replay");
+    Ok(report)
+}
+
+/// [`run`] for a replay on another host: chunks over gRPC `Insert`.
+fn run_over_insert(config: &ActorConfig, addr: &str, shutdown: &AtomicBool) -> Result<ActorReport> {
+    let mut publisher = InsertPublisher::new(addr, config.wait_for_replay())?;
+    info!(actor_id = config.actor_id, replay = %addr, "publishing over gRPC Insert");
+    let abort = publisher.abort_flag();
+    let mut report =
+        with_shutdown_forwarded(config.actor_id, &abort, shutdown, || collect(config, &mut publisher, shutdown))?;
+    let wait = if shutdown.load(Ordering::Relaxed) { SHUTDOWN_RECEIPT_WAIT } else { config.wait_for_replay() };
+    report.confirmed = publisher.flush(wait, shutdown)?;
+    report.unconfirmed_chunks = publisher.stats().unconfirmed;
+    info!(actor_id = config.actor_id, confirmed = report.confirmed, stats = ?publisher.stats(), "chunks confirmed by the replay");
+    Ok(report)
+}
+
+/// Runs `body` while a watcher thread turns `shutdown` into `abort`, so a
+/// publisher blocked on the replay gives up when the actor is asked to stop.
+fn with_shutdown_forwarded<T>(
+    actor_id: u32,
+    abort: &AtomicBool,
+    shutdown: &AtomicBool,
+    body: impl FnOnce() -> Result<T>,
+) -> Result<T> {
     let done = AtomicBool::new(false);
-    let mut report = std::thread::scope(|scope| {
+    std::thread::scope(|scope| {
         std::thread::Builder::new()
             .name(format!("stride-actor-{actor_id}-shutdown"))
             .spawn_scoped(scope, || {
@@ -160,22 +211,10 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
                 }
             })
             .map_err(ActorError::Thread)?;
-        let report = collect(config, &mut publisher, shutdown);
+        let result = body();
         done.store(true, Ordering::Relaxed);
-        report
-    })?;
-    // Exiting drops the publisher; iceoryx2 then discards chunks the replay has
-    // not opened yet, so wait for its receipt of the last one. After a shutdown
-    // request the wait is short: the replay may be stopping too.
-    let confirmed = if shutdown.load(Ordering::Relaxed) {
-        publisher.wait_for_receipt(SHUTDOWN_RECEIPT_WAIT, &AtomicBool::new(false))?
-    } else {
-        publisher.wait_for_receipt(config.wait_for_replay(), shutdown)?
-    };
-    report.confirmed = confirmed;
-    report.publisher = Some(publisher.stats());
-    info!(actor_id, confirmed, "chunks confirmed by the replay");
-    Ok(report)
+        result
+    })
 }
 
 /// Counters the loop updates, kept outside it so that an interrupted loop still reports.
@@ -389,6 +428,7 @@ fn empty_report(config: &ActorConfig, dt: f64, stop: StopReason) -> ActorReport 
         elapsed: Duration::ZERO,
         confirmed: true,
         publisher: None,
+        unconfirmed_chunks: 0,
     }
 }
 

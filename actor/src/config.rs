@@ -58,6 +58,10 @@ pub struct ActorConfig {
     /// Prefix of the iceoryx2 service names; must match the replay's.
     #[serde(default = "default_service_prefix")]
     pub service_prefix: String,
+    /// A replay on another host, `http://host:port`: chunks go over gRPC
+    /// `Insert` (durable replies, re-sent until confirmed) instead of iceoryx2.
+    #[serde(default)]
+    pub replay: Option<String>,
     /// Pace steps to wall-clock time (one step per δt) instead of running as fast as possible.
     #[serde(default)]
     pub realtime: bool,
@@ -194,6 +198,7 @@ impl ActorConfig {
             episodes: None,
             total_steps: None,
             service_prefix: default_service_prefix(),
+            replay: None,
             realtime: false,
             notify_interval_ms: default_notify_interval_ms(),
             wait_for_replay_seconds: default_wait_for_replay_seconds(),
@@ -216,6 +221,11 @@ impl ActorConfig {
         }
         if self.total_steps == Some(0) {
             problems.push("total_steps: must be >= 1 (leave it out to run until shutdown)".to_owned());
+        }
+        if let Some(replay) = &self.replay
+            && !(replay.starts_with("http://") || replay.starts_with("https://"))
+        {
+            problems.push(format!("replay: `{replay}` is not an http(s)://host:port address"));
         }
         if self.service_prefix.is_empty() {
             problems.push("service_prefix: must not be empty".to_owned());

@@ -10,11 +10,13 @@
 //!
 //! # Layout
 //! - [`config`] — [`ActorConfig`], the serde settings, and their validation.
-//! - [`actor`] — [`run`] (over iceoryx2) and [`collect`] (the loop, any [`ChunkSink`]).
+//! - [`actor`] — [`run`] (over iceoryx2, or `Insert` with `replay` set) and
+//!   [`collect`] (the loop, any [`ChunkSink`]).
 //! - [`env`] — the [`Env`] trait; [`pendulum`] — Gym's Pendulum-v1 at any δt.
 //! - [`episode`] — [`TimeLimit`]: truncation, as opposed to terminal states.
 //! - [`policy`] — [`BehaviourPolicy`]: scripted expert, random, noise, the learned seam.
-//! - [`chunk_builder`] — steps to chunks; [`chunk_publisher`] — chunks to iceoryx2.
+//! - [`chunk_builder`] — steps to chunks; [`chunk_publisher`] — chunks to iceoryx2;
+//!   [`insert_publisher`] — chunks to a replay on another host over gRPC `Insert`.
 //! - [`error`] — [`ActorError`] and [`Result`].
 
 pub mod actor;
@@ -24,6 +26,7 @@ pub mod config;
 pub mod env;
 pub mod episode;
 pub mod error;
+pub mod insert_publisher;
 pub mod pendulum;
 pub mod policy;
 

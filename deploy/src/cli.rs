@@ -159,6 +159,9 @@ pub struct ActorArgs {
     /// iceoryx2 service prefix of the replay.
     #[arg(long)]
     pub service_prefix: Option<String>,
+    /// A replay on another host (`http://host:port`): publish over gRPC Insert instead of iceoryx2.
+    #[arg(long)]
+    pub replay: Option<String>,
     /// Act with the learner's latest policy from this PolicyService address.
     #[arg(long)]
     pub learner: Option<String>,

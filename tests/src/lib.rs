@@ -6,7 +6,7 @@
 //! - [`stride_bin`] — the built `stride` executable.
 //! - [`unique_prefix`] — an iceoryx2 service prefix no other test uses.
 //! - [`ChildGuard`] — a child process that is SIGTERMed, then killed, on drop.
-//! - [`start_service`], [`wait_for_file`], [`connect_replay`] — start and readiness.
+//! - [`start_service`], [`start_service_on`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
 //! - [`children_of`], [`zombie_children_of`] — the child processes of a
 //!   process (orphan and reaping checks).
@@ -145,10 +145,16 @@ pub fn wait_for_file(path: &Path, guard: &mut ChildGuard, timeout: Duration) -> 
 /// Starts `stride <args…> --listen 127.0.0.1:0 --ready-file <dir>/<name>.addr`
 /// (a replay or a learner) and waits until it serves; returns it and its address.
 pub fn start_service(name: &str, dir: &Path, args: &[&str]) -> anyhow::Result<(ChildGuard, String)> {
+    start_service_on(name, dir, args, "127.0.0.1:0")
+}
+
+/// [`start_service`] on a given `listen` address (e.g. the same port again
+/// after a restart).
+pub fn start_service_on(name: &str, dir: &Path, args: &[&str], listen: &str) -> anyhow::Result<(ChildGuard, String)> {
     let ready = dir.join(format!("{name}.addr"));
     let ready_arg = ready.to_str().context("utf-8 temp path")?.to_owned();
     let mut all: Vec<&str> = args.to_vec();
-    all.extend(["--listen", "127.0.0.1:0", "--ready-file", &ready_arg]);
+    all.extend(["--listen", listen, "--ready-file", &ready_arg]);
     let mut guard = ChildGuard::spawn(name, &all, &dir.join(format!("{name}.log")))?;
     let addr = wait_for_file(&ready, &mut guard, Duration::from_secs(30))?;
     Ok((guard, addr))

@@ -1,7 +1,8 @@
 //! The replay killed with `kill -9` twice while three real-time actors publish
-//! over iceoryx2, restarted each time with `--resume` on its record directory:
-//! every actor exits 0, and the MCAP segments — read back with the `mcap`
-//! library alone — hold every step the actors produced exactly once.
+//! (over iceoryx2, and over gRPC `Insert` as from another host), restarted
+//! each time with `--resume` on its record directory: every actor exits 0, and
+//! the MCAP segments — read back with the `mcap` library alone — hold every
+//! step the actors produced exactly once.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -9,17 +10,19 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use stride_proto::pb::{self, Chunk};
-use stride_tests::{ChildGuard, connect_replay, start_service, unique_prefix};
+use stride_tests::{ChildGuard, connect_replay, start_service_on, unique_prefix};
 
 const EPISODES: u64 = 2;
 const EPISODE_SECONDS: f64 = 2.0;
 const DTS: [f64; 3] = [0.02, 0.01, 0.005];
 
-/// A real-time actor config (one step per δt of wall-clock time).
-fn actor_toml(id: u32, dt: f64, prefix: &str) -> String {
+/// A real-time actor config (one step per δt of wall-clock time), over
+/// `Insert` to `replay` if given.
+fn actor_toml(id: u32, dt: f64, prefix: &str, replay: Option<&str>) -> String {
+    let transport = replay.map_or(String::new(), |addr| format!("replay = \"http://{addr}\"\n"));
     format!(
         "actor_id = {id}\nseed = {}\nepisodes = {EPISODES}\nservice_prefix = \"{prefix}\"\nrealtime = true\n\
-         chunk_steps = 16\n[env]\nname = \"pendulum\"\ndt = {dt}\nepisode_seconds = {EPISODE_SECONDS}\n\
+         chunk_steps = 16\n{transport}[env]\nname = \"pendulum\"\ndt = {dt}\nepisode_seconds = {EPISODE_SECONDS}\n\
          [policy]\nkind = \"scripted\"\n",
         40 + id
     )
@@ -54,7 +57,16 @@ async fn accepted(addr: &str) -> u64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn kill_9_of_the_replay_loses_and_duplicates_nothing() -> anyhow::Result<()> {
+async fn kill_9_of_the_replay_loses_and_duplicates_nothing_over_iceoryx2() -> anyhow::Result<()> {
+    crash_twice(false).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_9_of_the_replay_loses_and_duplicates_nothing_over_insert() -> anyhow::Result<()> {
+    crash_twice(true).await
+}
+
+async fn crash_twice(over_insert: bool) -> anyhow::Result<()> {
     tokio::time::timeout(Duration::from_secs(180), async {
         let dir = tempfile::tempdir()?;
         let prefix = unique_prefix("replay-crash");
@@ -62,11 +74,13 @@ async fn kill_9_of_the_replay_loses_and_duplicates_nothing() -> anyhow::Result<(
         let record_arg = record.to_str().unwrap().to_owned();
         let replay_args =
             ["replay", "--service-prefix", &prefix, "--record-dir", &record_arg, "--resume", "--min-size", "1"];
-        let (mut replay, mut addr) = start_service("replay-0", dir.path(), &replay_args)?;
+        // The same port after every restart, as a remote actor's address stays the same.
+        let listen = format!("127.0.0.1:{}", std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port());
+        let (mut replay, mut addr) = start_service_on("replay-0", dir.path(), &replay_args, &listen)?;
         let mut actors = Vec::new();
         for (i, dt) in DTS.iter().enumerate() {
             let path = dir.path().join(format!("actor-{i}.toml"));
-            std::fs::write(&path, actor_toml(i as u32, *dt, &prefix))?;
+            std::fs::write(&path, actor_toml(i as u32, *dt, &prefix, over_insert.then_some(listen.as_str())))?;
             let log = dir.path().join(format!("actor-{i}.log"));
             actors.push(ChildGuard::spawn(
                 &format!("actor-{i}"),
@@ -83,7 +97,7 @@ async fn kill_9_of_the_replay_loses_and_duplicates_nothing() -> anyhow::Result<(
             }
             Command::new("kill").arg("-KILL").arg(replay.pid().expect("running").to_string()).status()?;
             assert!(!replay.wait(Duration::from_secs(10))?.success());
-            let (next, next_addr) = start_service(&format!("replay-{crash}"), dir.path(), &replay_args)?;
+            let (next, next_addr) = start_service_on(&format!("replay-{crash}"), dir.path(), &replay_args, &listen)?;
             assert!(next.log().contains("replay restarted"), "{}", next.log());
             (replay, addr) = (next, next_addr);
         }

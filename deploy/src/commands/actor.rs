@@ -34,6 +34,9 @@ pub fn config_from_args(args: &ActorArgs) -> anyhow::Result<ActorConfig> {
             PolicyArg::Random => PolicyKind::Random,
         };
     }
+    if let Some(replay) = &args.replay {
+        config.replay = Some(replay.clone());
+    }
     if let Some(prefix) = &args.service_prefix {
         config.service_prefix = prefix.clone();
     }
@@ -62,7 +65,7 @@ pub fn run(args: ActorArgs) -> anyhow::Result<()> {
     // Unconfirmed chunks may be lost; a launcher must see that. After a signal the
     // replay may be stopping too, so there it is only logged (by the actor).
     if !report.confirmed && report.stop == StopReason::Budget {
-        let unconfirmed = report.publisher.map_or(0, |p| p.unconfirmed);
+        let unconfirmed = report.unconfirmed_chunks;
         anyhow::bail!(
             "the replay did not confirm {unconfirmed} chunk(s) of actor {}; they may be lost",
             report.actor_id

@@ -158,6 +158,8 @@ pub struct ChunkPublisher {
     confirm_timeout: Duration,
     /// A chunk was not delivered: newer ones wait for the re-send of the backlog.
     recovering: bool,
+    /// Keep chunks until confirmed (off only for a subscriber that sends no receipts).
+    keep_unconfirmed: bool,
 }
 
 impl std::fmt::Debug for ChunkPublisher {
@@ -237,7 +239,16 @@ impl ChunkPublisher {
             stalls,
             confirm_timeout: DEFAULT_CONFIRM_TIMEOUT,
             recovering: false,
+            keep_unconfirmed: true,
         })
+    }
+
+    /// Off: keep no copy of published chunks, re-send nothing (for a
+    /// subscriber that is not a replay and sends no receipts, as in a
+    /// benchmark of bare iceoryx2); the zero-loss guarantee then ends at the
+    /// subscriber's queue.
+    pub fn set_keep_unconfirmed(&mut self, keep: bool) {
+        self.keep_unconfirmed = keep;
     }
 
     /// How long publishing may wait for receipts when [`MAX_UNCONFIRMED`]
@@ -310,6 +321,11 @@ impl ChunkPublisher {
     /// subscriber at all the chunk is dropped and counted in
     /// [`PublisherStats::chunks_unreceived`].
     pub fn publish_raw(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<()> {
+        if !self.keep_unconfirmed {
+            self.deliver(header, payload)?;
+            self.stats.chunks_sent += 1;
+            return Ok(());
+        }
         self.wait_for_room()?;
         if !self.recovering && !self.deliver(header, payload)? {
             self.recovering = true;

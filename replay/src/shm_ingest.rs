@@ -162,6 +162,16 @@ impl Receipts {
     }
 }
 
+/// Chunks consumed between two receipt rounds inside one drain.
+const RECEIPT_EVERY_CHUNKS: usize = 256;
+
+/// Confirms what is durable and gap-free, per actor.
+fn publish_receipts(core: &ReplayCore, receipts: &mut Receipts, resend_all: bool) {
+    let durable = core.durable_through();
+    let store = core.store.read();
+    receipts.publish(resend_all, durable, |actor| store.progress(&Origin::Live, actor).map(|(_, c)| c));
+}
+
 fn drain_loop(
     core: &ReplayCore,
     subscriber: &Subscriber,
@@ -175,11 +185,7 @@ fn drain_loop(
         let (completed, consumed) = drain(core, subscriber, receipts);
         // Nothing new: the wake-up came from a timeout or from an actor waiting
         // for its receipt, so send every receipt again.
-        {
-            let store = core.store.read();
-            let contiguous = |actor: u32| store.progress(&Origin::Live, actor).map(|(_, c)| c);
-            receipts.publish(consumed == 0, core.durable_through(), contiguous);
-        }
+        publish_receipts(core, receipts, consumed == 0);
         if !completed || stopping {
             return;
         }
@@ -221,5 +227,10 @@ fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) ->
         };
         let incarnation = core.store.read().progress(&origin, header.actor_id).map_or(0, |(restarts, _)| restarts);
         receipts.consumed(header.actor_id, header.sequence, ticket, incarnation);
+        // Under sustained load a drain may not end for long: confirm as it goes,
+        // so actors never wait on receipts while the replay keeps up.
+        if consumed.is_multiple_of(RECEIPT_EVERY_CHUNKS) {
+            publish_receipts(core, receipts, false);
+        }
     }
 }

@@ -98,6 +98,8 @@ fn publishers(
                     max_payload_len: (CHUNK_STEPS * (BENCH_OBS + BENCH_ACT + 1) + BENCH_OBS) as usize,
                     notify_interval: Duration::from_millis(1),
                 })?;
+                // The bare subscriber sends no receipts: keep no copies for re-sending.
+                publisher.set_keep_unconfirmed(await_receipt);
                 publisher.wait_for_subscriber(Duration::from_secs(10), &stop)?;
                 let mut seq = 0u64;
                 let mut payload = Vec::new();

@@ -177,7 +177,8 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
 
 /// [`run`] for a replay on another host: chunks over gRPC `Insert`.
 fn run_over_insert(config: &ActorConfig, addr: &str, shutdown: &AtomicBool) -> Result<ActorReport> {
-    let mut publisher = InsertPublisher::new(addr, config.wait_for_replay())?;
+    let token = read_token(config)?;
+    let mut publisher = InsertPublisher::new(addr, config.wait_for_replay(), token)?;
     info!(actor_id = config.actor_id, replay = %addr, "publishing over gRPC Insert");
     let abort = publisher.abort_flag();
     let mut report =
@@ -187,6 +188,16 @@ fn run_over_insert(config: &ActorConfig, addr: &str, shutdown: &AtomicBool) -> R
     report.unconfirmed_chunks = publisher.stats().unconfirmed;
     info!(actor_id = config.actor_id, confirmed = report.confirmed, stats = ?publisher.stats(), "chunks confirmed by the replay");
     Ok(report)
+}
+
+/// The bearer token of `config.token_file`, if set.
+fn read_token(config: &ActorConfig) -> Result<Option<stride_proto::auth::BearerToken>> {
+    config
+        .token_file
+        .as_deref()
+        .map(stride_proto::auth::BearerToken::from_file)
+        .transpose()
+        .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("token_file: {e}")] })
 }
 
 /// Runs `body` while a watcher thread turns `shutdown` into `abort`, so a
@@ -301,7 +312,7 @@ fn collect_into(
     // episode starts); wait for the first one rather than act without it.
     let mut watch = match (&config.policy.kind, &config.policy.learner) {
         (crate::policy::PolicyKind::Learned, Some(addr)) => {
-            let watch = crate::policy::PolicyWatch::start(addr, config.policy.deterministic)?;
+            let watch = crate::policy::PolicyWatch::start(addr, config.policy.deterministic, read_token(config)?)?;
             if !watch.wait_for_first(config.wait_for_learner(), shutdown)? {
                 return Ok(StopReason::Shutdown);
             }

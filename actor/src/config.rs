@@ -62,6 +62,10 @@ pub struct ActorConfig {
     /// `Insert` (durable replies, re-sent until confirmed) instead of iceoryx2.
     #[serde(default)]
     pub replay: Option<String>,
+    /// A file holding the bearer token for the replay's `Insert` and the
+    /// learner's policy RPCs, when they require one.
+    #[serde(default)]
+    pub token_file: Option<std::path::PathBuf>,
     /// Pace steps to wall-clock time (one step per δt) instead of running as fast as possible.
     #[serde(default)]
     pub realtime: bool,
@@ -199,6 +203,7 @@ impl ActorConfig {
             total_steps: None,
             service_prefix: default_service_prefix(),
             replay: None,
+            token_file: None,
             realtime: false,
             notify_interval_ms: default_notify_interval_ms(),
             wait_for_replay_seconds: default_wait_for_replay_seconds(),

@@ -63,11 +63,12 @@ pub struct InsertPublisher {
     abort: Arc<AtomicBool>,
     confirm_timeout: Duration,
     stats: InsertStats,
+    token: Option<stride_proto::auth::BearerToken>,
 }
 
 impl InsertPublisher {
     /// A publisher to the replay at `addr` (`http://host:port`); connects lazily.
-    pub fn new(addr: &str, confirm_timeout: Duration) -> Result<Self> {
+    pub fn new(addr: &str, confirm_timeout: Duration, token: Option<stride_proto::auth::BearerToken>) -> Result<Self> {
         Endpoint::from_shared(addr.to_owned()).map_err(|e| ActorError::transport("replay address", e))?;
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -84,6 +85,7 @@ impl InsertPublisher {
             abort: Arc::new(AtomicBool::new(false)),
             confirm_timeout,
             stats: InsertStats::default(),
+            token,
         })
     }
 
@@ -160,6 +162,10 @@ impl InsertPublisher {
         let sent = chunks.len();
         let addr = self.addr.clone();
         let mut client = self.client.take();
+        let mut request = stride_proto::tonic::Request::new(tokio_stream::iter(chunks));
+        if let Some(token) = &self.token {
+            token.attach(&mut request);
+        }
         let outcome = self.runtime.block_on(async {
             if client.is_none() {
                 let channel = Endpoint::from_shared(addr.clone())
@@ -171,7 +177,7 @@ impl InsertPublisher {
                 client = Some(ReplayServiceClient::new(channel).max_encoding_message_size(64 << 20));
             }
             let c = client.as_mut().expect("connected above");
-            match tokio::time::timeout(CALL_TIMEOUT, c.insert(tokio_stream::iter(chunks))).await {
+            match tokio::time::timeout(CALL_TIMEOUT, c.insert(request)).await {
                 Ok(Ok(reply)) => Ok(reply.into_inner()),
                 Ok(Err(status)) => Err(format!("insert: {status}")),
                 Err(_) => Err(format!("insert: no reply within {CALL_TIMEOUT:?}")),

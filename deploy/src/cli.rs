@@ -127,6 +127,12 @@ pub struct ReplayArgs {
     /// Skip (with a warning) `--load` files that are not stride recordings instead of failing.
     #[arg(long)]
     pub skip_bad: bool,
+    /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// Listen on a non-loopback address without TLS (anyone who reaches the port can use it).
+    #[arg(long)]
+    pub insecure: bool,
     /// Transitions a table needs before it is sampled.
     #[arg(long)]
     pub min_size: Option<u64>,
@@ -266,6 +272,12 @@ pub struct LearnerArgs {
     /// Continue from the checkpoint in the checkpoint directory.
     #[arg(long)]
     pub resume: bool,
+    /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// Listen on a non-loopback address without TLS (anyone who reaches the port can use it).
+    #[arg(long)]
+    pub insecure: bool,
     /// Append training metrics (JSON lines) to this file.
     #[arg(long)]
     pub metrics: Option<PathBuf>,
@@ -286,6 +298,9 @@ pub struct QueryArgs {
     /// Sample with exploration noise instead of the deterministic action.
     #[arg(long)]
     pub stochastic: bool,
+    /// File with the learner's bearer token, if it requires one.
+    #[arg(long)]
+    pub token_file: Option<std::path::PathBuf>,
 }
 
 /// `stride info`.

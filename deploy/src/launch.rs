@@ -131,9 +131,11 @@ impl Launch<'_> {
             let mut config = config.clone();
             if config.policy.kind == stride_actor::PolicyKind::Learned {
                 config.policy.learner = Some(url.clone());
+                config.token_file = config.token_file.or_else(|| plan.learner.token_file.clone());
             }
             config
         };
+        let token = plan.learner.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
         let mut evaluators = Vec::new();
         for (name, config) in &plan.evaluators {
             let config = follow(config);
@@ -164,9 +166,12 @@ impl Launch<'_> {
                 bail!("interrupted");
             }
             sup.check(&needed, &finite)?;
-            let call = runtime.block_on(async {
-                tokio::time::timeout(Duration::from_secs(5), policy.get_policy(GetPolicyRequest {})).await
-            });
+            let mut request = stride_proto::tonic::Request::new(GetPolicyRequest {});
+            if let Some(token) = &token {
+                token.attach(&mut request);
+            }
+            let call = runtime
+                .block_on(async { tokio::time::timeout(Duration::from_secs(5), policy.get_policy(request)).await });
             if let Ok(Ok(latest)) = call {
                 let latest = latest.into_inner();
                 if step != Some(latest.step) {

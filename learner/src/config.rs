@@ -106,6 +106,11 @@ pub struct LearnerConfig {
     /// Run the two critics on two threads; turn off when several learners
     /// share the machine's cores.
     pub parallel_critics: bool,
+    /// A file holding the bearer token that `WatchPolicy`, `GetPolicy` and
+    /// `Act` require (absent: no token).
+    pub token_file: Option<std::path::PathBuf>,
+    /// Allow a listen address other than loopback (there is no TLS yet).
+    pub insecure: bool,
 }
 
 impl Default for LearnerConfig {
@@ -131,6 +136,8 @@ impl Default for LearnerConfig {
             metrics_every: 500,
             seed: 0,
             parallel_critics: true,
+            token_file: None,
+            insecure: false,
         }
     }
 }

@@ -70,12 +70,24 @@ impl PolicyHub {
 #[derive(Debug, Clone)]
 pub struct PolicyGrpc {
     hub: Arc<PolicyHub>,
+    token: Option<Arc<stride_proto::auth::BearerToken>>,
 }
 
 impl PolicyGrpc {
     /// A service answering from `hub`.
     pub fn new(hub: Arc<PolicyHub>) -> Self {
-        Self { hub }
+        Self { hub, token: None }
+    }
+
+    /// A service whose RPCs (all of which expose weights) require `token`.
+    pub fn with_token(hub: Arc<PolicyHub>, token: Option<stride_proto::auth::BearerToken>) -> Self {
+        Self { hub, token: token.map(Arc::new) }
+    }
+
+    fn authorize<T>(&self, request: &Request<T>) -> Result<(), Status> {
+        stride_proto::auth::check_optional(self.token.as_deref(), request.metadata()).inspect_err(|status| {
+            tracing::warn!(remote = ?request.remote_addr(), reason = status.message(), "policy request refused: not authenticated");
+        })
     }
 
     fn latest(&self) -> Result<Arc<Published>, Status> {
@@ -97,6 +109,7 @@ impl PolicyService for PolicyGrpc {
     type WatchPolicyStream = VersionStream;
 
     async fn watch_policy(&self, request: Request<WatchPolicyRequest>) -> Result<Response<VersionStream>, Status> {
+        self.authorize(&request)?;
         // `None` until the first send: version 0 is a version like any other
         // (an `after = 0` default once hid it, so a subscriber waited for the
         // first publication after update 0; issue 8).
@@ -121,12 +134,14 @@ impl PolicyService for PolicyGrpc {
         Ok(Response::new(stream))
     }
 
-    async fn get_policy(&self, _request: Request<GetPolicyRequest>) -> Result<Response<PolicyVersion>, Status> {
+    async fn get_policy(&self, request: Request<GetPolicyRequest>) -> Result<Response<PolicyVersion>, Status> {
+        self.authorize(&request)?;
         Ok(Response::new(self.latest()?.version.clone()))
     }
 
     #[instrument(skip_all, fields(rows = request.get_ref().obs.len()))]
     async fn act(&self, request: Request<ActRequest>) -> Result<Response<ActResponse>, Status> {
+        self.authorize(&request)?;
         let req = request.into_inner();
         let published = self.latest()?;
         let w = &published.weights;

@@ -36,6 +36,13 @@ pub async fn run(
     let hub = Arc::new(PolicyHub::default());
     let stop = Arc::new(AtomicBool::new(false));
     let addr = listener.local_addr().map_err(|e| LearnerError::Transport(e.to_string()))?;
+    stride_proto::auth::check_exposure("learner", addr, config.insecure).map_err(|e| LearnerError::Config(vec![e]))?;
+    let token = config
+        .token_file
+        .as_deref()
+        .map(stride_proto::auth::BearerToken::from_file)
+        .transpose()
+        .map_err(|e| LearnerError::Config(vec![format!("token_file: {e}")]))?;
     let training = {
         let (config, hub, stop) = (config.clone(), Arc::clone(&hub), Arc::clone(&stop));
         tokio::spawn(async move { train(&config, hub, stop).await })
@@ -54,7 +61,9 @@ pub async fn run(
     let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
         Server::builder()
             .add_service(health_service)
-            .add_service(PolicyServiceServer::new(PolicyGrpc::new(hub)).max_encoding_message_size(64 << 20))
+            .add_service(
+                PolicyServiceServer::new(PolicyGrpc::with_token(hub, token)).max_encoding_message_size(64 << 20),
+            )
             .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal)
     })
     .await;

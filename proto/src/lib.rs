@@ -16,7 +16,9 @@
 //! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
 //! - [`serving`] — how every stride gRPC server stops (bounded grace).
+//! - [`auth`] — bearer tokens on writes and weights; where a service may listen.
 
+pub mod auth;
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;

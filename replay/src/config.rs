@@ -48,6 +48,10 @@ pub struct ReplayConfig {
     pub ingest_wake_ms: u64,
     /// Bounds on chunks and on the tables, actors and episodes they create.
     pub limits: IngestLimits,
+    /// A file holding the bearer token that `Insert` requires (absent: no token).
+    pub token_file: Option<PathBuf>,
+    /// Allow a listen address other than loopback (there is no TLS yet).
+    pub insecure: bool,
 }
 
 /// Rolling MCAP segments.
@@ -103,6 +107,8 @@ impl Default for ReplayConfig {
             rate_limit: None,
             ingest_wake_ms: 20,
             limits: IngestLimits::default(),
+            token_file: None,
+            insecure: false,
         }
     }
 }

@@ -140,6 +140,12 @@ impl ReplayCore {
         Some(Offered { outcome, ticket })
     }
 
+    /// Counts an `Insert` refused for a missing or wrong token (reason
+    /// `token:unauthenticated`; nothing of it was read).
+    pub fn count_unauthenticated(&self) {
+        self.store.write().count_reason("token:unauthenticated");
+    }
+
     /// Counts and logs a chunk refused before it could be viewed (its layout).
     pub fn reject_unviewable(&self, origin: &Origin, actor_id: u32, sequence: u64, rejection: &Rejection) {
         self.store.write().count_rejection(origin, actor_id, sequence, rejection);

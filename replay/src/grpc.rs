@@ -41,12 +41,22 @@ const DURABLE_WAIT: Duration = Duration::from_secs(10);
 pub struct ReplayGrpc {
     core: Arc<ReplayCore>,
     default_prefetch: u32,
+    token: Option<Arc<stride_proto::auth::BearerToken>>,
 }
 
 impl ReplayGrpc {
     /// A service over `core`.
     pub fn new(core: Arc<ReplayCore>, default_prefetch: u32) -> Self {
-        Self { core, default_prefetch }
+        Self::with_token(core, default_prefetch, None)
+    }
+
+    /// A service over `core` whose `Insert` requires `token` (if given).
+    pub fn with_token(
+        core: Arc<ReplayCore>,
+        default_prefetch: u32,
+        token: Option<stride_proto::auth::BearerToken>,
+    ) -> Self {
+        Self { core, default_prefetch, token: token.map(Arc::new) }
     }
 }
 
@@ -199,6 +209,11 @@ impl ReplayService for ReplayGrpc {
     /// acknowledgement, and a client that gets none sends the chunks again.
     #[instrument(skip_all)]
     async fn insert(&self, request: Request<Streaming<pb::Chunk>>) -> Result<Response<InsertAck>, Status> {
+        if let Err(status) = stride_proto::auth::check_optional(self.token.as_deref(), request.metadata()) {
+            warn!(remote = ?request.remote_addr(), reason = status.message(), "insert refused: not authenticated");
+            self.core.count_unauthenticated();
+            return Err(status);
+        }
         let mut stream = request.into_inner();
         let mut ack = InsertAck::default();
         let mut last_ticket = 0;

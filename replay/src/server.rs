@@ -157,10 +157,20 @@ pub async fn run(
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
-    let service = ReplayServiceServer::new(ReplayGrpc::new(Arc::clone(&core), config.default_prefetch))
+    let token = config
+        .token_file
+        .as_deref()
+        .map(stride_proto::auth::BearerToken::from_file)
+        .transpose()
+        .map_err(|e| ReplayError::Config(vec![format!("token_file: {e}")]))?;
+    let service = ReplayServiceServer::new(ReplayGrpc::with_token(Arc::clone(&core), config.default_prefetch, token))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
+    stride_proto::auth::check_exposure("replay", addr, config.insecure).map_err(|e| ReplayError::Config(vec![e]))?;
+    if config.insecure && !addr.ip().is_loopback() {
+        warn!(%addr, token = config.token_file.is_some(), "listening beyond loopback without TLS (--insecure)");
+    }
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open

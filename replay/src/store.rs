@@ -209,6 +209,11 @@ impl ReplayStore {
         Some((actor.restarts, contiguous))
     }
 
+    /// Counts a refusal that concerns no chunk (e.g. an unauthenticated call).
+    pub fn count_reason(&mut self, reason: &str) {
+        *self.rejected.entry(reason.to_owned()).or_insert(0) += 1;
+    }
+
     /// Counts a chunk refused before it could be viewed (layout errors); its
     /// sequence (from the header) is handled like any refused chunk's.
     pub fn count_rejection(&mut self, origin: &Origin, actor_id: u32, sequence: u64, rejection: &Rejection) {

@@ -90,12 +90,13 @@ pub struct PolicyWatch {
 
 impl PolicyWatch {
     /// Subscribes to the learner at `addr` (reconnecting if it goes away).
-    pub fn start(addr: &str, deterministic: bool) -> Result<Self> {
+    pub fn start(addr: &str, deterministic: bool, token: Option<stride_proto::auth::BearerToken>) -> Result<Self> {
         let latest: Latest = Arc::new(Mutex::new(None));
         let liveness =
             Arc::new(Mutex::new(Liveness { last_answer: Instant::now(), connected: false, last_error: None }));
         let stop = Arc::new(AtomicBool::new(false));
-        let shared = Shared { addr: addr.to_owned(), latest: Arc::clone(&latest), liveness: Arc::clone(&liveness) };
+        let shared =
+            Shared { addr: addr.to_owned(), latest: Arc::clone(&latest), liveness: Arc::clone(&liveness), token };
         let flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
             .name("policy-watch".into())
@@ -165,6 +166,7 @@ struct Shared {
     addr: String,
     latest: Latest,
     liveness: Arc<Mutex<Liveness>>,
+    token: Option<stride_proto::auth::BearerToken>,
 }
 
 async fn connect(addr: &str) -> std::result::Result<Channel, String> {
@@ -199,7 +201,11 @@ async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
         };
         let mut client = PolicyServiceClient::new(channel.clone()).max_decoding_message_size(64 << 20);
         let mut health = HealthClient::new(channel);
-        let mut stream = match client.watch_policy(WatchPolicyRequest { after_version: after }).await {
+        let mut request = stride_proto::tonic::Request::new(WatchPolicyRequest { after_version: after });
+        if let Some(token) = &shared.token {
+            token.attach(&mut request);
+        }
+        let mut stream = match client.watch_policy(request).await {
             Ok(s) => s.into_inner(),
             Err(e) => {
                 warn!(learner = %shared.addr, error = %e, "watch refused; retrying");

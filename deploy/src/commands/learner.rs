@@ -32,6 +32,12 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
     if args.resume {
         config.resume = true;
     }
+    if let Some(path) = &args.token_file {
+        config.token_file = Some(path.clone());
+    }
+    if args.insecure {
+        config.insecure = true;
+    }
     if let Some(path) = &args.metrics {
         config.metrics_path = Some(path.clone());
     }

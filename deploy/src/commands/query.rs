@@ -13,12 +13,21 @@ pub fn run(args: QueryArgs) -> anyhow::Result<()> {
         .split(',')
         .map(|v| v.trim().parse::<f32>().with_context(|| format!("`{v}` in --obs is not a number")))
         .collect::<anyhow::Result<_>>()?;
+    let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
         let mut client = PolicyServiceClient::connect(args.addr.clone())
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;
-        let request = ActRequest { obs, dt: args.dt, deterministic: !args.stochastic, seed: None };
+        let mut request = stride_proto::tonic::Request::new(ActRequest {
+            obs,
+            dt: args.dt,
+            deterministic: !args.stochastic,
+            seed: None,
+        });
+        if let Some(token) = &token {
+            token.attach(&mut request);
+        }
         anyhow::Ok(client.act(request).await.context("act failed")?.into_inner())
     })?;
     let actions: Vec<String> = response.action.iter().map(|a| format!("{a:.6}")).collect();

@@ -43,6 +43,12 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if args.skip_bad {
         config.skip_bad_files = true;
     }
+    if let Some(path) = &args.token_file {
+        config.token_file = Some(path.clone());
+    }
+    if args.insecure {
+        config.insecure = true;
+    }
     if let Some(min_size) = args.min_size {
         config.min_size = min_size;
     }

@@ -1,0 +1,150 @@
+//! Who may write data and read weights: a bearer token in the gRPC metadata
+//! (`authorization: Bearer <token>`), checked by the replay's `Insert` and by
+//! every learner RPC that exposes weights (`WatchPolicy`, `GetPolicy`, `Act`);
+//! and where a service may listen without it.
+//!
+//! The token is a shared secret read from a file (a Kubernetes Secret mounts
+//! as one). stride has no TLS yet, so on a network the token travels in clear
+//! text: a replay or learner refuses a non-loopback listen address unless
+//! told `--insecure` ([`check_exposure`]).
+//!
+//! # Layout
+//! - [`BearerToken`] — the secret: read, attach to a request, check a request.
+//! - [`check_exposure`] — the listen-address rule.
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use subtle::ConstantTimeEq;
+use tonic::metadata::{MetadataMap, MetadataValue};
+use tonic::{Request, Status};
+
+/// The metadata key carrying the token.
+pub const METADATA_KEY: &str = "authorization";
+/// Shortest token accepted (a guessable token protects nothing).
+pub const MIN_TOKEN_BYTES: usize = 16;
+
+/// Why a token cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum AuthError {
+    /// The token file could not be read.
+    #[error("token file {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The token is too short or not printable ASCII.
+    #[error("token file {path}: {reason}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// A shared secret that authorizes writes and weight reads.
+#[derive(Clone)]
+pub struct BearerToken {
+    header: MetadataValue<tonic::metadata::Ascii>,
+    secret: Vec<u8>,
+}
+
+impl std::fmt::Debug for BearerToken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("BearerToken(<redacted>)")
+    }
+}
+
+impl BearerToken {
+    /// The token in `path` (surrounding whitespace ignored).
+    pub fn from_file(path: &Path) -> Result<Self, AuthError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| AuthError::Read { path: path.display().to_string(), source })?;
+        Self::new(text.trim()).map_err(|reason| AuthError::Invalid { path: path.display().to_string(), reason })
+    }
+
+    /// A token from its text.
+    pub fn new(token: &str) -> Result<Self, String> {
+        if token.len() < MIN_TOKEN_BYTES {
+            return Err(format!("the token has {} bytes, at least {MIN_TOKEN_BYTES} are needed", token.len()));
+        }
+        if !token.bytes().all(|b| b.is_ascii_graphic()) {
+            return Err("the token must be printable ASCII without spaces".into());
+        }
+        let header = format!("Bearer {token}").parse().map_err(|_| "the token is not valid metadata".to_owned())?;
+        Ok(Self { header, secret: token.as_bytes().to_vec() })
+    }
+
+    /// Adds the token to an outgoing request.
+    pub fn attach<T>(&self, request: &mut Request<T>) {
+        request.metadata_mut().insert(METADATA_KEY, self.header.clone());
+    }
+
+    /// UNAUTHENTICATED unless `metadata` carries this token.
+    pub fn check(&self, metadata: &MetadataMap) -> Result<(), Status> {
+        let Some(value) = metadata.get(METADATA_KEY) else {
+            return Err(Status::unauthenticated("missing bearer token: send metadata `authorization: Bearer <token>`"));
+        };
+        let presented = value.as_bytes().strip_prefix(b"Bearer ").unwrap_or_default();
+        if bool::from(presented.ct_eq(&self.secret)) {
+            Ok(())
+        } else {
+            Err(Status::unauthenticated("invalid bearer token"))
+        }
+    }
+}
+
+/// Checks `metadata` against `token` if one is configured.
+pub fn check_optional(token: Option<&BearerToken>, metadata: &MetadataMap) -> Result<(), Status> {
+    token.map_or(Ok(()), |t| t.check(metadata))
+}
+
+/// A service bound to `addr`: loopback is always allowed; any other address
+/// only with `insecure` (stride has no TLS yet, so anything that reaches the
+/// port reads what it serves, and a token would travel in clear text).
+pub fn check_exposure(service: &str, addr: SocketAddr, insecure: bool) -> Result<(), String> {
+    if addr.ip().is_loopback() || insecure {
+        return Ok(());
+    }
+    Err(format!(
+        "{service}: refusing to listen on {addr}, which is not a loopback address: stride has no TLS yet, so every \
+         host that reaches this port can use it (a bearer token, if set, would travel in clear text). Listen on \
+         127.0.0.1, or pass --insecure (config `insecure = true`) on a network you trust"
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_are_checked_and_never_printed() {
+        let token = BearerToken::new("s3cret-token-0123456789").expect("valid");
+        assert_eq!(format!("{token:?}"), "BearerToken(<redacted>)");
+        let mut good = Request::new(());
+        token.attach(&mut good);
+        assert!(token.check(good.metadata()).is_ok());
+        let missing = token.check(Request::new(()).metadata()).unwrap_err();
+        assert_eq!(missing.code(), tonic::Code::Unauthenticated);
+        assert!(missing.message().contains("missing"), "{}", missing.message());
+        let mut wrong = Request::new(());
+        BearerToken::new("another-token-0123456789").expect("valid").attach(&mut wrong);
+        assert_eq!(token.check(wrong.metadata()).unwrap_err().message(), "invalid bearer token");
+        assert!(BearerToken::new("short").is_err());
+        assert!(BearerToken::new("with a space in it 123456").is_err());
+        assert!(check_optional(None, Request::new(()).metadata()).is_ok());
+    }
+
+    #[test]
+    fn only_loopback_without_insecure() {
+        assert!(check_exposure("replay", "127.0.0.1:1".parse().unwrap(), false).is_ok());
+        assert!(check_exposure("replay", "[::1]:1".parse().unwrap(), false).is_ok());
+        let err = check_exposure("replay", "0.0.0.0:1".parse().unwrap(), false).unwrap_err();
+        assert!(err.contains("--insecure") && err.contains("0.0.0.0:1"), "{err}");
+        assert!(check_exposure("replay", "0.0.0.0:1".parse().unwrap(), true).is_ok());
+    }
+}

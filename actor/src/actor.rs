@@ -178,7 +178,7 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
 /// [`run`] for a replay on another host: chunks over gRPC `Insert`.
 fn run_over_insert(config: &ActorConfig, addr: &str, shutdown: &AtomicBool) -> Result<ActorReport> {
     let token = read_token(config)?;
-    let mut publisher = InsertPublisher::new(addr, config.wait_for_replay(), token)?;
+    let mut publisher = InsertPublisher::new(addr, config.wait_for_replay(), token, config.tls_ca.as_deref())?;
     info!(actor_id = config.actor_id, replay = %addr, "publishing over gRPC Insert");
     let abort = publisher.abort_flag();
     let mut report =
@@ -312,7 +312,12 @@ fn collect_into(
     // episode starts); wait for the first one rather than act without it.
     let mut watch = match (&config.policy.kind, &config.policy.learner) {
         (crate::policy::PolicyKind::Learned, Some(addr)) => {
-            let watch = crate::policy::PolicyWatch::start(addr, config.policy.deterministic, read_token(config)?)?;
+            let watch = crate::policy::PolicyWatch::start(
+                addr,
+                config.policy.deterministic,
+                read_token(config)?,
+                config.tls_ca.clone(),
+            )?;
             if !watch.wait_for_first(config.wait_for_learner(), shutdown)? {
                 return Ok(StopReason::Shutdown);
             }

@@ -66,6 +66,9 @@ pub struct ActorConfig {
     /// learner's policy RPCs, when they require one.
     #[serde(default)]
     pub token_file: Option<std::path::PathBuf>,
+    /// CA certificate (PEM) that `https://` replay and learner addresses are verified against.
+    #[serde(default)]
+    pub tls_ca: Option<std::path::PathBuf>,
     /// Pace steps to wall-clock time (one step per δt) instead of running as fast as possible.
     #[serde(default)]
     pub realtime: bool,
@@ -204,6 +207,7 @@ impl ActorConfig {
             service_prefix: default_service_prefix(),
             replay: None,
             token_file: None,
+            tls_ca: None,
             realtime: false,
             notify_interval_ms: default_notify_interval_ms(),
             wait_for_replay_seconds: default_wait_for_replay_seconds(),

@@ -54,6 +54,7 @@ pub struct InsertStats {
 #[derive(Debug)]
 pub struct InsertPublisher {
     addr: String,
+    endpoint: Endpoint,
     runtime: tokio::runtime::Runtime,
     client: Option<ReplayServiceClient<Channel>>,
     backlog: Vec<pb::Chunk>,
@@ -68,14 +69,21 @@ pub struct InsertPublisher {
 
 impl InsertPublisher {
     /// A publisher to the replay at `addr` (`http://host:port`); connects lazily.
-    pub fn new(addr: &str, confirm_timeout: Duration, token: Option<stride_proto::auth::BearerToken>) -> Result<Self> {
-        Endpoint::from_shared(addr.to_owned()).map_err(|e| ActorError::transport("replay address", e))?;
+    pub fn new(
+        addr: &str,
+        confirm_timeout: Duration,
+        token: Option<stride_proto::auth::BearerToken>,
+        tls_ca: Option<&std::path::Path>,
+    ) -> Result<Self> {
+        let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca)
+            .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("replay: {e}")] })?;
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
             .map_err(|e| ActorError::transport("start the gRPC runtime", e))?;
         Ok(Self {
             addr: addr.to_owned(),
+            endpoint,
             runtime,
             client: None,
             backlog: Vec::new(),
@@ -160,7 +168,7 @@ impl InsertPublisher {
         }
         let chunks = self.backlog.clone();
         let sent = chunks.len();
-        let addr = self.addr.clone();
+        let endpoint = self.endpoint.clone();
         let mut client = self.client.take();
         let mut request = stride_proto::tonic::Request::new(tokio_stream::iter(chunks));
         if let Some(token) = &self.token {
@@ -168,8 +176,7 @@ impl InsertPublisher {
         }
         let outcome = self.runtime.block_on(async {
             if client.is_none() {
-                let channel = Endpoint::from_shared(addr.clone())
-                    .map_err(|e| e.to_string())?
+                let channel = endpoint
                     .connect_timeout(Duration::from_secs(2))
                     .connect()
                     .await

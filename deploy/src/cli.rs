@@ -130,7 +130,13 @@ pub struct ReplayArgs {
     /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
     #[arg(long)]
     pub token_file: Option<PathBuf>,
-    /// Listen on a non-loopback address without TLS (anyone who reaches the port can use it).
+    /// TLS certificate chain (PEM); with --tls-key the service speaks TLS only.
+    #[arg(long)]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long)]
+    pub tls_key: Option<PathBuf>,
+    /// Listen on a non-loopback address without TLS and a token (anyone who reaches the port can use it).
     #[arg(long)]
     pub insecure: bool,
     /// Transitions a table needs before it is sampled.
@@ -165,9 +171,15 @@ pub struct ActorArgs {
     /// iceoryx2 service prefix of the replay.
     #[arg(long)]
     pub service_prefix: Option<String>,
-    /// A replay on another host (`http://host:port`): publish over gRPC Insert instead of iceoryx2.
+    /// A replay on another host (`http://host:port` or `https://…`): publish over gRPC Insert instead of iceoryx2.
     #[arg(long)]
     pub replay: Option<String>,
+    /// File with the bearer token the replay's Insert or the learner requires.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// CA certificate (PEM) for https:// replay and learner addresses.
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
     /// Act with the learner's latest policy from this PolicyService address.
     #[arg(long)]
     pub learner: Option<String>,
@@ -275,7 +287,13 @@ pub struct LearnerArgs {
     /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
     #[arg(long)]
     pub token_file: Option<PathBuf>,
-    /// Listen on a non-loopback address without TLS (anyone who reaches the port can use it).
+    /// TLS certificate chain (PEM); with --tls-key the service speaks TLS only.
+    #[arg(long)]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long)]
+    pub tls_key: Option<PathBuf>,
+    /// Listen on a non-loopback address without TLS and a token (anyone who reaches the port can use it).
     #[arg(long)]
     pub insecure: bool,
     /// Append training metrics (JSON lines) to this file.
@@ -301,6 +319,9 @@ pub struct QueryArgs {
     /// File with the learner's bearer token, if it requires one.
     #[arg(long)]
     pub token_file: Option<std::path::PathBuf>,
+    /// CA certificate (PEM) for an https:// learner address.
+    #[arg(long)]
+    pub tls_ca: Option<std::path::PathBuf>,
 }
 
 /// `stride info`.

@@ -109,7 +109,13 @@ pub struct LearnerConfig {
     /// A file holding the bearer token that `WatchPolicy`, `GetPolicy` and
     /// `Act` require (absent: no token).
     pub token_file: Option<std::path::PathBuf>,
-    /// Allow a listen address other than loopback (there is no TLS yet).
+    /// TLS certificate chain (PEM); with `tls_key`, the service speaks TLS only.
+    pub tls_cert: Option<std::path::PathBuf>,
+    /// TLS private key (PEM).
+    pub tls_key: Option<std::path::PathBuf>,
+    /// CA certificate (PEM) that an `https://` replay address is verified against.
+    pub tls_ca: Option<std::path::PathBuf>,
+    /// Allow a non-loopback listen address without TLS and a token.
     pub insecure: bool,
 }
 
@@ -137,6 +143,9 @@ impl Default for LearnerConfig {
             seed: 0,
             parallel_critics: true,
             token_file: None,
+            tls_cert: None,
+            tls_key: None,
+            tls_ca: None,
             insecure: false,
         }
     }
@@ -160,6 +169,9 @@ impl LearnerConfig {
     /// Every problem at once, each naming its field.
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut problems = Vec::new();
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            problems.push("tls_cert, tls_key: give both or neither".into());
+        }
         if !matches!(self.sampler.mode.as_str(), "one_step" | "adaptive" | "max_n" | "fixed") {
             problems.push(format!("sampler.mode: `{}` is not one_step, adaptive, max_n or fixed", self.sampler.mode));
         }

@@ -36,7 +36,19 @@ pub async fn run(
     let hub = Arc::new(PolicyHub::default());
     let stop = Arc::new(AtomicBool::new(false));
     let addr = listener.local_addr().map_err(|e| LearnerError::Transport(e.to_string()))?;
-    stride_proto::auth::check_exposure("learner", addr, config.insecure).map_err(|e| LearnerError::Config(vec![e]))?;
+    let tls = match (&config.tls_cert, &config.tls_key) {
+        (Some(cert), Some(key)) => {
+            Some(stride_proto::auth::server_tls(cert, key).map_err(|e| LearnerError::Config(vec![e.to_string()]))?)
+        }
+        _ => None,
+    };
+    let secured = tls.is_some() && config.token_file.is_some();
+    stride_proto::auth::check_exposure("learner", addr, secured, config.insecure)
+        .map_err(|e| LearnerError::Config(vec![e]))?;
+    let mut builder = Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls).map_err(|e| LearnerError::Transport(format!("tls: {e}")))?;
+    }
     let token = config
         .token_file
         .as_deref()
@@ -59,7 +71,7 @@ pub async fn run(
         stop_signal.store(true, Ordering::Relaxed);
     };
     let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
-        Server::builder()
+        builder
             .add_service(health_service)
             .add_service(
                 PolicyServiceServer::new(PolicyGrpc::with_token(hub, token)).max_encoding_message_size(64 << 20),

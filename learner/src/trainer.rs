@@ -132,9 +132,11 @@ fn sample_mode(name: &str) -> pb::SampleMode {
 
 async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<ReplayServiceClient<tonic::transport::Channel>> {
     let deadline = Instant::now() + REPLAY_WAIT;
+    let endpoint = stride_proto::auth::client_endpoint(&config.replay, config.tls_ca.as_deref())
+        .map_err(|e| LearnerError::Config(vec![format!("replay: {e}")]))?;
     loop {
-        match ReplayServiceClient::connect(config.replay.clone()).await {
-            Ok(client) => return Ok(client.max_decoding_message_size(64 << 20)),
+        match endpoint.connect().await {
+            Ok(channel) => return Ok(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20)),
             Err(e) if Instant::now() < deadline && !stop.load(Ordering::Relaxed) => {
                 warn!(replay = %config.replay, error = %e, "replay not reachable yet");
                 tokio::time::sleep(Duration::from_millis(500)).await;

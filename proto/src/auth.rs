@@ -1,15 +1,17 @@
-//! Who may write data and read weights: a bearer token in the gRPC metadata
-//! (`authorization: Bearer <token>`), checked by the replay's `Insert` and by
-//! every learner RPC that exposes weights (`WatchPolicy`, `GetPolicy`, `Act`);
-//! and where a service may listen without it.
+//! Who may write data and read weights, and who can listen in: a bearer
+//! token in the gRPC metadata (`authorization: Bearer <token>`), checked by
+//! the replay's `Insert` and by every learner RPC that exposes weights
+//! (`WatchPolicy`, `GetPolicy`, `Act`); TLS (rustls, through tonic) on the
+//! servers and the clients; and where a service may listen.
 //!
-//! The token is a shared secret read from a file (a Kubernetes Secret mounts
-//! as one). stride has no TLS yet, so on a network the token travels in clear
-//! text: a replay or learner refuses a non-loopback listen address unless
-//! told `--insecure` ([`check_exposure`]).
+//! The token is a shared secret read from a file, and so are the certificate,
+//! key and CA (a Kubernetes Secret mounts as files). A replay or learner
+//! refuses a non-loopback listen address unless it has both TLS and a token,
+//! or is told `--insecure` ([`check_exposure`]).
 //!
 //! # Layout
 //! - [`BearerToken`] — the secret: read, attach to a request, check a request.
+//! - [`server_tls`], [`client_endpoint`] — TLS for servers and clients.
 //! - [`check_exposure`] — the listen-address rule.
 
 use std::net::SocketAddr;
@@ -17,6 +19,7 @@ use std::path::Path;
 
 use subtle::ConstantTimeEq;
 use tonic::metadata::{MetadataMap, MetadataValue};
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity, ServerTlsConfig};
 use tonic::{Request, Status};
 
 /// The metadata key carrying the token.
@@ -36,6 +39,9 @@ pub enum AuthError {
         #[source]
         source: std::io::Error,
     },
+    /// A TLS file could not be read, or a TLS setting is incomplete.
+    #[error("tls: {0}")]
+    Tls(String),
     /// The token is too short or not printable ASCII.
     #[error("token file {path}: {reason}")]
     Invalid {
@@ -103,16 +109,36 @@ pub fn check_optional(token: Option<&BearerToken>, metadata: &MetadataMap) -> Re
     token.map_or(Ok(()), |t| t.check(metadata))
 }
 
+fn read(path: &Path, what: &str) -> Result<Vec<u8>, AuthError> {
+    std::fs::read(path).map_err(|e| AuthError::Tls(format!("reading the {what} {}: {e}", path.display())))
+}
+
+/// The TLS settings of a server with the PEM certificate chain `cert` and key `key`.
+pub fn server_tls(cert: &Path, key: &Path) -> Result<ServerTlsConfig, AuthError> {
+    Ok(ServerTlsConfig::new().identity(Identity::from_pem(read(cert, "certificate")?, read(key, "key")?)))
+}
+
+/// An endpoint for `url`: `https://` verifies the server against the PEM CA
+/// certificate `ca` (required), `http://` is plain.
+pub fn client_endpoint(url: &str, ca: Option<&Path>) -> Result<Endpoint, AuthError> {
+    let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| AuthError::Tls(format!("address {url}: {e}")))?;
+    if !url.starts_with("https://") {
+        return Ok(endpoint);
+    }
+    let ca = ca.ok_or_else(|| AuthError::Tls(format!("{url} is https but no CA certificate (`tls_ca`) is given")))?;
+    let tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca, "CA certificate")?));
+    endpoint.tls_config(tls).map_err(|e| AuthError::Tls(format!("{url}: {e}")))
+}
+
 /// A service bound to `addr`: loopback is always allowed; any other address
-/// only with `insecure` (stride has no TLS yet, so anything that reaches the
-/// port reads what it serves, and a token would travel in clear text).
-pub fn check_exposure(service: &str, addr: SocketAddr, insecure: bool) -> Result<(), String> {
-    if addr.ip().is_loopback() || insecure {
+/// only with TLS and a token (`secured`), or with `insecure`.
+pub fn check_exposure(service: &str, addr: SocketAddr, secured: bool, insecure: bool) -> Result<(), String> {
+    if addr.ip().is_loopback() || secured || insecure {
         return Ok(());
     }
     Err(format!(
-        "{service}: refusing to listen on {addr}, which is not a loopback address: stride has no TLS yet, so every \
-         host that reaches this port can use it (a bearer token, if set, would travel in clear text). Listen on \
+        "{service}: refusing to listen on {addr}, which is not a loopback address, without TLS and a bearer token: \
+         every host that reaches this port could use it. Give tls_cert, tls_key and token_file, listen on \
          127.0.0.1, or pass --insecure (config `insecure = true`) on a network you trust"
     ))
 }
@@ -141,10 +167,13 @@ mod tests {
 
     #[test]
     fn only_loopback_without_insecure() {
-        assert!(check_exposure("replay", "127.0.0.1:1".parse().unwrap(), false).is_ok());
-        assert!(check_exposure("replay", "[::1]:1".parse().unwrap(), false).is_ok());
-        let err = check_exposure("replay", "0.0.0.0:1".parse().unwrap(), false).unwrap_err();
+        assert!(check_exposure("replay", "127.0.0.1:1".parse().unwrap(), false, false).is_ok());
+        assert!(check_exposure("replay", "[::1]:1".parse().unwrap(), false, false).is_ok());
+        let err = check_exposure("replay", "0.0.0.0:1".parse().unwrap(), false, false).unwrap_err();
         assert!(err.contains("--insecure") && err.contains("0.0.0.0:1"), "{err}");
-        assert!(check_exposure("replay", "0.0.0.0:1".parse().unwrap(), true).is_ok());
+        assert!(check_exposure("replay", "0.0.0.0:1".parse().unwrap(), true, false).is_ok());
+        assert!(check_exposure("replay", "0.0.0.0:1".parse().unwrap(), false, true).is_ok());
+        assert!(client_endpoint("https://127.0.0.1:1", None).is_err(), "https needs a CA");
+        assert!(client_endpoint("http://127.0.0.1:1", None).is_ok());
     }
 }

@@ -50,7 +50,11 @@ pub struct ReplayConfig {
     pub limits: IngestLimits,
     /// A file holding the bearer token that `Insert` requires (absent: no token).
     pub token_file: Option<PathBuf>,
-    /// Allow a listen address other than loopback (there is no TLS yet).
+    /// TLS certificate chain (PEM); with `tls_key`, the service speaks TLS only.
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    pub tls_key: Option<PathBuf>,
+    /// Allow a non-loopback listen address without TLS and a token.
     pub insecure: bool,
 }
 
@@ -108,6 +112,8 @@ impl Default for ReplayConfig {
             ingest_wake_ms: 20,
             limits: IngestLimits::default(),
             token_file: None,
+            tls_cert: None,
+            tls_key: None,
             insecure: false,
         }
     }
@@ -155,6 +161,9 @@ impl ReplayConfig {
             problems.push("default_prefetch: must be > 0".into());
         }
         problems.extend(self.limits.problems());
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            problems.push("tls_cert, tls_key: give both or neither".into());
+        }
         if let Some(record) = &self.record {
             if record.segment_bytes < 4096 {
                 problems.push("record.segment_bytes: must be at least 4096".into());

@@ -167,9 +167,21 @@ pub async fn run(
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
-    stride_proto::auth::check_exposure("replay", addr, config.insecure).map_err(|e| ReplayError::Config(vec![e]))?;
-    if config.insecure && !addr.ip().is_loopback() {
-        warn!(%addr, token = config.token_file.is_some(), "listening beyond loopback without TLS (--insecure)");
+    let tls = match (&config.tls_cert, &config.tls_key) {
+        (Some(cert), Some(key)) => {
+            Some(stride_proto::auth::server_tls(cert, key).map_err(|e| ReplayError::Config(vec![e.to_string()]))?)
+        }
+        _ => None,
+    };
+    let secured = tls.is_some() && config.token_file.is_some();
+    stride_proto::auth::check_exposure("replay", addr, secured, config.insecure)
+        .map_err(|e| ReplayError::Config(vec![e]))?;
+    if !secured && !addr.ip().is_loopback() {
+        warn!(%addr, tls = tls.is_some(), token = config.token_file.is_some(), "listening beyond loopback without TLS and a token (--insecure)");
+    }
+    let mut builder = Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls).map_err(|e| ReplayError::Transport(format!("tls: {e}")))?;
     }
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
@@ -182,7 +194,7 @@ pub async fn run(
         core_for_signal.shutdown.store(true, Ordering::Relaxed);
     };
     let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
-        Server::builder().add_service(health_service).add_service(service).serve_with_incoming_shutdown(
+        builder.add_service(health_service).add_service(service).serve_with_incoming_shutdown(
             // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
             stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
             signal,

@@ -1,8 +1,10 @@
-//! Bearer tokens and listen addresses against real `stride replay` and
+//! Bearer tokens, TLS and listen addresses against real `stride replay` and
 //! `stride learner` processes: an `Insert` without the token or with a wrong
 //! one is UNAUTHENTICATED and stores nothing, with it it is accepted; the
-//! learner's weight RPCs likewise; a non-loopback listen address is refused
-//! without `--insecure`.
+//! learner's weight RPCs likewise; over TLS (a self-signed certificate made
+//! by the test) a remote actor with the CA and the token publishes, a plain
+//! client gets nowhere; a non-loopback listen address is refused without TLS
+//! and a token unless `--insecure`.
 
 use std::time::Duration;
 
@@ -116,4 +118,72 @@ fn a_non_loopback_address_needs_insecure() -> anyhow::Result<()> {
         assert!(text.contains("refusing to listen on 0.0.0.0") && text.contains("--insecure"), "{text}");
     }
     Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn over_tls_with_a_token_a_remote_actor_publishes() -> anyhow::Result<()> {
+    tokio::time::timeout(Duration::from_secs(120), async {
+        let dir = tempfile::tempdir()?;
+        let rcgen::CertifiedKey { cert, signing_key } =
+            rcgen::generate_simple_self_signed(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])?;
+        let (cert_path, key_path, token_path) =
+            (dir.path().join("cert.pem"), dir.path().join("key.pem"), dir.path().join("token"));
+        std::fs::write(&cert_path, cert.pem())?;
+        std::fs::write(&key_path, signing_key.serialize_pem())?;
+        std::fs::write(&token_path, "a-token-for-the-tls-test")?;
+        let (cert_arg, key_arg, token_arg) =
+            (cert_path.to_str().unwrap(), key_path.to_str().unwrap(), token_path.to_str().unwrap());
+        let prefix = unique_prefix("tls");
+        let replay_args = [
+            "replay",
+            "--service-prefix",
+            &prefix,
+            "--no-shm",
+            "--tls-cert",
+            cert_arg,
+            "--tls-key",
+            key_arg,
+            "--token-file",
+            token_arg,
+        ];
+        let (mut replay, addr) = start_service("replay", dir.path(), &replay_args)?;
+        let url = format!("https://{addr}");
+        let channel = stride_proto::auth::client_endpoint(&url, Some(&cert_path))?.connect().await?;
+        let mut client = stride_proto::pb::replay_service_client::ReplayServiceClient::new(channel);
+        let err = client.insert(insert(episode(1), None)).await.unwrap_err();
+        assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
+        // A plain-text client cannot even talk to it.
+        let plain =
+            stride_proto::pb::replay_service_client::ReplayServiceClient::connect(format!("http://{addr}")).await;
+        if let Ok(mut plain) = plain {
+            assert!(plain.info(pb::InfoRequest {}).await.is_err(), "plain text answered over TLS");
+        }
+        // A remote actor with the CA and the token.
+        let log = dir.path().join("actor.log");
+        let args = [
+            "actor",
+            "--actor-id",
+            "4",
+            "--dt",
+            "0.01",
+            "--seed",
+            "2",
+            "--episodes",
+            "2",
+            "--replay",
+            &url,
+            "--tls-ca",
+            cert_arg,
+            "--token-file",
+            token_arg,
+        ];
+        let mut actor = ChildGuard::spawn("actor", &args, &log)?;
+        assert!(actor.wait(Duration::from_secs(60))?.success(), "{}", actor.log());
+        let info = client.info(pb::InfoRequest {}).await?.into_inner();
+        assert_eq!(info.tables.iter().map(|t| t.complete_episodes).sum::<u64>(), 2, "{info:?}");
+        drop(client);
+        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        Ok(())
+    })
+    .await?
 }

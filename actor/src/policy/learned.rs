@@ -29,7 +29,7 @@ use stride_learner::policy_weights::PolicyWeights;
 use stride_learner::tanh_gaussian::standard_normal;
 use stride_proto::pb::WatchPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
-use stride_proto::tonic::transport::{Channel, Endpoint};
+use stride_proto::tonic::transport::Channel;
 use stride_proto::tonic_health::pb::health_check_response::ServingStatus;
 use stride_proto::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 use tracing::{debug, info, warn};
@@ -90,13 +90,23 @@ pub struct PolicyWatch {
 
 impl PolicyWatch {
     /// Subscribes to the learner at `addr` (reconnecting if it goes away).
-    pub fn start(addr: &str, deterministic: bool, token: Option<stride_proto::auth::BearerToken>) -> Result<Self> {
+    pub fn start(
+        addr: &str,
+        deterministic: bool,
+        token: Option<stride_proto::auth::BearerToken>,
+        tls_ca: Option<std::path::PathBuf>,
+    ) -> Result<Self> {
         let latest: Latest = Arc::new(Mutex::new(None));
         let liveness =
             Arc::new(Mutex::new(Liveness { last_answer: Instant::now(), connected: false, last_error: None }));
         let stop = Arc::new(AtomicBool::new(false));
-        let shared =
-            Shared { addr: addr.to_owned(), latest: Arc::clone(&latest), liveness: Arc::clone(&liveness), token };
+        let shared = Shared {
+            addr: addr.to_owned(),
+            latest: Arc::clone(&latest),
+            liveness: Arc::clone(&liveness),
+            token,
+            tls_ca,
+        };
         let flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
             .name("policy-watch".into())
@@ -167,10 +177,11 @@ struct Shared {
     latest: Latest,
     liveness: Arc<Mutex<Liveness>>,
     token: Option<stride_proto::auth::BearerToken>,
+    tls_ca: Option<std::path::PathBuf>,
 }
 
-async fn connect(addr: &str) -> std::result::Result<Channel, String> {
-    let endpoint = Endpoint::from_shared(addr.to_owned()).map_err(|e| format!("bad learner address: {e}"))?;
+async fn connect(addr: &str, tls_ca: Option<&std::path::Path>) -> std::result::Result<Channel, String> {
+    let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca).map_err(|e| format!("learner address: {e}"))?;
     endpoint.connect_timeout(CALL_TIMEOUT).connect().await.map_err(|e| format!("connect: {e}"))
 }
 
@@ -190,7 +201,7 @@ async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
     // only versions newer than the last one received.
     let mut after: Option<u64> = None;
     while !stop.load(Ordering::Relaxed) {
-        let channel = match connect(&shared.addr).await {
+        let channel = match connect(&shared.addr, shared.tls_ca.as_deref()).await {
             Ok(c) => c,
             Err(e) => {
                 debug!(learner = %shared.addr, error = %e, "learner not reachable; retrying");

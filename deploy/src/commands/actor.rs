@@ -37,6 +37,12 @@ pub fn config_from_args(args: &ActorArgs) -> anyhow::Result<ActorConfig> {
     if let Some(replay) = &args.replay {
         config.replay = Some(replay.clone());
     }
+    if let Some(path) = &args.token_file {
+        config.token_file = Some(path.clone());
+    }
+    if let Some(path) = &args.tls_ca {
+        config.tls_ca = Some(path.clone());
+    }
     if let Some(prefix) = &args.service_prefix {
         config.service_prefix = prefix.clone();
     }

@@ -38,6 +38,12 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
     if args.insecure {
         config.insecure = true;
     }
+    if let Some(path) = &args.tls_cert {
+        config.tls_cert = Some(path.clone());
+    }
+    if let Some(path) = &args.tls_key {
+        config.tls_key = Some(path.clone());
+    }
     if let Some(path) = &args.metrics {
         config.metrics_path = Some(path.clone());
     }

@@ -16,9 +16,11 @@ pub fn run(args: QueryArgs) -> anyhow::Result<()> {
     let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
-        let mut client = PolicyServiceClient::connect(args.addr.clone())
+        let channel = stride_proto::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
+            .connect()
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;
+        let mut client = PolicyServiceClient::new(channel);
         let mut request = stride_proto::tonic::Request::new(ActRequest {
             obs,
             dt: args.dt,

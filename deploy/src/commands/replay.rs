@@ -49,6 +49,12 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if args.insecure {
         config.insecure = true;
     }
+    if let Some(path) = &args.tls_cert {
+        config.tls_cert = Some(path.clone());
+    }
+    if let Some(path) = &args.tls_key {
+        config.tls_key = Some(path.clone());
+    }
     if let Some(min_size) = args.min_size {
         config.min_size = min_size;
     }

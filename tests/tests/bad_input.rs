@@ -257,3 +257,35 @@ async fn a_rejected_chunk_never_blocks_sampling_and_a_burst_leaves_no_table() ->
     })
     .await?
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_endless_episode_stays_within_capacity() -> anyhow::Result<()> {
+    tokio::time::timeout(Duration::from_secs(120), async {
+        let dir = tempfile::tempdir()?;
+        let config = dir.path().join("replay.toml");
+        std::fs::write(&config, "capacity_per_table = 1000\nmin_size = 16\n")?;
+        let prefix = unique_prefix("endless");
+        let (mut replay, addr) = start_service(
+            "replay",
+            dir.path(),
+            &["replay", "--config", config.to_str().unwrap(), "--service-prefix", &prefix, "--no-shm"],
+        )?;
+        let mut client = connect_replay(&addr).await?;
+        // One episode that never ends: 400 chunks of 16 steps, 6 400 steps.
+        for batch in 0..20u64 {
+            let chunks: Vec<Chunk> = (batch * 20..batch * 20 + 20).map(|seq| chunk(seq, seq * 16, 16)).collect();
+            let ack = client.insert(tokio_stream::iter(chunks)).await?.into_inner();
+            assert_eq!(ack.accepted, 20, "{ack:?}");
+            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            let table = &info.tables[0];
+            assert!(table.transitions <= 1000 + 16, "{} transitions in a 1000-transition table", table.transitions);
+        }
+        let info = client.info(pb::InfoRequest {}).await?.into_inner();
+        assert!(info.tables[0].evicted_episodes > 0, "{info:?}");
+        client.sample(pb::SampleRequest { batch_size: 32, ..Default::default() }).await.expect("still serving");
+        drop(client);
+        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        Ok(())
+    })
+    .await?
+}

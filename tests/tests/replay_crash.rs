@@ -144,3 +144,26 @@ async fn crash_twice(over_insert: bool) -> anyhow::Result<()> {
     })
     .await?
 }
+
+#[test]
+fn an_actor_whose_chunks_are_never_confirmed_exits_with_an_error() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    // A replay address nobody listens on: no Insert is ever acknowledged.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let path = dir.path().join("actor.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "actor_id = 1\nseed = 1\nepisodes = 1\nreplay = \"http://127.0.0.1:{port}\"\nwait_for_replay_seconds = 2\n\
+             [env]\nname = \"pendulum\"\ndt = 0.01\nepisode_seconds = 1.0\n"
+        ),
+    )?;
+    let mut actor =
+        ChildGuard::spawn("actor", &["actor", "--config", path.to_str().unwrap()], &dir.path().join("a.log"))?;
+    let status = actor.wait(Duration::from_secs(60))?;
+    let log = actor.log();
+    assert!(!status.success(), "{log}");
+    // 100 steps in chunks of 64: two chunks, neither confirmed.
+    assert!(log.contains("the replay did not confirm 2 chunk(s) of actor 1"), "{log}");
+    Ok(())
+}

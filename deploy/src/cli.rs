@@ -127,18 +127,9 @@ pub struct ReplayArgs {
     /// Skip (with a warning) `--load` files that are not stride recordings instead of failing.
     #[arg(long)]
     pub skip_bad: bool,
-    /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
-    #[arg(long)]
-    pub token_file: Option<PathBuf>,
-    /// TLS certificate chain (PEM); with --tls-key the service speaks TLS only.
-    #[arg(long)]
-    pub tls_cert: Option<PathBuf>,
-    /// TLS private key (PEM).
-    #[arg(long)]
-    pub tls_key: Option<PathBuf>,
-    /// Listen on a non-loopback address without TLS and a token (anyone who reaches the port can use it).
-    #[arg(long)]
-    pub insecure: bool,
+    /// Token, TLS and listen-address options.
+    #[command(flatten)]
+    pub security: SecurityArgs,
     /// Transitions a table needs before it is sampled.
     #[arg(long)]
     pub min_size: Option<u64>,
@@ -192,6 +183,42 @@ pub struct ActorArgs {
     /// Append one JSON line per episode (return, policy version, …) to this file.
     #[arg(long)]
     pub metrics: Option<PathBuf>,
+}
+
+/// Who may use a service and how it is reached: the same options for the
+/// replay and the learner.
+#[derive(Debug, Clone, Default, Args)]
+pub struct SecurityArgs {
+    /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// TLS certificate chain (PEM); with --tls-key the service speaks TLS only.
+    #[arg(long)]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long)]
+    pub tls_key: Option<PathBuf>,
+    /// Listen on a non-loopback address without TLS and a token (anyone who reaches the port can use it).
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+impl SecurityArgs {
+    /// Applies the options given to a service config's fields of the same names.
+    pub fn apply(
+        &self,
+        token_file: &mut Option<PathBuf>,
+        tls_cert: &mut Option<PathBuf>,
+        tls_key: &mut Option<PathBuf>,
+        insecure: &mut bool,
+    ) {
+        for (given, field) in [(&self.token_file, token_file), (&self.tls_cert, tls_cert), (&self.tls_key, tls_key)] {
+            if given.is_some() {
+                field.clone_from(given);
+            }
+        }
+        *insecure |= self.insecure;
+    }
 }
 
 /// Behaviour policy choices on the command line.
@@ -284,18 +311,9 @@ pub struct LearnerArgs {
     /// Continue from the checkpoint in the checkpoint directory.
     #[arg(long)]
     pub resume: bool,
-    /// File with the bearer token that writes (replay `Insert`) or weight reads (learner) require.
-    #[arg(long)]
-    pub token_file: Option<PathBuf>,
-    /// TLS certificate chain (PEM); with --tls-key the service speaks TLS only.
-    #[arg(long)]
-    pub tls_cert: Option<PathBuf>,
-    /// TLS private key (PEM).
-    #[arg(long)]
-    pub tls_key: Option<PathBuf>,
-    /// Listen on a non-loopback address without TLS and a token (anyone who reaches the port can use it).
-    #[arg(long)]
-    pub insecure: bool,
+    /// Token, TLS and listen-address options.
+    #[command(flatten)]
+    pub security: SecurityArgs,
     /// Append training metrics (JSON lines) to this file.
     #[arg(long)]
     pub metrics: Option<PathBuf>,

@@ -33,6 +33,18 @@ fn spec_with_updates(dir: &std::path::Path, updates: u64) -> String {
     )
 }
 
+/// Starts an experiment of a million updates per unit in `tmp`: its dir, spec, process and pid.
+fn start_endless_grid(
+    tmp: &std::path::Path,
+) -> anyhow::Result<(std::path::PathBuf, std::path::PathBuf, ChildGuard, u32)> {
+    let exp = tmp.join("exp");
+    let spec = tmp.join("long.toml");
+    std::fs::write(&spec, spec_with_updates(&exp, 1_000_000))?;
+    let run = ChildGuard::spawn("experiment", &["experiment", spec.to_str().unwrap()], &tmp.join("long.log"))?;
+    let pid = run.pid().expect("running");
+    Ok((exp, spec, run, pid))
+}
+
 const FIGURES: [&str; 6] =
     ["q_per_dt.png", "eval_average.png", "eval_per_dt.png", "gridworld.png", "q_grid_naive.png", "q_grid_adaptive.png"];
 
@@ -110,12 +122,8 @@ fn a_tiny_experiment_produces_the_table_and_every_figure_and_resumes() -> anyhow
 #[test]
 fn sigterm_mid_grid_stops_everything_and_a_rerun_trains_the_unfinished_units() -> anyhow::Result<()> {
     let tmp = tempfile::tempdir()?;
-    let exp = tmp.path().join("exp");
-    let spec = tmp.path().join("long.toml");
-    std::fs::write(&spec, spec_with_updates(&exp, 1_000_000))?;
+    let (exp, spec, mut run, pid) = start_endless_grid(tmp.path())?;
     let args = ["experiment", spec.to_str().unwrap()];
-    let mut run = ChildGuard::spawn("experiment", &args, &tmp.path().join("long.log"))?;
-    let pid = run.pid().expect("running");
     // Wait until both learners train (their metrics files grow).
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
     let training = |unit: &str| {
@@ -159,12 +167,7 @@ fn sigterm_mid_grid_stops_everything_and_a_rerun_trains_the_unfinished_units() -
 #[test]
 fn an_evaluator_killed_mid_grid_stops_the_experiment_with_its_name() -> anyhow::Result<()> {
     let tmp = tempfile::tempdir()?;
-    let exp = tmp.path().join("exp");
-    let spec = tmp.path().join("long.toml");
-    std::fs::write(&spec, spec_with_updates(&exp, 1_000_000))?;
-    let args = ["experiment", spec.to_str().unwrap()];
-    let mut run = ChildGuard::spawn("experiment", &args, &tmp.path().join("long.log"))?;
-    let pid = run.pid().expect("running");
+    let (_exp, _spec, mut run, pid) = start_endless_grid(tmp.path())?;
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
     let evaluator = loop {
         let found = children_of(pid).into_iter().find(|child| {

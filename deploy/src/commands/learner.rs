@@ -32,18 +32,7 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
     if args.resume {
         config.resume = true;
     }
-    if let Some(path) = &args.token_file {
-        config.token_file = Some(path.clone());
-    }
-    if args.insecure {
-        config.insecure = true;
-    }
-    if let Some(path) = &args.tls_cert {
-        config.tls_cert = Some(path.clone());
-    }
-    if let Some(path) = &args.tls_key {
-        config.tls_key = Some(path.clone());
-    }
+    args.security.apply(&mut config.token_file, &mut config.tls_cert, &mut config.tls_key, &mut config.insecure);
     if let Some(path) = &args.metrics {
         config.metrics_path = Some(path.clone());
     }

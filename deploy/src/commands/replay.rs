@@ -43,18 +43,7 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if args.skip_bad {
         config.skip_bad_files = true;
     }
-    if let Some(path) = &args.token_file {
-        config.token_file = Some(path.clone());
-    }
-    if args.insecure {
-        config.insecure = true;
-    }
-    if let Some(path) = &args.tls_cert {
-        config.tls_cert = Some(path.clone());
-    }
-    if let Some(path) = &args.tls_key {
-        config.tls_key = Some(path.clone());
-    }
+    args.security.apply(&mut config.token_file, &mut config.tls_cert, &mut config.tls_key, &mut config.insecure);
     if let Some(min_size) = args.min_size {
         config.min_size = min_size;
     }

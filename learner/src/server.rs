@@ -12,7 +12,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use stride_proto::pb::policy_service_server::PolicyServiceServer;
-use stride_proto::tonic::transport::Server;
 use stride_proto::tonic::transport::server::TcpIncoming;
 use tokio::net::TcpListener;
 use tracing::{error, info};
@@ -36,19 +35,13 @@ pub async fn run(
     let hub = Arc::new(PolicyHub::default());
     let stop = Arc::new(AtomicBool::new(false));
     let addr = listener.local_addr().map_err(|e| LearnerError::Transport(e.to_string()))?;
-    let tls = match (&config.tls_cert, &config.tls_key) {
-        (Some(cert), Some(key)) => {
-            Some(stride_proto::auth::server_tls(cert, key).map_err(|e| LearnerError::Config(vec![e.to_string()]))?)
-        }
-        _ => None,
+    let exposure = stride_proto::auth::Exposure {
+        tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
+        token: config.token_file.is_some(),
+        insecure: config.insecure,
     };
-    let secured = tls.is_some() && config.token_file.is_some();
-    stride_proto::auth::check_exposure("learner", addr, secured, config.insecure)
-        .map_err(|e| LearnerError::Config(vec![e]))?;
-    let mut builder = Server::builder();
-    if let Some(tls) = tls {
-        builder = builder.tls_config(tls).map_err(|e| LearnerError::Transport(format!("tls: {e}")))?;
-    }
+    let mut builder = stride_proto::auth::server_builder("learner", addr, exposure)
+        .map_err(|e| LearnerError::Config(vec![e.to_string()]))?;
     let token = config
         .token_file
         .as_deref()

@@ -12,6 +12,7 @@
 //! # Layout
 //! - [`BearerToken`] — the secret: read, attach to a request, check a request.
 //! - [`server_tls`], [`client_endpoint`] — TLS for servers and clients.
+//! - [`Exposure`], [`server_builder`] — a service's server, TLS and listen rule applied.
 //! - [`check_exposure`] — the listen-address rule.
 
 use std::net::SocketAddr;
@@ -128,6 +129,38 @@ pub fn client_endpoint(url: &str, ca: Option<&Path>) -> Result<Endpoint, AuthErr
     let ca = ca.ok_or_else(|| AuthError::Tls(format!("{url} is https but no CA certificate (`tls_ca`) is given")))?;
     let tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca, "CA certificate")?));
     endpoint.tls_config(tls).map_err(|e| AuthError::Tls(format!("{url}: {e}")))
+}
+
+/// How a service is reached: TLS files and whether it has a token.
+#[derive(Debug, Clone, Copy)]
+pub struct Exposure<'a> {
+    /// PEM certificate chain and key, if the service speaks TLS.
+    pub tls: Option<(&'a Path, &'a Path)>,
+    /// Whether a bearer token is required.
+    pub token: bool,
+    /// Allow a non-loopback address without TLS and a token.
+    pub insecure: bool,
+}
+
+/// The gRPC server builder of `service` bound to `addr`: TLS set up if
+/// configured, after [`check_exposure`]; a warning when `insecure` lets it
+/// listen beyond loopback unprotected.
+pub fn server_builder(
+    service: &str,
+    addr: SocketAddr,
+    exposure: Exposure<'_>,
+) -> Result<tonic::transport::Server, AuthError> {
+    let tls = exposure.tls.map(|(cert, key)| server_tls(cert, key)).transpose()?;
+    let secured = tls.is_some() && exposure.token;
+    check_exposure(service, addr, secured, exposure.insecure).map_err(AuthError::Tls)?;
+    if !secured && !addr.ip().is_loopback() {
+        tracing::warn!(service, %addr, tls = tls.is_some(), token = exposure.token, "listening beyond loopback without TLS and a token (--insecure)");
+    }
+    let builder = tonic::transport::Server::builder();
+    match tls {
+        Some(tls) => builder.tls_config(tls).map_err(|e| AuthError::Tls(e.to_string())),
+        None => Ok(builder),
+    }
 }
 
 /// A service bound to `addr`: loopback is always allowed; any other address

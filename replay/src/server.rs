@@ -15,7 +15,6 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use stride_proto::ChunkView;
 use stride_proto::pb::replay_service_server::ReplayServiceServer;
-use stride_proto::tonic::transport::Server;
 use tokio::net::TcpListener;
 use tracing::{info, warn};
 
@@ -167,22 +166,13 @@ pub async fn run(
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
-    let tls = match (&config.tls_cert, &config.tls_key) {
-        (Some(cert), Some(key)) => {
-            Some(stride_proto::auth::server_tls(cert, key).map_err(|e| ReplayError::Config(vec![e.to_string()]))?)
-        }
-        _ => None,
+    let exposure = stride_proto::auth::Exposure {
+        tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
+        token: config.token_file.is_some(),
+        insecure: config.insecure,
     };
-    let secured = tls.is_some() && config.token_file.is_some();
-    stride_proto::auth::check_exposure("replay", addr, secured, config.insecure)
-        .map_err(|e| ReplayError::Config(vec![e]))?;
-    if !secured && !addr.ip().is_loopback() {
-        warn!(%addr, tls = tls.is_some(), token = config.token_file.is_some(), "listening beyond loopback without TLS and a token (--insecure)");
-    }
-    let mut builder = Server::builder();
-    if let Some(tls) = tls {
-        builder = builder.tls_config(tls).map_err(|e| ReplayError::Transport(format!("tls: {e}")))?;
-    }
+    let mut builder = stride_proto::auth::server_builder("replay", addr, exposure)
+        .map_err(|e| ReplayError::Config(vec![e.to_string()]))?;
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open

@@ -117,7 +117,18 @@ impl ReplayCore {
         let outcome = self.store.write().ingest(origin, chunk);
         let mut ticket = recorder.as_ref().map_or(0, |r| r.mark().last_issued());
         match &outcome {
-            IngestOutcome::Stored { transitions, .. } => {
+            IngestOutcome::Stored { transitions, gap, .. } => {
+                if let Some((first, last)) = gap
+                    && let Some(since_last) = self.may_log("sequence:gap")
+                {
+                    warn!(
+                        since_last,
+                        actor_id = chunk.meta.actor_id,
+                        first_missing = first,
+                        last_missing = last,
+                        "sequence gap: chunks of this actor are missing (counted in Info; the actor re-sends unconfirmed ones)"
+                    );
+                }
                 if record && let Some(recorder) = recorder.as_ref() {
                     match recorder.record(chunk.to_proto()) {
                         Ok(t) => ticket = t,
@@ -152,15 +163,24 @@ impl ReplayCore {
         self.log_rejection(actor_id, sequence, rejection);
     }
 
-    fn log_rejection(&self, actor_id: u32, seq: u64, rejection: &Rejection) {
-        let reason = rejection.reason();
+    /// Counts an event of kind `key`; `Some(events since the last line)` when
+    /// a log line for it is due (at most one per [`REJECT_LOG_INTERVAL`]).
+    fn may_log(&self, key: &str) -> Option<u64> {
         let mut log = self.reject_log.lock();
         let now = Instant::now();
-        let entry = log.entry(reason.clone()).or_insert((now - REJECT_LOG_INTERVAL, 0));
+        let entry = log.entry(key.to_owned()).or_insert((now - REJECT_LOG_INTERVAL, 0));
         entry.1 += 1;
-        if now.duration_since(entry.0) >= REJECT_LOG_INTERVAL {
-            let since_last = entry.1;
-            *entry = (now, 0);
+        if now.duration_since(entry.0) < REJECT_LOG_INTERVAL {
+            return None;
+        }
+        let since_last = entry.1;
+        *entry = (now, 0);
+        Some(since_last)
+    }
+
+    fn log_rejection(&self, actor_id: u32, seq: u64, rejection: &Rejection) {
+        let reason = rejection.reason();
+        if let Some(since_last) = self.may_log(&reason) {
             warn!(actor_id, seq, field = rejection.field, reason = %reason, since_last, detail = %rejection.detail, "chunk rejected");
         }
     }

@@ -63,6 +63,8 @@ pub enum IngestOutcome {
         table: usize,
         /// Change in sampleable transitions of that table (before eviction).
         transitions: u64,
+        /// The sequences this chunk skipped (a gap it opened), if any.
+        gap: Option<(u64, u64)>,
     },
     /// An (origin, actor, sequence) already stored: dropped.
     Duplicate,
@@ -301,7 +303,7 @@ impl ReplayStore {
             let added = table.transitions().saturating_sub(before);
             self.inserted_transitions += added;
             table.evict_to_capacity();
-            return Ok(IngestOutcome::Stored { table: table_idx, transitions: added });
+            return Ok(IngestOutcome::Stored { table: table_idx, transitions: added, gap: None });
         }
         if actor.chunks == 0 || m.sequence < actor.highest_sequence {
             if actor.chunks > 0 {
@@ -310,8 +312,10 @@ impl ReplayStore {
             actor.first_sequence = m.sequence;
             actor.missing.clear();
         }
+        let mut gap = None;
         if actor.chunks > 0 && m.sequence > actor.highest_sequence + 1 {
             actor.gaps += 1;
+            gap = Some((actor.highest_sequence + 1, m.sequence - 1));
             push_missing(&mut actor.missing, (actor.highest_sequence + 1, m.sequence - 1));
         }
         actor.highest_sequence = m.sequence;
@@ -356,7 +360,7 @@ impl ReplayStore {
         let added = table.transitions().saturating_sub(before);
         self.inserted_transitions += added;
         table.evict_to_capacity();
-        Ok(IngestOutcome::Stored { table: table_idx, transitions: added })
+        Ok(IngestOutcome::Stored { table: table_idx, transitions: added, gap })
     }
 
     /// The chunk's table if it exists, checked against the chunk's dims.
@@ -491,7 +495,8 @@ mod tests {
         assert_eq!(offer(&mut store, &chunk(1, 5, 0, 0, 4, true, false)), IngestOutcome::Duplicate);
         let out = offer(&mut store, &chunk(1, 3, 0, 4, 4, false, false));
         assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
-        assert!(matches!(offer(&mut store, &chunk(1, 9, 0, 12, 4, false, true)), IngestOutcome::Stored { .. }));
+        let gap = offer(&mut store, &chunk(1, 9, 0, 12, 4, false, true));
+        assert!(matches!(gap, IngestOutcome::Stored { gap: Some((6, 8)), .. }), "{gap:?}");
         let info = store.info();
         assert_eq!(info.actors[0].sequence_gaps, 1);
         assert_eq!(info.actors[0].highest_sequence, 9);

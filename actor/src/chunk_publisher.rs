@@ -318,8 +318,10 @@ impl ChunkPublisher {
     /// receiving); for one that has subscribed but not received yet, it drops
     /// the sample once the queue is full. This method then sends the chunk again
     /// until someone takes it, so zero loss holds in that window too. With no
-    /// subscriber at all the chunk is dropped and counted in
-    /// [`PublisherStats::chunks_unreceived`].
+    /// subscriber at all (counted in [`PublisherStats::chunks_unreceived`]) or
+    /// a send stalled on a queue nobody drains, the chunk is kept and sent
+    /// again once the replay answers (see the module docs); every published
+    /// chunk is kept until a receipt covers it.
     pub fn publish_raw(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<()> {
         if !self.keep_unconfirmed {
             self.deliver(header, payload)?;

@@ -31,7 +31,7 @@ pub const SERVER_START_TIMEOUT: Duration = Duration::from_secs(300);
 pub const POLL: Duration = Duration::from_millis(250);
 /// How often a wait without a progress bar logs what it waits for.
 pub const LOG_EVERY: Duration = Duration::from_secs(10);
-/// A learner whose step does not move for this long has stalled.
+/// A learner that neither publishes nor writes a metrics line for this long has stalled.
 pub const STALL_TIMEOUT: Duration = Duration::from_secs(300);
 /// How long evaluators may take to play the final version after training.
 pub const FINAL_EVAL_TIMEOUT: Duration = Duration::from_secs(600);
@@ -160,6 +160,11 @@ impl Launch<'_> {
         let updates = plan.learner.updates;
         let started = Instant::now();
         let (mut step, mut version, mut moved_at, mut last_log) = (None::<u64>, 0, Instant::now(), Instant::now());
+        // Progress is a new published step or a growing metrics file: versions
+        // alone can be further apart than the stall timeout.
+        let metrics_len =
+            || plan.learner.metrics_path.as_deref().and_then(|p| std::fs::metadata(p).ok()).map(|m| m.len());
+        let mut metrics_seen = metrics_len();
         // Training: until the learner has published the version of its last update.
         while step.is_none_or(|s| s < updates) {
             if self.stop.load(Ordering::Relaxed) {
@@ -179,6 +184,10 @@ impl Launch<'_> {
                 }
                 (step, version) = (Some(latest.step), latest.version);
                 on_version(&latest);
+            }
+            let metrics_now = metrics_len();
+            if metrics_now != metrics_seen {
+                (metrics_seen, moved_at) = (metrics_now, Instant::now());
             }
             if moved_at.elapsed() > STALL_TIMEOUT {
                 bail!(

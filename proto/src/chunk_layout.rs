@@ -55,9 +55,11 @@ pub struct ChunkHeader {
 }
 
 /// The replay's receipt for one actor: every chunk up to `highest_sequence` is
-/// consumed (stored, or counted as rejected or duplicate). Actors wait for it
-/// before they exit, because iceoryx2 drops samples a subscriber never opened
-/// once their publisher is gone.
+/// handled (stored durably — in a flushed MCAP segment when recording — or
+/// counted as refused or duplicate), with no gap below it. Actors keep every
+/// chunk until a receipt covers it, and wait for the receipt of their last
+/// chunk before they exit, because iceoryx2 drops samples a subscriber never
+/// opened once their publisher is gone.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("stride.v1.ChunkAck")]
@@ -68,7 +70,7 @@ pub struct ChunkAck {
     pub reserved: u32,
     /// Highest sequence number consumed from this actor.
     pub highest_sequence: u64,
-    /// Chunks consumed from this actor since the replay started.
+    /// Chunks of this actor made durable since the replay started.
     pub chunks: u64,
 }
 

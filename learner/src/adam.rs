@@ -5,7 +5,7 @@
 //! - [`AdamConfig`] — hyper-parameters.
 //! - [`Adam`] — moment buffers for one [`Mlp`] (or any list of buffers).
 
-use crate::mlp::{Mlp, MlpGrads};
+use stride_policy::mlp::{Mlp, MlpGrads};
 
 /// Adam hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -11,7 +11,7 @@ use stride_proto::pb;
 use stride_proto::tensor;
 
 use crate::cql::Batch;
-use crate::policy_weights::{DtFeature, WeightsError};
+use stride_policy::weights::{DtFeature, WeightsError};
 
 /// Dataset actions are clipped to this magnitude in policy units.
 const ACTION_CLIP: f32 = 0.999;

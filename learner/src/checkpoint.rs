@@ -21,8 +21,8 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use crate::adam::Adam;
 use crate::cql::Cql;
-use crate::mlp::Mlp;
-use crate::policy_weights::WeightsError;
+use stride_policy::mlp::Mlp;
+use stride_policy::weights::WeightsError;
 
 /// The checkpoint file name inside a checkpoint directory.
 pub const FILE: &str = "checkpoint.safetensors";

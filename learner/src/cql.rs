@@ -29,9 +29,9 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::adam::{Adam, AdamConfig};
-use crate::linear::Init;
-use crate::mlp::{Mlp, MlpCache, MlpGrads};
-use crate::tanh_gaussian::{HeadCache, TanhGaussianHead, standard_normal};
+use stride_policy::linear::Init;
+use stride_policy::mlp::{Mlp, MlpCache, MlpGrads};
+use stride_policy::tanh_gaussian::{HeadCache, TanhGaussianHead, standard_normal};
 
 /// Where the CQL regulariser is evaluated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -14,7 +14,7 @@ pub enum LearnerError {
     Replay(String),
     /// A batch or a policy could not be used.
     #[error(transparent)]
-    Weights(#[from] crate::policy_weights::WeightsError),
+    Weights(#[from] stride_policy::weights::WeightsError),
     /// The gRPC server failed.
     #[error("grpc server: {0}")]
     Transport(String),

@@ -23,8 +23,8 @@ use tokio::sync::watch;
 use tokio_stream::Stream;
 use tracing::instrument;
 
-use crate::policy_weights::{PolicyWeights, WeightsError};
-use crate::tanh_gaussian::standard_normal;
+use stride_policy::tanh_gaussian::standard_normal;
+use stride_policy::weights::{PolicyWeights, WeightsError};
 
 /// One published version.
 #[derive(Debug)]
@@ -180,9 +180,9 @@ mod tests {
     use tokio_stream::StreamExt;
 
     use super::*;
-    use crate::linear::Init;
-    use crate::mlp::Mlp;
-    use crate::tanh_gaussian::TanhGaussianHead;
+    use stride_policy::linear::Init;
+    use stride_policy::mlp::Mlp;
+    use stride_policy::tanh_gaussian::TanhGaussianHead;
 
     fn weights(version: u64) -> PolicyWeights {
         let mut rng = Pcg64Mcg::seed_from_u64(version);

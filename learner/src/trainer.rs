@@ -23,7 +23,7 @@ use crate::config::LearnerConfig;
 use crate::cql::{Cql, UpdateMetrics};
 use crate::error::{LearnerError, Result};
 use crate::policy_service::PolicyHub;
-use crate::policy_weights::{DtFeature, PolicyWeights};
+use stride_policy::weights::{DtFeature, PolicyWeights};
 
 /// How long the learner waits for the replay to answer and hold data.
 const REPLAY_WAIT: Duration = Duration::from_secs(120);
@@ -218,8 +218,8 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
     let updates = config.updates;
     let publish_every = config.publish_every;
     let base = PolicyWeights {
-        net: crate::mlp::Mlp { layers: Vec::new() },
-        head: crate::tanh_gaussian::TanhGaussianHead::new(act_dim),
+        net: stride_policy::mlp::Mlp { layers: Vec::new() },
+        head: stride_policy::tanh_gaussian::TanhGaussianHead::new(act_dim),
         obs_dim,
         dt: feature,
         action_scale,

@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use stride_learner::policy_weights::PolicyWeights;
+use stride_policy::weights::PolicyWeights;
 use stride_proto::pb::{
     self, ActRequest, GetPolicyRequest, WatchPolicyRequest, policy_service_client::PolicyServiceClient,
 };

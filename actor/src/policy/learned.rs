@@ -25,8 +25,8 @@ use std::time::{Duration, Instant};
 
 use parking_lot::Mutex;
 use rand::RngCore;
-use stride_learner::policy_weights::PolicyWeights;
-use stride_learner::tanh_gaussian::standard_normal;
+use stride_policy::tanh_gaussian::standard_normal;
+use stride_policy::weights::PolicyWeights;
 use stride_proto::pb::WatchPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
 use stride_proto::tonic::transport::Channel;

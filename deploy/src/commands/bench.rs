@@ -356,7 +356,7 @@ fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> f64 {
 /// GFLOP/s of the learner's GEMM on the shape that dominates a 256-256 update
 /// (7936 × 256 · 256 × 256: the critics' second layer over B·31 rows).
 fn gemm_gflops(seconds: f64) -> f64 {
-    use stride_learner::gemm::{Mat, gemm};
+    use stride_policy::gemm::{Mat, gemm};
     let (m, k, n) = (7936usize, 256usize, 256usize);
     let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
@@ -399,7 +399,7 @@ where
 /// the gRPC health `Check` of the same server as the bare unary ping.
 fn act_latency(calls: usize) -> anyhow::Result<(Latency, Latency)> {
     use stride_learner::policy_service::{PolicyGrpc, PolicyHub};
-    use stride_learner::policy_weights::{DtFeature, PolicyWeights};
+    use stride_policy::weights::{DtFeature, PolicyWeights};
     use stride_proto::pb::ActRequest;
     use stride_proto::pb::policy_service_client::PolicyServiceClient;
     use stride_proto::pb::policy_service_server::PolicyServiceServer;

@@ -18,8 +18,8 @@ use serde::Serialize;
 use stride_learner::LearnerConfig;
 use stride_learner::checkpoint;
 use stride_learner::cql::Cql;
-use stride_learner::mlp::MlpCache;
-use stride_learner::policy_weights::{DtFeature, PolicyWeights};
+use stride_policy::mlp::MlpCache;
+use stride_policy::weights::{DtFeature, PolicyWeights};
 
 /// Grid points per axis.
 pub const POINTS: usize = 41;

@@ -1,7 +1,7 @@
 //! Policy weights as safetensors: what the learner publishes, what actors and
 //! the `Act` RPC run, and what users open in Python (`safetensors.numpy.load`).
 //!
-//! Tensors (all f32, row-major):
+//! Tensors (all f32, row-major; the names are spelled in [`crate::format`]):
 //!
 //! | name | shape | meaning |
 //! |---|---|---|
@@ -27,12 +27,10 @@ use std::collections::HashMap;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
+use crate::format::{FORMAT, LOG_STD_MULTIPLIER, LOG_STD_OFFSET, layer_bias, layer_kernel, meta};
 use crate::linear::Linear;
 use crate::mlp::{Mlp, MlpCache};
 use crate::tanh_gaussian::{HeadCache, TanhGaussianHead};
-
-/// The format tag in the metadata.
-pub const FORMAT: &str = "stride-tanh-gaussian-v1";
 
 /// δt values closer than this (seconds) are the same δt.
 const DT_MATCH: f64 = 1e-9;
@@ -120,11 +118,11 @@ impl PolicyWeights {
     pub fn to_safetensors(&self) -> Result<Vec<u8>, WeightsError> {
         let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (i, layer) in self.net.layers.iter().enumerate() {
-            owned.push((format!("policy.layers.{i}.kernel"), vec![layer.in_dim, layer.out_dim], bytes_of(&layer.w)));
-            owned.push((format!("policy.layers.{i}.bias"), vec![layer.out_dim], bytes_of(&layer.b)));
+            owned.push((layer_kernel(i), vec![layer.in_dim, layer.out_dim], bytes_of(&layer.w)));
+            owned.push((layer_bias(i), vec![layer.out_dim], bytes_of(&layer.b)));
         }
-        owned.push(("policy.log_std_multiplier".into(), vec![1], bytes_of(&[self.head.log_std_multiplier])));
-        owned.push(("policy.log_std_offset".into(), vec![1], bytes_of(&[self.head.log_std_offset])));
+        owned.push((LOG_STD_MULTIPLIER.into(), vec![1], bytes_of(&[self.head.log_std_multiplier])));
+        owned.push((LOG_STD_OFFSET.into(), vec![1], bytes_of(&[self.head.log_std_offset])));
         let views: Vec<(String, TensorView<'_>)> = owned
             .iter()
             .map(|(name, shape, data)| {
@@ -133,34 +131,34 @@ impl PolicyWeights {
                     .map_err(|e| WeightsError::Format(e.to_string()))
             })
             .collect::<Result<_, _>>()?;
-        let mut meta = HashMap::from([
-            ("format".to_string(), FORMAT.to_string()),
-            ("obs_dim".to_string(), self.obs_dim.to_string()),
-            ("act_dim".to_string(), self.head.act_dim.to_string()),
-            ("layers".to_string(), self.net.layers.len().to_string()),
-            ("version".to_string(), self.version.to_string()),
-            ("action_scale".to_string(), self.action_scale.to_string()),
-            ("step".to_string(), self.step.to_string()),
+        let mut metadata = HashMap::from([
+            (meta::FORMAT.to_string(), FORMAT.to_string()),
+            (meta::OBS_DIM.to_string(), self.obs_dim.to_string()),
+            (meta::ACT_DIM.to_string(), self.head.act_dim.to_string()),
+            (meta::LAYERS.to_string(), self.net.layers.len().to_string()),
+            (meta::VERSION.to_string(), self.version.to_string()),
+            (meta::ACTION_SCALE.to_string(), self.action_scale.to_string()),
+            (meta::STEP.to_string(), self.step.to_string()),
         ]);
         if let Some(dt) = &self.dt {
             let values: Vec<String> = dt.values.iter().map(f64::to_string).collect();
-            meta.insert("dt_values".into(), values.join(","));
-            meta.insert("dt_mean".into(), dt.mean.to_string());
-            meta.insert("dt_std".into(), dt.std.to_string());
+            metadata.insert(meta::DT_VALUES.into(), values.join(","));
+            metadata.insert(meta::DT_MEAN.into(), dt.mean.to_string());
+            metadata.insert(meta::DT_STD.into(), dt.std.to_string());
         }
-        safetensors::serialize(views, Some(meta)).map_err(|e| WeightsError::Format(e.to_string()))
+        safetensors::serialize(views, Some(metadata)).map_err(|e| WeightsError::Format(e.to_string()))
     }
 
     /// Parses safetensors bytes written by [`Self::to_safetensors`].
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, WeightsError> {
         let format = |m: String| WeightsError::Format(m);
         let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(|e| format(e.to_string()))?;
-        let meta = metadata.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some(FORMAT) {
+        let found = metadata.metadata().clone().unwrap_or_default();
+        if found.get(meta::FORMAT).map(String::as_str) != Some(FORMAT) {
             return Err(format(format!("not a {FORMAT} file")));
         }
         let number = |key: &str| -> Result<u64, WeightsError> {
-            meta.get(key).and_then(|v| v.parse().ok()).ok_or_else(|| format(format!("metadata `{key}` missing")))
+            found.get(key).and_then(|v| v.parse().ok()).ok_or_else(|| format(format!("metadata `{key}` missing")))
         };
         let tensors = SafeTensors::deserialize(bytes).map_err(|e| format(e.to_string()))?;
         let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>), WeightsError> {
@@ -171,9 +169,9 @@ impl PolicyWeights {
             Ok((view.shape().to_vec(), floats_of(&view)))
         };
         let mut layers = Vec::new();
-        for i in 0..number("layers")? as usize {
-            let (shape, w) = get(&format!("policy.layers.{i}.kernel"))?;
-            let (bshape, b) = get(&format!("policy.layers.{i}.bias"))?;
+        for i in 0..number(meta::LAYERS)? as usize {
+            let (shape, w) = get(&layer_kernel(i))?;
+            let (bshape, b) = get(&layer_bias(i))?;
             if shape.len() != 2 || bshape != [shape[1]] {
                 return Err(format(format!("layer {i} has shapes {shape:?} and {bshape:?}")));
             }
@@ -184,14 +182,14 @@ impl PolicyWeights {
             }
             layers.push(Linear { in_dim: shape[0], out_dim: shape[1], w, b });
         }
-        let act_dim = number("act_dim")? as usize;
+        let act_dim = number(meta::ACT_DIM)? as usize;
         if layers.last().map(|l| l.out_dim) != Some(2 * act_dim) {
             return Err(format("the last layer must output 2 · act_dim values".into()));
         }
         let mut head = TanhGaussianHead::new(act_dim);
-        head.log_std_multiplier = get("policy.log_std_multiplier")?.1.first().copied().unwrap_or(1.0);
-        head.log_std_offset = get("policy.log_std_offset")?.1.first().copied().unwrap_or(-1.0);
-        let dt = match meta.get("dt_values") {
+        head.log_std_multiplier = get(LOG_STD_MULTIPLIER)?.1.first().copied().unwrap_or(1.0);
+        head.log_std_offset = get(LOG_STD_OFFSET)?.1.first().copied().unwrap_or(-1.0);
+        let dt = match found.get(meta::DT_VALUES) {
             None => None,
             Some(values) => {
                 let values: Vec<f64> = values
@@ -201,20 +199,20 @@ impl PolicyWeights {
                 Some(DtFeature::new(&values))
             }
         };
-        let obs_dim = number("obs_dim")? as usize;
+        let obs_dim = number(meta::OBS_DIM)? as usize;
         let expected_in = obs_dim + usize::from(dt.is_some());
         if layers[0].in_dim != expected_in {
             return Err(format(format!("the first layer takes {} inputs, expected {expected_in}", layers[0].in_dim)));
         }
-        let action_scale = meta.get("action_scale").and_then(|v| v.parse().ok()).unwrap_or(1.0);
+        let action_scale = found.get(meta::ACTION_SCALE).and_then(|v| v.parse().ok()).unwrap_or(1.0);
         Ok(Self {
             net: Mlp { layers },
             head,
             obs_dim,
             dt,
             action_scale,
-            version: number("version")?,
-            step: number("step")?,
+            version: number(meta::VERSION)?,
+            step: number(meta::STEP)?,
         })
     }
 

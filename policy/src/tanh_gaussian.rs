@@ -51,12 +51,6 @@
 //! ```
 //! `1 − tanh(u)²` in `g_u` is `exp` of the stable log above, not `1 − a²`,
 //! which loses all precision once `tanh(u)` rounds near 1.
-//!
-//! Scoring given actions (the behaviour-cloning warm-up of CQL scores dataset
-//! actions): [`TanhGaussianHead::log_prob_of_actions`] inverts the squash,
-//! `u = atanh(a)`, `z = (u − mean)/std`, and uses the same density; there `u`
-//! is fixed data, so `d log_prob/d mean = z/std` and
-//! `d log_prob/d log_std = z² − 1` ([`TanhGaussianHead::backward_log_prob_of_actions`]).
 
 use rand_distr::StandardNormal;
 
@@ -67,10 +61,6 @@ pub const LOG_STD_MAX: f32 = 2.0;
 
 /// `½ ln(2π)`, the per-dimension normalising constant of a standard normal.
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
-
-/// The largest `f32` below 1; given actions are clamped to ±this so that
-/// `atanh` stays finite (callers should clip further, JaxCQL uses ±0.999).
-const MAX_ABS_ACTION: f32 = 1.0 - f32::EPSILON / 2.0;
 
 /// Stable `ln(1 + eˣ)`: no overflow for large `x`, no loss of `eˣ` for very
 /// negative `x`.
@@ -101,8 +91,6 @@ enum CacheMode {
     Empty,
     /// [`TanhGaussianHead::forward`] (sampled or deterministic).
     Sampled,
-    /// [`TanhGaussianHead::log_prob_of_actions`].
-    GivenActions,
 }
 
 /// Per-element intermediates of one forward pass, reused across calls.
@@ -114,14 +102,13 @@ pub struct HeadCache {
     mode: CacheMode,
     rows: usize,
     act_dim: usize,
-    /// The standardised noise actually used: `eps`, 0 (deterministic), or
-    /// `(atanh(a) − mean)/std` (given actions).
+    /// The standardised noise actually used: `eps`, or 0 (deterministic).
     z: Vec<f32>,
     /// `std = exp(log_std)`.
     std: Vec<f32>,
-    /// `tanh(u)` (sampled mode only).
+    /// `tanh(u)`.
     tanh_u: Vec<f32>,
-    /// `1 − tanh(u)²`, from the stable log (sampled mode only).
+    /// `1 − tanh(u)²`, from the stable log.
     sech2: Vec<f32>,
     /// `true` where the pre-clamp `log_std` is inside `[LOG_STD_MIN, LOG_STD_MAX]`
     /// (gradient passes), `false` where the clamp is active (gradient 0).
@@ -298,96 +285,6 @@ impl TanhGaussianHead {
         }
         (d_m as f32, d_b as f32)
     }
-
-    /// Log-probability of given actions `actions [rows, A]` under the policy
-    /// (`net_out [rows, 2A]`) → `log_prob_out [rows]`; fills `cache` for
-    /// [`Self::backward_log_prob_of_actions`].
-    ///
-    /// Actions must lie in `(−1, 1)`; they are clamped to the largest `f32`
-    /// below 1 in magnitude so the result is finite, but the density there is
-    /// dominated by that clamp — clip data actions first (JaxCQL: ±0.999).
-    /// The inverse squash and `ln(1 − a²)` are evaluated in `f64`, where
-    /// `1 ∓ a` is exact for an `f32` `a`.
-    ///
-    /// # Panics
-    /// If a buffer length does not match `rows` and `act_dim`.
-    pub fn log_prob_of_actions(
-        &self,
-        net_out: &[f32],
-        actions: &[f32],
-        rows: usize,
-        cache: &mut HeadCache,
-        log_prob_out: &mut [f32],
-    ) {
-        let a_dim = self.act_dim;
-        assert_eq!(net_out.len(), rows * 2 * a_dim, "net_out must be [rows, 2A]");
-        assert_eq!(actions.len(), rows * a_dim, "actions must be [rows, A]");
-        assert_eq!(log_prob_out.len(), rows, "log_prob_out must be [rows]");
-        cache.prepare(rows, a_dim, CacheMode::GivenActions);
-
-        for r in 0..rows {
-            let out = &net_out[r * 2 * a_dim..(r + 1) * 2 * a_dim];
-            let (mean, raw) = out.split_at(a_dim);
-            let mut lp = 0.0f64;
-            for j in 0..a_dim {
-                let k = r * a_dim + j;
-                let (log_std, pass) = self.log_std(raw[j]);
-                let std = f64::from(log_std).exp();
-                let a = f64::from(actions[k].clamp(-MAX_ABS_ACTION, MAX_ABS_ACTION));
-                let u = a.atanh();
-                let z = (u - f64::from(mean[j])) / std;
-                let log_det = (-a).ln_1p() + a.ln_1p();
-                lp += -0.5 * z * z - f64::from(log_std) - HALF_LN_2PI - log_det;
-                cache.z[k] = z as f32;
-                cache.std[k] = std as f32;
-                cache.pass[k] = pass;
-            }
-            log_prob_out[r] = lp as f32;
-        }
-    }
-
-    /// Gradients of a scalar loss through [`Self::log_prob_of_actions`]: the
-    /// actions are data (no gradient), so `d_mean = d_log_prob·z/std` and
-    /// `d_log_std = d_log_prob·(z² − 1)` (0 where clamped). Overwrites
-    /// `d_net_out [rows, 2A]`; returns `(d_log_std_multiplier,
-    /// d_log_std_offset)` summed over rows.
-    ///
-    /// # Panics
-    /// If `cache` is not from a [`Self::log_prob_of_actions`] of `rows` rows,
-    /// or a buffer length does not match.
-    pub fn backward_log_prob_of_actions(
-        &self,
-        net_out: &[f32],
-        rows: usize,
-        cache: &HeadCache,
-        d_log_prob: &[f32],
-        d_net_out: &mut [f32],
-    ) -> (f32, f32) {
-        let a_dim = self.act_dim;
-        assert_eq!(cache.mode, CacheMode::GivenActions, "cache is not from log_prob_of_actions()");
-        assert_eq!((cache.rows, cache.act_dim), (rows, a_dim), "cache is from a pass of another shape");
-        assert_eq!(net_out.len(), rows * 2 * a_dim, "net_out must be [rows, 2A]");
-        assert_eq!(d_log_prob.len(), rows, "d_log_prob must be [rows]");
-        assert_eq!(d_net_out.len(), rows * 2 * a_dim, "d_net_out must be [rows, 2A]");
-
-        let m = self.log_std_multiplier;
-        let (mut d_m, mut d_b) = (0.0f64, 0.0f64);
-        for r in 0..rows {
-            let raw = &net_out[r * 2 * a_dim + a_dim..(r + 1) * 2 * a_dim];
-            let (d_mean, d_raw) = d_net_out[r * 2 * a_dim..(r + 1) * 2 * a_dim].split_at_mut(a_dim);
-            let g_lp = d_log_prob[r];
-            for j in 0..a_dim {
-                let k = r * a_dim + j;
-                let z = cache.z[k];
-                d_mean[j] = g_lp * z / cache.std[k];
-                let g_pre = if cache.pass[k] { g_lp * (z * z - 1.0) } else { 0.0 };
-                d_raw[j] = m * g_pre;
-                d_m += f64::from(raw[j]) * f64::from(g_pre);
-                d_b += f64::from(g_pre);
-            }
-        }
-        (d_m as f32, d_b as f32)
-    }
 }
 
 #[cfg(test)]
@@ -407,7 +304,6 @@ mod tests {
     enum RefMode<'a> {
         Sampled(&'a [f64]),
         Deterministic,
-        Given(&'a [f64]),
     }
 
     /// Reference forward: actions and per-row log-probs, all in f64.
@@ -424,10 +320,6 @@ mod tests {
                 let (u, z) = match mode {
                     RefMode::Sampled(eps) => (mean + std * eps[k], eps[k]),
                     RefMode::Deterministic => (mean, 0.0),
-                    RefMode::Given(acts) => {
-                        let u = acts[k].atanh();
-                        (u, (u - mean) / std)
-                    }
                 };
                 act[k] = u.tanh();
                 let gauss = -0.5 * z * z - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
@@ -571,58 +463,9 @@ mod tests {
         }
     }
 
-    /// Test 1b: the same check for scoring given actions.
-    #[test]
-    fn tanh_gaussian_given_action_gradients_match_finite_differences() {
-        let mut rng = Pcg64::seed_from_u64(11);
-        let (m, b) = (0.9f32, -0.6f32);
-        let head = TanhGaussianHead { log_std_multiplier: m, log_std_offset: b, act_dim: 3 };
-        let (full, _, _, a_dim) = test_batch(&mut rng, m, b);
-        // Rows 0..5 (ordinary + clamped high). Left out: the |u| ≈ 8..12 rows
-        // (a given action there would be within 1e-7 of ±1, beyond f32), and
-        // the clamped-low row, whose std = e⁻²⁰ puts a ~1e17 term into the
-        // summed loss and drowns every other finite difference in f64
-        // rounding; its zero log-std gradient is checked directly below.
-        let rows_used = 5;
-        let net = &full[..rows_used * 2 * a_dim];
-        let acts: Vec<f32> = (0..rows_used * a_dim).map(|_| rng.random_range(-0.999..0.999)).collect();
-        let c2: Vec<f32> = (0..rows_used).map(|_| rng.random_range(-2.0..2.0)).collect();
-
-        let mut cache = HeadCache::new(rows_used, a_dim);
-        let mut lp = vec![0.0; rows_used];
-        head.log_prob_of_actions(net, &acts, rows_used, &mut cache, &mut lp);
-        let mut d_net = vec![f32::NAN; rows_used * 2 * a_dim];
-        let (dm, db) = head.backward_log_prob_of_actions(net, rows_used, &cache, &c2, &mut d_net);
-
-        let (net64, acts64) = (to64(net), to64(&acts));
-        let mode = RefMode::Given(&acts64);
-        let (_, ref_lp) = reference(&net64, f64::from(m), f64::from(b), a_dim, mode);
-        for (r, (&l, &w)) in lp.iter().zip(&ref_lp).enumerate() {
-            assert_close(&format!("given log_prob[{r}]"), f64::from(l), w, 2e-5, 2e-6);
-        }
-        let zeros = vec![0.0; rows_used * a_dim];
-        let (fd, fd_m, fd_b) = fd_gradient(&net64, f64::from(m), f64::from(b), a_dim, mode, &zeros, &to64(&c2));
-        check_gradients("given", &d_net, dm, db, &fd, fd_m, fd_b);
-        let g = &d_net[4 * 2 * a_dim + a_dim..5 * 2 * a_dim];
-        assert_eq!((g[0], g[1]), (0.0, 0.0), "clamped-high log-std must have zero gradient");
-        assert!(g[2].abs() > 1e-3, "unclamped log-std lost its gradient");
-
-        // Clamped low (row 5 of the batch): zero log-std gradient, finite
-        // mean gradient.
-        let row5 = &full[5 * 2 * a_dim..6 * 2 * a_dim];
-        let acts5 = [0.1f32, -0.2, 0.3];
-        let mut lp5 = [0.0f32];
-        head.log_prob_of_actions(row5, &acts5, 1, &mut cache, &mut lp5);
-        let mut d5 = [f32::NAN; 6];
-        head.backward_log_prob_of_actions(row5, 1, &cache, &[1.0], &mut d5);
-        assert!(lp5[0].is_finite() && d5.iter().all(|v| v.is_finite()), "{lp5:?} {d5:?}");
-        assert_eq!((d5[3], d5[4]), (0.0, 0.0), "clamped-low log-std must have zero gradient");
-        assert!(d5[5].abs() > 1e-3);
-    }
-
     /// Test 2: for A = 1, the sampled `log_prob` equals the change-of-variables
     /// density `N(atanh(a); mean, std) / (1 − a²)` evaluated in f64 at the
-    /// returned action, and it agrees with `log_prob_of_actions` at that action.
+    /// returned action.
     #[test]
     fn tanh_gaussian_log_prob_matches_change_of_variables_density() {
         let head = TanhGaussianHead::new(1);
@@ -651,29 +494,6 @@ mod tests {
                 (-0.5 * ((x - f64::from(mu)) / std).powi(2)).exp() / (std * (2.0 * std::f64::consts::PI).sqrt());
             let want = (normal_pdf / (1.0 - a * a)).ln();
             assert_close(&format!("log_prob[{r}]"), f64::from(lp[r]), want, 1e-4, 1e-5);
-        }
-
-        let mut lp_given = vec![0.0; rows];
-        head.log_prob_of_actions(&net, &act, rows, &mut cache, &mut lp_given);
-        for r in 0..rows {
-            assert_close(&format!("given vs sampled [{r}]"), f64::from(lp_given[r]), f64::from(lp[r]), 1e-4, 1e-5);
-        }
-    }
-
-    /// Test 2b: `exp(log_prob_of_actions)` integrates to 1 over (−1, 1), i.e.
-    /// the Jacobian and the Gaussian normalisation are both right.
-    #[test]
-    fn tanh_gaussian_density_integrates_to_one() {
-        let head = TanhGaussianHead::new(1);
-        for &(mu, raw) in &[(0.3f32, 0.306_853_f32), (-0.8, 1.2), (0.0, 0.0)] {
-            let n = 100_000;
-            let acts: Vec<f32> = (0..n).map(|i| -1.0 + (i as f32 + 0.5) * 2.0 / n as f32).collect();
-            let net: Vec<f32> = (0..n).flat_map(|_| [mu, raw]).collect();
-            let mut cache = HeadCache::new(n, 1);
-            let mut lp = vec![0.0; n];
-            head.log_prob_of_actions(&net, &acts, n, &mut cache, &mut lp);
-            let mass: f64 = lp.iter().map(|&l| f64::from(l).exp()).sum::<f64>() * 2.0 / n as f64;
-            assert_close(&format!("mass mean={mu} raw={raw}"), mass, 1.0, 2e-3, 0.0);
         }
     }
 

@@ -1,0 +1,29 @@
+//! The policy stride learns and acts with: its network and its file format.
+//!
+//! Everything that acts (Rust actors, the learner's `Act` RPC, evaluation) and
+//! the learner that trains it share this crate, so the forward pass an actor
+//! runs is the one the learner optimised, and the actor links no trainer.
+//! Each layer keeps its backward pass beside its forward pass: one
+//! finite-difference test per module checks both against the same code, and
+//! the learner (optimiser, CQL, training, checkpoints) builds on them.
+//!
+//! Everything is f32 on row-major buffers over one GEMM kernel
+//! (`matrixmultiply`, measured in `docs/BENCHMARKS.md`).
+//!
+//! # Layout
+//! - [`gemm`] — the one matrix-multiply entry point (transposes by strides).
+//! - [`linear`] — a dense layer: forward, backward, parameter access.
+//! - [`mlp`] — ReLU multi-layer perceptrons with activation caches.
+//! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
+//! - [`format`] — the safetensors file's tensor names and metadata keys.
+//! - [`weights`] — the policy as safetensors: export, import, act.
+
+pub mod format;
+pub mod gemm;
+pub mod linear;
+pub mod mlp;
+pub mod tanh_gaussian;
+pub mod weights;
+
+pub use tanh_gaussian::standard_normal;
+pub use weights::{DtFeature, PolicyWeights, WeightsError};

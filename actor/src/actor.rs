@@ -286,10 +286,15 @@ fn append_metrics(
     use std::io::Write as _;
     let time =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
-    let line = serde_json::json!({
-        "kind": "episode", "actor_id": actor_id, "dt": dt, "episode": episode,
-        "return": episode_return, "steps": steps, "policy_version": policy.version(),
-        "policy_step": policy.policy_step(), "time": time,
+    let line = stride_proto::metric_lines::to_line(&stride_proto::metric_lines::EpisodeRecord {
+        actor_id,
+        dt,
+        episode,
+        episode_return,
+        steps,
+        policy_version: policy.version(),
+        policy_step: policy.policy_step(),
+        time,
     });
     let written =
         std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| writeln!(f, "{line}"));

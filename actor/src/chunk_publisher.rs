@@ -10,8 +10,8 @@
 //! chunk that iceoryx2 drops anyway (full queue of a subscriber that has not
 //! started receiving) is sent again. A back-pressure handler keeps the wait
 //! interruptible: once the abort flag (see [`ChunkPublisher::abort_flag`]) is
-//! set, the blocked send gives up with [`ActorError::Interrupted`]; while
-//! blocked it warns once per stalled second.
+//! set, the blocked send gives up with [`ActorError::Interrupted`]; a send
+//! blocked for [`BLOCK_WARN_AFTER`] is logged once.
 //!
 //! iceoryx2 silently drops a sample in two cases that back-pressure does not
 //! cover: the subscriber has not yet opened this publisher's connection and its
@@ -82,6 +82,10 @@ pub const MAX_UNCONFIRMED: usize = 4096;
 pub const RESEND_AFTER: Duration = Duration::from_secs(1);
 /// A send blocked this long (a full queue nobody drains) is given up.
 pub const STALL_DISCARD: Duration = Duration::from_secs(1);
+
+/// A send blocked this long is logged (once per send): shorter blocks are the
+/// normal rhythm of back-pressure from a busy replay.
+pub const BLOCK_WARN_AFTER: Duration = Duration::from_millis(100);
 /// How long publishing waits for room in a full re-send buffer by default.
 const DEFAULT_CONFIRM_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -574,13 +578,15 @@ impl Drop for ChunkPublisher {
     }
 }
 
-/// Retries a blocked delivery until the abort flag is set, warning once per stalled second.
+/// Retries a blocked delivery until the abort flag is set or it has been
+/// blocked for [`STALL_DISCARD`]; warns once per blocked send that lasts
+/// [`BLOCK_WARN_AFTER`].
 fn backpressure_handler(
     actor_id: u32,
     abort: Arc<AtomicBool>,
     stalls: Arc<AtomicU64>,
 ) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
-    let warned_at_secs = AtomicU64::new(0);
+    let warned = AtomicBool::new(false);
     move |info: &BackpressureInfo| {
         if abort.load(Ordering::Relaxed) {
             return BackpressureAction::DiscardDataAndFail;
@@ -591,12 +597,14 @@ fn backpressure_handler(
             return BackpressureAction::DiscardData;
         }
         if info.retries == 0 {
-            warned_at_secs.store(0, Ordering::Relaxed);
+            warned.store(false, Ordering::Relaxed);
         }
-        let stalled = info.elapsed_time.as_secs();
-        if stalled > warned_at_secs.load(Ordering::Relaxed) {
-            warned_at_secs.store(stalled, Ordering::Relaxed);
-            warn!(actor_id, stalled_seconds = stalled, "replay queue full, actor waiting (back-pressure)");
+        if info.elapsed_time >= BLOCK_WARN_AFTER && !warned.swap(true, Ordering::Relaxed) {
+            warn!(
+                actor_id,
+                blocked_ms = info.elapsed_time.as_millis(),
+                "replay queue full, actor waiting (back-pressure)"
+            );
         }
         BackpressureAction::Retry
     }

@@ -223,21 +223,59 @@ fn shutdown_publishes_the_unfinished_episode_and_returns() -> Result<()> {
     Ok(())
 }
 
+/// Set once the actor logs that a send is waiting on the replay (blocked by
+/// back-pressure, or resending to a subscriber that does not receive): the
+/// observable sign that the replay's queue is full.
+#[derive(Clone, Default)]
+struct WaitingFlag(Arc<AtomicBool>);
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for WaitingFlag {
+    fn on_event(&self, event: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
+        struct Message(bool);
+        impl tracing::field::Visit for Message {
+            fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+                self.0 |= field.name() == "message" && format!("{value:?}").contains("actor waiting");
+            }
+        }
+        let mut message = Message(false);
+        event.record(&mut message);
+        if *event.metadata().level() == tracing::Level::WARN && message.0 {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
 /// Lets an unbudgeted actor run into a replay that stops reading after `read_first`
 /// chunks (0: never reads), then shuts it down; returns the report and chunks read.
 fn stall_then_shutdown(read_first: usize) -> Result<(ActorReport, usize)> {
+    use tracing_subscriber::layer::SubscriberExt as _;
     let prefix = unique_prefix();
     let mut replay = FakeReplay::open(&prefix)?;
     let shutdown = Arc::new(AtomicBool::new(false));
-    let actor = spawn_actor(actor_config(&prefix), Arc::clone(&shutdown));
+    let waiting = WaitingFlag::default();
+    let (tx, actor) = mpsc::channel();
+    let (config, stop, flag) = (actor_config(&prefix), Arc::clone(&shutdown), waiting.clone());
+    std::thread::spawn(move || {
+        // The actor's own log, seen from its thread only.
+        let _log = tracing::subscriber::set_default(tracing_subscriber::registry().with(flag));
+        let _ = tx.send(stride_actor::run(&config, &stop));
+    });
     let deadline = Instant::now() + TEST_TIMEOUT;
     while replay.received.len() < read_first {
         replay.poll(Duration::from_millis(5))?;
         ensure!(Instant::now() < deadline, "no chunks arrived");
     }
-    // The queue fills and the actor blocks.
-    std::thread::sleep(Duration::from_millis(500));
-    ensure!(actor.try_recv().is_err(), "an unbudgeted actor only stops on shutdown");
+    // The queue fills and the actor says it is waiting.
+    loop {
+        match actor.recv_timeout(Duration::from_millis(5)) {
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            other => bail!("an unbudgeted actor only stops on shutdown: {other:?}"),
+        }
+        if waiting.0.load(Ordering::Relaxed) {
+            break;
+        }
+        ensure!(Instant::now() < deadline, "the actor never waited on the full queue");
+    }
     shutdown.store(true, Ordering::Relaxed);
     let report = actor.recv_timeout(Duration::from_secs(10)).context("actor stuck in back-pressure")??;
     let read = replay.received.len();

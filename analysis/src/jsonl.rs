@@ -1,15 +1,16 @@
 //! Tolerant reading of JSONL metrics files.
 //!
 //! Metrics files are appended to by running processes, so a killed run leaves a torn last
-//! line and older writers may leave fields out. A line that is not JSON, or is a line of
-//! the wanted `kind` whose fields do not fit, is skipped and counted; lines of other kinds
-//! are ignored silently, as the format allows them. Each skipped line is logged with its
+//! line. Each line is parsed strictly as its `stride_proto::metric_lines` record; a line
+//! that is not JSON, or is a line of the wanted `kind` whose fields are not exactly the
+//! record's, is skipped and counted; lines of other kinds are ignored silently, as the
+//! format allows them. Each skipped line is logged with its
 //! file and line number (the first few of a file; then one count for the file) so a
 //! broken writer is visible without flooding the log.
 
 use std::path::Path;
 
-use serde::de::DeserializeOwned;
+use stride_proto::metric_lines::{MetricRecord, parse_line};
 use tracing::warn;
 
 use crate::error::{AnalysisError, Result};
@@ -26,13 +27,12 @@ pub(crate) struct Lines<T> {
     pub malformed: usize,
 }
 
-/// Reads the lines of `path` whose `kind` field is `kind` as `T`.
+/// Reads the lines of `path` whose `kind` field is `T::KIND` as `T`.
 ///
 /// `check` can reject a record that parsed but is inconsistent (say, a grid whose rows
 /// have the wrong length); it counts as malformed, with the reason in the log.
-pub(crate) fn read_kind<T: DeserializeOwned>(
+pub(crate) fn read_kind<T: MetricRecord>(
     path: &Path,
-    kind: &str,
     check: impl Fn(&T) -> std::result::Result<(), String>,
 ) -> Result<Lines<T>> {
     let text = std::fs::read_to_string(path).map_err(|e| AnalysisError::io("reading", path, e))?;
@@ -41,14 +41,10 @@ pub(crate) fn read_kind<T: DeserializeOwned>(
         if line.trim().is_empty() {
             continue;
         }
-        let outcome = match serde_json::from_str::<serde_json::Value>(line) {
+        let outcome = match parse_line::<T>(line) {
             Err(e) => Err(e.to_string()),
-            Ok(value) if !value.is_object() => Err("not a JSON object".to_string()),
-            Ok(value) if value.get("kind").and_then(|k| k.as_str()) != Some(kind) => continue,
-            Ok(value) => serde_json::from_value::<T>(value).map_err(|e| e.to_string()).and_then(|record| {
-                check(&record)?;
-                Ok(record)
-            }),
+            Ok(None) => continue,
+            Ok(Some(record)) => check(&record).map(|()| record),
         };
         match outcome {
             Ok(record) => lines.records.push(record),
@@ -70,9 +66,14 @@ pub(crate) fn read_kind<T: DeserializeOwned>(
 mod tests {
     use super::*;
 
-    #[derive(serde::Deserialize)]
+    #[derive(serde::Serialize, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
     struct Point {
         x: f64,
+    }
+
+    impl MetricRecord for Point {
+        const KIND: &'static str = "p";
     }
 
     #[test]
@@ -86,12 +87,12 @@ mod tests {
             "{\"kind\":\"p\",\"x\":\"two\"}\n",
             "[1,2]\n",
             "{\"kind\":\"p\",\"x\":-3}\n",
+            "{\"kind\":\"p\",\"x\":5,\"y\":1}\n",
             "{\"kind\":\"p\",\"x\":4",
         );
         std::fs::write(&path, text).unwrap();
-        let lines =
-            read_kind::<Point>(&path, "p", |p| if p.x < 0.0 { Err("negative".into()) } else { Ok(()) }).unwrap();
+        let lines = read_kind::<Point>(&path, |p| if p.x < 0.0 { Err("negative".into()) } else { Ok(()) }).unwrap();
         assert_eq!(lines.records.iter().map(|p| p.x).collect::<Vec<_>>(), vec![1.0]);
-        assert_eq!(lines.malformed, 4);
+        assert_eq!(lines.malformed, 5, "torn, mistyped, not an object, rejected by the check, unknown field");
     }
 }

@@ -15,7 +15,8 @@
 //! # Layout
 //! - `dt.rs`: δt as a map key that f32, f64 and string spellings agree on.
 //! - `jsonl.rs`: tolerant JSONL reading (malformed lines skipped and counted).
-//! - `metrics.rs`: the line formats; `unit.rs`, `reference.rs`: the experiment's JSON files.
+//! - `unit.rs`, `reference.rs`: the experiment's JSON files (the metric lines are
+//!   `stride_proto::metric_lines`).
 //! - `run.rs`: one run directory grouped into train series, evaluation points, Q-grids.
 //! - `experiment.rs`: an experiment directory: reference plus units.
 //! - `stats.rs`, `normalize.rs`: mean/std/CI and the normalized return.
@@ -34,7 +35,6 @@ mod figures;
 pub mod gridworld;
 mod jsonl;
 pub mod method;
-mod metrics;
 pub mod normalize;
 pub mod paper;
 pub mod plot;

@@ -13,7 +13,7 @@ use tracing::warn;
 use crate::dt::Dt;
 use crate::error::{AnalysisError, Result};
 use crate::jsonl::read_kind;
-use crate::metrics::{EpisodeLine, QGridLine, TrainLine};
+use stride_proto::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord};
 
 /// Name of the learner's metrics file in a run directory.
 pub const LEARNER_METRICS: &str = "learner-metrics.jsonl";
@@ -99,12 +99,12 @@ pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
 
     let learner = dir.join(LEARNER_METRICS);
     if learner.is_file() {
-        let lines = read_kind::<TrainLine>(&learner, "train", |_| Ok(()))?;
+        let lines = read_kind::<TrainRecord>(&learner, |_| Ok(()))?;
         run.malformed_lines += lines.malformed;
         for line in lines.records {
             for (key, q) in line.mean_q_per_dt {
                 let (Some(dt), Some(q)) = (Dt::parse(&key), q) else { continue };
-                run.mean_q.entry(dt).or_default().push((line.step, q));
+                run.mean_q.entry(dt).or_default().push((line.step, f64::from(q)));
             }
         }
         for series in run.mean_q.values_mut() {
@@ -115,7 +115,7 @@ pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
     // (δt, policy version or step) → episodes; versions are what group episodes.
     let mut groups: BTreeMap<(Dt, u64), EvalPoint> = BTreeMap::new();
     for file in eval_files(dir)? {
-        let lines = read_kind::<EpisodeLine>(&file, "episode", |e| {
+        let lines = read_kind::<EpisodeRecord>(&file, |e| {
             if e.policy_version.is_none() && e.policy_step.is_none() {
                 return Err("neither policy_version nor policy_step".into());
             }
@@ -139,7 +139,7 @@ pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
                 },
                 (None, None) => continue,
             };
-            let seconds = e.steps.map(|s| s as f64 * e.dt);
+            let seconds = Some(e.steps as f64 * e.dt);
             let point = groups.entry((dt, group_key)).or_insert_with(|| EvalPoint {
                 step,
                 returns: Vec::new(),
@@ -162,12 +162,12 @@ pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
 
     let grid_file = dir.join(Q_GRID);
     if grid_file.is_file() {
-        let lines = read_kind::<QGridLine>(&grid_file, "q_grid", QGridLine::check)?;
+        let lines = read_kind::<QGridRecord>(&grid_file, QGridRecord::check)?;
         run.malformed_lines += lines.malformed;
         for line in lines.records {
             let dt = Dt::new(line.dt);
             let grid = QGrid {
-                step: line.step,
+                step: Some(line.step),
                 theta: line.theta,
                 theta_dot: line.theta_dot,
                 q: line.q.into_iter().map(|row| row.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()).collect(),
@@ -193,11 +193,23 @@ mod tests {
     #[test]
     fn groups_episodes_by_version_and_falls_back_to_version_times_interval() {
         let dir = tempfile::tempdir().unwrap();
+        let episode = |episode: u64, episode_return: f64, version: u64| {
+            stride_proto::metric_lines::to_line(&EpisodeRecord {
+                actor_id: 1000,
+                dt: 0.02,
+                episode,
+                episode_return,
+                steps: 500,
+                policy_version: Some(version),
+                policy_step: None,
+                time: 0.0,
+            })
+        };
         let lines = [
-            r#"{"kind":"episode","dt":0.02,"episode":0,"return":100.0,"steps":500,"policy_version":1}"#,
-            r#"{"kind":"episode","dt":0.02,"episode":1,"return":300.0,"steps":500,"policy_version":1}"#,
-            r#"{"kind":"episode","dt":0.02,"episode":2,"return":500.0,"steps":500,"policy_version":2}"#,
-            r#"{"kind":"summary","episodes":3}"#,
+            episode(0, 100.0, 1),
+            episode(1, 300.0, 1),
+            episode(2, 500.0, 2),
+            r#"{"kind":"summary","episodes":3}"#.into(),
         ];
         std::fs::write(dir.path().join("eval-a.jsonl"), lines.join("\n")).unwrap();
         let run = load_run(dir.path(), Some(1000)).unwrap();
@@ -216,9 +228,25 @@ mod tests {
     #[test]
     fn reads_mean_q_per_dt_from_f32_keys() {
         let dir = tempfile::tempdir().unwrap();
+        let train = |step: u64, q: [(&str, Option<f32>); 2]| {
+            stride_proto::metric_lines::to_line(&TrainRecord {
+                step,
+                td_loss: [Some(1.0); 2],
+                cql_loss: [Some(0.5); 2],
+                policy_loss: Some(-1.0),
+                alpha_loss: Some(0.0),
+                alpha: Some(1.0),
+                mean_q: Some(1.0),
+                mean_q_per_dt: q.iter().map(|(k, v)| ((*k).to_string(), *v)).collect(),
+                mean_log_pi: Some(0.0),
+                updates_per_second: 100.0,
+                batch_wait_fraction: 0.0,
+                policy_version: 1,
+            })
+        };
         let lines = [
-            r#"{"kind":"train","step":1000,"mean_q_per_dt":{"0.02":2.0,"0.005":1.0}}"#,
-            r#"{"kind":"train","step":500,"mean_q_per_dt":{"0.02":1.5,"0.005":null}}"#,
+            train(1000, [("0.02", Some(2.0)), ("0.005", Some(1.0))]),
+            train(500, [("0.02", Some(1.5)), ("0.005", None)]),
         ];
         std::fs::write(dir.path().join(LEARNER_METRICS), lines.join("\n")).unwrap();
         let run = load_run(dir.path(), None).unwrap();

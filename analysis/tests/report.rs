@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde_json::json;
 use stride_analysis::{AnalysisError, analyse_experiment, plot_dir, write_experiment_report};
+use stride_proto::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord, to_line};
 
 const DTS: [f64; 3] = [0.02, 0.01, 0.005];
 const T: f64 = 10.0;
@@ -23,8 +24,16 @@ fn episodes(dt: f64, version: u64, step: u64, score: f64) -> String {
     let centre = score * T; // 100 · T · score / 100
     let mut s = String::new();
     for (i, r) in [centre - 50.0, centre + 50.0].into_iter().enumerate() {
-        let line = json!({"kind": "episode", "actor_id": 1000, "dt": dt, "episode": i, "return": r,
-            "steps": (T / dt).round() as u64, "policy_version": version, "policy_step": step, "time": 0.0});
+        let line = to_line(&EpisodeRecord {
+            actor_id: 1000,
+            dt,
+            episode: i as u64,
+            episode_return: r,
+            steps: (T / dt).round() as u64,
+            policy_version: Some(version),
+            policy_step: Some(step),
+            time: 0.0,
+        });
         writeln!(s, "{line}").unwrap();
     }
     s
@@ -36,10 +45,10 @@ fn unit(exp: &Path, name: &str, spec: serde_json::Value, dts: &[f64], finals: &[
     write(&dir.join("unit.json"), &spec.to_string())?;
     let mut train = String::new();
     for step in [500u64, 1000, 1500, 2000, 2500, 3000] {
-        let q: serde_json::Map<String, serde_json::Value> =
-            dts.iter().enumerate().map(|(i, dt)| (dt.to_string(), json!(step as f64 / 100.0 - i as f64))).collect();
-        writeln!(train, "{}", json!({"kind": "train", "step": step, "mean_q": 1.0, "mean_q_per_dt": q}))?;
+        let q = dts.iter().enumerate().map(|(i, dt)| (dt.to_string(), Some(step as f32 / 100.0 - i as f32)));
+        writeln!(train, "{}", to_line(&train_record(step, q.collect())))?;
     }
+    // Lines of other kinds are the business of other readers.
     writeln!(train, "{}", json!({"kind": "checkpoint", "step": 3000}))?;
     write(&dir.join("learner-metrics.jsonl"), &train)?;
     for (dt, final_score) in dts.iter().zip(finals) {
@@ -50,6 +59,23 @@ fn unit(exp: &Path, name: &str, spec: serde_json::Value, dts: &[f64], finals: &[
         write(&dir.join(format!("eval-{}.jsonl", dt)), &text)?;
     }
     Ok(())
+}
+
+fn train_record(step: u64, mean_q_per_dt: std::collections::BTreeMap<String, Option<f32>>) -> TrainRecord {
+    TrainRecord {
+        step,
+        td_loss: [Some(1.0); 2],
+        cql_loss: [Some(1.0); 2],
+        policy_loss: Some(0.0),
+        alpha_loss: Some(0.0),
+        alpha: Some(1.0),
+        mean_q: Some(1.0),
+        mean_q_per_dt,
+        mean_log_pi: Some(0.0),
+        updates_per_second: 100.0,
+        batch_wait_fraction: 0.0,
+        policy_version: step / 1000,
+    }
 }
 
 fn spec(method: &str, seed: u64, dt_filter: Option<f64>, complete: bool) -> serde_json::Value {
@@ -63,15 +89,11 @@ fn q_grid(dir: &Path, dts: &[f64]) -> Result<()> {
     for dt in dts {
         let theta: Vec<f64> = (0..9).map(|i| -3.0 + 0.75 * i as f64).collect();
         let theta_dot: Vec<f64> = (0..7).map(|i| -6.0 + 2.0 * i as f64).collect();
-        let q: Vec<Vec<f64>> = theta_dot
+        let q = theta_dot
             .iter()
-            .map(|w| theta.iter().map(|t| 50.0 - 5.0 * t.abs() - w.abs() - dt * 100.0).collect())
+            .map(|w| theta.iter().map(|t| Some(50.0 - 5.0 * t.abs() - w.abs() - dt * 100.0)).collect())
             .collect();
-        writeln!(
-            text,
-            "{}",
-            json!({"kind": "q_grid", "dt": dt, "step": 3000, "theta": theta, "theta_dot": theta_dot, "q": q})
-        )?;
+        writeln!(text, "{}", to_line(&QGridRecord { dt: *dt, step: 3000, theta, theta_dot, q }))?;
     }
     write(&dir.join("q-grid.jsonl"), &text)
 }
@@ -209,11 +231,8 @@ fn plot_dir_on_a_single_run() -> Result<()> {
     let run = tmp.path().join("run");
     let mut train = String::new();
     for step in [100u64, 200, 300] {
-        writeln!(
-            train,
-            "{}",
-            json!({"kind": "train", "step": step, "mean_q_per_dt": {"0.02": step as f64, "0.01": 1.0}})
-        )?;
+        let q = [("0.02".to_string(), Some(step as f32)), ("0.01".to_string(), Some(1.0))];
+        writeln!(train, "{}", to_line(&train_record(step, q.into_iter().collect())))?;
     }
     write(&run.join("learner-metrics.jsonl"), &train)?;
     write(&run.join("eval-a.jsonl"), &(episodes(0.02, 1, 100, 20.0) + &episodes(0.02, 2, 200, 40.0)))?;

@@ -25,8 +25,10 @@ pub struct Cli {
 /// Subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Launch a replay and one actor per δt from one config (embedded default:
-    /// the pendulum at δt 0.02 / 0.01 / 0.005) and show a live per-δt table.
+    /// Run the whole loop from one config (embedded default: the pendulum at δt
+    /// 0.02 / 0.01 / 0.005): a replay and one actor per δt collect a dataset, a
+    /// learner trains on it while evaluators follow its versions, and the final
+    /// policy is compared with the behaviour and random policies per δt.
     Run(RunArgs),
     /// Serve the replay: iceoryx2 ingest, MCAP recording, n-step batches over gRPC.
     Replay(ReplayArgs),
@@ -42,7 +44,8 @@ pub enum Command {
     Learner(LearnerArgs),
     /// Ask a learner for actions (the `Act` RPC).
     Query(QueryArgs),
-    /// Measure ingest, sampling and memory; prints a Markdown report.
+    /// Measure ingest, sampling, Act latency and learner updates on this
+    /// machine; prints a Markdown report (micro-benchmarks: `cargo bench`).
     Bench(BenchArgs),
     /// Reproduce the paper's comparison: one dataset per δt, naive / adaptive /
     /// max-N / individual learners × seeds, results table and figures (resumable).

@@ -20,6 +20,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use stride_actor::ActorConfig;
 use stride_learner::LearnerConfig;
+use stride_proto::metric_lines::{EpisodeRecord, read_records};
 use stride_proto::pb::{self, GetPolicyRequest, policy_service_client::PolicyServiceClient};
 use tracing::info;
 
@@ -216,8 +217,8 @@ impl Launch<'_> {
             sup.check(&needed, &finite)?;
             let played: Vec<(&str, usize)> = evaluators
                 .iter()
-                .map(|(name, config, _)| (*name, episodes_at_step(config.metrics_path.as_deref(), updates)))
-                .collect();
+                .map(|(name, config, _)| Ok((*name, episodes_at_step(config.metrics_path.as_deref(), updates)?)))
+                .collect::<anyhow::Result<_>>()?;
             let finite_left = finite.iter().filter(|&&idx| !sup.exited(idx)).count();
             if played.iter().all(|&(_, n)| n >= want) && finite_left == 0 {
                 break;
@@ -273,19 +274,18 @@ pub struct Trained {
     pub step: u64,
 }
 
-/// The per-episode JSON lines an actor appended to `path` (none if it has
-/// not written any yet; a torn last line is skipped).
-pub fn episode_records(path: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .collect()
+/// The per-episode records an actor appended to `path` (none if it has not
+/// written any yet). Read strictly: a line that is not an [`EpisodeRecord`]
+/// is an error naming the file and line (actors write each line with one
+/// `write`, so a reader never sees half of one).
+pub fn episode_records(path: &Path) -> anyhow::Result<Vec<EpisodeRecord>> {
+    Ok(read_records::<EpisodeRecord>(path)?)
 }
 
 /// Episodes in `path` played by the version published at `step`.
-fn episodes_at_step(path: Option<&Path>, step: u64) -> usize {
-    path.map_or(0, |p| episode_records(p).iter().filter(|v| v["policy_step"].as_u64() == Some(step)).count())
+fn episodes_at_step(path: Option<&Path>, step: u64) -> anyhow::Result<usize> {
+    let Some(path) = path else { return Ok(0) };
+    Ok(episode_records(path)?.iter().filter(|e| e.policy_step == Some(step)).count())
 }
 
 /// An evaluator for `actor`'s environment: deterministic episodes of every

@@ -1,5 +1,6 @@
-//! The `stride` command line: launches the replay and actors, pulls batches,
-//! inspects datasets, runs the benchmarks.
+//! The `stride` command line: runs the whole actor → replay → learner loop and
+//! the paper's experiments from one config, starts each service on its own,
+//! pulls batches, inspects datasets, redraws figures, runs the benchmarks.
 //!
 //! # Layout
 //! - [`cli`] — clap definitions; every option documented for `--help`.
@@ -10,6 +11,7 @@
 //! - [`launch`] — starting services and actors, waiting for them, a learner
 //!   with its evaluators (shared by `run` and `experiment`).
 //! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
+//! - [`run_result`] — `result.json`: what a run with a learner measured.
 //! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.
 
@@ -19,6 +21,7 @@ pub mod experiment;
 pub mod launch;
 pub mod logging;
 pub mod run_config;
+pub mod run_result;
 pub mod shutdown;
 pub mod summary;
 pub mod supervisor;

@@ -1,13 +1,14 @@
 //! Process lifecycle for the services: SIGINT and SIGTERM delivered as a flag
-//! (for the synchronous actor loop) and as a future (for the async services),
-//! and the ready file a launcher waits on. Libraries take shutdown and
-//! readiness as parameters; only the binary touches signals and files.
+//! (signal-hook, for the synchronous actor and launcher loops) and as a future
+//! (`tokio::signal`, for the async services), and the ready file a launcher
+//! waits on. Libraries take shutdown and readiness as parameters; only the
+//! binary touches signals and files.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
+use tokio::signal::unix::{SignalKind, signal};
 
 /// A flag set by SIGINT or SIGTERM.
 pub fn signal_flag() -> anyhow::Result<Arc<AtomicBool>> {
@@ -18,11 +19,18 @@ pub fn signal_flag() -> anyhow::Result<Arc<AtomicBool>> {
     Ok(flag)
 }
 
-/// Resolves once `flag` is set.
-pub async fn flag_set(flag: Arc<AtomicBool>) {
-    while !flag.load(Ordering::Relaxed) {
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+/// A future that resolves on the first SIGINT or SIGTERM. The handlers are
+/// installed when this is called (inside a runtime), so a signal that arrives
+/// before the future is first polled is not lost.
+pub fn terminated() -> anyhow::Result<BoxedShutdown> {
+    let mut interrupt = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    let mut terminate = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    Ok(Box::pin(async move {
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = terminate.recv() => {}
+        }
+    }))
 }
 
 /// An `on_ready` callback for a service: writes the bound address to `path`
@@ -45,11 +53,10 @@ where
     Fut: std::future::Future<Output = Result<T, E>>,
     E: std::error::Error + Send + Sync + 'static,
 {
-    let flag = signal_flag()?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
     runtime.block_on(async move {
+        let shutdown = terminated()?;
         let listener = tokio::net::TcpListener::bind(listen).await.with_context(|| format!("binding {listen}"))?;
-        let shutdown: BoxedShutdown = Box::pin(flag_set(flag));
         Ok(service(listener, Box::new(ready_file_writer(ready_file)), shutdown).await?)
     })
 }

@@ -20,7 +20,8 @@ use stride_proto::pb::policy_service_server::PolicyService;
 use stride_proto::pb::{ActRequest, ActResponse, GetPolicyRequest, PolicyVersion, WatchPolicyRequest};
 use stride_proto::tonic::{self, Request, Response, Status};
 use tokio::sync::watch;
-use tokio_stream::Stream;
+use tokio_stream::wrappers::WatchStream;
+use tokio_stream::{Stream, StreamExt as _};
 use tracing::instrument;
 
 use stride_policy::tanh_gaussian::standard_normal;
@@ -114,24 +115,17 @@ impl PolicyService for PolicyGrpc {
         // (an `after = 0` default once hid it, so a subscriber waited for the
         // first publication after update 0; issue 8).
         let mut after = request.get_ref().after_version;
-        let mut rx = self.hub.subscribe();
-        let stream = async_stream_versions(move |tx| async move {
-            loop {
-                let current = rx.borrow_and_update().clone();
-                if let Some(p) = current
-                    && after.is_none_or(|a| p.version.version > a)
-                {
-                    after = Some(p.version.version);
-                    if tx.send(Ok(p.version.clone())).await.is_err() {
-                        return;
-                    }
-                }
-                if rx.changed().await.is_err() {
-                    return;
-                }
-            }
+        // The current version first, then every later one; a subscriber too
+        // slow to see each version gets the newest (a watch keeps one value).
+        let stream = WatchStream::new(self.hub.subscribe()).filter_map(move |current| {
+            let published = current?;
+            let version = published.version.version;
+            after.is_none_or(|a| version > a).then(|| {
+                after = Some(version);
+                Ok(published.version.clone())
+            })
         });
-        Ok(Response::new(stream))
+        Ok(Response::new(Box::pin(stream)))
     }
 
     async fn get_policy(&self, request: Request<GetPolicyRequest>) -> Result<Response<PolicyVersion>, Status> {
@@ -158,17 +152,6 @@ impl PolicyService for PolicyGrpc {
         let action = w.act(&req.obs, req.dt, req.deterministic, &eps).map_err(to_status)?;
         Ok(Response::new(ActResponse { action, act_dim: ad as u32, version: published.version.version }))
     }
-}
-
-/// A stream fed by a spawned task through a small channel.
-fn async_stream_versions<F, Fut>(f: F) -> VersionStream
-where
-    F: FnOnce(tokio::sync::mpsc::Sender<Result<PolicyVersion, Status>>) -> Fut,
-    Fut: std::future::Future<Output = ()> + Send + 'static,
-{
-    let (tx, rx) = tokio::sync::mpsc::channel(4);
-    tokio::spawn(f(tx));
-    Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
 }
 
 #[cfg(test)]

@@ -14,6 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use stride_proto::metric_lines::{ResumeRecord, TrainRecord, finite, to_line};
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::{info, warn};
 
@@ -85,10 +86,7 @@ impl MetricsSink {
         use std::io::Write as _;
         let Some(file) = &mut self.file else { return };
         let time = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
-        let line = serde_json::json!({
-            "kind": "resume", "step": step, "policy_version": version,
-            "last_version_before": last_version, "time": time,
-        });
+        let line = to_line(&ResumeRecord { step, policy_version: version, last_version_before: last_version, time });
         if let Err(e) = writeln!(file, "{line}") {
             warn!(error = %e, "training metrics line not written");
             self.file = None;
@@ -106,13 +104,19 @@ impl MetricsSink {
     ) {
         use std::io::Write as _;
         let Some(file) = &mut self.file else { return };
-        let q: serde_json::Map<String, serde_json::Value> =
-            q_per_dt.iter().map(|(dt, q)| (dt.to_string(), serde_json::json!(q))).collect();
-        let line = serde_json::json!({
-            "kind": "train", "step": step, "td_loss": m.td_loss, "cql_loss": m.cql_loss,
-            "policy_loss": m.policy_loss, "alpha_loss": m.alpha_loss, "alpha": m.alpha,
-            "mean_q": m.mean_q, "mean_q_per_dt": q, "mean_log_pi": m.mean_log_pi,
-            "updates_per_second": rate, "batch_wait_fraction": wait, "policy_version": version,
+        let line = to_line(&TrainRecord {
+            step,
+            td_loss: m.td_loss.map(finite),
+            cql_loss: m.cql_loss.map(finite),
+            policy_loss: finite(m.policy_loss),
+            alpha_loss: finite(m.alpha_loss),
+            alpha: finite(m.alpha),
+            mean_q: finite(m.mean_q),
+            mean_q_per_dt: q_per_dt.iter().map(|(dt, q)| (dt.to_string(), finite(*q))).collect(),
+            mean_log_pi: finite(m.mean_log_pi),
+            updates_per_second: rate,
+            batch_wait_fraction: wait,
+            policy_version: version,
         });
         if let Err(e) = writeln!(file, "{line}") {
             warn!(error = %e, "training metrics line not written");

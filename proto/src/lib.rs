@@ -1,7 +1,8 @@
 //! Every wire contract of stride.
 //!
-//! Crates talk to each other only through the types defined here, so that a
-//! change to a contract is a change to this crate.
+//! Processes talk to each other only through the types defined here (and the
+//! policy's safetensors format, owned by `stride-policy`), so that a change to
+//! a contract is a change to this crate.
 //!
 //! # Layout
 //! - `proto/stride/v1/*.proto` — protobuf messages and gRPC services, compiled by
@@ -17,11 +18,14 @@
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
 //! - [`serving`] — how every stride gRPC server stops (bounded grace).
 //! - [`auth`] — bearer tokens on writes and weights; where a service may listen.
+//! - [`metric_lines`] — the JSONL metric records every process writes and the
+//!   analysis reads.
 
 pub mod auth;
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
+pub mod metric_lines;
 pub mod serving;
 pub mod status;
 pub mod tensor;

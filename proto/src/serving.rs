@@ -54,22 +54,23 @@ mod tests {
     #[tokio::test]
     async fn a_server_that_never_finishes_is_dropped_after_the_grace() {
         let start = std::time::Instant::now();
-        let result: Result<(), std::io::Error> =
-            serve_with_grace(async {}, Duration::from_millis(50), |signal| async {
-                signal.await;
-                // A connection that never closes.
-                std::future::pending::<()>().await;
-                Ok(())
-            })
-            .await;
+        let serve = serve_with_grace(async {}, Duration::from_millis(50), |signal| async {
+            signal.await;
+            // A connection that never closes.
+            std::future::pending::<()>().await;
+            Ok::<(), std::io::Error>(())
+        });
+        let result = tokio::time::timeout(Duration::from_secs(10), serve).await.expect("the grace bounds the stop");
         assert!(result.is_ok());
         assert!(start.elapsed() >= Duration::from_millis(50));
     }
 
     #[tokio::test]
     async fn a_server_that_finishes_returns_its_result() {
+        let serve =
+            serve_with_grace(std::future::pending(), Duration::from_secs(60), |_signal| async { Err("failed") });
         let result: Result<(), &str> =
-            serve_with_grace(std::future::pending(), Duration::from_secs(60), |_signal| async { Err("failed") }).await;
+            tokio::time::timeout(Duration::from_secs(10), serve).await.expect("a failed server returns at once");
         assert_eq!(result, Err("failed"));
     }
 }

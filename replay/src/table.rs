@@ -152,6 +152,13 @@ impl Table {
     pub fn complete_episodes(&self) -> u64 {
         self.complete_episodes
     }
+    /// The undiscounted return of every stored episode that has ended
+    /// (terminal or truncated), oldest first: the behaviour policy's returns
+    /// in a dataset.
+    pub fn finished_returns(&self) -> Vec<f64> {
+        self.episodes.iter().filter(|e| e.end != EpisodeEnd::Open).map(Episode::undiscounted_return).collect()
+    }
+
     /// Episodes evicted so far.
     pub fn evicted_episodes(&self) -> u64 {
         self.evicted_episodes

@@ -10,6 +10,7 @@
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
 //! - [`children_of`], [`zombie_children_of`] — the child processes of a
 //!   process (orphan and reaping checks).
+//! - [`within`], [`ASYNC_TEST_TIMEOUT`] — the overall time limit of an async test.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -20,6 +21,22 @@ use anyhow::{Context, bail};
 use iceoryx2::prelude::*;
 use stride_proto::pb::replay_service_client::ReplayServiceClient;
 use stride_proto::tonic::transport::Channel;
+
+/// The overall limit of each async test: generous for two busy cores, so that
+/// only a hang reaches it.
+pub const ASYNC_TEST_TIMEOUT: Duration = Duration::from_secs(420);
+
+/// Runs an async test body with an overall time limit: a test that hangs fails
+/// (naming the limit) and drops its children, instead of blocking the suite.
+pub async fn within<T>(
+    limit: Duration,
+    body: impl std::future::Future<Output = anyhow::Result<T>>,
+) -> anyhow::Result<T> {
+    match tokio::time::timeout(limit, body).await {
+        Ok(result) => result,
+        Err(_) => bail!("the test did not finish within {limit:?}"),
+    }
+}
 
 /// The `stride` binary built by `cargo test --workspace` (the deploy package's
 /// integration tests make cargo build it); `STRIDE_BIN` overrides.

@@ -43,64 +43,67 @@ fn insert(chunk: Chunk, token: Option<&BearerToken>) -> Request<tokio_stream::It
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_token_holders_write_and_read_weights() -> anyhow::Result<()> {
-    tokio::time::timeout(Duration::from_secs(120), async {
-        let dir = tempfile::tempdir()?;
-        let token_file = dir.path().join("token");
-        std::fs::write(&token_file, "correct-horse-battery-staple\n")?;
-        let token = BearerToken::from_file(&token_file)?;
-        let wrong = BearerToken::new("incorrect-horse-battery-staple").map_err(anyhow::Error::msg)?;
-        let token_arg = token_file.to_str().unwrap();
-        let prefix = unique_prefix("auth");
-        let (mut replay, addr) = start_service(
-            "replay",
-            dir.path(),
-            &["replay", "--service-prefix", &prefix, "--min-size", "16", "--token-file", token_arg],
-        )?;
-        let mut client = connect_replay(&addr).await?;
-        for (request_token, name) in [(None, "missing"), (Some(&wrong), "wrong")] {
-            let err = client.insert(insert(episode(1), request_token)).await.unwrap_err();
-            assert_eq!(err.code(), Code::Unauthenticated, "{name} token: {err:?}");
-        }
-        let info = client.info(pb::InfoRequest {}).await?.into_inner();
-        assert!(info.tables.is_empty() && info.accepted_chunks == 0, "nothing stored: {info:?}");
-        assert_eq!(info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map(|r| r.count), Some(2));
-        let ack = client.insert(insert(episode(1), Some(&token))).await?.into_inner();
-        assert_eq!(ack.accepted, 1);
-
-        // The learner's weights are for token holders too.
-        let config = dir.path().join("learner.toml");
-        std::fs::write(
-            &config,
-            format!(
-                "replay = \"http://{addr}\"\nhidden = [8, 8]\nbatch_size = 16\nupdates = 50\npublish_every = 50\n\
-                 token_file = \"{}\"\n",
-                token_file.display()
-            ),
-        )?;
-        let (mut learner, learner_addr) =
-            start_service("learner", dir.path(), &["learner", "--config", config.to_str().unwrap()])?;
-        let mut policy = PolicyServiceClient::connect(format!("http://{learner_addr}")).await?;
-        let err = policy.get_policy(GetPolicyRequest {}).await.unwrap_err();
-        assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
-        let deadline = std::time::Instant::now() + Duration::from_secs(60);
-        loop {
-            let mut request = Request::new(GetPolicyRequest {});
-            token.attach(&mut request);
-            match policy.get_policy(request).await {
-                Ok(_) => break,
-                Err(status) if status.code() == Code::FailedPrecondition => {
-                    anyhow::ensure!(std::time::Instant::now() < deadline, "{}", learner.log());
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
-                Err(status) => anyhow::bail!("{status:?}"),
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        tokio::time::timeout(Duration::from_secs(120), async {
+            let dir = tempfile::tempdir()?;
+            let token_file = dir.path().join("token");
+            std::fs::write(&token_file, "correct-horse-battery-staple\n")?;
+            let token = BearerToken::from_file(&token_file)?;
+            let wrong = BearerToken::new("incorrect-horse-battery-staple").map_err(anyhow::Error::msg)?;
+            let token_arg = token_file.to_str().unwrap();
+            let prefix = unique_prefix("auth");
+            let (mut replay, addr) = start_service(
+                "replay",
+                dir.path(),
+                &["replay", "--service-prefix", &prefix, "--min-size", "16", "--token-file", token_arg],
+            )?;
+            let mut client = connect_replay(&addr).await?;
+            for (request_token, name) in [(None, "missing"), (Some(&wrong), "wrong")] {
+                let err = client.insert(insert(episode(1), request_token)).await.unwrap_err();
+                assert_eq!(err.code(), Code::Unauthenticated, "{name} token: {err:?}");
             }
-        }
-        drop((client, policy));
-        assert!(learner.terminate(Duration::from_secs(20))?.success());
-        assert!(replay.terminate(Duration::from_secs(20))?.success());
-        Ok(())
+            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            assert!(info.tables.is_empty() && info.accepted_chunks == 0, "nothing stored: {info:?}");
+            assert_eq!(info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map(|r| r.count), Some(2));
+            let ack = client.insert(insert(episode(1), Some(&token))).await?.into_inner();
+            assert_eq!(ack.accepted, 1);
+
+            // The learner's weights are for token holders too.
+            let config = dir.path().join("learner.toml");
+            std::fs::write(
+                &config,
+                format!(
+                    "replay = \"http://{addr}\"\nhidden = [8, 8]\nbatch_size = 16\nupdates = 50\npublish_every = 50\n\
+                     token_file = \"{}\"\n",
+                    token_file.display()
+                ),
+            )?;
+            let (mut learner, learner_addr) =
+                start_service("learner", dir.path(), &["learner", "--config", config.to_str().unwrap()])?;
+            let mut policy = PolicyServiceClient::connect(format!("http://{learner_addr}")).await?;
+            let err = policy.get_policy(GetPolicyRequest {}).await.unwrap_err();
+            assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
+            let deadline = std::time::Instant::now() + Duration::from_secs(60);
+            loop {
+                let mut request = Request::new(GetPolicyRequest {});
+                token.attach(&mut request);
+                match policy.get_policy(request).await {
+                    Ok(_) => break,
+                    Err(status) if status.code() == Code::FailedPrecondition => {
+                        anyhow::ensure!(std::time::Instant::now() < deadline, "{}", learner.log());
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                    }
+                    Err(status) => anyhow::bail!("{status:?}"),
+                }
+            }
+            drop((client, policy));
+            assert!(learner.terminate(Duration::from_secs(20))?.success());
+            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            Ok(())
+        })
+        .await?
     })
-    .await?
+    .await
 }
 
 #[test]
@@ -122,68 +125,71 @@ fn a_non_loopback_address_needs_insecure() -> anyhow::Result<()> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn over_tls_with_a_token_a_remote_actor_publishes() -> anyhow::Result<()> {
-    tokio::time::timeout(Duration::from_secs(120), async {
-        let dir = tempfile::tempdir()?;
-        let rcgen::CertifiedKey { cert, signing_key } =
-            rcgen::generate_simple_self_signed(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])?;
-        let (cert_path, key_path, token_path) =
-            (dir.path().join("cert.pem"), dir.path().join("key.pem"), dir.path().join("token"));
-        std::fs::write(&cert_path, cert.pem())?;
-        std::fs::write(&key_path, signing_key.serialize_pem())?;
-        std::fs::write(&token_path, "a-token-for-the-tls-test")?;
-        let (cert_arg, key_arg, token_arg) =
-            (cert_path.to_str().unwrap(), key_path.to_str().unwrap(), token_path.to_str().unwrap());
-        let prefix = unique_prefix("tls");
-        let replay_args = [
-            "replay",
-            "--service-prefix",
-            &prefix,
-            "--no-shm",
-            "--tls-cert",
-            cert_arg,
-            "--tls-key",
-            key_arg,
-            "--token-file",
-            token_arg,
-        ];
-        let (mut replay, addr) = start_service("replay", dir.path(), &replay_args)?;
-        let url = format!("https://{addr}");
-        let channel = stride_proto::auth::client_endpoint(&url, Some(&cert_path))?.connect().await?;
-        let mut client = stride_proto::pb::replay_service_client::ReplayServiceClient::new(channel);
-        let err = client.insert(insert(episode(1), None)).await.unwrap_err();
-        assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
-        // A plain-text client cannot even talk to it.
-        let plain =
-            stride_proto::pb::replay_service_client::ReplayServiceClient::connect(format!("http://{addr}")).await;
-        if let Ok(mut plain) = plain {
-            assert!(plain.info(pb::InfoRequest {}).await.is_err(), "plain text answered over TLS");
-        }
-        // A remote actor with the CA and the token.
-        let log = dir.path().join("actor.log");
-        let args = [
-            "actor",
-            "--actor-id",
-            "4",
-            "--dt",
-            "0.01",
-            "--seed",
-            "2",
-            "--episodes",
-            "2",
-            "--replay",
-            &url,
-            "--tls-ca",
-            cert_arg,
-            "--token-file",
-            token_arg,
-        ];
-        let mut actor = ChildGuard::spawn("actor", &args, &log)?;
-        assert!(actor.wait(Duration::from_secs(60))?.success(), "{}", actor.log());
-        let info = client.info(pb::InfoRequest {}).await?.into_inner();
-        assert_eq!(info.tables.iter().map(|t| t.complete_episodes).sum::<u64>(), 2, "{info:?}");
-        drop(client);
-        assert!(replay.terminate(Duration::from_secs(20))?.success());
-        Ok(())
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        tokio::time::timeout(Duration::from_secs(120), async {
+            let dir = tempfile::tempdir()?;
+            let rcgen::CertifiedKey { cert, signing_key } =
+                rcgen::generate_simple_self_signed(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])?;
+            let (cert_path, key_path, token_path) =
+                (dir.path().join("cert.pem"), dir.path().join("key.pem"), dir.path().join("token"));
+            std::fs::write(&cert_path, cert.pem())?;
+            std::fs::write(&key_path, signing_key.serialize_pem())?;
+            std::fs::write(&token_path, "a-token-for-the-tls-test")?;
+            let (cert_arg, key_arg, token_arg) =
+                (cert_path.to_str().unwrap(), key_path.to_str().unwrap(), token_path.to_str().unwrap());
+            let prefix = unique_prefix("tls");
+            let replay_args = [
+                "replay",
+                "--service-prefix",
+                &prefix,
+                "--no-shm",
+                "--tls-cert",
+                cert_arg,
+                "--tls-key",
+                key_arg,
+                "--token-file",
+                token_arg,
+            ];
+            let (mut replay, addr) = start_service("replay", dir.path(), &replay_args)?;
+            let url = format!("https://{addr}");
+            let channel = stride_proto::auth::client_endpoint(&url, Some(&cert_path))?.connect().await?;
+            let mut client = stride_proto::pb::replay_service_client::ReplayServiceClient::new(channel);
+            let err = client.insert(insert(episode(1), None)).await.unwrap_err();
+            assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
+            // A plain-text client cannot even talk to it.
+            let plain =
+                stride_proto::pb::replay_service_client::ReplayServiceClient::connect(format!("http://{addr}")).await;
+            if let Ok(mut plain) = plain {
+                assert!(plain.info(pb::InfoRequest {}).await.is_err(), "plain text answered over TLS");
+            }
+            // A remote actor with the CA and the token.
+            let log = dir.path().join("actor.log");
+            let args = [
+                "actor",
+                "--actor-id",
+                "4",
+                "--dt",
+                "0.01",
+                "--seed",
+                "2",
+                "--episodes",
+                "2",
+                "--replay",
+                &url,
+                "--tls-ca",
+                cert_arg,
+                "--token-file",
+                token_arg,
+            ];
+            let mut actor = ChildGuard::spawn("actor", &args, &log)?;
+            assert!(actor.wait(Duration::from_secs(60))?.success(), "{}", actor.log());
+            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            assert_eq!(info.tables.iter().map(|t| t.complete_episodes).sum::<u64>(), 2, "{info:?}");
+            drop(client);
+            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            Ok(())
+        })
+        .await?
     })
-    .await?
+    .await
 }

@@ -158,39 +158,44 @@ fn insert_chunk(seq: u64) -> Chunk {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_insert_reply_means_the_chunks_survive_kill_9() -> anyhow::Result<()> {
-    tokio::time::timeout(Duration::from_secs(120), async {
-        let dir = tempfile::tempdir()?;
-        let record = dir.path().join("rec");
-        let prefix = unique_prefix("durable-insert");
-        let (mut replay, addr) = start_service(
-            "replay",
-            dir.path(),
-            &["replay", "--service-prefix", &prefix, "--no-shm", "--record-dir", record.to_str().unwrap()],
-        )?;
-        let mut client = stride_tests::connect_replay(&addr).await?;
-        // Many small inserts, each acknowledged; then kill -9 at once.
-        let mut acked = 0u64;
-        for batch in 0..40u64 {
-            let chunks: Vec<Chunk> = (batch * 5..batch * 5 + 5).map(insert_chunk).collect();
-            let ack = client.insert(tokio_stream::iter(chunks)).await?.into_inner();
-            assert_eq!(ack.accepted, 5, "{ack:?}");
-            acked += 5;
-        }
-        Command::new("kill").arg("-KILL").arg(replay.pid().expect("running").to_string()).status()?;
-        let _ = replay.wait(Duration::from_secs(10))?;
-        // Read the segment back with the mcap library alone: every acked chunk is there, once.
-        let mut sequences = Vec::new();
-        for entry in std::fs::read_dir(&record)? {
-            let bytes = std::fs::read(entry?.path())?;
-            for message in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())? {
-                let Ok(message) = message else { break };
-                let chunk: Chunk = prost::Message::decode(message.data.as_ref())?;
-                sequences.push(chunk.sequence);
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        tokio::time::timeout(Duration::from_secs(120), async {
+            let dir = tempfile::tempdir()?;
+            let record = dir.path().join("rec");
+            let prefix = unique_prefix("durable-insert");
+            let (mut replay, addr) = start_service(
+                "replay",
+                dir.path(),
+                &["replay", "--service-prefix", &prefix, "--no-shm", "--record-dir", record.to_str().unwrap()],
+            )?;
+            let mut client = stride_tests::connect_replay(&addr).await?;
+            // Many small inserts, each acknowledged; then kill -9 at once.
+            let mut acked = 0u64;
+            for batch in 0..40u64 {
+                let chunks: Vec<Chunk> = (batch * 5..batch * 5 + 5).map(insert_chunk).collect();
+                let ack = client.insert(tokio_stream::iter(chunks)).await?.into_inner();
+                assert_eq!(ack.accepted, 5, "{ack:?}");
+                acked += 5;
             }
-        }
-        sequences.sort_unstable();
-        assert_eq!(sequences, (0..acked).collect::<Vec<_>>(), "every acknowledged chunk, once");
-        Ok(())
+            Command::new("kill").arg("-KILL").arg(replay.pid().expect("running").to_string()).status()?;
+            let _ = replay.wait(Duration::from_secs(10))?;
+            // Read the segment back with the mcap library alone: every acked chunk is there, once.
+            let mut sequences = Vec::new();
+            for entry in std::fs::read_dir(&record)? {
+                let bytes = std::fs::read(entry?.path())?;
+                for message in
+                    mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())?
+                {
+                    let Ok(message) = message else { break };
+                    let chunk: Chunk = prost::Message::decode(message.data.as_ref())?;
+                    sequences.push(chunk.sequence);
+                }
+            }
+            sequences.sort_unstable();
+            assert_eq!(sequences, (0..acked).collect::<Vec<_>>(), "every acknowledged chunk, once");
+            Ok(())
+        })
+        .await?
     })
-    .await?
+    .await
 }

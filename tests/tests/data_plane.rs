@@ -103,79 +103,105 @@ fn table_counts(info: &pb::ReplayInfo) -> Vec<(String, u64, u64, u64, u64)> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result<()> {
-    let dir = tempfile::tempdir()?;
-    let prefix = unique_prefix("data-plane");
-    let data = dir.path().join("data");
-    let (mut replay, addr) = start_service(
-        "replay",
-        dir.path(),
-        &["replay", "--service-prefix", &prefix, "--record-dir", data.to_str().unwrap(), "--min-size", "64"],
-    )?;
-    let mut client = connect_replay(&addr).await?;
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("data-plane");
+        let data = dir.path().join("data");
+        let (mut replay, addr) = start_service(
+            "replay",
+            dir.path(),
+            &["replay", "--service-prefix", &prefix, "--record-dir", data.to_str().unwrap(), "--min-size", "64"],
+        )?;
+        let mut client = connect_replay(&addr).await?;
 
-    let mut actors = Vec::new();
-    for (i, dt) in DTS.iter().enumerate() {
-        let (id, seed, dt) = (i.to_string(), (40 + i).to_string(), dt.to_string());
-        let args =
-            ["actor", "--actor-id", &id, "--dt", &dt, "--seed", &seed, "--episodes", "2", "--service-prefix", &prefix];
-        actors.push(ChildGuard::spawn(&format!("actor-{i}"), &args, &dir.path().join(format!("actor-{i}.log")))?);
-    }
-    for actor in &mut actors {
-        let status = actor.wait(Duration::from_secs(120))?;
-        assert!(status.success(), "actor failed: {}", actor.log());
-    }
-    // Every actor has exited; wait until the replay has stored all their episodes.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let live_info = loop {
-        let info = client.info(pb::InfoRequest {}).await?.into_inner();
-        let complete = info.tables.iter().filter(|t| t.complete_episodes == EPISODES).count();
-        if complete == DTS.len() {
-            break info;
+        let mut actors = Vec::new();
+        for (i, dt) in DTS.iter().enumerate() {
+            let (id, seed, dt) = (i.to_string(), (40 + i).to_string(), dt.to_string());
+            let args = [
+                "actor",
+                "--actor-id",
+                &id,
+                "--dt",
+                &dt,
+                "--seed",
+                &seed,
+                "--episodes",
+                "2",
+                "--service-prefix",
+                &prefix,
+            ];
+            actors.push(ChildGuard::spawn(&format!("actor-{i}"), &args, &dir.path().join(format!("actor-{i}.log")))?);
         }
-        anyhow::ensure!(Instant::now() < deadline, "replay did not store every episode: {info:?}\n{}", replay.log());
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
-    for t in &live_info.tables {
-        let steps = (EPISODE_SECONDS / t.dt).round() as u64;
-        assert_eq!(t.transitions, EPISODES * steps, "δt {}: no transition lost", t.dt);
-    }
-    assert!(live_info.actors.iter().all(|a| a.sequence_gaps == 0));
-    assert!(live_info.rejected.is_empty(), "{:?}", live_info.rejected);
+        for actor in &mut actors {
+            let status = actor.wait(Duration::from_secs(120))?;
+            assert!(status.success(), "actor failed: {}", actor.log());
+        }
+        // Every actor has exited; wait until the replay has stored all their episodes.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let live_info = loop {
+            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            let complete = info.tables.iter().filter(|t| t.complete_episodes == EPISODES).count();
+            if complete == DTS.len() {
+                break info;
+            }
+            anyhow::ensure!(
+                Instant::now() < deadline,
+                "replay did not store every episode: {info:?}\n{}",
+                replay.log()
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        for t in &live_info.tables {
+            let steps = (EPISODE_SECONDS / t.dt).round() as u64;
+            assert_eq!(t.transitions, EPISODES * steps, "δt {}: no transition lost", t.dt);
+        }
+        assert!(live_info.actors.iter().all(|a| a.sequence_gaps == 0));
+        assert!(live_info.rejected.is_empty(), "{:?}", live_info.rejected);
 
-    let request =
-        pb::SampleRequest { batch_size: 768, mode: SampleMode::Adaptive as i32, seed: Some(11), ..Default::default() };
-    let live_batch = client.sample(request.clone()).await?.into_inner();
-    drop(client);
+        let request = pb::SampleRequest {
+            batch_size: 768,
+            mode: SampleMode::Adaptive as i32,
+            seed: Some(11),
+            ..Default::default()
+        };
+        let live_batch = client.sample(request.clone()).await?.into_inner();
+        drop(client);
 
-    let status = replay.terminate(Duration::from_secs(20))?;
-    assert!(status.success(), "replay stopped cleanly: {}", replay.log());
-    assert!(services_with_prefix(&prefix).is_empty(), "iceoryx2 services left: {:?}", services_with_prefix(&prefix));
+        let status = replay.terminate(Duration::from_secs(20))?;
+        assert!(status.success(), "replay stopped cleanly: {}", replay.log());
+        assert!(
+            services_with_prefix(&prefix).is_empty(),
+            "iceoryx2 services left: {:?}",
+            services_with_prefix(&prefix)
+        );
 
-    let trajectories = read_segments(&data)?;
-    assert_eq!(trajectories.len(), DTS.len() * EPISODES as usize);
-    check_batch(&live_batch, &trajectories)?;
+        let trajectories = read_segments(&data)?;
+        assert_eq!(trajectories.len(), DTS.len() * EPISODES as usize);
+        check_batch(&live_batch, &trajectories)?;
 
-    // A new replay serving the recording alone has the same tables.
-    let pattern = format!("{}/*.mcap", data.display());
-    let (mut offline, addr2) =
-        start_service("replay-offline", dir.path(), &["replay", "--no-shm", "--load", &pattern])?;
-    let mut client2 = connect_replay(&addr2).await?;
-    let offline_info = client2.info(pb::InfoRequest {}).await?.into_inner();
-    assert_eq!(table_counts(&offline_info), table_counts(&live_info));
-    let offline_batch = client2.sample(request.clone()).await?.into_inner();
-    check_batch(&offline_batch, &trajectories)?;
+        // A new replay serving the recording alone has the same tables.
+        let pattern = format!("{}/*.mcap", data.display());
+        let (mut offline, addr2) =
+            start_service("replay-offline", dir.path(), &["replay", "--no-shm", "--load", &pattern])?;
+        let mut client2 = connect_replay(&addr2).await?;
+        let offline_info = client2.info(pb::InfoRequest {}).await?.into_inner();
+        assert_eq!(table_counts(&offline_info), table_counts(&live_info));
+        let offline_batch = client2.sample(request.clone()).await?.into_inner();
+        check_batch(&offline_batch, &trajectories)?;
 
-    // A stream keeps delivering correct batches; the server counts the rows.
-    let mut stream =
-        client2.sample_stream(pb::SampleRequest { prefetch: 2, seed: Some(12), ..request }).await?.into_inner();
-    for _ in 0..5 {
-        let batch = stream.message().await?.context("stream ended early")?;
-        check_batch(&batch, &trajectories)?;
-    }
-    drop(stream);
-    let served = client2.info(pb::InfoRequest {}).await?.into_inner().samples_served;
-    assert!(served >= 768 * 6, "rows served {served}");
-    drop(client2);
-    assert!(offline.terminate(Duration::from_secs(20))?.success());
-    Ok(())
+        // A stream keeps delivering correct batches; the server counts the rows.
+        let mut stream =
+            client2.sample_stream(pb::SampleRequest { prefetch: 2, seed: Some(12), ..request }).await?.into_inner();
+        for _ in 0..5 {
+            let batch = stream.message().await?.context("stream ended early")?;
+            check_batch(&batch, &trajectories)?;
+        }
+        drop(stream);
+        let served = client2.info(pb::InfoRequest {}).await?.into_inner().samples_served;
+        assert!(served >= 768 * 6, "rows served {served}");
+        drop(client2);
+        assert!(offline.terminate(Duration::from_secs(20))?.success());
+        Ok(())
+    })
+    .await
 }

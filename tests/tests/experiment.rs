@@ -65,12 +65,23 @@ fn a_tiny_experiment_produces_the_table_and_every_figure_and_resumes() -> anyhow
     let log = first.log();
     assert!(status.success(), "{log}");
 
-    // The table: both methods, every δt and the average, with the normalization stated.
-    let results = std::fs::read_to_string(exp.join("results.md"))?;
-    for needle in ["Naive mixing", "Adaptive N-step", "0.02", "0.01", "0.005", "Average"] {
-        assert!(results.contains(needle), "`{needle}` missing from results.md:\n{results}");
+    // The results: both methods, one seed each, a finite normalized score at every δt.
+    assert!(exp.join("results.md").exists());
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(exp.join("results.json"))?)?;
+    assert_eq!(json["methods"].as_array().map(Vec::len), Some(2), "{json}");
+    let results = stride_analysis::analyse_experiment(&exp)?;
+    for method in ["naive", "adaptive"] {
+        let m = results.method(method).unwrap_or_else(|| panic!("{method} missing"));
+        assert_eq!(m.seeds, [0], "{method}");
+        let mut dts: Vec<f64> = m.per_dt.iter().map(|c| c.dt.seconds()).collect();
+        dts.sort_by(f64::total_cmp);
+        assert_eq!(dts, [0.005, 0.01, 0.02], "{method}");
+        for cell in &m.per_dt {
+            assert_eq!(cell.summary.n, 1, "{method} {:?}", cell.dt);
+            assert!(cell.summary.mean.is_finite(), "{method} {:?}: {:?}", cell.dt, cell.summary);
+        }
+        assert!(m.average.mean.is_finite(), "{method}: {:?}", m.average);
     }
-    assert!(exp.join("results.json").exists());
     for figure in FIGURES {
         assert!(is_png(&exp.join("figures").join(figure)), "{figure} missing or not a PNG");
     }

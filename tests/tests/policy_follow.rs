@@ -6,6 +6,7 @@
 
 use std::time::{Duration, Instant};
 
+use stride_proto::metric_lines::{EpisodeRecord, read_records};
 use stride_tests::{ChildGuard, start_service, unique_prefix};
 
 /// An evaluator config following `learner` at δt 0.01 with `metrics`.
@@ -72,8 +73,9 @@ fn an_evaluator_waits_for_a_live_learner_that_has_not_published_yet() -> anyhow:
     assert!(actor.wait(Duration::from_secs(120))?.success(), "{}", actor.log());
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
-        let played = std::fs::read_to_string(&metrics).unwrap_or_default();
-        if played.contains("\"policy_version\":4") {
+        let played: Vec<Option<u64>> =
+            read_records::<EpisodeRecord>(&metrics)?.into_iter().map(|e| e.policy_version).collect();
+        if played.contains(&Some(4)) {
             break;
         }
         anyhow::ensure!(
@@ -81,7 +83,7 @@ fn an_evaluator_waits_for_a_live_learner_that_has_not_published_yet() -> anyhow:
             "evaluator exited:\n{}",
             eval.log()
         );
-        anyhow::ensure!(Instant::now() < deadline, "versions played:\n{played}\nevaluator:\n{}", eval.log());
+        anyhow::ensure!(Instant::now() < deadline, "versions played: {played:?}\nevaluator:\n{}", eval.log());
     }
     Ok(())
 }

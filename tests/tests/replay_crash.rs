@@ -58,12 +58,12 @@ async fn accepted(addr: &str) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_9_of_the_replay_loses_and_duplicates_nothing_over_iceoryx2() -> anyhow::Result<()> {
-    crash_twice(false).await
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async { crash_twice(false).await }).await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_9_of_the_replay_loses_and_duplicates_nothing_over_insert() -> anyhow::Result<()> {
-    crash_twice(true).await
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async { crash_twice(true).await }).await
 }
 
 async fn crash_twice(over_insert: bool) -> anyhow::Result<()> {

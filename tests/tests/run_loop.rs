@@ -6,7 +6,14 @@
 
 use std::time::{Duration, Instant};
 
+use stride_deploy::run_result::RunResult;
+use stride_proto::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord, read_records};
 use stride_tests::{ChildGuard, children_of, services_with_prefix, zombie_children_of};
+
+/// The policy versions an evaluator played, in order.
+fn versions_played(path: &std::path::Path) -> anyhow::Result<Vec<Option<u64>>> {
+    Ok(read_records::<EpisodeRecord>(path)?.into_iter().map(|e| e.policy_version).collect())
+}
 
 /// Waits until `pid` has no zombie child (an exited child the supervisor has
 /// not reaped); the supervisor polls every child several times a second.
@@ -75,20 +82,28 @@ fn the_default_loop_runs_small() -> anyhow::Result<()> {
     let status = run.wait(Duration::from_secs(300))?;
     let log = run.log();
     assert!(status.success(), "{log}");
-    for dt in ["0.02", "0.01", "0.005"] {
-        assert!(log.lines().any(|l| l.trim_start().starts_with(dt) && l.contains("ep)")), "no row for δt {dt}:\n{log}");
+    let result = RunResult::read(&run_dir)?;
+    assert_eq!(result.final_version, 3, "final version 300 / 100 = 3:\n{log}");
+    assert_eq!(result.per_dt.iter().map(|r| r.dt).collect::<Vec<_>>(), [0.02, 0.01, 0.005]);
+    for row in &result.per_dt {
+        // Two evaluation episodes of the final version and of the random policy, every
+        // behaviour episode; sparse rewards are 100·δt per upright step, never negative.
+        assert_eq!((row.learned.episodes, row.random.episodes), (2, 2), "{row:?}");
+        assert!(row.behaviour.episodes >= 1, "{row:?}");
+        for mean in [row.behaviour.mean, row.random.mean, row.learned.mean] {
+            assert!(mean.is_some_and(|m| m.is_finite() && m >= 0.0), "{row:?}");
+        }
     }
-    assert!(log.contains("CQL adaptive v3"), "final version 300 / 100 = 3:\n{log}");
     assert!(run_dir.join("checkpoints/checkpoint.safetensors").exists());
-    let metrics = std::fs::read_to_string(run_dir.join("learner-metrics.jsonl"))?;
-    assert_eq!(metrics.lines().count(), 3);
+    let train = read_records::<TrainRecord>(&run_dir.join("learner-metrics.jsonl"))?;
+    assert_eq!(train.iter().map(|t| t.step).collect::<Vec<_>>(), [100, 200, 300], "one line per 100 updates");
     for id in 0..3 {
-        let eval = std::fs::read_to_string(run_dir.join(format!("eval-{id}.jsonl")))?;
-        assert!(eval.contains("\"policy_version\":3"), "evaluator {id} played the final version");
+        let played = versions_played(&run_dir.join(format!("eval-{id}.jsonl")))?;
+        assert!(played.contains(&Some(3)), "evaluator {id} played the final version: {played:?}");
     }
-    let grid = std::fs::read_to_string(run_dir.join("q-grid.jsonl"))?;
-    assert_eq!(grid.lines().count(), 3, "one Q grid per δt from the final checkpoint");
-    assert!(grid.lines().all(|l| l.contains("\"step\":300")), "{grid}");
+    let grids = read_records::<QGridRecord>(&run_dir.join("q-grid.jsonl"))?;
+    assert_eq!(grids.len(), 3, "one Q grid per δt from the final checkpoint");
+    assert!(grids.iter().all(|g| g.step == 300 && g.check().is_ok()), "{grids:?}");
     assert!(services_with_prefix(&format!("stride/run-{pid}")).is_empty());
     Ok(())
 }
@@ -126,12 +141,12 @@ fn a_learner_that_publishes_only_at_its_end_is_still_evaluated() -> anyhow::Resu
     let status = run.wait(Duration::from_secs(300))?;
     let log = run.log();
     assert!(status.success(), "{log}");
-    assert!(log.contains("CQL adaptive v1"), "{log}");
+    assert_eq!(RunResult::read(&run_dir)?.final_version, 1, "{log}");
     for id in 0..3 {
-        let eval = std::fs::read_to_string(run_dir.join(format!("eval-{id}.jsonl")))?;
-        let final_episodes = eval.lines().filter(|l| l.contains("\"policy_version\":1,")).count();
-        assert_eq!(final_episodes, 2, "evaluator {id} played the final version twice:\n{eval}");
-        assert!(eval.contains("\"policy_version\":0,"), "evaluator {id} played version 0 while waiting:\n{eval}");
+        let played = versions_played(&run_dir.join(format!("eval-{id}.jsonl")))?;
+        let final_episodes = played.iter().filter(|v| **v == Some(1)).count();
+        assert_eq!(final_episodes, 2, "evaluator {id} played the final version twice: {played:?}");
+        assert!(played.contains(&Some(0)), "evaluator {id} played version 0 while waiting: {played:?}");
     }
     assert!(children_of(pid).is_empty());
     Ok(())

@@ -2,9 +2,9 @@
 //!
 //! A behaviour policy maps an observation to an action within the env's bounds.
 //! Offline RL needs data with both competence and diversity, so policies are
-//! composed: a base policy (scripted expert, uniform random, later a learned
-//! one) optionally wrapped in [`Noisy`], which adds Ornstein–Uhlenbeck torque
-//! noise, ε-random steps and random segments.
+//! composed: a base policy (scripted expert, uniform random, or the learner's
+//! latest version) optionally wrapped in [`Noisy`], which adds Ornstein–Uhlenbeck
+//! torque noise, ε-random steps and random segments.
 //!
 //! # Layout
 //! - [`BehaviourPolicy`] — the trait the actor loop calls.
@@ -12,7 +12,8 @@
 //! - [`scripted`] — energy swing-up plus LQR/PD balance for the pendulum.
 //! - [`random`] — uniform actions in the bounds.
 //! - [`noise`] — OU noise, ε-random and random segments, and the [`Noisy`] wrapper.
-//! - [`learned`] — the [`PolicySource`] seam a learner will fill.
+//! - [`learned`] — the learner's policy: [`PolicyWatch`] follows its
+//!   `WatchPolicy` stream and is the [`PolicySource`] of [`LearnedPolicy`]s.
 
 pub mod learned;
 pub mod noise;

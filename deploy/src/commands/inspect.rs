@@ -5,7 +5,6 @@ use std::fmt::Write as _;
 
 use stride_proto::ChunkView;
 use stride_replay::dataset::{self, LoadStats};
-use stride_replay::table::EpisodeEnd;
 use stride_replay::{IngestOutcome, ReplayStore};
 
 use crate::cli::InspectArgs;
@@ -54,8 +53,7 @@ pub fn report(store: &ReplayStore, stats: &LoadStats, rejected: u64) -> String {
         "topic", "dt [s]", "episodes", "complete", "transitions", "return", "std", "min", "max"
     );
     for table in store.tables() {
-        let returns: Vec<f64> =
-            table.episodes().iter().filter(|e| e.end != EpisodeEnd::Open).map(|e| e.undiscounted_return()).collect();
+        let returns = table.finished_returns();
         let (mean, std, min, max) = moments(&returns);
         let _ = writeln!(
             out,

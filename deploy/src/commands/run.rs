@@ -1,14 +1,17 @@
-//! `stride run`: one replay and one actor per δt as separate OS processes from
-//! one config, a live per-δt progress table, and a clean stop.
+//! `stride run`: the whole loop from one config, each service its own OS process.
 //!
 //! The replay starts first and reports its address through a ready file; actors
-//! start once it serves. When every actor has spent its episode budget the
-//! replay is stopped (SIGTERM: it closes its MCAP segments) and the final table
-//! is printed. Ctrl-C or SIGTERM stops everything; children are killed on any
-//! error path by the [`Supervisor`]'s drop.
+//! start once it serves (or, offline, the replay loads a dataset) and collect
+//! with a live per-δt progress table. With a `[learner]` section, a learner
+//! then trains on the data while one evaluator per δt follows its versions
+//! (and, online, the collection actors keep adding data with its policy); the
+//! final version is compared with the behaviour and random policies per δt,
+//! printed as a table and written to `result.json` ([`crate::run_result`]).
+//! Last, the actors and then the replay are stopped (SIGTERM: it closes its
+//! MCAP segments). Ctrl-C or SIGTERM stops everything; children are killed on
+//! any error path by the [`Supervisor`]'s drop.
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
@@ -23,6 +26,7 @@ use crate::cli::RunArgs;
 use crate::commands::emit;
 use crate::launch::{self, EvaluationPlan, Launch, episode_records};
 use crate::run_config::RunConfig;
+use crate::run_result::{DtResult, MeanReturn, RunResult};
 use crate::supervisor::{GRACE, Supervisor};
 use crate::{shutdown, summary};
 
@@ -86,20 +90,19 @@ impl Progress {
     }
 }
 
-/// Mean `return` of the JSON lines in `path` (per-episode actor metrics),
-/// restricted to `version` if given; also the number of episodes used.
-fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> (f64, usize) {
-    let mut returns: Vec<f64> = episode_records(path)
+/// Mean return of the episode records in `path`, restricted to `version` if
+/// given, over the `last` episodes if given.
+fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> anyhow::Result<MeanReturn> {
+    let mut returns: Vec<f64> = episode_records(path)?
         .into_iter()
-        .filter(|v| version.is_none_or(|want| v["policy_version"].as_u64() == Some(want)))
-        .filter_map(|v| v["return"].as_f64())
+        .filter(|e| version.is_none_or(|want| e.policy_version == Some(want)))
+        .map(|e| e.episode_return)
         .collect();
     if let Some(n) = last {
         let skip = returns.len().saturating_sub(n);
         returns.drain(..skip);
     }
-    let n = returns.len();
-    (if n == 0 { f64::NAN } else { returns.iter().sum::<f64>() / n as f64 }, n)
+    Ok(MeanReturn::of(&returns))
 }
 
 /// Trains the learner on the collected data while evaluators follow it, then
@@ -162,23 +165,11 @@ fn train_and_evaluate(
         rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
     }
     // Offline mode: the behaviour policy's returns are the dataset's episodes.
-    let dataset_returns: Vec<(f64, f64, usize)> = if config.dataset.is_empty() {
+    let dataset_returns: Vec<(f64, MeanReturn)> = if config.dataset.is_empty() {
         Vec::new()
     } else {
         let (store, _, _) = crate::commands::inspect::load(&config.dataset, false)?;
-        store
-            .tables()
-            .iter()
-            .map(|t| {
-                let r: Vec<f64> = t
-                    .episodes()
-                    .iter()
-                    .filter(|e| e.end != stride_replay::table::EpisodeEnd::Open)
-                    .map(|e| e.undiscounted_return())
-                    .collect();
-                (t.key().dt, r.iter().sum::<f64>() / r.len().max(1) as f64, r.len())
-            })
-            .collect()
+        store.tables().iter().map(|t| (t.key().dt, MeanReturn::of(&t.finished_returns()))).collect()
     };
 
     let bar = if std::io::stderr().is_terminal() { ProgressBar::new(learner.updates) } else { ProgressBar::hidden() };
@@ -196,31 +187,23 @@ fn train_and_evaluate(
     write_pendulum_q_grid(config, &learner);
 
     let want = config.evaluation.episodes as usize;
-    let mut table = String::new();
-    let _ = writeln!(
-        table,
-        "\nundiscounted return per episode ({} s episodes, sparse reward 100·δt inside the upright window), mean over episodes",
-        config.actors.first().and_then(|a| a.env.episode_seconds).unwrap_or(f64::NAN)
-    );
-    let _ = writeln!(
-        table,
-        "{:>8} {:>22} {:>14} {:>26}",
-        "dt [s]",
-        "behaviour (dataset)",
-        "random",
-        format!("CQL adaptive v{final_version}")
-    );
+    let mut per_dt = Vec::new();
     for (dt, behaviour, eval, random) in &rows {
-        let (b, nb) = match dataset_returns.iter().find(|(d, _, _)| (d - dt).abs() < 1e-9) {
-            Some(&(_, mean, n)) => (mean, n),
-            None => behaviour.as_deref().map_or((f64::NAN, 0), |p| mean_return(p, None, None)),
+        let behaviour = match dataset_returns.iter().find(|(d, _)| (d - dt).abs() < 1e-9) {
+            Some((_, mean)) => mean.clone(),
+            None => behaviour.as_deref().map_or(Ok(MeanReturn::of(&[])), |p| mean_return(p, None, None))?,
         };
-        let (r, nr) = mean_return(random, None, None);
-        let (l, nl) = mean_return(eval, Some(final_version), Some(want));
-        let _ = writeln!(table, "{dt:>8} {:>14.1} ({nb:>3} ep) {:>7.1} ({nr} ep) {:>18.1} ({nl} ep)", b, r, l);
+        per_dt.push(DtResult {
+            dt: *dt,
+            behaviour,
+            random: mean_return(random, None, None)?,
+            learned: mean_return(eval, Some(final_version), Some(want))?,
+        });
     }
-    let _ = writeln!(table, "metrics: {}/learner-metrics.jsonl, {}/eval-*.jsonl", run_dir.display(), run_dir.display());
-    Ok(table)
+    let result =
+        RunResult { episode_seconds: config.actors.first().and_then(|a| a.env.episode_seconds), final_version, per_dt };
+    result.write(run_dir)?;
+    Ok(result.to_table(run_dir))
 }
 
 /// `stride run`: the config (file or embedded default) with the options applied.

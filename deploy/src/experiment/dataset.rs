@@ -16,7 +16,6 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
 use stride_actor::{PolicyConfig, PolicyKind};
-use stride_replay::table::EpisodeEnd;
 use tracing::info;
 
 use crate::commands::{emit, inspect, run};
@@ -76,7 +75,7 @@ fn play(
     let _ = std::fs::remove_file(metrics);
     config.metrics_path = Some(metrics.to_owned());
     stride_actor::run(&config, stop)?;
-    Ok(crate::launch::episode_records(metrics).iter().filter_map(|v| v["return"].as_f64()).collect())
+    Ok(crate::launch::episode_records(metrics)?.iter().map(|e| e.episode_return).collect())
 }
 
 /// Writes `reference.json` unless it exists: the dataset's episode returns and
@@ -89,8 +88,7 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     let (store, _, _) = inspect::load(&[glob.to_owned()], false)?;
     let mut behaviour: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for table in store.tables() {
-        let returns = table.episodes().iter().filter(|e| e.end != EpisodeEnd::Open).map(|e| e.undiscounted_return());
-        behaviour.entry(table.key().dt.to_string()).or_default().extend(returns);
+        behaviour.entry(table.key().dt.to_string()).or_default().extend(table.finished_returns());
     }
     let scratch = dir.join("reference");
     std::fs::create_dir_all(&scratch)?;

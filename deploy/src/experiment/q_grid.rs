@@ -3,10 +3,9 @@
 //! of the final critics at the action the final deterministic policy picks.
 //!
 //! Computed from the unit's last checkpoint with the learner's own networks,
-//! and written as JSON lines so `stride plot` can redraw it.
+//! and written as [`QGridRecord`] JSON lines so `stride plot` can redraw it.
 //!
 //! # Layout
-//! - [`QGrid`] — the grid of one δt.
 //! - [`pendulum_q_grid`] — evaluates a checkpoint over the grid.
 //! - [`write_q_grid`] — `q-grid.jsonl`.
 
@@ -14,34 +13,17 @@ use std::io::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use serde::Serialize;
 use stride_learner::LearnerConfig;
 use stride_learner::checkpoint;
 use stride_learner::cql::Cql;
 use stride_policy::mlp::MlpCache;
 use stride_policy::weights::{DtFeature, PolicyWeights};
+use stride_proto::metric_lines::{QGridRecord, finite, to_line};
 
 /// Grid points per axis.
 pub const POINTS: usize = 41;
 /// |θ̇| range of the grid (the pendulum's speed limit).
 pub const MAX_SPEED: f64 = 8.0;
-
-/// The grid of one δt; `q[j][i]` is at (`theta[i]`, `theta_dot[j]`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct QGrid {
-    /// Always `q_grid`.
-    pub kind: &'static str,
-    /// The δt the policy and critics were asked about.
-    pub dt: f64,
-    /// Update step of the checkpoint.
-    pub step: u64,
-    /// Angles, 0 upright, in [−π, π].
-    pub theta: Vec<f64>,
-    /// Angular velocities in [−8, 8].
-    pub theta_dot: Vec<f64>,
-    /// min(Q₁, Q₂)(s, π(s)), one row per θ̇.
-    pub q: Vec<Vec<f64>>,
-}
 
 fn axis(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     (0..n).map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64).collect()
@@ -55,7 +37,7 @@ pub fn pendulum_q_grid(
     checkpoint_dir: &Path,
     train_dts: &[f64],
     eval_dts: &[f64],
-) -> anyhow::Result<Vec<QGrid>> {
+) -> anyhow::Result<Vec<QGridRecord>> {
     let (obs_dim, act_dim) = (3usize, 1usize);
     let mut cql = Cql::new(learner.cql_config(obs_dim, act_dim));
     let Some(resumed) = checkpoint::load(&mut cql, checkpoint_dir)? else {
@@ -94,25 +76,18 @@ pub fn pendulum_q_grid(
         let mut cache = MlpCache::default();
         let q1 = cql.q[0].forward(&input, rows, &mut cache).to_vec();
         let q2 = cql.q[1].forward(&input, rows, &mut cache);
-        let q_min: Vec<f64> = q1.iter().zip(q2).map(|(a, b)| f64::from(a.min(*b))).collect();
-        let q = q_min.chunks_exact(POINTS).map(<[f64]>::to_vec).collect();
-        grids.push(QGrid {
-            kind: "q_grid",
-            dt,
-            step: resumed.step,
-            theta: theta.clone(),
-            theta_dot: theta_dot.clone(),
-            q,
-        });
+        let q_min: Vec<Option<f64>> = q1.iter().zip(q2).map(|(a, b)| finite(f64::from(a.min(*b)))).collect();
+        let q = q_min.chunks_exact(POINTS).map(<[Option<f64>]>::to_vec).collect();
+        grids.push(QGridRecord { dt, step: resumed.step, theta: theta.clone(), theta_dot: theta_dot.clone(), q });
     }
     Ok(grids)
 }
 
 /// Writes one JSON line per grid to `path` (replacing it).
-pub fn write_q_grid(path: &Path, grids: &[QGrid]) -> anyhow::Result<()> {
+pub fn write_q_grid(path: &Path, grids: &[QGridRecord]) -> anyhow::Result<()> {
     let mut file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     for grid in grids {
-        writeln!(file, "{}", serde_json::to_string(grid)?)?;
+        writeln!(file, "{}", to_line(grid))?;
     }
     Ok(())
 }
@@ -151,6 +126,12 @@ mod tests {
         let mut cache = MlpCache::default();
         let q1 = cql.q[0].forward(&input, 1, &mut cache)[0];
         let q2 = cql.q[1].forward(&input, 1, &mut cache)[0];
-        assert!((g.q[j][i] - f64::from(q1.min(q2))).abs() < 1e-6, "{} vs {}", g.q[j][i], q1.min(q2));
+        let got = g.q[j][i].expect("finite");
+        assert!((got - f64::from(q1.min(q2))).abs() < 1e-6, "{got} vs {}", q1.min(q2));
+        // The file reads back, strictly, as the records written.
+        let path = dir.path().join("q-grid.jsonl");
+        write_q_grid(&path, &grids).expect("write");
+        let back = stride_proto::metric_lines::read_records::<QGridRecord>(&path).expect("read back");
+        assert_eq!(back, grids);
     }
 }

@@ -387,8 +387,6 @@ pub enum BenchKind {
     Ingest,
     /// Adaptive-N sampling over loopback gRPC.
     Sample,
-    /// Bytes per stored transition.
-    Memory,
     /// CQL updates per second at 256-256 and 64-64 (obs 4, act 1, batch 256).
     Learner,
     /// Act latency and rate over loopback gRPC next to a bare unary ping.

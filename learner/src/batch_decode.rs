@@ -44,6 +44,29 @@ pub struct OwnedBatch {
 }
 
 impl OwnedBatch {
+    /// A batch of `rows` with observations and actions uniform in (−0.9, 0.9),
+    /// discount 0.99 and every next action valid: what the update benchmarks
+    /// (`cargo bench -p stride-learner`, `stride bench learner`) train on, so
+    /// their figures do not depend on a replay.
+    pub fn uniform(rows: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
+        use rand::{Rng as _, SeedableRng as _};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-0.9f32..0.9)).collect() };
+        Self {
+            rows,
+            obs_dim,
+            act_dim,
+            obs: v(rows * obs_dim),
+            act: v(rows * act_dim),
+            reward: v(rows),
+            discount: vec![0.99; rows],
+            next_obs: v(rows * obs_dim),
+            next_act: v(rows * act_dim),
+            next_act_valid: vec![1.0; rows],
+            dt: vec![0.01; rows],
+        }
+    }
+
     /// The columns as the update reads them.
     pub fn view(&self) -> Batch<'_> {
         Batch {

@@ -20,6 +20,7 @@
 //! - [`auth`] — bearer tokens on writes and weights; where a service may listen.
 //! - [`metric_lines`] — the JSONL metric records every process writes and the
 //!   analysis reads.
+//! - [`synthetic`] — valid chunks of a given shape for benchmarks.
 
 pub mod auth;
 pub mod chunk_channel;
@@ -28,6 +29,7 @@ pub mod chunk_view;
 pub mod metric_lines;
 pub mod serving;
 pub mod status;
+pub mod synthetic;
 pub mod tensor;
 
 pub use prost;

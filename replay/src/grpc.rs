@@ -45,11 +45,6 @@ pub struct ReplayGrpc {
 }
 
 impl ReplayGrpc {
-    /// A service over `core`.
-    pub fn new(core: Arc<ReplayCore>, default_prefetch: u32) -> Self {
-        Self::with_token(core, default_prefetch, None)
-    }
-
     /// A service over `core` whose `Insert` requires `token` (if given).
     pub fn with_token(
         core: Arc<ReplayCore>,

@@ -258,7 +258,7 @@ fn requests_are_checked_field_by_field() {
         match SampleSpec::from_request(&req, &limits()) {
             Err(e) => e.to_string(),
             Ok(spec) => match spec.plan(&store, &limits()) {
-                Err(stride_replay::sample_spec::PlanError::Invalid(e)) => e.to_string(),
+                Err(stride_replay::PlanError::Invalid(e)) => e.to_string(),
                 other => format!("{other:?}"),
             },
         }

@@ -1,0 +1,39 @@
+//! GEMM on the learner's shapes, through the one seam every layer uses
+//! (`stride_policy::gemm`). Throughput is reported in FLOP (2·m·k·n per call),
+//! so divan's items/s column reads as FLOP/s.
+//!
+//! ```sh
+//! cargo bench -p stride-policy --bench gemm
+//! ```
+
+use stride_policy::gemm::{Mat, gemm};
+
+fn main() {
+    divan::main();
+}
+
+/// (m, k, n) of the products in one CQL update at batch 256 with 10 CQL
+/// actions (31 action sets per state, so the critics see 256·31 = 7936 rows):
+/// the critics' hidden layers at 256 and 64 units, and the policy's first layer.
+const SHAPES: [(usize, usize, usize); 4] = [(7936, 256, 256), (7936, 64, 64), (7936, 5, 256), (256, 256, 256)];
+
+#[divan::bench(args = SHAPES)]
+fn forward(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
+    let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
+    let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
+    let mut c = vec![0.0f32; m * n];
+    bencher
+        .counter(divan::counter::ItemsCount::new(2 * m * k * n))
+        .bench_local(|| gemm(1.0, Mat::new(&a, m, k), Mat::new(&b, k, n), 0.0, divan::black_box(&mut c)));
+}
+
+/// The weight gradient `Xᵀ · dY` of the same layers (a transposed operand).
+#[divan::bench(args = SHAPES)]
+fn weight_gradient(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
+    let x: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
+    let dy: Vec<f32> = (0..m * n).map(|i| (i % 7) as f32 * 0.01).collect();
+    let mut dw = vec![0.0f32; k * n];
+    bencher
+        .counter(divan::counter::ItemsCount::new(2 * m * k * n))
+        .bench_local(|| gemm(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw)));
+}

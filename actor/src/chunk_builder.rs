@@ -226,14 +226,7 @@ mod tests {
     use super::*;
 
     fn spec() -> EnvSpec {
-        EnvSpec {
-            env_id: "pendulum".into(),
-            obs_dim: 2,
-            act_dim: 1,
-            dt: 0.01,
-            action_low: vec![-2.0],
-            action_high: vec![2.0],
-        }
+        EnvSpec::symmetric("pendulum", 2, 1, 0.01, 2.0)
     }
 
     /// One recorded episode: per-step obs, act, reward, then end and final obs.

@@ -40,6 +40,18 @@ pub struct EnvSpec {
 }
 
 impl EnvSpec {
+    /// A spec whose every action dimension lies in `[−bound, bound]`.
+    pub fn symmetric(env_id: &str, obs_dim: usize, act_dim: usize, dt: f64, bound: f32) -> Self {
+        Self {
+            env_id: env_id.to_owned(),
+            obs_dim,
+            act_dim,
+            dt,
+            action_low: vec![-bound; act_dim],
+            action_high: vec![bound; act_dim],
+        }
+    }
+
     /// Checks the invariants policies and chunk builders rely on.
     pub fn validate(&self) -> Result<()> {
         let mut problems = Vec::new();
@@ -109,14 +121,7 @@ mod tests {
     use super::*;
 
     fn spec() -> EnvSpec {
-        EnvSpec {
-            env_id: "pendulum".into(),
-            obs_dim: 3,
-            act_dim: 1,
-            dt: 0.02,
-            action_low: vec![-2.0],
-            action_high: vec![2.0],
-        }
+        EnvSpec::symmetric("pendulum", 3, 1, 0.02, 2.0)
     }
 
     #[test]

@@ -133,14 +133,7 @@ pub struct Pendulum {
 impl Pendulum {
     /// A pendulum hanging down at rest until the first [`Env::reset`].
     pub fn new(dt: f64, reward: PendulumReward) -> Result<Self> {
-        let spec = EnvSpec {
-            env_id: PENDULUM_ENV_ID.to_owned(),
-            obs_dim: 3,
-            act_dim: 1,
-            dt,
-            action_low: vec![-MAX_TORQUE as f32],
-            action_high: vec![MAX_TORQUE as f32],
-        };
+        let spec = EnvSpec::symmetric(PENDULUM_ENV_ID, 3, 1, dt, MAX_TORQUE as f32);
         let mut problems = reward.problems("reward");
         if let Err(ActorError::InvalidConfig { problems: spec_problems }) = spec.validate() {
             problems.extend(spec_problems);

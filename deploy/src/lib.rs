@@ -10,17 +10,26 @@
 //! - [`supervisor`] — child processes of a run, killed when dropped.
 //! - [`launch`] — starting services and actors, waiting for them, a learner
 //!   with its evaluators (shared by `run` and `experiment`).
+//! - [`run_loop`] — the whole loop of `stride run`: collect, train with
+//!   evaluators, compare, stop.
 //! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
 //! - [`run_result`] — `result.json`: what a run with a learner measured.
+//! - [`q_grid`] — Q over the pendulum's state space from a checkpoint.
+//! - [`dataset_report`] — a dataset loaded through the replay's ingest, summarised.
+//! - [`output`] — a command's output on stdout.
 //! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.
 
 pub mod cli;
 pub mod commands;
+pub mod dataset_report;
 pub mod experiment;
 pub mod launch;
 pub mod logging;
+pub mod output;
+pub mod q_grid;
 pub mod run_config;
+pub mod run_loop;
 pub mod run_result;
 pub mod shutdown;
 pub mod summary;

@@ -17,6 +17,11 @@ use stride_policy::weights::{DtFeature, WeightsError};
 const ACTION_CLIP: f32 = 0.999;
 
 /// Decoded batch columns.
+///
+/// It has the columns of the replay's `BatchBuffers`, but not its type: the
+/// learner meets the replay only through the wire (`pb::Batch`), and its
+/// columns differ in meaning (actions in policy units, the δt feature
+/// appended to observations).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct OwnedBatch {
     /// Rows.

@@ -28,7 +28,9 @@ use crate::table::{EpisodeEnd, Table};
 /// Draws per row before a table is declared to have no fitting window.
 const MAX_TRIES_PER_ROW: usize = 10_000;
 
-/// Column buffers of one batch.
+/// Column buffers of one batch, reused across requests. The learner's
+/// `OwnedBatch` has the same columns after decoding the wire message, with
+/// actions rescaled and the δt feature added, so the two are separate types.
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct BatchBuffers {
     /// Floats per observation.

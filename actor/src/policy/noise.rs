@@ -258,14 +258,7 @@ mod tests {
     use rand_pcg::Pcg64Mcg;
 
     fn spec(dt: f64) -> EnvSpec {
-        EnvSpec {
-            env_id: "pendulum".into(),
-            obs_dim: 3,
-            act_dim: 1,
-            dt,
-            action_low: vec![-2.0],
-            action_high: vec![2.0],
-        }
+        EnvSpec::symmetric("pendulum", 3, 1, dt, 2.0)
     }
 
     /// Sample std and lag-τ autocorrelation of one long OU path (after burn-in).

@@ -258,14 +258,7 @@ mod tests {
 
     #[test]
     fn non_pendulum_specs_and_bad_obs_are_errors() {
-        let spec = EnvSpec {
-            env_id: "box".into(),
-            obs_dim: 2,
-            act_dim: 1,
-            dt: 0.1,
-            action_low: vec![-1.0],
-            action_high: vec![1.0],
-        };
+        let spec = EnvSpec::symmetric("box", 2, 1, 0.1, 1.0);
         assert!(ScriptedSwingUp::new(&spec, &ScriptedConfig::default()).is_err());
         let mut p = policy(NoiseConfig::default(), 0.02);
         let mut rng = Pcg64Mcg::seed_from_u64(0);

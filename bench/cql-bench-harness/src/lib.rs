@@ -57,7 +57,9 @@ pub mod in_f32 {
     pub const HALF_LN_2PI: f32 = super::HALF_LN_2PI as f32;
 }
 
-/// One n-step batch on the host, as the learner receives it.
+/// One n-step batch on the host, as the learner receives it (the columns of
+/// `stride_learner::batch_decode::OwnedBatch`; this harness stays outside the
+/// workspace, so it keeps its own copy).
 pub struct HostBatch {
     pub obs: Vec<f32>,
     pub act: Vec<f32>,

@@ -1,8 +1,8 @@
 //! `stride experiment [spec]`: loads the spec, applies the options, runs it.
 
 use crate::cli::ExperimentArgs;
-use crate::commands::emit;
 use crate::experiment::{self, ExperimentSpec};
+use crate::output::emit;
 
 /// Runs or resumes the experiment.
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {

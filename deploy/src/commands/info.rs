@@ -4,7 +4,7 @@ use anyhow::Context;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 
 use crate::cli::InfoArgs;
-use crate::commands::emit;
+use crate::output::emit;
 use crate::summary;
 
 /// Prints the replay's tables, actors and counters.

@@ -30,12 +30,3 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Plot(args) => plot::run(args),
     }
 }
-
-/// Writes text to stdout (the command's output, not a log line).
-pub(crate) fn emit(text: &str) -> anyhow::Result<()> {
-    use std::io::Write as _;
-    let mut out = std::io::stdout().lock();
-    out.write_all(text.as_bytes())?;
-    out.flush()?;
-    Ok(())
-}

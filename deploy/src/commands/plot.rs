@@ -1,7 +1,7 @@
 //! `stride plot <dir>`: every figure of a run or experiment from its JSONL metrics.
 
 use crate::cli::PlotArgs;
-use crate::commands::emit;
+use crate::output::emit;
 
 /// Writes the figures and lists them.
 pub fn run(args: PlotArgs) -> anyhow::Result<()> {

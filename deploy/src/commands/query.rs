@@ -4,7 +4,7 @@ use anyhow::Context;
 use stride_proto::pb::{ActRequest, policy_service_client::PolicyServiceClient};
 
 use crate::cli::QueryArgs;
-use crate::commands::emit;
+use crate::output::emit;
 
 /// Prints the action(s) and the policy version that answered.
 pub fn run(args: QueryArgs) -> anyhow::Result<()> {

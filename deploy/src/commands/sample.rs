@@ -8,7 +8,7 @@ use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use stride_proto::tensor;
 
 use crate::cli::{ModeArg, SampleArgs};
-use crate::commands::emit;
+use crate::output::emit;
 use crate::summary;
 
 /// The request the arguments describe.

@@ -18,9 +18,11 @@ use anyhow::Context;
 use stride_actor::{PolicyConfig, PolicyKind};
 use tracing::info;
 
-use crate::commands::{emit, inspect, run};
+use crate::dataset_report as inspect;
 use crate::experiment::spec::ExperimentSpec;
+use crate::output::emit;
 use crate::run_config::{EvaluationConfig, RunConfig};
+use crate::run_loop as run;
 
 /// The MCAP glob of the experiment's dataset.
 pub fn dataset_glob(dir: &Path) -> String {

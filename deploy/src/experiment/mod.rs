@@ -18,12 +18,11 @@
 //! - [`grid`] — units and `unit.json`.
 //! - [`dataset`] — the dataset and reference returns.
 //! - [`unit_run`] — one learner with its evaluators.
-//! - [`q_grid`] — Q over the pendulum's state space from a checkpoint.
+//! - [`crate::q_grid`] — Q over the pendulum's state space from a checkpoint.
 //! - [`scheduler`] — worker threads over the grid, progress bar.
 
 pub mod dataset;
 pub mod grid;
-pub mod q_grid;
 pub mod scheduler;
 pub mod spec;
 pub mod unit_run;
@@ -34,8 +33,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use tracing::info;
 
-use crate::commands::emit;
 use crate::launch::{Launch, write_toml};
+use crate::output::emit;
 use crate::shutdown;
 use crate::supervisor::{GRACE, Supervisor};
 

@@ -18,9 +18,9 @@ use anyhow::{Context, bail};
 use tracing::info;
 
 use crate::experiment::grid::{Unit, UnitRecord};
-use crate::experiment::q_grid;
 use crate::experiment::spec::{ExperimentSpec, Method};
 use crate::launch::{self, EvaluationPlan, Launch};
+use crate::q_grid;
 use crate::supervisor::Supervisor;
 
 /// How often a unit looks for its final checkpoint.

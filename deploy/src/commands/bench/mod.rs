@@ -31,7 +31,7 @@ use std::fmt::Write as _;
 use anyhow::Context;
 
 use crate::cli::{BenchArgs, BenchKind};
-use crate::commands::emit;
+use crate::output::emit;
 
 /// Runs the selected benchmarks and prints a Markdown report.
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {

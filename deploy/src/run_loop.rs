@@ -1,0 +1,337 @@
+//! The whole loop of `stride run` from one config, each service its own OS process.
+//!
+//! The replay starts first and reports its address through a ready file; actors
+//! start once it serves (or, offline, the replay loads a dataset) and collect
+//! with a live per-δt progress table. With a `[learner]` section, a learner
+//! then trains on the data while one evaluator per δt follows its versions
+//! (and, online, the collection actors keep adding data with its policy); the
+//! final version is compared with the behaviour and random policies per δt,
+//! printed as a table and written to `result.json` ([`crate::run_result`]).
+//! Last, the actors and then the replay are stopped (SIGTERM: it closes its
+//! MCAP segments). Ctrl-C or SIGTERM stops everything; children are killed on
+//! any error path by the [`Supervisor`]'s drop.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
+use tracing::info;
+
+use crate::launch::{self, EvaluationPlan, Launch, episode_records};
+use crate::output::emit;
+use crate::run_config::RunConfig;
+use crate::run_result::{DtResult, MeanReturn, RunResult};
+use crate::supervisor::{GRACE, Supervisor};
+use crate::{shutdown, summary};
+
+/// How often the table refreshes.
+const POLL: Duration = Duration::from_millis(500);
+/// How often the table is logged when stderr is not a terminal.
+const LOG_EVERY: Duration = Duration::from_secs(10);
+/// Collection has stalled when no chunk arrives for this long while actors run.
+const COLLECTION_STALL_TIMEOUT: Duration = Duration::from_secs(300);
+
+/// Live per-δt bars: complete episodes of the budget, transitions as message.
+struct Progress {
+    multi: MultiProgress,
+    bars: BTreeMap<u64, ProgressBar>,
+    terminal: bool,
+    last_log: Instant,
+}
+
+impl Progress {
+    fn new(config: &RunConfig) -> Self {
+        let terminal = std::io::stderr().is_terminal();
+        let multi = MultiProgress::new();
+        let mut bars = BTreeMap::new();
+        let style = ProgressStyle::with_template("dt {prefix:>6} s [{bar:30}] {pos:>4}/{len} episodes  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+        let mut budgets: BTreeMap<u64, (f64, u64)> = BTreeMap::new();
+        for actor in &config.actors {
+            let entry = budgets.entry(actor.env.dt.to_bits()).or_insert((actor.env.dt, 0));
+            entry.1 += actor.episodes.unwrap_or(0);
+        }
+        for (key, (dt, episodes)) in budgets {
+            let bar = if terminal { multi.add(ProgressBar::new(episodes)) } else { ProgressBar::hidden() };
+            bar.set_style(style.clone());
+            bar.set_prefix(dt.to_string());
+            bars.insert(key, bar);
+        }
+        Self { multi, bars, terminal, last_log: Instant::now() }
+    }
+
+    fn update(&mut self, info: &pb::ReplayInfo) {
+        for table in &info.tables {
+            if let Some(bar) = self.bars.get(&table.dt.to_bits()) {
+                bar.set_position(table.complete_episodes);
+                bar.set_message(format!("{} transitions", table.transitions));
+            }
+        }
+        if !self.terminal && self.last_log.elapsed() >= LOG_EVERY {
+            self.last_log = Instant::now();
+            for t in &info.tables {
+                info!(dt = t.dt, transitions = t.transitions, episodes = t.complete_episodes, "collecting");
+            }
+        }
+    }
+
+    fn finish(&self) {
+        for bar in self.bars.values() {
+            bar.finish();
+        }
+        let _ = self.multi.clear();
+    }
+}
+
+/// Mean return of the episode records in `path`, restricted to `version` if
+/// given, over the `last` episodes if given.
+fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> anyhow::Result<MeanReturn> {
+    let mut returns: Vec<f64> = episode_records(path)?
+        .into_iter()
+        .filter(|e| version.is_none_or(|want| e.policy_version == Some(want)))
+        .map(|e| e.episode_return)
+        .collect();
+    if let Some(n) = last {
+        let skip = returns.len().saturating_sub(n);
+        returns.drain(..skip);
+    }
+    Ok(MeanReturn::of(&returns))
+}
+
+/// Trains the learner on the collected data while evaluators follow it, then
+/// compares the final policy with the behaviour and random policies per δt.
+fn train_and_evaluate(
+    launch: &Launch<'_>,
+    sup: &mut Supervisor,
+    config: &RunConfig,
+    learner: &stride_learner::LearnerConfig,
+    (replay, replay_addr): (usize, &str),
+) -> anyhow::Result<String> {
+    use stride_actor::PolicyKind;
+    let run_dir = &config.run_dir;
+    let mut learner = learner.clone();
+    learner.replay = format!("http://{replay_addr}");
+
+    // One evaluator (deterministic, learned, not recording) and one random
+    // baseline per collection actor, i.e. per δt.
+    let mut plan = EvaluationPlan {
+        learner: learner.clone(),
+        evaluators: Vec::new(),
+        companions: Vec::new(),
+        final_episodes: config.evaluation.episodes,
+    };
+    let mut rows = Vec::new();
+    for (i, actor) in config.actors.iter().enumerate() {
+        let eval_metrics = run_dir.join(format!("eval-{}.jsonl", actor.actor_id));
+        let eval = launch::evaluator(actor, 1000 + i as u32, config.evaluation.episodes, &eval_metrics);
+        plan.evaluators.push((format!("eval-{}", actor.actor_id), eval));
+        let mut random = actor.clone();
+        random.actor_id = 2000 + i as u32;
+        random.seed = actor.seed + 2000;
+        random.episodes = Some(config.evaluation.episodes);
+        random.total_steps = None;
+        random.publish = false;
+        random.policy =
+            stride_actor::PolicyConfig { kind: PolicyKind::Random, ..stride_actor::PolicyConfig::default() };
+        let random_metrics = run_dir.join(format!("random-{}.jsonl", actor.actor_id));
+        let _ = std::fs::remove_file(&random_metrics);
+        random.metrics_path = Some(random_metrics.clone());
+        plan.companions.push((format!("random-{}", actor.actor_id), random));
+        if config.online {
+            // Online: the same actor, now following the learner, adds data while it trains.
+            let mut online = actor.clone();
+            online.actor_id = 3000 + i as u32;
+            online.seed = actor.seed + 3000;
+            online.episodes = None;
+            online.total_steps = None;
+            online.policy = stride_actor::PolicyConfig {
+                kind: PolicyKind::Learned,
+                noise: actor.policy.noise.clone(),
+                ..stride_actor::PolicyConfig::default()
+            };
+            online.metrics_path = Some(run_dir.join(format!("online-{}.jsonl", actor.actor_id)));
+            // Like a robot: one step per δt of wall-clock time, so online data
+            // arrives at the rate the control frequency implies.
+            online.realtime = true;
+            plan.companions.push((format!("online-{}", actor.actor_id), online));
+        }
+        rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
+    }
+    // Offline mode: the behaviour policy's returns are the dataset's episodes.
+    let dataset_returns: Vec<(f64, MeanReturn)> = if config.dataset.is_empty() {
+        Vec::new()
+    } else {
+        let (store, _, _) = crate::dataset_report::load(&config.dataset, false)?;
+        store.tables().iter().map(|t| (t.key().dt, MeanReturn::of(&t.finished_returns()))).collect()
+    };
+
+    let bar = if std::io::stderr().is_terminal() { ProgressBar::new(learner.updates) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("training [{bar:40}] {pos}/{len} updates  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let trained = launch.train_with_evaluators(sup, &plan, &[replay], &mut |latest| {
+        bar.set_position(latest.step);
+        bar.set_message(format!("policy version {}", latest.version));
+    });
+    bar.finish_and_clear();
+    let final_version = trained?.version;
+    write_pendulum_q_grid(config, &learner);
+
+    let want = config.evaluation.episodes as usize;
+    let mut per_dt = Vec::new();
+    for (dt, behaviour, eval, random) in &rows {
+        let behaviour = match dataset_returns.iter().find(|(d, _)| (d - dt).abs() < 1e-9) {
+            Some((_, mean)) => mean.clone(),
+            None => behaviour.as_deref().map_or(Ok(MeanReturn::of(&[])), |p| mean_return(p, None, None))?,
+        };
+        per_dt.push(DtResult {
+            dt: *dt,
+            behaviour,
+            random: mean_return(random, None, None)?,
+            learned: mean_return(eval, Some(final_version), Some(want))?,
+        });
+    }
+    let result =
+        RunResult { episode_seconds: config.actors.first().and_then(|a| a.env.episode_seconds), final_version, per_dt };
+    result.write(run_dir)?;
+    Ok(result.to_table(run_dir))
+}
+
+/// Q over the pendulum's state grid from the final checkpoint, for `stride
+/// plot` (the paper's figure 9); a run of another environment has none.
+fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerConfig) {
+    use crate::q_grid;
+    let (Some(dir), true) =
+        (&learner.checkpoint_dir, config.actors.iter().all(|a| a.env.name == stride_actor::EnvName::Pendulum))
+    else {
+        return;
+    };
+    let dts = crate::run_config::distinct_dts(&config.actors);
+    let written = q_grid::pendulum_q_grid(learner, dir, &dts, &dts)
+        .and_then(|grids| q_grid::write_q_grid(&config.run_dir.join("q-grid.jsonl"), &grids));
+    if let Err(e) = written {
+        tracing::warn!(error = format!("{e:#}"), "no Q grid for this run");
+    }
+}
+
+/// The replay's `Info`, or `None` if it does not answer within a few seconds.
+fn replay_info(
+    runtime: &tokio::runtime::Runtime,
+    client: &mut ReplayServiceClient<stride_proto::tonic::transport::Channel>,
+) -> Option<pb::ReplayInfo> {
+    let call =
+        runtime.block_on(async { tokio::time::timeout(Duration::from_secs(5), client.info(pb::InfoRequest {})).await });
+    call.ok()?.ok().map(|r| r.into_inner())
+}
+
+/// Runs the whole multi-process job of a validated `config`.
+pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
+    let tag = format!("run-{}", std::process::id());
+    config.resolve(&tag);
+    let run_dir = config.run_dir.clone();
+    let logs = run_dir.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let exe: PathBuf = std::env::current_exe().context("locating the stride binary")?;
+    let flag = shutdown::signal_flag()?;
+
+    let launch = Launch { exe: &exe, dir: &run_dir, logs: &logs, stop: &flag };
+    let mut sup = Supervisor::default();
+    let (replay, addr) = launch.start_server(&mut sup, "replay", &config.replay)?;
+    info!(%addr, run_dir = %run_dir.display(), prefix = %config.replay.service_prefix, "replay serving");
+
+    let mut actors = Vec::new();
+    // Offline mode collects nothing: the replay serves the dataset.
+    let collectors = if config.dataset.is_empty() { config.actors.as_slice() } else { &[] };
+    for actor in collectors {
+        actors.push(launch.spawn_actor(&mut sup, &format!("actor-{}", actor.actor_id), actor)?);
+    }
+
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let mut client = runtime
+        .block_on(ReplayServiceClient::connect(format!("http://{addr}")))
+        .with_context(|| format!("connecting to the replay at {addr}"))?;
+    let mut progress = Progress::new(&config);
+    let started = Instant::now();
+    let (mut seen_chunks, mut moved_at) = (0, Instant::now());
+    let outcome = loop {
+        if let Some(info) = replay_info(&runtime, &mut client) {
+            progress.update(&info);
+            if info.accepted_chunks != seen_chunks {
+                (seen_chunks, moved_at) = (info.accepted_chunks, Instant::now());
+            }
+        }
+        if flag.load(Ordering::Relaxed) {
+            break Err(anyhow::anyhow!("interrupted"));
+        }
+        if let Err(e) = sup.check(&[replay], &actors) {
+            break Err(e);
+        }
+        if actors.iter().all(|&idx| sup.exited(idx)) {
+            break Ok(());
+        }
+        if moved_at.elapsed() > COLLECTION_STALL_TIMEOUT {
+            break Err(anyhow::anyhow!(
+                "no chunk reached the replay for {COLLECTION_STALL_TIMEOUT:?} while actors ran; see {}",
+                logs.display()
+            ));
+        }
+        std::thread::sleep(POLL);
+    };
+    // Actors have exited; let the replay drain what they sent before reading the
+    // final table (accepted chunks stable over a few polls).
+    let mut final_info: Option<pb::ReplayInfo> = None;
+    let mut stable = 0;
+    while outcome.is_ok() && stable < 3 {
+        std::thread::sleep(Duration::from_millis(100));
+        let info = replay_info(&runtime, &mut client);
+        let same = info.as_ref().map(|i| i.accepted_chunks) == final_info.as_ref().map(|i| i.accepted_chunks);
+        stable = if same { stable + 1 } else { 0 };
+        final_info = info;
+    }
+    if final_info.is_none() {
+        final_info = replay_info(&runtime, &mut client);
+    }
+    if let Some(info) = &final_info {
+        progress.update(info);
+    }
+    progress.finish();
+    // Close the connection so the replay's graceful stop does not wait on it.
+    drop(client);
+    let comparison = match (&outcome, &config.learner) {
+        (Ok(()), Some(learner)) => Some(train_and_evaluate(&launch, &mut sup, &config, learner, (replay, &addr))),
+        _ => None,
+    };
+    // The connection tasks live on this runtime: dropping it closes the sockets.
+    drop(runtime);
+    // Stop the actors first, then the replay, so the replay records everything.
+    sup.stop_all(&actors, GRACE);
+    sup.terminate(replay);
+    let replay_status = sup.wait(replay, GRACE);
+    if let Some(info) = &final_info {
+        emit(&summary::replay_table(info))?;
+    }
+    if let Some(record) = &config.replay.record {
+        emit(&format!(
+            "dataset: {}/*.mcap   logs: {}   ({:.1} s)\n",
+            record.dir.display(),
+            logs.display(),
+            started.elapsed().as_secs_f64()
+        ))?;
+    }
+    outcome?;
+    if let Some(comparison) = comparison {
+        emit(&comparison?)?;
+    }
+    if !replay_status.is_some_and(|s| s.success()) {
+        bail!("replay did not stop cleanly ({replay_status:?}); see {}", logs.join("replay.log").display());
+    }
+    Ok(())
+}

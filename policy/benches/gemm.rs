@@ -13,9 +13,9 @@ fn main() {
 }
 
 /// (m, k, n) of the products in one CQL update at batch 256 with 10 CQL
-/// actions (31 action sets per state, so the critics see 256·31 = 7936 rows):
+/// actions (each critic sees 2·256 TD and data rows plus 3·10·256 CQL rows = 8192):
 /// the critics' hidden layers at 256 and 64 units, and the policy's first layer.
-const SHAPES: [(usize, usize, usize); 4] = [(7936, 256, 256), (7936, 64, 64), (7936, 5, 256), (256, 256, 256)];
+const SHAPES: [(usize, usize, usize); 4] = [(8192, 256, 256), (8192, 64, 64), (8192, 5, 256), (256, 256, 256)];
 
 #[divan::bench(args = SHAPES)]
 fn forward(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {

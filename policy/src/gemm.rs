@@ -2,13 +2,15 @@
 //!
 //! `C = alpha · op(A) · op(B) + beta · C` on row-major f32 buffers, where `op`
 //! is the identity or a transpose. Transposes cost nothing: they are expressed
-//! as strides to `matrixmultiply::sgemm`, whose AVX kernels with its
-//! `threading` feature reached 271 GFLOP/s on a 7936 × 256 · 256 × 256 product
-//! on this project's 2-core machine (`docs/BENCHMARKS.md`), near the FLOP peak.
+//! as strides to the `gemm` crate's kernels (the ones candle and faer build
+//! on), single-threaded. On the learner's shapes they measured 1.0–1.7× the
+//! speed of `matrixmultiply`'s AVX-512 kernels and at or above faer's
+//! (`bench/gemm-kernels`, `docs/BENCHMARKS.md`).
 //!
 //! # Layout
 //! - [`Mat`] — a row-major matrix view with an optional transpose.
 //! - [`gemm`] — the checked, safe wrapper around the raw kernel.
+//! - [`kernel_family`] — which kernel runs on this CPU.
 
 /// A row-major `rows × cols` matrix, used as itself or transposed.
 #[derive(Debug, Clone, Copy)]
@@ -76,6 +78,28 @@ fn small_rows(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], m: u
     }
 }
 
+/// The kernel family [`gemm`] dispatches to on this CPU, by the rule of the
+/// `gemm` crate 0.19 (built with `x86-v4`): AVX-512F, else FMA, else scalar
+/// (on x86-64; NEON on aarch64).
+pub fn kernel_family() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "gemm 0.19 AVX-512F";
+        }
+        if std::arch::is_x86_feature_detected!("fma") {
+            return "gemm 0.19 FMA (AVX2)";
+        }
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        if std::arch::is_aarch64_feature_detected!("neon") {
+            return "gemm 0.19 NEON";
+        }
+    }
+    "gemm 0.19 scalar"
+}
+
 /// `c = alpha · op(a) · op(b) + beta · c`, with `c` row-major `m × n`.
 ///
 /// # Panics
@@ -99,28 +123,40 @@ pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
         small_rows(alpha, a, b, beta, c, m, k, n);
         return;
     }
+    crate::gemm_accounting::counted(m, k, n, || kernel(alpha, a, b, beta, c, (m, k, n)));
+}
+
+/// The packed kernel for `c = alpha · op(a) · op(b) + beta · c`, shapes checked.
+fn kernel(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], (m, k, n): (usize, usize, usize)) {
     let (rsa, csa) = a.strides();
     let (rsb, csb) = b.strides();
     #[allow(unsafe_code)]
-    // SAFETY: the asserts above guarantee that every element addressed through
-    // these strides lies inside `a.data`, `b.data` and `c`, and `c` is borrowed
-    // mutably, so it cannot alias `a` or `b`.
+    // SAFETY: the asserts in `gemm` guarantee that every element addressed
+    // through these strides lies inside `a.data`, `b.data` and `c`, and `c` is
+    // borrowed mutably, so it cannot alias `a` or `b`. `gemm::gemm` computes
+    // `dst = α·dst + β·lhs·rhs` (reading `dst` only if asked), so our
+    // (alpha, beta) go in as (beta, alpha).
     unsafe {
-        matrixmultiply::sgemm(
+        gemm::gemm(
             m,
-            k,
             n,
-            alpha,
-            a.data.as_ptr(),
-            rsa,
-            csa,
-            b.data.as_ptr(),
-            rsb,
-            csb,
-            beta,
+            k,
             c.as_mut_ptr(),
-            n as isize,
             1,
+            n as isize,
+            beta != 0.0,
+            a.data.as_ptr(),
+            csa,
+            rsa,
+            b.data.as_ptr(),
+            csb,
+            rsb,
+            beta,
+            alpha,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
         );
     }
 }

@@ -8,10 +8,11 @@
 //! the learner (optimiser, CQL, training, checkpoints) builds on them.
 //!
 //! Everything is f32 on row-major buffers over one GEMM kernel
-//! (`matrixmultiply`, measured in `docs/BENCHMARKS.md`).
+//! (the `gemm` crate, chosen by measurement in `docs/BENCHMARKS.md`).
 //!
 //! # Layout
 //! - [`gemm`] — the one matrix-multiply entry point (transposes by strides).
+//! - [`gemm_accounting`] — calls, FLOPs and time in GEMM, for benchmarks.
 //! - [`linear`] — a dense layer: forward, backward, parameter access.
 //! - [`mlp`] — ReLU multi-layer perceptrons with activation caches.
 //! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
@@ -20,6 +21,7 @@
 
 pub mod format;
 pub mod gemm;
+pub mod gemm_accounting;
 pub mod linear;
 pub mod mlp;
 pub mod tanh_gaussian;

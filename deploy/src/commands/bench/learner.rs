@@ -1,46 +1,80 @@
 //! CQL updates per second on a fixed batch (obs 4, act 1, batch 256, 10
-//! actions per CQL set) at 256-256 and 64-64, and the GEMM rate on the shape
-//! that dominates a 256-256 update. The same update is a divan benchmark
-//! (`cargo bench -p stride-learner --bench cql_update`); this one is what a
-//! user of the binary runs on their machine.
+//! actions per CQL set) at 256-256 and 64-64, what limits them, and how close
+//! they come to the machine's FLOP limit.
+//!
+//! Per network size and critic threading the block reports the update rate,
+//! the GEMM FLOPs of one update (counted at the GEMM seam,
+//! `stride_policy::gemm_accounting`), the share of the update's thread time
+//! spent in GEMM, and the fraction of the FLOP limit reached. The limit is
+//! defined from this machine, in the same run: the threads the update uses
+//! (2 with parallel critics, else 1) × the best one-thread GEMM rate measured
+//! on the update's dominant shape (the critics' hidden layer over
+//! 2·256 + 3·10·256 = 8192 rows). The same update is a divan benchmark too
+//! (`cargo bench -p stride-learner --bench cql_update`); this is what a user
+//! of the binary runs on their machine.
 
 use std::fmt::Write as _;
 use std::time::Instant;
 
 use stride_learner::batch_decode::OwnedBatch;
 use stride_learner::cql::{Cql, CqlConfig};
+use stride_policy::gemm::{self, Mat};
+use stride_policy::gemm_accounting;
 
-use super::machine::{CpuTicks, steal_since};
+use super::machine::{CpuTicks, cpu_model, steal_since};
 
-/// Updates per second after 10 warm-up updates; the critics on two threads
-/// or (as in an experiment, one learner per core) on one.
-fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> f64 {
+/// Rows each critic sees per update at batch 256 with 10 CQL actions: TD and
+/// data-term rows, then 3 · 10 CQL actions per state (`2b + 3kb`, cql.rs).
+const CRITIC_ROWS: usize = 2 * 256 + 3 * 10 * 256;
+
+/// One measured configuration.
+struct UpdateRate {
+    updates_per_second: f64,
+    /// GEMM FLOPs of one update.
+    flops: f64,
+    /// Seconds of one update, wall clock.
+    wall: f64,
+    /// Seconds of one update inside GEMM, summed over threads.
+    gemm: f64,
+}
+
+/// Updates per second after 10 warm-up updates, with GEMM accounting on; the
+/// critics on two threads or (as in an experiment, one learner per core) on one.
+fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> UpdateRate {
     let batch = OwnedBatch::uniform(256, 4, 1, 0);
     let mut cql = Cql::new(CqlConfig { parallel_critics, ..CqlConfig::paper(4, 1, vec![hidden, hidden]) });
     for _ in 0..10 {
         cql.update(&batch.view());
     }
+    gemm_accounting::enable(true);
+    let _ = gemm_accounting::take();
     let start = Instant::now();
     let mut updates = 0u64;
     while start.elapsed().as_secs_f64() < seconds {
         cql.update(&batch.view());
         updates += 1;
     }
-    updates as f64 / start.elapsed().as_secs_f64()
+    let elapsed = start.elapsed().as_secs_f64();
+    let totals = gemm_accounting::take();
+    gemm_accounting::enable(false);
+    let n = updates.max(1) as f64;
+    UpdateRate {
+        updates_per_second: updates as f64 / elapsed,
+        flops: totals.flops as f64 / n,
+        wall: elapsed / n,
+        gemm: totals.seconds / n,
+    }
 }
 
-/// GFLOP/s of the learner's GEMM on the shape that dominates a 256-256 update
-/// (7936 × 256 · 256 × 256: the critics' second layer over B·31 rows).
-fn gemm_gflops(seconds: f64) -> f64 {
-    use stride_policy::gemm::{Mat, gemm};
-    let (m, k, n) = (7936usize, 256usize, 256usize);
+/// One-thread GFLOP/s of the learner's GEMM on `m × k · k × n`.
+fn gemm_gflops(m: usize, k: usize, n: usize, seconds: f64) -> f64 {
     let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
     let mut c = vec![0.0f32; m * n];
     let start = Instant::now();
     let mut calls = 0u64;
     while start.elapsed().as_secs_f64() < seconds {
-        gemm(1.0, Mat::new(&a, m, k), Mat::new(&b, k, n), 0.0, &mut c);
+        gemm::gemm(1.0, Mat::new(&a, m, k), Mat::new(&b, k, n), 0.0, &mut c);
         calls += 1;
     }
     std::hint::black_box(&c);
@@ -52,14 +86,50 @@ fn gemm_gflops(seconds: f64) -> f64 {
 pub fn report(seconds: f64, out: &mut String) {
     let t = CpuTicks::now();
     let only: Option<usize> = std::env::var("STRIDE_BENCH_HIDDEN").ok().and_then(|v| v.parse().ok());
-    let big = if only.is_none_or(|h| h == 256) { learner_updates(256, seconds, true) } else { f64::NAN };
-    let small = if only.is_none_or(|h| h == 64) { learner_updates(64, seconds, true) } else { f64::NAN };
-    let small_one = if only.is_none_or(|h| h == 64) { learner_updates(64, seconds, false) } else { f64::NAN };
-    let gflops = gemm_gflops(seconds.min(3.0));
-    let _ = writeln!(out, "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s |\n|---|---|");
-    let _ = writeln!(out, "| 256-256 (bar ≥ 24) | {big:.1} |");
-    let _ = writeln!(out, "| 64-64 (bar ≥ 200) | {small:.1} |");
-    let _ = writeln!(out, "| 64-64, critics on one thread (an experiment's learner) | {small_one:.1} |");
-    let _ = writeln!(out, "GEMM 7936×256·256×256, one thread: {gflops:.1} GFLOP/s");
+    let _ = writeln!(out, "\nCPU: {}; GEMM kernel: {}", cpu_model(), gemm::kernel_family());
+    let _ = writeln!(
+        out,
+        "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
+    );
+    let mut breakdown = String::new();
+    for (hidden, bar) in [(256usize, "≥ 24"), (64, "≥ 200")] {
+        if only.is_some_and(|h| h != hidden) {
+            continue;
+        }
+        let rate = gemm_gflops(CRITIC_ROWS, hidden, hidden, seconds.min(3.0));
+        for parallel in [true, false] {
+            let u = learner_updates(hidden, seconds, parallel);
+            let threads = if parallel { 2.0 } else { 1.0 };
+            let limit = threads * rate * 1e9;
+            let label = if parallel {
+                format!("{hidden}-{hidden}, critics on two threads (bar {bar})")
+            } else {
+                format!("{hidden}-{hidden}, critics on one thread (an experiment's learner)")
+            };
+            let _ = writeln!(
+                out,
+                "| {label} | {:.1} | {:.2} | {:.0} % | {rate:.1} | {:.0} % |",
+                u.updates_per_second,
+                u.flops / 1e9,
+                100.0 * u.gemm / (threads * u.wall),
+                100.0 * u.flops * u.updates_per_second / limit
+            );
+            if !parallel {
+                let _ = writeln!(
+                    breakdown,
+                    "- {hidden}-{hidden}, one thread: {:.2} ms per update = GEMM {:.2} ms ({:.1} GFLOP/s) + the rest {:.2} ms",
+                    u.wall * 1e3,
+                    u.gemm * 1e3,
+                    u.flops / u.gemm.max(1e-12) / 1e9,
+                    (u.wall - u.gemm) * 1e3
+                );
+            }
+        }
+    }
+    let _ = writeln!(
+        out,
+        "FLOP limit: threads used × the one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h), measured above in this run."
+    );
+    let _ = writeln!(out, "Where one update's time goes (critics on one thread, so the parts add up):\n{breakdown}");
     let _ = writeln!(out, "steal during learner benchmarks: {}", steal_since(t));
 }

@@ -8,7 +8,7 @@
 //! spent in GEMM, and the fraction of the FLOP limit reached. The limit is
 //! defined from this machine, in the same run: the threads the update uses
 //! (2 with parallel critics, else 1) × the best one-thread GEMM rate measured
-//! on the update's dominant shape (the critics' hidden layer over
+//! (best of three windows) on the update's dominant shape (the critics' hidden layer over
 //! 2·256 + 3·10·256 = 8192 rows). The same update is a divan benchmark too
 //! (`cargo bench -p stride-learner --bench cql_update`); this is what a user
 //! of the binary runs on their machine.
@@ -66,19 +66,25 @@ fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> Updat
     }
 }
 
-/// One-thread GFLOP/s of the learner's GEMM on `m × k · k × n`.
+/// The best one-thread GFLOP/s of the learner's GEMM on `m × k · k × n` over
+/// three windows of `seconds / 3` (the best, so that a neighbour's burst on a
+/// shared machine lowers neither the limit nor, in turn, raises the fraction).
 fn gemm_gflops(m: usize, k: usize, n: usize, seconds: f64) -> f64 {
     let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
     let mut c = vec![0.0f32; m * n];
-    let start = Instant::now();
-    let mut calls = 0u64;
-    while start.elapsed().as_secs_f64() < seconds {
-        gemm::gemm(1.0, Mat::new(&a, m, k), Mat::new(&b, k, n), 0.0, &mut c);
-        calls += 1;
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let start = Instant::now();
+        let mut calls = 0u64;
+        while start.elapsed().as_secs_f64() < seconds / 3.0 {
+            gemm::gemm(1.0, Mat::new(&a, m, k), Mat::new(&b, k, n), 0.0, &mut c);
+            calls += 1;
+        }
+        best = best.max(2.0 * (m * k * n) as f64 * calls as f64 / start.elapsed().as_secs_f64() / 1e9);
     }
     std::hint::black_box(&c);
-    2.0 * (m * k * n) as f64 * calls as f64 / start.elapsed().as_secs_f64() / 1e9
+    best
 }
 
 /// The learner block of the report. `STRIDE_BENCH_HIDDEN=64` (or 256) runs
@@ -89,7 +95,7 @@ pub fn report(seconds: f64, out: &mut String) {
     let _ = writeln!(out, "\nCPU: {}; GEMM kernel: {}", cpu_model(), gemm::kernel_family());
     let _ = writeln!(
         out,
-        "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
+        "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | best one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
     );
     let mut breakdown = String::new();
     for (hidden, bar) in [(256usize, "≥ 24"), (64, "≥ 200")] {
@@ -128,7 +134,7 @@ pub fn report(seconds: f64, out: &mut String) {
     }
     let _ = writeln!(
         out,
-        "FLOP limit: threads used × the one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h), measured above in this run."
+        "FLOP limit: threads used × the best one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h), measured above in this run."
     );
     let _ = writeln!(out, "Where one update's time goes (critics on one thread, so the parts add up):\n{breakdown}");
     let _ = writeln!(out, "steal during learner benchmarks: {}", steal_since(t));

@@ -52,7 +52,8 @@ impl OwnedBatch {
     /// A batch of `rows` with observations and actions uniform in (−0.9, 0.9),
     /// discount 0.99 and every next action valid: what the update benchmarks
     /// (`cargo bench -p stride-learner`, `stride bench learner`) train on, so
-    /// their figures do not depend on a replay.
+    /// their figures do not depend on a replay. (The standalone candle and burn
+    /// benchmarks draw the same ranges in `bench/cql-bench-harness`.)
     pub fn uniform(rows: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
         use rand::{Rng as _, SeedableRng as _};
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);

@@ -61,6 +61,10 @@ impl Problem {
         }
     }
 
+    /// One product through `kernel`. The `matrixmultiply` and `gemm` calls are
+    /// the ones `stride_policy::gemm` made and makes (same strides, same
+    /// argument order): this crate stays outside the workspace, so it times the
+    /// kernels directly rather than through the seam.
     fn run(&self, kernel: Kernel, c: &mut [f32]) {
         let (m, k, n) = (self.m, self.k, self.n);
         let (ta, a_cols, tb, b_cols) = self.layout();

@@ -9,7 +9,8 @@
 //!
 //! # Layout
 //! - [`Mat`] — a row-major matrix view with an optional transpose.
-//! - [`gemm`] — the checked, safe wrapper around the raw kernel.
+//! - [`gemm`] — the checked, safe wrapper around the raw kernel (counted by
+//!   [`crate::gemm_accounting`] when that is on).
 //! - [`kernel_family`] — which kernel runs on this CPU.
 
 /// A row-major `rows × cols` matrix, used as itself or transposed.
@@ -123,42 +124,41 @@ pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
         small_rows(alpha, a, b, beta, c, m, k, n);
         return;
     }
-    crate::gemm_accounting::counted(m, k, n, || kernel(alpha, a, b, beta, c, (m, k, n)));
-}
-
-/// The packed kernel for `c = alpha · op(a) · op(b) + beta · c`, shapes checked.
-fn kernel(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], (m, k, n): (usize, usize, usize)) {
-    let (rsa, csa) = a.strides();
-    let (rsb, csb) = b.strides();
-    #[allow(unsafe_code)]
-    // SAFETY: the asserts in `gemm` guarantee that every element addressed
-    // through these strides lies inside `a.data`, `b.data` and `c`, and `c` is
-    // borrowed mutably, so it cannot alias `a` or `b`. `gemm::gemm` computes
-    // `dst = α·dst + β·lhs·rhs` (reading `dst` only if asked), so our
-    // (alpha, beta) go in as (beta, alpha).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            beta != 0.0,
-            a.data.as_ptr(),
-            csa,
-            rsa,
-            b.data.as_ptr(),
-            csb,
-            rsb,
-            beta,
-            alpha,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    // The raw kernel stays inside this function, after the shape checks its
+    // safety rests on.
+    crate::gemm_accounting::counted(m, k, n, || {
+        let (rsa, csa) = a.strides();
+        let (rsb, csb) = b.strides();
+        #[allow(unsafe_code)]
+        // SAFETY: the asserts above guarantee that every element addressed
+        // through these strides lies inside `a.data`, `b.data` and `c`, and `c` is
+        // borrowed mutably, so it cannot alias `a` or `b`. `gemm::gemm` computes
+        // `dst = α·dst + β·lhs·rhs` (reading `dst` only if asked), so our
+        // (alpha, beta) go in as (beta, alpha).
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                beta != 0.0,
+                a.data.as_ptr(),
+                csa,
+                rsa,
+                b.data.as_ptr(),
+                csb,
+                rsb,
+                beta,
+                alpha,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    });
 }
 
 #[cfg(test)]

@@ -1,10 +1,11 @@
-//! The one matrix-multiply entry point of the learner.
+//! The one matrix-multiply entry point of every network (actors, `Act`, training).
 //!
 //! `C = alpha · op(A) · op(B) + beta · C` on row-major f32 buffers, where `op`
 //! is the identity or a transpose. Transposes cost nothing: they are expressed
 //! as strides to the `gemm` crate's kernels (the ones candle and faer build
 //! on), single-threaded. On the learner's shapes they measured 1.0–1.7× the
-//! speed of `matrixmultiply`'s AVX-512 kernels and at or above faer's
+//! speed of `matrixmultiply`'s AVX-512 kernels, and at or above faer's on all
+//! but one shape (the 64-wide input gradient, within noise)
 //! (`bench/gemm-kernels`, `docs/BENCHMARKS.md`).
 //!
 //! # Layout

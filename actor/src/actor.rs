@@ -283,10 +283,7 @@ fn append_metrics(
     steps: u64,
     policy: &dyn BehaviourPolicy,
 ) {
-    use std::io::Write as _;
-    let time =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
-    let line = stride_proto::metric_lines::to_line(&stride_proto::metric_lines::EpisodeRecord {
+    let record = stride_proto::metric_lines::EpisodeRecord {
         actor_id,
         dt,
         episode,
@@ -294,10 +291,13 @@ fn append_metrics(
         steps,
         policy_version: policy.version(),
         policy_step: policy.policy_step(),
-        time,
-    });
-    let written =
-        std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| writeln!(f, "{line}"));
+        time: stride_proto::metric_lines::unix_time(),
+    };
+    let written = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .and_then(|mut f| stride_proto::metric_lines::append(&mut f, &record));
     if let Err(e) = written {
         tracing::warn!(path = %path.display(), error = %e, "episode metrics not written");
     }

@@ -9,7 +9,6 @@
 //! - [`pendulum_q_grid`] — evaluates a checkpoint over the grid.
 //! - [`write_q_grid`] — `q-grid.jsonl`.
 
-use std::io::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, bail};
@@ -18,7 +17,7 @@ use stride_learner::checkpoint;
 use stride_learner::cql::Cql;
 use stride_policy::mlp::MlpCache;
 use stride_policy::weights::{DtFeature, PolicyWeights};
-use stride_proto::metric_lines::{QGridRecord, finite, to_line};
+use stride_proto::metric_lines::{QGridRecord, append, finite};
 
 /// Grid points per axis.
 pub const POINTS: usize = 41;
@@ -87,7 +86,7 @@ pub fn pendulum_q_grid(
 pub fn write_q_grid(path: &Path, grids: &[QGridRecord]) -> anyhow::Result<()> {
     let mut file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     for grid in grids {
-        writeln!(file, "{}", to_line(grid))?;
+        append(&mut file, grid)?;
     }
     Ok(())
 }

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use stride_proto::metric_lines::{ResumeRecord, TrainRecord, finite, to_line};
+use stride_proto::metric_lines::{ResumeRecord, TrainRecord, append, finite, unix_time};
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::{info, warn};
 
@@ -83,11 +83,10 @@ impl MetricsSink {
     /// Marks a restart: lines after this one continue from `step`; lines of
     /// the earlier run with a larger step were trained again.
     fn resume_line(&mut self, step: u64, version: u64, last_version: u64) {
-        use std::io::Write as _;
         let Some(file) = &mut self.file else { return };
-        let time = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
-        let line = to_line(&ResumeRecord { step, policy_version: version, last_version_before: last_version, time });
-        if let Err(e) = writeln!(file, "{line}") {
+        let record =
+            ResumeRecord { step, policy_version: version, last_version_before: last_version, time: unix_time() };
+        if let Err(e) = append(file, &record) {
             warn!(error = %e, "training metrics line not written");
             self.file = None;
         }
@@ -102,9 +101,8 @@ impl MetricsSink {
         wait: f64,
         version: u64,
     ) {
-        use std::io::Write as _;
         let Some(file) = &mut self.file else { return };
-        let line = to_line(&TrainRecord {
+        let record = TrainRecord {
             step,
             td_loss: m.td_loss.map(finite),
             cql_loss: m.cql_loss.map(finite),
@@ -117,8 +115,8 @@ impl MetricsSink {
             updates_per_second: rate,
             batch_wait_fraction: wait,
             policy_version: version,
-        });
-        if let Err(e) = writeln!(file, "{line}") {
+        };
+        if let Err(e) = append(file, &record) {
             warn!(error = %e, "training metrics line not written");
             self.file = None;
         }

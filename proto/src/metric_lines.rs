@@ -5,7 +5,7 @@
 //! (written by the actors) and `q-grid.jsonl` (written by `stride experiment`).
 //! Each line is one JSON object whose `kind` field names its record type; the
 //! other fields are exactly those of the record. These types are the only
-//! definition of the lines: every writer serialises them with [`to_line`] and
+//! definition of the lines: every writer serialises them with [`to_line`] / [`append`] and
 //! every reader parses them with [`parse_line`], which refuses a line of a
 //! known kind with a missing or an unknown field (a renamed field is an error,
 //! not a silent `None`). Lines of other kinds are left to other readers.
@@ -18,7 +18,7 @@
 //! - [`TrainRecord`] (`train`), [`ResumeRecord`] (`resume`) — the learner's lines.
 //! - [`EpisodeRecord`] (`episode`) — one line per episode an actor played.
 //! - [`QGridRecord`] (`q_grid`) — Q over the pendulum's state space.
-//! - [`to_line`], [`parse_line`], [`read_records`] — writing and reading.
+//! - [`to_line`], [`append`], [`parse_line`], [`read_records`], [`unix_time`] — writing and reading.
 //! - [`MetricLineError`] — why a line could not be read.
 
 use std::collections::BTreeMap;
@@ -157,6 +157,11 @@ impl QGridRecord {
     }
 }
 
+/// Seconds since the Unix epoch: the `time` field of the records that have one.
+pub fn unix_time() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// `Some(x)` if `x` is finite: what a reader gets back for a float serde_json
 /// would write as `null`.
 pub fn finite<F: Into<f64> + Copy>(x: F) -> Option<F> {
@@ -199,6 +204,15 @@ pub fn to_line<T: MetricRecord>(record: &T) -> String {
     // Serialising plain structs of numbers, strings and maps with string keys
     // cannot fail.
     serde_json::to_string(&Tagged { kind: T::KIND, record }).unwrap_or_default()
+}
+
+/// Appends `record` as one line to `out` in a single `write_all` (line and
+/// newline together), so a reader of an append-only file never sees half of
+/// a line from a live writer.
+pub fn append<T: MetricRecord>(out: &mut impl std::io::Write, record: &T) -> std::io::Result<()> {
+    let mut line = to_line(record);
+    line.push('\n');
+    out.write_all(line.as_bytes())
 }
 
 /// The record on `line` if its kind is `T::KIND`, `Ok(None)` for a line of
@@ -269,6 +283,10 @@ mod tests {
         assert!(line.contains(r#""return":-412.5"#), "{line}");
         assert_eq!(parse_line::<EpisodeRecord>(&line).unwrap(), Some(episode()));
         assert!(parse_line::<TrainRecord>(&line).unwrap().is_none(), "another kind is not an error");
+        let mut file = Vec::new();
+        append(&mut file, &episode()).unwrap();
+        append(&mut file, &episode()).unwrap();
+        assert_eq!(String::from_utf8(file).unwrap(), format!("{line}\n{line}\n"));
     }
 
     #[test]

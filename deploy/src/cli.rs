@@ -387,7 +387,8 @@ pub enum BenchKind {
     Ingest,
     /// Adaptive-N sampling over loopback gRPC.
     Sample,
-    /// CQL updates per second at 256-256 and 64-64 (obs 4, act 1, batch 256).
+    /// CQL updates per second at 256-256 and 64-64 (obs 4, act 1, batch 256), with
+    /// the GEMM kernel, the time split and the fraction of this machine's FLOP limit.
     Learner,
     /// Act latency and rate over loopback gRPC next to a bare unary ping.
     Act,

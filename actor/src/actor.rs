@@ -134,6 +134,9 @@ pub fn build_env(config: &EnvConfig) -> Result<Box<dyn Env>> {
 /// `shutdown` is set.
 pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
     config.validate()?;
+    if config.python.is_some() {
+        return crate::python::run(config, shutdown);
+    }
     if !config.publish {
         // An evaluator: episodes and their returns, no data for the replay.
         return collect(config, &mut DiscardSink, shutdown);
@@ -292,6 +295,8 @@ fn append_metrics(
         policy_version: policy.version(),
         policy_step: policy.policy_step(),
         time: stride_proto::metric_lines::unix_time(),
+        success: None,
+        max_success: None,
     };
     let written = std::fs::OpenOptions::new()
         .create(true)

@@ -95,6 +95,12 @@ pub struct ActorConfig {
     /// return, steps, policy version, time): evaluation return over training.
     #[serde(default)]
     pub metrics_path: Option<std::path::PathBuf>,
+    /// Run this actor in Python (`actor/python`, `stride_actor`) on this
+    /// Gymnasium env instead of a built-in Rust env. `env.name`, `env.dt`,
+    /// `env.reward` and the Rust policy's `scripted`/`noise` do not apply:
+    /// δt is read from the simulator ([`crate::python::describe`]).
+    #[serde(default)]
+    pub python: Option<crate::python::PythonEnvConfig>,
 }
 
 fn default_publish() -> bool {
@@ -215,6 +221,7 @@ impl ActorConfig {
             log_interval_seconds: default_log_interval_seconds(),
             publish: true,
             metrics_path: None,
+            python: None,
         }
     }
 
@@ -222,6 +229,9 @@ impl ActorConfig {
     pub fn validate(&self) -> Result<()> {
         let mut problems = self.env.problems("env");
         problems.extend(self.policy.problems("policy"));
+        if let Some(python) = &self.python {
+            problems.extend(python.problems("python"));
+        }
         if !(1..=MAX_CHUNK_STEPS).contains(&self.chunk_steps) {
             problems.push(format!("chunk_steps: must be in 1..={MAX_CHUNK_STEPS}, got {}", self.chunk_steps));
         }

@@ -19,6 +19,10 @@ use stride_proto::chunk_channel::ChannelError;
 /// Everything that can go wrong in an actor.
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
+    /// A Python actor could not be started, or failed (the message says which).
+    #[error("python actor: {0}")]
+    Python(String),
+
     /// The configuration has problems; all of them are listed.
     #[error("invalid actor config: {}", problems.join("; "))]
     InvalidConfig {

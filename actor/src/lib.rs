@@ -17,6 +17,8 @@
 //! - [`policy`] — [`BehaviourPolicy`]: scripted expert, random, noise, the learned seam.
 //! - [`chunk_builder`] — steps to chunks; [`chunk_publisher`] — chunks to iceoryx2;
 //!   [`insert_publisher`] — chunks to a replay on another host over gRPC `Insert`.
+//! - [`python`] — actors in Python (`actor/python`): any Gymnasium env, run
+//!   as a `stride_actor` process from the same config.
 //! - [`error`] — [`ActorError`] and [`Result`].
 
 pub mod actor;
@@ -29,6 +31,7 @@ pub mod error;
 pub mod insert_publisher;
 pub mod pendulum;
 pub mod policy;
+pub mod python;
 
 pub use actor::{ActorReport, ChunkSink, StopReason, build_env, collect, run};
 pub use chunk_builder::ChunkBuilder;

@@ -9,7 +9,6 @@ use std::collections::BTreeMap;
 
 use crate::dt::Dt;
 use crate::experiment::{Experiment, Unit};
-use crate::normalize::normalized_return;
 use crate::run::{EvalPoint, RunData};
 use crate::stats::{self, Summary};
 
@@ -36,8 +35,7 @@ fn normalized_series(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<See
     let series = points
         .iter()
         .filter_map(|p| {
-            let seconds = experiment.episode_seconds(unit, p.episode_seconds)?;
-            let normalized: Vec<f64> = p.returns.iter().map(|r| normalized_return(*r, seconds)).collect();
+            let normalized = p.scores(experiment.episode_seconds(unit, p.episode_seconds))?;
             Some((p.step, stats::mean(&normalized)))
         })
         .collect();
@@ -114,14 +112,11 @@ pub fn run_eval_per_dt(run: &RunData) -> (BTreeMap<Dt, Curve>, bool) {
         .iter()
         .map(|(dt, points)| {
             let seconds = run_episode_seconds(points);
-            normalized_all &= seconds.is_some();
+            normalized_all &= seconds.is_some() || points.iter().all(EvalPoint::has_success);
             let curve = points
                 .iter()
                 .map(|p| {
-                    let values: Vec<f64> = match seconds {
-                        Some(t) => p.returns.iter().map(|r| normalized_return(*r, t)).collect(),
-                        None => p.returns.clone(),
-                    };
+                    let values: Vec<f64> = p.scores(seconds).unwrap_or_else(|| p.returns.clone());
                     (p.step, Summary::of(&values))
                 })
                 .collect();

@@ -112,6 +112,16 @@ impl Experiment {
     }
 
     /// Every δt of the experiment, coarse first: the reference's, the units' evaluation
+    /// Whether the task is scored by max success (its evaluation episodes
+    /// carry a success signal, as Meta-World's) rather than normalized return.
+    pub fn scored_by_success(&self) -> bool {
+        self.units
+            .iter()
+            .flat_map(|u| u.data.evals.values().flatten())
+            .next()
+            .is_some_and(crate::run::EvalPoint::has_success)
+    }
+
     /// δts and any δt found in their data.
     pub fn dts(&self) -> Vec<Dt> {
         let mut dts: Vec<Dt> = self.reference.iter().flat_map(|r| r.dts.iter().copied()).collect();

@@ -67,6 +67,13 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
     let step_is_version = experiment.units.iter().any(|u| u.data.step_is_version);
     let x_label = step_label(step_is_version);
     let seeds_note = "mean over seeds, band = 95 % CI";
+    // Tasks with a success signal (door-open) are scored by max success.
+    let success = experiment.scored_by_success();
+    let (score_title, score_axis, score_short) = if success {
+        ("Max success", "max success (% of episodes)", "max success (%)")
+    } else {
+        ("Normalized return", "normalized return (% of episode upright)", "normalized return")
+    };
 
     // Paper figure 5: mean Q per δt, one panel per method.
     let q_panels: Vec<Panel> = methods
@@ -104,9 +111,9 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
     } else {
         let path = out.join("eval_average.png");
         let panel = Panel {
-            title: format!("Normalized return averaged over δt ({seeds_note})"),
+            title: format!("{score_title} averaged over δt ({seeds_note})"),
             x_label: x_label.clone(),
-            y_label: "normalized return (% of episode upright)".into(),
+            y_label: score_axis.into(),
             series: average,
             legend: Legend::LowerRight,
         };
@@ -121,7 +128,7 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
             .map(|dt| Panel {
                 title: format!("δt = {dt}"),
                 x_label: x_label.clone(),
-                y_label: "normalized return".into(),
+                y_label: score_short.into(),
                 series: methods
                     .iter()
                     .zip(&per_method)
@@ -139,7 +146,7 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
             .filter(|p| !p.series.is_empty())
             .collect();
         let path = out.join("eval_per_dt.png");
-        draw_panels(&path, &format!("Normalized evaluation return per δt ({seeds_note})"), &panels)?;
+        draw_panels(&path, &format!("{score_title} during evaluation, per δt ({seeds_note})"), &panels)?;
         written.push(path);
     }
 

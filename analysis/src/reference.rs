@@ -26,6 +26,9 @@ struct RawReference {
     dts: Vec<f64>,
     #[serde(default)]
     policies: BTreeMap<String, BTreeMap<String, Vec<f64>>>,
+    /// `"max_success"`: the values are each episode's max success, not returns.
+    #[serde(default)]
+    score: Option<String>,
 }
 
 /// The parsed reference file.
@@ -35,8 +38,11 @@ pub struct Reference {
     pub episode_seconds: Option<f64>,
     /// The experiment's δts.
     pub dts: Vec<Dt>,
-    /// Policy name → δt → undiscounted episode returns, policies in table order.
+    /// Policy name → δt → undiscounted episode returns (or, with
+    /// `max_success`, each episode's max success), policies in table order.
     pub policies: Vec<(String, BTreeMap<Dt, Vec<f64>>)>,
+    /// The values are max successes in [0, 1] (tasks with a success signal).
+    pub max_success: bool,
 }
 
 impl Reference {
@@ -61,6 +67,7 @@ impl Reference {
             (POLICY_ORDER.iter().position(|p| p == name).unwrap_or(POLICY_ORDER.len()), name.clone())
         });
         Ok(Some(Self {
+            max_success: raw.score.as_deref() == Some("max_success"),
             episode_seconds: raw.episode_seconds,
             dts: raw.dts.into_iter().map(Dt::new).collect(),
             policies,

@@ -158,6 +158,9 @@ pub struct ExperimentResults {
     pub updates: Vec<u64>,
     /// Adaptive N-step versus naive mixing, when both are present.
     pub adaptive_vs_naive: Option<Comparison>,
+    /// Scores are `100 × max success` (percent of evaluation episodes that
+    /// succeeded at some step: Meta-World door-open), not normalized returns.
+    pub success_metric: bool,
 }
 
 impl ExperimentResults {
@@ -212,11 +215,10 @@ pub fn analyse_experiment(dir: &Path) -> Result<ExperimentResults> {
 fn unit_score(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore> {
     let point = unit.data.final_eval(dt)?;
     let seconds = experiment.episode_seconds(unit, point.episode_seconds);
-    let Some(seconds) = seconds else {
+    let Some(normalized) = point.scores(seconds) else {
         warn!(unit = %unit.name, %dt, "episode length unknown: cannot normalize returns");
         return None;
     };
-    let normalized: Vec<f64> = point.returns.iter().map(|r| normalized_return(*r, seconds)).collect();
     Some(SeedScore {
         seed: unit.spec.seed,
         score: stats::mean(&normalized),
@@ -233,8 +235,7 @@ fn unit_over_training(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<Se
     let means: Vec<f64> = points
         .iter()
         .filter_map(|p| {
-            let seconds = experiment.episode_seconds(unit, p.episode_seconds)?;
-            let normalized: Vec<f64> = p.returns.iter().map(|r| normalized_return(*r, seconds)).collect();
+            let normalized = p.scores(experiment.episode_seconds(unit, p.episode_seconds))?;
             (!normalized.is_empty()).then(|| stats::mean(&normalized))
         })
         .collect();
@@ -324,12 +325,17 @@ fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> Meth
 
 fn analyse_references(experiment: &Experiment, dts: &[Dt]) -> Vec<ReferenceResults> {
     let Some(reference) = &experiment.reference else { return Vec::new() };
-    let Some(seconds) =
-        reference.episode_seconds.or_else(|| experiment.units.iter().find_map(|u| u.spec.episode_seconds))
-    else {
+    let seconds = reference.episode_seconds.or_else(|| experiment.units.iter().find_map(|u| u.spec.episode_seconds));
+    let score = |r: f64| match (reference.max_success, seconds) {
+        // The file holds each episode's max success in [0, 1].
+        (true, _) => Some(100.0 * r),
+        (false, Some(t)) => Some(normalized_return(r, t)),
+        (false, None) => None,
+    };
+    if !reference.max_success && seconds.is_none() {
         warn!("reference.json has no episode_seconds: reference policies left out");
         return Vec::new();
-    };
+    }
     reference
         .policies
         .iter()
@@ -337,10 +343,8 @@ fn analyse_references(experiment: &Experiment, dts: &[Dt]) -> Vec<ReferenceResul
             let per_dt: Vec<(Dt, Summary)> = dts
                 .iter()
                 .map(|dt| {
-                    let normalized: Vec<f64> = per_dt
-                        .get(dt)
-                        .map(|rs| rs.iter().map(|r| normalized_return(*r, seconds)).collect())
-                        .unwrap_or_default();
+                    let normalized: Vec<f64> =
+                        per_dt.get(dt).map(|rs| rs.iter().filter_map(|r| score(*r)).collect()).unwrap_or_default();
                     (*dt, Summary::of(&normalized))
                 })
                 .collect();
@@ -374,6 +378,7 @@ pub fn analyse(experiment: &Experiment) -> ExperimentResults {
         malformed_lines: complete().map(|u| u.data.malformed_lines).sum(),
         updates,
         adaptive_vs_naive: None,
+        success_metric: experiment.scored_by_success(),
     };
     results.adaptive_vs_naive = results.compare("adaptive", "naive");
     results

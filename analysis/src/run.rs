@@ -29,6 +29,28 @@ pub struct EvalPoint {
     pub returns: Vec<f64>,
     /// Longest episode seen, in seconds (`steps × δt`); `None` if no line had `steps`.
     pub episode_seconds: Option<f64>,
+    /// Each episode's max success (tasks with a success signal: Meta-World,
+    /// FrankaKitchen), parallel to `returns`; `None` where a line had none.
+    pub max_success: Vec<Option<f64>>,
+}
+
+impl EvalPoint {
+    /// Whether every episode has a success signal: the task is scored by it.
+    pub fn has_success(&self) -> bool {
+        !self.max_success.is_empty() && self.max_success.iter().all(Option::is_some)
+    }
+
+    /// The per-episode scores: `100 × max success` (percent of episodes that
+    /// succeeded, the paper's door-open metric) where every episode has a
+    /// success signal, else the normalized return with episodes of `seconds`
+    /// (`None` if that is unknown).
+    pub fn scores(&self, seconds: Option<f64>) -> Option<Vec<f64>> {
+        if self.has_success() {
+            return Some(self.max_success.iter().map(|s| 100.0 * s.unwrap_or(0.0)).collect());
+        }
+        let seconds = seconds?;
+        Some(self.returns.iter().map(|r| crate::normalize::normalized_return(*r, seconds)).collect())
+    }
 }
 
 /// Q(s, π(s)) over the (θ, θ̇) grid at one δt.
@@ -144,9 +166,11 @@ pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
                 step,
                 returns: Vec::new(),
                 episode_seconds: None,
+                max_success: Vec::new(),
             });
             point.step = point.step.max(step);
             point.returns.push(e.episode_return);
+            point.max_success.push(e.max_success);
             point.episode_seconds = match (point.episode_seconds, seconds) {
                 (Some(a), Some(b)) => Some(a.max(b)),
                 (a, b) => a.or(b),
@@ -203,6 +227,8 @@ mod tests {
                 policy_version: Some(version),
                 policy_step: None,
                 time: 0.0,
+                success: None,
+                max_success: None,
             })
         };
         let lines = [

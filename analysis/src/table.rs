@@ -3,7 +3,7 @@
 
 use std::fmt::Write as _;
 
-use crate::paper::PENDULUM_TABLE1;
+use crate::paper::{DOOR_OPEN_TABLE1, PENDULUM_TABLE1};
 use crate::results::ExperimentResults;
 use crate::stats::Summary;
 
@@ -23,12 +23,24 @@ fn range(values: &[usize]) -> String {
 }
 
 impl ExperimentResults {
+    /// What a score is, for sentences.
+    fn score_name(&self) -> &'static str {
+        if self.success_metric { "max success (% of episodes)" } else { "normalized return" }
+    }
+
     /// The results as markdown: results.md.
     pub fn to_markdown(&self) -> String {
         let mut md = String::new();
         let name = self.dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let _ = writeln!(md, "# Results: {name}\n");
         match self.episode_seconds {
+            _ if self.success_metric => {
+                let _ = writeln!(
+                    md,
+                    "Score = max success: the percentage of evaluation episodes in which the task succeeded at \
+                     some step (Meta-World's `info[\"success\"]`), the paper's door-open metric.\n"
+                );
+            }
             Some(t) => {
                 let _ = writeln!(md, "{}\n", crate::normalize::describe(t));
             }
@@ -41,10 +53,11 @@ impl ExperimentResults {
         }
         let _ = writeln!(
             md,
-            "Final performance: per seed and δt, the mean normalized return over the episodes of the run's last \
+            "Final performance: per seed and δt, the mean {} over the episodes of the run's last \
              evaluation; cells are mean ± 95 % confidence half-width over seeds (Student t, n − 1 degrees of \
              freedom; \"± –\" where only one seed). Average: each seed's mean over δt, then mean ± CI over seeds. \
-             Reference columns are means over their episodes.\n"
+             Reference columns are means over their episodes.\n",
+            self.score_name()
         );
         self.write_table(&mut md);
         md.push('\n');
@@ -52,7 +65,7 @@ impl ExperimentResults {
         self.write_over_training(&mut md);
         self.write_orderings(&mut md);
         self.write_references(&mut md);
-        write_paper_table(&mut md);
+        write_paper_table(&mut md, self.success_metric);
         md
     }
 
@@ -139,8 +152,9 @@ impl ExperimentResults {
         }
         let _ = writeln!(
             md,
-            "Learning speed: per seed and δt, the mean normalized return over every evaluation point of training \
-             (the area under the curves of figure 7 divided by their length); mean ± 95 % CI over seeds:\n"
+            "Learning speed: per seed and δt, the mean {} over every evaluation point of training \
+             (the area under the curves of figure 7 divided by their length); mean ± 95 % CI over seeds:\n",
+            self.score_name()
         );
         let mut header = vec!["δt".to_string()];
         header.extend(self.methods.iter().map(|m| m.display_name.clone()));
@@ -200,12 +214,17 @@ impl ExperimentResults {
         if self.references.is_empty() {
             return;
         }
+        let what = if self.success_metric {
+            "behaviour = the dataset's episodes (the collection actors' own episode lines), scripted = Meta-World's \
+             scripted door-open policy without noise, random = uniform random actions."
+        } else {
+            "behaviour = the dataset's episodes, scripted = the noise-free swing-up controller, random = uniform \
+             random torques. A swing-up from a random start takes about 1.7 s, so the scripted controller shows the \
+             achievable ceiling."
+        };
         let _ = writeln!(
             md,
-            "Reference policies on the same scale (mean ± 95 % CI over episodes, episodes in brackets): behaviour = \
-             the dataset's episodes, scripted = the noise-free swing-up controller, random = uniform random \
-             torques. A swing-up from a random start takes about 1.7 s, so the scripted controller shows the \
-             achievable ceiling.\n"
+            "Reference policies on the same scale (mean ± 95 % CI over episodes, episodes in brackets): {what}\n"
         );
         let _ = writeln!(md, "| policy | {} | Average |", list(&self.dts).replace(", ", " | "));
         let _ = writeln!(md, "|{}|", vec!["---"; self.dts.len() + 2].join("|"));
@@ -222,14 +241,17 @@ fn paper_cell((mean, ci): (f64, f64)) -> String {
     Summary { n: 5, mean, std: f64::NAN, ci95: ci }.format()
 }
 
-fn write_paper_table(md: &mut String) {
-    let _ = writeln!(
-        md,
-        "The paper's Table 1 (pendulum; 5 seeds × 5 evaluation episodes, mean ± 95 % CI) for comparison:\n"
-    );
-    let _ = writeln!(md, "| δt | Naive mixing (paper) | Adaptive N-step (paper) |");
+fn write_paper_table(md: &mut String, door_open: bool) {
+    let (task, first, rows): (&str, &str, &[crate::paper::PaperRow]) = if door_open {
+        ("door-open, max success %", "frame skip", &DOOR_OPEN_TABLE1)
+    } else {
+        ("pendulum", "δt", &PENDULUM_TABLE1)
+    };
+    let _ =
+        writeln!(md, "The paper's Table 1 ({task}; 5 seeds × 5 evaluation episodes, mean ± 95 % CI) for comparison:\n");
+    let _ = writeln!(md, "| {first} | Naive mixing (paper) | Adaptive N-step (paper) |");
     let _ = writeln!(md, "|---|---|---|");
-    for (dt, naive, adaptive) in PENDULUM_TABLE1 {
+    for &(dt, naive, adaptive) in rows {
         let label = dt.map_or_else(|| "Average".to_string(), |d| d.to_string());
         let _ = writeln!(md, "| {label} | {} | {} |", paper_cell(naive), paper_cell(adaptive));
     }

@@ -33,6 +33,8 @@ fn episodes(dt: f64, version: u64, step: u64, score: f64) -> String {
             policy_version: Some(version),
             policy_step: Some(step),
             time: 0.0,
+            success: None,
+            max_success: None,
         });
         writeln!(s, "{line}").unwrap();
     }

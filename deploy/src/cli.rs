@@ -111,6 +111,9 @@ pub struct ReplayArgs {
     /// gRPC listen address, e.g. 127.0.0.1:50051 (port 0: any free port).
     #[arg(long)]
     pub listen: Option<String>,
+    /// Serve Prometheus metrics at http://<addr>/metrics, e.g. 127.0.0.1:9464.
+    #[arg(long)]
+    pub metrics_listen: Option<String>,
     /// MCAP datasets to load before serving (glob, repeatable), e.g. 'data/*.mcap'.
     #[arg(long)]
     pub load: Vec<String>,
@@ -392,4 +395,7 @@ pub enum BenchKind {
     Learner,
     /// Act latency and rate over loopback gRPC next to a bare unary ping.
     Act,
+    /// A Python actor (Meta-World door-open) stepping only, then publishing
+    /// over iceoryx2 and over gRPC Insert: the cost of publishing per step.
+    PythonActor,
 }

@@ -130,10 +130,12 @@ impl RunConfig {
         Ok(())
     }
 
-    /// Makes relative record paths live under the run dir and gives replay and
+    /// Makes relative record paths live under the run dir, gives replay and
     /// actors one service prefix unique to this run (so two runs never share
-    /// iceoryx2 services).
-    pub fn resolve(&mut self, run_tag: &str) {
+    /// iceoryx2 services), and sets each Python actor's `env.dt` to the
+    /// control period its simulator steps ([`stride_actor::python::describe`]),
+    /// so that δt conditioning and evaluation use the δt the chunks will carry.
+    pub fn resolve(&mut self, run_tag: &str) -> anyhow::Result<()> {
         if let Some(record) = &mut self.replay.record
             && record.dir.is_relative()
         {
@@ -151,13 +153,26 @@ impl RunConfig {
             actor.service_prefix = self.replay.service_prefix.clone();
             // The behaviour policy's returns, for the final comparison.
             actor.metrics_path = Some(self.run_dir.join(format!("behaviour-{}.jsonl", actor.actor_id)));
+            resolve_python_dt(actor)?;
         }
         if let Some(learner) = &mut self.learner {
             learner.listen = "127.0.0.1:0".into();
             learner.metrics_path = Some(self.run_dir.join("learner-metrics.jsonl"));
             learner.checkpoint_dir = Some(self.run_dir.join("checkpoints"));
         }
+        Ok(())
     }
+}
+
+/// A Python actor's `env.dt` from its simulator (Rust actors are left as they are).
+pub fn resolve_python_dt(actor: &mut ActorConfig) -> anyhow::Result<()> {
+    if let Some(python) = &actor.python {
+        let info = stride_actor::python::describe(actor)
+            .with_context(|| format!("actor {}: describing {}", actor.actor_id, python.gym_id))?;
+        tracing::info!(actor_id = actor.actor_id, env = %info.env_id, dt = info.dt, frame_skip = python.frame_skip, "python actor");
+        actor.env.dt = info.dt;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -175,7 +190,7 @@ mod tests {
     #[test]
     fn resolve_shares_one_prefix_and_roots_paths() {
         let mut config = RunConfig::load(None).expect("default");
-        config.resolve("test-1");
+        config.resolve("test-1").expect("no Python actors to describe");
         assert!(config.actors.iter().all(|a| a.service_prefix == "stride/test-1"));
         let dir = &config.replay.record.as_ref().expect("recording").dir;
         assert!(dir.starts_with(&config.run_dir));

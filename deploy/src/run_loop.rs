@@ -92,16 +92,17 @@ impl Progress {
 /// Mean return of the episode records in `path`, restricted to `version` if
 /// given, over the `last` episodes if given.
 fn mean_return(path: &Path, version: Option<u64>, last: Option<usize>) -> anyhow::Result<MeanReturn> {
-    let mut returns: Vec<f64> = episode_records(path)?
+    let mut episodes: Vec<_> = episode_records(path)?
         .into_iter()
         .filter(|e| version.is_none_or(|want| e.policy_version == Some(want)))
-        .map(|e| e.episode_return)
         .collect();
     if let Some(n) = last {
-        let skip = returns.len().saturating_sub(n);
-        returns.drain(..skip);
+        let skip = episodes.len().saturating_sub(n);
+        episodes.drain(..skip);
     }
-    Ok(MeanReturn::of(&returns))
+    let returns: Vec<f64> = episodes.iter().map(|e| e.episode_return).collect();
+    let success: Vec<Option<f64>> = episodes.iter().map(|e| e.max_success).collect();
+    Ok(MeanReturn::with_success(&returns, &success))
 }
 
 /// Trains the learner on the collected data while evaluators follow it, then
@@ -209,9 +210,10 @@ fn train_and_evaluate(
 /// plot` (the paper's figure 9); a run of another environment has none.
 fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerConfig) {
     use crate::q_grid;
-    let (Some(dir), true) =
-        (&learner.checkpoint_dir, config.actors.iter().all(|a| a.env.name == stride_actor::EnvName::Pendulum))
-    else {
+    let (Some(dir), true) = (
+        &learner.checkpoint_dir,
+        config.actors.iter().all(|a| a.env.name == stride_actor::EnvName::Pendulum && a.python.is_none()),
+    ) else {
         return;
     };
     let dts = crate::run_config::distinct_dts(&config.actors);
@@ -235,7 +237,7 @@ fn replay_info(
 /// Runs the whole multi-process job of a validated `config`.
 pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let tag = format!("run-{}", std::process::id());
-    config.resolve(&tag);
+    config.resolve(&tag)?;
     let run_dir = config.run_dir.clone();
     let logs = run_dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;

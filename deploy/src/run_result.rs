@@ -16,7 +16,9 @@ use serde::{Deserialize, Serialize};
 pub const RUN_RESULT_FILE: &str = "result.json";
 
 /// A mean undiscounted episode return and the number of episodes it is over
-/// (`mean` is `null` when there were none).
+/// (`mean` is `null` when there were none), and for tasks with a success
+/// signal (Meta-World, FrankaKitchen) the fraction of episodes that
+/// succeeded at some step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MeanReturn {
@@ -24,14 +26,27 @@ pub struct MeanReturn {
     pub mean: Option<f64>,
     /// Episodes averaged.
     pub episodes: usize,
+    /// Mean of the episodes' max success (`null` for tasks without one).
+    #[serde(default)]
+    pub max_success: Option<f64>,
 }
 
 impl MeanReturn {
     /// The mean of `returns`.
     pub fn of(returns: &[f64]) -> Self {
         let n = returns.len();
-        Self { mean: (n > 0).then(|| returns.iter().sum::<f64>() / n as f64), episodes: n }
+        Self { mean: mean(returns), episodes: n, max_success: None }
     }
+
+    /// The mean of `returns`, and of `max_success` where every episode has one.
+    pub fn with_success(returns: &[f64], max_success: &[Option<f64>]) -> Self {
+        let success: Option<Vec<f64>> = max_success.iter().copied().collect();
+        Self { max_success: success.as_deref().and_then(mean), ..Self::of(returns) }
+    }
+}
+
+fn mean(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
 }
 
 /// One δt of the comparison.
@@ -79,6 +94,33 @@ impl RunResult {
     pub fn to_table(&self, run_dir: &Path) -> String {
         let cell = |m: &MeanReturn| m.mean.unwrap_or(f64::NAN);
         let mut table = String::new();
+        let with_success =
+            self.per_dt.iter().any(|r| r.learned.max_success.is_some() || r.behaviour.max_success.is_some());
+        if with_success {
+            let pct = |m: &MeanReturn| m.max_success.map_or_else(|| "-".to_string(), |s| format!("{:.0} %", 100.0 * s));
+            let _ = writeln!(table, "\nepisodes that succeeded at some step (max success), mean return in brackets");
+            let _ = writeln!(
+                table,
+                "{:>8} {:>24} {:>24} {:>24}",
+                "dt [s]",
+                "behaviour",
+                "random",
+                format!("CQL v{}", self.final_version)
+            );
+            for row in &self.per_dt {
+                let col = |m: &MeanReturn| format!("{} ({:.1}, {} ep)", pct(m), cell(m), m.episodes);
+                let _ = writeln!(
+                    table,
+                    "{:>8} {:>24} {:>24} {:>24}",
+                    row.dt,
+                    col(&row.behaviour),
+                    col(&row.random),
+                    col(&row.learned)
+                );
+            }
+            let _ = writeln!(table, "numbers: {}/{RUN_RESULT_FILE}", run_dir.display());
+            return table;
+        }
         let _ = writeln!(
             table,
             "\nundiscounted return per episode ({} s episodes, sparse reward 100·δt inside the upright window), mean over episodes",

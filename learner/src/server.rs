@@ -54,6 +54,8 @@ pub async fn run(
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
+    let reflection =
+        stride_proto::reflection::service().map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
     info!(%addr, replay = %config.replay, "learner ready");
     on_ready(addr);
     // Watchers (actors, evaluators) keep streams open forever: after shutdown
@@ -66,6 +68,7 @@ pub async fn run(
     let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
         builder
             .add_service(health_service)
+            .add_service(reflection)
             .add_service(
                 PolicyServiceServer::new(PolicyGrpc::with_token(hub, token)).max_encoding_message_size(64 << 20),
             )

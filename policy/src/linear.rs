@@ -104,8 +104,6 @@ impl Linear {
         dx: Option<&mut [f32]>,
     ) {
         let dy = &dy[..rows * self.out_dim];
-        let beta = if accumulate { 1.0 } else { 0.0 };
-        gemm(1.0, Mat::new(x, rows, self.in_dim).t(), Mat::new(dy, rows, self.out_dim), beta, &mut grads.w);
         if !accumulate {
             grads.b.iter_mut().for_each(|g| *g = 0.0);
         }
@@ -114,6 +112,24 @@ impl Linear {
                 *g += d;
             }
         }
+        self.backward_products(x, rows, dy, &mut grads.w, accumulate, dx);
+    }
+
+    /// The two GEMMs of [`Self::backward`]: dL/dW into `grad_w` (added with
+    /// `accumulate`) and dL/dx into `dx`, leaving dL/db to the caller — an MLP
+    /// sums it in the same pass that applies the ReLU mask to `dy`.
+    pub fn backward_products(
+        &self,
+        x: &[f32],
+        rows: usize,
+        dy: &[f32],
+        grad_w: &mut [f32],
+        accumulate: bool,
+        dx: Option<&mut [f32]>,
+    ) {
+        let dy = &dy[..rows * self.out_dim];
+        let beta = if accumulate { 1.0 } else { 0.0 };
+        gemm(1.0, Mat::new(x, rows, self.in_dim).t(), Mat::new(dy, rows, self.out_dim), beta, grad_w);
         if let Some(dx) = dx {
             gemm(1.0, Mat::new(dy, rows, self.out_dim), Mat::new(&self.w, self.in_dim, self.out_dim).t(), 0.0, dx);
         }

@@ -111,21 +111,23 @@ impl Mlp {
         let max_width = self.layers.iter().map(|l| l.in_dim.max(l.out_dim)).max().unwrap_or(0);
         cache.delta.resize(rows * max_width, 0.0);
         cache.delta_next.resize(rows * max_width, 0.0);
-        let out_dim = self.out_dim();
-        cache.delta[..rows * out_dim].copy_from_slice(&d_out[..rows * out_dim]);
-        for i in (0..n).rev() {
+        // The last layer reads `d_out` in place and sums its own bias gradient;
+        // every layer below gets its bias gradient from the pass that applies
+        // its ReLU mask, so each delta is read once outside the GEMMs.
+        let last = &self.layers[n - 1];
+        let input: &[f32] = if n == 1 { x } else { &cache.hidden[n - 2] };
+        let d_in = if n == 1 { d_x.take() } else { Some(&mut cache.delta[..rows * last.in_dim]) };
+        last.backward(input, rows, d_out, &mut grads.layers[n - 1], accumulate, d_in);
+        for i in (0..n - 1).rev() {
             let layer = &self.layers[i];
+            let delta = &mut cache.delta[..rows * layer.out_dim];
+            // Through this layer's ReLU: zero where it was inactive (an
+            // unconditional select, so the loop vectorises), then dL/db.
+            relu_mask_bias_grad(delta, &cache.hidden[i], layer.out_dim, &mut grads.layers[i].b, accumulate);
             let input: &[f32] = if i == 0 { x } else { &cache.hidden[i - 1] };
             let delta = &cache.delta[..rows * layer.out_dim];
-            if i == 0 {
-                layer.backward(input, rows, delta, &mut grads.layers[i], accumulate, d_x.take());
-                break;
-            }
-            let d_in = &mut cache.delta_next[..rows * layer.in_dim];
-            layer.backward(input, rows, delta, &mut grads.layers[i], accumulate, Some(d_in));
-            // Through the ReLU of the layer below: zero where it was inactive
-            // (an unconditional select, so the loop vectorises).
-            relu_mask(d_in, &cache.hidden[i - 1]);
+            let d_in = if i == 0 { d_x.take() } else { Some(&mut cache.delta_next[..rows * layer.in_dim]) };
+            layer.backward_products(input, rows, delta, &mut grads.layers[i].w, accumulate, d_in);
             std::mem::swap(&mut cache.delta, &mut cache.delta_next);
         }
     }
@@ -136,20 +138,24 @@ impl Mlp {
     /// policy loss through a critic that this loss must not train).
     pub fn backward_input(&self, cache: &mut MlpCache, d_out: &[f32], d_x: &mut [f32]) {
         let rows = cache.rows;
+        let n = self.layers.len();
         let max_width = self.layers.iter().map(|l| l.in_dim.max(l.out_dim)).max().unwrap_or(0);
         cache.delta.resize(rows * max_width, 0.0);
         cache.delta_next.resize(rows * max_width, 0.0);
-        let out_dim = self.out_dim();
-        cache.delta[..rows * out_dim].copy_from_slice(&d_out[..rows * out_dim]);
-        for i in (0..self.layers.len()).rev() {
+        if n == 1 {
+            self.layers[0].backward_input(rows, d_out, d_x);
+            return;
+        }
+        self.layers[n - 1].backward_input(rows, d_out, &mut cache.delta[..rows * self.layers[n - 1].in_dim]);
+        for i in (0..n - 1).rev() {
             let layer = &self.layers[i];
+            relu_mask(&mut cache.delta[..rows * layer.out_dim], &cache.hidden[i]);
+            let delta = &cache.delta[..rows * layer.out_dim];
             if i == 0 {
-                layer.backward_input(rows, &cache.delta, d_x);
+                layer.backward_input(rows, delta, d_x);
                 break;
             }
-            let d_in = &mut cache.delta_next[..rows * layer.in_dim];
-            layer.backward_input(rows, &cache.delta, d_in);
-            relu_mask(d_in, &cache.hidden[i - 1]);
+            layer.backward_input(rows, delta, &mut cache.delta_next[..rows * layer.in_dim]);
             std::mem::swap(&mut cache.delta, &mut cache.delta_next);
         }
     }
@@ -171,6 +177,21 @@ impl Mlp {
 fn relu_mask(d: &mut [f32], h: &[f32]) {
     for (d, &h) in d.iter_mut().zip(h) {
         *d = if h > 0.0 { *d } else { 0.0 };
+    }
+}
+
+/// [`relu_mask`] on `d[rows, width]`, and in the same pass the column sums of
+/// the masked `d` written (or added, with `accumulate`) into `bias_grad`: the
+/// layer's dL/db, summed row by row in the order [`Linear::backward`] uses.
+fn relu_mask_bias_grad(d: &mut [f32], h: &[f32], width: usize, bias_grad: &mut [f32], accumulate: bool) {
+    if !accumulate {
+        bias_grad.iter_mut().for_each(|g| *g = 0.0);
+    }
+    for (d_row, h_row) in d.chunks_exact_mut(width).zip(h.chunks_exact(width)) {
+        for ((d, &h), g) in d_row.iter_mut().zip(h_row).zip(bias_grad.iter_mut()) {
+            *d = if h > 0.0 { *d } else { 0.0 };
+            *g += *d;
+        }
     }
 }
 

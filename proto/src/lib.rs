@@ -17,6 +17,7 @@
 //! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
 //! - [`serving`] — how every stride gRPC server stops (bounded grace).
+//! - [`reflection`] — gRPC server reflection, for `grpcurl list`.
 //! - [`auth`] — bearer tokens on writes and weights; where a service may listen.
 //! - [`metric_lines`] — the JSONL metric records every process writes and the
 //!   analysis reads.
@@ -27,6 +28,7 @@ pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod metric_lines;
+pub mod reflection;
 pub mod serving;
 pub mod status;
 pub mod synthetic;

@@ -114,6 +114,14 @@ pub struct EpisodeRecord {
     pub policy_step: Option<u64>,
     /// Seconds since the Unix epoch at the episode's end.
     pub time: f64,
+    /// Tasks with a success signal (Meta-World's `info["success"]`): the mean
+    /// of that signal over the episode's steps. Absent for other tasks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub success: Option<f64>,
+    /// The same tasks: its maximum within the episode (the paper's metric
+    /// for door-open: did the episode succeed at any step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_success: Option<f64>,
 }
 
 impl MetricRecord for EpisodeRecord {
@@ -273,6 +281,8 @@ mod tests {
             policy_version: Some(4),
             policy_step: None,
             time: 1.5e9,
+            success: None,
+            max_success: None,
         }
     }
 

@@ -56,6 +56,9 @@ pub struct ReplayConfig {
     pub tls_key: Option<PathBuf>,
     /// Allow a non-loopback listen address without TLS and a token.
     pub insecure: bool,
+    /// Serve Prometheus metrics at `http://<this>/metrics` (absent: no endpoint),
+    /// e.g. `127.0.0.1:9464`. Names and meanings: `docs/DATA_PLANE.md`, "Metrics".
+    pub metrics_listen: Option<String>,
 }
 
 /// Rolling MCAP segments.
@@ -115,6 +118,7 @@ impl Default for ReplayConfig {
             tls_cert: None,
             tls_key: None,
             insecure: false,
+            metrics_listen: None,
         }
     }
 }

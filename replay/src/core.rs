@@ -151,6 +151,16 @@ impl ReplayCore {
         Some(Offered { outcome, ticket })
     }
 
+    /// The `Info` snapshot: tables, actors and rejections from the store, and
+    /// the counters kept here (what `Info` answers and `/metrics` renders).
+    pub fn info(&self) -> stride_proto::pb::ReplayInfo {
+        let mut info = self.store.read().info();
+        info.samples_served = self.samples_served.load(std::sync::atomic::Ordering::Relaxed);
+        info.replay_restarts = self.replay_restarts.load(std::sync::atomic::Ordering::Relaxed);
+        info.resumed_chunks = self.resumed_chunks.load(std::sync::atomic::Ordering::Relaxed);
+        info
+    }
+
     /// Counts an `Insert` refused for a missing or wrong token (reason
     /// `token:unauthenticated`; nothing of it was read).
     pub fn count_unauthenticated(&self) {

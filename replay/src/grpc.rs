@@ -192,11 +192,7 @@ impl ReplayService for ReplayGrpc {
     }
 
     async fn info(&self, _request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
-        let mut info = self.core.store.read().info();
-        info.samples_served = self.core.samples_served.load(Ordering::Relaxed);
-        info.replay_restarts = self.core.replay_restarts.load(Ordering::Relaxed);
-        info.resumed_chunks = self.core.resumed_chunks.load(Ordering::Relaxed);
-        Ok(Response::new(info))
+        Ok(Response::new(self.core.info()))
     }
 
     /// Stores the streamed chunks and answers once every one of them is

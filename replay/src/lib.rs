@@ -23,6 +23,7 @@
 //! - `rate_limiter` — min size and samples-per-insert.
 //! - [`recorder`] / [`dataset`] — MCAP out and in.
 //! - `core` — shared state; `shm_ingest` and `grpc` — the front ends.
+//! - [`metrics`] — the Prometheus `/metrics` endpoint (`metrics_listen`).
 //! - `server` — [`run`]: config to shutdown.
 
 pub mod config;
@@ -32,6 +33,7 @@ pub mod error;
 mod grpc;
 mod horizon;
 pub mod ingest_limits;
+pub mod metrics;
 mod rate_limiter;
 pub mod recorder;
 mod sample_spec;

@@ -156,6 +156,8 @@ pub async fn run(
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
+    let reflection =
+        stride_proto::reflection::service().map_err(|e| ReplayError::Config(vec![format!("gRPC reflection: {e}")]))?;
     let token = config
         .token_file
         .as_deref()
@@ -173,6 +175,25 @@ pub async fn run(
     };
     let mut builder = stride_proto::auth::server_builder("replay", addr, exposure)
         .map_err(|e| ReplayError::Config(vec![e.to_string()]))?;
+    // Prometheus metrics on their own listener, stopped with the gRPC server.
+    let (metrics_stop, metrics_stopped) = tokio::sync::oneshot::channel::<()>();
+    let metrics_task = match &config.metrics_listen {
+        Some(listen) => {
+            let metrics_listener = tokio::net::TcpListener::bind(listen.as_str())
+                .await
+                .map_err(|e| ReplayError::io("binding the metrics listen address", e))?;
+            let metrics_addr =
+                metrics_listener.local_addr().map_err(|e| ReplayError::io("reading the metrics address", e))?;
+            info!(%metrics_addr, "serving Prometheus metrics at /metrics");
+            let snapshot_core = Arc::clone(&core);
+            let snapshot: Arc<dyn Fn() -> stride_proto::pb::ReplayInfo + Send + Sync> =
+                Arc::new(move || snapshot_core.info());
+            Some(tokio::spawn(crate::metrics::serve(metrics_listener, snapshot, async {
+                let _ = metrics_stopped.await;
+            })))
+        }
+        None => None,
+    };
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open
@@ -184,7 +205,7 @@ pub async fn run(
         core_for_signal.shutdown.store(true, Ordering::Relaxed);
     };
     let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
-        builder.add_service(health_service).add_service(service).serve_with_incoming_shutdown(
+        builder.add_service(health_service).add_service(reflection).add_service(service).serve_with_incoming_shutdown(
             // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
             stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
             signal,
@@ -194,6 +215,10 @@ pub async fn run(
 
     info!("replay stopping");
     core.shutdown.store(true, Ordering::Relaxed);
+    let _ = metrics_stop.send(());
+    if let Some(task) = metrics_task {
+        let _ = task.await;
+    }
     if let Some(ingest) = ingest {
         tokio::task::spawn_blocking(move || ingest.join()).await.ok();
     }
@@ -202,9 +227,7 @@ pub async fn run(
             .await
             .map_err(|e| ReplayError::Transport(format!("recorder panicked: {e}")))??;
     }
-    let mut info = core.store.read().info();
-    info.samples_served = core.samples_served.load(Ordering::Relaxed);
-    report.info = info;
+    report.info = core.info();
     served.map_err(|e| ReplayError::Transport(e.to_string()))?;
     Ok(report)
 }

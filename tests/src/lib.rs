@@ -5,12 +5,14 @@
 //! # Layout
 //! - [`stride_bin`] — the built `stride` executable.
 //! - [`unique_prefix`] — an iceoryx2 service prefix no other test uses.
-//! - [`ChildGuard`] — a child process that is SIGTERMed, then killed, on drop.
+//! - [`ChildGuard`] — a child process (`stride`, or any program such as a Python
+//!   actor) that is SIGTERMed, then killed, on drop.
 //! - [`start_service`], [`start_service_on`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
 //! - [`children_of`], [`zombie_children_of`] — the child processes of a
 //!   process (orphan and reaping checks).
 //! - [`within`], [`ASYNC_TEST_TIMEOUT`] — the overall time limit of an async test.
+//! - [`recorded_steps`] — every step in a recording, counted, from the MCAP files alone.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -75,8 +77,13 @@ pub struct ChildGuard {
 impl ChildGuard {
     /// Starts `stride <args>` with output in `log`.
     pub fn spawn(name: &str, args: &[&str], log: &Path) -> anyhow::Result<Self> {
+        Self::spawn_program(name, &stride_bin(), args, log)
+    }
+
+    /// Starts `program <args>` (e.g. a Python actor) with output in `log`.
+    pub fn spawn_program(name: &str, program: &Path, args: &[&str], log: &Path) -> anyhow::Result<Self> {
         let out = std::fs::File::create(log)?;
-        let child = Command::new(stride_bin())
+        let child = Command::new(program)
             .args(args)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
@@ -228,4 +235,22 @@ fn children_in_state(parent: u32, keep: impl Fn(&str) -> bool) -> Vec<u32> {
         }
     }
     out
+}
+
+/// (actor, episode, step) of every step recorded in the MCAP segments of `dir`,
+/// with how often each occurs, read with the `mcap` library alone (a killed
+/// replay's last segment ends mid-record: whole messages only).
+pub fn recorded_steps(dir: &Path) -> anyhow::Result<std::collections::BTreeMap<(u32, u64, u64), u32>> {
+    let mut steps = std::collections::BTreeMap::new();
+    for entry in std::fs::read_dir(dir)? {
+        let bytes = std::fs::read(entry?.path())?;
+        for message in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())? {
+            let Ok(message) = message else { break };
+            let chunk: stride_proto::pb::Chunk = prost::Message::decode(message.data.as_ref())?;
+            for i in 0..u64::from(chunk.step_count) {
+                *steps.entry((chunk.actor_id, chunk.episode_id, chunk.first_step + i)).or_insert(0) += 1;
+            }
+        }
+    }
+    Ok(steps)
 }

@@ -4,13 +4,12 @@
 //! the MCAP segments — read back with the `mcap` library alone — hold every
 //! step the actors produced exactly once.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
+use std::collections::BTreeSet;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use stride_proto::pb::{self, Chunk};
-use stride_tests::{ChildGuard, connect_replay, start_service_on, unique_prefix};
+use stride_tests::{ChildGuard, connect_replay, recorded_steps, start_service_on, unique_prefix};
 
 const EPISODES: u64 = 2;
 const EPISODE_SECONDS: f64 = 2.0;
@@ -26,23 +25,6 @@ fn actor_toml(id: u32, dt: f64, prefix: &str, replay: Option<&str>) -> String {
          [policy]\nkind = \"scripted\"\n",
         40 + id
     )
-}
-
-/// (actor, episode, step) of every recorded step, with how often each occurs.
-fn recorded_steps(dir: &Path) -> anyhow::Result<BTreeMap<(u32, u64, u64), u32>> {
-    let mut steps = BTreeMap::new();
-    for entry in std::fs::read_dir(dir)? {
-        let bytes = std::fs::read(entry?.path())?;
-        for message in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())? {
-            // A killed replay's last segment ends mid-record: whole messages only.
-            let Ok(message) = message else { break };
-            let chunk: Chunk = prost::Message::decode(message.data.as_ref())?;
-            for i in 0..u64::from(chunk.step_count) {
-                *steps.entry((chunk.actor_id, chunk.episode_id, chunk.first_step + i)).or_insert(0) += 1;
-            }
-        }
-    }
-    Ok(steps)
 }
 
 /// Chunks this replay process took from actors (not read back from segments).

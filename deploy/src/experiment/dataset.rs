@@ -16,6 +16,7 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
 use stride_actor::{PolicyConfig, PolicyKind};
+use stride_proto::metric_lines::EpisodeRecord;
 use tracing::info;
 
 use crate::dataset_report as inspect;
@@ -63,13 +64,19 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
 }
 
 /// Undiscounted returns of `episodes` episodes of `policy` at `actor`'s δt, played in-process.
+/// The values a reference keeps of each episode: its return, or for tasks
+/// with a success signal (the Python tasks) its max success.
+fn scores(records: &[EpisodeRecord], success: bool) -> Vec<f64> {
+    records.iter().map(|e| if success { e.max_success.unwrap_or(0.0) } else { e.episode_return }).collect()
+}
+
 fn play(
     actor: &stride_actor::ActorConfig,
     policy: PolicyConfig,
     episodes: u64,
     metrics: &Path,
     stop: &AtomicBool,
-) -> anyhow::Result<Vec<f64>> {
+) -> anyhow::Result<Vec<EpisodeRecord>> {
     let mut config = actor.clone();
     config.policy = policy;
     config.episodes = Some(episodes);
@@ -77,7 +84,7 @@ fn play(
     let _ = std::fs::remove_file(metrics);
     config.metrics_path = Some(metrics.to_owned());
     stride_actor::run(&config, stop)?;
-    Ok(crate::launch::episode_records(metrics)?.iter().map(|e| e.episode_return).collect())
+    crate::launch::episode_records(metrics)
 }
 
 /// Writes `reference.json` unless it exists: the dataset's episode returns and
@@ -87,10 +94,20 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     if path.exists() {
         return Ok(());
     }
-    let (store, _, _) = inspect::load(&[glob.to_owned()], false)?;
+    let success = !spec.is_pendulum();
     let mut behaviour: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-    for table in store.tables() {
-        behaviour.entry(table.key().dt.to_string()).or_default().extend(table.finished_returns());
+    if success {
+        // The collectors' own episode lines carry max success (the dataset does not).
+        for actor in &spec.dataset.actors {
+            let lines = dir.join("dataset").join(format!("behaviour-{}.jsonl", actor.actor_id));
+            let records = crate::launch::episode_records(&lines)?;
+            behaviour.entry(actor.env.dt.to_string()).or_default().extend(scores(&records, true));
+        }
+    } else {
+        let (store, _, _) = inspect::load(&[glob.to_owned()], false)?;
+        for table in store.tables() {
+            behaviour.entry(table.key().dt.to_string()).or_default().extend(table.finished_returns());
+        }
     }
     let scratch = dir.join("reference");
     std::fs::create_dir_all(&scratch)?;
@@ -100,14 +117,24 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
         let clean = PolicyConfig { noise: Default::default(), ..actor.policy.clone() };
         let uniform = PolicyConfig { kind: PolicyKind::Random, ..PolicyConfig::default() };
         let n = spec.reference_episodes;
-        scripted.insert(dt.to_string(), play(actor, clean, n, &scratch.join(format!("scripted-{dt}.jsonl")), stop)?);
-        random.insert(dt.to_string(), play(actor, uniform, n, &scratch.join(format!("random-{dt}.jsonl")), stop)?);
+        // A Python task's noise lives in its `python` table: the expert as is.
+        let mut noise_free = actor.clone();
+        if let Some(python) = &mut noise_free.python {
+            (python.noise_std, python.epsilon) = (0.0, 0.0);
+        }
+        let clean_records = play(&noise_free, clean, n, &scratch.join(format!("scripted-{dt}.jsonl")), stop)?;
+        scripted.insert(dt.to_string(), scores(&clean_records, success));
+        let random_records = play(actor, uniform, n, &scratch.join(format!("random-{dt}.jsonl")), stop)?;
+        random.insert(dt.to_string(), scores(&random_records, success));
     }
-    let reference = serde_json::json!({
+    let mut reference = serde_json::json!({
         "episode_seconds": spec.episode_seconds(),
         "dts": spec.dts(),
         "policies": { "behaviour": behaviour, "scripted": scripted, "random": random },
     });
+    if success {
+        reference["score"] = "max_success".into();
+    }
     std::fs::write(&path, serde_json::to_string_pretty(&reference)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())

@@ -42,6 +42,9 @@ pub use spec::ExperimentSpec;
 
 /// Runs (or resumes) `spec` in `spec.dir` with `slots` learners at once.
 pub fn run(spec: &ExperimentSpec) -> anyhow::Result<()> {
+    let mut resolved = spec.clone();
+    resolved.resolve_python_dts()?;
+    let spec = &resolved;
     let dir = spec.dir.clone();
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     write_toml(&dir.join("experiment.toml"), spec)?;

@@ -22,6 +22,11 @@ use stride_replay::ReplayConfig;
 pub const PENDULUM: &str = include_str!("../../configs/experiments/pendulum.toml");
 /// The paper's scale (256-256, 500 k updates, 5 seeds): for bigger machines.
 pub const PENDULUM_PAPER: &str = include_str!("../../configs/experiments/pendulum-paper.toml");
+/// Meta-World door-open at frame skips 1 / 2 / 5 / 10 through Python actors,
+/// sized for two cores.
+pub const DOOR_OPEN: &str = include_str!("../../configs/experiments/door-open.toml");
+/// Door-open at the paper's scale.
+pub const DOOR_OPEN_PAPER: &str = include_str!("../../configs/experiments/door-open-paper.toml");
 
 /// How one learner trains; every method is δt-conditioned except individual
 /// training, whose learners each see one δt.
@@ -104,12 +109,27 @@ impl ExperimentSpec {
         let text = match name_or_path {
             "pendulum" => PENDULUM.to_owned(),
             "pendulum-paper" => PENDULUM_PAPER.to_owned(),
-            path => std::fs::read_to_string(Path::new(path))
-                .with_context(|| format!("reading experiment spec {path} (built in: pendulum, pendulum-paper)"))?,
+            "door-open" => DOOR_OPEN.to_owned(),
+            "door-open-paper" => DOOR_OPEN_PAPER.to_owned(),
+            path => std::fs::read_to_string(Path::new(path)).with_context(|| {
+                format!(
+                    "reading experiment spec {path} (built in: pendulum, pendulum-paper, door-open, door-open-paper)"
+                )
+            })?,
         };
         let spec: Self = toml::from_str(&text).with_context(|| format!("parsing experiment spec {name_or_path}"))?;
         spec.validate().with_context(|| format!("validating experiment spec {name_or_path}"))?;
         Ok(spec)
+    }
+
+    /// Sets each Python dataset actor's `env.dt` to the control period its
+    /// simulator steps (needs the Python actors' venv), so that `dts()` and
+    /// the evaluators use the δt the chunks carry.
+    pub fn resolve_python_dts(&mut self) -> anyhow::Result<()> {
+        for actor in &mut self.dataset.actors {
+            crate::run_config::resolve_python_dt(actor)?;
+        }
+        Ok(())
     }
 
     /// Every problem at once, each naming its field.
@@ -164,6 +184,11 @@ impl ExperimentSpec {
     /// Episode length of the dataset (and of every evaluation).
     pub fn episode_seconds(&self) -> f64 {
         self.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS)
+    }
+
+    /// The dataset is the built-in Rust pendulum (Q-grid figures apply).
+    pub fn is_pendulum(&self) -> bool {
+        self.dataset.actors.iter().all(|a| a.python.is_none() && a.env.name == stride_actor::EnvName::Pendulum)
     }
 
     /// Learners at once: `slots`, or one per core.

@@ -111,10 +111,28 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
         .with_context(|| unit.name())?;
 
     let train_dts: Vec<f64> = unit.dt_filter.map_or_else(|| spec.dts(), |dt| vec![dt]);
+    if spec.is_pendulum() {
+        write_pendulum_q_grid(spec, unit, &learner, &dir, &train_dts)?;
+    }
+    record.complete = true;
+    record.seconds = started.elapsed().as_secs_f64();
+    record.write(&dir)?;
+    info!(unit = %unit.name(), seconds = record.seconds, "unit finished");
+    Ok(record)
+}
+
+/// Q over the pendulum's (θ, θ̇) grid from the final checkpoint (figure 9).
+fn write_pendulum_q_grid(
+    spec: &ExperimentSpec,
+    unit: &Unit,
+    learner: &stride_learner::LearnerConfig,
+    dir: &Path,
+    train_dts: &[f64],
+) -> anyhow::Result<()> {
     // The final checkpoint follows the final version by a few milliseconds.
     let deadline = Instant::now() + Duration::from_secs(10);
     let grids = loop {
-        let grids = q_grid::pendulum_q_grid(&learner, &dir.join("checkpoints"), &train_dts, &unit.eval_dts)
+        let grids = q_grid::pendulum_q_grid(learner, &dir.join("checkpoints"), train_dts, &unit.eval_dts)
             .with_context(|| format!("Q over the state grid of {}", unit.name()));
         match grids {
             Ok(g) if g.first().is_some_and(|g| g.step == spec.updates) => break g,
@@ -124,9 +142,5 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
         }
     };
     q_grid::write_q_grid(&dir.join("q-grid.jsonl"), &grids)?;
-    record.complete = true;
-    record.seconds = started.elapsed().as_secs_f64();
-    record.write(&dir)?;
-    info!(unit = %unit.name(), seconds = record.seconds, "unit finished");
-    Ok(record)
+    Ok(())
 }

@@ -1,6 +1,7 @@
 //! CQL updates per second on a fixed batch (obs 4, act 1, batch 256, 10
 //! actions per CQL set) at 256-256 and 64-64, what limits them, and how close
-//! they come to the machine's FLOP limit.
+//! they come to the machine's FLOP limit; then the same update at Meta-World
+//! door-open's shapes (obs 39, act 4) beside the pendulum's.
 //!
 //! Per network size and critic threading the block reports the update rate,
 //! the GEMM FLOPs of one update (counted at the GEMM seam,
@@ -41,8 +42,13 @@ struct UpdateRate {
 /// Updates per second after 10 warm-up updates, with GEMM accounting on; the
 /// critics on two threads or (as in an experiment, one learner per core) on one.
 fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> UpdateRate {
-    let batch = OwnedBatch::uniform(256, 4, 1, 0);
-    let mut cql = Cql::new(CqlConfig { parallel_critics, ..CqlConfig::paper(4, 1, vec![hidden, hidden]) });
+    learner_updates_at(4, 1, hidden, seconds, parallel_critics)
+}
+
+/// [`learner_updates`] for observations of `obs` and actions of `act` floats.
+fn learner_updates_at(obs: usize, act: usize, hidden: usize, seconds: f64, parallel_critics: bool) -> UpdateRate {
+    let batch = OwnedBatch::uniform(256, obs, act, 0);
+    let mut cql = Cql::new(CqlConfig { parallel_critics, ..CqlConfig::paper(obs, act, vec![hidden, hidden]) });
     for _ in 0..10 {
         cql.update(&batch.view());
     }
@@ -137,5 +143,21 @@ pub fn report(seconds: f64, out: &mut String) {
         "FLOP limit: threads used × the best one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h), measured above in this run."
     );
     let _ = writeln!(out, "Where one update's time goes (critics on one thread, so the parts add up):\n{breakdown}");
+    // The same update at Meta-World door-open's shapes, next to the pendulum's.
+    let _ = writeln!(
+        out,
+        "| CQL updates/s, batch 256, 10 CQL actions | pendulum (obs 4, act 1) | door-open (obs 39, act 4) |\n|---|---|---|"
+    );
+    for hidden in [256usize, 64] {
+        if only.is_some_and(|h| h != hidden) {
+            continue;
+        }
+        for parallel in [true, false] {
+            let [pendulum, door] = [(4, 1), (39, 4)]
+                .map(|(o, a)| learner_updates_at(o, a, hidden, seconds / 2.0, parallel).updates_per_second);
+            let threads = if parallel { "two threads" } else { "one thread" };
+            let _ = writeln!(out, "| {hidden}-{hidden}, critics on {threads} | {pendulum:.1} | {door:.1} |");
+        }
+    }
     let _ = writeln!(out, "steal during learner benchmarks: {}", steal_since(t));
 }

@@ -15,6 +15,7 @@ pub struct LocalReplay {
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<stride_replay::Result<ReplayReport>>,
     client: ReplayServiceClient<Channel>,
+    addr: SocketAddr,
 }
 
 impl LocalReplay {
@@ -24,7 +25,7 @@ impl LocalReplay {
         let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let (ready_tx, ready) = tokio::sync::oneshot::channel::<SocketAddr>();
-        let (task, client) = runtime.block_on(async {
+        let (task, client, addr) = runtime.block_on(async {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
             let on_ready = move |addr| {
                 let _ = ready_tx.send(addr);
@@ -35,9 +36,14 @@ impl LocalReplay {
             let addr = ready.await.context("the replay stopped before serving")?;
             let client =
                 ReplayServiceClient::connect(format!("http://{addr}")).await?.max_decoding_message_size(64 << 20);
-            anyhow::Ok((task, client))
+            anyhow::Ok((task, client, addr))
         })?;
-        Ok(Self { runtime, stop: Some(stop), task, client })
+        Ok(Self { runtime, stop: Some(stop), task, client, addr })
+    }
+
+    /// The address it serves gRPC on.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
     }
 
     /// The replay's `Info`.

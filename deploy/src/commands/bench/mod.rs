@@ -18,12 +18,14 @@
 //! - [`sample`] — adaptive-N sampling over loopback gRPC.
 //! - [`act`] — `Act` latency against a bare unary ping.
 //! - [`learner`] — CQL updates per second and the GEMM rate.
+//! - [`python_actor`] — a Python actor's publishing cost over iceoryx2 and `Insert`.
 
 pub mod act;
 pub mod ingest;
 pub mod learner;
 pub mod local_replay;
 pub mod machine;
+pub mod python_actor;
 pub mod sample;
 
 use std::fmt::Write as _;
@@ -57,6 +59,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     }
     if all || args.which == BenchKind::Act {
         act::report(&mut report)?;
+    }
+    if all || args.which == BenchKind::PythonActor {
+        python_actor::report(&mut report)?;
     }
     if let Some(path) = &args.out {
         std::fs::write(path, &report).with_context(|| format!("writing {}", path.display()))?;

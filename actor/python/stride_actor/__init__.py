@@ -1,0 +1,20 @@
+"""stride's Python actors: any Gymnasium environment, at any frame skip, publishing
+δt-tagged trajectory chunks to a stride replay over iceoryx2 (same host) or gRPC
+``Insert`` (another host), and following the learner's policy.
+
+Run one with ``python -m stride_actor --help``.
+
+Layout
+------
+- :mod:`stride_actor.chunk_layout` — the shared-memory chunk header and payload.
+- :mod:`stride_actor.shm_publisher` — iceoryx2 publishing with receipts.
+- :mod:`stride_actor.insert_publisher` — gRPC ``Insert`` publishing.
+- :mod:`stride_actor.envs` — env adapters, frame skip, δt from the simulator.
+- :mod:`stride_actor.behaviour` — scripted, random, learned behaviour.
+- :mod:`stride_actor.kitchen_script` — a scripted FrankaKitchen sub-task.
+- :mod:`stride_actor.policy` — the policy format in numpy, ``WatchPolicy``.
+- :mod:`stride_actor.onnx_export` — the policy as an ONNX model.
+- :mod:`stride_actor.actor` — the episode loop and episode lines.
+- :mod:`stride_actor.bench` — the cost of publishing per step (``stride bench python-actor``).
+- :mod:`stride_actor.pb` — generated gRPC stubs (``generate_stubs.py``).
+"""

@@ -1,0 +1,254 @@
+"""``python -m stride_actor``: one Python actor, publishing to a replay over iceoryx2
+(``--service-prefix``, same host) or gRPC ``Insert`` (``--replay http://host:port``).
+
+Settings come from flags, or from a stride actor config (``--config actor.toml``, the
+TOML of ``stride_actor::ActorConfig`` with a ``[python]`` section — what ``stride
+actor``, ``stride run`` and ``stride experiment`` pass). ``--describe`` prints the
+env's δt (read from the simulator) and dims as JSON and exits.
+
+Exit status: 0 when every chunk is confirmed by the replay (or nothing was to be
+published), 1 when not (the log says how many are unconfirmed), 2 on a bad argument
+or environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+import tomllib
+
+import numpy as np
+
+from .actor import ActorSettings, episode_steps, run_actor
+from .behaviour import make_behaviour
+from .envs import EnvError, make_env
+
+log = logging.getLogger("stride_actor")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m stride_actor", description=__doc__)
+    p.add_argument("--config", help="a stride actor config (TOML) with a [python] section; replaces the flags below")
+    p.add_argument("--describe", action="store_true", help="print {env_id, dt, obs_dim, act_dim} as JSON and exit")
+    p.add_argument("--report-out", help="write the exit report (JSON) here")
+    p.add_argument("--actor-id", type=int, help="stable id, unique among one replay's actors")
+    p.add_argument("--env", help="door-open, kitchen, or any Gymnasium id (e.g. Pendulum-v1)")
+    p.add_argument("--env-kwargs", default="{}", help="JSON object passed to gymnasium.make")
+    p.add_argument("--frame-skip", type=int, default=1, help="physics steps per control step; δt is read from the simulator")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--episodes", type=int, help="complete episodes to play (absent: until stopped)")
+    p.add_argument("--episode-seconds", type=float, default=10.0, help="episode length in simulated seconds")
+    p.add_argument("--policy", choices=["scripted", "random", "learned"], default="scripted")
+    p.add_argument("--noise-std", type=float, default=0.0, help="Gaussian action noise of the scripted policy")
+    p.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action per step")
+    p.add_argument("--deterministic", action="store_true", help="learned policy: tanh(mean), for evaluation")
+    p.add_argument("--episodes-per-version", type=int, help="learned policy: episodes per version, then wait for the next")
+    p.add_argument("--learner", help="learner address for --policy learned (http://host:port)")
+    p.add_argument("--chunk-steps", type=int, default=64)
+    p.add_argument("--realtime", action="store_true", help="one step per δt of wall-clock time")
+    p.add_argument("--service-prefix", help="iceoryx2 service prefix of a replay on this host")
+    p.add_argument("--replay", help="replay gRPC address for Insert (another host)")
+    p.add_argument("--no-publish", action="store_true", help="play and report episodes only (an evaluator)")
+    p.add_argument("--token-file", help="bearer token for Insert and WatchPolicy")
+    p.add_argument("--episodes-out", help="append one JSON line per episode here")
+    p.add_argument("--confirm-timeout", type=float, default=60.0, help="seconds to wait for the replay's receipts")
+    p.add_argument("--log-format", choices=["text", "json"], default="text")
+    return p.parse_args(argv)
+
+
+def apply_config(args: argparse.Namespace) -> None:
+    """Fills `args` from a stride ActorConfig TOML (field names of actor/src/config.rs)."""
+    with open(args.config, "rb") as f:
+        c = tomllib.load(f)
+    py = c.get("python")
+    if not py:
+        raise EnvError("python: the config has no [python] section (a Rust actor config: run `stride actor`)")
+    args.actor_id = c["actor_id"]
+    args.seed = c["seed"]
+    args.env = py["gym_id"]
+    args.frame_skip = py.get("frame_skip", 1)
+    args.env_kwargs = py.get("env_kwargs") or "{}"
+    args.noise_std = py.get("noise_std", 0.0)
+    args.epsilon = py.get("epsilon", 0.0)
+    env = c.get("env", {})
+    if env.get("episode_steps") is not None:
+        raise EnvError("env.episode_steps: Python actors take episode_seconds (the same length at every frame skip)")
+    args.episode_seconds = env.get("episode_seconds") or 10.0
+    args.episodes = c.get("episodes")
+    args.total_steps = c.get("total_steps")
+    policy = c.get("policy", {})
+    args.policy = policy.get("kind", "scripted")
+    args.learner = policy.get("learner")
+    args.deterministic = policy.get("deterministic", False)
+    args.episodes_per_version = policy.get("episodes_per_version")
+    args.chunk_steps = c.get("chunk_steps", 64)
+    args.realtime = c.get("realtime", False)
+    args.replay = c.get("replay")
+    args.service_prefix = None if args.replay else c.get("service_prefix", "stride/default")
+    args.no_publish = not c.get("publish", True)
+    args.token_file = c.get("token_file")
+    args.episodes_out = c.get("metrics_path")
+    args.confirm_timeout = float(c.get("wait_for_replay_seconds", 30.0))
+
+
+class NullPublisher:
+    """An evaluator's sink: nothing is published."""
+
+    def publish(self, chunk) -> None:
+        pass
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    args.total_steps = None
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format='{"level":"%(levelname)s","target":"%(name)s","message":"%(message)s"}'
+        if args.log_format == "json"
+        else "%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        if args.config:
+            apply_config(args)
+        if args.env is None:
+            raise EnvError("env: give --env or --config")
+        env_kwargs = json.loads(args.env_kwargs)
+        probe = make_env(args.env, args.frame_skip, args.seed or 0, 1, env_kwargs)
+        if args.describe:
+            print(json.dumps({"env_id": probe.env_id, "dt": probe.dt, "obs_dim": probe.obs_dim, "act_dim": probe.act_dim}))
+            return 0
+        if args.actor_id is None or args.seed is None:
+            raise EnvError("actor_id, seed: required")
+        if not args.no_publish and not (args.service_prefix or args.replay):
+            raise EnvError("replay: give --service-prefix (iceoryx2) or --replay (Insert), or --no-publish")
+        steps = episode_steps(args.episode_seconds, probe.dt)
+        env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs)
+    except (EnvError, ValueError, KeyError) as e:
+        log.error("%s", e)
+        return 2
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    token = open(args.token_file).read().strip() if args.token_file else None
+    settings = ActorSettings(
+        actor_id=args.actor_id,
+        env=args.env,
+        frame_skip=args.frame_skip,
+        seed=args.seed,
+        episodes=args.episodes,
+        episode_seconds=args.episode_seconds,
+        policy=args.policy,
+        noise_std=args.noise_std,
+        epsilon=args.epsilon,
+        deterministic=args.deterministic,
+        chunk_steps=args.chunk_steps,
+        env_kwargs=env_kwargs,
+        total_steps=args.total_steps,
+        episodes_per_version=args.episodes_per_version,
+        realtime=args.realtime,
+    )
+    follower = None
+    if settings.policy == "learned":
+        from .policy import PolicyFollower
+
+        if not args.learner:
+            log.error("policy.learner: a learned policy needs the learner's address")
+            return 2
+        follower = PolicyFollower(args.learner, token)
+    rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 1]))
+    behaviour = make_behaviour(
+        settings.policy, env, rng, settings.noise_std, settings.epsilon, follower, settings.deterministic
+    )
+    log.info(
+        "actor starting actor_id=%d env=%s frame_skip=%d dt=%s steps_per_episode=%d",
+        settings.actor_id,
+        env.env_id,
+        settings.frame_skip,
+        env.dt,
+        steps,
+    )
+    episodes_out = open(args.episodes_out, "a") if args.episodes_out else None
+    started = time.monotonic()
+    from .insert_publisher import InsertRejected
+    from .shm_publisher import ActorInterrupted, Unconfirmed
+    confirmed, unconfirmed, chunks = True, 0, 0
+    results = []
+    try:
+        if args.no_publish:
+            results = run_actor(settings, env, behaviour, NullPublisher(), episodes_out, stop)
+        elif args.service_prefix:
+            from .shm_publisher import ShmPublisher
+
+            max_payload = settings.chunk_steps * (env.obs_dim + env.act_dim + 1) + env.obs_dim
+            publisher = ShmPublisher(settings.actor_id, args.service_prefix, max_payload, stop)
+            try:
+                if not publisher.wait_for_subscriber(args.confirm_timeout):
+                    log.error("no replay subscribed to %s within %.0f s", publisher.names.chunks, args.confirm_timeout)
+                    return 1
+                try:
+                    results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)
+                except ActorInterrupted:
+                    # Stopped while the replay held back: the kept chunks stay unconfirmed.
+                    log.warning("stopped while waiting for the replay (actor_id=%d)", settings.actor_id)
+                except Unconfirmed as e:
+                    log.error("%s", e)
+                # After a stop request the wait is short: the replay may be stopping too.
+                confirmed = publisher.wait_for_receipt(2.0 if stop.is_set() else args.confirm_timeout)
+                chunks, unconfirmed = publisher.stats.chunks_sent, publisher.unconfirmed
+            finally:
+                publisher.close()
+        else:
+            from .insert_publisher import InsertPublisher
+
+            publisher = InsertPublisher(args.replay, token)
+            try:
+                try:
+                    results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)
+                except InsertRejected as e:
+                    # Not authorised (or undecodable): sending again cannot help.
+                    log.error("the replay refused Insert: %s", e)
+                    stop.set()
+                confirmed = publisher.flush(2.0 if stop.is_set() else args.confirm_timeout)
+                chunks, unconfirmed = publisher.stats.chunks, publisher.unconfirmed
+                log.info(
+                    "insert totals accepted=%d duplicates=%d rejected=%d",
+                    publisher.stats.accepted,
+                    publisher.stats.duplicates,
+                    publisher.stats.rejected,
+                )
+            finally:
+                publisher.close()
+    finally:
+        if follower is not None:
+            follower.close()
+        if episodes_out is not None:
+            episodes_out.close()
+    complete = [r for r in results if r.complete]
+    report = {
+        "actor_id": settings.actor_id,
+        "dt": env.dt,
+        "episodes": len(complete),
+        "steps": sum(r.steps for r in results),
+        "chunks": chunks,
+        "mean_return": float(np.mean([r.episode_return for r in complete])) if complete else None,
+        "confirmed": confirmed,
+        "unconfirmed_chunks": unconfirmed,
+        "interrupted": stop.is_set(),
+        "seconds": time.monotonic() - started,
+    }
+    if args.report_out:
+        with open(args.report_out, "w") as f:
+            json.dump(report, f)
+    log.info("actor done %s", json.dumps(report))
+    return 0 if confirmed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,213 @@
+"""The episode loop of a Python actor: step the env at its δt, cut the steps into
+chunks, publish them, write one line per episode.
+
+Chunks carry ``chunk_steps`` steps (64 by default, as the Rust actors); the last
+chunk of an episode carries ``final_obs`` and is ``truncated`` when the episode ran
+its length in seconds, ``terminal`` when the env ended it. Episode lines are the
+``{"kind":"episode"}`` records of ``stride_proto::metric_lines::EpisodeRecord``, plus
+``success`` (mean over the steps) and ``max_success`` for tasks with a success
+signal.
+
+Layout
+------
+- :class:`ActorSettings` — what one actor runs.
+- :func:`run_actor` — the loop; returns per-episode results.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .chunk_layout import Chunk
+
+log = logging.getLogger("stride_actor")
+
+
+@dataclass
+class ActorSettings:
+    actor_id: int
+    env: str
+    frame_skip: int
+    seed: int
+    episodes: int | None
+    episode_seconds: float
+    policy: str = "scripted"
+    noise_std: float = 0.0
+    epsilon: float = 0.0
+    deterministic: bool = False
+    chunk_steps: int = 64
+    env_kwargs: dict = field(default_factory=dict)
+    total_steps: int | None = None
+    episodes_per_version: int | None = None
+    # One step per δt of wall-clock time, as a robot (and the Rust actors' `realtime`).
+    realtime: bool = False
+
+
+@dataclass
+class EpisodeResult:
+    episode: int
+    steps: int
+    episode_return: float
+    success: float | None
+    max_success: float | None
+    policy_version: int | None
+    policy_step: int | None
+    complete: bool = True
+
+
+STEP_ROUNDING_SLACK = 1e-9
+
+
+def episode_steps(seconds: float, dt: float) -> int:
+    """Steps of an episode of `seconds` at `dt`, the rule of the Rust actors
+    (``actor/src/episode.rs``): the nearest whole number when `seconds / dt` is one up
+    to rounding, else rounded up, so an episode lasts at least `seconds`."""
+    if not (math.isfinite(seconds) and seconds > 0 and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"episode_seconds: {seconds} s at dt = {dt} s is not a positive length")
+    exact = seconds / dt
+    nearest = round(exact)
+    steps = nearest if abs(exact - nearest) <= STEP_ROUNDING_SLACK * max(nearest, 1.0) else math.ceil(exact)
+    return max(1, int(steps))
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The reset seed of episode `episode` of an actor seeded `seed` (a fresh env
+    replays the same episode from it)."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def episode_line(actor_id: int, dt: float, r: EpisodeResult) -> str:
+    """One ``EpisodeRecord`` line (field names exactly as the Rust type)."""
+    record = {
+        "kind": "episode",
+        "actor_id": actor_id,
+        "dt": dt,
+        "episode": r.episode,
+        "return": r.episode_return,
+        "steps": r.steps,
+        "policy_version": r.policy_version,
+        "policy_step": r.policy_step,
+        "time": time.time(),
+    }
+    if r.success is not None:
+        record["success"] = r.success
+        record["max_success"] = r.max_success
+    return json.dumps(record)
+
+
+def _wait_for_new_version(behaviour, played: dict, per_version: int, stop: threading.Event) -> bool:
+    """Evaluators: waits until the learner's latest version has fewer than
+    `per_version` episodes played; False if stopped first."""
+    while not stop.is_set():
+        policy = behaviour.follower.policy
+        if policy is not None and played.get(policy.version, 0) < per_version:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def run_actor(settings: ActorSettings, env, behaviour, publisher, episodes_out=None, stop: threading.Event | None = None):
+    """Plays episodes until the `episodes` or `total_steps` budget or `stop`,
+    publishing every step; returns the results (the last one incomplete if stopped
+    mid-episode: its steps are published, without an episode end)."""
+    stop = stop or threading.Event()
+    steps = episode_steps(settings.episode_seconds, env.dt)
+    per_version = settings.episodes_per_version if settings.policy == "learned" else None
+    played: dict[int, int] = {}
+    sequence = 0
+    total_steps = 0
+    results = []
+    episode = 0
+    while not stop.is_set():
+        if settings.episodes is not None and episode >= settings.episodes:
+            break
+        if settings.total_steps is not None and total_steps >= settings.total_steps:
+            break
+        if per_version is not None and not _wait_for_new_version(behaviour, played, per_version, stop):
+            break
+        obs = env.reset(seed=episode_seed(settings.seed, episode))
+        behaviour.begin_episode()
+        buf_obs, buf_act, buf_rew = [], [], []
+        first_step = 0
+        total, successes, max_success = 0.0, [], None
+        complete = False
+        pace = time.monotonic()
+        for t in range(steps):
+            if settings.realtime:
+                pace += env.dt
+                time.sleep(max(0.0, pace - time.monotonic()))
+            action = np.asarray(behaviour.act(obs), dtype=np.float32).reshape(env.act_dim)
+            next_obs, reward, terminated, info = env.step(action)
+            buf_obs.append(obs)
+            buf_act.append(action)
+            buf_rew.append(reward)
+            total += reward
+            s = env.success(info)
+            if s is not None:
+                successes.append(s)
+                max_success = s if max_success is None else max(max_success, s)
+            last = terminated or t == steps - 1
+            interrupted = stop.is_set() and not last
+            if len(buf_rew) == settings.chunk_steps or last or interrupted:
+                chunk = Chunk(
+                    actor_id=settings.actor_id,
+                    sequence=sequence,
+                    episode_id=episode,
+                    first_step=first_step,
+                    env_id=env.env_id,
+                    dt=env.dt,
+                    obs=np.stack(buf_obs).astype(np.float32),
+                    act=np.stack(buf_act).astype(np.float32),
+                    reward=np.asarray(buf_rew, dtype=np.float32),
+                    episode_start=first_step == 0,
+                    terminal=bool(terminated),
+                    truncated=bool(last and not terminated),
+                    final_obs=next_obs.astype(np.float32) if last else None,
+                )
+                publisher.publish(chunk)
+                sequence += 1
+                first_step += len(buf_rew)
+                buf_obs, buf_act, buf_rew = [], [], []
+            obs = next_obs
+            if last:
+                complete = True
+                break
+            if interrupted:
+                break
+        total_steps += first_step
+        result = EpisodeResult(
+            episode=episode,
+            steps=first_step,
+            episode_return=total,
+            success=float(np.mean(successes)) if successes else None,
+            max_success=max_success,
+            policy_version=behaviour.version,
+            policy_step=behaviour.step,
+            complete=complete,
+        )
+        results.append(result)
+        episode += 1
+        if not complete:
+            break
+        if behaviour.version is not None:
+            played[behaviour.version] = played.get(behaviour.version, 0) + 1
+        if episodes_out is not None:
+            episodes_out.write(episode_line(settings.actor_id, env.dt, result) + "\n")
+            episodes_out.flush()
+        log.info(
+            "episode done actor_id=%d episode=%d steps=%d return=%.3f max_success=%s policy_version=%s",
+            settings.actor_id,
+            result.episode,
+            result.steps,
+            total,
+            max_success,
+            behaviour.version,
+        )
+    return results

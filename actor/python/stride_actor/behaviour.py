@@ -1,0 +1,103 @@
+"""Behaviour policies of Python actors: what chooses the action at each step.
+
+- ``random``: uniform over the env's action box.
+- ``scripted``: the task's own scripted expert with noise. Door-open uses
+  Meta-World's ``SawyerDoorOpenV3Policy`` (it edits its input, so it gets a copy);
+  the noise is Gaussian with std ``noise_std`` (in action units, clipped to the box)
+  plus, with probability ``epsilon`` per step, a uniform random action instead.
+  FrankaKitchen uses :class:`~stride_actor.kitchen_script.SlideCabinetScript`.
+- ``learned``: the learner's latest policy (``WatchPolicy``), stochastic for data,
+  deterministic (``tanh(mean)``) for evaluation.
+
+Layout
+------
+- :class:`Behaviour` — ``act(obs) → action``, ``version``.
+- :func:`make_behaviour` — by kind.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .envs import ActorEnv
+
+
+class Behaviour:
+    """Chooses actions; ``version``/``step`` name the learned policy that did (else None)."""
+
+    version: int | None = None
+    step: int | None = None
+
+    def begin_episode(self) -> None:
+        """Called before each episode."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class RandomBehaviour(Behaviour):
+    def __init__(self, env: ActorEnv, rng: np.random.Generator):
+        self.env, self.rng = env, rng
+
+    def act(self, obs):
+        return self.rng.uniform(self.env.act_low, self.env.act_high).astype(np.float32)
+
+
+class NoisyScripted(Behaviour):
+    """A scripted expert with Gaussian noise and ε-random steps."""
+
+    def __init__(self, env: ActorEnv, expert, rng: np.random.Generator, noise_std: float, epsilon: float):
+        self.env, self.expert, self.rng = env, expert, rng
+        self.noise_std, self.epsilon = float(noise_std), float(epsilon)
+
+    def begin_episode(self):
+        if hasattr(self.expert, "begin_episode"):
+            self.expert.begin_episode()
+
+    def act(self, obs):
+        if self.epsilon > 0 and self.rng.random() < self.epsilon:
+            return self.rng.uniform(self.env.act_low, self.env.act_high).astype(np.float32)
+        a = np.asarray(self.expert.get_action(obs.copy()), dtype=np.float32)
+        if self.noise_std > 0:
+            a = a + self.rng.normal(0.0, self.noise_std, size=a.shape).astype(np.float32)
+        return np.clip(a, self.env.act_low, self.env.act_high)
+
+
+class LearnedBehaviour(Behaviour):
+    """The latest policy a :class:`~stride_actor.policy.PolicyFollower` holds."""
+
+    def __init__(self, env: ActorEnv, follower, rng: np.random.Generator, deterministic: bool):
+        self.env, self.follower, self.rng, self.deterministic = env, follower, rng, deterministic
+        self._policy = None
+
+    def begin_episode(self):
+        # One version plays a whole episode, so an episode line names one version.
+        self._policy = self.follower.policy or self.follower.wait_first(60.0)
+        if self._policy is None:
+            raise RuntimeError("learner: no policy version received within 60 s")
+        self.version, self.step = self._policy.version, self._policy.step
+
+    def act(self, obs):
+        p = self._policy
+        eps = None if self.deterministic else self.rng.standard_normal(p.act_dim).astype(np.float32)
+        return p.act(obs[None, :], self.env.dt, self.deterministic, eps)[0]
+
+
+def make_behaviour(kind: str, env: ActorEnv, rng, noise_std=0.0, epsilon=0.0, follower=None, deterministic=False):
+    if kind == "random":
+        return RandomBehaviour(env, rng)
+    if kind == "scripted":
+        if env.env_id == "door-open":
+            from metaworld.policies import SawyerDoorOpenV3Policy
+
+            return NoisyScripted(env, SawyerDoorOpenV3Policy(), rng, noise_std, epsilon)
+        if env.env_id == "kitchen":
+            from .kitchen_script import SlideCabinetScript
+
+            return NoisyScripted(env, SlideCabinetScript(env), rng, noise_std, epsilon)
+        raise ValueError(f"policy: no scripted behaviour for {env.env_id!r} (use random or learned)")
+    if kind == "learned":
+        if follower is None:
+            raise ValueError("learner: a learned behaviour needs --learner")
+        return LearnedBehaviour(env, follower, rng, deterministic)
+    raise ValueError(f"policy: unknown kind {kind!r} (scripted, random, learned)")

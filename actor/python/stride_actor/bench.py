@@ -1,0 +1,90 @@
+"""Publishing cost of a Python actor: control steps per second of the same env and
+scripted behaviour (a) stepping only, (b) publishing every step to a replay over
+iceoryx2, (c) over gRPC ``Insert``, measured in one run, alternated ``--rounds``
+times (best of the rounds per mode). ``stride bench python-actor`` runs it against
+a replay in its own process and prints the table; the JSON line on stdout is its
+input.
+
+Layout
+------
+- :func:`measure` — steps per second of one mode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from .actor import ActorSettings, episode_steps, run_actor
+from .behaviour import make_behaviour
+from .envs import make_env
+
+
+class _Stepping:
+    def publish(self, chunk) -> None:
+        pass
+
+
+def measure(mode: str, args, actor_id: int) -> float:
+    probe = make_env(args.env, args.frame_skip, 0, 1)
+    steps = episode_steps(args.episode_seconds, probe.dt)
+    env = make_env(args.env, args.frame_skip, actor_id, steps)
+    behaviour = make_behaviour("scripted", env, np.random.default_rng(actor_id), 0.1, 0.0)
+    settings = ActorSettings(
+        actor_id=actor_id,
+        env=args.env,
+        frame_skip=args.frame_skip,
+        seed=actor_id,
+        episodes=args.episodes,
+        episode_seconds=args.episode_seconds,
+    )
+    if mode == "step":
+        publisher, done = _Stepping(), lambda: True
+    elif mode == "iceoryx2":
+        from .shm_publisher import ShmPublisher
+
+        publisher = ShmPublisher(actor_id, args.service_prefix, 64 * (env.obs_dim + env.act_dim + 1) + env.obs_dim)
+        publisher.wait_for_subscriber(30.0)
+        done = lambda: publisher.wait_for_receipt(30.0)  # noqa: E731
+    else:
+        from .insert_publisher import InsertPublisher
+
+        publisher = InsertPublisher(args.replay)
+        done = lambda: publisher.flush(30.0)  # noqa: E731
+    start = time.perf_counter()
+    results = run_actor(settings, env, behaviour, publisher)
+    if not done():
+        raise SystemExit(f"{mode}: the replay did not confirm every chunk")
+    elapsed = time.perf_counter() - start
+    if hasattr(publisher, "close"):
+        publisher.close()
+    return sum(r.steps for r in results) / elapsed
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m stride_actor.bench", description=__doc__)
+    p.add_argument("--env", default="door-open")
+    p.add_argument("--frame-skip", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=12)
+    p.add_argument("--episode-seconds", type=float, default=5.0)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--service-prefix", required=True)
+    p.add_argument("--replay", required=True)
+    args = p.parse_args(argv)
+    best = {"step": 0.0, "iceoryx2": 0.0, "insert": 0.0}
+    actor_id = 700
+    for _ in range(args.rounds):
+        for mode in best:
+            actor_id += 1
+            best[mode] = max(best[mode], measure(mode, args, actor_id))
+    probe = make_env(args.env, args.frame_skip, 0, 1)
+    print(json.dumps({"env": probe.env_id, "frame_skip": args.frame_skip, "dt": probe.dt, "steps_per_second": best}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -268,6 +268,7 @@ mod tests {
                 updates_per_second: 100.0,
                 batch_wait_fraction: 0.0,
                 policy_version: 1,
+                rows_by_shard: Vec::new(),
             })
         };
         let lines = [

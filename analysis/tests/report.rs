@@ -77,6 +77,7 @@ fn train_record(step: u64, mean_q_per_dt: std::collections::BTreeMap<String, Opt
         updates_per_second: 100.0,
         batch_wait_fraction: 0.0,
         policy_version: step / 1000,
+        rows_by_shard: Vec::new(),
     }
 }
 

@@ -114,6 +114,9 @@ pub struct ReplayArgs {
     /// Serve Prometheus metrics at http://<addr>/metrics, e.g. 127.0.0.1:9464.
     #[arg(long)]
     pub metrics_listen: Option<String>,
+    /// Serve only the gRPC health service, plaintext, here (for probes such as the kubelet's).
+    #[arg(long)]
+    pub health_listen: Option<String>,
     /// MCAP datasets to load before serving (glob, repeatable), e.g. 'data/*.mcap'.
     #[arg(long)]
     pub load: Vec<String>,
@@ -299,9 +302,16 @@ pub struct LearnerArgs {
     /// Learner config (TOML, see `deploy/learner.toml`); defaults otherwise.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Replay address, e.g. http://127.0.0.1:50051.
+    /// Replay address, e.g. http://127.0.0.1:50051; repeat it once per shard
+    /// of a sharded replay (the learner samples them together).
     #[arg(long)]
-    pub replay: Option<String>,
+    pub replay: Vec<String>,
+    /// Serve Prometheus metrics at http://<addr>/metrics, e.g. 127.0.0.1:9465.
+    #[arg(long)]
+    pub metrics_listen: Option<String>,
+    /// Serve only the gRPC health service, plaintext, here (for probes such as the kubelet's).
+    #[arg(long)]
+    pub health_listen: Option<String>,
     /// PolicyService listen address (port 0: any free port).
     #[arg(long)]
     pub listen: Option<String>,
@@ -351,9 +361,12 @@ pub struct QueryArgs {
 /// `stride info`.
 #[derive(Debug, Args)]
 pub struct InfoArgs {
-    /// Replay address.
+    /// Replay address; repeat it once per shard of a sharded replay.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
-    pub addr: String,
+    pub addr: Vec<String>,
+    /// CA certificate (PEM) for https:// addresses.
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
 }
 
 /// `stride inspect`.

@@ -117,7 +117,7 @@ fn train_and_evaluate(
     use stride_actor::PolicyKind;
     let run_dir = &config.run_dir;
     let mut learner = learner.clone();
-    learner.replay = format!("http://{replay_addr}");
+    learner.replay = vec![format!("http://{replay_addr}")];
 
     // One evaluator (deterministic, learned, not recording) and one random
     // baseline per collection actor, i.e. per δt.

@@ -46,6 +46,9 @@ pub struct OwnedBatch {
     pub next_act_valid: Vec<f32>,
     /// `[rows]` δt of each row, seconds.
     pub dt: Vec<f32>,
+    /// `[rows]` the replay shard each row came from (its index in the
+    /// learner's `replay` list; 0 with one replay).
+    pub shard: Vec<u32>,
 }
 
 impl OwnedBatch {
@@ -70,7 +73,27 @@ impl OwnedBatch {
             next_act: v(rows * act_dim),
             next_act_valid: vec![1.0; rows],
             dt: vec![0.01; rows],
+            shard: vec![0; rows],
         }
+    }
+
+    /// Appends the rows of `other` (same widths), marking them as from `shard`.
+    pub fn append(&mut self, mut other: Self, shard: u32) {
+        debug_assert!(self.rows == 0 || (self.obs_dim, self.act_dim) == (other.obs_dim, other.act_dim));
+        if self.rows == 0 {
+            self.obs_dim = other.obs_dim;
+            self.act_dim = other.act_dim;
+        }
+        self.rows += other.rows;
+        self.obs.append(&mut other.obs);
+        self.act.append(&mut other.act);
+        self.reward.append(&mut other.reward);
+        self.discount.append(&mut other.discount);
+        self.next_obs.append(&mut other.next_obs);
+        self.next_act.append(&mut other.next_act);
+        self.next_act_valid.append(&mut other.next_act_valid);
+        self.dt.append(&mut other.dt);
+        self.shard.extend(std::iter::repeat_n(shard, other.rows));
     }
 
     /// The columns as the update reads them.
@@ -160,6 +183,7 @@ pub fn decode(batch: &pb::Batch, action_scale: f32, feature: Option<&DtFeature>)
         next_obs: with_feature(next_obs, od, &dt, feature)?,
         next_act: scale(next_act),
         next_act_valid,
+        shard: vec![0; dt.len()],
         dt,
     })
 }

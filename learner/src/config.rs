@@ -5,6 +5,7 @@
 //! - [`LearnerConfig`] — the service.
 //! - [`SamplerConfig`] — which n-step batches to request.
 //! - [`RegulariserAt`] — where the CQL regulariser is evaluated.
+//! - [`one_or_many`] — `replay = "…"` or `replay = ["…", "…"]` (shards).
 
 use serde::{Deserialize, Serialize};
 
@@ -64,8 +65,13 @@ impl From<RegulariserAt> for RegulariserState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnerConfig {
-    /// Replay address, e.g. `http://127.0.0.1:50051`.
-    pub replay: String,
+    /// Replay address, e.g. `http://127.0.0.1:50051`, or a list of them: the
+    /// shards of a sharded replay, sampled together (`learner/src/shards.rs`).
+    #[serde(deserialize_with = "one_or_many")]
+    pub replay: Vec<String>,
+    /// How long a replay shard may be unreachable (its stream broken, its
+    /// process restarting) before the learner stops with an error naming it.
+    pub shard_timeout_seconds: f64,
     /// PolicyService listen address (port 0: any free port).
     pub listen: String,
     /// The batches to train on.
@@ -117,12 +123,31 @@ pub struct LearnerConfig {
     pub tls_ca: Option<std::path::PathBuf>,
     /// Allow a non-loopback listen address without TLS and a token.
     pub insecure: bool,
+    /// Serve Prometheus metrics at `http://<this>/metrics` (absent: none).
+    pub metrics_listen: Option<String>,
+    /// Serve only the gRPC health service, plaintext, here (absent: none).
+    pub health_listen: Option<String>,
+}
+
+/// One address or a list of them.
+pub fn one_or_many<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<String>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrMany {
+        One(String),
+        Many(Vec<String>),
+    }
+    Ok(match OneOrMany::deserialize(deserializer)? {
+        OneOrMany::One(address) => vec![address],
+        OneOrMany::Many(addresses) => addresses,
+    })
 }
 
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
-            replay: "http://127.0.0.1:50051".into(),
+            replay: vec!["http://127.0.0.1:50051".into()],
+            shard_timeout_seconds: 30.0,
             listen: "127.0.0.1:50052".into(),
             sampler: SamplerConfig::default(),
             dt_conditioning: true,
@@ -147,6 +172,8 @@ impl Default for LearnerConfig {
             tls_key: None,
             tls_ca: None,
             insecure: false,
+            metrics_listen: None,
+            health_listen: None,
         }
     }
 }
@@ -169,6 +196,23 @@ impl LearnerConfig {
     /// Every problem at once, each naming its field.
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut problems = Vec::new();
+        if self.replay.is_empty() {
+            problems.push("replay: at least one replay address".into());
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(twice) = self.replay.iter().find(|a| !seen.insert(a.as_str())) {
+            problems.push(format!("replay: `{twice}` is listed twice"));
+        }
+        if !(self.shard_timeout_seconds.is_finite() && self.shard_timeout_seconds > 0.0) {
+            problems.push("shard_timeout_seconds: must be finite and > 0".into());
+        }
+        for (field, value) in [("metrics_listen", &self.metrics_listen), ("health_listen", &self.health_listen)] {
+            if let Some(addr) = value
+                && addr.parse::<std::net::SocketAddr>().is_err()
+            {
+                problems.push(format!("{field}: `{addr}` is not an ip:port address"));
+            }
+        }
         if self.tls_cert.is_some() != self.tls_key.is_some() {
             problems.push("tls_cert, tls_key: give both or neither".into());
         }
@@ -220,6 +264,12 @@ mod tests {
         let parsed: LearnerConfig = toml::from_str("updates = 10\n[sampler]\nmode = \"max_n\"\n").expect("parses");
         assert_eq!(parsed.sampler.mode, "max_n");
         assert!(toml::from_str::<LearnerConfig>("update = 10").is_err());
+        let one: LearnerConfig = toml::from_str("replay = \"http://a:1\"").expect("one address");
+        let two: LearnerConfig = toml::from_str("replay = [\"http://a:1\", \"http://b:1\"]").expect("shards");
+        assert_eq!((one.replay.len(), two.replay.len()), (1, 2));
+        let twice =
+            LearnerConfig { replay: vec!["http://a:1".into(), "http://a:1".into()], ..LearnerConfig::default() };
+        assert!(twice.validate().unwrap_err()[0].contains("twice"));
         let bad = LearnerConfig { batch_size: 0, hidden: vec![], ..LearnerConfig::default() };
         assert_eq!(bad.validate().unwrap_err().len(), 2);
     }

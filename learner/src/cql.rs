@@ -661,6 +661,7 @@ mod tests {
             next_act: v(rows * ad, -0.99, 0.99),
             next_act_valid: valid,
             dt: vec![0.01; rows],
+            shard: vec![0; rows],
         }
     }
 

@@ -18,4 +18,16 @@ pub enum LearnerError {
     /// The gRPC server failed.
     #[error("grpc server: {0}")]
     Transport(String),
+    /// A replay shard stayed unreachable past the learner's shard timeout.
+    #[error("replay shard {shard} ({address}) lost for {waited:?}: {reason}")]
+    ShardLost {
+        /// Its index in the learner's `replay` list.
+        shard: usize,
+        /// Its address.
+        address: String,
+        /// The last error seen.
+        reason: String,
+        /// How long the learner waited for it.
+        waited: std::time::Duration,
+    },
 }

@@ -12,6 +12,8 @@
 //! - [`batch_decode`] — replay batches to learner columns (action scale, δt feature).
 //! - [`config`] — [`LearnerConfig`].
 //! - [`policy_service`] — versions to subscribers; `Act`.
+//! - [`shards`] — batches from one replay or from every shard of a sharded one.
+//! - [`metrics`] — [`metrics::LearnerStats`] and their Prometheus text.
 //! - [`trainer`] — stream batches, update, publish.
 //! - [`server`] — [`run`]: serve policies and train until shutdown.
 
@@ -21,8 +23,10 @@ pub mod checkpoint;
 pub mod config;
 pub mod cql;
 pub mod error;
+pub mod metrics;
 pub mod policy_service;
 pub mod server;
+pub mod shards;
 pub mod trainer;
 
 pub use config::LearnerConfig;

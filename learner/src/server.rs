@@ -1,7 +1,7 @@
 //! `run`: the learner service from config to shutdown. The `PolicyService`
 //! answers from the start (version 0 is the untrained policy); training runs
 //! beside it until its update budget, after which the last policy keeps being
-//! served until `shutdown`.
+//! served until `shutdown`. Training that fails stops the service with its error.
 //!
 //! # Layout
 //! - [`run`] — serve, train, stop.
@@ -18,6 +18,7 @@ use tracing::{error, info};
 
 use crate::config::LearnerConfig;
 use crate::error::{LearnerError, Result};
+use crate::metrics::LearnerStats;
 use crate::policy_service::{PolicyGrpc, PolicyHub};
 use crate::trainer::{TrainReport, train};
 
@@ -48,21 +49,44 @@ pub async fn run(
         .map(stride_proto::auth::BearerToken::from_file)
         .transpose()
         .map_err(|e| LearnerError::Config(vec![format!("token_file: {e}")]))?;
-    let training = {
-        let (config, hub, stop) = (config.clone(), Arc::clone(&hub), Arc::clone(&stop));
-        tokio::spawn(async move { train(&config, hub, stop).await })
-    };
+    let stats = Arc::new(LearnerStats::new(&config.replay));
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
+    // Prometheus metrics and the probes' health port on their own listeners.
+    let render_stats = Arc::clone(&stats);
+    let render: stride_proto::ops_ports::Render = Arc::new(move || crate::metrics::render(&render_stats));
+    let ops = stride_proto::ops_ports::OpsPorts::start(
+        "learner",
+        config.metrics_listen.as_deref().map(|listen| (listen, render)),
+        config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
+    )
+    .await
+    .map_err(|e| LearnerError::Transport(format!("binding the metrics or health listen address: {e}")))?;
+    // Training that fails (a replay shard lost, a bad batch) stops the service,
+    // so the process exits with the error instead of serving a stale policy.
+    let (failed_tx, failed_rx) = tokio::sync::oneshot::channel::<()>();
+    let training = {
+        let (config, hub, stats, stop) = (config.clone(), Arc::clone(&hub), Arc::clone(&stats), Arc::clone(&stop));
+        tokio::spawn(async move {
+            let trained = train(&config, hub, stats, stop).await;
+            if trained.is_err() {
+                let _ = failed_tx.send(());
+            }
+            trained
+        })
+    };
     let reflection =
         stride_proto::reflection::service().map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
-    info!(%addr, replay = %config.replay, "learner ready");
+    info!(%addr, replay = ?config.replay, "learner ready");
     on_ready(addr);
     // Watchers (actors, evaluators) keep streams open forever: after shutdown
     // they get a bounded grace period, then the server stops anyway.
     let stop_signal = Arc::clone(&stop);
     let shutdown = async move {
-        shutdown.await;
+        tokio::select! {
+            () = shutdown => {}
+            Ok(()) = failed_rx => {}
+        }
         stop_signal.store(true, Ordering::Relaxed);
     };
     let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
@@ -76,6 +100,7 @@ pub async fn run(
     })
     .await;
     stop.store(true, Ordering::Relaxed);
+    ops.stop().await;
     let report = match training.await {
         Ok(Ok(report)) => report,
         Ok(Err(e)) => {

@@ -1,7 +1,8 @@
 //! The training loop: n-step batches streamed from the replay, CQL updates on
 //! a blocking thread, a new policy version every `publish_every` updates.
 //!
-//! Batches arrive on `SampleStream` (the replay keeps `prefetch` in flight) and
+//! Batches arrive on `SampleStream` (the replay keeps `prefetch` in flight;
+//! with a sharded replay, one stream per shard and table, merged: `shards`) and
 //! are decoded on the async side into a bounded queue, so the update thread
 //! waits only when the replay cannot keep up; that wait is measured and
 //! reported as the batch-wait fraction of wall time.
@@ -15,19 +16,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use stride_proto::metric_lines::{ResumeRecord, TrainRecord, append, finite, unix_time};
-use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::{info, warn};
 
-use crate::batch_decode::{OwnedBatch, decode};
+use crate::batch_decode::OwnedBatch;
 use crate::checkpoint;
 use crate::config::LearnerConfig;
 use crate::cql::{Cql, UpdateMetrics};
 use crate::error::{LearnerError, Result};
+use crate::metrics::LearnerStats;
 use crate::policy_service::PolicyHub;
+use crate::shards::{self, FeedContext};
 use stride_policy::weights::{DtFeature, PolicyWeights};
-
-/// How long the learner waits for the replay to answer and hold data.
-const REPLAY_WAIT: Duration = Duration::from_secs(120);
 /// Updates between two progress log lines.
 const LOG_EVERY: u64 = 500;
 
@@ -99,7 +98,7 @@ impl MetricsSink {
         q_per_dt: &[(f32, f32)],
         rate: f64,
         wait: f64,
-        version: u64,
+        stats: &LearnerStats,
     ) {
         let Some(file) = &mut self.file else { return };
         let record = TrainRecord {
@@ -114,7 +113,8 @@ impl MetricsSink {
             mean_log_pi: finite(m.mean_log_pi),
             updates_per_second: rate,
             batch_wait_fraction: wait,
-            policy_version: version,
+            policy_version: stats.policy_version(),
+            rows_by_shard: stats.rows_by_shard(),
         };
         if let Err(e) = append(file, &record) {
             warn!(error = %e, "training metrics line not written");
@@ -123,99 +123,33 @@ impl MetricsSink {
     }
 }
 
-fn sample_mode(name: &str) -> pb::SampleMode {
-    match name {
-        "one_step" => pb::SampleMode::OneStep,
-        "max_n" => pb::SampleMode::MaxN,
-        "fixed" => pb::SampleMode::Fixed,
-        _ => pb::SampleMode::Adaptive,
-    }
-}
-
-async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<ReplayServiceClient<tonic::transport::Channel>> {
-    let deadline = Instant::now() + REPLAY_WAIT;
-    let endpoint = stride_proto::auth::client_endpoint(&config.replay, config.tls_ca.as_deref())
-        .map_err(|e| LearnerError::Config(vec![format!("replay: {e}")]))?;
-    loop {
-        match endpoint.connect().await {
-            Ok(channel) => return Ok(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20)),
-            Err(e) if Instant::now() < deadline && !stop.load(Ordering::Relaxed) => {
-                warn!(replay = %config.replay, error = %e, "replay not reachable yet");
-                tokio::time::sleep(Duration::from_millis(500)).await;
-            }
-            Err(e) => return Err(LearnerError::Replay(format!("cannot reach {}: {e}", config.replay))),
-        }
-    }
-}
-
-/// The selected tables' δts and dims, once the replay holds data.
-async fn discover(
-    client: &mut ReplayServiceClient<tonic::transport::Channel>,
-    config: &LearnerConfig,
-    stop: &AtomicBool,
-) -> Result<(Vec<f64>, usize, usize)> {
-    let deadline = Instant::now() + REPLAY_WAIT;
-    loop {
-        let info = client.info(pb::InfoRequest {}).await.map_err(|e| LearnerError::Replay(e.to_string()))?.into_inner();
-        let tables: Vec<&pb::TableInfo> = info
-            .tables
-            .iter()
-            .filter(|t| {
-                config.sampler.dt_filter.is_empty() || config.sampler.dt_filter.iter().any(|d| (d - t.dt).abs() < 1e-9)
-            })
-            .collect();
-        if let Some(first) = tables.first() {
-            let dts = tables.iter().map(|t| t.dt).collect();
-            return Ok((dts, first.obs_dim as usize, first.act_dim as usize));
-        }
-        if Instant::now() > deadline || stop.load(Ordering::Relaxed) {
-            return Err(LearnerError::Replay("the replay holds no table to train on".into()));
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-}
-
 /// Trains until `config.updates` or `stop`, publishing into `hub`.
-pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<AtomicBool>) -> Result<TrainReport> {
+pub async fn train(
+    config: &LearnerConfig,
+    hub: Arc<PolicyHub>,
+    stats: Arc<LearnerStats>,
+    stop: Arc<AtomicBool>,
+) -> Result<TrainReport> {
     config.validate().map_err(LearnerError::Config)?;
-    let mut client = connect(config, &stop).await?;
-    let (dts, obs_dim, act_dim) = discover(&mut client, config, &stop).await?;
-    let feature = config.dt_conditioning.then(|| DtFeature::new(&dts));
-    info!(?dts, obs_dim, act_dim, dt_conditioning = config.dt_conditioning, mode = %config.sampler.mode, "learner training");
+    let mut clients = shards::connect(config, &stop).await?;
+    let infos = shards::discover(&mut clients, config, &stop).await?;
+    let plan = shards::plan(config, &infos)?;
+    let (obs_dim, act_dim) = (plan.obs_dim, plan.act_dim);
+    let feature = config.dt_conditioning.then(|| DtFeature::new(&plan.dts));
+    info!(dts = ?plan.dts, obs_dim, act_dim, shards = config.replay.len(), dt_conditioning = config.dt_conditioning,
+        mode = %config.sampler.mode, "learner training");
     let cql_config = config.cql_config(obs_dim, act_dim);
 
-    let request = pb::SampleRequest {
-        batch_size: config.batch_size,
-        mode: sample_mode(&config.sampler.mode) as i32,
-        horizon_seconds: config.sampler.horizon_seconds,
-        gamma: config.sampler.gamma,
-        dt_filter: config.sampler.dt_filter.clone(),
-        fixed_n: config.sampler.fixed_n,
-        seed: Some(config.seed),
-        prefetch: config.sampler.prefetch,
-        ..pb::SampleRequest::default()
-    };
-    let mut stream = client.sample_stream(request).await.map_err(|e| LearnerError::Replay(e.to_string()))?.into_inner();
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<OwnedBatch>>(config.sampler.prefetch.max(1) as usize);
     let action_scale = config.action_scale;
-    let decode_feature = feature.clone();
-    let feeder_stop = Arc::clone(&stop);
-    let feeder = tokio::spawn(async move {
-        while !feeder_stop.load(Ordering::Relaxed) {
-            let item = match stream.message().await {
-                Ok(Some(batch)) => decode(&batch, action_scale, decode_feature.as_ref()).map_err(LearnerError::from),
-                Ok(None) => Err(LearnerError::Replay("sample stream ended".into())),
-                Err(status) => Err(LearnerError::Replay(status.to_string())),
-            };
-            let failed = item.is_err();
-            // The update thread applies back-pressure through the bounded queue.
-            let tx = tx.clone();
-            let sent = tokio::task::spawn_blocking(move || tx.send(item).is_ok()).await.unwrap_or(false);
-            if !sent || failed {
-                break;
-            }
-        }
-    });
+    let context = FeedContext {
+        action_scale,
+        feature: feature.clone(),
+        addresses: config.replay.clone(),
+        shard_timeout: Duration::from_secs_f64(config.shard_timeout_seconds),
+        stats: Arc::clone(&stats),
+    };
+    let feeder = shards::spawn_feed(clients, &plan, context, tx, Arc::clone(&stop)).await?;
 
     let updates = config.updates;
     let publish_every = config.publish_every;
@@ -247,6 +181,7 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
             let weights =
                 PolicyWeights { net: cql.policy.clone(), head: cql.head, version, step: cql.step, ..base.clone() };
             hub.publish(weights)?;
+            stats.published(version);
             Ok(())
         };
         // The step at which the latest version was published.
@@ -266,6 +201,7 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
                         ..base.clone()
                     };
                     hub.publish(weights)?;
+                    stats.published(r.version);
                 } else {
                     // Trained past its last version: these weights are a new one.
                     report.versions += 1;
@@ -283,6 +219,7 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
                 Ok(batch) => batch?,
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
                     waited += wait_start.elapsed();
+                    stats.waited(wait_start.elapsed());
                     continue;
                 }
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
@@ -290,9 +227,11 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
                 }
             };
             waited += wait_start.elapsed();
+            stats.waited(wait_start.elapsed());
             report.last = cql.update(&batch.view());
             report.updates = cql.step;
             let step = cql.step;
+            stats.updated(step, (step - first_step) as f64 / start.elapsed().as_secs_f64().max(1e-9));
             if step.is_multiple_of(publish_every) || step == updates {
                 report.versions += 1;
                 publish(&cql, report.versions)?;
@@ -308,7 +247,8 @@ pub async fn train(config: &LearnerConfig, hub: Arc<PolicyHub>, stop: Arc<Atomic
                 let wait_fraction = waited.as_secs_f64() / elapsed;
                 let m = &report.last;
                 if step.is_multiple_of(metrics_every) {
-                    metrics.train_line(step, m, &mean_q_per_dt(&cql, &batch), rate, wait_fraction, report.versions);
+                    let q_per_dt = mean_q_per_dt(&cql, &batch);
+                    metrics.train_line(step, m, &q_per_dt, rate, wait_fraction, &stats);
                 }
                 if step.is_multiple_of(LOG_EVERY) {
                     info!(

@@ -18,6 +18,7 @@
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
 //! - [`serving`] — how every stride gRPC server stops (bounded grace).
 //! - [`reflection`] — gRPC server reflection, for `grpcurl list`.
+//! - [`ops_ports`] — the plaintext Prometheus `/metrics` and health-only ports.
 //! - [`auth`] — bearer tokens on writes and weights; where a service may listen.
 //! - [`metric_lines`] — the JSONL metric records every process writes and the
 //!   analysis reads.
@@ -28,6 +29,7 @@ pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod metric_lines;
+pub mod ops_ports;
 pub mod reflection;
 pub mod serving;
 pub mod status;

@@ -66,6 +66,10 @@ pub struct TrainRecord {
     pub batch_wait_fraction: f64,
     /// The latest published policy version.
     pub policy_version: u64,
+    /// Batch rows received so far from each replay shard, in the learner's
+    /// `replay` order (one entry with one replay; absent in older lines).
+    #[serde(default)]
+    pub rows_by_shard: Vec<u64>,
 }
 
 impl MetricRecord for TrainRecord {
@@ -314,6 +318,7 @@ mod tests {
             updates_per_second: 150.0,
             batch_wait_fraction: 0.01,
             policy_version: 2,
+            rows_by_shard: Vec::new(),
         };
         let back = parse_line::<TrainRecord>(&to_line(&record)).unwrap().unwrap();
         assert_eq!(back, record);

@@ -59,6 +59,9 @@ pub struct ReplayConfig {
     /// Serve Prometheus metrics at `http://<this>/metrics` (absent: no endpoint),
     /// e.g. `127.0.0.1:9464`. Names and meanings: `docs/DATA_PLANE.md`, "Metrics".
     pub metrics_listen: Option<String>,
+    /// Serve only the gRPC health service, plaintext, on this address (absent:
+    /// none), for probes that speak neither TLS nor tokens (the kubelet's).
+    pub health_listen: Option<String>,
 }
 
 /// Rolling MCAP segments.
@@ -119,6 +122,7 @@ impl Default for ReplayConfig {
             tls_key: None,
             insecure: false,
             metrics_listen: None,
+            health_listen: None,
         }
     }
 }
@@ -148,6 +152,13 @@ impl ReplayConfig {
         let mut problems = Vec::new();
         if self.listen.parse::<std::net::SocketAddr>().is_err() {
             problems.push(format!("listen: `{}` is not an ip:port address", self.listen));
+        }
+        for (field, value) in [("metrics_listen", &self.metrics_listen), ("health_listen", &self.health_listen)] {
+            if let Some(addr) = value
+                && addr.parse::<std::net::SocketAddr>().is_err()
+            {
+                problems.push(format!("{field}: `{addr}` is not an ip:port address"));
+            }
         }
         if self.service_prefix.is_empty() {
             problems.push("service_prefix: must not be empty".into());

@@ -1,7 +1,7 @@
 //! The replay's Prometheus endpoint: `GET /metrics` in the OpenMetrics text
 //! format (`prometheus-client`), rendered at each scrape from the same
 //! counters `Info` reports, so the two never disagree and nothing is counted
-//! twice.
+//! twice. The HTTP endpoint is `stride_proto::ops_ports`.
 //!
 //! | metric | type | labels |
 //! |---|---|---|
@@ -17,10 +17,6 @@
 //!
 //! # Layout
 //! - [`render`] — the exposition of one `Info` snapshot.
-//! - [`serve`] — the HTTP endpoint until shutdown.
-
-use std::future::Future;
-use std::sync::Arc;
 
 use prometheus_client::encoding::text::encode;
 use prometheus_client::metrics::counter::Counter;
@@ -70,26 +66,4 @@ pub fn render(info: &ReplayInfo) -> String {
     // Writing into a String cannot fail.
     let _ = encode(&mut out, &registry);
     out
-}
-
-/// Serves `GET /metrics` on `listener` with `snapshot()` rendered at each
-/// scrape, until `shutdown` resolves.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
-    snapshot: Arc<dyn Fn() -> ReplayInfo + Send + Sync>,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    let app = axum::Router::new().route(
-        "/metrics",
-        axum::routing::get(move || {
-            let snapshot = Arc::clone(&snapshot);
-            async move {
-                (
-                    [(axum::http::header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
-                    render(&snapshot()),
-                )
-            }
-        }),
-    );
-    axum::serve(listener, app).with_graceful_shutdown(shutdown).await
 }

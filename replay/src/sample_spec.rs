@@ -76,6 +76,10 @@ pub struct SampleSpec {
     pub seed: Option<u64>,
     /// Batches in flight for streams (`None`: server default).
     pub prefetch: Option<u32>,
+    /// The δt `gamma` is per step of (`None`: the environment's coarsest table here).
+    pub reference_dt: Option<f64>,
+    /// Max-N's finest δt (`None`: the finest selected table here).
+    pub finest_dt: Option<f64>,
 }
 
 impl SampleSpec {
@@ -141,6 +145,11 @@ impl SampleSpec {
         if !gamma.is_finite() || gamma <= 0.0 || gamma > 1.0 {
             return Err(ServiceError::invalid("gamma", format!("{} is not in (0, 1]", req.gamma)));
         }
+        for (field, value) in [("reference_dt", req.reference_dt), ("finest_dt", req.finest_dt)] {
+            if !value.is_finite() || value < 0.0 {
+                return Err(ServiceError::invalid(field, "must be finite and >= 0 (0: from this replay's tables)"));
+            }
+        }
         if let Some(bad) = req.dt_filter.iter().find(|dt| !dt.is_finite() || **dt <= 0.0) {
             return Err(ServiceError::invalid("dt_filter", format!("{bad} is not a time step > 0")));
         }
@@ -156,6 +165,8 @@ impl SampleSpec {
             env_id: (!req.env_id.is_empty()).then(|| req.env_id.clone()),
             seed: req.seed,
             prefetch: (req.prefetch > 0).then_some(req.prefetch),
+            reference_dt: (req.reference_dt > 0.0).then_some(req.reference_dt),
+            finest_dt: (req.finest_dt > 0.0).then_some(req.finest_dt),
         })
     }
 }
@@ -247,7 +258,7 @@ impl SampleSpec {
         let dts = selected.iter().map(|&i| tables[i].key().dt);
         let selected = ready;
         let max_dt = dts.clone().fold(f64::MIN, f64::max);
-        let min_dt = dts.fold(f64::MAX, f64::min);
+        let min_dt = self.finest_dt.unwrap_or_else(|| dts.fold(f64::MAX, f64::min));
         let horizon_seconds = self.horizon_seconds.unwrap_or(max_dt);
         let rule = match self.mode {
             ModeKind::OneStep => HorizonRule::OneStep,
@@ -272,8 +283,9 @@ impl SampleSpec {
             }
             // γ per second is fixed by the coarsest table of the environment in the
             // whole replay, so a δt filter (individual training) keeps the same γ_δt.
-            let reference_dt =
-                tables.iter().filter(|t| t.key().env_id == key.env_id).map(|t| t.key().dt).fold(f64::MIN, f64::max);
+            let reference_dt = self.reference_dt.unwrap_or_else(|| {
+                tables.iter().filter(|t| t.key().env_id == key.env_id).map(|t| t.key().dt).fold(f64::MIN, f64::max)
+            });
             let gamma = per_step_gamma(self.gamma, key.dt, reference_dt, self.per_dt_discount);
             plans.push(TablePlan { table: i, steps, gamma });
         }
@@ -336,5 +348,39 @@ mod tests {
         let mut tiny = ReplayStore::new(u64::MAX, IngestLimits::default());
         episode(&mut tiny, 1, 0.01, 5);
         assert!(matches!(spec(Vec::new()).plan(&tiny, &LIMITS), Err(PlanError::TooSmall(_))));
+    }
+
+    #[test]
+    fn a_shard_given_the_whole_replays_references_plans_as_that_replay_would() {
+        // One replay holding both tables.
+        let mut whole = ReplayStore::new(u64::MAX, IngestLimits::default());
+        episode(&mut whole, 1, 0.01, 200);
+        episode(&mut whole, 2, 0.02, 200);
+        // A shard holding only the 0.01 table, told N, the coarsest and the finest δt.
+        let mut shard = ReplayStore::new(u64::MAX, IngestLimits::default());
+        episode(&mut shard, 1, 0.01, 200);
+        for mode in [SampleMode::Adaptive, SampleMode::MaxN] {
+            let request = pb::SampleRequest { batch_size: 64, mode: mode as i32, ..Default::default() };
+            let one = SampleSpec::from_request(&request, &LIMITS).expect("valid").plan(&whole, &LIMITS).expect("plan");
+            // The whole replay's plan for its 0.01 table (the first table stored).
+            let one = one.tables.iter().find(|t| t.table == 0).expect("the 0.01 table is planned");
+            let told = pb::SampleRequest {
+                dt_filter: vec![0.01],
+                horizon_seconds: 0.02,
+                reference_dt: 0.02,
+                finest_dt: 0.01,
+                ..request.clone()
+            };
+            let sharded = SampleSpec::from_request(&told, &LIMITS).expect("valid").plan(&shard, &LIMITS).expect("plan");
+            assert_eq!(one.steps, sharded.tables[0].steps, "{mode:?}");
+            assert_eq!(one.gamma, sharded.tables[0].gamma, "{mode:?}");
+            assert!((sharded.tables[0].gamma - 0.99f64.sqrt()).abs() < 1e-12);
+            // Left to itself, the shard would take its own table as the coarsest.
+            let alone =
+                SampleSpec::from_request(&request, &LIMITS).expect("valid").plan(&shard, &LIMITS).expect("plan");
+            assert_ne!(alone.tables[0].gamma, one.gamma);
+        }
+        let bad = pb::SampleRequest { batch_size: 8, reference_dt: f64::NAN, ..Default::default() };
+        assert!(SampleSpec::from_request(&bad, &LIMITS).unwrap_err().to_string().contains("reference_dt"));
     }
 }

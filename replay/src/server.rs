@@ -175,25 +175,17 @@ pub async fn run(
     };
     let mut builder = stride_proto::auth::server_builder("replay", addr, exposure)
         .map_err(|e| ReplayError::Config(vec![e.to_string()]))?;
-    // Prometheus metrics on their own listener, stopped with the gRPC server.
-    let (metrics_stop, metrics_stopped) = tokio::sync::oneshot::channel::<()>();
-    let metrics_task = match &config.metrics_listen {
-        Some(listen) => {
-            let metrics_listener = tokio::net::TcpListener::bind(listen.as_str())
-                .await
-                .map_err(|e| ReplayError::io("binding the metrics listen address", e))?;
-            let metrics_addr =
-                metrics_listener.local_addr().map_err(|e| ReplayError::io("reading the metrics address", e))?;
-            info!(%metrics_addr, "serving Prometheus metrics at /metrics");
-            let snapshot_core = Arc::clone(&core);
-            let snapshot: Arc<dyn Fn() -> stride_proto::pb::ReplayInfo + Send + Sync> =
-                Arc::new(move || snapshot_core.info());
-            Some(tokio::spawn(crate::metrics::serve(metrics_listener, snapshot, async {
-                let _ = metrics_stopped.await;
-            })))
-        }
-        None => None,
-    };
+    // Prometheus metrics and the probes' health port on their own listeners,
+    // stopped with the gRPC server.
+    let snapshot_core = Arc::clone(&core);
+    let render: stride_proto::ops_ports::Render = Arc::new(move || crate::metrics::render(&snapshot_core.info()));
+    let ops = stride_proto::ops_ports::OpsPorts::start(
+        "replay",
+        config.metrics_listen.as_deref().map(|listen| (listen, render)),
+        config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
+    )
+    .await
+    .map_err(|e| ReplayError::io("binding the metrics or health listen address", e))?;
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open
@@ -215,10 +207,7 @@ pub async fn run(
 
     info!("replay stopping");
     core.shutdown.store(true, Ordering::Relaxed);
-    let _ = metrics_stop.send(());
-    if let Some(task) = metrics_task {
-        let _ = task.await;
-    }
+    ops.stop().await;
     if let Some(ingest) = ingest {
         tokio::task::spawn_blocking(move || ingest.join()).await.ok();
     }

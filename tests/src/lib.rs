@@ -9,6 +9,7 @@
 //!   actor) that is SIGTERMed, then killed, on drop.
 //! - [`start_service`], [`start_service_on`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
+//! - [`cleanup_dead_nodes`] — what `kill -9`ed iceoryx2 processes left behind.
 //! - [`children_of`], [`zombie_children_of`] — the child processes of a
 //!   process (orphan and reaping checks).
 //! - [`within`], [`ASYNC_TEST_TIMEOUT`] — the overall time limit of an async test.
@@ -120,6 +121,16 @@ impl ChildGuard {
         }
     }
 
+    /// `kill -9`, then reap it.
+    pub fn kill9(&mut self) -> anyhow::Result<ExitStatus> {
+        let child = self.child.as_mut().context("already reaped")?;
+        // On Unix `Child::kill` is SIGKILL.
+        child.kill()?;
+        let status = child.wait()?;
+        self.child = None;
+        Ok(status)
+    }
+
     /// SIGTERM, then wait for the exit.
     pub fn terminate(&mut self, timeout: Duration) -> anyhow::Result<ExitStatus> {
         if let Some(child) = &self.child {
@@ -196,6 +207,15 @@ pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayServiceClient<Ch
         .status;
     anyhow::ensure!(status == stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
     Ok(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20))
+}
+
+/// Removes the iceoryx2 resources of dead nodes (processes killed with
+/// `kill -9`), so a test that kills one leaves nothing in `/dev/shm`.
+pub fn cleanup_dead_nodes() {
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>();
+    if let Ok(node) = node {
+        let _ = node.try_cleanup_dead_nodes();
+    }
 }
 
 /// Names of iceoryx2 services whose name starts with `prefix`.

@@ -1,4 +1,9 @@
-//! `stride info`: the `Info` RPC of a running replay as a table.
+//! `stride info`: the `Info` RPC of a running replay, or of every shard of a
+//! sharded replay, as a table per shard. A shard that does not answer within
+//! a few seconds is reported as lost (and the command fails after printing
+//! the others), never waited on.
+
+use std::time::Duration;
 
 use anyhow::Context;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
@@ -7,14 +12,56 @@ use crate::cli::InfoArgs;
 use crate::output::emit;
 use crate::summary;
 
-/// Prints the replay's tables, actors and counters.
+/// How long one shard may take to answer.
+const SHARD_ANSWER: Duration = Duration::from_secs(5);
+
+async fn shard_info(addr: &str, tls_ca: Option<&std::path::Path>) -> anyhow::Result<pb::ReplayInfo> {
+    let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca)?.connect_timeout(SHARD_ANSWER);
+    let channel = endpoint.connect().await.with_context(|| format!("connecting to {addr}"))?;
+    let mut client = ReplayServiceClient::new(channel);
+    let info = tokio::time::timeout(SHARD_ANSWER, client.info(pb::InfoRequest {}))
+        .await
+        .with_context(|| format!("{addr} did not answer within {SHARD_ANSWER:?}"))?
+        .with_context(|| format!("info from {addr} failed"))?;
+    Ok(info.into_inner())
+}
+
+/// Prints each replay's tables, actors and counters.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let info = runtime.block_on(async {
-        let mut client = ReplayServiceClient::connect(args.addr.clone())
-            .await
-            .with_context(|| format!("connecting to {}", args.addr))?;
-        anyhow::Ok(client.info(pb::InfoRequest {}).await.context("info failed")?.into_inner())
-    })?;
-    emit(&summary::replay_table(&info))
+    let answers = runtime.block_on(async {
+        let mut answers = Vec::with_capacity(args.addr.len());
+        for addr in &args.addr {
+            answers.push(shard_info(addr, args.tls_ca.as_deref()).await);
+        }
+        answers
+    });
+    if answers.len() == 1 {
+        let info = answers.into_iter().next().context("no answer")??;
+        return emit(&summary::replay_table(&info));
+    }
+    let mut out = String::new();
+    let mut lost = Vec::new();
+    let (mut transitions, mut chunks) = (0u64, 0u64);
+    for (i, (addr, answer)) in args.addr.iter().zip(&answers).enumerate() {
+        match answer {
+            Ok(info) => {
+                out.push_str(&format!("shard {i}: {addr}\n{}\n", summary::replay_table(info)));
+                transitions += info.tables.iter().map(|t| t.transitions).sum::<u64>();
+                chunks += info.accepted_chunks;
+            }
+            Err(e) => {
+                out.push_str(&format!("shard {i}: {addr}: LOST: {e:#}\n\n"));
+                lost.push(i);
+            }
+        }
+    }
+    out.push_str(&format!(
+        "{} shards, {} answering: {transitions} transitions, {chunks} chunks accepted in all\n",
+        args.addr.len(),
+        args.addr.len() - lost.len()
+    ));
+    emit(&out)?;
+    anyhow::ensure!(lost.is_empty(), "shard(s) {lost:?} did not answer");
+    Ok(())
 }

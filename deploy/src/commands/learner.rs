@@ -17,8 +17,14 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
         }
         None => LearnerConfig::default(),
     };
-    if let Some(replay) = &args.replay {
-        config.replay = replay.clone();
+    if !args.replay.is_empty() {
+        config.replay = args.replay.clone();
+    }
+    if let Some(listen) = &args.metrics_listen {
+        config.metrics_listen = Some(listen.clone());
+    }
+    if let Some(listen) = &args.health_listen {
+        config.health_listen = Some(listen.clone());
     }
     if let Some(listen) = &args.listen {
         config.listen = listen.clone();

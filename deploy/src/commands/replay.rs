@@ -24,6 +24,9 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if let Some(listen) = &args.metrics_listen {
         config.metrics_listen = Some(listen.clone());
     }
+    if let Some(listen) = &args.health_listen {
+        config.health_listen = Some(listen.clone());
+    }
     if !args.load.is_empty() {
         config.load = args.load.clone();
     }

@@ -33,6 +33,8 @@ pub fn request_from_args(args: &SampleArgs) -> pb::SampleRequest {
         fixed_n: args.fixed_n,
         seed: args.seed,
         prefetch: 0,
+        reference_dt: 0.0,
+        finest_dt: 0.0,
     }
 }
 

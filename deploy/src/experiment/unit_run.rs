@@ -47,7 +47,7 @@ pub struct UnitContext<'a> {
 pub fn learner_config(ctx: &UnitContext<'_>, unit: &Unit, dir: &Path) -> stride_learner::LearnerConfig {
     let spec = ctx.spec;
     let mut learner = spec.learner.clone();
-    learner.replay = ctx.replay_url.clone();
+    learner.replay = vec![ctx.replay_url.clone()];
     learner.listen = "127.0.0.1:0".into();
     learner.sampler.mode = unit.method.sample_mode().into();
     learner.sampler.dt_filter = unit.dt_filter.into_iter().collect();

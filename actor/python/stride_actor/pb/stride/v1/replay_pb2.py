@@ -25,41 +25,41 @@ _sym_db = _symbol_database.Default()
 from stride_actor.pb.stride.v1 import chunk_pb2 as stride_dot_v1_dot_chunk__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16stride/v1/replay.proto\x12\tstride.v1\x1a\x15stride/v1/chunk.proto\"\xcc\x02\n\rSampleRequest\x12\x12\n\nbatch_size\x18\x01 \x01(\r\x12#\n\x04mode\x18\x02 \x01(\x0e\x32\x15.stride.v1.SampleMode\x12\x17\n\x0fhorizon_seconds\x18\x03 \x01(\x01\x12%\n\x08rounding\x18\x04 \x01(\x0e\x32\x13.stride.v1.Rounding\x12\r\n\x05gamma\x18\x05 \x01(\x01\x12\x34\n\x10\x64iscount_scaling\x18\x06 \x01(\x0e\x32\x1a.stride.v1.DiscountScaling\x12\x1b\n\x03mix\x18\x07 \x01(\x0e\x32\x0e.stride.v1.Mix\x12\x11\n\tdt_filter\x18\x08 \x03(\x01\x12\x0e\n\x06\x65nv_id\x18\t \x01(\t\x12\x0f\n\x07\x66ixed_n\x18\n \x01(\r\x12\x11\n\x04seed\x18\x0b \x01(\x04H\x00\x88\x01\x01\x12\x10\n\x08prefetch\x18\x0c \x01(\rB\x07\n\x05_seed\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\r\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"\xd4\x03\n\x05\x42\x61tch\x12\x1e\n\x03obs\x18\x01 \x01(\x0b\x32\x11.stride.v1.Tensor\x12\x1e\n\x03\x61\x63t\x18\x02 \x01(\x0b\x32\x11.stride.v1.Tensor\x12!\n\x06reward\x18\x03 \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x08\x64iscount\x18\x04 \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x08next_obs\x18\x05 \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x08next_act\x18\x06 \x01(\x0b\x32\x11.stride.v1.Tensor\x12)\n\x0enext_act_valid\x18\x07 \x01(\x0b\x32\x11.stride.v1.Tensor\x12\x1d\n\x02\x64t\x18\x08 \x01(\x0b\x32\x11.stride.v1.Tensor\x12\t\n\x01n\x18\t \x03(\r\x12\x0e\n\x06window\x18\n \x03(\r\x12\x10\n\x08\x61\x63tor_id\x18\x0b \x03(\r\x12\x12\n\nepisode_id\x18\x0c \x03(\x04\x12\x12\n\nstep_index\x18\r \x03(\x04\x12 \n\x05gamma\x18\x0e \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x06tables\x18\x0f \x03(\x0b\x32\x13.stride.v1.TableRef\x12\x13\n\x0btable_index\x18\x10 \x03(\r\"&\n\x08TableRef\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\n\n\x02\x64t\x18\x02 \x01(\x01\"\r\n\x0bInfoRequest\"\xc3\x01\n\tTableInfo\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\n\n\x02\x64t\x18\x02 \x01(\x01\x12\x13\n\x0btransitions\x18\x03 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x04 \x01(\x04\x12\x19\n\x11\x63omplete_episodes\x18\x05 \x01(\x04\x12\x0f\n\x07obs_dim\x18\x06 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x07 \x01(\r\x12\x18\n\x10\x65victed_episodes\x18\x08 \x01(\x04\x12\x1c\n\x14\x63\x61pacity_transitions\x18\t \x01(\x04\"\x80\x01\n\tActorInfo\x12\x10\n\x08\x61\x63tor_id\x18\x01 \x01(\r\x12\x18\n\x10highest_sequence\x18\x02 \x01(\x04\x12\x0e\n\x06\x63hunks\x18\x03 \x01(\x04\x12\x15\n\rsequence_gaps\x18\x04 \x01(\x04\x12\x0e\n\x06origin\x18\x05 \x01(\t\x12\x10\n\x08restarts\x18\x06 \x01(\x04\"/\n\x0eRejectionCount\x12\x0e\n\x06reason\x18\x01 \x01(\t\x12\r\n\x05\x63ount\x18\x02 \x01(\x04\"\x9f\x02\n\nReplayInfo\x12$\n\x06tables\x18\x01 \x03(\x0b\x32\x14.stride.v1.TableInfo\x12$\n\x06\x61\x63tors\x18\x02 \x03(\x0b\x32\x14.stride.v1.ActorInfo\x12+\n\x08rejected\x18\x03 \x03(\x0b\x32\x19.stride.v1.RejectionCount\x12\x17\n\x0f\x61\x63\x63\x65pted_chunks\x18\x04 \x01(\x04\x12\x18\n\x10\x64uplicate_chunks\x18\x05 \x01(\x04\x12\x16\n\x0esamples_served\x18\x06 \x01(\x04\x12\x1c\n\x14inserted_transitions\x18\x07 \x01(\x04\x12\x17\n\x0freplay_restarts\x18\x08 \x01(\x04\x12\x16\n\x0eresumed_chunks\x18\t \x01(\x04\"X\n\tInsertAck\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x01 \x01(\x04\x12\x12\n\nduplicates\x18\x02 \x01(\x04\x12\x10\n\x08rejected\x18\x03 \x01(\x04\x12\x13\n\x0b\x66irst_error\x18\x04 \x01(\t*\x8b\x01\n\nSampleMode\x12\x1b\n\x17SAMPLE_MODE_UNSPECIFIED\x10\x00\x12\x18\n\x14SAMPLE_MODE_ONE_STEP\x10\x01\x12\x18\n\x14SAMPLE_MODE_ADAPTIVE\x10\x02\x12\x15\n\x11SAMPLE_MODE_MAX_N\x10\x03\x12\x15\n\x11SAMPLE_MODE_FIXED\x10\x04*P\n\x08Rounding\x12\x18\n\x14ROUNDING_UNSPECIFIED\x10\x00\x12\x16\n\x12ROUNDING_BERNOULLI\x10\x01\x12\x12\n\x0eROUNDING_FLOOR\x10\x02*o\n\x0f\x44iscountScaling\x12 \n\x1c\x44ISCOUNT_SCALING_UNSPECIFIED\x10\x00\x12\x1b\n\x17\x44ISCOUNT_SCALING_PER_DT\x10\x01\x12\x1d\n\x19\x44ISCOUNT_SCALING_CONSTANT\x10\x02*F\n\x03Mix\x12\x13\n\x0fMIX_UNSPECIFIED\x10\x00\x12\x14\n\x10MIX_EQUAL_PER_DT\x10\x01\x12\x14\n\x10MIX_PROPORTIONAL\x10\x02\x32\xee\x01\n\rReplayService\x12\x34\n\x06Sample\x12\x18.stride.v1.SampleRequest\x1a\x10.stride.v1.Batch\x12<\n\x0cSampleStream\x12\x18.stride.v1.SampleRequest\x1a\x10.stride.v1.Batch0\x01\x12\x35\n\x04Info\x12\x16.stride.v1.InfoRequest\x1a\x15.stride.v1.ReplayInfo\x12\x32\n\x06Insert\x12\x10.stride.v1.Chunk\x1a\x14.stride.v1.InsertAck(\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16stride/v1/replay.proto\x12\tstride.v1\x1a\x15stride/v1/chunk.proto\"\xf5\x02\n\rSampleRequest\x12\x12\n\nbatch_size\x18\x01 \x01(\r\x12#\n\x04mode\x18\x02 \x01(\x0e\x32\x15.stride.v1.SampleMode\x12\x17\n\x0fhorizon_seconds\x18\x03 \x01(\x01\x12%\n\x08rounding\x18\x04 \x01(\x0e\x32\x13.stride.v1.Rounding\x12\r\n\x05gamma\x18\x05 \x01(\x01\x12\x34\n\x10\x64iscount_scaling\x18\x06 \x01(\x0e\x32\x1a.stride.v1.DiscountScaling\x12\x1b\n\x03mix\x18\x07 \x01(\x0e\x32\x0e.stride.v1.Mix\x12\x11\n\tdt_filter\x18\x08 \x03(\x01\x12\x0e\n\x06\x65nv_id\x18\t \x01(\t\x12\x0f\n\x07\x66ixed_n\x18\n \x01(\r\x12\x11\n\x04seed\x18\x0b \x01(\x04H\x00\x88\x01\x01\x12\x10\n\x08prefetch\x18\x0c \x01(\r\x12\x14\n\x0creference_dt\x18\r \x01(\x01\x12\x11\n\tfinest_dt\x18\x0e \x01(\x01\x42\x07\n\x05_seed\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\r\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"\xd4\x03\n\x05\x42\x61tch\x12\x1e\n\x03obs\x18\x01 \x01(\x0b\x32\x11.stride.v1.Tensor\x12\x1e\n\x03\x61\x63t\x18\x02 \x01(\x0b\x32\x11.stride.v1.Tensor\x12!\n\x06reward\x18\x03 \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x08\x64iscount\x18\x04 \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x08next_obs\x18\x05 \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x08next_act\x18\x06 \x01(\x0b\x32\x11.stride.v1.Tensor\x12)\n\x0enext_act_valid\x18\x07 \x01(\x0b\x32\x11.stride.v1.Tensor\x12\x1d\n\x02\x64t\x18\x08 \x01(\x0b\x32\x11.stride.v1.Tensor\x12\t\n\x01n\x18\t \x03(\r\x12\x0e\n\x06window\x18\n \x03(\r\x12\x10\n\x08\x61\x63tor_id\x18\x0b \x03(\r\x12\x12\n\nepisode_id\x18\x0c \x03(\x04\x12\x12\n\nstep_index\x18\r \x03(\x04\x12 \n\x05gamma\x18\x0e \x01(\x0b\x32\x11.stride.v1.Tensor\x12#\n\x06tables\x18\x0f \x03(\x0b\x32\x13.stride.v1.TableRef\x12\x13\n\x0btable_index\x18\x10 \x03(\r\"&\n\x08TableRef\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\n\n\x02\x64t\x18\x02 \x01(\x01\"\r\n\x0bInfoRequest\"\xc3\x01\n\tTableInfo\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\n\n\x02\x64t\x18\x02 \x01(\x01\x12\x13\n\x0btransitions\x18\x03 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x04 \x01(\x04\x12\x19\n\x11\x63omplete_episodes\x18\x05 \x01(\x04\x12\x0f\n\x07obs_dim\x18\x06 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x07 \x01(\r\x12\x18\n\x10\x65victed_episodes\x18\x08 \x01(\x04\x12\x1c\n\x14\x63\x61pacity_transitions\x18\t \x01(\x04\"\x80\x01\n\tActorInfo\x12\x10\n\x08\x61\x63tor_id\x18\x01 \x01(\r\x12\x18\n\x10highest_sequence\x18\x02 \x01(\x04\x12\x0e\n\x06\x63hunks\x18\x03 \x01(\x04\x12\x15\n\rsequence_gaps\x18\x04 \x01(\x04\x12\x0e\n\x06origin\x18\x05 \x01(\t\x12\x10\n\x08restarts\x18\x06 \x01(\x04\"/\n\x0eRejectionCount\x12\x0e\n\x06reason\x18\x01 \x01(\t\x12\r\n\x05\x63ount\x18\x02 \x01(\x04\"\x9f\x02\n\nReplayInfo\x12$\n\x06tables\x18\x01 \x03(\x0b\x32\x14.stride.v1.TableInfo\x12$\n\x06\x61\x63tors\x18\x02 \x03(\x0b\x32\x14.stride.v1.ActorInfo\x12+\n\x08rejected\x18\x03 \x03(\x0b\x32\x19.stride.v1.RejectionCount\x12\x17\n\x0f\x61\x63\x63\x65pted_chunks\x18\x04 \x01(\x04\x12\x18\n\x10\x64uplicate_chunks\x18\x05 \x01(\x04\x12\x16\n\x0esamples_served\x18\x06 \x01(\x04\x12\x1c\n\x14inserted_transitions\x18\x07 \x01(\x04\x12\x17\n\x0freplay_restarts\x18\x08 \x01(\x04\x12\x16\n\x0eresumed_chunks\x18\t \x01(\x04\"X\n\tInsertAck\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x01 \x01(\x04\x12\x12\n\nduplicates\x18\x02 \x01(\x04\x12\x10\n\x08rejected\x18\x03 \x01(\x04\x12\x13\n\x0b\x66irst_error\x18\x04 \x01(\t*\x8b\x01\n\nSampleMode\x12\x1b\n\x17SAMPLE_MODE_UNSPECIFIED\x10\x00\x12\x18\n\x14SAMPLE_MODE_ONE_STEP\x10\x01\x12\x18\n\x14SAMPLE_MODE_ADAPTIVE\x10\x02\x12\x15\n\x11SAMPLE_MODE_MAX_N\x10\x03\x12\x15\n\x11SAMPLE_MODE_FIXED\x10\x04*P\n\x08Rounding\x12\x18\n\x14ROUNDING_UNSPECIFIED\x10\x00\x12\x16\n\x12ROUNDING_BERNOULLI\x10\x01\x12\x12\n\x0eROUNDING_FLOOR\x10\x02*o\n\x0f\x44iscountScaling\x12 \n\x1c\x44ISCOUNT_SCALING_UNSPECIFIED\x10\x00\x12\x1b\n\x17\x44ISCOUNT_SCALING_PER_DT\x10\x01\x12\x1d\n\x19\x44ISCOUNT_SCALING_CONSTANT\x10\x02*F\n\x03Mix\x12\x13\n\x0fMIX_UNSPECIFIED\x10\x00\x12\x14\n\x10MIX_EQUAL_PER_DT\x10\x01\x12\x14\n\x10MIX_PROPORTIONAL\x10\x02\x32\xee\x01\n\rReplayService\x12\x34\n\x06Sample\x12\x18.stride.v1.SampleRequest\x1a\x10.stride.v1.Batch\x12<\n\x0cSampleStream\x12\x18.stride.v1.SampleRequest\x1a\x10.stride.v1.Batch0\x01\x12\x35\n\x04Info\x12\x16.stride.v1.InfoRequest\x1a\x15.stride.v1.ReplayInfo\x12\x32\n\x06Insert\x12\x10.stride.v1.Chunk\x1a\x14.stride.v1.InsertAck(\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'stride.v1.replay_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_SAMPLEMODE']._serialized_start=1719
-  _globals['_SAMPLEMODE']._serialized_end=1858
-  _globals['_ROUNDING']._serialized_start=1860
-  _globals['_ROUNDING']._serialized_end=1940
-  _globals['_DISCOUNTSCALING']._serialized_start=1942
-  _globals['_DISCOUNTSCALING']._serialized_end=2053
-  _globals['_MIX']._serialized_start=2055
-  _globals['_MIX']._serialized_end=2125
+  _globals['_SAMPLEMODE']._serialized_start=1760
+  _globals['_SAMPLEMODE']._serialized_end=1899
+  _globals['_ROUNDING']._serialized_start=1901
+  _globals['_ROUNDING']._serialized_end=1981
+  _globals['_DISCOUNTSCALING']._serialized_start=1983
+  _globals['_DISCOUNTSCALING']._serialized_end=2094
+  _globals['_MIX']._serialized_start=2096
+  _globals['_MIX']._serialized_end=2166
   _globals['_SAMPLEREQUEST']._serialized_start=61
-  _globals['_SAMPLEREQUEST']._serialized_end=393
-  _globals['_TENSOR']._serialized_start=395
-  _globals['_TENSOR']._serialized_end=432
-  _globals['_BATCH']._serialized_start=435
-  _globals['_BATCH']._serialized_end=903
-  _globals['_TABLEREF']._serialized_start=905
-  _globals['_TABLEREF']._serialized_end=943
-  _globals['_INFOREQUEST']._serialized_start=945
-  _globals['_INFOREQUEST']._serialized_end=958
-  _globals['_TABLEINFO']._serialized_start=961
-  _globals['_TABLEINFO']._serialized_end=1156
-  _globals['_ACTORINFO']._serialized_start=1159
-  _globals['_ACTORINFO']._serialized_end=1287
-  _globals['_REJECTIONCOUNT']._serialized_start=1289
-  _globals['_REJECTIONCOUNT']._serialized_end=1336
-  _globals['_REPLAYINFO']._serialized_start=1339
-  _globals['_REPLAYINFO']._serialized_end=1626
-  _globals['_INSERTACK']._serialized_start=1628
-  _globals['_INSERTACK']._serialized_end=1716
-  _globals['_REPLAYSERVICE']._serialized_start=2128
-  _globals['_REPLAYSERVICE']._serialized_end=2366
+  _globals['_SAMPLEREQUEST']._serialized_end=434
+  _globals['_TENSOR']._serialized_start=436
+  _globals['_TENSOR']._serialized_end=473
+  _globals['_BATCH']._serialized_start=476
+  _globals['_BATCH']._serialized_end=944
+  _globals['_TABLEREF']._serialized_start=946
+  _globals['_TABLEREF']._serialized_end=984
+  _globals['_INFOREQUEST']._serialized_start=986
+  _globals['_INFOREQUEST']._serialized_end=999
+  _globals['_TABLEINFO']._serialized_start=1002
+  _globals['_TABLEINFO']._serialized_end=1197
+  _globals['_ACTORINFO']._serialized_start=1200
+  _globals['_ACTORINFO']._serialized_end=1328
+  _globals['_REJECTIONCOUNT']._serialized_start=1330
+  _globals['_REJECTIONCOUNT']._serialized_end=1377
+  _globals['_REPLAYINFO']._serialized_start=1380
+  _globals['_REPLAYINFO']._serialized_end=1667
+  _globals['_INSERTACK']._serialized_start=1669
+  _globals['_INSERTACK']._serialized_end=1757
+  _globals['_REPLAYSERVICE']._serialized_start=2169
+  _globals['_REPLAYSERVICE']._serialized_end=2407
 # @@protoc_insertion_point(module_scope)

@@ -1,0 +1,460 @@
+//! Where batches come from: one replay, or the shards of a sharded replay.
+//!
+//! With one replay the learner opens one `SampleStream` with its request and
+//! the replay resolves N, γ_δt and the per-δt mix itself.
+//!
+//! With several shards (replay processes that each hold some of the
+//! `(env, δt)` tables, whole or split by actor) the learner reads every shard's
+//! `Info` and resolves what one replay holding all the tables would: N (the
+//! coarsest selected δt unless configured), max-N's finest δt, each
+//! environment's coarsest δt (the reference of γ_δt), and the rows per table:
+//! equal per δt (the replay's default mix), a table's rows split among the
+//! shards that hold it in proportion to their transitions. It opens one
+//! `SampleStream` per (shard, table) with those rows and values, and each
+//! training batch is one batch of every stream, concatenated; each row keeps
+//! its shard. The split is fixed when training starts.
+//!
+//! A stream that breaks (the shard went away or is restarting) is reopened
+//! for up to `shard_timeout_seconds`, during which training waits (counted as
+//! batch wait); after that, training stops with an error naming the shard.
+//!
+//! # Layout
+//! - [`connect`] — one client per configured address.
+//! - [`discover`] — every shard's `Info`, once the selected tables hold data.
+//! - [`FeedPlan`], [`plan`] — the resolved values and one request per stream.
+//! - [`spawn_feed`] — the streams, merged per batch into the update thread's queue.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
+use tonic::transport::Channel;
+use tracing::{info, warn};
+
+use crate::batch_decode::{OwnedBatch, decode};
+use crate::config::LearnerConfig;
+use crate::error::{LearnerError, Result};
+use crate::metrics::LearnerStats;
+use stride_policy::weights::DtFeature;
+
+/// How long the learner waits for a replay to answer and to hold data.
+const REPLAY_WAIT: Duration = Duration::from_secs(120);
+/// Pause between two attempts to reopen a broken stream.
+const RETRY_EVERY: Duration = Duration::from_millis(500);
+/// δts closer than this are the same table.
+const DT_MATCH: f64 = 1e-9;
+
+/// A client of one replay shard.
+pub type ShardClient = ReplayServiceClient<Channel>;
+
+/// One client per address of `config.replay`, in order (the shard index).
+pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<ShardClient>> {
+    let mut clients = Vec::with_capacity(config.replay.len());
+    for address in &config.replay {
+        let deadline = Instant::now() + REPLAY_WAIT;
+        let endpoint = stride_proto::auth::client_endpoint(address, config.tls_ca.as_deref())
+            .map_err(|e| LearnerError::Config(vec![format!("replay: {address}: {e}")]))?;
+        let channel = loop {
+            match endpoint.connect().await {
+                Ok(channel) => break channel,
+                Err(e) if Instant::now() < deadline && !stop.load(Ordering::Relaxed) => {
+                    warn!(replay = %address, error = %e, "replay not reachable yet");
+                    tokio::time::sleep(RETRY_EVERY).await;
+                }
+                Err(e) => return Err(LearnerError::Replay(format!("cannot reach {address}: {e}"))),
+            }
+        };
+        clients.push(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20));
+    }
+    Ok(clients)
+}
+
+fn selected(config: &LearnerConfig, table: &pb::TableInfo) -> bool {
+    config.sampler.dt_filter.is_empty() || config.sampler.dt_filter.iter().any(|d| (d - table.dt).abs() < DT_MATCH)
+}
+
+/// Every shard's `Info`, once each holds a selected table (or, after the
+/// wait, once any does: shards still empty then are left out, with a warning).
+pub async fn discover(
+    clients: &mut [ShardClient],
+    config: &LearnerConfig,
+    stop: &AtomicBool,
+) -> Result<Vec<pb::ReplayInfo>> {
+    let deadline = Instant::now() + REPLAY_WAIT;
+    loop {
+        let mut infos = Vec::with_capacity(clients.len());
+        for (client, address) in clients.iter_mut().zip(&config.replay) {
+            let info = client
+                .info(pb::InfoRequest {})
+                .await
+                .map_err(|e| LearnerError::Replay(format!("{address}: {}", e.message())))?
+                .into_inner();
+            infos.push(info);
+        }
+        let holding = |info: &pb::ReplayInfo| info.tables.iter().any(|t| selected(config, t));
+        let waited_enough = Instant::now() > deadline || stop.load(Ordering::Relaxed);
+        if infos.iter().all(holding) || (waited_enough && infos.iter().any(holding)) {
+            for (info, address) in infos.iter().zip(&config.replay) {
+                if !holding(info) {
+                    warn!(replay = %address, "this shard holds no table to train on; it is left out");
+                }
+            }
+            return Ok(infos);
+        }
+        if waited_enough {
+            return Err(LearnerError::Replay("no replay holds a table to train on".into()));
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// One stream to open: the shard it reads and what it asks for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamPlan {
+    /// Index into `config.replay`.
+    pub shard: usize,
+    /// The request.
+    pub request: pb::SampleRequest,
+}
+
+/// What the learner trains on, resolved across shards.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeedPlan {
+    /// The selected tables' δts, ascending, each once.
+    pub dts: Vec<f64>,
+    /// Observation width (before the δt feature).
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+    /// The streams; their batches together make one training batch.
+    pub streams: Vec<StreamPlan>,
+}
+
+/// The request of `config.sampler` as one replay would take it.
+pub fn base_request(config: &LearnerConfig) -> pb::SampleRequest {
+    let mode = match config.sampler.mode.as_str() {
+        "one_step" => pb::SampleMode::OneStep,
+        "max_n" => pb::SampleMode::MaxN,
+        "fixed" => pb::SampleMode::Fixed,
+        _ => pb::SampleMode::Adaptive,
+    };
+    pb::SampleRequest {
+        batch_size: config.batch_size,
+        mode: mode as i32,
+        horizon_seconds: config.sampler.horizon_seconds,
+        gamma: config.sampler.gamma,
+        dt_filter: config.sampler.dt_filter.clone(),
+        fixed_n: config.sampler.fixed_n,
+        seed: Some(config.seed),
+        prefetch: config.sampler.prefetch,
+        ..pb::SampleRequest::default()
+    }
+}
+
+/// One table across shards: who holds how many of its transitions.
+struct GlobalTable<'a> {
+    info: &'a pb::TableInfo,
+    holders: Vec<(usize, u64)>,
+}
+
+/// Splits `total` into integers in proportion to `weights` (largest remainder,
+/// ties to the earlier entry), so the parts sum to `total` exactly.
+fn apportion(total: u32, weights: &[f64]) -> Vec<u32> {
+    let sum: f64 = weights.iter().sum();
+    if weights.is_empty() || sum <= 0.0 {
+        return vec![0; weights.len()];
+    }
+    let exact: Vec<f64> = weights.iter().map(|w| f64::from(total) * w / sum).collect();
+    let mut parts: Vec<u32> = exact.iter().map(|e| e.floor() as u32).collect();
+    let mut order: Vec<usize> = (0..weights.len()).collect();
+    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b)));
+    let short = total - parts.iter().sum::<u32>();
+    for &i in order.iter().take(short as usize) {
+        parts[i] += 1;
+    }
+    parts
+}
+
+/// Resolves the streams from every shard's `Info` (in `config.replay` order).
+pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan> {
+    let mut tables: Vec<GlobalTable<'_>> = Vec::new();
+    for (shard, info) in infos.iter().enumerate() {
+        for t in &info.tables {
+            match tables.iter_mut().find(|g| g.info.env_id == t.env_id && (g.info.dt - t.dt).abs() < DT_MATCH) {
+                Some(g) => g.holders.push((shard, t.transitions)),
+                None => tables.push(GlobalTable { info: t, holders: vec![(shard, t.transitions)] }),
+            }
+        }
+    }
+    let chosen: Vec<&GlobalTable<'_>> = tables.iter().filter(|g| selected(config, g.info)).collect();
+    let Some(first) = chosen.first() else {
+        return Err(LearnerError::Replay("no replay holds a table to train on".into()));
+    };
+    if let Some(odd) =
+        chosen.iter().find(|g| (g.info.obs_dim, g.info.act_dim) != (first.info.obs_dim, first.info.act_dim))
+    {
+        return Err(LearnerError::Replay(format!(
+            "tables {}@{} and {}@{} have different dims; select one environment",
+            first.info.env_id, first.info.dt, odd.info.env_id, odd.info.dt
+        )));
+    }
+    let mut dts: Vec<f64> = chosen.iter().map(|g| g.info.dt).collect();
+    dts.sort_by(f64::total_cmp);
+    dts.dedup_by(|a, b| (*a - *b).abs() < DT_MATCH);
+    let (obs_dim, act_dim) = (first.info.obs_dim as usize, first.info.act_dim as usize);
+    let base = base_request(config);
+    if infos.len() == 1 {
+        return Ok(FeedPlan { dts, obs_dim, act_dim, streams: vec![StreamPlan { shard: 0, request: base }] });
+    }
+    // What one replay holding every table would resolve.
+    let horizon =
+        if config.sampler.horizon_seconds > 0.0 { config.sampler.horizon_seconds } else { dts[dts.len() - 1] };
+    let finest = dts[0];
+    // (shard, table, weight): 1/k of the batch per table, split by transitions.
+    let k = chosen.len() as f64;
+    let mut entries: Vec<(usize, &pb::TableInfo, f64)> = Vec::new();
+    for g in &chosen {
+        let held: u64 = g.holders.iter().map(|h| h.1).sum();
+        for &(shard, transitions) in &g.holders {
+            let share = if held == 0 { 1.0 / g.holders.len() as f64 } else { transitions as f64 / held as f64 };
+            entries.push((shard, g.info, share / k));
+        }
+    }
+    let rows = apportion(config.batch_size, &entries.iter().map(|e| e.2).collect::<Vec<_>>());
+    let mut streams = Vec::new();
+    for (i, ((shard, table, _), rows)) in entries.into_iter().zip(rows).enumerate() {
+        if rows == 0 {
+            continue;
+        }
+        let reference_dt =
+            tables.iter().filter(|g| g.info.env_id == table.env_id).map(|g| g.info.dt).fold(f64::MIN, f64::max);
+        let request = pb::SampleRequest {
+            batch_size: rows,
+            horizon_seconds: horizon,
+            reference_dt,
+            finest_dt: finest,
+            dt_filter: vec![table.dt],
+            env_id: table.env_id.clone(),
+            seed: base.seed.map(|s| stream_seed(s, i, 0)),
+            ..base.clone()
+        };
+        streams.push(StreamPlan { shard, request });
+    }
+    Ok(FeedPlan { dts, obs_dim, act_dim, streams })
+}
+
+/// A distinct generator seed per stream and per reopening.
+fn stream_seed(seed: u64, stream: usize, attempt: u64) -> u64 {
+    seed ^ (stream as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ attempt.wrapping_mul(0xD1B5_4A32_D192_ED03)
+}
+
+/// One open stream and what is needed to reopen it.
+struct OpenStream {
+    plan: StreamPlan,
+    index: usize,
+    attempts: u64,
+    stream: tonic::Streaming<pb::Batch>,
+}
+
+async fn open(
+    client: &mut ShardClient,
+    plan: &StreamPlan,
+) -> std::result::Result<tonic::Streaming<pb::Batch>, tonic::Status> {
+    Ok(client.sample_stream(plan.request.clone()).await?.into_inner())
+}
+
+/// Everything the feed needs to decode and account for batches.
+pub struct FeedContext {
+    /// Environment units per policy unit.
+    pub action_scale: f32,
+    /// The δt feature, when the learner conditions on δt.
+    pub feature: Option<DtFeature>,
+    /// Replay addresses, for messages.
+    pub addresses: Vec<String>,
+    /// How long a broken stream may take to come back.
+    pub shard_timeout: Duration,
+    /// Counters for `/metrics`.
+    pub stats: Arc<LearnerStats>,
+}
+
+/// Opens the planned streams and feeds merged batches into `tx` until `stop`,
+/// a closed queue, or an error (sent as the last item).
+pub async fn spawn_feed(
+    mut clients: Vec<ShardClient>,
+    plan: &FeedPlan,
+    context: FeedContext,
+    tx: std::sync::mpsc::SyncSender<Result<OwnedBatch>>,
+    stop: Arc<AtomicBool>,
+) -> Result<tokio::task::JoinHandle<()>> {
+    let mut streams = Vec::with_capacity(plan.streams.len());
+    for (index, stream_plan) in plan.streams.iter().enumerate() {
+        let address = &context.addresses[stream_plan.shard];
+        let stream = open(&mut clients[stream_plan.shard], stream_plan)
+            .await
+            .map_err(|e| LearnerError::Replay(format!("{address}: {}", e.message())))?;
+        streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream });
+    }
+    if plan.streams.len() > 1 {
+        info!(
+            streams = plan.streams.len(),
+            rows = ?plan.streams.iter().map(|s| (s.shard, s.request.dt_filter[0], s.request.batch_size)).collect::<Vec<_>>(),
+            "sampling from shards: (shard, δt, rows) per stream"
+        );
+    }
+    Ok(tokio::spawn(async move {
+        while !stop.load(Ordering::Relaxed) {
+            let item = merged_batch(&mut clients, &mut streams, &context, &stop).await;
+            let failed = item.is_err();
+            // The update thread applies back-pressure through the bounded queue.
+            let tx = tx.clone();
+            let sent = tokio::task::spawn_blocking(move || tx.send(item).is_ok()).await.unwrap_or(false);
+            if !sent || failed {
+                break;
+            }
+        }
+    }))
+}
+
+/// One batch of every stream, concatenated.
+async fn merged_batch(
+    clients: &mut [ShardClient],
+    streams: &mut [OpenStream],
+    context: &FeedContext,
+    stop: &AtomicBool,
+) -> Result<OwnedBatch> {
+    let mut merged = OwnedBatch::default();
+    for open_stream in streams.iter_mut() {
+        let batch = next_from(clients, open_stream, context, stop).await?;
+        let decoded = decode(&batch, context.action_scale, context.feature.as_ref())?;
+        let shard = open_stream.plan.shard;
+        context.stats.count_rows(shard, decoded.rows as u64);
+        merged.append(decoded, shard as u32);
+    }
+    Ok(merged)
+}
+
+/// The stream's next batch, reopening the stream while its shard is away.
+async fn next_from(
+    clients: &mut [ShardClient],
+    open_stream: &mut OpenStream,
+    context: &FeedContext,
+    stop: &AtomicBool,
+) -> Result<pb::Batch> {
+    let shard = open_stream.plan.shard;
+    let address = &context.addresses[shard];
+    let why = match open_stream.stream.message().await {
+        Ok(Some(batch)) => return Ok(batch),
+        Ok(None) => "the sample stream ended".to_string(),
+        Err(status) => status.message().to_string(),
+    };
+    warn!(shard, replay = %address, reason = %why, "replay shard lost; reopening its stream");
+    context.stats.shard_down(shard);
+    let deadline = Instant::now() + context.shard_timeout;
+    let mut last = why;
+    while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
+        tokio::time::sleep(RETRY_EVERY).await;
+        open_stream.attempts += 1;
+        let mut request = open_stream.plan.clone();
+        request.request.seed = request.request.seed.map(|s| stream_seed(s, open_stream.index, open_stream.attempts));
+        match open(&mut clients[shard], &request).await {
+            Ok(mut stream) => match stream.message().await {
+                Ok(Some(batch)) => {
+                    info!(shard, replay = %address, attempts = open_stream.attempts, "replay shard back");
+                    context.stats.shard_up(shard);
+                    open_stream.stream = stream;
+                    return Ok(batch);
+                }
+                Ok(None) => last = "the sample stream ended".into(),
+                Err(status) => last = status.message().to_string(),
+            },
+            Err(status) => last = status.message().to_string(),
+        }
+    }
+    Err(LearnerError::ShardLost { shard, address: address.clone(), reason: last, waited: context.shard_timeout })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table(dt: f64, transitions: u64) -> pb::TableInfo {
+        pb::TableInfo { env_id: "pendulum".into(), dt, transitions, obs_dim: 3, act_dim: 1, ..Default::default() }
+    }
+
+    fn info(tables: Vec<pb::TableInfo>) -> pb::ReplayInfo {
+        pb::ReplayInfo { tables, ..Default::default() }
+    }
+
+    fn config(shards: usize) -> LearnerConfig {
+        LearnerConfig {
+            replay: (0..shards).map(|i| format!("http://shard{i}:1")).collect(),
+            batch_size: 256,
+            ..LearnerConfig::default()
+        }
+    }
+
+    /// Rows per (shard, δt) of a plan.
+    fn rows(plan: &FeedPlan) -> Vec<(usize, f64, u32)> {
+        plan.streams.iter().map(|s| (s.shard, s.request.dt_filter[0], s.request.batch_size)).collect()
+    }
+
+    #[test]
+    fn apportion_sums_exactly_and_follows_the_weights() {
+        assert_eq!(apportion(256, &[1.0, 1.0, 1.0]), vec![86, 85, 85]);
+        assert_eq!(apportion(10, &[3.0, 1.0]), vec![8, 2]);
+        assert_eq!(apportion(7, &[]), Vec::<u32>::new());
+        for total in [1, 7, 255, 256, 1000] {
+            assert_eq!(apportion(total, &[0.2, 0.5, 0.3, 1e-9]).iter().sum::<u32>(), total);
+        }
+    }
+
+    #[test]
+    fn one_replay_gets_the_learners_request_unchanged() {
+        let c = config(1);
+        let plan = plan(&c, &[info(vec![table(0.02, 10), table(0.01, 20)])]).expect("plan");
+        assert_eq!(plan.streams, vec![StreamPlan { shard: 0, request: base_request(&c) }]);
+        assert_eq!(plan.dts, vec![0.01, 0.02]);
+    }
+
+    #[test]
+    fn tables_split_across_shards_get_equal_rows_and_the_whole_replays_references() {
+        let infos = [info(vec![table(0.02, 1000), table(0.005, 4000)]), info(vec![table(0.01, 2000)])];
+        let plan = plan(&config(2), &infos).expect("plan");
+        assert_eq!(rows(&plan), vec![(0, 0.02, 86), (0, 0.005, 85), (1, 0.01, 85)]);
+        for s in &plan.streams {
+            assert_eq!((s.request.horizon_seconds, s.request.reference_dt, s.request.finest_dt), (0.02, 0.02, 0.005));
+            assert_eq!(s.request.env_id, "pendulum");
+        }
+        let seeds: std::collections::HashSet<_> = plan.streams.iter().map(|s| s.request.seed).collect();
+        assert_eq!(seeds.len(), 3, "every stream draws its own rows");
+        assert_eq!(plan.dts, vec![0.005, 0.01, 0.02]);
+    }
+
+    #[test]
+    fn a_table_held_by_several_shards_is_split_by_their_transitions() {
+        // Actors hashed over two shards: both hold both δts.
+        let infos = [info(vec![table(0.02, 300), table(0.01, 100)]), info(vec![table(0.02, 100), table(0.01, 100)])];
+        let plan = plan(&config(2), &infos).expect("plan");
+        // 128 rows per δt; δt 0.02 split 3:1, δt 0.01 split 1:1.
+        assert_eq!(rows(&plan), vec![(0, 0.02, 96), (1, 0.02, 32), (0, 0.01, 64), (1, 0.01, 64)]);
+    }
+
+    #[test]
+    fn a_dt_filter_keeps_the_environments_coarsest_dt_as_the_discount_reference() {
+        let mut c = config(2);
+        c.sampler.dt_filter = vec![0.01];
+        let infos = [info(vec![table(0.02, 1000)]), info(vec![table(0.01, 2000)])];
+        let plan = plan(&c, &infos).expect("plan");
+        assert_eq!(rows(&plan), vec![(1, 0.01, 256)]);
+        assert_eq!((plan.streams[0].request.reference_dt, plan.streams[0].request.horizon_seconds), (0.02, 0.01));
+    }
+
+    #[test]
+    fn tables_of_different_dims_are_refused() {
+        let mut odd = table(0.01, 10);
+        odd.obs_dim = 39;
+        let err = plan(&config(2), &[info(vec![table(0.02, 10)]), info(vec![odd])]).unwrap_err();
+        assert!(err.to_string().contains("different dims"), "{err}");
+    }
+}

@@ -1,0 +1,102 @@
+//! The operations ports a service may open beside its gRPC port, both plaintext
+//! and carrying no data:
+//!
+//! - Prometheus `GET /metrics` (OpenMetrics text), rendered by the service at
+//!   each scrape;
+//! - a gRPC port that serves only `grpc.health.v1.Health`, fed by the same
+//!   reporter as the main port. The kubelet's gRPC probe speaks neither TLS nor
+//!   bearer tokens, so a service that requires both on its main port is probed
+//!   here (`deploy/k8s/`).
+//!
+//! # Layout
+//! - [`OpsPorts`] — the listeners of one service, started and stopped together.
+//! - [`Render`] — what renders the metrics text.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tonic_health::server::{HealthReporter, HealthService};
+use tracing::{info, warn};
+
+/// Renders the OpenMetrics text of one scrape.
+pub type Render = Arc<dyn Fn() -> String + Send + Sync>;
+
+/// The content type of the OpenMetrics text format.
+const OPENMETRICS: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
+
+/// The operations listeners of one service.
+#[derive(Debug)]
+pub struct OpsPorts {
+    stop: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<()>>,
+    /// Where `/metrics` is served, if it is.
+    pub metrics_addr: Option<SocketAddr>,
+    /// Where the health-only gRPC port listens, if it does.
+    pub health_addr: Option<SocketAddr>,
+}
+
+async fn stopped(mut rx: watch::Receiver<bool>) {
+    // A dropped sender also means stop.
+    let _ = rx.wait_for(|stop| *stop).await;
+}
+
+impl OpsPorts {
+    /// Binds the listeners that are asked for (`service` names the log lines).
+    pub async fn start(
+        service: &'static str,
+        metrics: Option<(&str, Render)>,
+        health: Option<(&str, HealthReporter)>,
+    ) -> std::io::Result<Self> {
+        let (stop, rx) = watch::channel(false);
+        let mut ports = Self { stop, tasks: Vec::new(), metrics_addr: None, health_addr: None };
+        if let Some((listen, render)) = metrics {
+            let listener = TcpListener::bind(listen).await?;
+            let addr = listener.local_addr()?;
+            info!(service, %addr, "serving Prometheus metrics at /metrics");
+            let app = axum::Router::new().route(
+                "/metrics",
+                axum::routing::get(move || {
+                    let render = Arc::clone(&render);
+                    async move { ([(axum::http::header::CONTENT_TYPE, OPENMETRICS)], render()) }
+                }),
+            );
+            let shutdown = stopped(rx.clone());
+            ports.tasks.push(tokio::spawn(async move {
+                if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(shutdown).await {
+                    warn!(service, error = %e, "metrics endpoint failed");
+                }
+            }));
+            ports.metrics_addr = Some(addr);
+        }
+        if let Some((listen, reporter)) = health {
+            let listener = TcpListener::bind(listen).await?;
+            let addr = listener.local_addr()?;
+            info!(service, %addr, "serving gRPC health only (plaintext, for probes)");
+            let health =
+                tonic_health::pb::health_server::HealthServer::new(HealthService::from_health_reporter(reporter));
+            let shutdown = stopped(rx.clone());
+            ports.tasks.push(tokio::spawn(async move {
+                let served = tonic::transport::Server::builder()
+                    .add_service(health)
+                    .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener), shutdown)
+                    .await;
+                if let Err(e) = served {
+                    warn!(service, error = %e, "health port failed");
+                }
+            }));
+            ports.health_addr = Some(addr);
+        }
+        Ok(ports)
+    }
+
+    /// Stops every listener and waits for them.
+    pub async fn stop(self) {
+        let _ = self.stop.send(true);
+        for task in self.tasks {
+            let _ = task.await;
+        }
+    }
+}

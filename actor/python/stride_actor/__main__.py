@@ -1,5 +1,6 @@
 """``python -m stride_actor``: one Python actor, publishing to a replay over iceoryx2
-(``--service-prefix``, same host) or gRPC ``Insert`` (``--replay http://host:port``).
+(``--service-prefix``, same host) or gRPC ``Insert`` (``--replay http://host:port``, or
+``https://host:port`` with ``--tls-ca`` for a TLS-only replay).
 
 Settings come from flags, or from a stride actor config (``--config actor.toml``, the
 TOML of ``stride_actor::ActorConfig`` with a ``[python]`` section — what ``stride
@@ -26,6 +27,7 @@ import numpy as np
 
 from .actor import ActorSettings, episode_steps, run_actor
 from .behaviour import make_behaviour
+from .channel import Endpoint
 from .envs import EnvError, make_env
 
 log = logging.getLogger("stride_actor")
@@ -48,13 +50,17 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action per step")
     p.add_argument("--deterministic", action="store_true", help="learned policy: tanh(mean), for evaluation")
     p.add_argument("--episodes-per-version", type=int, help="learned policy: episodes per version, then wait for the next")
-    p.add_argument("--learner", help="learner address for --policy learned (http://host:port)")
+    p.add_argument("--learner", help="learner address for --policy learned (http://host:port, https://host:port)")
     p.add_argument("--chunk-steps", type=int, default=64)
     p.add_argument("--realtime", action="store_true", help="one step per δt of wall-clock time")
     p.add_argument("--service-prefix", help="iceoryx2 service prefix of a replay on this host")
-    p.add_argument("--replay", help="replay gRPC address for Insert (another host)")
+    p.add_argument("--replay", help="replay gRPC address for Insert (another host): http://host:port, https://host:port")
     p.add_argument("--no-publish", action="store_true", help="play and report episodes only (an evaluator)")
     p.add_argument("--token-file", help="bearer token for Insert and WatchPolicy")
+    p.add_argument(
+        "--tls-ca",
+        help="CA certificate (PEM) that https:// --replay and --learner addresses are verified against",
+    )
     p.add_argument("--episodes-out", help="append one JSON line per episode here")
     p.add_argument("--confirm-timeout", type=float, default=60.0, help="seconds to wait for the replay's receipts")
     p.add_argument("--log-format", choices=["text", "json"], default="text")
@@ -92,6 +98,7 @@ def apply_config(args: argparse.Namespace) -> None:
     args.service_prefix = None if args.replay else c.get("service_prefix", "stride/default")
     args.no_publish = not c.get("publish", True)
     args.token_file = c.get("token_file")
+    args.tls_ca = c.get("tls_ca")
     args.episodes_out = c.get("metrics_path")
     args.confirm_timeout = float(c.get("wait_for_replay_seconds", 30.0))
 
@@ -127,6 +134,9 @@ def main(argv=None) -> int:
             raise EnvError("actor_id, seed: required")
         if not args.no_publish and not (args.service_prefix or args.replay):
             raise EnvError("replay: give --service-prefix (iceoryx2) or --replay (Insert), or --no-publish")
+        # Addresses and the CA file are checked here, before any stepping (exit 2).
+        replay = Endpoint(args.replay, args.tls_ca) if args.replay and not args.no_publish else None
+        learner = Endpoint(args.learner, args.tls_ca) if args.learner and args.policy == "learned" else None
         steps = episode_steps(args.episode_seconds, probe.dt)
         env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs)
     except (EnvError, ValueError, KeyError) as e:
@@ -158,10 +168,10 @@ def main(argv=None) -> int:
     if settings.policy == "learned":
         from .policy import PolicyFollower
 
-        if not args.learner:
+        if learner is None:
             log.error("policy.learner: a learned policy needs the learner's address")
             return 2
-        follower = PolicyFollower(args.learner, token)
+        follower = PolicyFollower(learner, token)
     rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 1]))
     behaviour = make_behaviour(
         settings.policy, env, rng, settings.noise_std, settings.epsilon, follower, settings.deterministic
@@ -207,7 +217,7 @@ def main(argv=None) -> int:
         else:
             from .insert_publisher import InsertPublisher
 
-            publisher = InsertPublisher(args.replay, token)
+            publisher = InsertPublisher(replay, token)
             try:
                 try:
                     results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)

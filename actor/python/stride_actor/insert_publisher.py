@@ -10,6 +10,7 @@ while the actor steps on (one call at a time, so chunks arrive in order); a fail
 call (replay down, restarting, not durable in time) is retried with the whole
 unconfirmed backlog after a back-off of 100 ms doubling to 2 s, on a fresh channel; a
 restarted replay (``--resume``) drops the chunks it already holds as duplicates.
+``https://`` addresses speak TLS, verified against ``tls_ca`` (:mod:`stride_actor.channel`).
 
 Chunks are encoded once, when published (:func:`encode`): the scalar fields by
 protobuf, the four float arrays appended as packed fields straight from the arrays'
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 import grpc
 import numpy as np
 
+from .channel import Endpoint
 from .chunk_layout import CHUNK_SCHEMA_VERSION, Chunk
 from .pb.stride.v1 import chunk_pb2, replay_pb2
 
@@ -115,10 +117,18 @@ class InsertRejected(Exception):
 
 
 class InsertPublisher:
-    """One actor's connection to a remote replay (``http://host:port`` or ``host:port``)."""
+    """One actor's connection to a remote replay: ``http://host:port`` (or ``host:port``),
+    or ``https://host:port`` verified against the PEM CA ``tls_ca`` (see
+    :class:`~stride_actor.channel.Endpoint`, which a bad address or CA raises from)."""
 
-    def __init__(self, addr: str, token: str | None = None, stop: threading.Event | None = None):
-        self.target = addr.removeprefix("http://")
+    def __init__(
+        self,
+        addr: str | Endpoint,
+        token: str | None = None,
+        stop: threading.Event | None = None,
+        tls_ca: str | None = None,
+    ):
+        self.endpoint = addr if isinstance(addr, Endpoint) else Endpoint(addr, tls_ca)
         self.metadata = (("authorization", f"Bearer {token}"),) if token else ()
         self.stop = stop or threading.Event()
         self.stats = InsertStats()
@@ -166,7 +176,7 @@ class InsertPublisher:
 
     def _connect(self):
         if self._stub is None:
-            self._channel = grpc.insecure_channel(self.target)
+            self._channel = self.endpoint.channel()
             # The requests are already encoded: sent as they are.
             self._stub = self._channel.stream_unary(
                 INSERT_METHOD,
@@ -210,7 +220,7 @@ class InsertPublisher:
         except grpc.RpcError as e:
             code = e.code() if hasattr(e, "code") else None
             self.stats.failed_calls += 1
-            self.last_error = f"{code}: {e.details() if hasattr(e, 'details') else e}"
+            self.last_error = f"{code}: {self.endpoint.explain(e.details() if hasattr(e, 'details') else str(e))}"
             if code in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED):
                 raise InsertRejected(self.last_error) from e
             log.warning("Insert failed, retrying the %d unconfirmed chunks: %s", len(self._backlog), self.last_error)

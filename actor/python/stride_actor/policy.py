@@ -25,6 +25,7 @@ import grpc
 import numpy as np
 from safetensors.numpy import load as load_safetensors
 
+from .channel import Endpoint
 from .pb.stride.v1 import policy_pb2, policy_pb2_grpc
 
 log = logging.getLogger("stride_actor.policy")
@@ -128,10 +129,11 @@ class TanhGaussianPolicy:
 
 class PolicyFollower:
     """Keeps the latest policy version the learner publishes (``WatchPolicy``),
-    reconnecting from the last version received."""
+    reconnecting from the last version received. ``addr`` is ``http://host:port`` or
+    ``https://host:port`` with the PEM CA ``tls_ca`` (:class:`~stride_actor.channel.Endpoint`)."""
 
-    def __init__(self, addr: str, token: str | None = None):
-        self.target = addr.removeprefix("http://")
+    def __init__(self, addr: str | Endpoint, token: str | None = None, tls_ca: str | None = None):
+        self.endpoint = addr if isinstance(addr, Endpoint) else Endpoint(addr, tls_ca)
         self.metadata = (("authorization", f"Bearer {token}"),) if token else ()
         self._policy: TanhGaussianPolicy | None = None
         self._lock = threading.Lock()
@@ -153,7 +155,7 @@ class PolicyFollower:
         after: int | None = None
         while not self._stop.is_set():
             try:
-                with grpc.insecure_channel(self.target) as channel:
+                with self.endpoint.channel() as channel:
                     stub = policy_pb2_grpc.PolicyServiceStub(channel)
                     request = policy_pb2.WatchPolicyRequest()
                     if after is not None:
@@ -169,7 +171,12 @@ class PolicyFollower:
             except grpc.RpcError as e:
                 if self._stop.is_set():
                     return
-                log.info("WatchPolicy interrupted, reconnecting: %s", getattr(e, "code", lambda: e)())
+                details = e.details() if hasattr(e, "details") else str(e)
+                log.info(
+                    "WatchPolicy interrupted, reconnecting: %s: %s",
+                    getattr(e, "code", lambda: e)(),
+                    self.endpoint.explain(details or ""),
+                )
                 time.sleep(0.2)
 
     def close(self) -> None:

@@ -69,18 +69,30 @@ impl Launch<'_> {
         service: &str,
         config: &T,
     ) -> anyhow::Result<(usize, String)> {
-        let toml_path = self.dir.join(format!("{service}.toml"));
+        self.start_named_server(sup, service, service, config)
+    }
+
+    /// [`Launch::start_server`] under its own `name` (config, ready file and
+    /// log), e.g. `replay-1` for the second shard of a sharded replay.
+    pub fn start_named_server<T: serde::Serialize>(
+        &self,
+        sup: &mut Supervisor,
+        subcommand: &str,
+        name: &str,
+        config: &T,
+    ) -> anyhow::Result<(usize, String)> {
+        let toml_path = self.dir.join(format!("{name}.toml"));
         write_toml(&toml_path, config)?;
-        let ready = self.dir.join(format!("{service}.addr"));
+        let ready = self.dir.join(format!("{name}.addr"));
         let _ = std::fs::remove_file(&ready);
         let args = vec![
-            service.to_owned(),
+            subcommand.to_owned(),
             "--config".into(),
             toml_path.display().to_string(),
             "--ready-file".into(),
             ready.display().to_string(),
         ];
-        let idx = sup.spawn(service, self.exe, &args, &self.log(service))?;
+        let idx = sup.spawn(name, self.exe, &args, &self.log(name))?;
         let deadline = Instant::now() + SERVER_START_TIMEOUT;
         let mut last_log = Instant::now();
         loop {
@@ -88,17 +100,17 @@ impl Launch<'_> {
                 return Ok((idx, addr.trim().to_owned()));
             }
             if let Some(status) = sup.poll(idx)? {
-                bail!("{service} exited before serving ({status}); see {}", self.log(service).display());
+                bail!("{name} exited before serving ({status}); see {}", self.log(name).display());
             }
             if self.stop.load(Ordering::Relaxed) {
-                bail!("interrupted while the {service} was starting");
+                bail!("interrupted while the {name} was starting");
             }
             if Instant::now() > deadline {
-                bail!("{service} did not serve within {SERVER_START_TIMEOUT:?}; see {}", self.log(service).display());
+                bail!("{name} did not serve within {SERVER_START_TIMEOUT:?}; see {}", self.log(name).display());
             }
             if last_log.elapsed() >= LOG_EVERY {
                 last_log = Instant::now();
-                info!(service, log = %self.log(service).display(), "waiting for the service to serve");
+                info!(name, log = %self.log(name).display(), "waiting for the service to serve");
             }
             std::thread::sleep(Duration::from_millis(20));
         }

@@ -1,4 +1,5 @@
-//! The config of a multi-process run: one replay, many actors, one run dir.
+//! The config of a multi-process run: one replay (or several shards), many
+//! actors, one run dir.
 //!
 //! `stride run` without a file uses [`DEFAULT_RUN_CONFIG`] (compiled in from
 //! `deploy/configs/default.toml`), so the main job needs no file on disk.
@@ -7,6 +8,8 @@
 //! - [`RunConfig`] — replay config, actor configs, run dir.
 //! - [`RunConfig::load`] — a file or the embedded default, then validation.
 //! - [`RunConfig::resolve`] — paths under the run dir and one service prefix.
+//! - [`ShardingConfig`], [`ActorRoute`], [`Transport`] — replay shards, and
+//!   which shard each actor publishes to and how.
 
 use std::path::{Path, PathBuf};
 
@@ -59,6 +62,63 @@ pub struct RunConfig {
     /// policy (with the actor's noise) and publishes to the replay.
     #[serde(default)]
     pub online: bool,
+    /// Replay shards and where each actor publishes (default: one replay,
+    /// every actor over iceoryx2).
+    #[serde(default)]
+    pub sharding: ShardingConfig,
+}
+
+/// How an actor reaches its replay shard.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// Co-located: shared memory on the replay's host.
+    #[default]
+    Iceoryx2,
+    /// Remote: gRPC `Insert`, as from another host.
+    Insert,
+}
+
+/// Where one actor publishes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorRoute {
+    /// The actor (its `actor_id` in `actors`).
+    pub actor_id: u32,
+    /// Index of the shard it publishes to.
+    pub shard: usize,
+    /// How it publishes.
+    #[serde(default)]
+    pub transport: Transport,
+}
+
+/// Replay shards: each its own `stride replay` process with its own tables,
+/// recording (`<record dir>/shard-<i>`) and iceoryx2 services; the learner
+/// samples all of them (`learner/src/shards.rs`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShardingConfig {
+    /// Number of replay processes.
+    pub shards: usize,
+    /// Where named actors publish. An actor not listed goes to shard
+    /// `actor_id % shards` over iceoryx2.
+    pub route: Vec<ActorRoute>,
+}
+
+impl Default for ShardingConfig {
+    fn default() -> Self {
+        Self { shards: 1, route: Vec::new() }
+    }
+}
+
+impl ShardingConfig {
+    /// The shard and transport of `actor_id`.
+    pub fn route_of(&self, actor_id: u32) -> (usize, Transport) {
+        self.route
+            .iter()
+            .find(|r| r.actor_id == actor_id)
+            .map_or((actor_id as usize % self.shards.max(1), Transport::Iceoryx2), |r| (r.shard, r.transport))
+    }
 }
 
 /// Evaluation of a run: deterministic episodes of the final policy at every δt
@@ -113,6 +173,26 @@ impl RunConfig {
         if self.online && !self.dataset.is_empty() {
             problems.push("online, dataset: choose one mode".into());
         }
+        if self.sharding.shards == 0 {
+            problems.push("sharding.shards: at least one replay".into());
+        }
+        if self.sharding.shards > 1 && !self.dataset.is_empty() {
+            problems.push("sharding.shards, dataset: a dataset is served by one replay".into());
+        }
+        for (i, route) in self.sharding.route.iter().enumerate() {
+            if route.shard >= self.sharding.shards {
+                problems.push(format!(
+                    "sharding.route[{i}].shard: {} is not below sharding.shards = {}",
+                    route.shard, self.sharding.shards
+                ));
+            }
+            if !self.actors.iter().any(|a| a.actor_id == route.actor_id) {
+                problems.push(format!("sharding.route[{i}].actor_id: no actor has id {}", route.actor_id));
+            }
+            if self.sharding.route[..i].iter().any(|r| r.actor_id == route.actor_id) {
+                problems.push(format!("sharding.route[{i}].actor_id: {} is routed twice", route.actor_id));
+            }
+        }
         if self.evaluation.episodes == 0 {
             problems.push("evaluation.episodes: must be > 0".into());
         }
@@ -149,8 +229,9 @@ impl RunConfig {
         if self.replay.service_prefix == ReplayConfig::default().service_prefix {
             self.replay.service_prefix = format!("stride/{run_tag}");
         }
+        let shard_prefixes: Vec<String> = self.shard_replays().into_iter().map(|r| r.service_prefix).collect();
         for actor in &mut self.actors {
-            actor.service_prefix = self.replay.service_prefix.clone();
+            actor.service_prefix = shard_prefixes[self.sharding.route_of(actor.actor_id).0].clone();
             // The behaviour policy's returns, for the final comparison.
             actor.metrics_path = Some(self.run_dir.join(format!("behaviour-{}.jsonl", actor.actor_id)));
             resolve_python_dt(actor)?;
@@ -161,6 +242,37 @@ impl RunConfig {
             learner.checkpoint_dir = Some(self.run_dir.join("checkpoints"));
         }
         Ok(())
+    }
+}
+
+impl RunConfig {
+    /// The replay config of every shard: the `replay` section itself with one
+    /// shard; with several, each with its own service prefix and record dir.
+    pub fn shard_replays(&self) -> Vec<ReplayConfig> {
+        if self.sharding.shards <= 1 {
+            return vec![self.replay.clone()];
+        }
+        (0..self.sharding.shards)
+            .map(|i| {
+                let mut shard = self.replay.clone();
+                shard.service_prefix = format!("{}/shard-{i}", self.replay.service_prefix);
+                if let Some(record) = &mut shard.record {
+                    record.dir = record.dir.join(format!("shard-{i}"));
+                }
+                shard
+            })
+            .collect()
+    }
+
+    /// `actor` as it is started: publishing over `Insert` to its shard's
+    /// address when its route says so (`shard_addrs`: `host:port` per shard).
+    pub fn placed(&self, actor: &ActorConfig, shard_addrs: &[String]) -> ActorConfig {
+        let mut placed = actor.clone();
+        let (shard, transport) = self.sharding.route_of(actor.actor_id);
+        if transport == Transport::Insert {
+            placed.replay = Some(format!("http://{}", shard_addrs[shard]));
+        }
+        placed
     }
 }
 
@@ -194,5 +306,30 @@ mod tests {
         assert!(config.actors.iter().all(|a| a.service_prefix == "stride/test-1"));
         let dir = &config.replay.record.as_ref().expect("recording").dir;
         assert!(dir.starts_with(&config.run_dir));
+    }
+
+    #[test]
+    fn shards_get_their_own_prefix_and_recording_and_routes_place_actors() {
+        let mut config = RunConfig::load(None).expect("default");
+        let ids: Vec<u32> = config.actors.iter().map(|a| a.actor_id).collect();
+        config.sharding = ShardingConfig {
+            shards: 2,
+            route: vec![ActorRoute { actor_id: ids[0], shard: 1, transport: Transport::Insert }],
+        };
+        config.validate().expect("valid sharding");
+        config.resolve("test-2").expect("resolves");
+        let shards = config.shard_replays();
+        assert_eq!(shards.len(), 2);
+        assert_eq!(shards[1].service_prefix, "stride/test-2/shard-1");
+        assert!(shards[1].record.as_ref().expect("recording").dir.ends_with("shard-1"));
+        let addrs = vec!["127.0.0.1:1".to_owned(), "127.0.0.1:2".to_owned()];
+        let routed = config.placed(&config.actors[0], &addrs);
+        assert_eq!(routed.replay.as_deref(), Some("http://127.0.0.1:2"));
+        let hashed = config.placed(&config.actors[1], &addrs);
+        assert_eq!(hashed.replay, None);
+        assert_eq!(hashed.service_prefix, shards[ids[1] as usize % 2].service_prefix);
+        config.sharding.route[0].shard = 2;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("sharding.route[0].shard"), "{err}");
     }
 }

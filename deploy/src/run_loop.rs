@@ -112,12 +112,12 @@ fn train_and_evaluate(
     sup: &mut Supervisor,
     config: &RunConfig,
     learner: &stride_learner::LearnerConfig,
-    (replay, replay_addr): (usize, &str),
+    (replays, replay_addrs): (&[usize], &[String]),
 ) -> anyhow::Result<String> {
     use stride_actor::PolicyKind;
     let run_dir = &config.run_dir;
     let mut learner = learner.clone();
-    learner.replay = vec![format!("http://{replay_addr}")];
+    learner.replay = replay_addrs.iter().map(|a| format!("http://{a}")).collect();
 
     // One evaluator (deterministic, learned, not recording) and one random
     // baseline per collection actor, i.e. per δt.
@@ -160,6 +160,9 @@ fn train_and_evaluate(
             // Like a robot: one step per δt of wall-clock time, so online data
             // arrives at the rate the control frequency implies.
             online.realtime = true;
+            // It publishes where the actor it repeats does (the service
+            // prefix came with the clone; an Insert route needs the address).
+            online.replay = config.placed(actor, replay_addrs).replay;
             plan.companions.push((format!("online-{}", actor.actor_id), online));
         }
         rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
@@ -178,7 +181,7 @@ fn train_and_evaluate(
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    let trained = launch.train_with_evaluators(sup, &plan, &[replay], &mut |latest| {
+    let trained = launch.train_with_evaluators(sup, &plan, replays, &mut |latest| {
         bar.set_position(latest.step);
         bar.set_message(format!("policy version {}", latest.version));
     });
@@ -224,14 +227,45 @@ fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerCo
     }
 }
 
-/// The replay's `Info`, or `None` if it does not answer within a few seconds.
+/// The `Info` of every shard as one replay's (tables of one `(env, δt)` on
+/// several shards added up), or `None` if a shard does not answer within a
+/// few seconds.
 fn replay_info(
     runtime: &tokio::runtime::Runtime,
-    client: &mut ReplayServiceClient<stride_proto::tonic::transport::Channel>,
+    clients: &mut [ReplayServiceClient<stride_proto::tonic::transport::Channel>],
 ) -> Option<pb::ReplayInfo> {
-    let call =
-        runtime.block_on(async { tokio::time::timeout(Duration::from_secs(5), client.info(pb::InfoRequest {})).await });
-    call.ok()?.ok().map(|r| r.into_inner())
+    let mut merged = pb::ReplayInfo::default();
+    for client in clients {
+        let call = runtime
+            .block_on(async { tokio::time::timeout(Duration::from_secs(5), client.info(pb::InfoRequest {})).await });
+        let info = call.ok()?.ok()?.into_inner();
+        for t in info.tables {
+            match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && (m.dt - t.dt).abs() < 1e-12) {
+                Some(m) => {
+                    m.transitions += t.transitions;
+                    m.episodes += t.episodes;
+                    m.complete_episodes += t.complete_episodes;
+                    m.evicted_episodes += t.evicted_episodes;
+                    m.capacity_transitions += t.capacity_transitions;
+                }
+                None => merged.tables.push(t),
+            }
+        }
+        merged.actors.extend(info.actors);
+        for r in info.rejected {
+            match merged.rejected.iter_mut().find(|m| m.reason == r.reason) {
+                Some(m) => m.count += r.count,
+                None => merged.rejected.push(r),
+            }
+        }
+        merged.accepted_chunks += info.accepted_chunks;
+        merged.duplicate_chunks += info.duplicate_chunks;
+        merged.samples_served += info.samples_served;
+        merged.inserted_transitions += info.inserted_transitions;
+        merged.replay_restarts += info.replay_restarts;
+        merged.resumed_chunks += info.resumed_chunks;
+    }
+    Some(merged)
 }
 
 /// Runs the whole multi-process job of a validated `config`.
@@ -246,25 +280,38 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
 
     let launch = Launch { exe: &exe, dir: &run_dir, logs: &logs, stop: &flag };
     let mut sup = Supervisor::default();
-    let (replay, addr) = launch.start_server(&mut sup, "replay", &config.replay)?;
-    info!(%addr, run_dir = %run_dir.display(), prefix = %config.replay.service_prefix, "replay serving");
+    let shard_configs = config.shard_replays();
+    let (mut replays, mut addrs) = (Vec::new(), Vec::new());
+    for (i, shard) in shard_configs.iter().enumerate() {
+        let name = if shard_configs.len() == 1 { "replay".to_owned() } else { format!("replay-{i}") };
+        let (replay, addr) = launch.start_named_server(&mut sup, "replay", &name, shard)?;
+        info!(%addr, run_dir = %run_dir.display(), prefix = %shard.service_prefix, name, "replay serving");
+        replays.push(replay);
+        addrs.push(addr);
+    }
 
     let mut actors = Vec::new();
     // Offline mode collects nothing: the replay serves the dataset.
     let collectors = if config.dataset.is_empty() { config.actors.as_slice() } else { &[] };
     for actor in collectors {
-        actors.push(launch.spawn_actor(&mut sup, &format!("actor-{}", actor.actor_id), actor)?);
+        let placed = config.placed(actor, &addrs);
+        actors.push(launch.spawn_actor(&mut sup, &format!("actor-{}", actor.actor_id), &placed)?);
     }
 
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let mut client = runtime
-        .block_on(ReplayServiceClient::connect(format!("http://{addr}")))
-        .with_context(|| format!("connecting to the replay at {addr}"))?;
+    let mut clients = Vec::with_capacity(addrs.len());
+    for addr in &addrs {
+        clients.push(
+            runtime
+                .block_on(ReplayServiceClient::connect(format!("http://{addr}")))
+                .with_context(|| format!("connecting to the replay at {addr}"))?,
+        );
+    }
     let mut progress = Progress::new(&config);
     let started = Instant::now();
     let (mut seen_chunks, mut moved_at) = (0, Instant::now());
     let outcome = loop {
-        if let Some(info) = replay_info(&runtime, &mut client) {
+        if let Some(info) = replay_info(&runtime, &mut clients) {
             progress.update(&info);
             if info.accepted_chunks != seen_chunks {
                 (seen_chunks, moved_at) = (info.accepted_chunks, Instant::now());
@@ -273,7 +320,7 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
         if flag.load(Ordering::Relaxed) {
             break Err(anyhow::anyhow!("interrupted"));
         }
-        if let Err(e) = sup.check(&[replay], &actors) {
+        if let Err(e) = sup.check(&replays, &actors) {
             break Err(e);
         }
         if actors.iter().all(|&idx| sup.exited(idx)) {
@@ -293,36 +340,39 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let mut stable = 0;
     while outcome.is_ok() && stable < 3 {
         std::thread::sleep(Duration::from_millis(100));
-        let info = replay_info(&runtime, &mut client);
+        let info = replay_info(&runtime, &mut clients);
         let same = info.as_ref().map(|i| i.accepted_chunks) == final_info.as_ref().map(|i| i.accepted_chunks);
         stable = if same { stable + 1 } else { 0 };
         final_info = info;
     }
     if final_info.is_none() {
-        final_info = replay_info(&runtime, &mut client);
+        final_info = replay_info(&runtime, &mut clients);
     }
     if let Some(info) = &final_info {
         progress.update(info);
     }
     progress.finish();
-    // Close the connection so the replay's graceful stop does not wait on it.
-    drop(client);
+    // Close the connections so the replays' graceful stop does not wait on them.
+    drop(clients);
     let comparison = match (&outcome, &config.learner) {
-        (Ok(()), Some(learner)) => Some(train_and_evaluate(&launch, &mut sup, &config, learner, (replay, &addr))),
+        (Ok(()), Some(learner)) => Some(train_and_evaluate(&launch, &mut sup, &config, learner, (&replays, &addrs))),
         _ => None,
     };
     // The connection tasks live on this runtime: dropping it closes the sockets.
     drop(runtime);
     // Stop the actors first, then the replay, so the replay records everything.
     sup.stop_all(&actors, GRACE);
-    sup.terminate(replay);
-    let replay_status = sup.wait(replay, GRACE);
+    for &replay in &replays {
+        sup.terminate(replay);
+    }
+    let replay_status: Vec<_> = replays.iter().map(|&replay| sup.wait(replay, GRACE)).collect();
     if let Some(info) = &final_info {
         emit(&summary::replay_table(info))?;
     }
     if let Some(record) = &config.replay.record {
+        let shards = if replays.len() > 1 { "shard-*/" } else { "" };
         emit(&format!(
-            "dataset: {}/*.mcap   logs: {}   ({:.1} s)\n",
+            "dataset: {}/{shards}*.mcap   logs: {}   ({:.1} s)\n",
             record.dir.display(),
             logs.display(),
             started.elapsed().as_secs_f64()
@@ -332,8 +382,8 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     if let Some(comparison) = comparison {
         emit(&comparison?)?;
     }
-    if !replay_status.is_some_and(|s| s.success()) {
-        bail!("replay did not stop cleanly ({replay_status:?}); see {}", logs.join("replay.log").display());
+    if !replay_status.iter().all(|status| status.is_some_and(|s| s.success())) {
+        bail!("a replay did not stop cleanly ({replay_status:?}); see {}", logs.join("replay*.log").display());
     }
     Ok(())
 }

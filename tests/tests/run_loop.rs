@@ -179,3 +179,39 @@ fn an_evaluator_killed_mid_run_fails_the_run_with_its_name() -> anyhow::Result<(
     }
     Ok(())
 }
+
+#[test]
+fn a_sharded_run_routes_each_actor_to_its_shard_and_trains_on_all_of_them() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let run_dir = dir.path().join("run");
+    let config = dir.path().join("sharded.toml");
+    // Actor 1 (δt 0.01) publishes to shard 0 over Insert, as from another host;
+    // actors 0 and 2 are not routed: shard `id % 2` = 0, over iceoryx2.
+    let sharding = "[sharding]\nshards = 2\n[[sharding.route]]\nactor_id = 1\nshard = 1\ntransport = \"insert\"\n\
+                    [[sharding.route]]\nactor_id = 2\nshard = 1\n";
+    std::fs::write(&config, format!("{}\n{sharding}", tiny_config(&run_dir, 200)))?;
+    let mut run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.path().join("run.log"))?;
+    let pid = run.pid().expect("running");
+    let status = run.wait(Duration::from_secs(300))?;
+    let log = run.log();
+    assert!(status.success(), "{log}");
+    let result = RunResult::read(&run_dir)?;
+    assert_eq!(result.final_version, 2, "{log}");
+    assert_eq!(result.per_dt.iter().map(|r| r.dt).collect::<Vec<_>>(), [0.02, 0.01, 0.005]);
+    // Each shard recorded exactly its actors' steps.
+    let actors_in = |shard: usize| -> anyhow::Result<std::collections::BTreeSet<u32>> {
+        let steps = stride_tests::recorded_steps(&run_dir.join(format!("data/shard-{shard}")))?;
+        assert!(steps.values().all(|&n| n == 1), "no step recorded twice");
+        Ok(steps.keys().map(|k| k.0).collect())
+    };
+    assert_eq!(actors_in(0)?, [0].into());
+    assert_eq!(actors_in(1)?, [1, 2].into());
+    // The learner sampled both.
+    let train = read_records::<TrainRecord>(&run_dir.join("learner-metrics.jsonl"))?;
+    let last = train.last().expect("metrics lines");
+    assert!(last.rows_by_shard.len() == 2 && last.rows_by_shard.iter().all(|&r| r > 0), "{last:?}");
+    for shard in 0..2 {
+        assert!(services_with_prefix(&format!("stride/run-{pid}/shard-{shard}")).is_empty());
+    }
+    Ok(())
+}

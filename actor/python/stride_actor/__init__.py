@@ -9,6 +9,7 @@ Layout
 - :mod:`stride_actor.chunk_layout` — the shared-memory chunk header and payload.
 - :mod:`stride_actor.shm_publisher` — iceoryx2 publishing with receipts.
 - :mod:`stride_actor.insert_publisher` — gRPC ``Insert`` publishing.
+- :mod:`stride_actor.channel` — gRPC channels: ``http://`` plain, ``https://`` TLS.
 - :mod:`stride_actor.envs` — env adapters, frame skip, δt from the simulator.
 - :mod:`stride_actor.behaviour` — scripted, random, learned behaviour.
 - :mod:`stride_actor.kitchen_script` — a scripted FrankaKitchen sub-task.

@@ -135,7 +135,8 @@ def main(argv=None) -> int:
         if not args.no_publish and not (args.service_prefix or args.replay):
             raise EnvError("replay: give --service-prefix (iceoryx2) or --replay (Insert), or --no-publish")
         # Addresses and the CA file are checked here, before any stepping (exit 2).
-        replay = Endpoint(args.replay, args.tls_ca) if args.replay and not args.no_publish else None
+        publish_insert = args.replay and not args.no_publish and not args.service_prefix
+        replay = Endpoint(args.replay, args.tls_ca) if publish_insert else None
         learner = Endpoint(args.learner, args.tls_ca) if args.learner and args.policy == "learned" else None
         steps = episode_steps(args.episode_seconds, probe.dt)
         env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs)
@@ -219,13 +220,20 @@ def main(argv=None) -> int:
 
             publisher = InsertPublisher(replay, token)
             try:
+                refused = False
                 try:
                     results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)
                 except InsertRejected as e:
                     # Not authorised (or undecodable): sending again cannot help.
                     log.error("the replay refused Insert: %s", e)
                     stop.set()
-                confirmed = publisher.flush(2.0 if stop.is_set() else args.confirm_timeout)
+                    refused = True
+                try:
+                    # The last call's refusal (e.g. a wrong token) often only arrives here.
+                    confirmed = not refused and publisher.flush(2.0 if stop.is_set() else args.confirm_timeout)
+                except InsertRejected as e:
+                    log.error("the replay refused Insert: %s", e)
+                    confirmed = False
                 chunks, unconfirmed = publisher.stats.chunks, publisher.unconfirmed
                 log.info(
                     "insert totals accepted=%d duplicates=%d rejected=%d",

@@ -69,9 +69,11 @@ class Endpoint:
     def explain(self, details: str) -> str:
         """`details` of a failed call, with a hint when it looks like a TLS mismatch
         (gRPC reports all of these as UNAVAILABLE, like a service that is down)."""
-        if self.tls and ("CERTIFICATE_VERIFY_FAILED" in details or "handshake" in details.lower()):
-            return f"{details} (TLS: is {self.target} signed by the CA {self.tls_ca}, and does it speak TLS?)"
-        if not self.tls and ("Socket closed" in details or "handshake" in details.lower()):
+        if self.tls and "CERTIFICATE_VERIFY_FAILED" in details:
+            return f"{details} (TLS: the certificate of {self.target} is not verified by the CA {self.tls_ca})"
+        if self.tls and "handshake" in details.lower():
+            return f"{details} (TLS handshake with {self.target} failed: does it speak TLS?)"
+        if not self.tls and "Socket closed" in details:
             return f"{details} (is {self.target} TLS-only? then use https:// and --tls-ca)"
         return details
 

@@ -52,6 +52,7 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
         evaluation: EvaluationConfig::default(),
         dataset: Vec::new(),
         online: false,
+        sharding: crate::run_config::ShardingConfig::default(),
     };
     config.validate()?;
     info!(dir = %run_dir.display(), "recording the behaviour dataset");

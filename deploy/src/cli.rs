@@ -403,6 +403,8 @@ pub enum BenchKind {
     Ingest,
     /// Adaptive-N sampling over loopback gRPC.
     Sample,
+    /// The learner's batch feed from 1, 2 and 4 replay shards over loopback.
+    Shards,
     /// CQL updates per second at 256-256 and 64-64 (obs 4, act 1, batch 256), with
     /// the GEMM kernel, the time split and the fraction of this machine's FLOP limit.
     Learner,

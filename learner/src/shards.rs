@@ -10,9 +10,11 @@
 //! environment's coarsest δt (the reference of γ_δt), and the rows per table:
 //! equal per δt (the replay's default mix), a table's rows split among the
 //! shards that hold it in proportion to their transitions. It opens one
-//! `SampleStream` per (shard, table) with those rows and values, and each
-//! training batch is one batch of every stream, concatenated; each row keeps
-//! its shard. The split is fixed when training starts.
+//! `SampleStream` per shard (per shard and table where a table is split across
+//! shards or the shard's own mix would not give the planned rows) with those
+//! rows and values, and each training batch is one batch of every stream,
+//! concatenated; each row keeps its shard. The split is fixed when training
+//! starts.
 //!
 //! A stream that breaks (the shard went away or is restarting) is reopened
 //! for up to `shard_timeout_seconds`, during which training waits (counted as
@@ -222,24 +224,43 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
         }
     }
     let rows = apportion(config.batch_size, &entries.iter().map(|e| e.2).collect::<Vec<_>>());
+    // (shard, table, rows, held by this shard alone)
+    let parts: Vec<(usize, &pb::TableInfo, u32, bool)> = entries
+        .iter()
+        .zip(rows)
+        .filter(|(_, rows)| *rows > 0)
+        .map(|(&(shard, table, _), rows)| {
+            let alone = chosen.iter().any(|g| std::ptr::eq(g.info, table) && g.holders.len() == 1);
+            (shard, table, rows, alone)
+        })
+        .collect();
+    let reference_dt =
+        |env: &str| tables.iter().filter(|g| g.info.env_id == env).map(|g| g.info.dt).fold(f64::MIN, f64::max);
     let mut streams = Vec::new();
-    for (i, ((shard, table, _), rows)) in entries.into_iter().zip(rows).enumerate() {
-        if rows == 0 {
-            continue;
+    for shard in 0..infos.len() {
+        let mine: Vec<_> = parts.iter().filter(|p| p.0 == shard).collect();
+        let Some(first) = mine.first() else { continue };
+        let (lo, hi) = mine.iter().fold((u32::MAX, 0), |(lo, hi), p| (lo.min(p.2), hi.max(p.2)));
+        // Tables this shard holds alone, with equal rows (up to the remainder):
+        // the shard's own equal-per-δt mix gives exactly those rows, so one
+        // stream serves them all. Otherwise one stream per table.
+        let one_stream = mine.iter().all(|p| p.3 && p.1.env_id == first.1.env_id) && hi - lo <= 1;
+        let groups: Vec<Vec<_>> = if one_stream { vec![mine] } else { mine.into_iter().map(|p| vec![p]).collect() };
+        for group in groups {
+            let env = &group[0].1.env_id;
+            let i = streams.len();
+            let request = pb::SampleRequest {
+                batch_size: group.iter().map(|p| p.2).sum(),
+                horizon_seconds: horizon,
+                reference_dt: reference_dt(env),
+                finest_dt: finest,
+                dt_filter: group.iter().map(|p| p.1.dt).collect(),
+                env_id: env.clone(),
+                seed: base.seed.map(|s| stream_seed(s, i, 0)),
+                ..base.clone()
+            };
+            streams.push(StreamPlan { shard, request });
         }
-        let reference_dt =
-            tables.iter().filter(|g| g.info.env_id == table.env_id).map(|g| g.info.dt).fold(f64::MIN, f64::max);
-        let request = pb::SampleRequest {
-            batch_size: rows,
-            horizon_seconds: horizon,
-            reference_dt,
-            finest_dt: finest,
-            dt_filter: vec![table.dt],
-            env_id: table.env_id.clone(),
-            seed: base.seed.map(|s| stream_seed(s, i, 0)),
-            ..base.clone()
-        };
-        streams.push(StreamPlan { shard, request });
     }
     Ok(FeedPlan { dts, obs_dim, act_dim, streams })
 }
@@ -298,8 +319,8 @@ pub async fn spawn_feed(
     if plan.streams.len() > 1 {
         info!(
             streams = plan.streams.len(),
-            rows = ?plan.streams.iter().map(|s| (s.shard, s.request.dt_filter[0], s.request.batch_size)).collect::<Vec<_>>(),
-            "sampling from shards: (shard, δt, rows) per stream"
+            rows = ?plan.streams.iter().map(|s| (s.shard, &s.request.dt_filter, s.request.batch_size)).collect::<Vec<_>>(),
+            "sampling from shards: (shard, δts, rows) per stream"
         );
     }
     Ok(tokio::spawn(async move {
@@ -394,9 +415,9 @@ mod tests {
         }
     }
 
-    /// Rows per (shard, δt) of a plan.
-    fn rows(plan: &FeedPlan) -> Vec<(usize, f64, u32)> {
-        plan.streams.iter().map(|s| (s.shard, s.request.dt_filter[0], s.request.batch_size)).collect()
+    /// Rows per (shard, δts) stream of a plan.
+    fn rows(plan: &FeedPlan) -> Vec<(usize, Vec<f64>, u32)> {
+        plan.streams.iter().map(|s| (s.shard, s.request.dt_filter.clone(), s.request.batch_size)).collect()
     }
 
     #[test]
@@ -421,13 +442,14 @@ mod tests {
     fn tables_split_across_shards_get_equal_rows_and_the_whole_replays_references() {
         let infos = [info(vec![table(0.02, 1000), table(0.005, 4000)]), info(vec![table(0.01, 2000)])];
         let plan = plan(&config(2), &infos).expect("plan");
-        assert_eq!(rows(&plan), vec![(0, 0.02, 86), (0, 0.005, 85), (1, 0.01, 85)]);
+        // Each shard holds its tables alone: one stream per shard, 256 / 3 rows per table.
+        assert_eq!(rows(&plan), vec![(0, vec![0.02, 0.005], 171), (1, vec![0.01], 85)]);
         for s in &plan.streams {
             assert_eq!((s.request.horizon_seconds, s.request.reference_dt, s.request.finest_dt), (0.02, 0.02, 0.005));
             assert_eq!(s.request.env_id, "pendulum");
         }
         let seeds: std::collections::HashSet<_> = plan.streams.iter().map(|s| s.request.seed).collect();
-        assert_eq!(seeds.len(), 3, "every stream draws its own rows");
+        assert_eq!(seeds.len(), 2, "every stream draws its own rows");
         assert_eq!(plan.dts, vec![0.005, 0.01, 0.02]);
     }
 
@@ -437,7 +459,10 @@ mod tests {
         let infos = [info(vec![table(0.02, 300), table(0.01, 100)]), info(vec![table(0.02, 100), table(0.01, 100)])];
         let plan = plan(&config(2), &infos).expect("plan");
         // 128 rows per δt; δt 0.02 split 3:1, δt 0.01 split 1:1.
-        assert_eq!(rows(&plan), vec![(0, 0.02, 96), (1, 0.02, 32), (0, 0.01, 64), (1, 0.01, 64)]);
+        assert_eq!(
+            rows(&plan),
+            vec![(0, vec![0.02], 96), (0, vec![0.01], 64), (1, vec![0.02], 32), (1, vec![0.01], 64)]
+        );
     }
 
     #[test]
@@ -446,7 +471,7 @@ mod tests {
         c.sampler.dt_filter = vec![0.01];
         let infos = [info(vec![table(0.02, 1000)]), info(vec![table(0.01, 2000)])];
         let plan = plan(&c, &infos).expect("plan");
-        assert_eq!(rows(&plan), vec![(1, 0.01, 256)]);
+        assert_eq!(rows(&plan), vec![(1, vec![0.01], 256)]);
         assert_eq!((plan.streams[0].request.reference_dt, plan.streams[0].request.horizon_seconds), (0.02, 0.01));
     }
 

@@ -16,6 +16,7 @@
 //! - [`local_replay`] — a real replay server in this process.
 //! - [`ingest`] — iceoryx2 ingest into the replay against bare pub/sub.
 //! - [`sample`] — adaptive-N sampling over loopback gRPC.
+//! - [`shards`] — the learner's feed from 1, 2 and 4 replay shards.
 //! - [`act`] — `Act` latency against a bare unary ping.
 //! - [`learner`] — CQL updates per second and the GEMM rate.
 //! - [`python_actor`] — a Python actor's publishing cost over iceoryx2 and `Insert`.
@@ -27,6 +28,7 @@ pub mod local_replay;
 pub mod machine;
 pub mod python_actor;
 pub mod sample;
+pub mod shards;
 
 use std::fmt::Write as _;
 
@@ -53,6 +55,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     }
     if all || args.which == BenchKind::Sample {
         sample::report(args.seconds, &mut report)?;
+    }
+    if all || args.which == BenchKind::Shards {
+        shards::report(args.seconds, &mut report)?;
     }
     if all || args.which == BenchKind::Learner {
         learner::report(args.seconds, &mut report);

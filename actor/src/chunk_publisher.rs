@@ -35,6 +35,15 @@
 //! chunk before an older one, so a receipt (the highest sequence) never
 //! covers a chunk that did not arrive.
 //!
+//! "Delivered" only means a subscriber's queue took the chunk, and a killed
+//! replay's queue keeps taking chunks until its node is removed. So silence
+//! (no receipt for [`RESEND_AFTER`]) starts recovery too, and a subscriber
+//! port that was not there at the previous publish (a restarted replay, which
+//! holds none of the unconfirmed chunks) gets the whole backlog, in order,
+//! before any newer chunk. Without both, a restarted replay could receive a
+//! newer chunk first and store the older ones, re-sent later, as separate
+//! pieces of their episode.
+//!
 //! Notifications cost a syscall, so they are throttled to one per
 //! `notify_interval`, except that a chunk ending an episode is always notified
 //! and a pending notification is sent on [`ChunkPublisher::flush_notify`] and on
@@ -162,6 +171,8 @@ pub struct ChunkPublisher {
     confirm_timeout: Duration,
     /// A chunk was not delivered: newer ones wait for the re-send of the backlog.
     recovering: bool,
+    /// The chunk service's subscriber ports at the last publish.
+    known_subscribers: Vec<iceoryx2::identifiers::UniqueSubscriberId>,
     /// Keep chunks until confirmed (off only for a subscriber that sends no receipts).
     keep_unconfirmed: bool,
 }
@@ -243,6 +254,7 @@ impl ChunkPublisher {
             stalls,
             confirm_timeout: DEFAULT_CONFIRM_TIMEOUT,
             recovering: false,
+            known_subscribers: Vec::new(),
             keep_unconfirmed: true,
         })
     }
@@ -333,6 +345,12 @@ impl ChunkPublisher {
             return Ok(());
         }
         self.wait_for_room()?;
+        // A replay that subscribed since the last publish gets the backlog
+        // first, in order (see the module docs).
+        if self.subscribers_appeared() && !self.unconfirmed.is_empty() {
+            self.recovering = true;
+            self.resend_unconfirmed()?;
+        }
         if !self.recovering && !self.deliver(header, payload)? {
             self.recovering = true;
         }
@@ -413,13 +431,34 @@ impl ChunkPublisher {
         }
     }
 
+    /// Whether a subscriber port appeared since the last call; remembers the current ones.
+    fn subscribers_appeared(&mut self) -> bool {
+        let mut now = Vec::with_capacity(self.known_subscribers.len() + 1);
+        self.chunk_service.dynamic_config().list_subscribers(|details| {
+            now.push(details.subscriber_id);
+            CallbackProgression::Continue
+        });
+        let appeared = now.iter().any(|id| !self.known_subscribers.contains(id));
+        self.known_subscribers = now;
+        appeared
+    }
+
     /// Sends every unconfirmed chunk again if no receipt came for [`RESEND_AFTER`].
     fn resend_if_silent(&mut self) -> Result<()> {
         if self.unconfirmed.is_empty() || self.last_progress.elapsed() < RESEND_AFTER {
             return Ok(());
         }
         self.last_progress = Instant::now();
+        // Chunks a queue took may have died with the replay: newer ones are
+        // only kept until the backlog has been re-sent, in order.
+        self.recovering = true;
         self.remove_dead_nodes();
+        self.resend_unconfirmed()
+    }
+
+    /// Sends every unconfirmed chunk again, oldest first (nothing without a
+    /// subscriber); recovery ends once the whole backlog was delivered.
+    fn resend_unconfirmed(&mut self) -> Result<()> {
         if self.subscriber_count() == 0 {
             return Ok(());
         }

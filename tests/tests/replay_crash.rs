@@ -2,7 +2,8 @@
 //! (over iceoryx2, and over gRPC `Insert` as from another host), restarted
 //! each time with `--resume` on its record directory: every actor exits 0, and
 //! the MCAP segments — read back with the `mcap` library alone — hold every
-//! step the actors produced exactly once.
+//! step the actors produced exactly once, and the replay's tables hold every
+//! episode whole (no chunk arrived before an older one).
 
 use std::collections::BTreeSet;
 use std::process::Command;
@@ -91,6 +92,21 @@ async fn crash_twice(over_insert: bool) -> anyhow::Result<()> {
         let info = client.info(pb::InfoRequest {}).await?.into_inner();
         eprintln!("{info:?}");
         assert_eq!(info.replay_restarts, 2, "{info:?}");
+        // And the tables hold whole episodes, in order: a restarted replay never
+        // saw a chunk before an older one (which would have opened a sequence gap
+        // and split the episode into pieces).
+        for a in &info.actors {
+            assert_eq!(a.sequence_gaps, 0, "actor {}: chunks arrived out of order: {info:?}", a.actor_id);
+        }
+        for dt in DTS {
+            let table = info.tables.iter().find(|t| t.dt == dt).expect("a table per δt");
+            let per_episode = (EPISODE_SECONDS / dt).round() as u64;
+            assert_eq!(
+                (table.episodes, table.complete_episodes, table.transitions),
+                (EPISODES, EPISODES, EPISODES * per_episode),
+                "δt {dt}: {info:?}"
+            );
+        }
         drop(client);
         assert!(replay.terminate(Duration::from_secs(20))?.success());
 

@@ -63,8 +63,9 @@ struct PyActor {
     episodes: u32,
     seconds: f64,
     policy: &'static str,
-    /// `--service-prefix P` (iceoryx2) or `--replay ADDR` (Insert).
-    target: [String; 2],
+    /// `--service-prefix P` (iceoryx2) or `--replay ADDR` (Insert), and any
+    /// further flags (TLS, token).
+    target: Vec<String>,
 }
 
 impl PyActor {
@@ -90,10 +91,8 @@ impl PyActor {
             "0.1".into(),
             "--episodes-out".into(),
             dir.join(format!("actor-{}.jsonl", self.id)).to_str().context("utf-8 path")?.into(),
-            self.target[0].clone(),
-            self.target[1].clone(),
         ];
-        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let args: Vec<&str> = args.iter().chain(&self.target).map(String::as_str).collect();
         ChildGuard::spawn_program(
             &format!("python actor {}", self.id),
             &python(),
@@ -116,8 +115,8 @@ async fn python_actors_over_iceoryx2_and_insert_lose_nothing_and_tag_the_simulat
         let prefix = unique_prefix("python-actors");
         let (mut replay, addr) =
             start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--record-dir", data.to_str().unwrap()])?;
-        let shm = ["--service-prefix".to_string(), prefix.clone()];
-        let grpc = ["--replay".to_string(), format!("http://{addr}")];
+        let shm = vec!["--service-prefix".to_string(), prefix.clone()];
+        let grpc = vec!["--replay".to_string(), format!("http://{addr}")];
         let actors = [
             PyActor { id: 1, env: "door-open", frame_skip: 5, episodes: 3, seconds: 1.0, policy: "scripted", target: shm.clone() },
             PyActor { id: 2, env: "door-open", frame_skip: 10, episodes: 3, seconds: 1.0, policy: "scripted", target: grpc.clone() },
@@ -465,6 +464,12 @@ async fn kill_9_of_the_replay_loses_and_duplicates_no_python_actor_step() {
         let mut client = connect_replay(&addr).await?;
         let info = client.info(pb::InfoRequest {}).await?.into_inner();
         ensure!(info.replay_restarts == 2, "{info:?}");
+        // Whole episodes in the tables: no chunk reached a restarted replay before an older one.
+        for a in &info.actors {
+            ensure!(a.sequence_gaps == 0, "actor {}: chunks arrived out of order: {info:?}", a.actor_id);
+        }
+        let stored: u64 = info.tables.iter().map(|t| t.episodes).sum();
+        ensure!(stored == 2 * episodes, "{stored} episodes stored: {info:?}");
         drop(client);
         ensure!(replay.terminate(Duration::from_secs(20))?.success());
         let steps = recorded_steps(&record)?;
@@ -475,6 +480,89 @@ async fn kill_9_of_the_replay_loses_and_duplicates_no_python_actor_step() {
             let have = steps.keys().filter(|k| k.0 == id).count() as u64;
             ensure!(have == episodes * per_episode, "actor {id}: {have} of {} steps recorded", episodes * per_episode);
         }
+        Ok(())
+    })
+    .await
+    .unwrap();
+}
+
+/// A Python actor publishes to a TLS-only replay that requires a token
+/// (`https://` address, `--tls-ca`, `--token-file`), as a remote actor would;
+/// with a CA that did not sign the replay's certificate it gets nowhere and
+/// exits with an error naming the verification failure.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_python_actor_publishes_over_tls_with_a_token() {
+    within(ASYNC_TEST_TIMEOUT, async {
+        let dir = tempfile::tempdir()?;
+        let write_cert = |name: &str| -> anyhow::Result<(PathBuf, PathBuf)> {
+            let rcgen::CertifiedKey { cert, signing_key } =
+                rcgen::generate_simple_self_signed(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])?;
+            let (cert_path, key_path) =
+                (dir.path().join(format!("{name}.pem")), dir.path().join(format!("{name}.key")));
+            std::fs::write(&cert_path, cert.pem())?;
+            std::fs::write(&key_path, signing_key.serialize_pem())?;
+            Ok((cert_path, key_path))
+        };
+        let (cert, key) = write_cert("replay")?;
+        let (other_ca, _) = write_cert("other")?;
+        let token = dir.path().join("token");
+        std::fs::write(&token, "a-token-for-the-python-tls-test")?;
+        let path = |p: &Path| p.to_str().context("utf-8 path").map(str::to_owned);
+        let prefix = unique_prefix("python-tls");
+        let (cert_arg, key_arg, token_arg) = (path(&cert)?, path(&key)?, path(&token)?);
+        let (mut replay, addr) = start_service(
+            "replay",
+            dir.path(),
+            &[
+                "replay",
+                "--service-prefix",
+                &prefix,
+                "--no-shm",
+                "--tls-cert",
+                &cert_arg,
+                "--tls-key",
+                &key_arg,
+                "--token-file",
+                &token_arg,
+            ],
+        )?;
+        let url = format!("https://{addr}");
+        let actor = |id: u32, ca: &Path| -> anyhow::Result<PyActor> {
+            Ok(PyActor {
+                id,
+                env: "Pendulum-v1",
+                frame_skip: 1,
+                episodes: 2,
+                seconds: 1.0,
+                policy: "random",
+                target: vec![
+                    "--replay".into(),
+                    url.clone(),
+                    "--tls-ca".into(),
+                    path(ca)?,
+                    "--token-file".into(),
+                    token_arg.clone(),
+                    "--confirm-timeout".into(),
+                    "3".into(),
+                ],
+            })
+        };
+        let mut good = actor(7, &cert)?.spawn(dir.path())?;
+        ensure!(good.wait(Duration::from_secs(120))?.success(), "{}", good.log());
+        let mut wrong = actor(8, &other_ca)?.spawn(dir.path())?;
+        let status = wrong.wait(Duration::from_secs(120))?;
+        ensure!(!status.success(), "a wrong CA must fail:\n{}", wrong.log());
+        ensure!(wrong.log().contains("CERTIFICATE_VERIFY_FAILED"), "{}", wrong.log());
+
+        let channel = stride_proto::auth::client_endpoint(&url, Some(&cert))?.connect().await?;
+        let mut client = pb::replay_service_client::ReplayServiceClient::new(channel);
+        let info = client.info(pb::InfoRequest {}).await?.into_inner();
+        let actors: Vec<u32> = info.actors.iter().map(|a| a.actor_id).collect();
+        ensure!(actors == [7], "only the actor with the right CA got through: {info:?}");
+        let complete: u64 = info.tables.iter().map(|t| t.complete_episodes).sum();
+        ensure!(complete == 2, "{info:?}");
+        drop(client);
+        ensure!(replay.terminate(Duration::from_secs(20))?.success());
         Ok(())
     })
     .await

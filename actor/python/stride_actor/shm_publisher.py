@@ -19,6 +19,13 @@ The protocol, as in Rust:
   every unconfirmed chunk is sent again in order (a restarted replay drops those it
   holds as duplicates); newer chunks are only kept, not sent, until that backlog is
   delivered, so the replay never sees a chunk before an older one;
+- "delivered" only means a queue took the chunk, and a killed replay's queue keeps
+  taking them until its node is removed, so silence starts that recovery too, and a
+  replay node that was not alive at the previous publish (a restarted replay, which
+  holds none of the unconfirmed chunks) gets the whole backlog, in order, before
+  any newer chunk. (The Rust actor watches the chunk service's subscriber ports;
+  the Python binding lists only their number, so this one watches the alive nodes
+  named :data:`REPLAY_NODE_NAME`.)
 - :meth:`ShmPublisher.wait_for_receipt` before exit: iceoryx2 drops the samples a
   subscriber never opened once their publisher is gone.
 
@@ -41,6 +48,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -61,6 +69,8 @@ ACK_BUFFER = 8
 
 MAX_UNCONFIRMED = 4096
 RESEND_AFTER = 1.0
+#: The iceoryx2 node name of a stride replay (``replay/src/shm_ingest.rs``).
+REPLAY_NODE_NAME = "stride-replay"
 STALL_DISCARD = 1.0
 RESEND_PAUSE = 0.001
 RECEIPT_POLL = 0.001
@@ -164,6 +174,11 @@ class ShmPublisher:
         self._last_notify = 0.0
         self._notify_pending = False
         self._recovering = False
+        self._known_replays: set[int] = set()
+        # Listing the nodes costs about half a millisecond; the node directory's
+        # mtime (a stat) says when a listing can have changed.
+        self._nodes_dir = self._node.config.global_cfg.node_dir.to_string()
+        self._nodes_dir_mtime: int | None = None
 
     @property
     def unconfirmed(self) -> int:
@@ -184,6 +199,34 @@ class ShmPublisher:
             time.sleep(0.005)
         return True
 
+    def _replay_nodes(self) -> set[int]:
+        """Ids of the alive iceoryx2 nodes named like a replay."""
+        try:
+            states = iox2.Node.list(iox2.ServiceType.Ipc, self._node.config)
+        except Exception:  # a listing that fails changes nothing
+            return self._known_replays
+        ids = set()
+        for state in states:
+            if isinstance(state, iox2.NodeState.Alive):
+                view = state._0
+                if view.details is not None and view.details.name.as_str() == REPLAY_NODE_NAME:
+                    ids.add(view.id.value)
+        return ids
+
+    def _replay_appeared(self) -> bool:
+        """Whether a replay node appeared since the last call; remembers the current ones."""
+        try:
+            mtime: int | None = os.stat(self._nodes_dir).st_mtime_ns
+        except OSError:
+            mtime = None
+        if mtime is not None and mtime == self._nodes_dir_mtime:
+            return False
+        self._nodes_dir_mtime = mtime
+        now = self._replay_nodes()
+        appeared = bool(now - self._known_replays)
+        self._known_replays = now
+        return appeared
+
     def _remove_dead_nodes(self) -> None:
         state = self._node.try_cleanup_dead_nodes()
         cleaned = getattr(state, "cleanups", 0)
@@ -200,6 +243,10 @@ class ShmPublisher:
         """Sends a header and payload as given: tests use it for deliberately broken chunks."""
         payload = np.ascontiguousarray(payload, dtype=np.float32)
         self._wait_for_room()
+        # A replay that started since the last publish gets the backlog first, in order.
+        if self._replay_appeared() and self._unconfirmed:
+            self._recovering = True
+            self._resend_unconfirmed()
         if not self._recovering and not self._deliver(header, payload):
             self._recovering = True
         if not self._unconfirmed:
@@ -254,7 +301,15 @@ class ShmPublisher:
         if not self._unconfirmed or time.monotonic() - self._last_progress < RESEND_AFTER:
             return
         self._last_progress = time.monotonic()
+        # Chunks a queue took may have died with the replay: newer ones are only
+        # kept until the backlog has been re-sent, in order.
+        self._recovering = True
         self._remove_dead_nodes()
+        self._resend_unconfirmed()
+
+    def _resend_unconfirmed(self) -> None:
+        """Sends every unconfirmed chunk again, oldest first (nothing without a
+        subscriber); recovery ends once the whole backlog was delivered."""
         if self.subscriber_count() == 0:
             return
         log.warning(

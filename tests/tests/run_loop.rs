@@ -71,18 +71,28 @@ fn tiny_config_publishing(run_dir: &std::path::Path, updates: u64, publish_every
     )
 }
 
-#[test]
-fn the_default_loop_runs_small() -> anyhow::Result<()> {
-    let dir = tempfile::tempdir()?;
-    let run_dir = dir.path().join("run");
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, tiny_config(&run_dir, 300))?;
-    let mut run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.path().join("run.log"))?;
+/// `stride run` of `config` (written to `dir`) until it exits successfully:
+/// its result, its log and its pid.
+fn run_to_the_end(
+    dir: &std::path::Path,
+    config: &str,
+    run_dir: &std::path::Path,
+) -> anyhow::Result<(RunResult, String, u32)> {
+    let path = dir.join("run.toml");
+    std::fs::write(&path, config)?;
+    let mut run = ChildGuard::spawn("run", &["run", path.to_str().unwrap()], &dir.join("run.log"))?;
     let pid = run.pid().expect("running");
     let status = run.wait(Duration::from_secs(300))?;
     let log = run.log();
     assert!(status.success(), "{log}");
-    let result = RunResult::read(&run_dir)?;
+    Ok((RunResult::read(run_dir)?, log, pid))
+}
+
+#[test]
+fn the_default_loop_runs_small() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let run_dir = dir.path().join("run");
+    let (result, log, pid) = run_to_the_end(dir.path(), &tiny_config(&run_dir, 300), &run_dir)?;
     assert_eq!(result.final_version, 3, "final version 300 / 100 = 3:\n{log}");
     assert_eq!(result.per_dt.iter().map(|r| r.dt).collect::<Vec<_>>(), [0.02, 0.01, 0.005]);
     for row in &result.per_dt {
@@ -184,18 +194,13 @@ fn an_evaluator_killed_mid_run_fails_the_run_with_its_name() -> anyhow::Result<(
 fn a_sharded_run_routes_each_actor_to_its_shard_and_trains_on_all_of_them() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let run_dir = dir.path().join("run");
-    let config = dir.path().join("sharded.toml");
-    // Actor 1 (δt 0.01) publishes to shard 0 over Insert, as from another host;
-    // actors 0 and 2 are not routed: shard `id % 2` = 0, over iceoryx2.
+    // Actor 1 (δt 0.01) publishes to shard 1 over Insert, as from another host;
+    // actor 2 (δt 0.005) to shard 1 over iceoryx2; actor 0 is not routed: shard
+    // `id % 2` = 0, over iceoryx2.
     let sharding = "[sharding]\nshards = 2\n[[sharding.route]]\nactor_id = 1\nshard = 1\ntransport = \"insert\"\n\
                     [[sharding.route]]\nactor_id = 2\nshard = 1\n";
-    std::fs::write(&config, format!("{}\n{sharding}", tiny_config(&run_dir, 200)))?;
-    let mut run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.path().join("run.log"))?;
-    let pid = run.pid().expect("running");
-    let status = run.wait(Duration::from_secs(300))?;
-    let log = run.log();
-    assert!(status.success(), "{log}");
-    let result = RunResult::read(&run_dir)?;
+    let config = format!("{}\n{sharding}", tiny_config(&run_dir, 200));
+    let (result, log, pid) = run_to_the_end(dir.path(), &config, &run_dir)?;
     assert_eq!(result.final_version, 2, "{log}");
     assert_eq!(result.per_dt.iter().map(|r| r.dt).collect::<Vec<_>>(), [0.02, 0.01, 0.005]);
     // Each shard recorded exactly its actors' steps.

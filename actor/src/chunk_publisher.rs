@@ -42,7 +42,9 @@
 //! holds none of the unconfirmed chunks) gets the whole backlog, in order,
 //! before any newer chunk. Without both, a restarted replay could receive a
 //! newer chunk first and store the older ones, re-sent later, as separate
-//! pieces of their episode.
+//! pieces of their episode. (A replay that subscribes in the microseconds
+//! between that check and the send still gets the newer chunk first; the
+//! replay then records a sequence gap, counted in `Info`.)
 //!
 //! Notifications cost a syscall, so they are throttled to one per
 //! `notify_interval`, except that a chunk ending an episode is always notified
@@ -349,7 +351,7 @@ impl ChunkPublisher {
         // first, in order (see the module docs).
         if self.subscribers_appeared() && !self.unconfirmed.is_empty() {
             self.recovering = true;
-            self.resend_unconfirmed()?;
+            self.resend_unconfirmed("a replay subscribed")?;
         }
         if !self.recovering && !self.deliver(header, payload)? {
             self.recovering = true;
@@ -453,12 +455,12 @@ impl ChunkPublisher {
         // only kept until the backlog has been re-sent, in order.
         self.recovering = true;
         self.remove_dead_nodes();
-        self.resend_unconfirmed()
+        self.resend_unconfirmed("no receipt for a while")
     }
 
     /// Sends every unconfirmed chunk again, oldest first (nothing without a
     /// subscriber); recovery ends once the whole backlog was delivered.
-    fn resend_unconfirmed(&mut self) -> Result<()> {
+    fn resend_unconfirmed(&mut self, why: &'static str) -> Result<()> {
         if self.subscriber_count() == 0 {
             return Ok(());
         }
@@ -466,7 +468,8 @@ impl ChunkPublisher {
             actor_id = self.actor_id,
             chunks = self.unconfirmed.len(),
             first_sequence = self.unconfirmed.front().map(|c| c.0.sequence),
-            "no receipt for a while; sending the unconfirmed chunks again"
+            why,
+            "sending the unconfirmed chunks again"
         );
         let pending = std::mem::take(&mut self.unconfirmed);
         let mut result = Ok(());

@@ -179,6 +179,21 @@ impl RunConfig {
         if self.sharding.shards > 1 && !self.dataset.is_empty() {
             problems.push("sharding.shards, dataset: a dataset is served by one replay".into());
         }
+        if self.sharding.shards > 1 {
+            // Every shard gets the replay section's addresses: a fixed port would be taken twice.
+            let fixed_port = |addr: &str| addr.parse::<std::net::SocketAddr>().is_ok_and(|a| a.port() != 0);
+            for (field, addr) in [
+                ("listen", Some(self.replay.listen.as_str())),
+                ("metrics_listen", self.replay.metrics_listen.as_deref()),
+                ("health_listen", self.replay.health_listen.as_deref()),
+            ] {
+                if addr.is_some_and(fixed_port) {
+                    problems.push(format!(
+                        "replay.{field}: with sharding.shards > 1 every shard would bind it; use port 0"
+                    ));
+                }
+            }
+        }
         for (i, route) in self.sharding.route.iter().enumerate() {
             if route.shard >= self.sharding.shards {
                 problems.push(format!(
@@ -231,7 +246,8 @@ impl RunConfig {
         }
         let shard_prefixes: Vec<String> = self.shard_replays().into_iter().map(|r| r.service_prefix).collect();
         for actor in &mut self.actors {
-            actor.service_prefix = shard_prefixes[self.sharding.route_of(actor.actor_id).0].clone();
+            let shard = self.sharding.route_of(actor.actor_id).0.min(shard_prefixes.len() - 1);
+            actor.service_prefix = shard_prefixes[shard].clone();
             // The behaviour policy's returns, for the final comparison.
             actor.metrics_path = Some(self.run_dir.join(format!("behaviour-{}.jsonl", actor.actor_id)));
             resolve_python_dt(actor)?;
@@ -269,8 +285,11 @@ impl RunConfig {
     pub fn placed(&self, actor: &ActorConfig, shard_addrs: &[String]) -> ActorConfig {
         let mut placed = actor.clone();
         let (shard, transport) = self.sharding.route_of(actor.actor_id);
-        if transport == Transport::Insert {
-            placed.replay = Some(format!("http://{}", shard_addrs[shard]));
+        // `validate` keeps routes below `shards`; an address list short of it leaves the actor as it is.
+        if transport == Transport::Insert
+            && let Some(addr) = shard_addrs.get(shard)
+        {
+            placed.replay = Some(format!("http://{addr}"));
         }
         placed
     }

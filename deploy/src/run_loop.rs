@@ -240,7 +240,7 @@ fn replay_info(
             .block_on(async { tokio::time::timeout(Duration::from_secs(5), client.info(pb::InfoRequest {})).await });
         let info = call.ok()?.ok()?.into_inner();
         for t in info.tables {
-            match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && (m.dt - t.dt).abs() < 1e-12) {
+            match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && (m.dt - t.dt).abs() < 1e-9) {
                 Some(m) => {
                     m.transitions += t.transitions;
                     m.episodes += t.episodes;
@@ -383,7 +383,7 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
         emit(&comparison?)?;
     }
     if !replay_status.iter().all(|status| status.is_some_and(|s| s.success())) {
-        bail!("a replay did not stop cleanly ({replay_status:?}); see {}", logs.join("replay*.log").display());
+        bail!("a replay did not stop cleanly ({replay_status:?}); see the replay logs in {}", logs.display());
     }
     Ok(())
 }

@@ -77,6 +77,32 @@ impl OwnedBatch {
         }
     }
 
+    /// Keeps `rows` rows, removing the others at random positions (a stream's
+    /// extra row, see `shards::rows_to_keep`). Rows are independent draws, so
+    /// which ones go does not matter, only that no table's rows are favoured.
+    pub fn keep_random_rows<R: rand::Rng + ?Sized>(&mut self, rows: usize, rng: &mut R) {
+        fn swap_remove<T: Copy>(column: &mut Vec<T>, width: usize, row: usize, last: usize) {
+            for k in 0..width {
+                column.swap(row * width + k, last * width + k);
+            }
+            column.truncate(last * width);
+        }
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        while self.rows > rows {
+            let (row, last) = (rng.random_range(0..self.rows), self.rows - 1);
+            swap_remove(&mut self.obs, od, row, last);
+            swap_remove(&mut self.act, ad, row, last);
+            swap_remove(&mut self.reward, 1, row, last);
+            swap_remove(&mut self.discount, 1, row, last);
+            swap_remove(&mut self.next_obs, od, row, last);
+            swap_remove(&mut self.next_act, ad, row, last);
+            swap_remove(&mut self.next_act_valid, 1, row, last);
+            swap_remove(&mut self.dt, 1, row, last);
+            swap_remove(&mut self.shard, 1, row, last);
+            self.rows = last;
+        }
+    }
+
     /// Appends the rows of `other` (same widths), marking them as from `shard`.
     pub fn append(&mut self, mut other: Self, shard: u32) {
         debug_assert!(self.rows == 0 || (self.obs_dim, self.act_dim) == (other.obs_dim, other.act_dim));
@@ -217,6 +243,24 @@ mod tests {
         assert_eq!(b.next_obs[4..7], [0.1, 0.9, -0.4]);
         let plain = decode(&batch(), 2.0, None).expect("valid");
         assert_eq!(plain.obs_dim, 3);
+    }
+
+    #[test]
+    fn keeping_random_rows_keeps_whole_rows() {
+        let mut b = OwnedBatch::uniform(5, 3, 2, 1);
+        b.reward = vec![0.0, 1.0, 2.0, 3.0, 4.0];
+        let before = b.clone();
+        let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(2);
+        b.keep_random_rows(3, &mut rng);
+        assert_eq!((b.rows, b.obs.len(), b.act.len(), b.next_obs.len(), b.shard.len()), (3, 9, 6, 9, 3));
+        for (row, r) in b.reward.iter().enumerate() {
+            // Every kept row is one of the originals, all its columns together.
+            let i = *r as usize;
+            assert_eq!(b.obs[row * 3..row * 3 + 3], before.obs[i * 3..i * 3 + 3]);
+            assert_eq!(b.next_act[row * 2..row * 2 + 2], before.next_act[i * 2..i * 2 + 2]);
+        }
+        b.keep_random_rows(3, &mut rng);
+        assert_eq!(b.rows, 3, "nothing to drop");
     }
 
     #[test]

@@ -129,6 +129,9 @@ pub struct LearnerConfig {
     pub health_listen: Option<String>,
 }
 
+/// The longest `shard_timeout_seconds`: a day.
+pub const MAX_SHARD_TIMEOUT_SECONDS: f64 = 86_400.0;
+
 /// One address or a list of them.
 pub fn one_or_many<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<String>, D::Error> {
     #[derive(Deserialize)]
@@ -203,8 +206,9 @@ impl LearnerConfig {
         if let Some(twice) = self.replay.iter().find(|a| !seen.insert(a.as_str())) {
             problems.push(format!("replay: `{twice}` is listed twice"));
         }
-        if !(self.shard_timeout_seconds.is_finite() && self.shard_timeout_seconds > 0.0) {
-            problems.push("shard_timeout_seconds: must be finite and > 0".into());
+        if !(self.shard_timeout_seconds > 0.0 && self.shard_timeout_seconds <= MAX_SHARD_TIMEOUT_SECONDS) {
+            problems
+                .push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_SHARD_TIMEOUT_SECONDS} (a day)"));
         }
         for (field, value) in [("metrics_listen", &self.metrics_listen), ("health_listen", &self.health_listen)] {
             if let Some(addr) = value

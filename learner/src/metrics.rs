@@ -10,7 +10,7 @@
 //! | `stride_learner_batch_wait_seconds_total` | counter | |
 //! | `stride_learner_batch_rows_total` | counter | `shard`, `replay` |
 //! | `stride_learner_shard_up` | gauge | `shard`, `replay` |
-//! | `stride_learner_shard_losses_total` | counter | `shard`, `replay` |
+//! | `stride_learner_shard_losses_total` | counter | `shard`, `replay` (outages) |
 //!
 //! # Layout
 //! - [`LearnerStats`] — the shared counters.
@@ -89,8 +89,10 @@ impl LearnerStats {
 
     /// `shard`'s stream broke.
     pub fn shard_down(&self, shard: usize) {
-        if let Some(s) = self.shards.get(shard) {
-            s.up.store(false, Ordering::Relaxed);
+        // Once per outage, however many of the shard's streams notice it.
+        if let Some(s) = self.shards.get(shard)
+            && s.up.swap(false, Ordering::Relaxed)
+        {
             s.losses.fetch_add(1, Ordering::Relaxed);
         }
     }

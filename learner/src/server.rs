@@ -61,19 +61,23 @@ pub async fn run(
         config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
     )
     .await
-    .map_err(|e| LearnerError::Transport(format!("binding the metrics or health listen address: {e}")))?;
+    .map_err(|e| LearnerError::Transport(format!("binding {e}")))?;
     // Training that fails (a replay shard lost, a bad batch) stops the service,
     // so the process exits with the error instead of serving a stale policy.
-    let (failed_tx, failed_rx) = tokio::sync::oneshot::channel::<()>();
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel::<bool>();
     let training = {
         let (config, hub, stats, stop) = (config.clone(), Arc::clone(&hub), Arc::clone(&stats), Arc::clone(&stop));
         tokio::spawn(async move {
             let trained = train(&config, hub, stats, stop).await;
-            if trained.is_err() {
-                let _ = failed_tx.send(());
-            }
+            let _ = done_tx.send(trained.is_ok());
             trained
         })
+    };
+    // Resolves when training failed: an error, or a panic (the sender dropped unsent).
+    let training_failed = async move {
+        if let Ok(true) = done_rx.await {
+            std::future::pending::<()>().await;
+        }
     };
     let reflection =
         stride_proto::reflection::service().map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
@@ -85,7 +89,7 @@ pub async fn run(
     let shutdown = async move {
         tokio::select! {
             () = shutdown => {}
-            Ok(()) = failed_rx => {}
+            () = training_failed => {}
         }
         stop_signal.store(true, Ordering::Relaxed);
     };

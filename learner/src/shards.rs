@@ -10,26 +10,33 @@
 //! environment's coarsest δt (the reference of γ_δt), and the rows per table:
 //! equal per δt (the replay's default mix), a table's rows split among the
 //! shards that hold it in proportion to their transitions. It opens one
-//! `SampleStream` per shard (per shard and table where a table is split across
-//! shards or the shard's own mix would not give the planned rows) with those
+//! `SampleStream` per shard (one per shard and table where a table is split
+//! across shards, or the shard holds tables of several environments) with those
 //! rows and values, and each training batch is one batch of every stream,
-//! concatenated; each row keeps its shard. The split is fixed when training
-//! starts.
+//! concatenated; each row keeps its shard. A share that is not a whole number
+//! of rows is met on average: a stream asks for the next whole number and each
+//! batch keeps ⌊rows⌋ or ⌈rows⌉ ([`rows_to_keep`]). The split is fixed when
+//! training starts.
 //!
 //! A stream that breaks (the shard went away or is restarting) is reopened
-//! for up to `shard_timeout_seconds`, during which training waits (counted as
-//! batch wait); after that, training stops with an error naming the shard.
+//! for up to `shard_timeout_seconds`, each attempt bounded by that deadline,
+//! during which training waits (counted as batch wait); after that, training
+//! stops with an error naming the shard. HTTP/2 pings notice a shard host that
+//! vanished without closing its connections.
 //!
 //! # Layout
 //! - [`connect`] — one client per configured address.
 //! - [`discover`] — every shard's `Info`, once the selected tables hold data.
 //! - [`FeedPlan`], [`plan`] — the resolved values and one request per stream.
+//! - [`rows_to_keep`] — each stream's rows in one merged batch.
 //! - [`spawn_feed`] — the streams, merged per batch into the update thread's queue.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use rand::seq::SliceRandom as _;
+use rand::{Rng, SeedableRng as _};
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tonic::transport::Channel;
 use tracing::{info, warn};
@@ -46,6 +53,11 @@ const REPLAY_WAIT: Duration = Duration::from_secs(120);
 const RETRY_EVERY: Duration = Duration::from_millis(500);
 /// δts closer than this are the same table.
 const DT_MATCH: f64 = 1e-9;
+/// HTTP/2 pings on every shard connection: a shard host that vanished without
+/// closing its connections is noticed within about this plus [`PING_TIMEOUT`].
+const PING_EVERY: Duration = Duration::from_secs(10);
+/// How long a ping may go unanswered.
+const PING_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// A client of one replay shard.
 pub type ShardClient = ReplayServiceClient<Channel>;
@@ -56,7 +68,11 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
     for address in &config.replay {
         let deadline = Instant::now() + REPLAY_WAIT;
         let endpoint = stride_proto::auth::client_endpoint(address, config.tls_ca.as_deref())
-            .map_err(|e| LearnerError::Config(vec![format!("replay: {address}: {e}")]))?;
+            .map_err(|e| LearnerError::Config(vec![format!("replay: {address}: {e}")]))?
+            .connect_timeout(PING_TIMEOUT)
+            .http2_keep_alive_interval(PING_EVERY)
+            .keep_alive_timeout(PING_TIMEOUT)
+            .keep_alive_while_idle(true);
         let channel = loop {
             match endpoint.connect().await {
                 Ok(channel) => break channel,
@@ -118,6 +134,9 @@ pub struct StreamPlan {
     pub shard: usize,
     /// The request.
     pub request: pb::SampleRequest,
+    /// Mean rows this stream adds to a training batch (its request asks for
+    /// the next whole number).
+    pub rows: f64,
 }
 
 /// What the learner trains on, resolved across shards.
@@ -131,6 +150,8 @@ pub struct FeedPlan {
     pub act_dim: usize,
     /// The streams; their batches together make one training batch.
     pub streams: Vec<StreamPlan>,
+    /// The learner's seed (streams derive theirs from it).
+    pub seed: Option<u64>,
 }
 
 /// The request of `config.sampler` as one replay would take it.
@@ -158,24 +179,6 @@ pub fn base_request(config: &LearnerConfig) -> pb::SampleRequest {
 struct GlobalTable<'a> {
     info: &'a pb::TableInfo,
     holders: Vec<(usize, u64)>,
-}
-
-/// Splits `total` into integers in proportion to `weights` (largest remainder,
-/// ties to the earlier entry), so the parts sum to `total` exactly.
-fn apportion(total: u32, weights: &[f64]) -> Vec<u32> {
-    let sum: f64 = weights.iter().sum();
-    if weights.is_empty() || sum <= 0.0 {
-        return vec![0; weights.len()];
-    }
-    let exact: Vec<f64> = weights.iter().map(|w| f64::from(total) * w / sum).collect();
-    let mut parts: Vec<u32> = exact.iter().map(|e| e.floor() as u32).collect();
-    let mut order: Vec<usize> = (0..weights.len()).collect();
-    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b)));
-    let short = total - parts.iter().sum::<u32>();
-    for &i in order.iter().take(short as usize) {
-        parts[i] += 1;
-    }
-    parts
 }
 
 /// Resolves the streams from every shard's `Info` (in `config.replay` order).
@@ -207,67 +210,125 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
     let (obs_dim, act_dim) = (first.info.obs_dim as usize, first.info.act_dim as usize);
     let base = base_request(config);
     if infos.len() == 1 {
-        return Ok(FeedPlan { dts, obs_dim, act_dim, streams: vec![StreamPlan { shard: 0, request: base }] });
+        let (rows, seed) = (f64::from(base.batch_size), base.seed);
+        return Ok(FeedPlan {
+            dts,
+            obs_dim,
+            act_dim,
+            streams: vec![StreamPlan { shard: 0, request: base, rows }],
+            seed,
+        });
     }
     // What one replay holding every table would resolve.
     let horizon =
         if config.sampler.horizon_seconds > 0.0 { config.sampler.horizon_seconds } else { dts[dts.len() - 1] };
     let finest = dts[0];
-    // (shard, table, weight): 1/k of the batch per table, split by transitions.
-    let k = chosen.len() as f64;
-    let mut entries: Vec<(usize, &pb::TableInfo, f64)> = Vec::new();
+    // One part per (shard, table): 1/k of the batch per table, split over the
+    // shards holding it in proportion to their transitions.
+    let (k, batch) = (chosen.len() as f64, f64::from(config.batch_size));
+    let mut parts: Vec<Part<'_>> = Vec::new();
     for g in &chosen {
         let held: u64 = g.holders.iter().map(|h| h.1).sum();
         for &(shard, transitions) in &g.holders {
             let share = if held == 0 { 1.0 / g.holders.len() as f64 } else { transitions as f64 / held as f64 };
-            entries.push((shard, g.info, share / k));
+            parts.push(Part { shard, table: g.info, rows: batch * share / k, alone: g.holders.len() == 1 });
         }
     }
-    let rows = apportion(config.batch_size, &entries.iter().map(|e| e.2).collect::<Vec<_>>());
-    // (shard, table, rows, held by this shard alone)
-    let parts: Vec<(usize, &pb::TableInfo, u32, bool)> = entries
-        .iter()
-        .zip(rows)
-        .filter(|(_, rows)| *rows > 0)
-        .map(|(&(shard, table, _), rows)| {
-            let alone = chosen.iter().any(|g| std::ptr::eq(g.info, table) && g.holders.len() == 1);
-            (shard, table, rows, alone)
-        })
-        .collect();
     let reference_dt =
         |env: &str| tables.iter().filter(|g| g.info.env_id == env).map(|g| g.info.dt).fold(f64::MIN, f64::max);
     let mut streams = Vec::new();
     for shard in 0..infos.len() {
-        let mine: Vec<_> = parts.iter().filter(|p| p.0 == shard).collect();
+        let mine: Vec<&Part<'_>> = parts.iter().filter(|p| p.shard == shard).collect();
         let Some(first) = mine.first() else { continue };
-        let (lo, hi) = mine.iter().fold((u32::MAX, 0), |(lo, hi), p| (lo.min(p.2), hi.max(p.2)));
-        // Tables this shard holds alone, with equal rows (up to the remainder):
-        // the shard's own equal-per-δt mix gives exactly those rows, so one
-        // stream serves them all. Otherwise one stream per table.
-        let one_stream = mine.iter().all(|p| p.3 && p.1.env_id == first.1.env_id) && hi - lo <= 1;
-        let groups: Vec<Vec<_>> = if one_stream { vec![mine] } else { mine.into_iter().map(|p| vec![p]).collect() };
+        // Tables of one environment that this shard holds alone all have the
+        // same share (1/k of the batch): the shard's own equal-per-δt mix splits
+        // its rows as planned, so one stream serves them all.
+        let one_stream = mine.iter().all(|p| p.alone && p.table.env_id == first.table.env_id);
+        let groups: Vec<Vec<&Part<'_>>> =
+            if one_stream { vec![mine] } else { mine.into_iter().map(|p| vec![p]).collect() };
         for group in groups {
-            let env = &group[0].1.env_id;
-            let i = streams.len();
+            let env = &group[0].table.env_id;
+            let rows: f64 = group.iter().map(|p| p.rows).sum();
             let request = pb::SampleRequest {
-                batch_size: group.iter().map(|p| p.2).sum(),
+                // One row more than the mean where it is fractional; each merged
+                // batch keeps ⌊rows⌋ or ⌈rows⌉ of them (`rows_to_keep`).
+                batch_size: (rows.ceil() as u32).max(1),
                 horizon_seconds: horizon,
                 reference_dt: reference_dt(env),
                 finest_dt: finest,
-                dt_filter: group.iter().map(|p| p.1.dt).collect(),
+                dt_filter: group.iter().map(|p| p.table.dt).collect(),
                 env_id: env.clone(),
-                seed: base.seed.map(|s| stream_seed(s, i, 0)),
+                seed: base.seed.map(|s| stream_seed(s, streams.len(), 0)),
                 ..base.clone()
             };
-            streams.push(StreamPlan { shard, request });
+            streams.push(StreamPlan { shard, request, rows });
         }
     }
-    Ok(FeedPlan { dts, obs_dim, act_dim, streams })
+    Ok(FeedPlan { dts, obs_dim, act_dim, streams, seed: base.seed })
 }
 
-/// A distinct generator seed per stream and per reopening.
+/// One (shard, table) share of the batch.
+struct Part<'a> {
+    shard: usize,
+    table: &'a pb::TableInfo,
+    /// Mean rows per batch.
+    rows: f64,
+    /// No other shard holds this table.
+    alone: bool,
+}
+
+/// Rows each stream keeps in one merged batch: ⌊rows⌋, plus one for the
+/// streams picked by systematic sampling with probability equal to the
+/// fractional part, so a batch has exactly `batch_size` rows and every
+/// (shard, table) gets its planned mean, as one replay hands its remainder rows
+/// to tables drawn at random.
+pub fn rows_to_keep<R: Rng + ?Sized>(streams: &[StreamPlan], batch_size: u32, rng: &mut R) -> Vec<u32> {
+    let mut keep: Vec<u32> = streams.iter().map(|s| s.rows.floor() as u32).collect();
+    let extra = batch_size.saturating_sub(keep.iter().sum());
+    let fractions: Vec<f64> = streams.iter().map(|s| s.rows - s.rows.floor()).collect();
+    let total: f64 = fractions.iter().sum();
+    if extra == 0 || total <= 0.0 {
+        return keep;
+    }
+    // Visit the streams in a random order so no pair of them is always picked together.
+    let mut order: Vec<usize> = (0..streams.len()).collect();
+    order.shuffle(rng);
+    let scale = f64::from(extra) / total;
+    let mut point = rng.random::<f64>();
+    let mut cumulative = 0.0;
+    for &i in &order {
+        cumulative += fractions[i] * scale;
+        if point < cumulative && f64::from(keep[i]) < f64::from(streams[i].request.batch_size) {
+            keep[i] += 1;
+            point += 1.0;
+        }
+    }
+    // Float rounding can leave the last point just past the end.
+    let mut short = batch_size.saturating_sub(keep.iter().sum());
+    for &i in &order {
+        if short == 0 {
+            break;
+        }
+        if keep[i] < streams[i].request.batch_size {
+            keep[i] += 1;
+            short -= 1;
+        }
+    }
+    keep
+}
+
+/// SplitMix64's finaliser: a bijection that scatters nearby inputs.
+fn mix(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A distinct generator seed per stream and per reopening (attempt 0 is the
+/// plan's), always derived from the learner's own seed.
 fn stream_seed(seed: u64, stream: usize, attempt: u64) -> u64 {
-    seed ^ (stream as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ attempt.wrapping_mul(0xD1B5_4A32_D192_ED03)
+    mix(mix(seed ^ mix(stream as u64)) ^ attempt)
 }
 
 /// One open stream and what is needed to reopen it.
@@ -276,6 +337,8 @@ struct OpenStream {
     index: usize,
     attempts: u64,
     stream: tonic::Streaming<pb::Batch>,
+    /// The learner's seed, which reopened streams derive theirs from.
+    learner_seed: Option<u64>,
 }
 
 async fn open(
@@ -297,6 +360,8 @@ pub struct FeedContext {
     pub shard_timeout: Duration,
     /// Counters for `/metrics`.
     pub stats: Arc<LearnerStats>,
+    /// Rows per merged batch.
+    pub batch_size: u32,
 }
 
 /// Opens the planned streams and feeds merged batches into `tx` until `stop`,
@@ -308,13 +373,14 @@ pub async fn spawn_feed(
     tx: std::sync::mpsc::SyncSender<Result<OwnedBatch>>,
     stop: Arc<AtomicBool>,
 ) -> Result<tokio::task::JoinHandle<()>> {
+    let plan_streams = plan.streams.clone();
     let mut streams = Vec::with_capacity(plan.streams.len());
     for (index, stream_plan) in plan.streams.iter().enumerate() {
         let address = &context.addresses[stream_plan.shard];
         let stream = open(&mut clients[stream_plan.shard], stream_plan)
             .await
             .map_err(|e| LearnerError::Replay(format!("{address}: {}", e.message())))?;
-        streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream });
+        streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream, learner_seed: plan.seed });
     }
     if plan.streams.len() > 1 {
         info!(
@@ -323,9 +389,15 @@ pub async fn spawn_feed(
             "sampling from shards: (shard, δts, rows) per stream"
         );
     }
+    // Which streams keep their extra row is drawn per batch, reproducibly.
+    let mut rng = match plan.seed {
+        Some(seed) => rand_pcg::Pcg64Mcg::seed_from_u64(mix(seed ^ 0x5EED_F00D)),
+        None => rand_pcg::Pcg64Mcg::from_rng(&mut rand::rng()),
+    };
     Ok(tokio::spawn(async move {
         while !stop.load(Ordering::Relaxed) {
-            let item = merged_batch(&mut clients, &mut streams, &context, &stop).await;
+            let keep = rows_to_keep(&plan_streams, context.batch_size, &mut rng);
+            let item = merged_batch(&mut clients, &mut streams, &keep, &context, &stop, &mut rng).await;
             let failed = item.is_err();
             // The update thread applies back-pressure through the bounded queue.
             let tx = tx.clone();
@@ -337,18 +409,24 @@ pub async fn spawn_feed(
     }))
 }
 
-/// One batch of every stream, concatenated.
-async fn merged_batch(
+/// One batch of every stream, `keep[i]` rows of stream `i` (extra rows
+/// dropped at random), concatenated.
+async fn merged_batch<R: Rng + ?Sized>(
     clients: &mut [ShardClient],
     streams: &mut [OpenStream],
+    keep: &[u32],
     context: &FeedContext,
     stop: &AtomicBool,
+    rng: &mut R,
 ) -> Result<OwnedBatch> {
     let mut merged = OwnedBatch::default();
-    for open_stream in streams.iter_mut() {
+    for (open_stream, &keep) in streams.iter_mut().zip(keep) {
         let batch = next_from(clients, open_stream, context, stop).await?;
-        let decoded = decode(&batch, context.action_scale, context.feature.as_ref())?;
         let shard = open_stream.plan.shard;
+        let mut decoded = decode(&batch, context.action_scale, context.feature.as_ref()).map_err(|e| {
+            LearnerError::Replay(format!("shard {shard} ({}): bad batch: {e}", context.addresses[shard]))
+        })?;
+        decoded.keep_random_rows(keep as usize, rng);
         context.stats.count_rows(shard, decoded.rows as u64);
         merged.append(decoded, shard as u32);
     }
@@ -370,6 +448,7 @@ async fn next_from(
         Err(status) => status.message().to_string(),
     };
     warn!(shard, replay = %address, reason = %why, "replay shard lost; reopening its stream");
+    let seed = open_stream.learner_seed;
     context.stats.shard_down(shard);
     let deadline = Instant::now() + context.shard_timeout;
     let mut last = why;
@@ -377,19 +456,24 @@ async fn next_from(
         tokio::time::sleep(RETRY_EVERY).await;
         open_stream.attempts += 1;
         let mut request = open_stream.plan.clone();
-        request.request.seed = request.request.seed.map(|s| stream_seed(s, open_stream.index, open_stream.attempts));
-        match open(&mut clients[shard], &request).await {
-            Ok(mut stream) => match stream.message().await {
-                Ok(Some(batch)) => {
-                    info!(shard, replay = %address, attempts = open_stream.attempts, "replay shard back");
-                    context.stats.shard_up(shard);
-                    open_stream.stream = stream;
-                    return Ok(batch);
-                }
-                Ok(None) => last = "the sample stream ended".into(),
-                Err(status) => last = status.message().to_string(),
-            },
-            Err(status) => last = status.message().to_string(),
+        request.request.seed = seed.map(|s| stream_seed(s, open_stream.index, open_stream.attempts));
+        // Bounded by the deadline: a shard that answers but serves nothing (it
+        // came back empty) must not hold training past the timeout either.
+        let attempt = async {
+            let mut stream = open(&mut clients[shard], &request).await?;
+            let first = stream.message().await?;
+            Ok::<_, tonic::Status>((stream, first))
+        };
+        match tokio::time::timeout_at(deadline.into(), attempt).await {
+            Ok(Ok((stream, Some(batch)))) => {
+                info!(shard, replay = %address, attempts = open_stream.attempts, "replay shard back");
+                context.stats.shard_up(shard);
+                open_stream.stream = stream;
+                return Ok(batch);
+            }
+            Ok(Ok((_, None))) => last = "the sample stream ended".into(),
+            Ok(Err(status)) => last = status.message().to_string(),
+            Err(_) => last = format!("no batch within {:?} of losing it", context.shard_timeout),
         }
     }
     Err(LearnerError::ShardLost { shard, address: address.clone(), reason: last, waited: context.shard_timeout })
@@ -421,20 +505,56 @@ mod tests {
     }
 
     #[test]
-    fn apportion_sums_exactly_and_follows_the_weights() {
-        assert_eq!(apportion(256, &[1.0, 1.0, 1.0]), vec![86, 85, 85]);
-        assert_eq!(apportion(10, &[3.0, 1.0]), vec![8, 2]);
-        assert_eq!(apportion(7, &[]), Vec::<u32>::new());
-        for total in [1, 7, 255, 256, 1000] {
-            assert_eq!(apportion(total, &[0.2, 0.5, 0.3, 1e-9]).iter().sum::<u32>(), total);
+    fn every_merged_batch_has_the_batch_size_and_each_stream_its_mean_rows() {
+        let infos = [info(vec![table(0.02, 300), table(0.01, 100)]), info(vec![table(0.005, 100)])];
+        let plan = plan(&config(2), &infos).expect("plan");
+        // Shard 0 holds two tables alone: one stream, 2 × 256 / 3 rows; shard 1: 256 / 3.
+        assert_eq!(rows(&plan), vec![(0, vec![0.02, 0.01], 171), (1, vec![0.005], 86)]);
+        let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(9);
+        let mut sums = [0u64; 2];
+        let draws = 30_000;
+        for _ in 0..draws {
+            let keep = rows_to_keep(&plan.streams, 256, &mut rng);
+            assert_eq!(keep.iter().sum::<u32>(), 256);
+            for (i, k) in keep.iter().enumerate() {
+                assert!(*k == plan.streams[i].rows.floor() as u32 || *k == plan.streams[i].rows.ceil() as u32);
+                sums[i] += u64::from(*k);
+            }
         }
+        for (i, sum) in sums.iter().enumerate() {
+            let mean = *sum as f64 / f64::from(draws);
+            assert!((mean - plan.streams[i].rows).abs() < 0.02, "stream {i}: mean {mean} rows");
+        }
+    }
+
+    #[test]
+    fn a_tiny_share_still_gets_rows_now_and_then() {
+        // 8 rows over three tables, one split 999:1 between two shards.
+        let mut c = config(2);
+        c.batch_size = 8;
+        let infos = [info(vec![table(0.02, 999), table(0.01, 10)]), info(vec![table(0.02, 1), table(0.005, 10)])];
+        let plan = plan(&c, &infos).expect("plan");
+        let tiny = plan.streams.iter().position(|s| s.shard == 1 && s.request.dt_filter == [0.02]).expect("a stream");
+        assert!(plan.streams[tiny].rows < 0.01 && plan.streams[tiny].request.batch_size == 1);
+        let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(1);
+        let kept: u32 = (0..100_000).map(|_| rows_to_keep(&plan.streams, 8, &mut rng)[tiny]).sum();
+        // Its mean is 8 / 3 × 1 / 1000 rows per batch: about 267 rows in 100 000 batches.
+        let expected = plan.streams[tiny].rows * 100_000.0;
+        assert!((f64::from(kept) - expected).abs() < 0.25 * expected, "kept {kept} rows, expected {expected:.0}");
+    }
+
+    #[test]
+    fn reopened_streams_draw_distinct_seeds() {
+        let seeds: std::collections::HashSet<u64> =
+            (0..4).flat_map(|stream| (0..4).map(move |attempt| stream_seed(7, stream, attempt))).collect();
+        assert_eq!(seeds.len(), 16);
     }
 
     #[test]
     fn one_replay_gets_the_learners_request_unchanged() {
         let c = config(1);
         let plan = plan(&c, &[info(vec![table(0.02, 10), table(0.01, 20)])]).expect("plan");
-        assert_eq!(plan.streams, vec![StreamPlan { shard: 0, request: base_request(&c) }]);
+        assert_eq!(plan.streams, vec![StreamPlan { shard: 0, request: base_request(&c), rows: 256.0 }]);
         assert_eq!(plan.dts, vec![0.01, 0.02]);
     }
 
@@ -443,7 +563,7 @@ mod tests {
         let infos = [info(vec![table(0.02, 1000), table(0.005, 4000)]), info(vec![table(0.01, 2000)])];
         let plan = plan(&config(2), &infos).expect("plan");
         // Each shard holds its tables alone: one stream per shard, 256 / 3 rows per table.
-        assert_eq!(rows(&plan), vec![(0, vec![0.02, 0.005], 171), (1, vec![0.01], 85)]);
+        assert_eq!(rows(&plan), vec![(0, vec![0.02, 0.005], 171), (1, vec![0.01], 86)]);
         for s in &plan.streams {
             assert_eq!((s.request.horizon_seconds, s.request.reference_dt, s.request.finest_dt), (0.02, 0.02, 0.005));
             assert_eq!(s.request.env_id, "pendulum");
@@ -463,6 +583,7 @@ mod tests {
             rows(&plan),
             vec![(0, vec![0.02], 96), (0, vec![0.01], 64), (1, vec![0.02], 32), (1, vec![0.01], 64)]
         );
+        assert_eq!(plan.streams.iter().map(|s| s.rows).sum::<f64>(), 256.0);
     }
 
     #[test]

@@ -148,6 +148,7 @@ pub async fn train(
         addresses: config.replay.clone(),
         shard_timeout: Duration::from_secs_f64(config.shard_timeout_seconds),
         stats: Arc::clone(&stats),
+        batch_size: config.batch_size,
     };
     let feeder = shards::spawn_feed(clients, &plan, context, tx, Arc::clone(&stop)).await?;
 
@@ -218,16 +219,18 @@ pub async fn train(
             let batch = match rx.recv_timeout(Duration::from_millis(200)) {
                 Ok(batch) => batch?,
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                    waited += wait_start.elapsed();
-                    stats.waited(wait_start.elapsed());
+                    let wait = wait_start.elapsed();
+                    waited += wait;
+                    stats.waited(wait);
                     continue;
                 }
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
                     return Err(LearnerError::Replay("batch feed stopped".into()));
                 }
             };
-            waited += wait_start.elapsed();
-            stats.waited(wait_start.elapsed());
+            let wait = wait_start.elapsed();
+            waited += wait;
+            stats.waited(wait);
             report.last = cql.update(&batch.view());
             report.updates = cql.step;
             let step = cql.step;
@@ -271,9 +274,10 @@ pub async fn train(
         report.batch_wait_fraction = waited.as_secs_f64() / elapsed;
         Ok(report)
     })
-    .await
-    .map_err(|e| LearnerError::Transport(format!("training thread failed: {e}")))??;
+    .await;
+    // The feed goes with the training, whatever became of it.
     feeder.abort();
+    let report = report.map_err(|e| LearnerError::Transport(format!("training thread failed: {e}")))??;
     info!(
         updates = report.updates,
         versions = report.versions,

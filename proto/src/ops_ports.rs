@@ -24,6 +24,9 @@ use tracing::{info, warn};
 /// Renders the OpenMetrics text of one scrape.
 pub type Render = Arc<dyn Fn() -> String + Send + Sync>;
 
+/// How long open health watches may take to close after stop.
+const HEALTH_GRACE: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// The content type of the OpenMetrics text format.
 const OPENMETRICS: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
 
@@ -36,6 +39,11 @@ pub struct OpsPorts {
     pub metrics_addr: Option<SocketAddr>,
     /// Where the health-only gRPC port listens, if it does.
     pub health_addr: Option<SocketAddr>,
+}
+
+/// Binds `listen`; an error names the field and the address.
+async fn bind(field: &str, listen: &str) -> std::io::Result<TcpListener> {
+    TcpListener::bind(listen).await.map_err(|e| std::io::Error::new(e.kind(), format!("{field} `{listen}`: {e}")))
 }
 
 async fn stopped(mut rx: watch::Receiver<bool>) {
@@ -53,7 +61,7 @@ impl OpsPorts {
         let (stop, rx) = watch::channel(false);
         let mut ports = Self { stop, tasks: Vec::new(), metrics_addr: None, health_addr: None };
         if let Some((listen, render)) = metrics {
-            let listener = TcpListener::bind(listen).await?;
+            let listener = bind("metrics_listen", listen).await?;
             let addr = listener.local_addr()?;
             info!(service, %addr, "serving Prometheus metrics at /metrics");
             let app = axum::Router::new().route(
@@ -72,17 +80,20 @@ impl OpsPorts {
             ports.metrics_addr = Some(addr);
         }
         if let Some((listen, reporter)) = health {
-            let listener = TcpListener::bind(listen).await?;
+            let listener = bind("health_listen", listen).await?;
             let addr = listener.local_addr()?;
             info!(service, %addr, "serving gRPC health only (plaintext, for probes)");
             let health =
                 tonic_health::pb::health_server::HealthServer::new(HealthService::from_health_reporter(reporter));
             let shutdown = stopped(rx.clone());
             ports.tasks.push(tokio::spawn(async move {
-                let served = tonic::transport::Server::builder()
-                    .add_service(health)
-                    .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener), shutdown)
-                    .await;
+                // A `Health/Watch` stream never ends by itself: bounded like the main port.
+                let served = crate::serving::serve_with_grace(shutdown, HEALTH_GRACE, |signal| {
+                    tonic::transport::Server::builder()
+                        .add_service(health)
+                        .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener), signal)
+                })
+                .await;
                 if let Err(e) = served {
                     warn!(service, error = %e, "health port failed");
                 }

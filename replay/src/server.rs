@@ -185,7 +185,7 @@ pub async fn run(
         config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
     )
     .await
-    .map_err(|e| ReplayError::io("binding the metrics or health listen address", e))?;
+    .map_err(|e| ReplayError::io("binding an operations port", e))?;
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open

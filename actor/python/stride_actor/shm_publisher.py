@@ -25,7 +25,8 @@ The protocol, as in Rust:
   holds none of the unconfirmed chunks) gets the whole backlog, in order, before
   any newer chunk. (The Rust actor watches the chunk service's subscriber ports;
   the Python binding lists only their number, so this one watches the alive nodes
-  named :data:`REPLAY_NODE_NAME`.)
+  named :data:`REPLAY_NODE_NAME`; another replay starting on the host makes it
+  re-send its backlog too, which its own replay drops as duplicates.)
 - :meth:`ShmPublisher.wait_for_receipt` before exit: iceoryx2 drops the samples a
   subscriber never opened once their publisher is gone.
 
@@ -71,6 +72,8 @@ MAX_UNCONFIRMED = 4096
 RESEND_AFTER = 1.0
 #: The iceoryx2 node name of a stride replay (``replay/src/shm_ingest.rs``).
 REPLAY_NODE_NAME = "stride-replay"
+#: Longest time between two listings of the iceoryx2 nodes, seconds.
+NODE_RELIST = 0.1
 STALL_DISCARD = 1.0
 RESEND_PAUSE = 0.001
 RECEIPT_POLL = 0.001
@@ -176,9 +179,14 @@ class ShmPublisher:
         self._recovering = False
         self._known_replays: set[int] = set()
         # Listing the nodes costs about half a millisecond; the node directory's
-        # mtime (a stat) says when a listing can have changed.
+        # mtime (a stat) says when a listing can have changed. Its resolution is
+        # coarse and a node's files appear one after the other, so the nodes are
+        # listed again at least every NODE_RELIST seconds, and whenever the
+        # subscriber count rises.
         self._nodes_dir = self._node.config.global_cfg.node_dir.to_string()
         self._nodes_dir_mtime: int | None = None
+        self._listed_at = 0.0
+        self._subscribers_seen = 0
 
     @property
     def unconfirmed(self) -> int:
@@ -219,9 +227,13 @@ class ShmPublisher:
             mtime: int | None = os.stat(self._nodes_dir).st_mtime_ns
         except OSError:
             mtime = None
-        if mtime is not None and mtime == self._nodes_dir_mtime:
+        subscribers = self.subscriber_count()
+        rose = subscribers > self._subscribers_seen
+        self._subscribers_seen = subscribers
+        at = time.monotonic()
+        if mtime is not None and mtime == self._nodes_dir_mtime and not rose and at - self._listed_at < NODE_RELIST:
             return False
-        self._nodes_dir_mtime = mtime
+        self._nodes_dir_mtime, self._listed_at = mtime, at
         now = self._replay_nodes()
         appeared = bool(now - self._known_replays)
         self._known_replays = now

@@ -1,7 +1,11 @@
 //! `stride info`: the `Info` RPC of a running replay, or of every shard of a
-//! sharded replay, as a table per shard. A shard that does not answer within
-//! a few seconds is reported as lost (and the command fails after printing
-//! the others), never waited on.
+//! sharded replay, as a table per shard. Shards are asked at once; one that
+//! does not answer within [`SHARD_ANSWER`] is reported as lost (and the
+//! command fails after printing the others), never waited on.
+//!
+//! # Layout
+//! - `shard_info` — one shard's `Info`, bounded in time.
+//! - [`run`] — ask every shard, print, fail if one was lost.
 
 use std::time::Duration;
 
@@ -30,9 +34,17 @@ async fn shard_info(addr: &str, tls_ca: Option<&std::path::Path>) -> anyhow::Res
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let answers = runtime.block_on(async {
-        let mut answers = Vec::with_capacity(args.addr.len());
-        for addr in &args.addr {
-            answers.push(shard_info(addr, args.tls_ca.as_deref()).await);
+        let asks: Vec<_> = args
+            .addr
+            .iter()
+            .map(|addr| {
+                let (addr, ca) = (addr.clone(), args.tls_ca.clone());
+                tokio::spawn(async move { shard_info(&addr, ca.as_deref()).await })
+            })
+            .collect();
+        let mut answers = Vec::with_capacity(asks.len());
+        for ask in asks {
+            answers.push(ask.await.unwrap_or_else(|e| Err(anyhow::anyhow!("asking failed: {e}"))));
         }
         answers
     });

@@ -2,8 +2,9 @@
 //! tables (0.04 / 0.02 / 0.01 / 0.005 s, 100 episodes of 500 steps each)
 //! placed on 1, 2 or 4 real replay servers (table `t` on shard `t mod k`),
 //! and the learner's own batch feed (`stride_learner::shards`: one
-//! `SampleStream` per shard and table, merged into 256-row adaptive-N batches,
-//! decoded with the δt feature) draining them as fast as it can. The rate is
+//! `SampleStream` per shard, the shards' batches merged into 256-row
+//! adaptive-N batches and decoded with the δt feature) draining them as fast
+//! as it can. The rate is
 //! merged rows per second, as the learner's update thread would receive them.
 //!
 //! All shards share this machine's cores, so the figure is the cost of
@@ -72,6 +73,7 @@ fn rows_per_second(tables: &[std::path::PathBuf], k: usize, seconds: f64) -> any
             addresses: config.replay.clone(),
             shard_timeout: Duration::from_secs(10),
             stats: Arc::new(LearnerStats::new(&config.replay)),
+            batch_size: config.batch_size,
         };
         anyhow::Ok(shards::spawn_feed(clients, &plan, context, tx, Arc::clone(&stop)).await?)
     })?;

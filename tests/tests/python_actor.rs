@@ -568,3 +568,64 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
     .await
     .unwrap();
 }
+
+/// A replay killed with `kill -9` mid-episode and restarted 0.8 s later (after
+/// the new replay's own dead-node clean-up, before the actor's silence timer):
+/// the restarted replay must get the Python actor's unconfirmed backlog before
+/// any newer chunk, so its tables hold whole episodes. (With a publisher that
+/// sent the next chunk first, three of four such runs split an episode into
+/// pieces and lost a transition per piece.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_replay_gets_a_python_actors_backlog_before_newer_chunks() {
+    use stride_tests::start_service_on;
+    within(ASYNC_TEST_TIMEOUT, async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("python-order");
+        let record = dir.path().join("data");
+        let record_arg = record.to_str().context("utf-8")?.to_owned();
+        let replay_args = ["replay", "--service-prefix", &prefix, "--record-dir", &record_arg, "--min-size", "1"];
+        let listen = format!("127.0.0.1:{}", std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port());
+        let (mut replay, addr) = start_service_on("replay-0", dir.path(), &replay_args, &listen)?;
+        // Pendulum-v1 (δt 0.05 s) in real time, 8 steps per chunk: a chunk every 0.4 s.
+        let config = format!(
+            "actor_id = 7\nseed = 0\nservice_prefix = \"{prefix}\"\nrealtime = true\nchunk_steps = 8\nepisodes = 3\n\
+             env = {{ episode_seconds = 5.0 }}\npython = {{ gym_id = \"Pendulum-v1\", frame_skip = 1 }}\n\
+             [policy]\nkind = \"random\"\n"
+        );
+        let path = dir.path().join("actor.toml");
+        std::fs::write(&path, config)?;
+        let mut actor = ChildGuard::spawn(
+            "actor",
+            &["actor", "--config", path.to_str().context("utf-8")?],
+            &dir.path().join("actor.log"),
+        )?;
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            let taken = match connect_replay(&addr).await {
+                Ok(mut c) => c.info(pb::InfoRequest {}).await.map_or(0, |i| i.into_inner().accepted_chunks),
+                Err(_) => 0,
+            };
+            if taken >= 5 {
+                break;
+            }
+            ensure!(std::time::Instant::now() < deadline, "no chunks:\n{}", replay.log());
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        replay.kill9()?;
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        let resume: Vec<&str> = replay_args.iter().copied().chain(["--resume"]).collect();
+        let (mut replay, addr) = start_service_on("replay-1", dir.path(), &resume, &listen)?;
+        ensure!(actor.wait(Duration::from_secs(120))?.success(), "{}", actor.log());
+        let mut client = connect_replay(&addr).await?;
+        let info = client.info(pb::InfoRequest {}).await?.into_inner();
+        let gaps: u64 = info.actors.iter().map(|a| a.sequence_gaps).sum();
+        let (episodes, transitions): (u64, u64) =
+            info.tables.iter().fold((0, 0), |(e, t), table| (e + table.episodes, t + table.transitions));
+        ensure!((episodes, transitions, gaps) == (3, 300, 0), "episodes, transitions, gaps: {info:?}");
+        drop(client);
+        ensure!(replay.terminate(Duration::from_secs(20))?.success());
+        Ok(())
+    })
+    .await
+    .unwrap();
+}

@@ -629,3 +629,41 @@ async fn a_restarted_replay_gets_a_python_actors_backlog_before_newer_chunks() {
     .await
     .unwrap();
 }
+
+/// SIGTERM reaches a Python actor that is still waiting for the learner's first
+/// policy version (here a learner nobody serves): it stops cleanly instead of
+/// waiting out its 60 s.
+#[test]
+fn sigterm_stops_a_python_actor_waiting_for_its_first_policy() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let learner = format!("http://127.0.0.1:{port}");
+    let args = [
+        "-m",
+        "stride_actor",
+        "--actor-id",
+        "3",
+        "--seed",
+        "1",
+        "--env",
+        "Pendulum-v1",
+        "--policy",
+        "learned",
+        "--learner",
+        &learner,
+        "--no-publish",
+        "--episodes",
+        "1",
+    ];
+    let mut actor = ChildGuard::spawn_program("python actor", &python(), &args, &dir.path().join("actor.log"))?;
+    // Until it has logged its wait, SIGTERM would only test interpreter start-up.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while !actor.log().contains("WatchPolicy interrupted") {
+        ensure!(std::time::Instant::now() < deadline, "never waited for the learner:\n{}", actor.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let status = actor.terminate(Duration::from_secs(20))?;
+    ensure!(status.success(), "{}", actor.log());
+    ensure!(actor.log().contains("\"interrupted\": true"), "{}", actor.log());
+    Ok(())
+}

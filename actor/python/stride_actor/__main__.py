@@ -172,7 +172,7 @@ def main(argv=None) -> int:
         if learner is None:
             log.error("policy.learner: a learned policy needs the learner's address")
             return 2
-        follower = PolicyFollower(learner, token)
+        follower = PolicyFollower(learner, token, interrupt=stop)
     rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 1]))
     behaviour = make_behaviour(
         settings.policy, env, rng, settings.noise_std, settings.epsilon, follower, settings.deterministic

@@ -133,7 +133,8 @@ def run_actor(settings: ActorSettings, env, behaviour, publisher, episodes_out=N
         if per_version is not None and not _wait_for_new_version(behaviour, played, per_version, stop):
             break
         obs = env.reset(seed=episode_seed(settings.seed, episode))
-        behaviour.begin_episode()
+        if behaviour.begin_episode() is False:
+            break  # stopped while waiting for the learner's first policy
         buf_obs, buf_act, buf_rew = [], [], []
         first_step = 0
         total, successes, max_success = 0.0, [], None

@@ -71,11 +71,15 @@ class LearnedBehaviour(Behaviour):
         self._policy = None
 
     def begin_episode(self):
+        """False when the actor was stopped before the first version arrived."""
         # One version plays a whole episode, so an episode line names one version.
         self._policy = self.follower.policy or self.follower.wait_first(60.0)
         if self._policy is None:
+            if self.follower.interrupt.is_set():
+                return False
             raise RuntimeError("learner: no policy version received within 60 s")
         self.version, self.step = self._policy.version, self._policy.step
+        return True
 
     def act(self, obs):
         p = self._policy

@@ -132,8 +132,16 @@ class PolicyFollower:
     reconnecting from the last version received. ``addr`` is ``http://host:port`` or
     ``https://host:port`` with the PEM CA ``tls_ca`` (:class:`~stride_actor.channel.Endpoint`)."""
 
-    def __init__(self, addr: str | Endpoint, token: str | None = None, tls_ca: str | None = None):
+    def __init__(
+        self,
+        addr: str | Endpoint,
+        token: str | None = None,
+        tls_ca: str | None = None,
+        interrupt: threading.Event | None = None,
+    ):
         self.endpoint = addr if isinstance(addr, Endpoint) else Endpoint(addr, tls_ca)
+        # The actor's stop flag: a wait for the first version ends when it is set.
+        self.interrupt = interrupt or threading.Event()
         self.metadata = (("authorization", f"Bearer {token}"),) if token else ()
         self._policy: TanhGaussianPolicy | None = None
         self._lock = threading.Lock()
@@ -148,7 +156,11 @@ class PolicyFollower:
             return self._policy
 
     def wait_first(self, timeout: float) -> TanhGaussianPolicy | None:
-        self._first.wait(timeout)
+        """The first version, waiting up to `timeout` seconds or until `interrupt` is set."""
+        deadline = time.monotonic() + timeout
+        while not self._first.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
+            if self.interrupt.is_set() or time.monotonic() >= deadline:
+                break
         return self.policy
 
     def _run(self) -> None:

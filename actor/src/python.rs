@@ -192,6 +192,10 @@ fn describe_now(config: &ActorConfig) -> Result<PythonEnvInfo> {
     serde_json::from_slice(&out.stdout).map_err(|e| ActorError::Python(format!("env description: {e}")))
 }
 
+/// The environment variable naming the `stride actor` process that started a
+/// Python actor (`stride_actor/__main__.py` watches it).
+pub const PARENT_PID_VAR: &str = "STRIDE_PARENT_PID";
+
 /// Runs the Python actor of `config` until it exits; `shutdown` is forwarded
 /// as SIGTERM (it then stops after its current step and waits briefly for
 /// the replay's receipt, as a Rust actor does).
@@ -206,6 +210,9 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
         .arg(&path)
         .arg("--report-out")
         .arg(&report_path)
+        // If this process dies without a chance to forward a signal (kill -9),
+        // the Python actor sees its parent change and stops by itself.
+        .env(PARENT_PID_VAR, std::process::id().to_string())
         .stdin(Stdio::null())
         .spawn()
         .map_err(|e| ActorError::Python(format!("starting the Python actor: {e}")))?;

@@ -667,3 +667,50 @@ fn sigterm_stops_a_python_actor_waiting_for_its_first_policy() -> anyhow::Result
     ensure!(actor.log().contains("\"interrupted\": true"), "{}", actor.log());
     Ok(())
 }
+
+/// `kill -9` of a `stride actor` that runs a Python actor leaves it no chance to
+/// forward a signal: the Python actor notices its parent is gone and stops by
+/// itself instead of running on as an orphan.
+#[test]
+fn a_python_actor_stops_when_its_stride_actor_is_killed() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let config = dir.path().join("actor.toml");
+    // Real time and no replay needed: an evaluator that would play for minutes.
+    std::fs::write(
+        &config,
+        "actor_id = 4\nseed = 4\nrealtime = true\npublish = false\nepisodes = 100\n\
+         env = { episode_seconds = 60.0 }\npython = { gym_id = \"Pendulum-v1\", frame_skip = 1 }\n[policy]\nkind = \"random\"\n",
+    )?;
+    let mut actor = ChildGuard::spawn(
+        "actor",
+        &["actor", "--config", config.to_str().context("utf-8")?],
+        &dir.path().join("actor.log"),
+    )?;
+    let parent = actor.pid().context("running")?;
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let child = loop {
+        if let Some(&pid) = stride_tests::children_of(parent).first()
+            && actor.log().contains("actor starting")
+        {
+            break pid;
+        }
+        ensure!(std::time::Instant::now() < deadline, "no Python actor started:\n{}", actor.log());
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    actor.kill9()?;
+    // Running: its /proc entry exists and it is not a zombie (exited, not yet reaped by its new parent).
+    let alive = |pid: u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .is_ok_and(|stat| stat.rsplit(')').next().and_then(|rest| rest.split_whitespace().next()) != Some("Z"))
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while alive(child) {
+        if std::time::Instant::now() > deadline {
+            let _ = Command::new("kill").arg("-KILL").arg(child.to_string()).status();
+            anyhow::bail!("the orphaned Python actor {child} kept running:\n{}", actor.log());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    ensure!(actor.log().contains("is gone; stopping"), "{}", actor.log());
+    Ok(())
+}

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -110,6 +111,22 @@ class NullPublisher:
         pass
 
 
+def watch_parent(stop: threading.Event) -> None:
+    """Stops the actor once the ``stride actor`` that started it is gone (``kill -9``
+    leaves it no chance to forward a signal): its pid is in ``STRIDE_PARENT_PID``."""
+    parent = os.environ.get("STRIDE_PARENT_PID")
+    if not parent or not parent.isdigit():
+        return
+
+    def watch() -> None:
+        while not stop.wait(0.5):
+            if os.getppid() != int(parent):
+                log.warning("the stride actor that started this one (pid %s) is gone; stopping", parent)
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     args.total_steps = None
@@ -147,6 +164,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    watch_parent(stop)
     token = open(args.token_file).read().strip() if args.token_file else None
     settings = ActorSettings(
         actor_id=args.actor_id,

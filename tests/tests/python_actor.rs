@@ -279,17 +279,62 @@ async fn numpy_forward_pass_and_onnx_export_equal_act() {
             hub.publish(weights)?;
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
             let addr = listener.local_addr()?;
+            // The learner's weight RPCs need the token (as a deployed learner's do).
+            let token_path = dir.path().join("token");
+            std::fs::write(&token_path, "a-token-for-the-export-test")?;
+            let token = stride_proto::auth::BearerToken::from_file(&token_path)?;
             let server = tokio::spawn(
                 stride_proto::tonic::transport::Server::builder()
-                    .add_service(PolicyServiceServer::new(PolicyGrpc::new(hub)))
+                    .add_service(PolicyServiceServer::new(PolicyGrpc::with_token(hub, Some(token.clone()))))
                     .serve_with_incoming(stride_proto::tonic::transport::server::TcpIncoming::from(listener)),
             );
             let mut client = PolicyServiceClient::connect(format!("http://{addr}")).await?;
             let obs: Vec<f32> = (0..5 * 39).map(|i| ((i as f32) * 0.37).sin()).collect();
-            let act = client
-                .act(pb::ActRequest { obs: obs.clone(), dt, deterministic: true, seed: None })
-                .await?
-                .into_inner();
+            let mut request = stride_proto::tonic::Request::new(pb::ActRequest {
+                obs: obs.clone(),
+                dt,
+                deterministic: true,
+                seed: None,
+            });
+            token.attach(&mut request);
+            let act = client.act(request).await?.into_inner();
+            // The export of the learner's latest version (GetPolicy, with the token) is
+            // the export of its file; without the token there is none.
+            let (from_file, from_learner) = (dir.path().join("file.onnx"), dir.path().join("learner.onnx"));
+            let utf8 = |p: &Path| p.to_str().context("utf-8 path").map(str::to_owned);
+            let learner_url = format!("http://{addr}");
+            let (policy_arg, from_file_arg, from_learner_arg, token_arg) =
+                (utf8(&path)?, utf8(&from_file)?, utf8(&from_learner)?, utf8(&token_path)?);
+            let export = |args: Vec<String>| {
+                let python = python();
+                async move {
+                    tokio::task::spawn_blocking(move || {
+                        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+                        let out = Command::new(python)
+                            .args(["-m", "stride_actor.onnx_export"])
+                            .args(&args)
+                            .current_dir(stride_actor::python::package_dir())
+                            .output()?;
+                        anyhow::Ok(out)
+                    })
+                    .await?
+                }
+            };
+            let file_export = export(vec![policy_arg, from_file_arg]).await?;
+            ensure!(file_export.status.success(), "{}", String::from_utf8_lossy(&file_export.stderr));
+            let learner_export = export(vec![
+                from_learner_arg.clone(),
+                "--learner".into(),
+                learner_url.clone(),
+                "--token-file".into(),
+                token_arg,
+            ])
+            .await?;
+            ensure!(learner_export.status.success(), "{}", String::from_utf8_lossy(&learner_export.stderr));
+            ensure!(std::fs::read(&from_file)? == std::fs::read(&from_learner)?, "the two exports differ");
+            let refused = export(vec![from_learner_arg, "--learner".into(), learner_url]).await?;
+            ensure!(!refused.status.success(), "an export without the token must fail");
+            ensure!(String::from_utf8_lossy(&refused.stderr).contains("UNAUTHENTICATED"));
             server.abort();
             let rows: Vec<Vec<f32>> = obs.chunks(39).map(<[f32]>::to_vec).collect();
             let spec = dir.path().join("obs.json");

@@ -10,7 +10,8 @@ Output: ``action`` ``[batch, act_dim]``. Opset 17; ops MatMul, Add, Relu, Slice,
 Tanh, Mul, Sub, Div, Concat.
 
 ``python -m stride_actor.onnx_export POLICY.safetensors OUT.onnx``; or from a running
-learner, ``--learner http://host:port`` takes its latest version.
+learner, ``--learner http://host:port`` takes its latest version (``https://`` with
+``--tls-ca``, and ``--token-file`` where the learner requires a token).
 
 Layout
 ------
@@ -84,15 +85,23 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m stride_actor.onnx_export", description=__doc__)
     p.add_argument("policy", nargs="?", help="a policy .safetensors file")
     p.add_argument("out", help="the .onnx file to write")
-    p.add_argument("--learner", help="take the latest version from this learner (GetPolicy)")
+    p.add_argument("--learner", help="take the latest version from this learner (GetPolicy): http(s)://host:port")
+    p.add_argument("--tls-ca", help="CA certificate (PEM) for an https:// learner")
+    p.add_argument("--token-file", help="bearer token the learner's GetPolicy requires")
     args = p.parse_args(argv)
     if args.learner:
-        import grpc
-
+        from .channel import Endpoint, EndpointError
         from .pb.stride.v1 import policy_pb2, policy_pb2_grpc
 
-        with grpc.insecure_channel(args.learner.removeprefix("http://")) as channel:
-            reply = policy_pb2_grpc.PolicyServiceStub(channel).GetPolicy(policy_pb2.GetPolicyRequest())
+        try:
+            endpoint = Endpoint(args.learner, args.tls_ca)
+        except EndpointError as e:
+            p.error(str(e))
+        token = open(args.token_file).read().strip() if args.token_file else None
+        metadata = (("authorization", f"Bearer {token}"),) if token else ()
+        with endpoint.channel() as channel:
+            stub = policy_pb2_grpc.PolicyServiceStub(channel)
+            reply = stub.GetPolicy(policy_pb2.GetPolicyRequest(), metadata=metadata)
         policy = TanhGaussianPolicy(reply.safetensors)
     elif args.policy:
         policy = TanhGaussianPolicy.from_file(args.policy)

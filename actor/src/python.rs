@@ -96,8 +96,7 @@ fn find_or_create() -> std::result::Result<PathBuf, String> {
     info!(script = %script.display(), "preparing the Python actors' venv (the first time: about a minute)");
     let out = Command::new("bash").arg(&script).output().map_err(|e| format!("running {}: {e}", script.display()))?;
     if !out.status.success() {
-        let tail: Vec<&str> = std::str::from_utf8(&out.stderr).unwrap_or("").lines().rev().take(20).collect();
-        return Err(format!("{} failed ({}): {}", script.display(), out.status, tail.join("\n")));
+        return Err(format!("{} failed ({}): {}", script.display(), out.status, stderr_tail(&out.stderr, 20)));
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
     stdout
@@ -186,10 +185,17 @@ fn describe_now(config: &ActorConfig) -> Result<PythonEnvInfo> {
     let _ = std::fs::remove_file(&path);
     let out = out.map_err(|e| ActorError::Python(format!("starting the Python actor: {e}")))?;
     if !out.status.success() {
-        let tail: Vec<&str> = std::str::from_utf8(&out.stderr).unwrap_or("").lines().rev().take(10).collect();
-        return Err(ActorError::Python(format!("describing the env failed ({}): {}", out.status, tail.join("\n"))));
+        let tail = stderr_tail(&out.stderr, 10);
+        return Err(ActorError::Python(format!("describing the env failed ({}): {tail}", out.status)));
     }
     serde_json::from_slice(&out.stdout).map_err(|e| ActorError::Python(format!("env description: {e}")))
+}
+
+/// The last `lines` lines of a child's stderr, in order (a traceback reads top down).
+fn stderr_tail(stderr: &[u8], lines: usize) -> String {
+    let text = String::from_utf8_lossy(stderr);
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
 }
 
 /// The environment variable naming the `stride actor` process that started a

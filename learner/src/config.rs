@@ -210,13 +210,10 @@ impl LearnerConfig {
             problems
                 .push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_SHARD_TIMEOUT_SECONDS} (a day)"));
         }
-        for (field, value) in [("metrics_listen", &self.metrics_listen), ("health_listen", &self.health_listen)] {
-            if let Some(addr) = value
-                && addr.parse::<std::net::SocketAddr>().is_err()
-            {
-                problems.push(format!("{field}: `{addr}` is not an ip:port address"));
-            }
-        }
+        problems.extend(stride_proto::ops_ports::address_problems(
+            self.metrics_listen.as_deref(),
+            self.health_listen.as_deref(),
+        ));
         if self.tls_cert.is_some() != self.tls_key.is_some() {
             problems.push("tls_cert, tls_key: give both or neither".into());
         }

@@ -150,8 +150,6 @@ pub struct FeedPlan {
     pub act_dim: usize,
     /// The streams; their batches together make one training batch.
     pub streams: Vec<StreamPlan>,
-    /// The learner's seed (streams derive theirs from it).
-    pub seed: Option<u64>,
 }
 
 /// The request of `config.sampler` as one replay would take it.
@@ -210,14 +208,8 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
     let (obs_dim, act_dim) = (first.info.obs_dim as usize, first.info.act_dim as usize);
     let base = base_request(config);
     if infos.len() == 1 {
-        let (rows, seed) = (f64::from(base.batch_size), base.seed);
-        return Ok(FeedPlan {
-            dts,
-            obs_dim,
-            act_dim,
-            streams: vec![StreamPlan { shard: 0, request: base, rows }],
-            seed,
-        });
+        let rows = f64::from(base.batch_size);
+        return Ok(FeedPlan { dts, obs_dim, act_dim, streams: vec![StreamPlan { shard: 0, request: base, rows }] });
     }
     // What one replay holding every table would resolve.
     let horizon =
@@ -258,13 +250,13 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
                 finest_dt: finest,
                 dt_filter: group.iter().map(|p| p.table.dt).collect(),
                 env_id: env.clone(),
-                seed: base.seed.map(|s| stream_seed(s, streams.len(), 0)),
+                seed: Some(stream_seed(config.seed, streams.len(), 0)),
                 ..base.clone()
             };
             streams.push(StreamPlan { shard, request, rows });
         }
     }
-    Ok(FeedPlan { dts, obs_dim, act_dim, streams, seed: base.seed })
+    Ok(FeedPlan { dts, obs_dim, act_dim, streams })
 }
 
 /// One (shard, table) share of the batch.
@@ -337,8 +329,6 @@ struct OpenStream {
     index: usize,
     attempts: u64,
     stream: tonic::Streaming<pb::Batch>,
-    /// The learner's seed, which reopened streams derive theirs from.
-    learner_seed: Option<u64>,
 }
 
 async fn open(
@@ -360,8 +350,8 @@ pub struct FeedContext {
     pub shard_timeout: Duration,
     /// Counters for `/metrics`.
     pub stats: Arc<LearnerStats>,
-    /// Rows per merged batch.
-    pub batch_size: u32,
+    /// The learner's seed: reopened streams and the choice of extra rows derive from it.
+    pub seed: u64,
 }
 
 /// Opens the planned streams and feeds merged batches into `tx` until `stop`,
@@ -374,13 +364,14 @@ pub async fn spawn_feed(
     stop: Arc<AtomicBool>,
 ) -> Result<tokio::task::JoinHandle<()>> {
     let plan_streams = plan.streams.clone();
+    let batch_size = plan.streams.iter().map(|s| s.rows).sum::<f64>().round() as u32;
     let mut streams = Vec::with_capacity(plan.streams.len());
     for (index, stream_plan) in plan.streams.iter().enumerate() {
         let address = &context.addresses[stream_plan.shard];
         let stream = open(&mut clients[stream_plan.shard], stream_plan)
             .await
             .map_err(|e| LearnerError::Replay(format!("{address}: {}", e.message())))?;
-        streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream, learner_seed: plan.seed });
+        streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream });
     }
     if plan.streams.len() > 1 {
         info!(
@@ -390,13 +381,10 @@ pub async fn spawn_feed(
         );
     }
     // Which streams keep their extra row is drawn per batch, reproducibly.
-    let mut rng = match plan.seed {
-        Some(seed) => rand_pcg::Pcg64Mcg::seed_from_u64(mix(seed ^ 0x5EED_F00D)),
-        None => rand_pcg::Pcg64Mcg::from_rng(&mut rand::rng()),
-    };
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(mix(context.seed ^ 0x5EED_F00D));
     Ok(tokio::spawn(async move {
         while !stop.load(Ordering::Relaxed) {
-            let keep = rows_to_keep(&plan_streams, context.batch_size, &mut rng);
+            let keep = rows_to_keep(&plan_streams, batch_size, &mut rng);
             let item = merged_batch(&mut clients, &mut streams, &keep, &context, &stop, &mut rng).await;
             let failed = item.is_err();
             // The update thread applies back-pressure through the bounded queue.
@@ -448,7 +436,6 @@ async fn next_from(
         Err(status) => status.message().to_string(),
     };
     warn!(shard, replay = %address, reason = %why, "replay shard lost; reopening its stream");
-    let seed = open_stream.learner_seed;
     context.stats.shard_down(shard);
     let deadline = Instant::now() + context.shard_timeout;
     let mut last = why;
@@ -456,7 +443,7 @@ async fn next_from(
         tokio::time::sleep(RETRY_EVERY).await;
         open_stream.attempts += 1;
         let mut request = open_stream.plan.clone();
-        request.request.seed = seed.map(|s| stream_seed(s, open_stream.index, open_stream.attempts));
+        request.request.seed = Some(stream_seed(context.seed, open_stream.index, open_stream.attempts));
         // Bounded by the deadline: a shard that answers but serves nothing (it
         // came back empty) must not hold training past the timeout either.
         let attempt = async {

@@ -2,7 +2,7 @@
 //! a blocking thread, a new policy version every `publish_every` updates.
 //!
 //! Batches arrive on `SampleStream` (the replay keeps `prefetch` in flight;
-//! with a sharded replay, one stream per shard and table, merged: `shards`) and
+//! with a sharded replay, one stream per shard, merged: `shards`) and
 //! are decoded on the async side into a bounded queue, so the update thread
 //! waits only when the replay cannot keep up; that wait is measured and
 //! reported as the batch-wait fraction of wall time.
@@ -148,7 +148,7 @@ pub async fn train(
         addresses: config.replay.clone(),
         shard_timeout: Duration::from_secs_f64(config.shard_timeout_seconds),
         stats: Arc::clone(&stats),
-        batch_size: config.batch_size,
+        seed: config.seed,
     };
     let feeder = shards::spawn_feed(clients, &plan, context, tx, Arc::clone(&stop)).await?;
 

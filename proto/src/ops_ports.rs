@@ -11,8 +11,8 @@
 //! # Layout
 //! - [`OpsPorts`] — the listeners of one service, started and stopped together.
 //! - [`Render`] — what renders the metrics text.
+//! - [`address_problems`] — the config check of their addresses.
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 
 use tokio::net::TcpListener;
@@ -35,10 +35,20 @@ const OPENMETRICS: &str = "application/openmetrics-text; version=1.0.0; charset=
 pub struct OpsPorts {
     stop: watch::Sender<bool>,
     tasks: Vec<JoinHandle<()>>,
-    /// Where `/metrics` is served, if it is.
-    pub metrics_addr: Option<SocketAddr>,
-    /// Where the health-only gRPC port listens, if it does.
-    pub health_addr: Option<SocketAddr>,
+}
+
+/// The config problems of the optional `metrics_listen` and `health_listen`
+/// addresses (each must be `ip:port`), naming the field.
+pub fn address_problems(metrics_listen: Option<&str>, health_listen: Option<&str>) -> Vec<String> {
+    [("metrics_listen", metrics_listen), ("health_listen", health_listen)]
+        .into_iter()
+        .filter_map(|(field, addr)| {
+            let addr = addr?;
+            addr.parse::<std::net::SocketAddr>()
+                .is_err()
+                .then(|| format!("{field}: `{addr}` is not an ip:port address"))
+        })
+        .collect()
 }
 
 /// Binds `listen`; an error names the field and the address.
@@ -59,7 +69,7 @@ impl OpsPorts {
         health: Option<(&str, HealthReporter)>,
     ) -> std::io::Result<Self> {
         let (stop, rx) = watch::channel(false);
-        let mut ports = Self { stop, tasks: Vec::new(), metrics_addr: None, health_addr: None };
+        let mut ports = Self { stop, tasks: Vec::new() };
         if let Some((listen, render)) = metrics {
             let listener = bind("metrics_listen", listen).await?;
             let addr = listener.local_addr()?;
@@ -77,7 +87,6 @@ impl OpsPorts {
                     warn!(service, error = %e, "metrics endpoint failed");
                 }
             }));
-            ports.metrics_addr = Some(addr);
         }
         if let Some((listen, reporter)) = health {
             let listener = bind("health_listen", listen).await?;
@@ -98,7 +107,6 @@ impl OpsPorts {
                     warn!(service, error = %e, "health port failed");
                 }
             }));
-            ports.health_addr = Some(addr);
         }
         Ok(ports)
     }

@@ -153,13 +153,10 @@ impl ReplayConfig {
         if self.listen.parse::<std::net::SocketAddr>().is_err() {
             problems.push(format!("listen: `{}` is not an ip:port address", self.listen));
         }
-        for (field, value) in [("metrics_listen", &self.metrics_listen), ("health_listen", &self.health_listen)] {
-            if let Some(addr) = value
-                && addr.parse::<std::net::SocketAddr>().is_err()
-            {
-                problems.push(format!("{field}: `{addr}` is not an ip:port address"));
-            }
-        }
+        problems.extend(stride_proto::ops_ports::address_problems(
+            self.metrics_listen.as_deref(),
+            self.health_listen.as_deref(),
+        ));
         if self.service_prefix.is_empty() {
             problems.push("service_prefix: must not be empty".into());
         }

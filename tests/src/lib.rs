@@ -9,6 +9,7 @@
 //!   actor) that is SIGTERMed, then killed, on drop.
 //! - [`start_service`], [`start_service_on`], [`wait_for_file`], [`connect_replay`] — start and readiness.
 //! - [`services_with_prefix`] — iceoryx2 services left under a prefix.
+//! - [`scrape_metrics`], [`metric`] — a Prometheus `/metrics` body and one value of it.
 //! - [`cleanup_dead_nodes`] — what `kill -9`ed iceoryx2 processes left behind.
 //! - [`children_of`], [`zombie_children_of`] — the child processes of a
 //!   process (orphan and reaping checks).
@@ -273,4 +274,22 @@ pub fn recorded_steps(dir: &Path) -> anyhow::Result<std::collections::BTreeMap<(
         }
     }
     Ok(steps)
+}
+
+/// `GET /metrics` from `addr` over a plain TCP connection (blocking); the body.
+pub fn scrape_metrics(addr: &str) -> anyhow::Result<String> {
+    use std::io::{Read as _, Write as _};
+    let mut stream = std::net::TcpStream::connect(addr)?;
+    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
+    stream.write_all(format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes())?;
+    let mut response = String::new();
+    stream.read_to_string(&mut response)?;
+    anyhow::ensure!(response.starts_with("HTTP/1.1 200"), "status: {}", response.lines().next().unwrap_or(""));
+    anyhow::ensure!(response.to_lowercase().contains("content-type: application/openmetrics-text"), "{response}");
+    Ok(response.split("\r\n\r\n").nth(1).unwrap_or_default().to_owned())
+}
+
+/// The value of the first line of a `/metrics` body that starts with `series`.
+pub fn metric(body: &str, series: &str) -> Option<f64> {
+    body.lines().find(|l| l.starts_with(series)).and_then(|l| l.rsplit(' ').next()).and_then(|v| v.parse().ok())
 }

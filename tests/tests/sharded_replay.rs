@@ -57,19 +57,12 @@ async fn shard_with_data(
     Ok((shard, addr))
 }
 
-/// The value of the first `/metrics` line starting with `series`.
-fn metric(text: &str, series: &str) -> Option<f64> {
-    text.lines().find(|l| l.starts_with(series)).and_then(|l| l.rsplit(' ').next()).and_then(|v| v.parse().ok())
-}
+use stride_tests::metric;
 
+/// The learner's `/metrics` body.
 async fn scrape(addr: &str) -> anyhow::Result<String> {
-    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
-    let mut stream = tokio::net::TcpStream::connect(addr).await?;
-    stream.write_all(format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes()).await?;
-    let mut body = String::new();
-    stream.read_to_string(&mut body).await?;
-    anyhow::ensure!(body.starts_with("HTTP/1.1 200"), "scrape failed: {body}");
-    Ok(body)
+    let addr = addr.to_owned();
+    tokio::task::spawn_blocking(move || stride_tests::scrape_metrics(&addr)).await?
 }
 
 /// Rows received per shard, from the learner's `/metrics`.

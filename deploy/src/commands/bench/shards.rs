@@ -73,7 +73,7 @@ fn rows_per_second(tables: &[std::path::PathBuf], k: usize, seconds: f64) -> any
             addresses: config.replay.clone(),
             shard_timeout: Duration::from_secs(10),
             stats: Arc::new(LearnerStats::new(&config.replay)),
-            batch_size: config.batch_size,
+            seed: config.seed,
         };
         anyhow::Ok(shards::spawn_feed(clients, &plan, context, tx, Arc::clone(&stop)).await?)
     })?;

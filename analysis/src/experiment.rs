@@ -111,7 +111,6 @@ impl Experiment {
         unit.spec.episode_seconds.or_else(|| self.reference.as_ref().and_then(|r| r.episode_seconds)).or(fallback)
     }
 
-    /// Every δt of the experiment, coarse first: the reference's, the units' evaluation
     /// Whether the task is scored by max success (its evaluation episodes
     /// carry a success signal, as Meta-World's) rather than normalized return.
     pub fn scored_by_success(&self) -> bool {
@@ -122,6 +121,7 @@ impl Experiment {
             .is_some_and(crate::run::EvalPoint::has_success)
     }
 
+    /// Every δt of the experiment, coarse first: the reference's, the units' evaluation
     /// δts and any δt found in their data.
     pub fn dts(&self) -> Vec<Dt> {
         let mut dts: Vec<Dt> = self.reference.iter().flat_map(|r| r.dts.iter().copied()).collect();

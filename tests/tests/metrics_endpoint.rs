@@ -2,26 +2,15 @@
 //! --metrics-listen` serves `GET /metrics` in the OpenMetrics text format, and
 //! after one stored episode and one refused chunk over `Insert` the scrape
 //! shows them (accepted chunks, transitions per table, rejections by reason)
-//! with the same numbers as `Info`.
+//! with the same numbers as `Info`; `--health-listen` serves health checks alone.
 
-use std::io::{Read, Write};
 use std::time::Duration;
 
 use anyhow::{Context, ensure};
 use stride_proto::pb;
-use stride_tests::{ASYNC_TEST_TIMEOUT, connect_replay, start_service, unique_prefix, within};
-
-/// `GET /metrics` over a plain TCP connection; the body.
-fn scrape(addr: &str) -> anyhow::Result<String> {
-    let mut stream = std::net::TcpStream::connect(addr)?;
-    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    stream.write_all(format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes())?;
-    let mut response = String::new();
-    stream.read_to_string(&mut response)?;
-    ensure!(response.starts_with("HTTP/1.1 200"), "status: {}", response.lines().next().unwrap_or(""));
-    ensure!(response.to_lowercase().contains("content-type: application/openmetrics-text"), "{response}");
-    Ok(response.split("\r\n\r\n").nth(1).unwrap_or_default().to_owned())
-}
+use stride_tests::{
+    ASYNC_TEST_TIMEOUT, connect_replay, scrape_metrics as scrape, start_service, unique_prefix, within,
+};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replay_serves_prometheus_metrics_matching_info() {
@@ -47,8 +36,7 @@ async fn replay_serves_prometheus_metrics_matching_info() {
 
         let body = scrape(&metrics)?;
         let value = |line: &str| -> anyhow::Result<f64> {
-            let found = body.lines().find(|l| l.starts_with(line)).with_context(|| format!("{line} in:\n{body}"))?;
-            Ok(found.rsplit(' ').next().unwrap_or("").parse()?)
+            stride_tests::metric(&body, line).with_context(|| format!("{line} in:\n{body}"))
         };
         ensure!(value("stride_replay_accepted_chunks_total ")? == info.accepted_chunks as f64);
         ensure!(value("stride_replay_inserted_transitions_total ")? == 40.0);
@@ -58,6 +46,35 @@ async fn replay_serves_prometheus_metrics_matching_info() {
         ensure!(value("stride_replay_actor_highest_sequence{actor=\"3\"} ")? == highest as f64);
         ensure!(body.trim_end().ends_with("# EOF"), "OpenMetrics ends with # EOF");
         drop(client);
+        ensure!(replay.terminate(Duration::from_secs(20))?.success(), "{}", replay.log());
+        Ok(())
+    })
+    .await
+    .unwrap();
+}
+
+/// `--health-listen` serves `grpc.health.v1.Health` alone, in plaintext: the
+/// probe gets SERVING there, and the data service is not reachable through it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_health_port_answers_health_checks_and_nothing_else() {
+    use stride_proto::tonic_health::pb::{HealthCheckRequest, health_check_response::ServingStatus, health_client};
+    within(ASYNC_TEST_TIMEOUT, async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("health-port");
+        let health = format!("127.0.0.1:{}", std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port());
+        let (mut replay, _) =
+            start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--health-listen", &health])?;
+        let channel =
+            stride_proto::tonic::transport::Endpoint::from_shared(format!("http://{health}"))?.connect().await?;
+        let mut probe = health_client::HealthClient::new(channel.clone());
+        for service in ["", "stride.v1.ReplayService"] {
+            let status = probe.check(HealthCheckRequest { service: service.into() }).await?.into_inner().status;
+            ensure!(status == ServingStatus::Serving as i32, "`{service}`: {status}");
+        }
+        let mut data = pb::replay_service_client::ReplayServiceClient::new(channel);
+        let refused = data.info(pb::InfoRequest {}).await.expect_err("no data on the health port");
+        ensure!(refused.code() == stride_proto::tonic::Code::Unimplemented, "{refused:?}");
+        drop((probe, data));
         ensure!(replay.terminate(Duration::from_secs(20))?.success(), "{}", replay.log());
         Ok(())
     })

@@ -217,6 +217,7 @@ def main(argv=None) -> int:
 
             max_payload = settings.chunk_steps * (env.obs_dim + env.act_dim + 1) + env.obs_dim
             publisher = ShmPublisher(settings.actor_id, args.service_prefix, max_payload, stop)
+            publisher.confirm_timeout = args.confirm_timeout
             try:
                 if not publisher.wait_for_subscriber(args.confirm_timeout):
                     log.error("no replay subscribed to %s within %.0f s", publisher.names.chunks, args.confirm_timeout)
@@ -236,7 +237,7 @@ def main(argv=None) -> int:
         else:
             from .insert_publisher import InsertPublisher
 
-            publisher = InsertPublisher(replay, token)
+            publisher = InsertPublisher(replay, token, stop)
             try:
                 refused = False
                 try:

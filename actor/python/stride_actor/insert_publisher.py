@@ -150,7 +150,8 @@ class InsertPublisher:
         """Queues `chunk`; starts a call with the backlog when it is full, at an episode
         end, or after BATCH_WAIT, unless one is in flight. Blocks (retrying) while
         MAX_UNCONFIRMED chunks wait."""
-        if not self._backlog:
+        # The oldest chunk no call carries yet: a call in flight took the ones before it.
+        if self._oldest is None:
             self._oldest = time.monotonic()
         self._backlog.append(encode(chunk))
         self.stats.chunks += 1
@@ -164,10 +165,11 @@ class InsertPublisher:
             self._poll(block=True)
 
     def flush(self, timeout: float) -> bool:
-        """Sends until the replay confirmed every chunk; False on timeout or stop."""
+        """Sends until the replay confirmed every chunk; False on timeout. A stopped
+        actor still gets its `timeout` (the caller gives a short one after a stop)."""
         deadline = time.monotonic() + timeout
         while self._backlog:
-            if self.stop.is_set() or time.monotonic() >= deadline:
+            if time.monotonic() >= deadline:
                 log.warning("replay did not confirm %d chunks: %s", len(self._backlog), self.last_error)
                 return False
             self._start_call()

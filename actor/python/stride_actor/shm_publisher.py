@@ -369,7 +369,8 @@ class ShmPublisher:
 
     def wait_for_receipt(self, timeout: float) -> bool:
         """Blocks until the replay's receipt covers the last chunk published; False on
-        timeout or stop (the chunks stay unconfirmed)."""
+        timeout (the chunks stay unconfirmed). A stopped actor still gets its `timeout`
+        (the caller gives a short one after a stop)."""
         self.flush_notify()
         if self._last_sequence is None:
             return True
@@ -384,7 +385,7 @@ class ShmPublisher:
             if self.acknowledged is not None and self.acknowledged >= self._last_sequence:
                 return True
             waited = time.monotonic() - start
-            if self.stop.is_set() or waited >= timeout:
+            if waited >= timeout:
                 log.warning(
                     "replay did not confirm the last chunks (actor_id=%d last=%d acknowledged=%s unconfirmed=%d)",
                     self.actor_id,

@@ -64,13 +64,13 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     Ok(glob)
 }
 
-/// Undiscounted returns of `episodes` episodes of `policy` at `actor`'s δt, played in-process.
 /// The values a reference keeps of each episode: its return, or for tasks
 /// with a success signal (the Python tasks) its max success.
 fn scores(records: &[EpisodeRecord], success: bool) -> Vec<f64> {
     records.iter().map(|e| if success { e.max_success.unwrap_or(0.0) } else { e.episode_return }).collect()
 }
 
+/// The episode records of `episodes` episodes of `policy` at `actor`'s δt, played in-process.
 fn play(
     actor: &stride_actor::ActorConfig,
     policy: PolicyConfig,

@@ -51,6 +51,12 @@ pub struct PythonEnvConfig {
     /// Scripted behaviour: probability of a uniform random action per step.
     #[serde(default)]
     pub epsilon: f64,
+    /// Meta-World only: one fixed task variant (door position) for every
+    /// episode, frozen by this seed (MT1 built with it, its first task), as
+    /// the paper's goal-observable door runs; absent: one of MT1's 50 positions
+    /// per episode. Dataset actors and evaluators of one spec share it.
+    #[serde(default)]
+    pub fixed_task: Option<u64>,
 }
 
 fn default_frame_skip() -> u32 {
@@ -72,6 +78,12 @@ impl PythonEnvConfig {
         }
         if !(0.0..=1.0).contains(&self.epsilon) {
             problems.push(format!("{field}.epsilon: must be in [0, 1], got {}", self.epsilon));
+        }
+        if self.fixed_task.is_some() && !matches!(self.gym_id.as_str(), "door-open" | "door-open-v3") {
+            problems.push(format!(
+                "{field}.fixed_task: only Meta-World tasks have task variants (door-open), not `{}`",
+                self.gym_id
+            ));
         }
         problems
     }

@@ -89,9 +89,19 @@ pub fn eval_average(experiment: &Experiment, method: &str) -> Curve {
 
 /// Mean Q per δt over training for `method`, mean ± CI over seeds.
 pub fn q_per_dt(experiment: &Experiment, method: &str) -> BTreeMap<Dt, Curve> {
+    train_series_per_dt(experiment, method, |run| &run.mean_q)
+}
+
+/// One per-δt series of the learner's train lines (`pick`: mean Q, TD error,
+/// policy gap) over training for `method`, mean ± CI over seeds.
+pub fn train_series_per_dt(
+    experiment: &Experiment,
+    method: &str,
+    pick: crate::run::PickSeries,
+) -> BTreeMap<Dt, Curve> {
     let mut per_dt: BTreeMap<Dt, BTreeMap<u64, SeedSeries>> = BTreeMap::new();
     for unit in curve_units(experiment, method) {
-        for (dt, series) in &unit.data.mean_q {
+        for (dt, series) in pick(&unit.data) {
             per_dt.entry(*dt).or_default().entry(unit.spec.seed).or_insert_with(|| series.iter().copied().collect());
         }
     }

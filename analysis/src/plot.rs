@@ -22,6 +22,40 @@ use crate::run::{RunData, is_run_dir, load_run};
 /// Folder under an experiment or run directory where figures go by default.
 pub const FIGURES_DIR: &str = "figures";
 
+/// A figure of one per-δt series from the learner's train lines.
+struct TrainFigure {
+    file: &'static str,
+    field: &'static str,
+    title: &'static str,
+    y_label: &'static str,
+    pick: crate::run::PickSeries,
+}
+
+/// Mean Q (the paper's figure 5), squared TD error and |π(s) − a| per δt.
+const TRAIN_FIGURES: [TrainFigure; 3] = [
+    TrainFigure {
+        file: "q_per_dt.png",
+        field: "mean_q_per_dt",
+        title: "Mean Q per δt during training",
+        y_label: "mean Q over the batch",
+        pick: |run| &run.mean_q,
+    },
+    TrainFigure {
+        file: "td_error_per_dt.png",
+        field: "td_error_per_dt",
+        title: "Squared TD error per δt during training",
+        y_label: "mean (Q - y)² over the batch",
+        pick: |run| &run.td_error,
+    },
+    TrainFigure {
+        file: "policy_gap_per_dt.png",
+        field: "policy_gap_per_dt",
+        title: "Policy gap |π(s) - a_data| per δt during training",
+        y_label: "mean |π(s) - a| (policy units)",
+        pick: |run| &run.policy_gap,
+    },
+];
+
 /// Sweeps shown in the gridworld figure.
 const CHAIN_SWEEPS: [usize; 4] = [1, 2, 3, 4];
 
@@ -75,23 +109,26 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
         ("Normalized return", "normalized return (% of episode upright)", "normalized return")
     };
 
-    // Paper figure 5: mean Q per δt, one panel per method.
-    let q_panels: Vec<Panel> = methods
-        .iter()
-        .map(|m| Panel {
-            title: display_name(m),
-            x_label: x_label.clone(),
-            y_label: "mean Q over the batch".into(),
-            series: dt_series(curves::q_per_dt(experiment, m)),
-            legend: Legend::UpperLeft,
-        })
-        .filter(|p| !p.series.is_empty())
-        .collect();
-    if q_panels.is_empty() {
-        warn!(dir = %experiment.dir.display(), "no mean_q_per_dt in any learner metrics: skipping q_per_dt.png");
-    } else {
-        let path = out.join("q_per_dt.png");
-        draw_panels(&path, &format!("Mean Q per δt during training ({seeds_note})"), &q_panels)?;
+    // Paper figure 5 (mean Q per δt), then the two diagnostics beside it: one
+    // panel per method, one line per δt.
+    for figure in TRAIN_FIGURES {
+        let panels: Vec<Panel> = methods
+            .iter()
+            .map(|m| Panel {
+                title: display_name(m),
+                x_label: x_label.clone(),
+                y_label: figure.y_label.into(),
+                series: dt_series(curves::train_series_per_dt(experiment, m, figure.pick)),
+                legend: Legend::UpperLeft,
+            })
+            .filter(|p| !p.series.is_empty())
+            .collect();
+        if panels.is_empty() {
+            warn!(dir = %experiment.dir.display(), field = figure.field, "not in any learner metrics: skipping {}", figure.file);
+            continue;
+        }
+        let path = out.join(figure.file);
+        draw_panels(&path, &format!("{} ({seeds_note})", figure.title), &panels)?;
         written.push(path);
     }
 
@@ -188,27 +225,29 @@ pub fn plot_run(run: &RunData, out: &Path) -> Result<Vec<PathBuf>> {
     create_dir(out)?;
     let mut written = Vec::new();
     let x_label = step_label(run.step_is_version);
-    if run.mean_q.is_empty() {
-        warn!(dir = %run.dir.display(), "no mean_q_per_dt in learner metrics: skipping q_per_dt.png");
-    } else {
+    for figure in TRAIN_FIGURES {
+        let data = (figure.pick)(run);
+        if data.is_empty() {
+            warn!(dir = %run.dir.display(), field = figure.field, "not in learner metrics: skipping {}", figure.file);
+            continue;
+        }
         let series: Vec<Series> = dt_series(
-            run.mean_q
-                .iter()
+            data.iter()
                 .map(|(dt, points)| {
-                    let curve = points.iter().map(|(step, q)| (*step, crate::stats::Summary::of(&[*q]))).collect();
+                    let curve = points.iter().map(|(step, v)| (*step, crate::stats::Summary::of(&[*v]))).collect();
                     (*dt, curve)
                 })
                 .collect(),
         );
         let panel = Panel {
-            title: "Mean Q over the batch, per δt".into(),
+            title: format!("{}, per δt", figure.y_label),
             x_label: "update step".into(),
-            y_label: "mean Q".into(),
+            y_label: figure.y_label.into(),
             series,
             legend: Legend::UpperLeft,
         };
-        let path = out.join("q_per_dt.png");
-        draw_panels(&path, "Mean Q per δt during training", &[panel])?;
+        let path = out.join(figure.file);
+        draw_panels(&path, figure.title, &[panel])?;
         written.push(path);
     }
     if run.evals.is_empty() {

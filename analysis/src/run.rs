@@ -66,13 +66,23 @@ pub struct QGrid {
     pub q: Vec<Vec<f64>>,
 }
 
+/// `(update step, value)` per δt, in step order: one series of the learner's train lines.
+pub type TrainSeries = BTreeMap<Dt, Vec<(u64, f64)>>;
+
+/// One [`TrainSeries`] of a run (mean Q, TD error, policy gap).
+pub type PickSeries = fn(&RunData) -> &TrainSeries;
+
 /// Everything read from one run directory.
 #[derive(Debug, Clone, Default)]
 pub struct RunData {
     /// The directory read.
     pub dir: PathBuf,
     /// `(update step, mean Q)` per δt from the learner's train lines, in step order.
-    pub mean_q: BTreeMap<Dt, Vec<(u64, f64)>>,
+    pub mean_q: TrainSeries,
+    /// `(update step, mean squared TD error)` per δt, in step order.
+    pub td_error: TrainSeries,
+    /// `(update step, mean |π(s) − a|)` per δt (policy units), in step order.
+    pub policy_gap: TrainSeries,
     /// Evaluation points per δt, in step order.
     pub evals: BTreeMap<Dt, Vec<EvalPoint>>,
     /// The last Q-grid written per δt.
@@ -124,12 +134,19 @@ pub fn load_run(dir: &Path, eval_every: Option<u64>) -> Result<RunData> {
         let lines = read_kind::<TrainRecord>(&learner, |_| Ok(()))?;
         run.malformed_lines += lines.malformed;
         for line in lines.records {
-            for (key, q) in line.mean_q_per_dt {
-                let (Some(dt), Some(q)) = (Dt::parse(&key), q) else { continue };
-                run.mean_q.entry(dt).or_default().push((line.step, f64::from(q)));
+            for (map, into) in [
+                (line.mean_q_per_dt, &mut run.mean_q),
+                (line.td_error_per_dt, &mut run.td_error),
+                (line.policy_gap_per_dt, &mut run.policy_gap),
+            ] {
+                for (key, value) in map {
+                    let (Some(dt), Some(value)) = (Dt::parse(&key), value) else { continue };
+                    into.entry(dt).or_default().push((line.step, f64::from(value)));
+                }
             }
         }
-        for series in run.mean_q.values_mut() {
+        for series in [&mut run.mean_q, &mut run.td_error, &mut run.policy_gap].into_iter().flat_map(|m| m.values_mut())
+        {
             series.sort_by_key(|(step, _)| *step);
         }
     }
@@ -264,6 +281,8 @@ mod tests {
                 alpha: Some(1.0),
                 mean_q: Some(1.0),
                 mean_q_per_dt: q.iter().map(|(k, v)| ((*k).to_string(), *v)).collect(),
+                td_error_per_dt: q.iter().map(|(k, v)| ((*k).to_string(), v.map(|v| 10.0 * v))).collect(),
+                policy_gap_per_dt: BTreeMap::from([((*q[0].0).to_string(), Some(0.25))]),
                 mean_log_pi: Some(0.0),
                 updates_per_second: 100.0,
                 batch_wait_fraction: 0.0,
@@ -279,6 +298,9 @@ mod tests {
         let run = load_run(dir.path(), None).unwrap();
         assert_eq!(run.mean_q[&Dt::new(0.02)], vec![(500, 1.5), (1000, 2.0)]);
         assert_eq!(run.mean_q[&Dt::new(0.005)], vec![(1000, 1.0)]);
+        assert_eq!(run.td_error[&Dt::new(0.02)], vec![(500, 15.0), (1000, 20.0)]);
+        assert_eq!(run.policy_gap[&Dt::new(0.02)], vec![(500, 0.25), (1000, 0.25)]);
+        assert!(!run.policy_gap.contains_key(&Dt::new(0.005)));
         assert!(is_run_dir(dir.path()));
     }
 }

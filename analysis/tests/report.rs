@@ -72,6 +72,8 @@ fn train_record(step: u64, mean_q_per_dt: std::collections::BTreeMap<String, Opt
         alpha_loss: Some(0.0),
         alpha: Some(1.0),
         mean_q: Some(1.0),
+        td_error_per_dt: mean_q_per_dt.iter().map(|(k, v)| (k.clone(), v.map(|q| 0.1 * q))).collect(),
+        policy_gap_per_dt: mean_q_per_dt.keys().map(|k| (k.clone(), Some(0.3))).collect(),
         mean_q_per_dt,
         mean_log_pi: Some(0.0),
         updates_per_second: 100.0,
@@ -199,7 +201,15 @@ fn experiment_report_has_hand_computed_table_and_every_figure() -> Result<()> {
 
     let names: Vec<String> =
         report.figures.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    for expected in ["q_per_dt.png", "eval_average.png", "eval_per_dt.png", "q_grid_adaptive.png", "gridworld.png"] {
+    for expected in [
+        "q_per_dt.png",
+        "td_error_per_dt.png",
+        "policy_gap_per_dt.png",
+        "eval_average.png",
+        "eval_per_dt.png",
+        "q_grid_adaptive.png",
+        "gridworld.png",
+    ] {
         assert!(names.iter().any(|n| n == expected), "{expected} not in {names:?}");
         assert_png(&exp.join("figures").join(expected));
     }
@@ -244,7 +254,10 @@ fn plot_dir_on_a_single_run() -> Result<()> {
 
     let files = plot_dir(&run, None)?;
     let names: Vec<_> = files.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["q_per_dt.png", "eval_per_dt.png", "q_grid.png"]);
+    assert_eq!(
+        names,
+        ["q_per_dt.png", "td_error_per_dt.png", "policy_gap_per_dt.png", "eval_per_dt.png", "q_grid.png"]
+    );
     for f in &files {
         assert!(f.starts_with(run.join("figures")));
         assert_png(f);
@@ -254,7 +267,7 @@ fn plot_dir_on_a_single_run() -> Result<()> {
     std::fs::remove_file(run.join("q-grid.jsonl"))?;
     let out = tmp.path().join("elsewhere");
     let files = plot_dir(&run, Some(&out))?;
-    assert_eq!(files.len(), 2);
+    assert_eq!(files.len(), 4);
     assert!(files.iter().all(|f| f.starts_with(&out)));
     Ok(())
 }

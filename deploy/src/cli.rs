@@ -67,6 +67,10 @@ pub struct ExperimentArgs {
     /// Learners at once (overrides the spec; 0: one per core).
     #[arg(long)]
     pub slots: Option<usize>,
+    /// Set any field of the spec, e.g. `--set learner.policy_lr=3e-5` or
+    /// `--set learner.sampler.discount_scaling=constant` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Print the effective spec and exit.
     #[arg(long)]
     pub print_spec: bool,
@@ -333,6 +337,11 @@ pub struct LearnerArgs {
     /// Append training metrics (JSON lines) to this file.
     #[arg(long)]
     pub metrics: Option<PathBuf>,
+    /// Set any field of the config, e.g. `--set policy_lr=3e-5`,
+    /// `--set reward_scale=10`, `--set sampler.discount_scaling=constant`,
+    /// `--set objective=bc` (repeatable; applied before the options above).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
 }
 
 /// `stride query`.

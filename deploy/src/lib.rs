@@ -17,6 +17,7 @@
 //! - [`q_grid`] — Q over the pendulum's state space from a checkpoint.
 //! - [`dataset_report`] — a dataset loaded through the replay's ingest, summarised.
 //! - [`output`] — a command's output on stdout.
+//! - [`overrides`] — `--set key=value` onto any config field.
 //! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.
 
@@ -27,6 +28,7 @@ pub mod experiment;
 pub mod launch;
 pub mod logging;
 pub mod output;
+pub mod overrides;
 pub mod q_grid;
 pub mod run_config;
 pub mod run_loop;

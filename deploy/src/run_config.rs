@@ -62,10 +62,30 @@ pub struct RunConfig {
     /// policy (with the actor's noise) and publishes to the replay.
     #[serde(default)]
     pub online: bool,
+    /// How the online actors act (with `online`).
+    #[serde(default)]
+    pub online_actor: OnlineActorConfig,
     /// Replay shards and where each actor publishes (default: one replay,
     /// every actor over iceoryx2).
     #[serde(default)]
     pub sharding: ShardingConfig,
+}
+
+/// The online actors of `stride run --online`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OnlineActorConfig {
+    /// One step per δt of wall-clock time, as a robot (the default). Off, the
+    /// actors step as fast as they can, paced only by the replay's
+    /// `rate_limit` (samples per insert): an online agent that makes a
+    /// dataset, e.g. SAC with `learner.cql_weight = 0`.
+    pub realtime: bool,
+}
+
+impl Default for OnlineActorConfig {
+    fn default() -> Self {
+        Self { realtime: true }
+    }
 }
 
 /// How an actor reaches its replay shard.

@@ -158,8 +158,9 @@ fn train_and_evaluate(
             };
             online.metrics_path = Some(run_dir.join(format!("online-{}.jsonl", actor.actor_id)));
             // Like a robot: one step per δt of wall-clock time, so online data
-            // arrives at the rate the control frequency implies.
-            online.realtime = true;
+            // arrives at the rate the control frequency implies (unless the run
+            // makes a dataset as fast as the replay's rate limit lets it).
+            online.realtime = config.online_actor.realtime;
             // It publishes where the actor it repeats does (the service
             // prefix came with the clone; an Insert route needs the address).
             online.replay = config.placed(actor, replay_addrs).replay;

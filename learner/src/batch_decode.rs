@@ -1,10 +1,12 @@
 //! From a replay `Batch` to the learner's columns: tensors checked against
 //! their shapes, actions scaled into the policy's (−1, 1) and clipped to ±0.999
-//! (as the reference code does for dataset actions), and the δt feature appended
-//! to observations and next observations when the learner conditions on δt.
+//! (as the reference code does for dataset actions), rewards scaled and
+//! shifted per step ([`RewardTransform`]), and the δt feature appended to
+//! observations and next observations when the learner conditions on δt.
 //!
 //! # Layout
 //! - [`OwnedBatch`] — decoded columns, viewable as a [`crate::cql::Batch`].
+//! - [`RewardTransform`] — `scale · r + bias` per step, applied to n-step sums.
 //! - [`decode`] — the conversion, with errors naming the tensor.
 
 use stride_proto::pb;
@@ -166,11 +168,60 @@ fn with_feature(
     Ok(out)
 }
 
+/// Every per-step reward r becomes `scale · r + bias`. The replay sends
+/// n-step sums `R = Σ_{i<w} γ^i r_{t+i}`, so a row becomes
+/// `scale · R + bias · Σ_{i<w} γ^i` with its own window w and γ_δt.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardTransform {
+    /// Multiplies every reward.
+    pub scale: f32,
+    /// Added to every reward after scaling.
+    pub bias: f32,
+}
+
+impl RewardTransform {
+    /// Rewards as recorded.
+    pub const IDENTITY: Self = Self { scale: 1.0, bias: 0.0 };
+
+    /// `scale · reward + bias · Σ_{i<window} γ^i` for every row.
+    fn apply(self, batch: &pb::Batch, reward: &mut [f32]) -> Result<(), WeightsError> {
+        if self == Self::IDENTITY {
+            return Ok(());
+        }
+        if self.bias == 0.0 {
+            reward.iter_mut().for_each(|r| *r *= self.scale);
+            return Ok(());
+        }
+        let (_, gamma) = column("gamma", &batch.gamma)?;
+        let rows = reward.len();
+        for (name, len) in [("gamma", gamma.len()), ("window", batch.window.len())] {
+            if len != rows {
+                return Err(WeightsError::Input {
+                    field: name,
+                    message: format!("{len} values, expected {rows} (reward_bias needs every row's γ and window)"),
+                });
+            }
+        }
+        for ((r, &g), &w) in reward.iter_mut().zip(&gamma).zip(&batch.window) {
+            // Σ_{i<w} γ^i in f64: γ close to 1 makes the closed form cancel badly.
+            let g = f64::from(g);
+            let steps = if (1.0 - g).abs() < 1e-12 { f64::from(w) } else { (1.0 - g.powi(w as i32)) / (1.0 - g) };
+            *r = (f64::from(self.scale) * f64::from(*r) + f64::from(self.bias) * steps) as f32;
+        }
+        Ok(())
+    }
+}
+
 /// Decodes and normalises one batch.
-pub fn decode(batch: &pb::Batch, action_scale: f32, feature: Option<&DtFeature>) -> Result<OwnedBatch, WeightsError> {
+pub fn decode(
+    batch: &pb::Batch,
+    action_scale: f32,
+    reward_transform: RewardTransform,
+    feature: Option<&DtFeature>,
+) -> Result<OwnedBatch, WeightsError> {
     let (obs_shape, obs) = column("obs", &batch.obs)?;
     let (act_shape, act) = column("act", &batch.act)?;
-    let (_, reward) = column("reward", &batch.reward)?;
+    let (_, mut reward) = column("reward", &batch.reward)?;
     let (_, discount) = column("discount", &batch.discount)?;
     let (_, next_obs) = column("next_obs", &batch.next_obs)?;
     let (_, next_act) = column("next_act", &batch.next_act)?;
@@ -195,6 +246,7 @@ pub fn decode(batch: &pb::Batch, action_scale: f32, feature: Option<&DtFeature>)
             return Err(WeightsError::Input { field: name, message: format!("{len} values, expected {want}") });
         }
     }
+    reward_transform.apply(batch, &mut reward)?;
     let scale = |v: Vec<f32>| -> Vec<f32> {
         v.into_iter().map(|a| (a / action_scale).clamp(-ACTION_CLIP, ACTION_CLIP)).collect()
     };
@@ -236,13 +288,38 @@ mod tests {
     #[test]
     fn actions_scaled_and_dt_feature_appended() {
         let feature = DtFeature::new(&[0.02, 0.01, 0.005]);
-        let b = decode(&batch(), 2.0, Some(&feature)).expect("valid");
+        let b = decode(&batch(), 2.0, RewardTransform::IDENTITY, Some(&feature)).expect("valid");
         assert_eq!((b.rows, b.obs_dim, b.act_dim), (2, 4, 1));
         assert_eq!(b.act, vec![0.999, -0.5], "scaled to policy units and clipped");
         assert!((b.obs[3] - 1.336).abs() < 1e-3 && (b.obs[7] + 1.069).abs() < 1e-3, "{:?}", b.obs);
         assert_eq!(b.next_obs[4..7], [0.1, 0.9, -0.4]);
-        let plain = decode(&batch(), 2.0, None).expect("valid");
+        let plain = decode(&batch(), 2.0, RewardTransform::IDENTITY, None).expect("valid");
         assert_eq!(plain.obs_dim, 3);
+    }
+
+    #[test]
+    fn reward_scale_and_bias_apply_per_step_inside_the_n_step_sum() {
+        // Two rows from per-step rewards [1, 2, 3] (window 3, γ 0.9) and [5] (window 1, γ 0.5):
+        // brute force Σ γ^i (s · r_i + b) against the decoded sums.
+        let steps: [(&[f32], f32); 2] = [(&[1.0, 2.0, 3.0], 0.9), (&[5.0], 0.5)];
+        let nstep = |f: &dyn Fn(f32) -> f32| -> Vec<f32> {
+            steps.iter().map(|(rs, g)| rs.iter().enumerate().map(|(i, r)| g.powi(i as i32) * f(*r)).sum()).collect()
+        };
+        let mut b = batch();
+        b.reward = Some(from_f32(&[2], &nstep(&|r| r)));
+        b.gamma = Some(from_f32(&[2], &[0.9, 0.5]));
+        b.window = vec![3, 1];
+        let t = RewardTransform { scale: 10.0, bias: -1.0 };
+        let got = decode(&b, 1.0, t, None).expect("valid").reward;
+        let want = nstep(&|r| 10.0 * r - 1.0);
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-4, "{got:?} vs {want:?}");
+        }
+        let scaled = decode(&b, 1.0, RewardTransform { scale: 0.5, bias: 0.0 }, None).expect("valid").reward;
+        assert_eq!(scaled, nstep(&|r| 0.5 * r));
+        b.window = vec![3];
+        let err = decode(&b, 1.0, t, None).expect_err("a window short");
+        assert!(matches!(err, WeightsError::Input { field: "window", .. }), "{err}");
     }
 
     #[test]
@@ -267,9 +344,15 @@ mod tests {
     fn malformed_batches_name_the_tensor() {
         let mut b = batch();
         b.reward = Some(from_f32(&[3], &[0.0; 3]));
-        assert!(matches!(decode(&b, 1.0, None), Err(WeightsError::Input { field: "reward", .. })));
+        assert!(matches!(
+            decode(&b, 1.0, RewardTransform::IDENTITY, None),
+            Err(WeightsError::Input { field: "reward", .. })
+        ));
         let mut b = batch();
         b.obs = None;
-        assert!(matches!(decode(&b, 1.0, None), Err(WeightsError::Input { field: "obs", .. })));
+        assert!(matches!(
+            decode(&b, 1.0, RewardTransform::IDENTITY, None),
+            Err(WeightsError::Input { field: "obs", .. })
+        ));
     }
 }

@@ -5,6 +5,8 @@
 //! - [`LearnerConfig`] — the service.
 //! - [`SamplerConfig`] — which n-step batches to request.
 //! - [`RegulariserAt`] — where the CQL regulariser is evaluated.
+//! - [`DiscountScaling`], [`Rounding`] — how γ and a fractional n apply per δt.
+//! - [`Objective`] — CQL, or behaviour cloning as a floor.
 //! - [`one_or_many`] — `replay = "…"` or `replay = ["…", "…"]` (shards).
 
 use serde::{Deserialize, Serialize};
@@ -21,8 +23,15 @@ pub struct SamplerConfig {
     pub fixed_n: u32,
     /// Horizon N in seconds (0: the largest δt).
     pub horizon_seconds: f64,
-    /// γ per step of the coarsest δt.
+    /// γ per step of the coarsest δt (`per_dt`) or of every δt (`constant`).
     pub gamma: f64,
+    /// `per_dt`: γ_δt = γ^(δt / coarsest δt), the same discount per second
+    /// (the paper's pendulum); `constant`: γ per step at every δt (the paper's
+    /// Meta-World runs, "a constant discount factor of .99").
+    pub discount_scaling: DiscountScaling,
+    /// How a fractional n = N/δt becomes whole: `bernoulli` (the paper's text)
+    /// or `floor` (its public code).
+    pub rounding: Rounding,
     /// Only these δts (individual training); empty: all.
     pub dt_filter: Vec<f64>,
     /// Batches in flight on the stream.
@@ -36,10 +45,62 @@ impl Default for SamplerConfig {
             fixed_n: 0,
             horizon_seconds: 0.0,
             gamma: 0.99,
+            discount_scaling: DiscountScaling::PerDt,
+            rounding: Rounding::Bernoulli,
             dt_filter: Vec::new(),
             prefetch: 8,
         }
     }
+}
+
+/// How γ applies to tables of different δt (the replay computes it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DiscountScaling {
+    /// γ_δt = γ^(δt / coarsest δt).
+    PerDt,
+    /// γ_δt = γ.
+    Constant,
+}
+
+impl From<DiscountScaling> for stride_proto::pb::DiscountScaling {
+    fn from(value: DiscountScaling) -> Self {
+        match value {
+            DiscountScaling::PerDt => Self::PerDt,
+            DiscountScaling::Constant => Self::Constant,
+        }
+    }
+}
+
+/// How a fractional n becomes an integer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Rounding {
+    /// ceil(n) with probability frac(n), else floor(n).
+    Bernoulli,
+    /// floor(n).
+    Floor,
+}
+
+impl From<Rounding> for stride_proto::pb::Rounding {
+    fn from(value: Rounding) -> Self {
+        match value {
+            Rounding::Bernoulli => Self::Bernoulli,
+            Rounding::Floor => Self::Floor,
+        }
+    }
+}
+
+/// What the learner optimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// CQL(H) with SAC's policy and α losses (the paper).
+    Cql,
+    /// Behaviour cloning: the policy's deterministic action regressed onto the
+    /// data action by mean squared error (d3rlpy's `BC`); no critics are
+    /// trained. The floor every offline method must clear.
+    Bc,
 }
 
 /// Where the CQL regulariser is evaluated.
@@ -82,12 +143,27 @@ pub struct LearnerConfig {
     pub regulariser: RegulariserAt,
     /// Hidden widths of every network.
     pub hidden: Vec<usize>,
+    /// `cql` (the paper) or `bc` (behaviour cloning, the floor).
+    pub objective: Objective,
     /// Critic learning rate.
     pub q_lr: f32,
-    /// Policy and α learning rate.
+    /// Policy learning rate (the paper's text: 3e-5 for every task).
     pub policy_lr: f32,
-    /// CQL regulariser weight.
+    /// α (entropy temperature) learning rate; absent: `policy_lr`, as in the
+    /// public code.
+    pub alpha_lr: Option<f32>,
+    /// CQL regulariser weight (0: plain SAC critics, e.g. an online agent).
     pub cql_weight: f32,
+    /// Every per-step reward r becomes `reward_scale · r + reward_bias` before
+    /// the n-step sum (JaxCQL's `reward_scale` / `reward_bias`); the sum over a
+    /// window of w steps gains `reward_bias · Σ_{i<w} γ_δt^i`.
+    pub reward_scale: f32,
+    /// See `reward_scale`.
+    pub reward_bias: f32,
+    /// The first this many updates train the policy by behaviour cloning
+    /// (mean squared error to the data action) instead of SAC's loss, while
+    /// the critics train as usual (the original CQL code's `bc_steps`).
+    pub bc_warmup_updates: u64,
     /// Rows per batch.
     pub batch_size: u32,
     /// Updates to run (then the learner keeps serving its last policy until stopped).
@@ -156,9 +232,14 @@ impl Default for LearnerConfig {
             dt_conditioning: true,
             regulariser: RegulariserAt::Bootstrap,
             hidden: vec![256, 256],
+            objective: Objective::Cql,
             q_lr: 3e-4,
             policy_lr: 3e-4,
+            alpha_lr: None,
             cql_weight: 5.0,
+            reward_scale: 1.0,
+            reward_bias: 0.0,
+            bc_warmup_updates: 0,
             batch_size: 256,
             updates: 100_000,
             publish_every: 1000,
@@ -189,7 +270,10 @@ impl LearnerConfig {
             crate::cql::CqlConfig::paper(obs_dim + usize::from(self.dt_conditioning), act_dim, self.hidden.clone());
         cql.q_lr = self.q_lr;
         cql.policy_lr = self.policy_lr;
+        cql.alpha_lr = self.alpha_lr.unwrap_or(self.policy_lr);
         cql.cql_weight = self.cql_weight;
+        cql.bc_only = self.objective == Objective::Bc;
+        cql.bc_warmup_updates = self.bc_warmup_updates;
         cql.regulariser_state = self.regulariser.into();
         cql.seed = self.seed;
         cql.parallel_critics = self.parallel_critics;
@@ -229,10 +313,33 @@ impl LearnerConfig {
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             problems.push("hidden: at least one hidden layer, none of width 0".into());
         }
-        for (name, lr) in [("q_lr", self.q_lr), ("policy_lr", self.policy_lr)] {
+        for (name, lr) in
+            [("q_lr", self.q_lr), ("policy_lr", self.policy_lr), ("alpha_lr", self.alpha_lr.unwrap_or(self.policy_lr))]
+        {
             if !(lr.is_finite() && lr > 0.0) {
                 problems.push(format!("{name}: must be finite and > 0"));
             }
+        }
+        if !(self.cql_weight.is_finite() && self.cql_weight >= 0.0) {
+            problems.push("cql_weight: must be finite and >= 0".into());
+        }
+        if !self.reward_scale.is_finite() || self.reward_scale == 0.0 {
+            problems.push("reward_scale: must be finite and not 0 (a scale of 0 erases every reward)".into());
+        }
+        if !self.reward_bias.is_finite() {
+            problems.push("reward_bias: must be finite".into());
+        }
+        if !(self.sampler.gamma > 0.0 && self.sampler.gamma <= 1.0) {
+            problems.push(format!("sampler.gamma: {} is not in (0, 1]", self.sampler.gamma));
+        }
+        if self.objective == Objective::Bc && self.bc_warmup_updates > 0 {
+            problems.push("bc_warmup_updates: objective bc is behaviour cloning throughout; leave it 0".into());
+        }
+        if self.objective == Objective::Bc && self.sampler.mode != "one_step" {
+            problems.push(format!(
+                "sampler.mode: objective bc uses only (s, a) pairs; `{}` asks for n-step targets it never reads (use one_step)",
+                self.sampler.mode
+            ));
         }
         if self.batch_size == 0 {
             problems.push("batch_size: must be > 0".into());
@@ -273,5 +380,45 @@ mod tests {
         assert!(twice.validate().unwrap_err()[0].contains("twice"));
         let bad = LearnerConfig { batch_size: 0, hidden: vec![], ..LearnerConfig::default() };
         assert_eq!(bad.validate().unwrap_err().len(), 2);
+    }
+
+    #[test]
+    fn the_papers_settings_parse_and_contradictions_name_their_field() {
+        let paper: LearnerConfig = toml::from_str(
+            "policy_lr = 3e-5\nreward_scale = 10.0\nreward_bias = -1.0\n[sampler]\ndiscount_scaling = \"constant\"\nrounding = \"floor\"\n",
+        )
+        .expect("parses");
+        paper.validate().expect("valid");
+        assert_eq!(paper.sampler.discount_scaling, DiscountScaling::Constant);
+        assert_eq!(paper.sampler.rounding, Rounding::Floor);
+        assert_eq!(paper.cql_config(3, 1).alpha_lr, 3e-5, "α follows the policy's rate unless set");
+        let alpha: LearnerConfig = toml::from_str("alpha_lr = 1e-4").expect("parses");
+        assert_eq!(alpha.cql_config(3, 1).alpha_lr, 1e-4);
+        assert!(toml::from_str::<LearnerConfig>("[sampler]\ndiscount_scaling = \"per_second\"").is_err());
+        let cases: [(LearnerConfig, &str); 6] = [
+            (LearnerConfig { reward_scale: 0.0, ..LearnerConfig::default() }, "reward_scale:"),
+            (LearnerConfig { reward_bias: f32::NAN, ..LearnerConfig::default() }, "reward_bias:"),
+            (LearnerConfig { alpha_lr: Some(-1.0), ..LearnerConfig::default() }, "alpha_lr:"),
+            (LearnerConfig { cql_weight: -1.0, ..LearnerConfig::default() }, "cql_weight:"),
+            (LearnerConfig { objective: Objective::Bc, ..LearnerConfig::default() }, "sampler.mode:"),
+            (
+                LearnerConfig {
+                    sampler: SamplerConfig { gamma: 1.5, ..SamplerConfig::default() },
+                    ..LearnerConfig::default()
+                },
+                "sampler.gamma:",
+            ),
+        ];
+        for (config, field) in cases {
+            let problems = config.validate().expect_err(field);
+            assert!(problems.iter().any(|p| p.starts_with(field)), "{field}: {problems:?}");
+        }
+        let bc = LearnerConfig {
+            objective: Objective::Bc,
+            bc_warmup_updates: 10,
+            sampler: SamplerConfig { mode: "one_step".into(), ..SamplerConfig::default() },
+            ..LearnerConfig::default()
+        };
+        assert!(bc.validate().unwrap_err().iter().any(|p| p.starts_with("bc_warmup_updates:")));
     }
 }

@@ -16,6 +16,11 @@
 //!   without a data action there are left out of the term) or the first state
 //!   with the batch action (the public code), see [`RegulariserState`].
 //!
+//! - Behaviour cloning ([`CqlConfig::bc_only`], and the first
+//!   [`CqlConfig::bc_warmup_updates`] updates of CQL): the policy loss is
+//!   `mean((tanh(μ(s)) − a)²)` over rows and action dimensions, d3rlpy's `BC`;
+//!   with `bc_only` no critic and no α is trained.
+//!
 //! # Layout
 //! - [`CqlConfig`], [`RegulariserState`] — settings, with the paper's defaults.
 //! - [`Batch`] — the columns of one n-step batch.
@@ -32,6 +37,22 @@ use crate::adam::{Adam, AdamConfig};
 use stride_policy::linear::Init;
 use stride_policy::mlp::{Mlp, MlpCache, MlpGrads};
 use stride_policy::tanh_gaussian::{HeadCache, TanhGaussianHead, standard_normal};
+
+/// The [`BcBuffers`] of a `&mut Scratch`, borrowed field by field so that the
+/// policy outputs in its `pi_cache` stay readable (the auxiliary head cache:
+/// the main one holds the sampled pass the α loss was computed from).
+macro_rules! bc_buffers {
+    ($s:expr) => {
+        BcBuffers {
+            cache: &mut $s.head_aux_cache,
+            action: &mut $s.a_aux,
+            log_prob: &mut $s.logp_aux,
+            d_action: &mut $s.d_a_new,
+            d_log_prob: &mut $s.d_logp_new,
+            d_net_out: &mut $s.d_pi_out,
+        }
+    };
+}
 
 /// Where the CQL regulariser is evaluated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,8 +77,16 @@ pub struct CqlConfig {
     pub hidden: Vec<usize>,
     /// Critic learning rate.
     pub q_lr: f32,
-    /// Policy (and α) learning rate.
+    /// Policy learning rate.
     pub policy_lr: f32,
+    /// α learning rate.
+    pub alpha_lr: f32,
+    /// Behaviour cloning only: the policy regresses onto the data actions;
+    /// critics, targets and α stay as initialised.
+    pub bc_only: bool,
+    /// The first this many updates train the policy by behaviour cloning
+    /// instead of SAC's loss (critics and α train as usual).
+    pub bc_warmup_updates: u64,
     /// Polyak rate of the target critics.
     pub tau: f32,
     /// Weight of the CQL regulariser.
@@ -86,6 +115,9 @@ impl CqlConfig {
             hidden,
             q_lr: 3e-4,
             policy_lr: 3e-4,
+            alpha_lr: 3e-4,
+            bc_only: false,
+            bc_warmup_updates: 0,
             tau: 5e-3,
             cql_weight: 5.0,
             cql_actions: 10,
@@ -242,7 +274,8 @@ fn critic_pass(
         d_q[r] = 2.0 * err / b as f32;
     }
     let mut cql = 0.0f64;
-    for st in 0..b {
+    // Without sampled actions (weight 0: plain SAC critics) there are no regulariser rows.
+    for st in (0..b).filter(|_| n > 0) {
         let valid = x.valid.map_or(1.0, |v| v[st]);
         let base = 2 * b + st * n;
         let cat = |j: usize| (qv[base + j] - x.cql_logp[st * n + j]) / temp;
@@ -336,7 +369,7 @@ impl Cql {
             q_opt: [Adam::for_mlp(q_cfg, &q[0]), Adam::for_mlp(q_cfg, &q[1])],
             policy_opt: Adam::for_mlp(pi_cfg, &policy),
             head_opt: Adam::new(pi_cfg, &[2]),
-            alpha_opt: Adam::new(pi_cfg, &[1]),
+            alpha_opt: Adam::new(AdamConfig::with_lr(config.alpha_lr), &[1]),
             head: TanhGaussianHead::new(ad),
             log_alpha: 0.0,
             step: 0,
@@ -361,8 +394,39 @@ impl Cql {
         self.q[0].forward(&input, batch.rows, &mut cache).to_vec()
     }
 
+    /// Mean |tanh(μ(s)) − a| over the action dimensions, per row: how far the
+    /// deterministic policy is from the data action (policy units).
+    pub fn policy_gaps(&self, batch: &Batch<'_>) -> Vec<f32> {
+        let ad = self.config.act_dim;
+        let mut cache = MlpCache::default();
+        let out = self.policy.forward(batch.obs, batch.rows, &mut cache);
+        (0..batch.rows)
+            .map(|r| {
+                let mean = &out[r * 2 * ad..r * 2 * ad + ad];
+                let data = &batch.act[r * ad..(r + 1) * ad];
+                mean.iter().zip(data).map(|(m, a)| (m.tanh() - a).abs()).sum::<f32>() / ad as f32
+            })
+            .collect()
+    }
+
+    /// The squared TD error (Q₁(s, a) − y)² of every row of the last update
+    /// (or [`Self::gradients`]), from before the parameters moved; empty
+    /// before the first update and in behaviour cloning.
+    pub fn last_td_errors(&self) -> Vec<f32> {
+        // critic_pass leaves d_q[r] = 2 (Q − y) / b on the TD rows.
+        let d = &self.s.d_q[0];
+        let b = self.s.target.len().min(d.len());
+        d[..b].iter().map(|g| (g * b as f32 / 2.0).powi(2)).collect()
+    }
+
     /// One update on `batch`.
     pub fn update(&mut self, batch: &Batch<'_>) -> UpdateMetrics {
+        if self.config.bc_only {
+            let metrics = self.compute_bc(batch);
+            self.policy_opt.step_mlp(&mut self.policy, &self.s.pi_grads[0]);
+            self.step += 1;
+            return metrics;
+        }
         // The network gradients stay in the scratch buffers: no copy per update.
         let small = self.compute(batch);
         let s = &self.s;
@@ -375,6 +439,16 @@ impl Cql {
     /// Every gradient of one update, with the current parameters (a copy, for
     /// inspection and tests; [`Self::update`] does not copy).
     pub fn gradients(&mut self, batch: &Batch<'_>) -> Gradients {
+        if self.config.bc_only {
+            let metrics = self.compute_bc(batch);
+            return Gradients {
+                q: [self.q[0].zero_grads(), self.q[1].zero_grads()],
+                policy: self.s.pi_grads[0].clone(),
+                head: [0.0; 2],
+                log_alpha: 0.0,
+                metrics,
+            };
+        }
         let small = self.compute(batch);
         Gradients {
             q: [self.s.q_grads[0].clone(), self.s.q_grads[1].clone()],
@@ -385,10 +459,25 @@ impl Cql {
         }
     }
 
+    /// Behaviour cloning only: the MSE policy gradient into the scratch
+    /// buffers; the loss is reported as `policy_loss`.
+    fn compute_bc(&mut self, batch: &Batch<'_>) -> UpdateMetrics {
+        let b = batch.rows;
+        let s = &mut self.s;
+        let pi_out = self.policy.forward(batch.obs, b, &mut s.pi_cache);
+        let loss = bc_gradient(&self.head, pi_out, batch, bc_buffers!(s));
+        s.pi_grads.resize_with(1, || self.policy.zero_grads());
+        self.policy.backward(batch.obs, &mut s.pi_cache, &s.d_pi_out, &mut s.pi_grads[0], false, None);
+        UpdateMetrics { policy_loss: loss, alpha: self.log_alpha.exp(), ..UpdateMetrics::default() }
+    }
+
     /// Computes every gradient into the scratch buffers; returns the scalar ones.
     fn compute(&mut self, batch: &Batch<'_>) -> ScalarGrads {
         let (od, ad, b) = (self.config.obs_dim, self.config.act_dim, batch.rows);
-        let k = self.config.cql_actions;
+        // Weight 0 (SAC critics, e.g. an online agent): no regulariser rows at all,
+        // which makes the update several times cheaper.
+        let regularised = self.config.cql_weight > 0.0;
+        let k = if regularised { self.config.cql_actions } else { 0 };
         let temp = self.config.cql_temperature;
         let target_entropy = self.target_entropy();
         let s = &mut self.s;
@@ -429,10 +518,12 @@ impl Cql {
         let sc_valid = bootstrap.then_some(batch.next_act_valid);
         let cur_out: &[f32] = if bootstrap { pi_next_out } else { pi_out };
         let next_out: &[f32] = pi_next_out;
-        let rows = 2 * b + 3 * k * b;
+        let rows = if regularised { 2 * b + 3 * k * b } else { b };
         s.q_in.clear();
         concat_rows(&mut s.q_in, 0, batch.obs, od, batch.act, ad, b);
-        concat_rows(&mut s.q_in, b, sc_obs, od, sc_act, ad, b);
+        if regularised {
+            concat_rows(&mut s.q_in, b, sc_obs, od, sc_act, ad, b);
+        }
         // CQL actions: row (2b + state·3k + j).
         s.cql_act.resize(b * 3 * k * ad, 0.0);
         s.cql_logp.resize(b * 3 * k, 0.0);
@@ -446,7 +537,7 @@ impl Cql {
                 s.cql_logp[row] = random_logp;
             }
         }
-        for (set, out) in [(1usize, cur_out), (2usize, next_out)] {
+        for (set, out) in [(1usize, cur_out), (2usize, next_out)].into_iter().filter(|_| regularised) {
             // Repeat each state's policy output k times, then sample through the head.
             s.net_rep.resize(b * k * 2 * ad, 0.0);
             for st in 0..b {
@@ -565,7 +656,13 @@ impl Cql {
         metrics.policy_loss = (policy_loss / b as f64) as f32;
         metrics.mean_log_pi = (logp_sum / b as f64) as f32;
         s.d_pi_out.resize(b * 2 * ad, 0.0);
-        let (d_mult, d_off) = self.head.backward(pi_out, b, &s.head_cache, &s.d_a_new, &s.d_logp_new, &mut s.d_pi_out);
+        let (d_mult, d_off) = if self.step < self.config.bc_warmup_updates {
+            // Warm-up: the policy imitates the data; the SAC loss is not used.
+            metrics.policy_loss = bc_gradient(&self.head, pi_out, batch, bc_buffers!(s));
+            (0.0, 0.0)
+        } else {
+            self.head.backward(pi_out, b, &s.head_cache, &s.d_a_new, &s.d_logp_new, &mut s.d_pi_out)
+        };
         s.pi_grads.resize_with(1, || self.policy.zero_grads());
         self.policy.backward(batch.obs, &mut s.pi_cache, &s.d_pi_out, &mut s.pi_grads[0], false, None);
 
@@ -578,6 +675,11 @@ impl Cql {
 
     /// Optimiser steps with `grads`, then the Polyak update of the targets.
     pub fn apply(&mut self, grads: &Gradients) {
+        if self.config.bc_only {
+            self.policy_opt.step_mlp(&mut self.policy, &grads.policy);
+            self.step += 1;
+            return;
+        }
         step_all(
             &mut self.q_opt,
             &mut self.q,
@@ -601,6 +703,40 @@ impl Cql {
         }
         self.step += 1;
     }
+}
+
+/// The buffers behaviour cloning writes (disjoint from the policy's cache,
+/// which holds the outputs it reads).
+struct BcBuffers<'a> {
+    cache: &'a mut HeadCache,
+    action: &'a mut Vec<f32>,
+    log_prob: &'a mut Vec<f32>,
+    d_action: &'a mut Vec<f32>,
+    d_log_prob: &'a mut Vec<f32>,
+    d_net_out: &'a mut Vec<f32>,
+}
+
+/// `mean((tanh(μ) − a)²)` over rows and action dimensions of `batch`, with
+/// its gradient w.r.t. the policy outputs written to `d_net_out` (zero on the
+/// log-std half: the deterministic action does not depend on it).
+fn bc_gradient(head: &TanhGaussianHead, pi_out: &[f32], batch: &Batch<'_>, buf: BcBuffers<'_>) -> f32 {
+    let (b, ad) = (batch.rows, head.act_dim);
+    buf.action.resize(b * ad, 0.0);
+    buf.log_prob.resize(b, 0.0);
+    head.forward(pi_out, &[], b, true, buf.cache, buf.action, buf.log_prob);
+    buf.d_action.resize(b * ad, 0.0);
+    let n = (b * ad) as f32;
+    let mut loss = 0.0f64;
+    for i in 0..b * ad {
+        let err = buf.action[i] - batch.act[i];
+        loss += f64::from(err * err);
+        buf.d_action[i] = 2.0 * err / n;
+    }
+    buf.d_log_prob.clear();
+    buf.d_log_prob.resize(b, 0.0);
+    buf.d_net_out.resize(b * 2 * ad, 0.0);
+    head.backward(pi_out, b, buf.cache, buf.d_action, buf.d_log_prob, buf.d_net_out);
+    (loss / f64::from(n)) as f32
 }
 
 /// The gradients that are not network buffers, and the metrics.
@@ -789,6 +925,90 @@ mod tests {
         assert_eq!(ma, grads.metrics);
         assert_eq!((&a.q, &a.q_target, &a.policy), (&b.q, &b.q_target, &b.policy));
         assert_eq!((a.head, a.log_alpha, a.step), (b.head, b.log_alpha, b.step));
+    }
+
+    #[test]
+    fn behaviour_cloning_gradients_match_finite_differences_and_touch_only_the_policy() {
+        let batch = random_batch(6, 3, 2, 7);
+        let batch = batch.view();
+        let mut bc = small(RegulariserState::Bootstrap);
+        bc.config.bc_only = true;
+        let grads = bc.clone().gradients(&batch);
+        let loss = |m: &UpdateMetrics| f64::from(m.policy_loss);
+        for (l, p) in [(0usize, 1usize), (1, 5), (2, 0), (2, 3), (2, 9)] {
+            let n = fd(&bc, &batch, 1e-2, &|c, d| c.policy.layers[l].w[p] += d, &loss);
+            assert_close(grads.policy.layers[l].w[p], n, &format!("bc policy layer {l} w[{p}]"));
+        }
+        // The loss is the mean squared error of tanh(μ) to the data action, by brute force.
+        let mut cache = MlpCache::default();
+        let out = bc.policy.forward(batch.obs, 6, &mut cache).to_vec();
+        let mut want = 0.0f64;
+        for r in 0..6 {
+            for d in 0..2 {
+                want += f64::from((out[r * 4 + d].tanh() - batch.act[r * 2 + d]).powi(2));
+            }
+        }
+        assert!((f64::from(grads.metrics.policy_loss) - want / 12.0).abs() < 1e-6);
+        let (q, q_target, log_alpha, head) = (bc.q.clone(), bc.q_target.clone(), bc.log_alpha, bc.head);
+        let first = bc.update(&batch);
+        let last = (0..200).map(|_| bc.update(&batch)).last().expect("ran");
+        assert!(last.policy_loss < 0.5 * first.policy_loss, "{first:?} → {last:?}");
+        assert_eq!((&bc.q, &bc.q_target, bc.log_alpha, bc.head), (&q, &q_target, log_alpha, head));
+        assert_eq!(bc.step, 201);
+        assert!(bc.last_td_errors().is_empty(), "no critic pass in behaviour cloning");
+    }
+
+    #[test]
+    fn warm_up_clones_the_data_then_hands_over_to_sac() {
+        let owned = random_batch(6, 3, 2, 8);
+        let batch = owned.view();
+        let mut cql = small(RegulariserState::Bootstrap);
+        cql.config.bc_warmup_updates = 1;
+        let warm = cql.clone().gradients(&batch);
+        let mut bc = cql.clone();
+        bc.config.bc_only = true;
+        let cloned = bc.gradients(&batch);
+        assert_eq!(warm.policy, cloned.policy, "warm-up: the policy gradient is behaviour cloning's");
+        assert_eq!((warm.head, warm.metrics.policy_loss), ([0.0; 2], cloned.metrics.policy_loss));
+        let plain = small(RegulariserState::Bootstrap).gradients(&batch);
+        assert_eq!(warm.q, plain.q, "the critics train as without warm-up");
+        cql.update(&batch);
+        let after = cql.clone().gradients(&batch);
+        let mut sac = cql.clone();
+        sac.config.bc_warmup_updates = 0;
+        assert_eq!(after.policy, sac.gradients(&batch).policy, "after the warm-up: SAC's loss");
+    }
+
+    #[test]
+    fn last_td_errors_are_the_rows_of_the_td_loss() {
+        let owned = random_batch(6, 3, 2, 9);
+        let mut cql = small(RegulariserState::First);
+        let grads = cql.gradients(&owned.view());
+        let rows = cql.last_td_errors();
+        assert_eq!(rows.len(), 6);
+        let mean = rows.iter().sum::<f32>() / 6.0;
+        assert!((mean - grads.metrics.td_loss[0]).abs() <= 1e-5 * grads.metrics.td_loss[0].max(1.0), "{rows:?}");
+        let gaps = cql.policy_gaps(&owned.view());
+        assert_eq!(gaps.len(), 6);
+        assert!(gaps.iter().all(|g| (0.0..=2.0).contains(g)));
+    }
+
+    #[test]
+    fn weight_zero_skips_the_regulariser_rows_and_keeps_the_td_gradient() {
+        let owned = random_batch(6, 3, 2, 10);
+        let mut sac = small(RegulariserState::Bootstrap);
+        sac.config.cql_weight = 0.0;
+        let mut tiny = sac.clone();
+        tiny.config.cql_weight = 1e-30;
+        let (fast, full) = (sac.gradients(&owned.view()), tiny.gradients(&owned.view()));
+        assert_eq!(fast.metrics.cql_loss, [0.0; 2]);
+        assert_eq!(fast.metrics.td_loss, full.metrics.td_loss, "the same target draws");
+        for (a, b) in fast.q[0].layers.iter().zip(&full.q[0].layers) {
+            for (x, y) in a.w.iter().zip(&b.w) {
+                assert!((x - y).abs() <= 1e-6 * y.abs().max(1.0), "{x} vs {y}");
+            }
+        }
+        assert_eq!(fast.policy, full.policy, "the policy loss does not see the regulariser");
     }
 
     #[test]

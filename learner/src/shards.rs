@@ -41,7 +41,7 @@ use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tonic::transport::Channel;
 use tracing::{info, warn};
 
-use crate::batch_decode::{OwnedBatch, decode};
+use crate::batch_decode::{OwnedBatch, RewardTransform, decode};
 use crate::config::LearnerConfig;
 use crate::error::{LearnerError, Result};
 use crate::metrics::LearnerStats;
@@ -165,6 +165,8 @@ pub fn base_request(config: &LearnerConfig) -> pb::SampleRequest {
         mode: mode as i32,
         horizon_seconds: config.sampler.horizon_seconds,
         gamma: config.sampler.gamma,
+        discount_scaling: pb::DiscountScaling::from(config.sampler.discount_scaling) as i32,
+        rounding: pb::Rounding::from(config.sampler.rounding) as i32,
         dt_filter: config.sampler.dt_filter.clone(),
         fixed_n: config.sampler.fixed_n,
         seed: Some(config.seed),
@@ -342,6 +344,8 @@ async fn open(
 pub struct FeedContext {
     /// Environment units per policy unit.
     pub action_scale: f32,
+    /// Per-step reward scale and bias.
+    pub reward_transform: RewardTransform,
     /// The δt feature, when the learner conditions on δt.
     pub feature: Option<DtFeature>,
     /// Replay addresses, for messages.
@@ -411,9 +415,10 @@ async fn merged_batch<R: Rng + ?Sized>(
     for (open_stream, &keep) in streams.iter_mut().zip(keep) {
         let batch = next_from(clients, open_stream, context, stop).await?;
         let shard = open_stream.plan.shard;
-        let mut decoded = decode(&batch, context.action_scale, context.feature.as_ref()).map_err(|e| {
-            LearnerError::Replay(format!("shard {shard} ({}): bad batch: {e}", context.addresses[shard]))
-        })?;
+        let mut decoded = decode(&batch, context.action_scale, context.reward_transform, context.feature.as_ref())
+            .map_err(|e| {
+                LearnerError::Replay(format!("shard {shard} ({}): bad batch: {e}", context.addresses[shard]))
+            })?;
         decoded.keep_random_rows(keep as usize, rng);
         context.stats.count_rows(shard, decoded.rows as u64);
         merged.append(decoded, shard as u32);

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use stride_proto::metric_lines::{ResumeRecord, TrainRecord, append, finite, unix_time};
 use tracing::{info, warn};
 
-use crate::batch_decode::OwnedBatch;
+use crate::batch_decode::{OwnedBatch, RewardTransform};
 use crate::checkpoint;
 use crate::config::LearnerConfig;
 use crate::cql::{Cql, UpdateMetrics};
@@ -45,11 +45,10 @@ pub struct TrainReport {
     pub last: UpdateMetrics,
 }
 
-/// Mean Q₁(s, a) of the batch rows of each δt (the paper's figure 5).
-fn mean_q_per_dt(cql: &Cql, batch: &OwnedBatch) -> Vec<(f32, f32)> {
-    let q = cql.q_values(&batch.view());
+/// The mean of `values` over the batch rows of each δt, in order of first appearance.
+fn per_dt_means(values: &[f32], dts: &[f32]) -> Vec<(f32, f32)> {
     let mut sums: Vec<(f32, f64, usize)> = Vec::new();
-    for (value, &dt) in q.iter().zip(&batch.dt) {
+    for (value, &dt) in values.iter().zip(dts) {
         match sums.iter_mut().find(|(d, _, _)| *d == dt) {
             Some(entry) => {
                 entry.1 += f64::from(*value);
@@ -59,6 +58,32 @@ fn mean_q_per_dt(cql: &Cql, batch: &OwnedBatch) -> Vec<(f32, f32)> {
         }
     }
     sums.into_iter().map(|(dt, sum, n)| (dt, (sum / n as f64) as f32)).collect()
+}
+
+/// Per-δt diagnostics of one batch: mean Q₁(s, a) (the paper's figure 5),
+/// squared TD error of the update just made, and |π(s) − a| (policy units).
+/// Behaviour cloning trains no critic: its Q and TD maps stay empty.
+struct PerDt {
+    mean_q: Vec<(f32, f32)>,
+    td_error: Vec<(f32, f32)>,
+    policy_gap: Vec<(f32, f32)>,
+}
+
+impl PerDt {
+    fn of(cql: &Cql, batch: &OwnedBatch) -> Self {
+        let view = batch.view();
+        let critics = !cql.config.bc_only;
+        Self {
+            mean_q: if critics { per_dt_means(&cql.q_values(&view), &batch.dt) } else { Vec::new() },
+            td_error: per_dt_means(&cql.last_td_errors(), &batch.dt),
+            policy_gap: per_dt_means(&cql.policy_gaps(&view), &batch.dt),
+        }
+    }
+}
+
+/// `(δt, value)` pairs as a metric line's map, keyed by the δt's `f32` display.
+fn dt_map(values: &[(f32, f32)]) -> std::collections::BTreeMap<String, Option<f32>> {
+    values.iter().map(|(dt, v)| (dt.to_string(), finite(*v))).collect()
 }
 
 /// Training metrics as JSON lines; a failing file is logged once, not fatal.
@@ -91,15 +116,7 @@ impl MetricsSink {
         }
     }
 
-    fn train_line(
-        &mut self,
-        step: u64,
-        m: &UpdateMetrics,
-        q_per_dt: &[(f32, f32)],
-        rate: f64,
-        wait: f64,
-        stats: &LearnerStats,
-    ) {
+    fn train_line(&mut self, step: u64, m: &UpdateMetrics, per_dt: &PerDt, rate: f64, wait: f64, stats: &LearnerStats) {
         let Some(file) = &mut self.file else { return };
         let record = TrainRecord {
             step,
@@ -109,7 +126,9 @@ impl MetricsSink {
             alpha_loss: finite(m.alpha_loss),
             alpha: finite(m.alpha),
             mean_q: finite(m.mean_q),
-            mean_q_per_dt: q_per_dt.iter().map(|(dt, q)| (dt.to_string(), finite(*q))).collect(),
+            mean_q_per_dt: dt_map(&per_dt.mean_q),
+            td_error_per_dt: dt_map(&per_dt.td_error),
+            policy_gap_per_dt: dt_map(&per_dt.policy_gap),
             mean_log_pi: finite(m.mean_log_pi),
             updates_per_second: rate,
             batch_wait_fraction: wait,
@@ -144,6 +163,7 @@ pub async fn train(
     let action_scale = config.action_scale;
     let context = FeedContext {
         action_scale,
+        reward_transform: RewardTransform { scale: config.reward_scale, bias: config.reward_bias },
         feature: feature.clone(),
         addresses: config.replay.clone(),
         shard_timeout: Duration::from_secs_f64(config.shard_timeout_seconds),
@@ -250,8 +270,8 @@ pub async fn train(
                 let wait_fraction = waited.as_secs_f64() / elapsed;
                 let m = &report.last;
                 if step.is_multiple_of(metrics_every) {
-                    let q_per_dt = mean_q_per_dt(&cql, &batch);
-                    metrics.train_line(step, m, &q_per_dt, rate, wait_fraction, &stats);
+                    let per_dt = PerDt::of(&cql, &batch);
+                    metrics.train_line(step, m, &per_dt, rate, wait_fraction, &stats);
                 }
                 if step.is_multiple_of(LOG_EVERY) {
                     info!(

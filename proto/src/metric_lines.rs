@@ -58,6 +58,14 @@ pub struct TrainRecord {
     /// Mean Q over the batch rows of each δt, keyed by the δt as written by
     /// Rust's `f32` display (`"0.02"`).
     pub mean_q_per_dt: BTreeMap<String, Option<f32>>,
+    /// Mean squared TD error (Q₁(s, a) − y)² of the batch rows of each δt,
+    /// from the update at `step` (empty for behaviour cloning and in older lines).
+    #[serde(default)]
+    pub td_error_per_dt: BTreeMap<String, Option<f32>>,
+    /// Mean |π(s) − a| over action dimensions (policy units, deterministic
+    /// policy against the data action) of the batch rows of each δt.
+    #[serde(default)]
+    pub policy_gap_per_dt: BTreeMap<String, Option<f32>>,
     /// Mean log π of the policy's sampled actions.
     pub mean_log_pi: Option<f32>,
     /// Updates per second since the last line.
@@ -314,6 +322,8 @@ mod tests {
             alpha: Some(1.0),
             mean_q: finite(f32::INFINITY),
             mean_q_per_dt: BTreeMap::from([("0.02".to_string(), Some(3.0)), ("0.01".to_string(), None)]),
+            td_error_per_dt: BTreeMap::from([("0.02".to_string(), Some(0.5))]),
+            policy_gap_per_dt: BTreeMap::from([("0.02".to_string(), Some(0.125))]),
             mean_log_pi: Some(-0.5),
             updates_per_second: 150.0,
             batch_wait_fraction: 0.01,

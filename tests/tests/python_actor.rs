@@ -103,6 +103,12 @@ impl PyActor {
 }
 
 #[test]
+fn episode_steps_hold_at_every_frame_skip_and_a_fixed_task_freezes_the_door() {
+    let out = run_python(&["tests/episode_length_and_task.py"]).expect("episode length and task variant");
+    assert_eq!(out.trim(), "ok");
+}
+
+#[test]
 fn generated_grpc_stubs_match_the_protos() {
     run_python(&["generate_stubs.py", "--check"]).expect("committed stubs are current");
 }

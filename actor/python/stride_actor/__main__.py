@@ -46,6 +46,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int)
     p.add_argument("--episodes", type=int, help="complete episodes to play (absent: until stopped)")
     p.add_argument("--episode-seconds", type=float, default=10.0, help="episode length in simulated seconds")
+    p.add_argument(
+        "--episode-steps",
+        type=int,
+        help="episode length in control steps, the same at every frame skip (replaces --episode-seconds)",
+    )
+    p.add_argument(
+        "--fixed-task",
+        type=int,
+        help="door-open: one door position for every episode, frozen by this seed (absent: one of 50 per episode)",
+    )
     p.add_argument("--policy", choices=["scripted", "random", "learned"], default="scripted")
     p.add_argument("--noise-std", type=float, default=0.0, help="Gaussian action noise of the scripted policy")
     p.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action per step")
@@ -82,9 +92,11 @@ def apply_config(args: argparse.Namespace) -> None:
     args.env_kwargs = py.get("env_kwargs") or "{}"
     args.noise_std = py.get("noise_std", 0.0)
     args.epsilon = py.get("epsilon", 0.0)
+    args.fixed_task = py.get("fixed_task")
     env = c.get("env", {})
-    if env.get("episode_steps") is not None:
-        raise EnvError("env.episode_steps: Python actors take episode_seconds (the same length at every frame skip)")
+    if env.get("episode_steps") is not None and env.get("episode_seconds") is not None:
+        raise EnvError("env: give `episode_seconds` or `episode_steps`, not both")
+    args.episode_steps = env.get("episode_steps")
     args.episode_seconds = env.get("episode_seconds") or 10.0
     args.episodes = c.get("episodes")
     args.total_steps = c.get("total_steps")
@@ -143,7 +155,7 @@ def main(argv=None) -> int:
         if args.env is None:
             raise EnvError("env: give --env or --config")
         env_kwargs = json.loads(args.env_kwargs)
-        probe = make_env(args.env, args.frame_skip, args.seed or 0, 1, env_kwargs)
+        probe = make_env(args.env, args.frame_skip, args.seed or 0, 1, env_kwargs, args.fixed_task)
         if args.describe:
             print(json.dumps({"env_id": probe.env_id, "dt": probe.dt, "obs_dim": probe.obs_dim, "act_dim": probe.act_dim}))
             return 0
@@ -155,8 +167,10 @@ def main(argv=None) -> int:
         publish_insert = args.replay and not args.no_publish and not args.service_prefix
         replay = Endpoint(args.replay, args.tls_ca) if publish_insert else None
         learner = Endpoint(args.learner, args.tls_ca) if args.learner and args.policy == "learned" else None
-        steps = episode_steps(args.episode_seconds, probe.dt)
-        env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs)
+        if args.episode_steps is not None and args.episode_steps < 1:
+            raise EnvError(f"env.episode_steps: must be >= 1, got {args.episode_steps}")
+        steps = args.episode_steps or episode_steps(args.episode_seconds, probe.dt)
+        env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs, args.fixed_task)
     except (EnvError, ValueError, KeyError) as e:
         log.error("%s", e)
         return 2
@@ -173,6 +187,7 @@ def main(argv=None) -> int:
         seed=args.seed,
         episodes=args.episodes,
         episode_seconds=args.episode_seconds,
+        episode_steps=args.episode_steps,
         policy=args.policy,
         noise_std=args.noise_std,
         epsilon=args.epsilon,

@@ -38,6 +38,9 @@ class ActorSettings:
     seed: int
     episodes: int | None
     episode_seconds: float
+    # Control steps per episode at every frame skip (the paper's door runs: 500);
+    # None: `episode_seconds` of simulated time.
+    episode_steps: int | None = None
     policy: str = "scripted"
     noise_std: float = 0.0
     epsilon: float = 0.0
@@ -118,7 +121,7 @@ def run_actor(settings: ActorSettings, env, behaviour, publisher, episodes_out=N
     publishing every step; returns the results (the last one incomplete if stopped
     mid-episode: its steps are published, without an episode end)."""
     stop = stop or threading.Event()
-    steps = episode_steps(settings.episode_seconds, env.dt)
+    steps = settings.episode_steps or episode_steps(settings.episode_seconds, env.dt)
     per_version = settings.episodes_per_version if settings.policy == "learned" else None
     played: dict[int, int] = {}
     sequence = 0

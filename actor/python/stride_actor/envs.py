@@ -103,14 +103,17 @@ class ActorEnv:
 
 
 class DoorOpenEnv:
-    """``door-open-v3`` through ``metaworld.MT1``, one of its 50 tasks per episode."""
+    """``door-open-v3`` through ``metaworld.MT1``: one of its 50 tasks per episode, or
+    with ``fixed_task`` one task for every episode (MT1 built with that seed, its first
+    task: the same door position for every actor and evaluator given the same value)."""
 
     NAME = "door-open-v3"
 
-    def __init__(self, seed: int, max_steps: int):
+    def __init__(self, seed: int, max_steps: int, fixed_task: int | None = None):
         import metaworld
 
-        self._mt1 = metaworld.MT1(self.NAME, seed=seed)
+        self._fixed = fixed_task is not None
+        self._mt1 = metaworld.MT1(self.NAME, seed=fixed_task if self._fixed else seed)
         self._env = self._mt1.train_classes[self.NAME]()
         self._env.set_task(self._mt1.train_tasks[0])
         self._env.max_path_length = max_steps
@@ -124,7 +127,8 @@ class DoorOpenEnv:
         return self._env
 
     def reset(self, seed: int | None = None):
-        self.task_index = int(self._rng.integers(len(self._mt1.train_tasks)))
+        if not self._fixed:
+            self.task_index = int(self._rng.integers(len(self._mt1.train_tasks)))
         self._env.set_task(self._mt1.train_tasks[self.task_index])
         if seed is not None:
             self._env.seed(seed)
@@ -134,12 +138,21 @@ class DoorOpenEnv:
         return self._env.step(action)
 
 
-def make_env(name: str, frame_skip: int, seed: int, episode_steps: int, kwargs: dict | None = None) -> ActorEnv:
+def make_env(
+    name: str,
+    frame_skip: int,
+    seed: int,
+    episode_steps: int,
+    kwargs: dict | None = None,
+    fixed_task: int | None = None,
+) -> ActorEnv:
     """``door-open``, ``kitchen`` or any registered Gymnasium id (``kwargs`` go to
-    ``gymnasium.make``)."""
+    ``gymnasium.make``); ``fixed_task`` freezes door-open's task variant."""
     kwargs = dict(kwargs or {})
     if name in ("door-open", "door-open-v3"):
-        return ActorEnv("door-open", DoorOpenEnv(seed, episode_steps), frame_skip)
+        return ActorEnv("door-open", DoorOpenEnv(seed, episode_steps, fixed_task), frame_skip)
+    if fixed_task is not None:
+        raise EnvError(f"python.fixed_task: only door-open has task variants, not {name!r}")
     import gymnasium as gym
 
     if name in ("kitchen", "FrankaKitchen-v1"):

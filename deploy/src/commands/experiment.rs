@@ -6,7 +6,7 @@ use crate::output::emit;
 
 /// Runs or resumes the experiment.
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
-    let mut spec = ExperimentSpec::load(&args.spec)?;
+    let mut spec = ExperimentSpec::load_with(&args.spec, &args.sets)?;
     if let Some(dir) = args.dir {
         spec.dir = dir;
     }

@@ -10,13 +10,15 @@ use crate::shutdown;
 
 /// Reads a learner config (or defaults) and applies the overrides.
 pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
-    let mut config: LearnerConfig = match &args.config {
-        Some(path) => {
-            toml::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
-                .with_context(|| format!("parsing learner config {}", path.display()))?
-        }
-        None => LearnerConfig::default(),
+    let text = match &args.config {
+        Some(path) => std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?,
+        None => String::new(),
     };
+    let what = args
+        .config
+        .as_ref()
+        .map_or_else(|| "the learner config".to_owned(), |p| format!("learner config {}", p.display()));
+    let mut config: LearnerConfig = crate::overrides::parse_with(&text, &args.sets, &what)?;
     if !args.replay.is_empty() {
         config.replay = args.replay.clone();
     }

@@ -52,6 +52,7 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
         evaluation: EvaluationConfig::default(),
         dataset: Vec::new(),
         online: false,
+        online_actor: Default::default(),
         sharding: crate::run_config::ShardingConfig::default(),
     };
     config.validate()?;

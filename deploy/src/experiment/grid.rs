@@ -47,8 +47,9 @@ impl Unit {
 pub fn units(spec: &ExperimentSpec) -> Vec<Unit> {
     let dts = spec.dts();
     let mut out = Vec::new();
-    for seed in 0..spec.seeds {
-        for &method in &spec.methods {
+    let most = spec.methods.iter().map(|&m| spec.seeds_of(m)).max().unwrap_or(0);
+    for seed in 0..most {
+        for &method in spec.methods.iter().filter(|&&m| seed < spec.seeds_of(m)) {
             if method == Method::Individual {
                 for &dt in &dts {
                     out.push(Unit { method, seed, dt_filter: Some(dt), eval_dts: vec![dt] });
@@ -76,8 +77,8 @@ pub struct UnitRecord {
     pub updates: u64,
     /// Updates between evaluations.
     pub eval_every: u64,
-    /// Episode length of the evaluations.
-    pub episode_seconds: f64,
+    /// Episode length of the evaluations in seconds (absent when counted in steps).
+    pub episode_seconds: Option<f64>,
     /// True once training and the last evaluation finished.
     pub complete: bool,
     /// Wall-clock seconds the unit took.
@@ -117,5 +118,29 @@ mod tests {
         assert_eq!(individual[2].name(), "individual-s0-dt0.005");
         let names: std::collections::HashSet<_> = grid.iter().map(Unit::name).collect();
         assert_eq!(names.len(), grid.len(), "unit directories are distinct");
+    }
+
+    #[test]
+    fn seeds_by_method_sets_each_methods_seeds() {
+        let mut spec = ExperimentSpec::load("pendulum").expect("pendulum");
+        spec.methods.push(Method::Bc);
+        spec.seeds_by_method = [(Method::MaxN, 3), (Method::Individual, 3), (Method::Bc, 2)].into();
+        spec.validate().expect("valid");
+        let grid = units(&spec);
+        let count = |m: Method| grid.iter().filter(|u| u.method == m).count();
+        assert_eq!(
+            [
+                count(Method::Naive),
+                count(Method::Adaptive),
+                count(Method::MaxN),
+                count(Method::Individual),
+                count(Method::Bc)
+            ],
+            [5, 5, 3, 9, 2]
+        );
+        assert_eq!(grid[0].method, Method::Naive, "seed-major: seed 0 of every method first");
+        spec.seeds_by_method.insert(Method::Naive, 0);
+        let message = spec.validate().expect_err("0 seeds").to_string();
+        assert!(message.contains("seeds_by_method.naive: must be > 0"), "{message}");
     }
 }

@@ -28,8 +28,8 @@ pub const DOOR_OPEN: &str = include_str!("../../configs/experiments/door-open.to
 /// Door-open at the paper's scale.
 pub const DOOR_OPEN_PAPER: &str = include_str!("../../configs/experiments/door-open-paper.toml");
 
-/// How one learner trains; every method is δt-conditioned except individual
-/// training, whose learners each see one δt.
+/// How one learner trains; every method is δt-conditioned (where the spec's
+/// learner is) except individual training, whose learners each see one δt.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
@@ -41,6 +41,8 @@ pub enum Method {
     MaxN,
     /// One learner per δt on that δt's data alone (one-step).
     Individual,
+    /// Behaviour cloning on the mixed data: the floor every CQL method must clear.
+    Bc,
 }
 
 impl Method {
@@ -51,13 +53,14 @@ impl Method {
             Self::Adaptive => "adaptive",
             Self::MaxN => "max_n",
             Self::Individual => "individual",
+            Self::Bc => "bc",
         }
     }
 
     /// The replay's sample mode for this method.
     pub fn sample_mode(self) -> &'static str {
         match self {
-            Self::Naive | Self::Individual => "one_step",
+            Self::Naive | Self::Individual | Self::Bc => "one_step",
             Self::Adaptive => "adaptive",
             Self::MaxN => "max_n",
         }
@@ -82,6 +85,10 @@ pub struct ExperimentSpec {
     pub methods: Vec<Method>,
     /// Seeds per method (0, 1, …).
     pub seeds: u64,
+    /// Methods with another number of seeds, e.g. `{ max_n = 3, individual = 3 }`
+    /// (the paper: 5 for naive and adaptive, 3 for max-N and individual).
+    #[serde(default)]
+    pub seeds_by_method: std::collections::BTreeMap<Method, u64>,
     /// Updates per learner, the same for every method.
     pub updates: u64,
     /// A policy version, and an evaluation, every this many updates.
@@ -106,6 +113,11 @@ pub struct ExperimentSpec {
 impl ExperimentSpec {
     /// `pendulum`, `pendulum-paper`, or a TOML file.
     pub fn load(name_or_path: &str) -> anyhow::Result<Self> {
+        Self::load_with(name_or_path, &[])
+    }
+
+    /// A built-in name or a file, with `--set key=value` overrides, validated.
+    pub fn load_with(name_or_path: &str, sets: &[String]) -> anyhow::Result<Self> {
         let text = match name_or_path {
             "pendulum" => PENDULUM.to_owned(),
             "pendulum-paper" => PENDULUM_PAPER.to_owned(),
@@ -117,7 +129,7 @@ impl ExperimentSpec {
                 )
             })?,
         };
-        let spec: Self = toml::from_str(&text).with_context(|| format!("parsing experiment spec {name_or_path}"))?;
+        let spec: Self = crate::overrides::parse_with(&text, sets, &format!("experiment spec {name_or_path}"))?;
         spec.validate().with_context(|| format!("validating experiment spec {name_or_path}"))?;
         Ok(spec)
     }
@@ -140,6 +152,14 @@ impl ExperimentSpec {
         }
         if self.seeds == 0 {
             problems.push("seeds: must be > 0".to_owned());
+        }
+        for (method, &seeds) in &self.seeds_by_method {
+            if seeds == 0 {
+                problems.push(format!("seeds_by_method.{}: must be > 0", method.name()));
+            }
+            if !self.methods.contains(method) {
+                problems.push(format!("seeds_by_method.{}: not one of the spec's methods", method.name()));
+            }
         }
         if self.updates == 0 {
             problems.push("updates: must be > 0".to_owned());
@@ -170,6 +190,11 @@ impl ExperimentSpec {
         Ok(())
     }
 
+    /// Seeds of `method`.
+    pub fn seeds_of(&self, method: Method) -> u64 {
+        self.seeds_by_method.get(&method).copied().unwrap_or(self.seeds)
+    }
+
     /// The distinct δts of the dataset, coarsest first.
     pub fn dts(&self) -> Vec<f64> {
         crate::run_config::distinct_dts(&self.dataset.actors)
@@ -181,9 +206,15 @@ impl ExperimentSpec {
         self.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12)
     }
 
-    /// Episode length of the dataset (and of every evaluation).
-    pub fn episode_seconds(&self) -> f64 {
-        self.dataset.actors[0].env.episode_seconds.unwrap_or(stride_actor::config::DEFAULT_EPISODE_SECONDS)
+    /// Episode length in seconds of the dataset (and of every evaluation);
+    /// `None` when episodes are counted in steps (`env.episode_steps`: the
+    /// same steps at every δt, so seconds differ per δt).
+    pub fn episode_seconds(&self) -> Option<f64> {
+        let env = &self.dataset.actors[0].env;
+        match env.episode_length() {
+            stride_actor::EpisodeLength::Seconds(seconds) => Some(seconds),
+            stride_actor::EpisodeLength::Steps(_) => None,
+        }
     }
 
     /// The dataset is the built-in Rust pendulum (Q-grid figures apply).

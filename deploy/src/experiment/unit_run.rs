@@ -53,6 +53,10 @@ pub fn learner_config(ctx: &UnitContext<'_>, unit: &Unit, dir: &Path) -> stride_
     learner.sampler.dt_filter = unit.dt_filter.into_iter().collect();
     // One δt alone needs no δt feature (it would be constant).
     learner.dt_conditioning = spec.learner.dt_conditioning && unit.method != Method::Individual;
+    if unit.method == Method::Bc {
+        learner.objective = stride_learner::config::Objective::Bc;
+        learner.bc_warmup_updates = 0;
+    }
     learner.seed = unit.seed;
     learner.updates = spec.updates;
     learner.publish_every = spec.eval_every;

@@ -69,6 +69,7 @@ fn rows_per_second(tables: &[std::path::PathBuf], k: usize, seconds: f64) -> any
         let plan = shards::plan(&config, &infos)?;
         let context = FeedContext {
             action_scale: config.action_scale,
+            reward_transform: stride_learner::batch_decode::RewardTransform::IDENTITY,
             feature: Some(DtFeature::new(&plan.dts)),
             addresses: config.replay.clone(),
             shard_timeout: Duration::from_secs(10),

@@ -94,11 +94,7 @@ pub fn q_per_dt(experiment: &Experiment, method: &str) -> BTreeMap<Dt, Curve> {
 
 /// One per-δt series of the learner's train lines (`pick`: mean Q, TD error,
 /// policy gap) over training for `method`, mean ± CI over seeds.
-pub fn train_series_per_dt(
-    experiment: &Experiment,
-    method: &str,
-    pick: crate::run::PickSeries,
-) -> BTreeMap<Dt, Curve> {
+pub fn train_series_per_dt(experiment: &Experiment, method: &str, pick: crate::run::PickSeries) -> BTreeMap<Dt, Curve> {
     let mut per_dt: BTreeMap<Dt, BTreeMap<u64, SeedSeries>> = BTreeMap::new();
     for unit in curve_units(experiment, method) {
         for (dt, series) in pick(&unit.data) {

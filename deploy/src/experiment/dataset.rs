@@ -1,7 +1,8 @@
 //! The data every run of an experiment shares: the behaviour dataset, recorded
 //! once to MCAP through the real replay and actors (`stride run` without a
-//! learner), and reference returns of the noise-free scripted controller and of
-//! uniform random torques at each δt.
+//! learner, or with `dataset.online` one `stride run --online` per δt whose
+//! agent learns from scratch), and reference returns of the noise-free
+//! scripted controller and of uniform random actions at each δt.
 //!
 //! Both are skipped when a previous invocation finished them (`dataset/` has
 //! `summary.txt`, `reference.json` exists).
@@ -25,9 +26,10 @@ use crate::output::emit;
 use crate::run_config::{EvaluationConfig, RunConfig};
 use crate::run_loop as run;
 
-/// The MCAP glob of the experiment's dataset.
+/// The MCAP glob of the experiment's dataset (online agents record one
+/// folder each under `data/`).
 pub fn dataset_glob(dir: &Path) -> String {
-    dir.join("dataset").join("data").join("*.mcap").display().to_string()
+    dir.join("dataset").join("data").join("**").join("*.mcap").display().to_string()
 }
 
 /// Records the dataset unless a finished one is there; returns the glob.
@@ -44,7 +46,7 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     }
     let mut replay = spec.replay.clone();
     replay.record = Some(stride_replay::config::RecordConfig { dir: PathBuf::from("data"), ..Default::default() });
-    let config = RunConfig {
+    let base = RunConfig {
         run_dir: run_dir.clone(),
         replay,
         actors: spec.dataset.actors.clone(),
@@ -55,14 +57,90 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
         online_actor: Default::default(),
         sharding: crate::run_config::ShardingConfig::default(),
     };
-    config.validate()?;
-    info!(dir = %run_dir.display(), "recording the behaviour dataset");
-    run::execute(config)?;
+    match &spec.dataset.online {
+        None => {
+            base.validate()?;
+            info!(dir = %run_dir.display(), "recording the behaviour dataset");
+            run::execute(base)?;
+        }
+        Some(agent) => {
+            for actor in &spec.dataset.actors {
+                record_online_agent(&base, agent, actor)?;
+            }
+        }
+    }
     let (store, stats, rejected) = inspect::load(std::slice::from_ref(&glob), false)?;
     let report = inspect::report(&store, &stats, rejected);
     emit(&format!("\ndataset (stride inspect '{glob}'):\n{report}"))?;
     std::fs::write(&summary, &report).with_context(|| format!("writing {}", summary.display()))?;
     Ok(glob)
+}
+
+/// One online agent at `actor`'s δt: `actor`'s episodes as warm-up, then
+/// the agent's own actor as fast as `samples_per_insert` lets it; its whole
+/// replay is recorded to `dataset/data/actor-<id>/`, and every episode it
+/// played (warm-up and online) to `dataset/behaviour-<id>.jsonl`.
+fn record_online_agent(
+    base: &RunConfig,
+    agent: &crate::experiment::spec::OnlineAgentSpec,
+    actor: &stride_actor::ActorConfig,
+) -> anyhow::Result<()> {
+    let id = actor.actor_id;
+    let mut config = base.clone();
+    config.run_dir = base.run_dir.join(format!("agent-{id}"));
+    let record = base.run_dir.join("data").join(format!("actor-{id}"));
+    config.replay.record = Some(stride_replay::config::RecordConfig { dir: record, ..Default::default() });
+    // The agent keeps its whole replay (the experiment's `capacity_per_table`
+    // may keep only the tail of it for the offline learners).
+    config.replay.capacity_per_table = stride_replay::ReplayConfig::default().capacity_per_table;
+    let warmup = actor.episodes.unwrap_or(0) * actor_steps_per_episode(actor);
+    // The agent trains once its warm-up is in, then one batch per
+    // `samples_per_insert` rows inserted (a thousand transitions of slack).
+    config.replay.min_size = warmup.max(agent.learner.batch_size.into());
+    config.replay.rate_limit = Some(stride_replay::config::RateLimitConfig {
+        samples_per_insert: agent.samples_per_insert,
+        error_buffer: 1000.0 * agent.samples_per_insert,
+    });
+    config.actors = vec![actor.clone()];
+    let mut learner = agent.learner.clone();
+    learner.seed = actor.seed;
+    learner.checkpoint_every = learner.updates;
+    config.learner = Some(learner);
+    config.online = true;
+    config.online_actor = crate::run_config::OnlineActorConfig { realtime: false };
+    config.evaluation = EvaluationConfig { episodes: agent.eval_episodes };
+    config.validate()?;
+    info!(dir = %config.run_dir.display(), actor = id, "training an online agent; its replay is the dataset");
+    run::execute(config.clone())?;
+    let mut lines = String::new();
+    for name in [format!("behaviour-{id}.jsonl"), format!("online-{id}.jsonl")] {
+        let path = config.run_dir.join(&name);
+        lines.push_str(&std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?);
+    }
+    let out = base.run_dir.join(format!("behaviour-{id}.jsonl"));
+    std::fs::write(&out, lines).with_context(|| format!("writing {}", out.display()))
+}
+
+/// The newest episodes of `records` (in play order) that fit `capacity`
+/// transitions: what a replay table keeps when it evicts the oldest whole
+/// episodes, so the behaviour reference describes the data the learners see.
+fn kept_tail(records: Vec<EpisodeRecord>, capacity: u64) -> Vec<EpisodeRecord> {
+    let mut total = 0u64;
+    let keep = records
+        .iter()
+        .rev()
+        .take_while(|e| {
+            total += e.steps;
+            total <= capacity
+        })
+        .count();
+    let skip = records.len() - keep;
+    records.into_iter().skip(skip).collect()
+}
+
+/// Steps of one of `actor`'s episodes (its δt must be resolved).
+fn actor_steps_per_episode(actor: &stride_actor::ActorConfig) -> u64 {
+    stride_actor::TimeLimit::new(actor.env.episode_length(), actor.env.dt).map_or(0, |t| t.max_steps())
 }
 
 /// The values a reference keeps of each episode: its return, or for tasks
@@ -102,7 +180,10 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
         // The collectors' own episode lines carry max success (the dataset does not).
         for actor in &spec.dataset.actors {
             let lines = dir.join("dataset").join(format!("behaviour-{}.jsonl", actor.actor_id));
-            let records = crate::launch::episode_records(&lines)?;
+            let mut records = crate::launch::episode_records(&lines)?;
+            if spec.dataset.online.is_some() {
+                records = kept_tail(records, spec.replay.capacity_per_table);
+            }
             behaviour.entry(actor.env.dt.to_string()).or_default().extend(scores(&records, true));
         }
     } else {
@@ -116,7 +197,8 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     let (mut scripted, mut random) = (BTreeMap::new(), BTreeMap::new());
     for dt in spec.dts() {
         let Some(actor) = spec.actor_at(dt) else { continue };
-        let clean = PolicyConfig { noise: Default::default(), ..actor.policy.clone() };
+        // The task's own scripted controller, whatever the dataset actors played.
+        let clean = PolicyConfig { kind: PolicyKind::Scripted, noise: Default::default(), ..actor.policy.clone() };
         let uniform = PolicyConfig { kind: PolicyKind::Random, ..PolicyConfig::default() };
         let n = spec.reference_episodes;
         // A Python task's noise lives in its `python` table: the expert as is.

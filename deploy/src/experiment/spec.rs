@@ -23,8 +23,11 @@ pub const PENDULUM: &str = include_str!("../../configs/experiments/pendulum.toml
 /// The paper's scale (256-256, 500 k updates, 5 seeds): for bigger machines.
 pub const PENDULUM_PAPER: &str = include_str!("../../configs/experiments/pendulum-paper.toml");
 /// Meta-World door-open at frame skips 1 / 2 / 5 / 10 through Python actors,
+/// the paper's settings and kind of data (an online agent per frame skip),
 /// sized for two cores.
 pub const DOOR_OPEN: &str = include_str!("../../configs/experiments/door-open.toml");
+/// Door-open on noisy scripted data (the second data source).
+pub const DOOR_OPEN_SCRIPTED: &str = include_str!("../../configs/experiments/door-open-scripted.toml");
 /// Door-open at the paper's scale.
 pub const DOOR_OPEN_PAPER: &str = include_str!("../../configs/experiments/door-open-paper.toml");
 
@@ -72,7 +75,36 @@ impl Method {
 #[serde(deny_unknown_fields)]
 pub struct DatasetSpec {
     /// The collection actors (their `episodes` budgets set the dataset size).
+    /// With `online`, each plays its `episodes` as the agent's warm-up and
+    /// then follows its own agent; they also define each δt's environment
+    /// for the evaluators and reference policies.
     pub actors: Vec<ActorConfig>,
+    /// The paper's kind of data: per actor (δt), an online agent trained alone
+    /// from scratch whose whole replay is the dataset, from random to good
+    /// behaviour (the paper's SAC / DAU replay buffers).
+    #[serde(default)]
+    pub online: Option<OnlineAgentSpec>,
+}
+
+/// One online agent per δt (`stride run --online` with one actor, the
+/// learner's policy followed as fast as the replay's rate limit allows).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineAgentSpec {
+    /// The agent's learner: SAC with `cql_weight = 0`; `updates` sets the
+    /// agent's training (and with `samples_per_insert`, its environment steps).
+    pub learner: LearnerConfig,
+    /// Sampled rows per inserted transition: `batch_size` for one update per
+    /// environment step.
+    pub samples_per_insert: f64,
+    /// Deterministic evaluation episodes per policy version during the run
+    /// (they say what success the agent reached; not in the dataset).
+    #[serde(default = "default_agent_eval_episodes")]
+    pub eval_episodes: u64,
+}
+
+fn default_agent_eval_episodes() -> u64 {
+    2
 }
 
 /// Everything one experiment needs.
@@ -122,10 +154,11 @@ impl ExperimentSpec {
             "pendulum" => PENDULUM.to_owned(),
             "pendulum-paper" => PENDULUM_PAPER.to_owned(),
             "door-open" => DOOR_OPEN.to_owned(),
+            "door-open-scripted" => DOOR_OPEN_SCRIPTED.to_owned(),
             "door-open-paper" => DOOR_OPEN_PAPER.to_owned(),
             path => std::fs::read_to_string(Path::new(path)).with_context(|| {
                 format!(
-                    "reading experiment spec {path} (built in: pendulum, pendulum-paper, door-open, door-open-paper)"
+                    "reading experiment spec {path} (built in: pendulum, pendulum-paper, door-open, door-open-scripted, door-open-paper)"
                 )
             })?,
         };
@@ -183,6 +216,17 @@ impl ExperimentSpec {
         }
         if let Err(p) = self.learner.validate() {
             problems.extend(p.into_iter().map(|p| format!("learner.{p}")));
+        }
+        if let Some(online) = &self.dataset.online {
+            if let Err(p) = online.learner.validate() {
+                problems.extend(p.into_iter().map(|p| format!("dataset.online.learner.{p}")));
+            }
+            if !(online.samples_per_insert.is_finite() && online.samples_per_insert > 0.0) {
+                problems.push("dataset.online.samples_per_insert: must be finite and > 0".to_owned());
+            }
+            if online.eval_episodes == 0 {
+                problems.push("dataset.online.eval_episodes: must be > 0".to_owned());
+            }
         }
         if !problems.is_empty() {
             bail!("{}", problems.join("; "));
@@ -243,6 +287,17 @@ mod tests {
         let paper = ExperimentSpec::load("pendulum-paper").expect("paper");
         assert_eq!(paper.learner.hidden, vec![256, 256]);
         assert_eq!(paper.updates, 500_000);
+        for name in ["door-open", "door-open-scripted", "door-open-paper"] {
+            let spec = ExperimentSpec::load(name).expect(name);
+            assert_eq!(spec.dataset.actors.len(), 4, "{name}: frame skips 10 / 5 / 2 / 1");
+            assert!(!spec.learner.dt_conditioning, "{name}: the paper's door runs are not δt-conditioned");
+        }
+        let door = ExperimentSpec::load("door-open").expect("door-open");
+        assert_eq!(door.learner.policy_lr, 3e-5, "the paper's policy learning rate");
+        assert_eq!(door.learner.sampler.discount_scaling, stride_learner::config::DiscountScaling::Constant);
+        assert_eq!((door.seeds_of(Method::Naive), door.seeds_of(Method::MaxN)), (5, 3), "the paper's seeds");
+        assert!(door.dataset.online.is_some(), "the paper's kind of data: online agents");
+        assert_eq!(door.dataset.actors[0].env.episode_steps, Some(500));
     }
 
     #[test]

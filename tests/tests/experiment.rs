@@ -3,7 +3,9 @@
 //! the replay and push versions to evaluators, and the results table and every
 //! figure are written; a rerun reuses everything; `stride plot` redraws the
 //! figures from the JSONL metrics alone; no iceoryx2 service is left behind;
-//! an evaluator killed mid-grid stops the experiment with its name.
+//! an evaluator killed mid-grid stops the experiment with its name; a dataset
+//! of online agents (one per δt, learning from scratch) is recorded whole and
+//! served trimmed to its tail, with behaviour cloning and `--set` on the grid.
 
 use std::time::Duration;
 
@@ -127,6 +129,70 @@ fn a_tiny_experiment_produces_the_table_and_every_figure_and_resumes() -> anyhow
         let left = services_with_prefix(&prefix);
         assert!(left.is_empty(), "iceoryx2 services left behind: {left:?}");
     }
+    Ok(())
+}
+
+#[test]
+fn online_agents_make_the_dataset_and_bc_is_the_floor() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path().join("exp");
+    let actor = |id: u32, dt: f64| {
+        format!(
+            "[[dataset.actors]]\nactor_id = {id}\nseed = {}\nepisodes = 1\n[dataset.actors.env]\nname = \"pendulum\"\n\
+             dt = {dt}\nepisode_steps = 100\n[dataset.actors.policy]\nkind = \"random\"\n\n",
+            40 + id
+        )
+    };
+    // Each agent: 1 random episode (100 steps), then 400 SAC updates of 32 rows at
+    // one update per inserted transition; the learners see the last 300 transitions.
+    let spec = format!(
+        "dir = \"{}\"\nmethods = [\"naive\", \"bc\"]\nseeds = 1\nupdates = 1000\neval_every = 100\n\
+         eval_episodes = 1\nslots = 2\nreference_episodes = 1\n\n[replay]\nlisten = \"127.0.0.1:0\"\nmin_size = 64\n\
+         capacity_per_table = 300\n\n[learner]\nhidden = [16, 16]\nbatch_size = 64\nmetrics_every = 50\n\n\
+         [dataset.online]\nsamples_per_insert = 32.0\neval_episodes = 1\n\n[dataset.online.learner]\nhidden = [16, 16]\n\
+         batch_size = 32\nupdates = 400\npublish_every = 100\ncql_weight = 0.0\n\n{}{}",
+        exp.display(),
+        actor(0, 0.02),
+        actor(1, 0.01)
+    );
+    let file = tmp.path().join("online.toml");
+    std::fs::write(&file, spec)?;
+    let args = ["experiment", file.to_str().unwrap(), "--set", "updates=200", "--set", "learner.policy_lr=1e-3"];
+    let mut run = ChildGuard::spawn("experiment", &args, &tmp.path().join("online.log"))?;
+    let status = run.wait(Duration::from_secs(500))?;
+    let log = run.log();
+    assert!(status.success(), "{log}");
+
+    let data = exp.join("dataset");
+    for id in [0, 1] {
+        let recorded = std::fs::read_dir(data.join("data").join(format!("actor-{id}")))?
+            .filter_map(|e| e.ok())
+            .any(|e| e.path().extension().is_some_and(|x| x == "mcap"));
+        assert!(recorded, "agent {id}'s replay recorded");
+        // Its behaviour lines: the random warm-up, then episodes of its own versions.
+        let lines = std::fs::read_to_string(data.join(format!("behaviour-{id}.jsonl")))?;
+        let episodes: Vec<serde_json::Value> = lines.lines().map(serde_json::from_str).collect::<Result<_, _>>()?;
+        assert!(episodes.len() >= 4, "agent {id}: {} episodes", episodes.len());
+        assert!(episodes[0]["policy_version"].is_null(), "agent {id}: warm-up first");
+        assert!(episodes.iter().any(|e| e["policy_version"].as_u64() > Some(0)), "agent {id} followed its learner");
+    }
+    // The whole replays are the dataset (400 updates × 32 rows / 32 per insert ≈ 400
+    // transitions after the warm-up, give or take the limiter's slack).
+    let summary = std::fs::read_to_string(data.join("summary.txt"))?;
+    assert!(summary.contains("dt_0.02") && summary.contains("dt_0.01"), "{summary}");
+    // `--set` reached the grid; BC trained no critic and reports the policy gap.
+    let unit: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(exp.join("runs").join("bc-s0").join("unit.json"))?)?;
+    assert_eq!((unit["complete"].as_bool(), unit["updates"].as_u64()), (Some(true), Some(200)));
+    let metrics = std::fs::read_to_string(exp.join("runs").join("bc-s0").join("learner-metrics.jsonl"))?;
+    let last: serde_json::Value = serde_json::from_str(metrics.lines().last().expect("a train line"))?;
+    assert_eq!(last["mean_q_per_dt"], serde_json::json!({}), "{last}");
+    assert!(last["policy_gap_per_dt"]["0.01"].as_f64().is_some_and(f64::is_finite), "{last}");
+    let naive = std::fs::read_to_string(exp.join("runs").join("naive-s0").join("learner-metrics.jsonl"))?;
+    let last: serde_json::Value = serde_json::from_str(naive.lines().last().expect("a train line"))?;
+    assert!(last["td_error_per_dt"]["0.02"].as_f64().is_some_and(f64::is_finite), "{last}");
+    let results = stride_analysis::analyse_experiment(&exp)?;
+    assert!(results.method("bc").is_some() && results.method("naive").is_some());
     Ok(())
 }
 

@@ -41,7 +41,9 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
         info!(dataset = %glob, "dataset already recorded; reusing it");
         return Ok(glob);
     }
-    if run_dir.exists() {
+    // An interrupted recording starts again, except online agents that
+    // finished (each takes minutes): `record_online_agent` keeps those.
+    if run_dir.exists() && spec.dataset.online.is_none() {
         std::fs::remove_dir_all(&run_dir).with_context(|| format!("clearing {}", run_dir.display()))?;
     }
     let mut replay = spec.replay.clone();
@@ -88,7 +90,19 @@ fn record_online_agent(
     let id = actor.actor_id;
     let mut config = base.clone();
     config.run_dir = base.run_dir.join(format!("agent-{id}"));
-    let record = base.run_dir.join("data").join(format!("actor-{id}"));
+    let out = base.run_dir.join(format!("behaviour-{id}.jsonl"));
+    // Absolute: the run roots a relative record dir in its own run dir.
+    let record = std::path::absolute(base.run_dir.join("data").join(format!("actor-{id}")))
+        .context("the dataset's directory")?;
+    if out.exists() && record.is_dir() {
+        info!(actor = id, dir = %record.display(), "online agent already recorded; reusing it");
+        return Ok(());
+    }
+    for dir in [&config.run_dir, &record] {
+        if dir.exists() {
+            std::fs::remove_dir_all(dir).with_context(|| format!("clearing the unfinished agent {}", dir.display()))?;
+        }
+    }
     config.replay.record = Some(stride_replay::config::RecordConfig { dir: record, ..Default::default() });
     // The agent keeps its whole replay (the experiment's `capacity_per_table`
     // may keep only the tail of it for the offline learners).
@@ -97,9 +111,12 @@ fn record_online_agent(
     // The agent trains once its warm-up is in, then one batch per
     // `samples_per_insert` rows inserted (a thousand transitions of slack).
     config.replay.min_size = warmup.max(agent.learner.batch_size.into());
+    // Only the agent samples this replay: its batch is the largest request, and
+    // the limiter's slack must hold one (the replay checks it).
+    config.replay.max_batch_size = agent.learner.batch_size;
     config.replay.rate_limit = Some(stride_replay::config::RateLimitConfig {
         samples_per_insert: agent.samples_per_insert,
-        error_buffer: 1000.0 * agent.samples_per_insert,
+        error_buffer: (1000.0 * agent.samples_per_insert).max(f64::from(agent.learner.batch_size)),
     });
     config.actors = vec![actor.clone()];
     let mut learner = agent.learner.clone();
@@ -117,16 +134,19 @@ fn record_online_agent(
         let path = config.run_dir.join(&name);
         lines.push_str(&std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?);
     }
-    let out = base.run_dir.join(format!("behaviour-{id}.jsonl"));
-    std::fs::write(&out, lines).with_context(|| format!("writing {}", out.display()))
+    // Written last, whole or not at all: its presence marks the agent finished.
+    let tmp = out.with_extension("jsonl.tmp");
+    std::fs::write(&tmp, lines).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &out).with_context(|| format!("writing {}", out.display()))
 }
 
 /// The newest episodes of `records` (in play order) that fit `capacity`
 /// transitions: what a replay table keeps when it evicts the oldest whole
-/// episodes, so the behaviour reference describes the data the learners see.
+/// episodes (always the newest one, however long), so the behaviour
+/// reference describes the data the learners see.
 fn kept_tail(records: Vec<EpisodeRecord>, capacity: u64) -> Vec<EpisodeRecord> {
     let mut total = 0u64;
-    let keep = records
+    let within = records
         .iter()
         .rev()
         .take_while(|e| {
@@ -134,6 +154,7 @@ fn kept_tail(records: Vec<EpisodeRecord>, capacity: u64) -> Vec<EpisodeRecord> {
             total <= capacity
         })
         .count();
+    let keep = within.max(records.len().min(1));
     let skip = records.len() - keep;
     records.into_iter().skip(skip).collect()
 }
@@ -222,4 +243,35 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     std::fs::write(&path, serde_json::to_string_pretty(&reference)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(episode: u64, steps: u64) -> EpisodeRecord {
+        EpisodeRecord {
+            actor_id: 0,
+            dt: 0.025,
+            episode,
+            episode_return: episode as f64,
+            steps,
+            policy_version: None,
+            policy_step: None,
+            time: 0.0,
+            success: None,
+            max_success: None,
+        }
+    }
+
+    #[test]
+    fn the_reference_keeps_the_episodes_a_table_of_that_capacity_keeps() {
+        let records: Vec<_> = (0..6).map(|e| episode(e, 500)).collect();
+        let kept: Vec<u64> = kept_tail(records.clone(), 1000).iter().map(|e| e.episode).collect();
+        assert_eq!(kept, [4, 5], "the newest whole episodes within 1000 transitions");
+        assert_eq!(kept_tail(records.clone(), 1499).len(), 2);
+        assert_eq!(kept_tail(records.clone(), 1_000_000).len(), 6);
+        assert_eq!(kept_tail(records, 100).len(), 1, "the newest episode stays, however long");
+        assert!(kept_tail(Vec::new(), 100).is_empty());
+    }
 }

@@ -21,7 +21,13 @@ class Sink:
 def episode_lengths(frame_skip: int, steps: int) -> list[int]:
     env = make_env("door-open", frame_skip, 3, steps)
     settings = ActorSettings(
-        actor_id=0, env="door-open", frame_skip=frame_skip, seed=3, episodes=2, episode_seconds=99.0, episode_steps=steps
+        actor_id=0,
+        env="door-open",
+        frame_skip=frame_skip,
+        seed=3,
+        episodes=2,
+        episode_seconds=99.0,
+        episode_steps=steps,
     )
     behaviour = make_behaviour("random", env, np.random.default_rng(0), 0.0, 0.0, None, False)
     results = run_actor(settings, env, behaviour, Sink(), stop=threading.Event())

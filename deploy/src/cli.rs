@@ -104,6 +104,10 @@ pub struct RunArgs {
     /// (with their configured noise) and keep adding data.
     #[arg(long)]
     pub online: bool,
+    /// Set any field of the config, e.g. `--set learner.policy_lr=3e-5` or
+    /// `--set learner.objective=bc` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
 }
 
 /// `stride replay`.

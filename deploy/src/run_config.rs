@@ -163,12 +163,17 @@ fn default_run_dir() -> PathBuf {
 impl RunConfig {
     /// Parses `path`, or the embedded default when `None`, and validates it.
     pub fn load(path: Option<&Path>) -> anyhow::Result<Self> {
+        Self::load_with(path, &[])
+    }
+
+    /// [`Self::load`] with `--set key=value` overrides applied before validation.
+    pub fn load_with(path: Option<&Path>, sets: &[String]) -> anyhow::Result<Self> {
         let text = match path {
             Some(p) => std::fs::read_to_string(p).with_context(|| format!("reading run config {}", p.display()))?,
             None => DEFAULT_RUN_CONFIG.to_owned(),
         };
         let name = path.map_or_else(|| "embedded default".to_string(), |p| p.display().to_string());
-        let config: RunConfig = toml::from_str(&text).with_context(|| format!("parsing run config {name}"))?;
+        let config: RunConfig = crate::overrides::parse_with(&text, sets, &format!("run config {name}"))?;
         config.validate().with_context(|| format!("validating run config {name}"))?;
         Ok(config)
     }
@@ -336,6 +341,19 @@ mod tests {
         let dts: Vec<f64> = config.actors.iter().map(|a| a.env.dt).collect();
         assert_eq!(dts, vec![0.02, 0.01, 0.005]);
         assert!(config.replay.record.is_some());
+    }
+
+    #[test]
+    fn set_overrides_reach_the_run_config_and_are_validated() {
+        let sets = ["learner.policy_lr=3e-5".to_owned(), "learner.sampler.discount_scaling=constant".to_owned()];
+        let config = RunConfig::load_with(None, &sets).expect("valid overrides");
+        let learner = config.learner.expect("the default trains");
+        assert_eq!(
+            (learner.policy_lr, learner.sampler.discount_scaling),
+            (3e-5, stride_learner::config::DiscountScaling::Constant)
+        );
+        let err = RunConfig::load_with(None, &["learner.reward_scale=0".to_owned()]).unwrap_err();
+        assert!(format!("{err:#}").contains("learner.reward_scale"), "{err:#}");
     }
 
     #[test]

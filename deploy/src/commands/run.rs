@@ -7,7 +7,7 @@ use crate::run_config::RunConfig;
 
 /// `stride run`: the config (file or embedded default) with the options applied.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let mut config = RunConfig::load(args.config.as_deref())?;
+    let mut config = RunConfig::load_with(args.config.as_deref(), &args.sets)?;
     if let Some(dir) = &args.run_dir {
         config.run_dir = dir.clone();
     }

@@ -30,28 +30,13 @@ class C:
     truncated: bool = False
     final_obs: np.ndarray | None = None
 
+    @property
+    def episode_start(self) -> bool:
+        return self.start
+
     def proto(self) -> chunk_pb2.Chunk:
-        steps = int(self.reward.shape[0])
-        obs_dim = int(self.obs.shape[1]) if self.obs.ndim == 2 and steps else int(np.asarray(self.final_obs).size)
-        return chunk_pb2.Chunk(
-            schema_version=1,
-            actor_id=self.actor_id,
-            sequence=self.sequence,
-            episode_id=self.episode_id,
-            first_step=self.first_step,
-            env_id=self.env_id,
-            dt=self.dt,
-            obs_dim=obs_dim,
-            act_dim=int(self.act.shape[1]) if self.act.ndim == 2 else 1,
-            step_count=steps,
-            episode_start=self.start,
-            terminal=self.terminal,
-            truncated=self.truncated,
-            obs=self.obs.reshape(-1).tolist(),
-            act=self.act.reshape(-1).tolist(),
-            reward=self.reward.reshape(-1).tolist(),
-            final_obs=[] if self.final_obs is None else np.asarray(self.final_obs).reshape(-1).tolist(),
-        )
+        # The same conversion a Python actor's chunk gets (one builder for both).
+        return stride_mcap.from_actor_chunk(self)
 
 
 def write(path: Path, chunks: Sequence[C], run_id: str = "run-a", chunk_size: int = 1 << 20) -> Path:

@@ -3,11 +3,13 @@
 //!
 //! `stride experiment pendulum` uses [`PENDULUM`] (compiled in from
 //! `deploy/configs/experiments/pendulum.toml`); `pendulum-paper` is the paper's
-//! scale for bigger machines.
+//! scale for bigger machines; `door-open` (online-agent data, the paper's
+//! settings), `door-open-scripted` and `door-open-paper` are the robot task's.
 //!
 //! # Layout
 //! - [`ExperimentSpec`] — everything one experiment needs.
-//! - [`Method`] — naive mixing, adaptive N-step, max-N, individual training.
+//! - [`DatasetSpec`], [`OnlineAgentSpec`] — recorded behaviour, or one online agent per δt.
+//! - [`Method`] — naive mixing, adaptive N-step, max-N, individual training, behaviour cloning.
 //! - [`ExperimentSpec::load`] — a built-in name or a file, then validation.
 
 use std::path::{Path, PathBuf};
@@ -143,7 +145,8 @@ pub struct ExperimentSpec {
 }
 
 impl ExperimentSpec {
-    /// `pendulum`, `pendulum-paper`, or a TOML file.
+    /// A built-in spec (`pendulum`, `pendulum-paper`, `door-open`,
+    /// `door-open-scripted`, `door-open-paper`) or a TOML file.
     pub fn load(name_or_path: &str) -> anyhow::Result<Self> {
         Self::load_with(name_or_path, &[])
     }

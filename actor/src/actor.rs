@@ -566,7 +566,10 @@ mod tests {
         let run = |config: &ActorConfig| {
             let mut sink = Collector::default();
             collect(config, &mut sink, &AtomicBool::new(false)).expect("runs");
-            sink.chunks
+            // Each run is its own process incarnation; the data must not differ.
+            let incarnations: std::collections::BTreeSet<u64> = sink.chunks.iter().map(|c| c.0.incarnation).collect();
+            assert_eq!(incarnations.len(), 1, "one incarnation per run");
+            sink.chunks.into_iter().map(|(meta, a, b)| (ChunkMeta { incarnation: 0, ..meta }, a, b)).collect::<Vec<_>>()
         };
         assert_eq!(run(&config), run(&config));
         let mut other = config.clone();

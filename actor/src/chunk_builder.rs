@@ -52,6 +52,8 @@ pub struct ChunkBuilder {
     chunk_end: Option<EpisodeEnd>,
     /// The buffers hold an emitted chunk; they are cleared by the next push.
     emitted: bool,
+    /// This process's id in every chunk (schema 2): random, non-zero.
+    incarnation: u64,
 }
 
 impl ChunkBuilder {
@@ -92,7 +94,16 @@ impl ChunkBuilder {
             chunk_sequence: 0,
             chunk_end: None,
             emitted: false,
+            // Drawn from the OS generator: a restarted actor (same actor id)
+            // is a new incarnation, so the replay never mistakes its
+            // sequence 0 for a re-send of the old process's.
+            incarnation: rand::random::<u64>().max(1),
         })
+    }
+
+    /// The incarnation this builder stamps on its chunks.
+    pub fn incarnation(&self) -> u64 {
+        self.incarnation
     }
 
     /// Longest payload a chunk from this builder can have (sizes the publisher).
@@ -203,6 +214,7 @@ impl ChunkBuilder {
             meta: ChunkMeta {
                 schema_version: CHUNK_SCHEMA_VERSION,
                 actor_id: self.actor_id,
+                incarnation: self.incarnation,
                 sequence: self.chunk_sequence,
                 episode_id: self.chunk_episode_id,
                 first_step: self.chunk_first_step,

@@ -161,6 +161,9 @@ pub struct ChunkPublisher {
     abort: Arc<AtomicBool>,
     stats: PublisherStats,
     last_sequence: Option<u64>,
+    /// The incarnation of the chunks published (from their headers): receipts
+    /// for another process that used this actor id are not ours.
+    incarnation: Option<u64>,
     acknowledged: Option<u64>,
     /// Published chunks no receipt covers yet, oldest first.
     unconfirmed: std::collections::VecDeque<(ChunkHeader, Vec<f32>)>,
@@ -249,6 +252,7 @@ impl ChunkPublisher {
             abort,
             stats: PublisherStats::default(),
             last_sequence: None,
+            incarnation: None,
             acknowledged: None,
             unconfirmed: std::collections::VecDeque::new(),
             spare: Vec::new(),
@@ -341,6 +345,7 @@ impl ChunkPublisher {
     /// again once the replay answers (see the module docs); every published
     /// chunk is kept until a receipt covers it.
     pub fn publish_raw(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<()> {
+        self.incarnation = Some(header.incarnation);
         if !self.keep_unconfirmed {
             self.deliver(header, payload)?;
             self.stats.chunks_sent += 1;
@@ -583,7 +588,7 @@ impl ChunkPublisher {
     fn take_receipts(&mut self) -> Result<()> {
         while let Some(ack) = self.receipts.receive().map_err(|e| ActorError::transport("receive receipt", e))? {
             let ack: &ChunkAck = ack.payload();
-            if ack.actor_id == self.actor_id {
+            if ack.actor_id == self.actor_id && self.incarnation.is_none_or(|own| own == ack.incarnation) {
                 self.acknowledged =
                     Some(self.acknowledged.map_or(ack.highest_sequence, |a| a.max(ack.highest_sequence)));
             }

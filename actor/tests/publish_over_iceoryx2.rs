@@ -96,6 +96,7 @@ impl FakeReplay {
                 reserved: 0,
                 highest_sequence: last.sequence,
                 chunks: self.received.len() as u64,
+                incarnation: last.incarnation,
             };
             self.receipts.send_copy(ack).map_err(|e| anyhow::anyhow!("{e:?}"))?;
         }
@@ -317,6 +318,7 @@ fn raw_chunks_arrive_unchecked() -> Result<()> {
     assert_eq!(publisher.wait_for_subscriber(Duration::from_secs(5), &never)?, SubscriberWait::Connected);
     let header = ChunkHeader {
         schema_version: CHUNK_SCHEMA_VERSION,
+        incarnation: 1,
         actor_id: 12,
         sequence: 0,
         episode_id: 0,

@@ -65,7 +65,7 @@ from stride_actor.pb.stride.v1 import chunk_pb2  # noqa: E402
 
 # --- stride's constants -------------------------------------------------------------
 
-CHUNK_SCHEMA_VERSION = 1  # proto/src/chunk_layout.rs
+CHUNK_SCHEMA_VERSIONS = (1, 2)  # proto/src/chunk_layout.rs: 2 adds `incarnation`
 CHUNK_MESSAGE_NAME = "stride.v1.Chunk"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ACTION_CLIP = 0.999  # learner/src/batch_decode.rs
@@ -107,6 +107,7 @@ class ChunkData:
     act: np.ndarray
     reward: np.ndarray
     final_obs: np.ndarray
+    incarnation: int = 0
 
     @classmethod
     def from_proto(cls, c: chunk_pb2.Chunk) -> ChunkData:
@@ -131,6 +132,7 @@ class ChunkData:
             arr(c.act),
             arr(c.reward),
             arr(c.final_obs),
+            c.incarnation,
         )
 
     @property
@@ -229,6 +231,8 @@ class ActorState:
     chunks: int = 0
     gaps: int = 0
     restarts: int = 0
+    incarnation: int = 0
+    retired: collections.deque[int] = dataclasses.field(default_factory=lambda: collections.deque(maxlen=16))
     # (table key, uid, episode id, next step) of the episode this actor is writing.
     open: tuple[tuple[str, int], int, int, int] | None = None
 
@@ -267,8 +271,12 @@ def validate(chunk: ChunkData) -> str | None:
     ):
         if expected != actual:
             return f"{field}:length"
-    if chunk.schema_version != CHUNK_SCHEMA_VERSION:
+    if chunk.schema_version not in CHUNK_SCHEMA_VERSIONS:
         return "schema_version:unsupported"
+    if chunk.schema_version >= 2 and chunk.incarnation == 0:
+        return "incarnation:zero"
+    if chunk.schema_version == 1 and chunk.incarnation != 0:
+        return "incarnation:in_schema_1"
     if chunk.terminal and chunk.truncated:
         return "flags:terminal_and_truncated"
     if not chunk.env_id:
@@ -343,13 +351,13 @@ class Store:
         if reason in ("stored", "duplicate"):
             return reason
         self.rejected[reason] += 1
-        if not reason.startswith("sequence:"):
-            self._rejected_in_sequence(origin, chunk.actor_id, chunk.sequence)
+        if not reason.startswith(("sequence:", "incarnation:")):
+            self._rejected_in_sequence(origin, chunk.actor_id, chunk.incarnation, chunk.sequence)
         return reason
 
-    def _rejected_in_sequence(self, origin: str, actor_id: int, seq: int) -> None:
+    def _rejected_in_sequence(self, origin: str, actor_id: int, incarnation: int, seq: int) -> None:
         a = self.actors.get((origin, actor_id))
-        if a is None or a.chunks == 0 or seq < a.first_sequence:
+        if a is None or a.chunks == 0 or a.incarnation != incarnation or seq < a.first_sequence:
             return
         if seq > a.highest_sequence:
             if seq > a.highest_sequence + 1:
@@ -373,11 +381,18 @@ class Store:
         actor = self.actors.get((origin, chunk.actor_id))
         fills_gap = False
         ends = chunk.ends
+        restarted = False
         if actor is not None and actor.chunks > 0:
-            if seq == actor.highest_sequence:
+            inc = chunk.incarnation
+            if inc != 0 and inc in actor.retired:
+                return "incarnation:fenced"
+            if inc != 0 or actor.incarnation != 0:
+                restarted = inc != actor.incarnation
+            else:
+                restarted = seq == 0 and start and actor.highest_sequence > 0
+            if seq == actor.highest_sequence and not restarted:
                 self.duplicate_chunks += 1
                 return "duplicate"
-            restarted = seq == 0 and start
             if seq < actor.highest_sequence and not restarted:
                 if seq < actor.first_sequence:
                     return "sequence:out_of_order"
@@ -399,10 +414,14 @@ class Store:
                 table.abandon(uid)
             table.evict_to_capacity()
             return "stored"
-        if actor.chunks == 0 or seq < actor.highest_sequence:
+        if actor.chunks == 0 or restarted:
             if actor.chunks > 0:
                 actor.restarts += 1
+                if actor.incarnation != 0:
+                    actor.retired.append(actor.incarnation)
+            actor.incarnation = chunk.incarnation
             actor.first_sequence = seq
+            actor.highest_sequence = seq
             actor.missing.clear()
         if actor.chunks > 0 and seq > actor.highest_sequence + 1:
             actor.gaps += 1

@@ -41,7 +41,8 @@ def from_actor_chunk(c: Any) -> chunk_pb2.Chunk:
     final = np.zeros(0, np.float32) if c.final_obs is None else np.asarray(c.final_obs, np.float32).reshape(-1)
     obs_dim = int(obs.shape[1]) if steps else int(final.size)
     return chunk_pb2.Chunk(
-        schema_version=1,
+        schema_version=2,
+        incarnation=c.incarnation,
         actor_id=c.actor_id,
         sequence=c.sequence,
         episode_id=c.episode_id,

@@ -57,10 +57,10 @@ pub enum Command {
 /// `stride experiment`.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// Built-in spec (`pendulum`: about an hour on two cores; `door-open`: the
-    /// paper's settings on online-agent data; `door-open-scripted`: noisy
-    /// scripted data; `pendulum-paper`, `door-open-paper`: the paper's scale)
-    /// or a TOML file.
+    /// Built-in spec (`pendulum`: online-agent data, about 90 minutes on two
+    /// cores; `door-open`: the paper's settings on online-agent data;
+    /// `pendulum-scripted`, `door-open-scripted`: noisy scripted data;
+    /// `pendulum-paper`, `door-open-paper`: the paper's scale) or a TOML file.
     #[arg(default_value = "pendulum")]
     pub spec: String,
     /// Experiment directory (overrides the spec's `dir`).

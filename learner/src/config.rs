@@ -29,6 +29,11 @@ pub struct SamplerConfig {
     /// (the paper's pendulum); `constant`: γ per step at every δt (the paper's
     /// Meta-World runs, "a constant discount factor of .99").
     pub discount_scaling: DiscountScaling,
+    /// With `per_dt`: the δt that `gamma` is per step of (0: the coarsest δt
+    /// of the environment in the replay). An online agent trained alone at a
+    /// fine δt sets the coarse δt here so its γ per second is the offline
+    /// learner's (pendulum: γ 0.99 per 0.02 s is 0.99^¼ per step at 0.005 s).
+    pub discount_dt: f64,
     /// How a fractional n = N/δt becomes whole: `bernoulli` (the paper's text)
     /// or `floor` (its public code).
     pub rounding: Rounding,
@@ -46,6 +51,7 @@ impl Default for SamplerConfig {
             horizon_seconds: 0.0,
             gamma: 0.99,
             discount_scaling: DiscountScaling::PerDt,
+            discount_dt: 0.0,
             rounding: Rounding::Bernoulli,
             dt_filter: Vec::new(),
             prefetch: 8,
@@ -329,6 +335,12 @@ impl LearnerConfig {
         if !self.reward_bias.is_finite() {
             problems.push("reward_bias: must be finite".into());
         }
+        if !(self.sampler.discount_dt.is_finite() && self.sampler.discount_dt >= 0.0) {
+            problems
+                .push(format!("sampler.discount_dt: {} is not a δt ≥ 0 (0: the coarsest)", self.sampler.discount_dt));
+        } else if self.sampler.discount_dt > 0.0 && self.sampler.discount_scaling == DiscountScaling::Constant {
+            problems.push("sampler.discount_dt: only applies with discount_scaling = \"per_dt\"".to_owned());
+        }
         if !(self.sampler.gamma > 0.0 && self.sampler.gamma <= 1.0) {
             problems.push(format!("sampler.gamma: {} is not in (0, 1]", self.sampler.gamma));
         }
@@ -395,7 +407,25 @@ mod tests {
         let alpha: LearnerConfig = toml::from_str("alpha_lr = 1e-4").expect("parses");
         assert_eq!(alpha.cql_config(3, 1).alpha_lr, 1e-4);
         assert!(toml::from_str::<LearnerConfig>("[sampler]\ndiscount_scaling = \"per_second\"").is_err());
-        let cases: [(LearnerConfig, &str); 6] = [
+        let cases: [(LearnerConfig, &str); 8] = [
+            (
+                LearnerConfig {
+                    sampler: SamplerConfig { discount_dt: -0.01, ..SamplerConfig::default() },
+                    ..LearnerConfig::default()
+                },
+                "sampler.discount_dt:",
+            ),
+            (
+                LearnerConfig {
+                    sampler: SamplerConfig {
+                        discount_dt: 0.02,
+                        discount_scaling: DiscountScaling::Constant,
+                        ..SamplerConfig::default()
+                    },
+                    ..LearnerConfig::default()
+                },
+                "sampler.discount_dt:",
+            ),
             (LearnerConfig { reward_scale: 0.0, ..LearnerConfig::default() }, "reward_scale:"),
             (LearnerConfig { reward_bias: f32::NAN, ..LearnerConfig::default() }, "reward_bias:"),
             (LearnerConfig { alpha_lr: Some(-1.0), ..LearnerConfig::default() }, "alpha_lr:"),

@@ -167,6 +167,7 @@ pub fn base_request(config: &LearnerConfig) -> pb::SampleRequest {
         gamma: config.sampler.gamma,
         discount_scaling: pb::DiscountScaling::from(config.sampler.discount_scaling) as i32,
         rounding: pb::Rounding::from(config.sampler.rounding) as i32,
+        reference_dt: config.sampler.discount_dt,
         dt_filter: config.sampler.dt_filter.clone(),
         fixed_n: config.sampler.fixed_n,
         seed: Some(config.seed),
@@ -228,8 +229,12 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
             parts.push(Part { shard, table: g.info, rows: batch * share / k, alone: g.holders.len() == 1 });
         }
     }
-    let reference_dt =
-        |env: &str| tables.iter().filter(|g| g.info.env_id == env).map(|g| g.info.dt).fold(f64::MIN, f64::max);
+    let reference_dt = |env: &str| {
+        if config.sampler.discount_dt > 0.0 {
+            return config.sampler.discount_dt;
+        }
+        tables.iter().filter(|g| g.info.env_id == env).map(|g| g.info.dt).fold(f64::MIN, f64::max)
+    };
     let mut streams = Vec::new();
     for shard in 0..infos.len() {
         let mine: Vec<&Part<'_>> = parts.iter().filter(|p| p.shard == shard).collect();
@@ -586,6 +591,18 @@ mod tests {
         let plan = plan(&c, &infos).expect("plan");
         assert_eq!(rows(&plan), vec![(1, vec![0.01], 256)]);
         assert_eq!((plan.streams[0].request.reference_dt, plan.streams[0].request.horizon_seconds), (0.02, 0.01));
+    }
+
+    #[test]
+    fn a_configured_discount_dt_is_the_reference_on_every_path() {
+        // An online agent alone at 0.005 s keeps γ per 0.02 s.
+        let mut c = config(1);
+        c.sampler.discount_dt = 0.02;
+        assert_eq!(base_request(&c).reference_dt, 0.02);
+        let mut two = config(2);
+        two.sampler.discount_dt = 0.02;
+        let plan = plan(&two, &[info(vec![table(0.005, 10)]), info(vec![table(0.005, 10)])]).expect("plan");
+        assert!(plan.streams.iter().all(|s| s.request.reference_dt == 0.02));
     }
 
     #[test]

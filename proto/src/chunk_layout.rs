@@ -19,7 +19,12 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the chunk layout (header and payload order). Bump on any change.
-pub const CHUNK_SCHEMA_VERSION: u32 = 1;
+/// 2 added [`ChunkHeader::incarnation`]; version 1 chunks (recordings, `Insert`)
+/// are still read.
+pub const CHUNK_SCHEMA_VERSION: u32 = 2;
+
+/// The oldest chunk layout the replay still reads (no incarnation).
+pub const CHUNK_SCHEMA_VERSION_V1: u32 = 1;
 
 /// Bytes reserved for the environment name in the header (UTF-8, zero padded).
 pub const ENV_ID_BYTES: usize = 32;
@@ -28,7 +33,7 @@ pub const ENV_ID_BYTES: usize = 32;
 #[repr(C)]
 // `Default` because iceoryx2 writes a default user header before the publisher fills it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("stride.v1.ChunkHeader")]
+#[type_name("stride.v2.ChunkHeader")]
 pub struct ChunkHeader {
     /// [`CHUNK_SCHEMA_VERSION`] of the writer.
     pub schema_version: u32,
@@ -52,6 +57,9 @@ pub struct ChunkHeader {
     pub step_count: u32,
     /// [`ChunkFlags`] bits.
     pub flags: u32,
+    /// The publishing process: random, non-zero, drawn once at actor start
+    /// (see `Chunk.incarnation` in `chunk.proto`).
+    pub incarnation: u64,
 }
 
 /// The replay's receipt for one actor: every chunk up to `highest_sequence` is
@@ -62,7 +70,7 @@ pub struct ChunkHeader {
 /// opened once their publisher is gone.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("stride.v1.ChunkAck")]
+#[type_name("stride.v2.ChunkAck")]
 pub struct ChunkAck {
     /// The actor acknowledged.
     pub actor_id: u32,
@@ -72,6 +80,9 @@ pub struct ChunkAck {
     pub highest_sequence: u64,
     /// Chunks of this actor made durable since the replay started.
     pub chunks: u64,
+    /// The incarnation this receipt confirms (an actor ignores receipts for
+    /// another process that used its id); 0 for schema 1 actors.
+    pub incarnation: u64,
 }
 
 /// Bits of [`ChunkHeader::flags`].
@@ -168,7 +179,9 @@ mod tests {
 
     #[test]
     fn header_is_plain_and_stable() {
-        // Changing the size is a layout change: bump CHUNK_SCHEMA_VERSION with it.
-        assert_eq!(std::mem::size_of::<ChunkHeader>(), 88);
+        // Changing the size is a layout change: bump CHUNK_SCHEMA_VERSION with it
+        // (and the Python mirror, `actor/python/stride_actor/chunk_layout.py`).
+        assert_eq!((CHUNK_SCHEMA_VERSION, std::mem::size_of::<ChunkHeader>()), (2, 96));
+        assert_eq!(std::mem::size_of::<ChunkAck>(), 32);
     }
 }

@@ -20,6 +20,8 @@ pub struct ChunkMeta {
     pub schema_version: u32,
     /// Publishing actor.
     pub actor_id: u32,
+    /// The publishing process (schema 2; 0 in schema 1).
+    pub incarnation: u64,
     /// Per-actor chunk counter.
     pub sequence: u64,
     /// Per-actor episode counter.
@@ -94,6 +96,7 @@ impl ChunkMeta {
         Ok(Self {
             schema_version: header.schema_version,
             actor_id: header.actor_id,
+            incarnation: header.incarnation,
             sequence: header.sequence,
             episode_id: header.episode_id,
             first_step: header.first_step,
@@ -136,6 +139,7 @@ impl<'a> ChunkView<'a> {
         let meta = ChunkMeta {
             schema_version: chunk.schema_version,
             actor_id: chunk.actor_id,
+            incarnation: chunk.incarnation,
             sequence: chunk.sequence,
             episode_id: chunk.episode_id,
             first_step: chunk.first_step,
@@ -176,6 +180,7 @@ impl<'a> ChunkView<'a> {
             act: self.act.to_vec(),
             reward: self.reward.to_vec(),
             final_obs: self.final_obs.map(<[f32]>::to_vec).unwrap_or_default(),
+            incarnation: m.incarnation,
         }
     }
 
@@ -194,6 +199,7 @@ impl<'a> ChunkView<'a> {
             act_dim: m.act_dim,
             step_count: m.step_count,
             flags: m.flags.0,
+            incarnation: m.incarnation,
         })
     }
 
@@ -221,6 +227,7 @@ mod tests {
     fn sample_chunk(ended: bool) -> Chunk {
         Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 3,
             actor_id: 7,
             sequence: 3,
             episode_id: 1,

@@ -12,6 +12,7 @@
 //!   the order of its f32 payload.
 //! - [`chunk_view`] — a borrowed, layout-checked view of one chunk, built from
 //!   shared memory or from a protobuf [`pb::Chunk`]; what the replay validates.
+//! - [`dt`] — δt snapped to one resolution before it keys a table.
 //! - [`chunk_channel`] — iceoryx2 service names and the zero-loss QoS that actors
 //!   and the replay must agree on.
 //! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
@@ -28,6 +29,7 @@ pub mod auth;
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
+pub mod dt;
 pub mod metric_lines;
 pub mod ops_ports;
 pub mod reflection;
@@ -52,6 +54,6 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "
 /// Fully-qualified protobuf name of the chunk message (the MCAP schema name).
 pub const CHUNK_MESSAGE_NAME: &str = "stride.v1.Chunk";
 
-pub use chunk_layout::{CHUNK_SCHEMA_VERSION, ChunkAck, ChunkFlags, ChunkHeader};
+pub use chunk_layout::{CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, ChunkAck, ChunkFlags, ChunkHeader};
 pub use chunk_view::{ChunkMeta, ChunkView, LayoutError};
 pub use status::ServiceError;

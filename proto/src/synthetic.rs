@@ -20,6 +20,7 @@ pub fn whole_episode(
 ) -> Chunk {
     Chunk {
         schema_version: CHUNK_SCHEMA_VERSION,
+        incarnation: 1,
         actor_id: actor,
         sequence: episode,
         episode_id: episode,

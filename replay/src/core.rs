@@ -111,6 +111,16 @@ impl ReplayCore {
         if !self.limiter.wait_to_insert(&self.shutdown) {
             return None;
         }
+        // One δt per table and topic, whatever float noise the actor's δt carries.
+        let snapped;
+        let chunk = if stride_proto::dt::quantise_dt(chunk.meta.dt).to_bits() == chunk.meta.dt.to_bits() {
+            chunk
+        } else {
+            let mut meta = chunk.meta.clone();
+            meta.dt = stride_proto::dt::quantise_dt(meta.dt);
+            snapped = ChunkView { meta, ..chunk.clone() };
+            &snapped
+        };
         // The recorder lock is held across store and queue, so tickets follow
         // store order and a duplicate's ticket covers its original.
         let recorder = self.recorder.lock();
@@ -168,8 +178,15 @@ impl ReplayCore {
     }
 
     /// Counts and logs a chunk refused before it could be viewed (its layout).
-    pub fn reject_unviewable(&self, origin: &Origin, actor_id: u32, sequence: u64, rejection: &Rejection) {
-        self.store.write().count_rejection(origin, actor_id, sequence, rejection);
+    pub fn reject_unviewable(
+        &self,
+        origin: &Origin,
+        actor_id: u32,
+        incarnation: u64,
+        sequence: u64,
+        rejection: &Rejection,
+    ) {
+        self.store.write().count_rejection(origin, actor_id, incarnation, sequence, rejection);
         self.log_rejection(actor_id, sequence, rejection);
     }
 

@@ -214,7 +214,13 @@ impl ReplayService for ReplayGrpc {
                 Ok(view) => tokio::task::block_in_place(|| self.core.offer(&Origin::Live, &view, true)),
                 Err(layout) => {
                     let rejection = Rejection::from(layout);
-                    self.core.reject_unviewable(&Origin::Live, chunk.actor_id, chunk.sequence, &rejection);
+                    self.core.reject_unviewable(
+                        &Origin::Live,
+                        chunk.actor_id,
+                        chunk.incarnation,
+                        chunk.sequence,
+                        &rejection,
+                    );
                     Some(Offered { outcome: IngestOutcome::Rejected(rejection), ticket: 0 })
                 }
             };

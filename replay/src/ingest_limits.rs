@@ -32,7 +32,13 @@ pub struct IngestLimits {
     /// Most steps in one chunk.
     pub max_chunk_steps: u32,
     /// Most (env, δt) tables; a chunk that would create one more is rejected.
+    /// Only tables holding a transition of an ended episode count.
     pub max_tables: usize,
+    /// Most (env, δt) keys with chunks but no ended episode yet; one more
+    /// evicts the least recently written (its chunks are dropped, counted).
+    pub max_pending_tables: usize,
+    /// Most tables (pending or not) one live actor id may open.
+    pub max_tables_per_actor: usize,
     /// Most distinct (origin, actor) sequence states kept; a chunk from one
     /// more actor is rejected.
     pub max_actors: usize,
@@ -53,6 +59,8 @@ impl Default for IngestLimits {
             max_act_dim: 1_024,
             max_chunk_steps: 8_192,
             max_tables: 64,
+            max_pending_tables: 16,
+            max_tables_per_actor: 16,
             max_actors: 4_096,
             max_episode_steps: 1_000_000,
         }
@@ -77,6 +85,8 @@ impl IngestLimits {
             ("max_act_dim", u64::from(self.max_act_dim)),
             ("max_chunk_steps", u64::from(self.max_chunk_steps)),
             ("max_tables", self.max_tables as u64),
+            ("max_pending_tables", self.max_pending_tables as u64),
+            ("max_tables_per_actor", self.max_tables_per_actor as u64),
             ("max_actors", self.max_actors as u64),
             ("max_episode_steps", self.max_episode_steps),
         ] {

@@ -49,4 +49,4 @@ pub use error::{ReplayError, Result};
 pub use sample_spec::{PlanError, SampleLimits, SamplePlan, SampleSpec};
 pub use sampler::{BatchBuffers, sample_into};
 pub use server::{ReplayReport, run};
-pub use store::{IngestOutcome, Origin, ReplayStore};
+pub use store::{IngestOutcome, Origin, Progress, ReplayStore};

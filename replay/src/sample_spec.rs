@@ -208,17 +208,20 @@ impl SampleSpec {
     /// Selects tables and fixes each table's n.
     pub fn plan(&self, store: &ReplayStore, limits: &SampleLimits) -> Result<SamplePlan, PlanError> {
         let tables = store.tables();
+        // A table that holds no transition (all evicted) takes no part in a
+        // request that does not name it: it neither sets N nor fails the dims check.
         let selected: Vec<usize> = (0..tables.len())
             .filter(|&i| {
                 let key = tables[i].key();
+                let named = self.dt_filter.iter().any(|dt| (dt - key.dt).abs() <= DT_MATCH_TOLERANCE);
                 self.env_id.as_ref().is_none_or(|env| &key.env_id == env)
-                    && (self.dt_filter.is_empty()
-                        || self.dt_filter.iter().any(|dt| (dt - key.dt).abs() <= DT_MATCH_TOLERANCE))
+                    && (named || (self.dt_filter.is_empty() && tables[i].transitions() > 0))
             })
             .collect();
         if selected.is_empty() {
-            if tables.is_empty() {
-                return Err(PlanError::TooSmall("no data yet: the replay holds no table".into()));
+            let of_env = tables.iter().any(|t| self.env_id.as_ref().is_none_or(|env| &t.key().env_id == env));
+            if tables.is_empty() || (self.dt_filter.is_empty() && of_env) {
+                return Err(PlanError::TooSmall("no data yet: the replay holds no transition".into()));
             }
             let have: Vec<String> = tables.iter().map(|t| t.key().topic()).collect();
             let field = if self.dt_filter.is_empty() { "env_id" } else { "dt_filter" };
@@ -307,6 +310,7 @@ mod tests {
         let s = steps as usize;
         let chunk = Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 1,
             actor_id: actor,
             env_id: "pendulum".into(),
             dt,

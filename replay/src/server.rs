@@ -74,9 +74,13 @@ pub fn resume_recording(core: &ReplayCore, dir: &std::path::Path) -> Result<()> 
             Ok(view) => {
                 core.offer(&Origin::Live, &view, false);
             }
-            Err(layout) => {
-                core.reject_unviewable(&Origin::Live, chunk.actor_id, chunk.sequence, &Rejection::from(layout))
-            }
+            Err(layout) => core.reject_unviewable(
+                &Origin::Live,
+                chunk.actor_id,
+                chunk.incarnation,
+                chunk.sequence,
+                &Rejection::from(layout),
+            ),
         }
     })?;
     core.replay_restarts.store(runs.len() as u64, Ordering::Relaxed);
@@ -100,7 +104,9 @@ pub fn load_datasets(core: &ReplayCore, patterns: &[String], skip_bad: bool) -> 
         Ok(view) => {
             core.offer(origin, &view, false);
         }
-        Err(layout) => core.reject_unviewable(origin, chunk.actor_id, chunk.sequence, &Rejection::from(layout)),
+        Err(layout) => {
+            core.reject_unviewable(origin, chunk.actor_id, chunk.incarnation, chunk.sequence, &Rejection::from(layout))
+        }
     })?;
     let store = core.store.read();
     info!(

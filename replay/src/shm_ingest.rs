@@ -109,20 +109,30 @@ struct Receipts {
 
 #[derive(Default)]
 struct ActorReceipt {
-    /// Consumed but not yet durable: (ticket, sequence, incarnation), in
-    /// consumption order; the incarnation is the actor's restart count.
-    pending: std::collections::VecDeque<(u64, u64, u64)>,
-    /// Highest durable sequence of the newest incarnation, and its incarnation.
-    confirmed: Option<(u64, u64)>,
+    /// Consumed but not yet durable, in consumption order.
+    pending: std::collections::VecDeque<Consumed>,
+    /// Highest durable sequence of the newest incarnation, and that incarnation.
+    confirmed: Option<Consumed>,
     /// Chunks of the actor that are durable.
     chunks: u64,
     /// Confirmed more since the last receipt.
     dirty: bool,
 }
 
+/// One consumed chunk of the actor's current incarnation.
+#[derive(Debug, Clone, Copy)]
+struct Consumed {
+    ticket: u64,
+    sequence: u64,
+    /// The actor's restart count when it was consumed (orders incarnations).
+    restarts: u64,
+    /// The incarnation's id, echoed in the receipt.
+    incarnation: u64,
+}
+
 impl Receipts {
-    fn consumed(&mut self, actor_id: u32, sequence: u64, ticket: u64, incarnation: u64) {
-        self.actors.entry(actor_id).or_default().pending.push_back((ticket, sequence, incarnation));
+    fn consumed(&mut self, actor_id: u32, chunk: Consumed) {
+        self.actors.entry(actor_id).or_default().pending.push_back(chunk);
     }
 
     /// Sends the receipts that changed, or all of them with `resend_all` (an
@@ -131,25 +141,33 @@ impl Receipts {
     /// `contiguous(actor)` (the sequence below which nothing is missing).
     fn publish(&mut self, resend_all: bool, durable: u64, contiguous: impl Fn(u32) -> Option<u64>) {
         for (&actor_id, actor) in &mut self.actors {
-            while let Some(&(ticket, sequence, incarnation)) = actor.pending.front()
-                && ticket <= durable
+            while let Some(&chunk) = actor.pending.front()
+                && chunk.ticket <= durable
             {
                 actor.pending.pop_front();
                 // A restarted actor counts from 0 again: its new incarnation starts over.
                 actor.confirmed = match actor.confirmed {
-                    Some((seq, inc)) if inc == incarnation => Some((seq.max(sequence), inc)),
-                    Some((seq, inc)) if inc > incarnation => Some((seq, inc)),
-                    _ => Some((sequence, incarnation)),
+                    Some(c) if c.restarts == chunk.restarts => {
+                        Some(Consumed { sequence: c.sequence.max(chunk.sequence), ..c })
+                    }
+                    Some(c) if c.restarts > chunk.restarts => Some(c),
+                    _ => Some(chunk),
                 };
                 actor.chunks += 1;
                 actor.dirty = true;
             }
-            let Some((durable_seq, _)) = actor.confirmed else { continue };
+            let Some(confirmed) = actor.confirmed else { continue };
             if !actor.dirty && !resend_all {
                 continue;
             }
-            let highest = contiguous(actor_id).map_or(durable_seq, |c| c.min(durable_seq));
-            let ack = ChunkAck { actor_id, reserved: 0, highest_sequence: highest, chunks: actor.chunks };
+            let highest = contiguous(actor_id).map_or(confirmed.sequence, |c| c.min(confirmed.sequence));
+            let ack = ChunkAck {
+                actor_id,
+                reserved: 0,
+                highest_sequence: highest,
+                chunks: actor.chunks,
+                incarnation: confirmed.incarnation,
+            };
             match self.publisher.send_copy(ack) {
                 Ok(_) => actor.dirty = false,
                 Err(e) => warn!(actor_id, error = ?e, "receipt not sent"),
@@ -169,7 +187,7 @@ const RECEIPT_EVERY_CHUNKS: usize = 256;
 fn publish_receipts(core: &ReplayCore, receipts: &mut Receipts, resend_all: bool) {
     let durable = core.durable_through();
     let store = core.store.read();
-    receipts.publish(resend_all, durable, |actor| store.progress(&Origin::Live, actor).map(|(_, c)| c));
+    receipts.publish(resend_all, durable, |actor| store.progress(&Origin::Live, actor).map(|p| p.contiguous));
 }
 
 fn drain_loop(
@@ -221,12 +239,25 @@ fn drain(core: &ReplayCore, subscriber: &Subscriber, receipts: &mut Receipts) ->
                 None => return (false, consumed),
             },
             Err(layout) => {
-                core.reject_unviewable(&origin, header.actor_id, header.sequence, &Rejection::from(layout));
+                core.reject_unviewable(
+                    &origin,
+                    header.actor_id,
+                    header.incarnation,
+                    header.sequence,
+                    &Rejection::from(layout),
+                );
                 0
             }
         };
-        let incarnation = core.store.read().progress(&origin, header.actor_id).map_or(0, |(restarts, _)| restarts);
-        receipts.consumed(header.actor_id, header.sequence, ticket, incarnation);
+        // Only chunks of the incarnation now current are confirmed: a fenced
+        // (stale) process gets no receipt, and its sequences never count. A
+        // refused first chunk (no actor state) is confirmed as handled.
+        let progress = core.store.read().progress(&origin, header.actor_id);
+        if progress.is_none_or(|p| p.incarnation == header.incarnation) {
+            let restarts = progress.map_or(0, |p| p.restarts);
+            let chunk = Consumed { ticket, sequence: header.sequence, restarts, incarnation: header.incarnation };
+            receipts.consumed(header.actor_id, chunk);
+        }
         // Under sustained load a drain may not end for long: confirm as it goes,
         // so actors never wait on receipts while the replay keeps up.
         if consumed.is_multiple_of(RECEIPT_EVERY_CHUNKS) {

@@ -10,22 +10,39 @@
 //! there (truncated at its last stored state) and the next chunk starts a new
 //! one, so whole-episode eviction keeps every table within its capacity.
 //!
-//! Sequence rules per actor (and origin). A sequence already handled (stored,
-//! or rejected for its content) is a duplicate: dropped, counted — an actor
-//! re-sends what was not confirmed, so after a replay restart it may send
-//! chunks the replay already holds. `seq > highest + 1` opens a gap (stored,
-//! counted); a later chunk inside a remembered gap fills it: it is stored as
-//! an episode piece of its own (it cannot join the episode that moved on).
-//! A sequence below the first one seen is out of order (rejected). Sequence 0
-//! with an episode start from a known actor is a restarted actor process
-//! (stored, counted in `restarts`). [`ReplayStore::progress`] gives, per
-//! actor, the highest sequence below which nothing is missing: receipts
-//! confirm no further, so an actor keeps (and re-sends) every chunk of a gap.
+//! Sequence rules per actor (and origin), within one incarnation (the actor
+//! process, `Chunk.incarnation`, schema 2). A sequence already handled
+//! (stored, or rejected for its content) is a duplicate: dropped, counted —
+//! an actor re-sends what was not confirmed, so after a lost reply or a
+//! replay restart it may send chunks the replay already holds.
+//! `seq > highest + 1` opens a gap (stored, counted); a later chunk inside a
+//! remembered gap fills it: it is stored as an episode piece of its own (it
+//! cannot join the episode that moved on). A sequence below the first one
+//! seen is out of order (rejected). A new incarnation of a known actor is a
+//! restarted actor process (stored, counted in `restarts`), and chunks of the
+//! incarnations it replaced are refused (`incarnation:fenced`), as Kafka's
+//! idempotent producer fences an older producer epoch. Schema 1 chunks carry
+//! no incarnation: for them sequence 0 with an episode start is the restart.
+//! [`ReplayStore::progress`] gives, per actor, the highest sequence below
+//! which nothing is missing: receipts confirm no further, so an actor keeps
+//! (and re-sends) every chunk of a gap.
+//!
+//! Shapes and tables. The first accepted chunk of an env id fixes its
+//! `obs_dim` / `act_dim`; a chunk with other dims is refused naming the field.
+//! δt is snapped to 1 µs by the caller ([`stride_proto::dt`]). A chunk for a
+//! new (env, δt) opens a *pending* table, invisible to sampling and `Info`'s
+//! table list and not counted against `limits.max_tables`; it becomes a table
+//! once it holds a transition (a step whose next observation is known). At most
+//! `limits.max_pending_tables` are pending (the least recently written one is
+//! evicted, counted) and one live actor may open at most
+//! `limits.max_tables_per_actor` tables, so a writer that floods new δts can
+//! neither exhaust the table limit nor grow memory.
 //!
 //! # Layout
 //! - [`Origin`] — where chunks come from (live, or a recording's run id).
 //! - [`IngestOutcome`] — stored, duplicate or rejected.
-//! - [`ReplayStore`] — tables, actors, counters.
+//! - [`Progress`] — what a receipt for one actor may confirm.
+//! - [`ReplayStore`] — tables, pending tables, env shapes, actors, counters.
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -57,27 +74,43 @@ impl Origin {
 /// The result of offering one chunk to the store.
 #[derive(Debug, Clone, PartialEq)]
 pub enum IngestOutcome {
-    /// Stored in the table at this index; `transitions` new sampleable transitions.
+    /// Stored (in a table, or in a pending one).
     Stored {
-        /// Table index.
-        table: usize,
-        /// Change in sampleable transitions of that table (before eviction).
+        /// Change in sampleable transitions of its table (before eviction).
         transitions: u64,
         /// The sequences this chunk skipped (a gap it opened), if any.
         gap: Option<(u64, u64)>,
     },
-    /// An (origin, actor, sequence) already stored: dropped.
+    /// An (origin, actor, incarnation, sequence) already handled: dropped.
     Duplicate,
     /// Refused; nothing was stored.
     Rejected(Rejection),
+}
+
+/// What a receipt for one actor may confirm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Progress {
+    /// Incarnations of this actor that replaced an earlier one.
+    pub restarts: u64,
+    /// The current incarnation's id (0 for schema 1 actors).
+    pub incarnation: u64,
+    /// The highest sequence below which nothing is missing.
+    pub contiguous: u64,
 }
 
 /// Gaps remembered per actor; older ones are forgotten (a late chunk from a
 /// forgotten gap then counts as a duplicate: dropped either way).
 const MAX_GAPS_REMEMBERED: usize = 64;
 
+/// Replaced incarnations remembered per actor, to fence them off.
+const MAX_RETIRED_INCARNATIONS: usize = 16;
+
 #[derive(Debug, Default, Clone)]
 struct ActorState {
+    /// The process now sending for this id (0: schema 1).
+    incarnation: u64,
+    /// Processes that sent for this id before it, newest last.
+    retired: std::collections::VecDeque<u64>,
     highest_sequence: u64,
     /// First sequence stored in this incarnation of the actor.
     first_sequence: u64,
@@ -86,18 +119,47 @@ struct ActorState {
     chunks: u64,
     gaps: u64,
     restarts: u64,
-    /// The episode this actor is writing: (table, uid, episode id, next step).
+    /// The episode this actor is writing.
     open: Option<OpenEpisode>,
     /// Steps of the actor's last finished episode, to size the next one.
     last_len: usize,
+    /// Tables (pending or not) this actor opened, against its quota.
+    tables_opened: usize,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct OpenEpisode {
-    table: usize,
+    /// Its table, by key: a pending table moves when it becomes a table.
+    key: TableKey,
     uid: u64,
     episode_id: u64,
     next_step: u64,
+}
+
+/// A key with chunks but no transition yet (single open steps only).
+#[derive(Debug)]
+struct PendingTable {
+    table: Table,
+    /// The store's write counter when it last took a chunk (for eviction).
+    touched: u64,
+}
+
+/// Where a chunk's (env, δt) lives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Slot {
+    Table(usize),
+    Pending(usize),
+}
+
+/// How a chunk relates to its actor's sequence state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sequencing {
+    /// Handled before: drop.
+    Duplicate,
+    /// Inside a remembered gap: a piece of its own.
+    FillsGap,
+    /// The next chunk of the stream; `restart` when it starts a new incarnation.
+    Next { restart: bool },
 }
 
 /// Remembers a gap, forgetting the oldest beyond [`MAX_GAPS_REMEMBERED`].
@@ -125,18 +187,23 @@ fn remove_missing(missing: &mut std::collections::VecDeque<(u64, u64)>, sequence
     }
 }
 
-/// Tables, actors and counters.
+/// Tables, actors' sequence state and ingest counters.
 #[derive(Debug)]
 pub struct ReplayStore {
     capacity_per_table: u64,
     limits: IngestLimits,
     tables: Vec<Table>,
+    pending: Vec<PendingTable>,
+    /// (obs_dim, act_dim) per env id, fixed by its first accepted chunk.
+    shapes: HashMap<String, (u32, u32)>,
     actors: HashMap<(Origin, u32), ActorState>,
     rejected: BTreeMap<String, u64>,
     accepted_chunks: u64,
     duplicate_chunks: u64,
     inserted_transitions: u64,
+    evicted_pending_tables: u64,
     next_uid: u64,
+    writes: u64,
 }
 
 impl ReplayStore {
@@ -147,18 +214,27 @@ impl ReplayStore {
             capacity_per_table,
             limits,
             tables: Vec::new(),
+            pending: Vec::new(),
+            shapes: HashMap::new(),
             actors: HashMap::new(),
             rejected: BTreeMap::new(),
             accepted_chunks: 0,
             duplicate_chunks: 0,
             inserted_transitions: 0,
+            evicted_pending_tables: 0,
             next_uid: 0,
+            writes: 0,
         }
     }
 
-    /// The tables, in creation order.
+    /// The tables, in the order they became tables (pending ones are not listed).
     pub fn tables(&self) -> &[Table] {
         &self.tables
+    }
+
+    /// (env, δt) keys with chunks but no transition yet.
+    pub fn pending_tables(&self) -> impl Iterator<Item = &TableKey> {
+        self.pending.iter().map(|p| p.table.key())
     }
 
     /// Transitions inserted since start (evicted ones included).
@@ -177,8 +253,9 @@ impl ReplayStore {
             Ok(outcome) => outcome,
             Err(rejection) => {
                 *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
-                if rejection.field != "sequence" {
-                    self.rejected_in_sequence(origin, chunk.meta.actor_id, chunk.meta.sequence);
+                if rejection.field != "sequence" && rejection.field != "incarnation" {
+                    let m = &chunk.meta;
+                    self.rejected_in_sequence(origin, m.actor_id, m.incarnation, m.sequence);
                 }
                 IngestOutcome::Rejected(rejection)
             }
@@ -187,9 +264,9 @@ impl ReplayStore {
 
     /// A known actor's chunk refused for its content is handled: not a gap
     /// to wait for, and a re-send of it is a duplicate.
-    fn rejected_in_sequence(&mut self, origin: &Origin, actor_id: u32, sequence: u64) {
+    fn rejected_in_sequence(&mut self, origin: &Origin, actor_id: u32, incarnation: u64, sequence: u64) {
         let Some(actor) = self.actors.get_mut(&(origin.clone(), actor_id)) else { return };
-        if actor.chunks == 0 || sequence < actor.first_sequence {
+        if actor.chunks == 0 || actor.incarnation != incarnation || sequence < actor.first_sequence {
             return;
         }
         if sequence > actor.highest_sequence {
@@ -203,12 +280,11 @@ impl ReplayStore {
         }
     }
 
-    /// Per actor of `origin`: its restarts so far and the highest sequence
-    /// below which nothing is missing (what a receipt may confirm).
-    pub fn progress(&self, origin: &Origin, actor_id: u32) -> Option<(u64, u64)> {
+    /// Per actor of `origin`: what a receipt may confirm.
+    pub fn progress(&self, origin: &Origin, actor_id: u32) -> Option<Progress> {
         let actor = self.actors.get(&(origin.clone(), actor_id))?;
         let contiguous = actor.missing.front().map_or(actor.highest_sequence, |&(lo, _)| lo.saturating_sub(1));
-        Some((actor.restarts, contiguous))
+        Some(Progress { restarts: actor.restarts, incarnation: actor.incarnation, contiguous })
     }
 
     /// Counts a refusal that concerns no chunk (e.g. an unauthenticated call).
@@ -218,19 +294,158 @@ impl ReplayStore {
 
     /// Counts a chunk refused before it could be viewed (layout errors); its
     /// sequence (from the header) is handled like any refused chunk's.
-    pub fn count_rejection(&mut self, origin: &Origin, actor_id: u32, sequence: u64, rejection: &Rejection) {
+    pub fn count_rejection(
+        &mut self,
+        origin: &Origin,
+        actor_id: u32,
+        incarnation: u64,
+        sequence: u64,
+        rejection: &Rejection,
+    ) {
         *self.rejected.entry(rejection.reason()).or_insert(0) += 1;
-        self.rejected_in_sequence(origin, actor_id, sequence);
+        self.rejected_in_sequence(origin, actor_id, incarnation, sequence);
+    }
+
+    /// Where the chunk stands in its actor's stream; refuses stale processes
+    /// and chunks from before the first one seen.
+    fn sequencing(&self, actor: Option<&ActorState>, chunk: &ChunkView<'_>) -> Result<Sequencing, Rejection> {
+        let m = &chunk.meta;
+        let Some(actor) = actor.filter(|a| a.chunks > 0) else {
+            return Ok(Sequencing::Next { restart: false });
+        };
+        if m.incarnation != 0 && actor.retired.contains(&m.incarnation) {
+            return Err(Rejection::new(
+                "incarnation",
+                "fenced",
+                format!(
+                    "actor {} incarnation {:#x} was replaced by {:#x}: a stale process",
+                    m.actor_id, m.incarnation, actor.incarnation
+                ),
+            ));
+        }
+        // Schema 2 names the process; schema 1 can only guess a restart from
+        // a sequence that starts over with a new episode.
+        let restart = if m.incarnation != 0 || actor.incarnation != 0 {
+            m.incarnation != actor.incarnation
+        } else {
+            m.sequence == 0 && m.flags.episode_start() && actor.highest_sequence > 0
+        };
+        if restart {
+            return Ok(Sequencing::Next { restart: true });
+        }
+        if m.sequence == actor.highest_sequence {
+            return Ok(Sequencing::Duplicate);
+        }
+        if m.sequence < actor.highest_sequence {
+            if m.sequence < actor.first_sequence {
+                return Err(Rejection::new(
+                    "sequence",
+                    "out_of_order",
+                    format!(
+                        "actor {} sent {} before its first stored sequence {}",
+                        m.actor_id, m.sequence, actor.first_sequence
+                    ),
+                ));
+            }
+            if !actor.missing.iter().any(|&(lo, hi)| (lo..=hi).contains(&m.sequence)) {
+                return Ok(Sequencing::Duplicate);
+            }
+            return Ok(Sequencing::FillsGap);
+        }
+        Ok(Sequencing::Next { restart: false })
+    }
+
+    /// The env's shape is the first accepted chunk's.
+    fn check_shape(&self, chunk: &ChunkView<'_>) -> Result<(), Rejection> {
+        let m = &chunk.meta;
+        let Some(&(obs_dim, act_dim)) = self.shapes.get(&m.env_id) else { return Ok(()) };
+        for (field, have, got) in [("obs_dim", obs_dim, m.obs_dim), ("act_dim", act_dim, m.act_dim)] {
+            if have != got {
+                return Err(Rejection::new(
+                    field,
+                    "mismatch",
+                    format!("env {} has {field} {have} (fixed by its first chunk), chunk has {got}", m.env_id),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn find_slot(&self, key: &TableKey) -> Option<Slot> {
+        if let Some(i) = self.tables.iter().position(|t| t.key().matches(&key.env_id, key.dt)) {
+            return Some(Slot::Table(i));
+        }
+        self.pending.iter().position(|p| p.table.key().matches(&key.env_id, key.dt)).map(Slot::Pending)
+    }
+
+    fn table_mut(&mut self, slot: Slot) -> &mut Table {
+        match slot {
+            Slot::Table(i) => &mut self.tables[i],
+            Slot::Pending(i) => &mut self.pending[i].table,
+        }
+    }
+
+    /// Checks that a new (env, δt) may open a pending table.
+    fn may_open_table(&self, origin: &Origin, actor: Option<&ActorState>, key: &TableKey) -> Result<(), Rejection> {
+        if self.tables.len() >= self.limits.max_tables {
+            return Err(Rejection::new(
+                "env_id",
+                "too_many_tables",
+                format!(
+                    "a new table {} would be one more than limits.max_tables = {}",
+                    key.topic(),
+                    self.limits.max_tables
+                ),
+            ));
+        }
+        // Recordings were checked when they were written live.
+        if *origin == Origin::Live
+            && let Some(actor) = actor
+            && actor.tables_opened >= self.limits.max_tables_per_actor
+        {
+            return Err(Rejection::new(
+                "dt",
+                "actor_table_quota",
+                format!(
+                    "actor opened {} tables already (limits.max_tables_per_actor); {} refused",
+                    actor.tables_opened,
+                    key.topic()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Opens a pending table for `key`, evicting the least recently written
+    /// pending table beyond `limits.max_pending_tables`.
+    fn open_pending(&mut self, key: TableKey, obs_dim: usize, act_dim: usize) -> Slot {
+        if self.pending.len() >= self.limits.max_pending_tables
+            && let Some(oldest) = (0..self.pending.len()).min_by_key(|&i| self.pending[i].touched)
+        {
+            let evicted = self.pending.remove(oldest);
+            self.evicted_pending_tables += 1;
+            tracing::warn!(
+                table = %evicted.table.key().topic(),
+                transitions = evicted.table.transitions(),
+                "pending table evicted: it got no transition while newer δts arrived (limits.max_pending_tables)"
+            );
+        }
+        self.pending.push(PendingTable {
+            table: Table::new(key, obs_dim, act_dim, self.capacity_per_table),
+            touched: self.writes,
+        });
+        Slot::Pending(self.pending.len() - 1)
     }
 
     fn try_ingest(&mut self, origin: &Origin, chunk: &ChunkView<'_>) -> Result<IngestOutcome, Rejection> {
         validate_chunk(chunk)?;
         let m = &chunk.meta;
         self.limits.check(&m.env_id, m.dt, m.obs_dim, m.act_dim, m.step_count)?;
-        let existing_table = self.find_table(chunk)?;
+        self.check_shape(chunk)?;
+        let key = TableKey { env_id: m.env_id.clone(), dt: m.dt };
+        let existing = self.find_slot(&key);
         let actor_key = (origin.clone(), m.actor_id);
         let known_actor = self.actors.get(&actor_key);
-        let mut fills_gap = false;
         if known_actor.is_none() && self.actors.len() >= self.limits.max_actors {
             return Err(Rejection::new(
                 "actor_id",
@@ -238,82 +453,86 @@ impl ReplayStore {
                 format!("the replay tracks {} actors already (limits.max_actors)", self.actors.len()),
             ));
         }
-        if let Some(actor) = known_actor
-            && actor.chunks > 0
-        {
-            if m.sequence == actor.highest_sequence {
-                self.duplicate_chunks += 1;
-                return Ok(IngestOutcome::Duplicate);
-            }
-            // An actor process that restarts counts from 0 again with a new
-            // episode: a new incarnation, not a chunk from the past.
-            let restarted = m.sequence == 0 && m.flags.episode_start();
-            if m.sequence < actor.highest_sequence && !restarted {
-                if m.sequence < actor.first_sequence {
-                    return Err(Rejection::new(
-                        "sequence",
-                        "out_of_order",
-                        format!(
-                            "actor {} sent {} before its first stored sequence {}",
-                            m.actor_id, m.sequence, actor.first_sequence
-                        ),
-                    ));
-                }
-                if !actor.missing.iter().any(|&(lo, hi)| (lo..=hi).contains(&m.sequence)) {
-                    self.duplicate_chunks += 1;
-                    return Ok(IngestOutcome::Duplicate);
-                }
-                fills_gap = true;
-            }
+        let sequencing = self.sequencing(known_actor, chunk)?;
+        if sequencing == Sequencing::Duplicate {
+            self.duplicate_chunks += 1;
+            return Ok(IngestOutcome::Duplicate);
         }
-        if existing_table.is_none() && self.tables.len() >= self.limits.max_tables {
-            return Err(Rejection::new(
-                "env_id",
-                "too_many_tables",
-                format!(
-                    "a new table {} would be one more than limits.max_tables = {}",
-                    TableKey { env_id: m.env_id.clone(), dt: m.dt }.topic(),
-                    self.limits.max_tables
-                ),
-            ));
+        if existing.is_none() {
+            self.may_open_table(origin, known_actor, &key)?;
         }
         // Every check passed: from here on the chunk is stored.
-        let table_idx = existing_table.unwrap_or_else(|| {
-            let key = TableKey { env_id: m.env_id.clone(), dt: m.dt };
-            self.tables.push(Table::new(key, m.obs_dim as usize, m.act_dim as usize, self.capacity_per_table));
-            self.tables.len() - 1
-        });
+        self.shapes.entry(m.env_id.clone()).or_insert((m.obs_dim, m.act_dim));
+        self.writes += 1;
+        let slot = match existing {
+            Some(slot) => slot,
+            None => {
+                self.actors.entry(actor_key.clone()).or_default().tables_opened += 1;
+                self.open_pending(key.clone(), m.obs_dim as usize, m.act_dim as usize)
+            }
+        };
+        if let Slot::Pending(i) = slot {
+            self.pending[i].touched = self.writes;
+        }
         let cut = self.limits.episode_cut(self.capacity_per_table);
-        let actor = self.actors.entry(actor_key).or_default();
-        if fills_gap {
+        let (added, gap) = if sequencing == Sequencing::FillsGap {
+            let actor = self.actors.get_mut(&actor_key).expect("known: it has a gap");
             remove_missing(&mut actor.missing, m.sequence);
             actor.chunks += 1;
             self.accepted_chunks += 1;
             // A piece of its own: the actor's open episode has moved on.
-            let table = &mut self.tables[table_idx];
-            let before = table.transitions();
             let uid = self.next_uid;
             self.next_uid += 1;
+            let table = self.table_mut(slot);
+            let before = table.transitions();
             table.open_episode(uid, chunk, 0);
             if !m.flags.ends_episode()
                 && let Some(pos) = table.position(uid)
             {
                 table.abandon(pos);
             }
-            let added = table.transitions().saturating_sub(before);
-            self.inserted_transitions += added;
-            table.evict_to_capacity();
-            return Ok(IngestOutcome::Stored { table: table_idx, transitions: added, gap: None });
-        }
-        if actor.chunks == 0 || m.sequence < actor.highest_sequence {
+            (table.transitions().saturating_sub(before), None)
+        } else {
+            let restart = sequencing == (Sequencing::Next { restart: true });
+            self.store_next(&actor_key, slot, chunk, restart, cut)
+        };
+        self.inserted_transitions += added;
+        // Storing may have moved another pending table: find this one again.
+        let slot = self.find_slot(&key).expect("the chunk's table exists");
+        self.table_mut(slot).evict_to_capacity();
+        self.promote(slot);
+        Ok(IngestOutcome::Stored { transitions: added, gap })
+    }
+
+    /// Stores the next chunk of an actor's stream (or the first of a new
+    /// incarnation); returns the new transitions and the gap it opened.
+    fn store_next(
+        &mut self,
+        actor_key: &(Origin, u32),
+        slot: Slot,
+        chunk: &ChunkView<'_>,
+        restart: bool,
+        cut: u64,
+    ) -> (u64, Option<(u64, u64)>) {
+        let m = &chunk.meta;
+        let mut actor = self.actors.remove(actor_key).unwrap_or_default();
+        if actor.chunks == 0 || restart {
             if actor.chunks > 0 {
                 actor.restarts += 1;
+                if actor.incarnation != 0 {
+                    actor.retired.push_back(actor.incarnation);
+                    if actor.retired.len() > MAX_RETIRED_INCARNATIONS {
+                        actor.retired.pop_front();
+                    }
+                }
             }
+            actor.incarnation = m.incarnation;
             actor.first_sequence = m.sequence;
+            actor.highest_sequence = m.sequence;
             actor.missing.clear();
         }
         let mut gap = None;
-        if actor.chunks > 0 && m.sequence > actor.highest_sequence + 1 {
+        if m.sequence > actor.highest_sequence + 1 {
             actor.gaps += 1;
             gap = Some((actor.highest_sequence + 1, m.sequence - 1));
             push_missing(&mut actor.missing, (actor.highest_sequence + 1, m.sequence - 1));
@@ -322,69 +541,72 @@ impl ReplayStore {
         actor.chunks += 1;
         self.accepted_chunks += 1;
 
-        let continues = actor.open.filter(|open| {
+        let key = self.table_mut(slot).key().clone();
+        let continues = actor.open.as_ref().is_some_and(|open| {
             !m.flags.episode_start()
-                && open.table == table_idx
+                && open.key == key
                 && open.episode_id == m.episode_id
                 && open.next_step == m.first_step
         });
-        let table = &mut self.tables[table_idx];
-        let before = table.transitions();
+        let before = self.table_mut(slot).transitions();
         // An episode at the cut length is ended below like a stale one.
-        let position = continues
-            .and_then(|open| table.position(open.uid))
-            .filter(|&pos| (table.episodes()[pos].steps() as u64) < cut);
+        let position = if continues {
+            let uid = actor.open.as_ref().map(|o| o.uid).expect("continues");
+            let table = self.table_mut(slot);
+            table.position(uid).filter(|&pos| (table.episodes()[pos].steps() as u64) < cut)
+        } else {
+            None
+        };
         match position {
-            Some(pos) => table.append(pos, chunk),
+            Some(pos) => self.table_mut(slot).append(pos, chunk),
             None => {
                 // A new episode, or one whose start (or middle) never arrived.
                 if let Some(stale) = actor.open.take()
-                    && let Some(pos) = self.tables[stale.table].position(stale.uid)
+                    && let Some(stale_slot) = self.find_slot(&stale.key)
                 {
-                    self.tables[stale.table].abandon(pos);
+                    let table = self.table_mut(stale_slot);
+                    if let Some(pos) = table.position(stale.uid) {
+                        table.abandon(pos);
+                    }
+                    if stale_slot != slot {
+                        self.promote(stale_slot);
+                    }
                 }
                 let uid = self.next_uid;
                 self.next_uid += 1;
-                self.tables[table_idx].open_episode(uid, chunk, actor.last_len);
+                // `promote` above may have moved this chunk's pending table.
+                let slot_now = self.find_slot(&key).expect("the chunk's table exists");
+                let last_len = actor.last_len;
+                self.table_mut(slot_now).open_episode(uid, chunk, last_len);
                 actor.open =
-                    Some(OpenEpisode { table: table_idx, uid, episode_id: m.episode_id, next_step: m.first_step });
+                    Some(OpenEpisode { key: key.clone(), uid, episode_id: m.episode_id, next_step: m.first_step });
             }
         }
-        let table = &mut self.tables[table_idx];
+        let slot = self.find_slot(&key).expect("the chunk's table exists");
         let open = actor.open.as_mut().expect("set above");
         open.next_step = m.first_step + u64::from(m.step_count);
+        let uid = open.uid;
+        let table = self.table_mut(slot);
         if m.flags.ends_episode() {
-            actor.last_len = table.position(open.uid).map(|p| table.episodes()[p].steps()).unwrap_or(0);
+            actor.last_len = table.position(uid).map(|p| table.episodes()[p].steps()).unwrap_or(0);
             actor.open = None;
         }
         let added = table.transitions().saturating_sub(before);
-        self.inserted_transitions += added;
-        table.evict_to_capacity();
-        Ok(IngestOutcome::Stored { table: table_idx, transitions: added, gap })
+        self.actors.insert(actor_key.clone(), actor);
+        (added, gap)
     }
 
-    /// The chunk's table if it exists, checked against the chunk's dims.
-    fn find_table(&self, chunk: &ChunkView<'_>) -> Result<Option<usize>, Rejection> {
-        let m = &chunk.meta;
-        if let Some(idx) = self.tables.iter().position(|t| t.key().matches(&m.env_id, m.dt)) {
-            let table = &self.tables[idx];
-            if table.obs_dim() != m.obs_dim as usize {
-                return Err(Rejection::new(
-                    "obs_dim",
-                    "mismatch",
-                    format!("table {} has obs_dim {}, chunk has {}", table.key().topic(), table.obs_dim(), m.obs_dim),
-                ));
-            }
-            if table.act_dim() != m.act_dim as usize {
-                return Err(Rejection::new(
-                    "act_dim",
-                    "mismatch",
-                    format!("table {} has act_dim {}, chunk has {}", table.key().topic(), table.act_dim(), m.act_dim),
-                ));
-            }
-            return Ok(Some(idx));
+    /// A pending table that holds a transition becomes a table, if the limit
+    /// has room (otherwise it stays pending).
+    fn promote(&mut self, slot: Slot) {
+        let Slot::Pending(i) = slot else { return };
+        let Some(pending) = self.pending.get(i) else { return };
+        if pending.table.transitions() == 0 || self.tables.len() >= self.limits.max_tables {
+            return;
         }
-        Ok(None)
+        let pending = self.pending.remove(i);
+        tracing::info!(table = %pending.table.key().topic(), "new table");
+        self.tables.push(pending.table);
     }
 
     /// A snapshot for `Info`.
@@ -414,6 +636,7 @@ impl ReplayStore {
                 sequence_gaps: a.gaps,
                 restarts: a.restarts,
                 origin: origin.label(),
+                incarnation: a.incarnation,
             })
             .collect();
         actors.sort_by(|a, b| (&a.origin, a.actor_id).cmp(&(&b.origin, b.actor_id)));
@@ -428,14 +651,20 @@ impl ReplayStore {
             accepted_chunks: self.accepted_chunks,
             duplicate_chunks: self.duplicate_chunks,
             inserted_transitions: self.inserted_transitions,
+            pending_tables: self
+                .pending
+                .iter()
+                .map(|p| pb::TableRef { env_id: p.table.key().env_id.clone(), dt: p.table.key().dt })
+                .collect(),
+            evicted_pending_tables: self.evicted_pending_tables,
             // Service-level counters, filled in by the gRPC front end.
             ..pb::ReplayInfo::default()
         }
     }
 
-    /// Bytes held by all tables.
+    /// Bytes held by all tables, pending ones included.
     pub fn memory_bytes(&self) -> usize {
-        self.tables.iter().map(Table::memory_bytes).sum()
+        self.tables.iter().chain(self.pending.iter().map(|p| &p.table)).map(Table::memory_bytes).sum()
     }
 }
 
@@ -443,6 +672,7 @@ impl ReplayStore {
 mod tests {
     use super::*;
     use crate::table::EpisodeEnd;
+    use rand::{Rng, SeedableRng};
     use stride_proto::chunk_layout::CHUNK_SCHEMA_VERSION;
     use stride_proto::pb::Chunk;
 
@@ -450,6 +680,7 @@ mod tests {
         let s = steps as usize;
         Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 1,
             actor_id: actor,
             sequence: seq,
             episode_id: episode,
@@ -508,23 +739,156 @@ mod tests {
         assert_eq!(table.transitions(), 3 + 4);
     }
 
+    /// `chunk` from another process of the same actor id.
+    fn from_incarnation(incarnation: u64, c: Chunk) -> Chunk {
+        Chunk { incarnation, ..c }
+    }
+
     #[test]
-    fn a_restarted_actor_is_accepted_again() {
+    fn a_restarted_actor_is_a_new_incarnation_and_the_old_one_is_fenced() {
         let mut store = ReplayStore::new(1000, IngestLimits::default());
         offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false));
         offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
-        // The process restarts: sequence and episode counters start over.
-        assert!(matches!(offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false)), IngestOutcome::Stored { .. }));
+        // The process restarts: a new incarnation, counters start over.
+        let restarted = from_incarnation(2, chunk(1, 0, 0, 0, 4, true, false));
+        assert!(matches!(offer(&mut store, &restarted), IngestOutcome::Stored { .. }));
         let info = store.info();
-        assert_eq!((info.actors[0].restarts, info.actors[0].highest_sequence), (1, 0));
+        assert_eq!((info.actors[0].restarts, info.actors[0].highest_sequence, info.actors[0].incarnation), (1, 0, 2));
         // The unfinished episode of the first incarnation is kept, cut at its last state.
         assert_eq!(store.tables()[0].episode_count(), 2);
-        // A stale chunk (not a restart) with a sequence this incarnation
-        // already stored is dropped, not stored twice.
-        offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
-        let stale = offer(&mut store, &chunk(1, 0, 0, 8, 4, false, false));
+        // A late chunk of the replaced process is refused, not stored.
+        let stale = offer(&mut store, &chunk(1, 2, 0, 8, 4, false, false));
+        assert!(matches!(stale, IngestOutcome::Rejected(ref r) if r.reason() == "incarnation:fenced"), "{stale:?}");
+        // The new process's re-send is a duplicate.
+        assert_eq!(offer(&mut store, &restarted), IngestOutcome::Duplicate);
+        assert_eq!(store.tables()[0].transitions(), 7 + 3);
+        assert_eq!(store.progress(&Origin::Live, 1).map(|p| p.incarnation), Some(2));
+    }
+
+    #[test]
+    fn a_resent_first_chunk_after_a_refused_one_is_a_duplicate() {
+        // Issue 19's sequence: chunk 0, chunk 1 refused (NaN reward), chunk 0 again.
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        assert!(matches!(offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false)), IngestOutcome::Stored { .. }));
+        let mut bad = chunk(1, 1, 0, 4, 4, false, false);
+        bad.reward[2] = f32::NAN;
+        assert!(matches!(offer(&mut store, &bad), IngestOutcome::Rejected(ref r) if r.reason() == "reward:non_finite"));
+        assert_eq!(offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false)), IngestOutcome::Duplicate);
+        assert_eq!((store.tables()[0].transitions(), store.info().duplicate_chunks), (3, 1));
+        // A lost reply: 2 and 3 arrive, then the client sends 2 and 3 again.
+        for seq in [2u64, 3, 2, 3] {
+            offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, false, false));
+        }
+        let info = store.info();
+        assert_eq!((info.accepted_chunks, info.duplicate_chunks, info.actors[0].restarts), (3, 3, 0));
+    }
+
+    #[test]
+    fn a_new_incarnation_whose_first_sequence_equals_the_old_highest_is_stored() {
+        // The old process got only chunk 0 out; the new one's chunk 0 is new data.
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        offer(&mut store, &chunk(1, 0, 0, 0, 4, true, false));
+        let out = offer(&mut store, &from_incarnation(9, chunk(1, 0, 0, 0, 4, true, true)));
+        assert!(matches!(out, IngestOutcome::Stored { .. }), "{out:?}");
+        assert_eq!(store.tables()[0].episode_count(), 2);
+    }
+
+    #[test]
+    fn schema_1_chunks_keep_the_sequence_rule_for_restarts() {
+        let v1 = |c: Chunk| Chunk { schema_version: 1, incarnation: 0, ..c };
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        offer(&mut store, &v1(chunk(1, 0, 0, 0, 4, true, false)));
+        offer(&mut store, &v1(chunk(1, 1, 0, 4, 4, false, false)));
+        // Sequence 0 with an episode start again: a restart.
+        assert!(matches!(offer(&mut store, &v1(chunk(1, 0, 0, 0, 4, true, false))), IngestOutcome::Stored { .. }));
+        assert_eq!(store.info().actors[0].restarts, 1);
+        offer(&mut store, &v1(chunk(1, 1, 0, 4, 4, false, false)));
+        let stale = offer(&mut store, &v1(chunk(1, 0, 0, 8, 4, false, false)));
         assert_eq!(stale, IngestOutcome::Duplicate);
         assert_eq!(store.tables()[0].transitions(), 7 + 7, "two open 8-step episodes, nothing more");
+    }
+
+    #[test]
+    fn an_env_id_has_one_shape() {
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        offer(&mut store, &chunk(1, 0, 0, 0, 4, true, true));
+        // Another δt of the same env with other dims: refused, no table opened.
+        let mut odd = chunk(2, 0, 0, 0, 4, true, true);
+        odd.dt = 0.02;
+        odd.obs_dim = 4;
+        odd.obs = vec![0.1; 16];
+        odd.final_obs = vec![0.3; 4];
+        let out = offer(&mut store, &odd);
+        assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "obs_dim:mismatch"), "{out:?}");
+        assert_eq!((store.tables().len(), store.pending_tables().count()), (1, 0));
+        let mut wide = chunk(3, 0, 0, 0, 4, true, true);
+        wide.act_dim = 2;
+        wide.act = vec![0.2; 8];
+        let out = offer(&mut store, &wide);
+        assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "act_dim:mismatch"), "{out:?}");
+        assert_eq!(store.rejected().values().sum::<u64>(), 2);
+    }
+
+    #[test]
+    fn a_flood_of_new_dts_cannot_lock_out_a_real_actor() {
+        // 2 000 hostile chunks: random actors at random δts, one step each, never continued.
+        let limits = IngestLimits::default();
+        let mut store = ReplayStore::new(1000, limits.clone());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(19);
+        for i in 0..2000u32 {
+            let mut c = chunk(rng.random_range(0..500), rng.random_range(0..4), 0, 0, 1, true, false);
+            c.dt = rng.random_range(0.001..1.0);
+            c.incarnation = u64::from(i) + 1;
+            offer(&mut store, &c);
+        }
+        let info = store.info();
+        assert!(store.tables().is_empty(), "no hostile key became a table");
+        assert!(info.pending_tables.len() <= limits.max_pending_tables);
+        assert!(info.evicted_pending_tables >= 2000 - limits.max_pending_tables as u64 - 500);
+        // A real actor at a new δt: its finished episode makes a table.
+        let mut real = chunk(4000, 0, 0, 0, 8, true, true);
+        real.dt = 0.0125;
+        assert!(matches!(offer(&mut store, &real), IngestOutcome::Stored { .. }));
+        assert_eq!(store.tables().len(), 1);
+        assert_eq!(store.tables()[0].key().dt, 0.0125);
+        assert_eq!(store.tables()[0].transitions(), 8);
+    }
+
+    #[test]
+    fn one_actor_cannot_open_more_than_its_quota_of_tables() {
+        let limits = IngestLimits { max_tables_per_actor: 3, ..IngestLimits::default() };
+        let mut store = ReplayStore::new(1000, limits);
+        let reasons: Vec<String> = (0..5u64)
+            .map(|seq| {
+                let mut c = chunk(1, seq, seq, 0, 4, true, true);
+                c.dt = 0.01 * (seq + 1) as f64;
+                match offer(&mut store, &c) {
+                    IngestOutcome::Stored { .. } => "stored".into(),
+                    IngestOutcome::Rejected(r) => r.reason(),
+                    IngestOutcome::Duplicate => "duplicate".into(),
+                }
+            })
+            .collect();
+        assert_eq!(reasons, ["stored", "stored", "stored", "dt:actor_table_quota", "dt:actor_table_quota"]);
+        // Another actor is not held to the first one's quota.
+        let mut other = chunk(2, 0, 0, 0, 4, true, true);
+        other.dt = 0.07;
+        assert!(matches!(offer(&mut store, &other), IngestOutcome::Stored { .. }));
+        assert_eq!(store.tables().len(), 4);
+    }
+
+    #[test]
+    fn a_key_becomes_a_table_with_its_first_transition() {
+        let mut store = ReplayStore::new(1000, IngestLimits::default());
+        offer(&mut store, &chunk(1, 0, 0, 0, 1, true, false));
+        assert!(store.tables().is_empty());
+        assert_eq!(store.pending_tables().count(), 1);
+        assert_eq!(store.info().pending_tables.len(), 1);
+        offer(&mut store, &chunk(1, 1, 0, 1, 4, false, false));
+        assert_eq!((store.tables().len(), store.pending_tables().count()), (1, 0));
+        assert_eq!(store.tables()[0].transitions(), 4, "the open episode moved with its table");
+        offer(&mut store, &chunk(1, 2, 0, 5, 4, false, true));
+        assert_eq!(store.tables()[0].transitions(), 9);
     }
 
     #[test]
@@ -617,12 +981,12 @@ mod tests {
         // 1 is before the first: out of order. Receipts stop below the gap 5..=6.
         let out = offer(&mut store, &chunk(1, 1, 0, 4, 4, false, false));
         assert!(matches!(out, IngestOutcome::Rejected(ref r) if r.reason() == "sequence:out_of_order"));
-        assert_eq!(store.progress(&Origin::Live, 1), Some((0, 4)));
+        assert_eq!(store.progress(&Origin::Live, 1).map(|p| (p.restarts, p.contiguous)), Some((0, 4)));
         // 6 then 5 fill the gap, each as a piece of its own; the open episode goes on.
         for (seq, contiguous) in [(6u64, 4u64), (5, 8)] {
             let out = offer(&mut store, &chunk(1, seq, 0, seq * 4, 4, false, false));
             assert!(matches!(out, IngestOutcome::Stored { transitions: 3, .. }), "{seq}: {out:?}");
-            assert_eq!(store.progress(&Origin::Live, 1), Some((0, contiguous)));
+            assert_eq!(store.progress(&Origin::Live, 1).map(|p| (p.restarts, p.contiguous)), Some((0, contiguous)));
         }
         assert!(matches!(offer(&mut store, &chunk(1, 9, 0, 36, 4, false, false)), IngestOutcome::Stored { .. }));
         let joined = store.tables()[0].episodes().iter().find(|e| e.first_step == 28).map(|e| e.steps());

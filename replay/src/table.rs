@@ -306,6 +306,7 @@ mod tests {
         let s = steps as usize;
         Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 1,
             actor_id: 1,
             env_id: "e".into(),
             dt: 0.1,

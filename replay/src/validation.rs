@@ -11,7 +11,7 @@
 
 use std::fmt;
 
-use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkFlags, ChunkView, LayoutError};
+use stride_proto::{CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, ChunkFlags, ChunkView, LayoutError};
 
 /// Why a chunk was refused.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -56,12 +56,22 @@ impl From<LayoutError> for Rejection {
 /// Checks that need only the chunk: version, flags, env, δt, dims, values.
 pub fn validate_chunk(chunk: &ChunkView<'_>) -> Result<(), Rejection> {
     let m = &chunk.meta;
-    if m.schema_version != CHUNK_SCHEMA_VERSION {
+    if !(CHUNK_SCHEMA_VERSION_V1..=CHUNK_SCHEMA_VERSION).contains(&m.schema_version) {
         return Err(Rejection::new(
             "schema_version",
             "unsupported",
-            format!("version {} (this replay reads {CHUNK_SCHEMA_VERSION})", m.schema_version),
+            format!(
+                "version {} (this replay reads {CHUNK_SCHEMA_VERSION_V1} to {CHUNK_SCHEMA_VERSION})",
+                m.schema_version
+            ),
         ));
+    }
+    // Version 2 names the sending process; version 1 has no such field.
+    if m.schema_version >= 2 && m.incarnation == 0 {
+        return Err(Rejection::new("incarnation", "zero", "schema 2 chunks carry the actor process's non-zero id"));
+    }
+    if m.schema_version == CHUNK_SCHEMA_VERSION_V1 && m.incarnation != 0 {
+        return Err(Rejection::new("incarnation", "in_schema_1", "schema 1 chunks have no incarnation"));
     }
     if m.flags.0 & !ChunkFlags::KNOWN != 0 {
         return Err(Rejection::new("flags", "unknown_bits", format!("{:#x}", m.flags.0)));
@@ -129,6 +139,7 @@ mod tests {
             act: vec![0.0],
             reward: vec![0.0],
             final_obs: vec![],
+            incarnation: 0x5eed,
         }
     }
 
@@ -143,6 +154,16 @@ mod tests {
         type Mutation = Box<dyn Fn(&mut Chunk)>;
         let cases: Vec<(Mutation, &str)> = vec![
             (Box::new(|c| c.schema_version = 9), "schema_version:unsupported"),
+            (Box::new(|c| c.schema_version = 0), "schema_version:unsupported"),
+            (Box::new(|c| c.incarnation = 0), "incarnation:zero"),
+            (Box::new(|c| c.schema_version = 1), "incarnation:in_schema_1"),
+            (
+                Box::new(|c| {
+                    c.schema_version = 1;
+                    c.incarnation = 0;
+                }),
+                "ok",
+            ),
             (Box::new(|c| c.dt = 0.0), "dt:not_positive"),
             (Box::new(|c| c.dt = -0.01), "dt:not_positive"),
             (Box::new(|c| c.dt = f64::NAN), "dt:non_finite"),

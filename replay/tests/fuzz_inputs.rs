@@ -66,6 +66,8 @@ fn chunk() -> impl Strategy<Value = Chunk> {
             Chunk {
                 schema_version: schema,
                 actor_id: actor,
+                // Mostly the right incarnation for the schema, sometimes not.
+                incarnation: if schema >= 2 || seq % 5 == 0 { u64::from(actor % 3) } else { 0 },
                 sequence: seq,
                 episode_id: episode,
                 first_step: first,
@@ -133,7 +135,7 @@ proptest! {
         let (obs_dim, act_dim, steps) = if use_small { small } else { (obs_dim, act_dim, steps) };
         let header = ChunkHeader {
             schema_version: CHUNK_SCHEMA_VERSION, actor_id: 1, sequence: 0, episode_id: 0, first_step: 0, dt: 0.01,
-            env_id: env.try_into().unwrap_or_else(|_| encode_env_id("pendulum").unwrap_or_default()),
+            incarnation: 1, env_id: env.try_into().unwrap_or_else(|_| encode_env_id("pendulum").unwrap_or_default()),
             obs_dim, act_dim, step_count: steps, flags,
         };
         if let Ok(view) = ChunkView::from_shm(&header, &payload) {
@@ -212,6 +214,7 @@ fn recording() -> Vec<u8> {
                 recorder
                     .record(Chunk {
                         schema_version: CHUNK_SCHEMA_VERSION,
+                        incarnation: 1,
                         actor_id: 1,
                         sequence: seq,
                         first_step: seq * 4,

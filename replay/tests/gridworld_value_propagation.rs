@@ -34,6 +34,7 @@ fn store_chain(store: &mut ReplayStore, actor: u32, dt: f64, speed: usize) {
         reward[steps - 1] = (GOAL_VALUE * GAMMA_PER_UNIT.powf(dt)) as f32;
         let chunk = pb::Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 1,
             actor_id: actor,
             sequence: seq as u64,
             episode_id: seq as u64,

@@ -54,6 +54,7 @@ fn generate(rng: &mut Pcg64Mcg) -> (ReplayStore, HashMap<(u32, u64), Trajectory>
                 let ends = last && end != End::Open;
                 let chunk = Chunk {
                     schema_version: CHUNK_SCHEMA_VERSION,
+                    incarnation: 1,
                     actor_id: actor,
                     sequence: seq,
                     episode_id: episode,
@@ -211,6 +212,7 @@ fn starts_are_uniform_over_transitions() {
     for (episode, &len) in lens.iter().enumerate() {
         let chunk = Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 1,
             actor_id: 0,
             sequence: episode as u64,
             episode_id: episode as u64,

@@ -17,6 +17,7 @@ use stride_tests::{ChildGuard, connect_replay, start_service, unique_prefix};
 fn episode(actor: u32) -> Chunk {
     Chunk {
         schema_version: CHUNK_SCHEMA_VERSION,
+        incarnation: 1,
         actor_id: actor,
         env_id: "pendulum".into(),
         dt: 0.01,

@@ -24,6 +24,7 @@ fn recording(dir: &Path, chunks: u64) -> anyhow::Result<PathBuf> {
         let steps = 64usize;
         recorder.record(Chunk {
             schema_version: CHUNK_SCHEMA_VERSION,
+            incarnation: 1,
             actor_id: 1,
             sequence: seq,
             first_step: seq * steps as u64,
@@ -137,6 +138,7 @@ fn insert_chunk(seq: u64) -> Chunk {
     let steps = 16usize;
     Chunk {
         schema_version: CHUNK_SCHEMA_VERSION,
+        incarnation: 1,
         actor_id: 7,
         sequence: seq,
         episode_id: seq / 10,

@@ -13,6 +13,7 @@ use stride_tests::{connect_replay, start_service, unique_prefix};
 fn chunk(seq: u64, first_step: u64, steps: usize) -> Chunk {
     Chunk {
         schema_version: CHUNK_SCHEMA_VERSION,
+        incarnation: 1,
         actor_id: 5,
         sequence: seq,
         episode_id: 0,
@@ -207,7 +208,7 @@ fn hostile(rng: &mut rand_pcg::Pcg64Mcg, seq: u64) -> Chunk {
             c.obs_dim = rng.random_range(16_385..1 << 20);
         }
         5 => c.act.truncate(rng.random_range(0..8)),
-        6 => c.schema_version = rng.random_range(2..1000),
+        6 => c.schema_version = rng.random_range(3..1000),
         7 => c.env_id.clear(),
         _ => c.terminal = true,
     }

@@ -17,17 +17,23 @@ Layout
 - :class:`Chunk` — one chunk in numpy arrays, with :meth:`Chunk.payload` and
   :meth:`Chunk.header`.
 - :data:`CHUNK_SCHEMA_VERSION`, :data:`ENV_ID_BYTES`, flag bits.
+- :data:`PROCESS_INCARNATION` — this process's id in every chunk (schema 2).
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
-CHUNK_SCHEMA_VERSION = 1
+CHUNK_SCHEMA_VERSION = 2
 ENV_ID_BYTES = 32
+
+# Random and non-zero, drawn once per process: the replay tells a re-sent chunk
+# (same incarnation) from a restarted actor's (new incarnation) by it.
+PROCESS_INCARNATION = int.from_bytes(os.urandom(8), "little") or 1
 
 EPISODE_START = 1
 TERMINAL = 2
@@ -35,7 +41,7 @@ TRUNCATED = 4
 
 
 class ChunkHeader(ctypes.Structure):
-    """``stride.v1.ChunkHeader``: 88 bytes, 8-byte aligned."""
+    """``stride.v2.ChunkHeader``: 96 bytes, 8-byte aligned."""
 
     _fields_ = [
         ("schema_version", ctypes.c_uint32),
@@ -49,32 +55,34 @@ class ChunkHeader(ctypes.Structure):
         ("act_dim", ctypes.c_uint32),
         ("step_count", ctypes.c_uint32),
         ("flags", ctypes.c_uint32),
+        ("incarnation", ctypes.c_uint64),
     ]
 
     @staticmethod
     def type_name() -> str:
         """The name iceoryx2 compares with the Rust ``#[type_name]``."""
-        return "stride.v1.ChunkHeader"
+        return "stride.v2.ChunkHeader"
 
 
 class ChunkAck(ctypes.Structure):
-    """``stride.v1.ChunkAck``: the replay's receipt for one actor."""
+    """``stride.v2.ChunkAck``: the replay's receipt for one actor (incarnation)."""
 
     _fields_ = [
         ("actor_id", ctypes.c_uint32),
         ("reserved", ctypes.c_uint32),
         ("highest_sequence", ctypes.c_uint64),
         ("chunks", ctypes.c_uint64),
+        ("incarnation", ctypes.c_uint64),
     ]
 
     @staticmethod
     def type_name() -> str:
         """The name iceoryx2 compares with the Rust ``#[type_name]``."""
-        return "stride.v1.ChunkAck"
+        return "stride.v2.ChunkAck"
 
 
-assert ctypes.sizeof(ChunkHeader) == 88, "layout change: bump CHUNK_SCHEMA_VERSION on both sides"
-assert ctypes.sizeof(ChunkAck) == 24
+assert ctypes.sizeof(ChunkHeader) == 96, "layout change: bump CHUNK_SCHEMA_VERSION on both sides"
+assert ctypes.sizeof(ChunkAck) == 32
 
 
 def encode_env_id(name: str) -> bytes:
@@ -102,6 +110,7 @@ class Chunk:
     terminal: bool = False
     truncated: bool = False
     final_obs: np.ndarray | None = None  # [obs_dim] when terminal or truncated
+    incarnation: int = PROCESS_INCARNATION
 
     @property
     def step_count(self) -> int:
@@ -135,6 +144,7 @@ class Chunk:
         h.act_dim = self.act_dim
         h.step_count = self.step_count
         h.flags = self.flags
+        h.incarnation = self.incarnation
         return h
 
     def payload(self) -> np.ndarray:

@@ -79,6 +79,7 @@ def encode(chunk: Chunk) -> bytes:
     head = chunk_pb2.Chunk(
         schema_version=CHUNK_SCHEMA_VERSION,
         actor_id=chunk.actor_id,
+        incarnation=chunk.incarnation,
         sequence=chunk.sequence,
         episode_id=chunk.episode_id,
         first_step=chunk.first_step,

@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import iceoryx2 as iox2
 import numpy as np
 
-from .chunk_layout import ChunkAck, ChunkHeader, Chunk
+from .chunk_layout import PROCESS_INCARNATION, ChunkAck, ChunkHeader, Chunk
 
 log = logging.getLogger("stride_actor.shm")
 
@@ -357,7 +357,8 @@ class ShmPublisher:
             if sample is None:
                 break
             ack = sample.payload().contents
-            if ack.actor_id == self.actor_id:
+            # Receipts for another process that used this actor id are not ours.
+            if ack.actor_id == self.actor_id and int(ack.incarnation) == PROCESS_INCARNATION:
                 seq = int(ack.highest_sequence)
                 self.acknowledged = seq if self.acknowledged is None else max(self.acknowledged, seq)
             sample.delete()

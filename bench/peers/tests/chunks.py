@@ -29,6 +29,7 @@ class C:
     terminal: bool = False
     truncated: bool = False
     final_obs: np.ndarray | None = None
+    incarnation: int = 1
 
     @property
     def episode_start(self) -> bool:

@@ -2,8 +2,9 @@
 //! compare, one update budget and one evaluation schedule for all.
 //!
 //! `stride experiment pendulum` uses [`PENDULUM`] (compiled in from
-//! `deploy/configs/experiments/pendulum.toml`); `pendulum-paper` is the paper's
-//! scale for bigger machines; `door-open` (online-agent data, the paper's
+//! `deploy/configs/experiments/pendulum.toml`: online-agent data);
+//! `pendulum-scripted` is the scripted data source and `pendulum-paper` the
+//! paper's scale for bigger machines; `door-open` (online-agent data, the paper's
 //! settings), `door-open-scripted` and `door-open-paper` are the robot task's.
 //!
 //! # Layout
@@ -20,8 +21,10 @@ use stride_actor::ActorConfig;
 use stride_learner::LearnerConfig;
 use stride_replay::ReplayConfig;
 
-/// The embedded default experiment (fits 60 minutes on two cores).
+/// The embedded default experiment: online-agent data (fits 90 minutes on two cores).
 pub const PENDULUM: &str = include_str!("../../configs/experiments/pendulum.toml");
+/// Pendulum on noisy scripted data (the second data source).
+pub const PENDULUM_SCRIPTED: &str = include_str!("../../configs/experiments/pendulum-scripted.toml");
 /// The paper's scale (256-256, 500 k updates, 5 seeds): for bigger machines.
 pub const PENDULUM_PAPER: &str = include_str!("../../configs/experiments/pendulum-paper.toml");
 /// Meta-World door-open at frame skips 1 / 2 / 5 / 10 through Python actors,
@@ -145,7 +148,7 @@ pub struct ExperimentSpec {
 }
 
 impl ExperimentSpec {
-    /// A built-in spec (`pendulum`, `pendulum-paper`, `door-open`,
+    /// A built-in spec (`pendulum`, `pendulum-scripted`, `pendulum-paper`, `door-open`,
     /// `door-open-scripted`, `door-open-paper`) or a TOML file.
     pub fn load(name_or_path: &str) -> anyhow::Result<Self> {
         Self::load_with(name_or_path, &[])
@@ -155,13 +158,14 @@ impl ExperimentSpec {
     pub fn load_with(name_or_path: &str, sets: &[String]) -> anyhow::Result<Self> {
         let text = match name_or_path {
             "pendulum" => PENDULUM.to_owned(),
+            "pendulum-scripted" => PENDULUM_SCRIPTED.to_owned(),
             "pendulum-paper" => PENDULUM_PAPER.to_owned(),
             "door-open" => DOOR_OPEN.to_owned(),
             "door-open-scripted" => DOOR_OPEN_SCRIPTED.to_owned(),
             "door-open-paper" => DOOR_OPEN_PAPER.to_owned(),
             path => std::fs::read_to_string(Path::new(path)).with_context(|| {
                 format!(
-                    "reading experiment spec {path} (built in: pendulum, pendulum-paper, door-open, door-open-scripted, door-open-paper)"
+                    "reading experiment spec {path} (built in: pendulum, pendulum-scripted, pendulum-paper, door-open, door-open-scripted, door-open-paper)"
                 )
             })?,
         };
@@ -281,11 +285,17 @@ mod tests {
 
     #[test]
     fn built_in_specs_parse_and_validate() {
-        for name in ["pendulum", "pendulum-paper"] {
+        for name in ["pendulum", "pendulum-scripted", "pendulum-paper"] {
             let spec = ExperimentSpec::load(name).expect(name);
             assert_eq!(spec.dts(), vec![0.02, 0.01, 0.005], "{name}");
-            assert_eq!(spec.methods.len(), 4, "{name}");
+            assert!(spec.methods.len() >= 4, "{name}");
             assert!(spec.seeds >= 3, "{name}");
+        }
+        for name in ["pendulum", "pendulum-paper"] {
+            let spec = ExperimentSpec::load(name).expect(name);
+            let online = spec.dataset.online.as_ref().expect("the paper's kind of data: online agents");
+            assert_eq!(online.learner.sampler.discount_dt, 0.02, "{name}: one γ per second for every agent");
+            assert_eq!((spec.seeds_of(Method::Naive), spec.seeds_of(Method::Individual)), (5, 3), "{name}");
         }
         let paper = ExperimentSpec::load("pendulum-paper").expect("paper");
         assert_eq!(paper.learner.hidden, vec![256, 256]);

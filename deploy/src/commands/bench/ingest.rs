@@ -31,6 +31,7 @@ fn bench_chunk(actor: u32, seq: u64, dt: f64) -> Chunk {
     let ends = seq % 8 == 7;
     Chunk {
         schema_version: CHUNK_SCHEMA_VERSION,
+        incarnation: 1,
         actor_id: actor,
         sequence: seq,
         episode_id: seq / 8,

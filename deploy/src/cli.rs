@@ -149,6 +149,11 @@ pub struct ReplayArgs {
     /// Token, TLS and listen-address options.
     #[command(flatten)]
     pub security: SecurityArgs,
+    /// File with the bearer token that reads (Sample, SampleStream, Info)
+    /// require; the --token-file token may read too. Without it reads need
+    /// the --token-file token (if one is set).
+    #[arg(long)]
+    pub read_token_file: Option<PathBuf>,
     /// Transitions a table needs before it is sampled.
     #[arg(long)]
     pub min_size: Option<u64>,
@@ -268,6 +273,12 @@ pub struct SampleArgs {
     /// Replay address.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     pub addr: String,
+    /// File with the replay's read (or write) token, if it requires one.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// CA certificate (PEM) for an https:// replay address.
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
     /// Rows in the batch.
     #[arg(long, default_value_t = 256)]
     pub batch_size: u32,
@@ -340,6 +351,9 @@ pub struct LearnerArgs {
     /// Token, TLS and listen-address options.
     #[command(flatten)]
     pub security: SecurityArgs,
+    /// File with the replay's read (or write) token, sent with every call to it.
+    #[arg(long)]
+    pub replay_token_file: Option<PathBuf>,
     /// Append training metrics (JSON lines) to this file.
     #[arg(long)]
     pub metrics: Option<PathBuf>,
@@ -382,6 +396,9 @@ pub struct InfoArgs {
     /// CA certificate (PEM) for https:// addresses.
     #[arg(long)]
     pub tls_ca: Option<PathBuf>,
+    /// File with the replay's read (or write) token, if it requires one.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
 }
 
 /// `stride inspect`.

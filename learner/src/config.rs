@@ -203,6 +203,9 @@ pub struct LearnerConfig {
     pub tls_key: Option<std::path::PathBuf>,
     /// CA certificate (PEM) that an `https://` replay address is verified against.
     pub tls_ca: Option<std::path::PathBuf>,
+    /// A file holding the bearer token sent to the replay with every call
+    /// (`Info`, `SampleStream`): its read token, or its write token.
+    pub replay_token_file: Option<std::path::PathBuf>,
     /// Allow a non-loopback listen address without TLS and a token.
     pub insecure: bool,
     /// Serve Prometheus metrics at `http://<this>/metrics` (absent: none).
@@ -258,6 +261,7 @@ impl Default for LearnerConfig {
             seed: 0,
             parallel_critics: true,
             token_file: None,
+            replay_token_file: None,
             tls_cert: None,
             tls_key: None,
             tls_ca: None,

@@ -79,8 +79,8 @@ pub async fn run(
             std::future::pending::<()>().await;
         }
     };
-    let reflection =
-        stride_proto::reflection::service().map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
+    let reflection = stride_proto::reflection::service(stride_proto::reflection::POLICY_SERVICE)
+        .map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
     info!(%addr, replay = ?config.replay, "learner ready");
     on_ready(addr);
     // Watchers (actors, evaluators) keep streams open forever: after shutdown

@@ -59,12 +59,20 @@ const PING_EVERY: Duration = Duration::from_secs(10);
 /// How long a ping may go unanswered.
 const PING_TIMEOUT: Duration = Duration::from_secs(20);
 
-/// A client of one replay shard.
-pub type ShardClient = ReplayServiceClient<Channel>;
+/// A client of one replay shard; every call carries the replay token (if any).
+pub type ShardClient = ReplayServiceClient<
+    stride_proto::tonic::service::interceptor::InterceptedService<Channel, stride_proto::auth::TokenInterceptor>,
+>;
 
 /// One client per address of `config.replay`, in order (the shard index).
 pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<ShardClient>> {
     let mut clients = Vec::with_capacity(config.replay.len());
+    let token = config
+        .replay_token_file
+        .as_deref()
+        .map(stride_proto::auth::BearerToken::from_file)
+        .transpose()
+        .map_err(|e| LearnerError::Config(vec![format!("replay_token_file: {e}")]))?;
     for address in &config.replay {
         let deadline = Instant::now() + REPLAY_WAIT;
         let endpoint = stride_proto::auth::client_endpoint(address, config.tls_ca.as_deref())
@@ -83,7 +91,8 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
                 Err(e) => return Err(LearnerError::Replay(format!("cannot reach {address}: {e}"))),
             }
         };
-        clients.push(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20));
+        let interceptor = stride_proto::auth::TokenInterceptor::new(token.clone());
+        clients.push(ReplayServiceClient::with_interceptor(channel, interceptor).max_decoding_message_size(64 << 20));
     }
     Ok(clients)
 }

@@ -11,6 +11,8 @@
 //!
 //! # Layout
 //! - [`BearerToken`] — the secret: read, attach to a request, check a request.
+//! - [`TokenInterceptor`] — a client interceptor that attaches a token to every call.
+//! - [`ReadAccess`] — who may read a service's data: a read token, or the write token.
 //! - [`server_tls`], [`client_endpoint`] — TLS for servers and clients.
 //! - [`Exposure`], [`server_builder`] — a service's server, TLS and listen rule applied.
 //! - [`check_exposure`] — the listen-address rule.
@@ -108,6 +110,58 @@ impl BearerToken {
 /// Checks `metadata` against `token` if one is configured.
 pub fn check_optional(token: Option<&BearerToken>, metadata: &MetadataMap) -> Result<(), Status> {
     token.map_or(Ok(()), |t| t.check(metadata))
+}
+
+/// Attaches a token (if any) to every request of a client, so no call site
+/// can forget it.
+#[derive(Debug, Clone, Default)]
+pub struct TokenInterceptor(Option<BearerToken>);
+
+impl TokenInterceptor {
+    /// Attaches `token`; `None` attaches nothing.
+    pub fn new(token: Option<BearerToken>) -> Self {
+        Self(token)
+    }
+}
+
+impl tonic::service::Interceptor for TokenInterceptor {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(token) = &self.0 {
+            token.attach(&mut request);
+        }
+        Ok(request)
+    }
+}
+
+/// Who may read data: with a read token, its holders and the write token's
+/// (a writer may read what it wrote); with only a write token, its holders;
+/// with neither, anyone who reaches the port.
+#[derive(Debug, Clone, Default)]
+pub struct ReadAccess {
+    read: Option<BearerToken>,
+    write: Option<BearerToken>,
+}
+
+impl ReadAccess {
+    /// Reads need `read` (or `write`); with no read token, `write`.
+    pub fn new(read: Option<BearerToken>, write: Option<BearerToken>) -> Self {
+        Self { read, write }
+    }
+
+    /// Some token guards reads.
+    pub fn guarded(&self) -> bool {
+        self.read.is_some() || self.write.is_some()
+    }
+
+    /// UNAUTHENTICATED unless `metadata` carries a token allowed to read.
+    pub fn check(&self, metadata: &MetadataMap) -> Result<(), Status> {
+        match (&self.read, &self.write) {
+            (None, None) => Ok(()),
+            (None, Some(write)) => write.check(metadata),
+            (Some(read), None) => read.check(metadata),
+            (Some(read), Some(write)) => read.check(metadata).or_else(|first| write.check(metadata).map_err(|_| first)),
+        }
+    }
 }
 
 fn read(path: &Path, what: &str) -> Result<Vec<u8>, AuthError> {

@@ -48,8 +48,14 @@ pub struct ReplayConfig {
     pub ingest_wake_ms: u64,
     /// Bounds on chunks and on the tables, actors and episodes they create.
     pub limits: IngestLimits,
-    /// A file holding the bearer token that `Insert` requires (absent: no token).
+    /// A file holding the bearer token that `Insert` requires (absent: no
+    /// token). Without a `read_token_file` it guards `Sample`, `SampleStream`
+    /// and `Info` too.
     pub token_file: Option<PathBuf>,
+    /// A file holding the bearer token that `Sample`, `SampleStream` and
+    /// `Info` require (the write token is accepted too), for learners and
+    /// readers that must not write. Health and reflection stay open.
+    pub read_token_file: Option<PathBuf>,
     /// TLS certificate chain (PEM); with `tls_key`, the service speaks TLS only.
     pub tls_cert: Option<PathBuf>,
     /// TLS private key (PEM).
@@ -118,6 +124,7 @@ impl Default for ReplayConfig {
             ingest_wake_ms: 20,
             limits: IngestLimits::default(),
             token_file: None,
+            read_token_file: None,
             tls_cert: None,
             tls_key: None,
             insecure: false,

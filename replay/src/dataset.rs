@@ -68,6 +68,15 @@ pub fn expand_patterns(patterns: &[String]) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// True when the file's MCAP header names stride as its writer (read from
+/// its first bytes only).
+pub fn is_stride_recording(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = Vec::with_capacity(4096);
+    let read = std::fs::File::open(path).and_then(|f| f.take(4096).read_to_end(&mut head));
+    read.is_ok() && header_library(&head).is_some_and(|l| l.starts_with("stride"))
+}
+
 /// The `library` of the file's MCAP header, if its first record is one.
 fn header_library(bytes: &[u8]) -> Option<String> {
     let mut records =
@@ -119,7 +128,11 @@ pub fn for_each_chunk(path: &Path, stats: &mut LoadStats, mut f: impl FnMut(&Ori
             }
         };
         stats.chunks += 1;
-        let origin = message.channel.metadata.get("run_id").map(|run| Origin::Recording(run.clone()));
+        // One sequence state per recording lineage (a record dir across
+        // replay restarts); files from before lineages per run.
+        let metadata = &message.channel.metadata;
+        let origin =
+            metadata.get("lineage").or_else(|| metadata.get("run_id")).map(|run| Origin::Recording(run.clone()));
         f(origin.as_ref().unwrap_or(&fallback), &chunk);
     }
     let by_stride = library.as_deref().is_some_and(|l| l.starts_with("stride"));

@@ -42,16 +42,29 @@ pub struct ReplayGrpc {
     core: Arc<ReplayCore>,
     default_prefetch: u32,
     token: Option<Arc<stride_proto::auth::BearerToken>>,
+    reads: Arc<stride_proto::auth::ReadAccess>,
 }
 
 impl ReplayGrpc {
-    /// A service over `core` whose `Insert` requires `token` (if given).
-    pub fn with_token(
+    /// A service over `core` whose `Insert` requires `token` and whose reads
+    /// (`Sample`, `SampleStream`, `Info`) require `read_token` or `token`
+    /// (with no read token, `token`; with neither, nothing).
+    pub fn with_tokens(
         core: Arc<ReplayCore>,
         default_prefetch: u32,
         token: Option<stride_proto::auth::BearerToken>,
+        read_token: Option<stride_proto::auth::BearerToken>,
     ) -> Self {
-        Self { core, default_prefetch, token: token.map(Arc::new) }
+        let reads = Arc::new(stride_proto::auth::ReadAccess::new(read_token, token.clone()));
+        Self { core, default_prefetch, token: token.map(Arc::new), reads }
+    }
+
+    /// Refuses (counted, logged) a read without a token allowed to read.
+    fn check_read<T>(&self, rpc: &'static str, request: &Request<T>) -> Result<(), Status> {
+        self.reads.check(request.metadata()).inspect_err(|status| {
+            warn!(rpc, remote = ?request.remote_addr(), reason = status.message(), "read refused: not authenticated");
+            self.core.count_unauthenticated();
+        })
     }
 }
 
@@ -160,6 +173,7 @@ type BatchStream = Pin<Box<dyn Stream<Item = Result<Batch, Status>> + Send>>;
 impl ReplayService for ReplayGrpc {
     #[instrument(skip_all, fields(batch_size = request.get_ref().batch_size, mode = request.get_ref().mode))]
     async fn sample(&self, request: Request<SampleRequest>) -> Result<Response<Batch>, Status> {
+        self.check_read("Sample", &request)?;
         let wait = grpc_timeout(request.metadata()).map_or(Wait::Never, |t| Wait::Until(Instant::now() + t));
         let spec = SampleSpec::from_request(request.get_ref(), &self.core.limits).inspect_err(|e| {
             warn!(error = %e, "sample request refused");
@@ -172,6 +186,7 @@ impl ReplayService for ReplayGrpc {
 
     #[instrument(skip_all, fields(batch_size = request.get_ref().batch_size, mode = request.get_ref().mode))]
     async fn sample_stream(&self, request: Request<SampleRequest>) -> Result<Response<BatchStream>, Status> {
+        self.check_read("SampleStream", &request)?;
         let wait = grpc_timeout(request.metadata()).map_or(Wait::Forever, |t| Wait::Until(Instant::now() + t));
         let spec = SampleSpec::from_request(request.get_ref(), &self.core.limits)?;
         let prefetch = spec.prefetch.unwrap_or(self.default_prefetch).max(1) as usize;
@@ -191,7 +206,8 @@ impl ReplayService for ReplayGrpc {
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }
 
-    async fn info(&self, _request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
+    async fn info(&self, request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
+        self.check_read("Info", &request)?;
         Ok(Response::new(self.core.info()))
     }
 

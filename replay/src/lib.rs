@@ -22,6 +22,7 @@
 //! - `sampler` — [`sample_into`]: n-step windows built at request time.
 //! - `rate_limiter` — min size and samples-per-insert.
 //! - [`recorder`] / [`dataset`] — MCAP out and in.
+//! - [`segment_repair`] — segments cut by a crash finished into valid MCAP files.
 //! - `core` — shared state; `shm_ingest` and `grpc` — the front ends.
 //! - [`metrics`] — the Prometheus `/metrics` endpoint (`metrics_listen`).
 //! - `server` — [`run`]: config to shutdown.
@@ -38,6 +39,7 @@ mod rate_limiter;
 pub mod recorder;
 mod sample_spec;
 mod sampler;
+pub mod segment_repair;
 mod server;
 mod shm_ingest;
 mod store;

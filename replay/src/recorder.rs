@@ -104,13 +104,23 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Starts recording into `config.dir`, files named `<run_id>-<index>.mcap`.
+    /// Starts recording into `config.dir`, files named `<run_id>-<index>.mcap`,
+    /// as a lineage of its own.
     pub fn start(config: &RecordConfig, run_id: &str) -> Result<Self> {
+        Self::start_in_lineage(config, run_id, run_id)
+    }
+
+    /// Starts recording as part of `lineage`: the run id of the first replay
+    /// that recorded into this directory, which a replay resuming it adopts.
+    /// `--load` keeps one sequence state per (lineage, actor), so a stream an
+    /// actor sent across replay restarts reads back as the one stream the
+    /// live replays held.
+    pub fn start_in_lineage(config: &RecordConfig, run_id: &str, lineage: &str) -> Result<Self> {
         std::fs::create_dir_all(&config.dir)
             .map_err(|e| ReplayError::io(format!("creating record dir {}", config.dir.display()), e))?;
         let (tx, rx) = sync_channel(QUEUE_CHUNKS);
         let mark = Arc::new(DurableMark::default());
-        let mut writer = SegmentWriter::new(config.clone(), run_id.to_owned(), Arc::clone(&mark));
+        let mut writer = SegmentWriter::new(config.clone(), run_id.to_owned(), lineage.to_owned(), Arc::clone(&mark));
         // Open the first segment now so a bad directory fails at start, not later.
         writer.open_segment()?;
         let thread = std::thread::Builder::new()
@@ -170,6 +180,7 @@ struct SegmentWriter {
     config: RecordConfig,
     mark: Arc<DurableMark>,
     run_id: String,
+    lineage: String,
     index: u32,
     current: Option<(PathBuf, mcap::Writer<BufWriter<File>>)>,
     schema_id: u16,
@@ -181,11 +192,12 @@ struct SegmentWriter {
 }
 
 impl SegmentWriter {
-    fn new(config: RecordConfig, run_id: String, mark: Arc<DurableMark>) -> Self {
+    fn new(config: RecordConfig, run_id: String, lineage: String, mark: Arc<DurableMark>) -> Self {
         Self {
             config,
             mark,
             run_id,
+            lineage,
             index: 0,
             current: None,
             schema_id: 0,
@@ -295,7 +307,10 @@ impl SegmentWriter {
             .map_err(mcap_err)?;
         let metadata = mcap::records::Metadata {
             name: "stride".into(),
-            metadata: BTreeMap::from([("run_id".to_string(), self.run_id.clone())]),
+            metadata: BTreeMap::from([
+                ("run_id".to_string(), self.run_id.clone()),
+                ("lineage".to_string(), self.lineage.clone()),
+            ]),
         };
         writer.write_metadata(&metadata).map_err(mcap_err)?;
         self.channels.clear();
@@ -314,6 +329,7 @@ impl SegmentWriter {
         let topic = TableKey { env_id: chunk.env_id.clone(), dt: chunk.dt }.topic();
         let metadata = BTreeMap::from([
             ("run_id".to_string(), self.run_id.clone()),
+            ("lineage".to_string(), self.lineage.clone()),
             ("env_id".to_string(), chunk.env_id.clone()),
             ("dt".to_string(), chunk.dt.to_string()),
         ]);

@@ -26,6 +26,7 @@ use crate::grpc::ReplayGrpc;
 use crate::rate_limiter::RateLimiter;
 use crate::recorder::{RecordStats, Recorder};
 use crate::sample_spec::SampleLimits;
+use crate::segment_repair;
 use crate::shm_ingest::ShmIngest;
 use crate::store::{Origin, ReplayStore};
 use crate::validation::Rejection;
@@ -55,20 +56,37 @@ pub fn new_run_id() -> String {
 
 /// Reads back the segments of earlier runs in `dir` as live data, so tables
 /// and every actor's sequence state are as they were (a segment cut by a
-/// crash is read to its last whole message), and counts the runs.
-pub fn resume_recording(core: &ReplayCore, dir: &std::path::Path) -> Result<()> {
+/// crash is read to its last whole message), and counts the runs. Returns
+/// the lineage of the recording (its first run's id) for the new run to
+/// continue, `None` when there is nothing to resume.
+pub fn resume_recording(core: &ReplayCore, dir: &std::path::Path) -> Result<Option<String>> {
     let has_segments = std::fs::read_dir(dir)
         .map(|entries| entries.flatten().any(|e| e.path().extension().is_some_and(|x| x == "mcap")))
         .unwrap_or(false);
     if !has_segments {
         info!(dir = %dir.display(), "no earlier recording to resume");
-        return Ok(());
+        return Ok(None);
+    }
+    let finished = segment_repair::repair_cut_segments(dir)?;
+    if finished > 0 {
+        info!(dir = %dir.display(), segments = finished, "segments cut by the crash finished (they now have a summary)");
     }
     let pattern = dir.join("*.mcap").display().to_string();
-    let (mut stats, mut runs) = (LoadStats::default(), std::collections::BTreeSet::new());
+    // Segments are named `<run_id>-<index>.mcap`: one run id per earlier run.
+    let runs: std::collections::BTreeSet<String> = std::fs::read_dir(dir)
+        .map_err(|e| ReplayError::io(format!("listing {}", dir.display()), e))?
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let stem = name.strip_suffix(".mcap")?;
+            stem.rsplit_once('-').map(|(run, _)| run.to_owned())
+        })
+        .collect();
+    let mut stats = LoadStats::default();
+    let mut lineage = None;
     dataset::load_files(&[pattern], false, &mut stats, |origin, chunk| {
         if let Origin::Recording(run) = origin {
-            runs.insert(run.clone());
+            lineage.get_or_insert_with(|| run.clone());
         }
         match ChunkView::from_proto(chunk) {
             Ok(view) => {
@@ -93,13 +111,20 @@ pub fn resume_recording(core: &ReplayCore, dir: &std::path::Path) -> Result<()> 
         damaged_segments = stats.damaged_files,
         "replay restarted: resumed its recording; actors' sequence state is rebuilt and re-sent chunks count as duplicates"
     );
-    Ok(())
+    Ok(lineage)
 }
 
-/// Loads MCAP datasets into the core (not re-recorded).
+/// Loads MCAP datasets into the core (not re-recorded). A stride segment cut
+/// by a crash is finished first (where the file is writable), so it opens in
+/// every MCAP tool afterwards.
 pub fn load_datasets(core: &ReplayCore, patterns: &[String], skip_bad: bool) -> Result<LoadStats> {
     let mut stats = LoadStats::default();
     let started = Instant::now();
+    for path in dataset::expand_patterns(patterns)? {
+        if dataset::is_stride_recording(&path) {
+            segment_repair::repair_if_cut(&path);
+        }
+    }
     dataset::load_files(patterns, skip_bad, &mut stats, |origin, chunk| match ChunkView::from_proto(chunk) {
         Ok(view) => {
             core.offer(origin, &view, false);
@@ -145,14 +170,16 @@ pub async fn run(
             .map_err(|e| ReplayError::Transport(format!("dataset loader panicked: {e}")))??;
     }
     if let Some(record) = &config.record {
+        let mut lineage = None;
         if record.resume {
             let core = Arc::clone(&core);
             let dir = record.dir.clone();
-            tokio::task::spawn_blocking(move || resume_recording(&core, &dir))
+            lineage = tokio::task::spawn_blocking(move || resume_recording(&core, &dir))
                 .await
                 .map_err(|e| ReplayError::Transport(format!("resume loader panicked: {e}")))??;
         }
-        core.set_recorder(Recorder::start(record, &new_run_id())?);
+        let run_id = new_run_id();
+        core.set_recorder(Recorder::start_in_lineage(record, &run_id, lineage.as_deref().unwrap_or(&run_id))?);
     }
     let ingest = if config.ingest_shm {
         Some(ShmIngest::start(Arc::clone(&core), &config.service_prefix, config.ingest_wake())?)
@@ -162,20 +189,32 @@ pub async fn run(
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
-    let reflection =
-        stride_proto::reflection::service().map_err(|e| ReplayError::Config(vec![format!("gRPC reflection: {e}")]))?;
+    let reflection = stride_proto::reflection::service(stride_proto::reflection::REPLAY_SERVICE)
+        .map_err(|e| ReplayError::Config(vec![format!("gRPC reflection: {e}")]))?;
     let token = config
         .token_file
         .as_deref()
         .map(stride_proto::auth::BearerToken::from_file)
         .transpose()
         .map_err(|e| ReplayError::Config(vec![format!("token_file: {e}")]))?;
-    let service = ReplayServiceServer::new(ReplayGrpc::with_token(Arc::clone(&core), config.default_prefetch, token))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let read_token = config
+        .read_token_file
+        .as_deref()
+        .map(stride_proto::auth::BearerToken::from_file)
+        .transpose()
+        .map_err(|e| ReplayError::Config(vec![format!("read_token_file: {e}")]))?;
+    let service = ReplayServiceServer::new(ReplayGrpc::with_tokens(
+        Arc::clone(&core),
+        config.default_prefetch,
+        token,
+        read_token,
+    ))
+    .max_decoding_message_size(MAX_MESSAGE_BYTES)
+    .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
     let exposure = stride_proto::auth::Exposure {
         tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
+        // Data leaves only with a token, and only token holders write.
         token: config.token_file.is_some(),
         insecure: config.insecure,
     };

@@ -89,7 +89,13 @@ fn chunk() -> impl Strategy<Value = Chunk> {
 
 /// Offers `chunks` to a small store and checks its invariants after each.
 fn check_store(chunks: &[Chunk]) -> Result<(), TestCaseError> {
-    let limits = IngestLimits { max_tables: 4, max_actors: 8, ..IngestLimits::default() };
+    let limits = IngestLimits {
+        max_tables: 4,
+        max_actors: 8,
+        max_pending_tables: 3,
+        max_tables_per_actor: 2,
+        ..IngestLimits::default()
+    };
     let capacity = 500;
     let mut store = ReplayStore::new(capacity, limits.clone());
     let (mut refused, mut stored) = (0u64, 0u64);
@@ -105,6 +111,13 @@ fn check_store(chunks: &[Chunk]) -> Result<(), TestCaseError> {
             IngestOutcome::Duplicate => {}
         }
         prop_assert!(store.tables().len() <= limits.max_tables);
+        prop_assert!(store.pending_tables().count() <= limits.max_pending_tables);
+        // One shape per env id, across tables and pending keys.
+        let mut shapes = std::collections::HashMap::new();
+        for table in store.tables() {
+            let shape = (table.obs_dim(), table.act_dim());
+            prop_assert_eq!(*shapes.entry(table.key().env_id.clone()).or_insert(shape), shape);
+        }
         for table in store.tables() {
             prop_assert!(table.transitions() <= capacity + 64, "{} transitions", table.transitions());
             prop_assert!(limits.check(&table.key().env_id, table.key().dt, 1, 1, 0).is_ok(), "{:?}", table.key());

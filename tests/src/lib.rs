@@ -196,8 +196,11 @@ pub fn start_service_on(name: &str, dir: &Path, args: &[&str], listen: &str) -> 
     Ok((guard, addr))
 }
 
+/// The replay client the tests use.
+pub type ReplayClient = ReplayServiceClient<Channel>;
+
 /// A replay client once the health service reports SERVING.
-pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayServiceClient<Channel>> {
+pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayClient> {
     let url = format!("http://{addr}");
     let channel = Channel::from_shared(url.clone())?.connect().await.with_context(|| format!("connecting {url}"))?;
     let mut health = stride_proto::tonic_health::pb::health_client::HealthClient::new(channel.clone());

@@ -3,8 +3,10 @@
 //! one is UNAUTHENTICATED and stores nothing, with it it is accepted; the
 //! learner's weight RPCs likewise; over TLS (a self-signed certificate made
 //! by the test) a remote actor with the CA and the token publishes, a plain
-//! client gets nowhere; a non-loopback listen address is refused without TLS
-//! and a token unless `--insecure`.
+//! client gets nowhere; every read (`Sample`, `SampleStream`, `Info`) needs
+//! the read token (or the write token) and health stays open; a
+//! non-loopback listen address is refused without TLS and a token unless
+//! `--insecure`.
 
 use std::time::Duration;
 
@@ -32,6 +34,15 @@ fn episode(actor: u32) -> Chunk {
         final_obs: vec![0.0; 3],
         ..Chunk::default()
     }
+}
+
+/// `message` as a request carrying `token` (if any).
+fn with_token<T>(message: T, token: Option<&BearerToken>) -> Request<T> {
+    let mut request = Request::new(message);
+    if let Some(token) = token {
+        token.attach(&mut request);
+    }
+    request
 }
 
 fn insert(chunk: Chunk, token: Option<&BearerToken>) -> Request<tokio_stream::Iter<std::vec::IntoIter<Chunk>>> {
@@ -63,9 +74,11 @@ async fn only_token_holders_write_and_read_weights() -> anyhow::Result<()> {
                 let err = client.insert(insert(episode(1), request_token)).await.unwrap_err();
                 assert_eq!(err.code(), Code::Unauthenticated, "{name} token: {err:?}");
             }
-            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            let err = client.info(pb::InfoRequest {}).await.unwrap_err();
+            assert_eq!(err.code(), Code::Unauthenticated, "reads need the token too: {err:?}");
+            let info = client.info(with_token(pb::InfoRequest {}, Some(&token))).await?.into_inner();
             assert!(info.tables.is_empty() && info.accepted_chunks == 0, "nothing stored: {info:?}");
-            assert_eq!(info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map(|r| r.count), Some(2));
+            assert_eq!(info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map(|r| r.count), Some(3));
             let ack = client.insert(insert(episode(1), Some(&token))).await?.into_inner();
             assert_eq!(ack.accepted, 1);
 
@@ -75,7 +88,8 @@ async fn only_token_holders_write_and_read_weights() -> anyhow::Result<()> {
                 &config,
                 format!(
                     "replay = \"http://{addr}\"\nhidden = [8, 8]\nbatch_size = 16\nupdates = 50\npublish_every = 50\n\
-                     token_file = \"{}\"\n",
+                     token_file = \"{}\"\nreplay_token_file = \"{}\"\n",
+                    token_file.display(),
                     token_file.display()
                 ),
             )?;
@@ -184,8 +198,90 @@ async fn over_tls_with_a_token_a_remote_actor_publishes() -> anyhow::Result<()> 
             ];
             let mut actor = ChildGuard::spawn("actor", &args, &log)?;
             assert!(actor.wait(Duration::from_secs(60))?.success(), "{}", actor.log());
-            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            let token = BearerToken::from_file(&token_path)?;
+            let info = client.info(with_token(pb::InfoRequest {}, Some(&token))).await?.into_inner();
             assert_eq!(info.tables.iter().map(|t| t.complete_episodes).sum::<u64>(), 2, "{info:?}");
+            drop(client);
+            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            Ok(())
+        })
+        .await?
+    })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn over_tls_every_read_needs_the_read_or_the_write_token() -> anyhow::Result<()> {
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        tokio::time::timeout(Duration::from_secs(120), async {
+            let dir = tempfile::tempdir()?;
+            let rcgen::CertifiedKey { cert, signing_key } =
+                rcgen::generate_simple_self_signed(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])?;
+            let path = |name: &str| dir.path().join(name);
+            std::fs::write(path("cert.pem"), cert.pem())?;
+            std::fs::write(path("key.pem"), signing_key.serialize_pem())?;
+            std::fs::write(path("write"), "the-token-that-writes")?;
+            std::fs::write(path("read"), "the-token-that-only-reads")?;
+            let arg = |name: &str| path(name).to_str().unwrap().to_owned();
+            let prefix = unique_prefix("read-token");
+            let replay_args = [
+                "replay".to_owned(),
+                "--service-prefix".to_owned(),
+                prefix,
+                "--no-shm".to_owned(),
+                "--min-size".to_owned(),
+                "1".to_owned(),
+                "--tls-cert".to_owned(),
+                arg("cert.pem"),
+                "--tls-key".to_owned(),
+                arg("key.pem"),
+                "--token-file".to_owned(),
+                arg("write"),
+                "--read-token-file".to_owned(),
+                arg("read"),
+            ];
+            let replay_args: Vec<&str> = replay_args.iter().map(String::as_str).collect();
+            let (mut replay, addr) = start_service("replay", dir.path(), &replay_args)?;
+            let channel = stride_proto::auth::client_endpoint(&format!("https://{addr}"), Some(&path("cert.pem")))?
+                .connect()
+                .await?;
+            let mut client = stride_proto::pb::replay_service_client::ReplayServiceClient::new(channel.clone());
+            let (write, read) = (BearerToken::from_file(&path("write"))?, BearerToken::from_file(&path("read"))?);
+            let wrong = BearerToken::new("a-token-nobody-configured").map_err(anyhow::Error::msg)?;
+            // The read token does not write; the write token does.
+            let err = client.insert(insert(episode(1), Some(&read))).await.unwrap_err();
+            assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
+            assert_eq!(client.insert(insert(episode(1), Some(&write))).await?.into_inner().accepted, 1);
+            let sample = || pb::SampleRequest { batch_size: 8, ..Default::default() };
+            for (token, allowed) in [(None, false), (Some(&wrong), false), (Some(&read), true), (Some(&write), true)] {
+                let info = client.info(with_token(pb::InfoRequest {}, token)).await;
+                let batch = client.sample(with_token(sample(), token)).await;
+                let stream = match client.sample_stream(with_token(sample(), token)).await {
+                    Ok(response) => response.into_inner().message().await.map(|m| m.is_some()),
+                    Err(status) => Err(status),
+                };
+                for (rpc, code) in [
+                    ("Info", info.err().map(|e| e.code())),
+                    ("Sample", batch.err().map(|e| e.code())),
+                    ("SampleStream", stream.err().map(|e| e.code())),
+                ] {
+                    let want = if allowed { None } else { Some(Code::Unauthenticated) };
+                    assert_eq!(code, want, "{rpc} with {:?}", token.map(|_| "a token"));
+                }
+            }
+            // Probes need no token.
+            let mut health = stride_proto::tonic_health::pb::health_client::HealthClient::new(channel);
+            let status = health
+                .check(stride_proto::tonic_health::pb::HealthCheckRequest { service: "stride.v1.ReplayService".into() })
+                .await?
+                .into_inner();
+            assert_eq!(
+                status.status,
+                stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+            );
+            let info = client.info(with_token(pb::InfoRequest {}, Some(&read))).await?.into_inner();
+            let refused = info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map_or(0, |r| r.count);
+            assert_eq!(refused, 1 + 2 * 3, "the read-token Insert and six reads without a valid token, counted");
             drop(client);
             assert!(replay.terminate(Duration::from_secs(20))?.success());
             Ok(())

@@ -302,3 +302,68 @@ async fn an_endless_episode_stays_within_capacity() -> anyhow::Result<()> {
     })
     .await
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_of_new_dts_or_shapes_cannot_lock_out_a_real_actor() -> anyhow::Result<()> {
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        use rand::{Rng, SeedableRng};
+        tokio::time::timeout(Duration::from_secs(120), async {
+            let dir = tempfile::tempdir()?;
+            let prefix = unique_prefix("dt-flood");
+            let (mut replay, addr) = start_service(
+                "replay",
+                dir.path(),
+                &["replay", "--service-prefix", &prefix, "--min-size", "8", "--no-shm"],
+            )?;
+            let mut client = connect_replay(&addr).await?;
+            let episode = Chunk { truncated: true, final_obs: vec![0.0; 3], ..chunk(0, 0, 100) };
+            assert_eq!(client.insert(tokio_stream::iter(vec![episode])).await?.into_inner().accepted, 1);
+            // The same env at a new δt with another shape: refused naming the field.
+            let odd = Chunk {
+                actor_id: 6,
+                dt: 0.02,
+                obs_dim: 4,
+                obs: vec![0.5; 64],
+                truncated: true,
+                final_obs: vec![0.0; 4],
+                ..chunk(0, 0, 16)
+            };
+            let ack = client.insert(tokio_stream::iter(vec![odd])).await?.into_inner();
+            assert!(ack.rejected == 1 && ack.first_error.contains("obs_dim"), "{ack:?}");
+            // 2 000 valid single-step chunks from 500 actors at random δts,
+            // never continued, then float noise on the real δt.
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(19);
+            let flood: Vec<Chunk> = (0..2000u64)
+                .map(|i| Chunk {
+                    actor_id: 100 + rng.random_range(0..500),
+                    incarnation: i + 1,
+                    dt: rng.random_range(0.001..1.0),
+                    ..chunk(0, 0, 1)
+                })
+                .collect();
+            client.insert(tokio_stream::iter(flood)).await?;
+            let noisy =
+                Chunk { actor_id: 7, dt: 0.01 + 1e-12, truncated: true, final_obs: vec![0.0; 3], ..chunk(0, 0, 20) };
+            assert_eq!(client.insert(tokio_stream::iter(vec![noisy])).await?.into_inner().accepted, 1);
+            let info = client.info(pb::InfoRequest {}).await?.into_inner();
+            assert_eq!(info.tables.len(), 1, "float noise is the same table; the flood made none: {:?}", info.tables);
+            assert_eq!(info.tables[0].transitions, 120);
+            assert!(info.pending_tables.len() <= 16, "{}", info.pending_tables.len());
+            assert!(info.evicted_pending_tables > 1000, "{}", info.evicted_pending_tables);
+            // The default Sample is untouched by all of it.
+            client.sample(pb::SampleRequest { batch_size: 16, ..Default::default() }).await.expect("serving");
+            // A real actor at a new δt is served.
+            let real = Chunk { actor_id: 8, dt: 0.005, truncated: true, final_obs: vec![0.0; 3], ..chunk(0, 0, 40) };
+            assert_eq!(client.insert(tokio_stream::iter(vec![real])).await?.into_inner().accepted, 1);
+            let request = pb::SampleRequest { batch_size: 16, dt_filter: vec![0.005], ..Default::default() };
+            let batch = client.sample(request).await?.into_inner();
+            let dts = stride_proto::tensor::to_f32("dt", batch.dt.as_ref().expect("dt"))?;
+            assert!(dts.iter().all(|&dt| (dt - 0.005).abs() < 1e-9), "{dts:?}");
+            drop(client);
+            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            Ok(())
+        })
+        .await?
+    })
+    .await
+}

@@ -53,10 +53,12 @@ const EXTERNAL_SECRETS: &[&str] = &["stride-tls"];
 const EXTERNAL_CONFIG_MAPS: &[&str] = &[];
 
 /// Flags whose value is a credential file (it must come from a Secret).
-const CREDENTIAL_FLAGS: &[&str] = &["--token-file", "--tls-cert", "--tls-key", "--tls-ca"];
+const CREDENTIAL_FLAGS: &[&str] =
+    &["--token-file", "--read-token-file", "--replay-token-file", "--tls-cert", "--tls-key", "--tls-ca"];
 
 /// Config-file fields whose value is a credential file.
-const CREDENTIAL_FIELDS: &[&str] = &["token_file", "tls_cert", "tls_key", "tls_ca"];
+const CREDENTIAL_FIELDS: &[&str] =
+    &["token_file", "read_token_file", "replay_token_file", "tls_cert", "tls_key", "tls_ca"];
 
 /// The iceoryx2 service prefix of a replay or actor given none.
 const DEFAULT_SERVICE_PREFIX: &str = "stride/default";

@@ -37,6 +37,10 @@ async fn replay_and_learner_answer_grpc_reflection() {
         let (mut replay, replay_addr) =
             start_service("replay", dir.path(), &["replay", "--service-prefix", &prefix, "--min-size", "1"])?;
         let listed = services(&replay_addr).await?;
+        ensure!(
+            !listed.iter().any(|s| s == "stride.v1.PolicyService"),
+            "the replay lists only what it serves: {listed:?}"
+        );
         for name in ["stride.v1.ReplayService", "grpc.health.v1.Health"] {
             ensure!(listed.iter().any(|s| s == name), "replay lists {name}: {listed:?}");
         }
@@ -56,6 +60,10 @@ async fn replay_and_learner_answer_grpc_reflection() {
             start_service("learner", dir.path(), &["learner", "--config", config.to_str().context("utf-8")?])?;
         let listed = services(&learner_addr).await?;
         ensure!(listed.iter().any(|s| s == "stride.v1.PolicyService"), "learner lists PolicyService: {listed:?}");
+        ensure!(
+            !listed.iter().any(|s| s == "stride.v1.ReplayService"),
+            "the learner lists only what it serves: {listed:?}"
+        );
         learner.terminate(Duration::from_secs(20))?;
         replay.terminate(Duration::from_secs(20))?;
         Ok(())

@@ -3,7 +3,9 @@
 //! each time with `--resume` on its record directory: every actor exits 0, and
 //! the MCAP segments — read back with the `mcap` library alone — hold every
 //! step the actors produced exactly once, and the replay's tables hold every
-//! episode whole (no chunk arrived before an older one).
+//! episode whole (no chunk arrived before an older one). Every segment the
+//! crashes cut is finished by the next `--resume`: each file then opens in the
+//! Python `mcap` package's default (summary-first) reader.
 
 use std::collections::BTreeSet;
 use std::process::Command;
@@ -127,6 +129,7 @@ async fn crash_twice(over_insert: bool) -> anyhow::Result<()> {
                 eprintln!("{}: {seqs:?}", path.display());
             }
         }
+        assert_every_segment_is_whole(&record)?;
         let twice: Vec<_> = steps.iter().filter(|&(_, &n)| n > 1).map(|(k, _)| k).collect();
         assert!(twice.is_empty(), "recorded more than once: {twice:?}");
         for (i, dt) in DTS.iter().enumerate() {
@@ -163,5 +166,30 @@ fn an_actor_whose_chunks_are_never_confirmed_exits_with_an_error() -> anyhow::Re
     assert!(!status.success(), "{log}");
     // 100 steps in chunks of 64: two chunks, neither confirmed.
     assert!(log.contains("the replay did not confirm 2 chunk(s) of actor 1"), "{log}");
+    Ok(())
+}
+
+/// Every segment in `dir` has its summary: the Rust reader finds it, and the
+/// Python `mcap` package's default reader opens the file and reads as many
+/// messages as a streaming read of it.
+fn assert_every_segment_is_whole(dir: &std::path::Path) -> anyhow::Result<()> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    files.sort();
+    anyhow::ensure!(files.len() >= 3, "a segment per replay run: {files:?}");
+    let mut streamed = 0usize;
+    for path in &files {
+        let bytes = std::fs::read(path)?;
+        anyhow::ensure!(!stride_replay::segment_repair::is_cut(&bytes), "{} is still cut", path.display());
+        anyhow::ensure!(mcap::Summary::read(&bytes)?.is_some(), "{} has no summary", path.display());
+        streamed += mcap::MessageStream::new(&bytes)?.count();
+    }
+    let python = stride_actor::python::interpreter()?;
+    let script = "import sys\nfrom mcap.reader import make_reader\nn = 0\nfor p in sys.argv[1:]:\n    \
+                  with open(p, 'rb') as f:\n        r = make_reader(f)\n        \
+                  assert r.get_summary() is not None, p\n        n += sum(1 for _ in r.iter_messages())\nprint(n)\n";
+    let out = Command::new(python).arg("-c").arg(script).args(&files).output()?;
+    anyhow::ensure!(out.status.success(), "python mcap failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let read: usize = String::from_utf8(out.stdout)?.trim().parse()?;
+    anyhow::ensure!(read == streamed, "python mcap read {read} messages, a streaming read {streamed}");
     Ok(())
 }

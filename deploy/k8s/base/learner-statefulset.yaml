@@ -56,6 +56,9 @@ spec:
             - 0.0.0.0:50060
             - --token-file
             - /etc/stride/token/token
+            # The replay's reads need a token too.
+            - --replay-token-file
+            - /etc/stride/token/token
             - --tls-cert
             - /etc/stride/tls/tls.crt
             - --tls-key

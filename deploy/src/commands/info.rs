@@ -19,10 +19,14 @@ use crate::summary;
 /// How long one shard may take to answer.
 const SHARD_ANSWER: Duration = Duration::from_secs(5);
 
-async fn shard_info(addr: &str, tls_ca: Option<&std::path::Path>) -> anyhow::Result<pb::ReplayInfo> {
+async fn shard_info(
+    addr: &str,
+    tls_ca: Option<&std::path::Path>,
+    token: Option<stride_proto::auth::BearerToken>,
+) -> anyhow::Result<pb::ReplayInfo> {
     let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca)?.connect_timeout(SHARD_ANSWER);
     let channel = endpoint.connect().await.with_context(|| format!("connecting to {addr}"))?;
-    let mut client = ReplayServiceClient::new(channel);
+    let mut client = ReplayServiceClient::with_interceptor(channel, stride_proto::auth::TokenInterceptor::new(token));
     let info = tokio::time::timeout(SHARD_ANSWER, client.info(pb::InfoRequest {}))
         .await
         .with_context(|| format!("{addr} did not answer within {SHARD_ANSWER:?}"))?
@@ -32,14 +36,15 @@ async fn shard_info(addr: &str, tls_ca: Option<&std::path::Path>) -> anyhow::Res
 
 /// Prints each replay's tables, actors and counters.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
+    let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let answers = runtime.block_on(async {
         let asks: Vec<_> = args
             .addr
             .iter()
             .map(|addr| {
-                let (addr, ca) = (addr.clone(), args.tls_ca.clone());
-                tokio::spawn(async move { shard_info(&addr, ca.as_deref()).await })
+                let (addr, ca, token) = (addr.clone(), args.tls_ca.clone(), token.clone());
+                tokio::spawn(async move { shard_info(&addr, ca.as_deref(), token).await })
             })
             .collect();
         let mut answers = Vec::with_capacity(asks.len());

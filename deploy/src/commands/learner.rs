@@ -41,6 +41,9 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
         config.resume = true;
     }
     args.security.apply(&mut config.token_file, &mut config.tls_cert, &mut config.tls_key, &mut config.insecure);
+    if let Some(path) = &args.replay_token_file {
+        config.replay_token_file = Some(path.clone());
+    }
     if let Some(path) = &args.metrics {
         config.metrics_path = Some(path.clone());
     }

@@ -50,6 +50,9 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
         config.skip_bad_files = true;
     }
     args.security.apply(&mut config.token_file, &mut config.tls_cert, &mut config.tls_key, &mut config.insecure);
+    if let Some(path) = &args.read_token_file {
+        config.read_token_file = Some(path.clone());
+    }
     if let Some(min_size) = args.min_size {
         config.min_size = min_size;
     }

@@ -69,12 +69,16 @@ fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
 
 /// Pulls and prints one batch.
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
+    let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let batch = runtime.block_on(async {
-        let mut client = ReplayServiceClient::connect(args.addr.clone())
+        let channel = stride_proto::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
+            .connect()
             .await
-            .with_context(|| format!("connecting to {}", args.addr))?
-            .max_decoding_message_size(64 << 20);
+            .with_context(|| format!("connecting to {}", args.addr))?;
+        let interceptor = stride_proto::auth::TokenInterceptor::new(token);
+        let mut client =
+            ReplayServiceClient::with_interceptor(channel, interceptor).max_decoding_message_size(64 << 20);
         let mut request = stride_proto::tonic::Request::new(request_from_args(&args));
         request.set_timeout(Duration::from_secs_f64(args.wait.max(0.001)));
         let batch = client.sample(request).await.context("sample failed")?.into_inner();

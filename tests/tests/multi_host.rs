@@ -123,12 +123,14 @@ fn path(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
 
-/// `stride info` of `shard_url`, run on the actors' host.
+/// `stride info` of `shard_url` with the token (reads need it), run on the actors' host.
 fn shard_info(network: &Network, shard_url: &str, c: &Credentials) -> anyhow::Result<String> {
     let stride = stride_bin();
     let out = Command::new("ip")
         .args(["netns", "exec", network.ns("actors"), path(&stride), "info", "--addr", shard_url, "--tls-ca"])
         .arg(&c.cert)
+        .arg("--token-file")
+        .arg(&c.token)
         .output()?;
     anyhow::ensure!(out.status.success(), "stride info {shard_url}: {}", String::from_utf8_lossy(&out.stderr));
     Ok(String::from_utf8(out.stdout)?)
@@ -209,7 +211,7 @@ async fn shards_learner_and_remote_actors_on_separate_hosts() -> anyhow::Result<
                 "replay = [\"{}\", \"{}\"]\nhidden = [16, 16]\nbatch_size = 64\nupdates = 1000000\n\
                  publish_every = 40\nmetrics_every = 40\nparallel_critics = false\nseed = 1\n\
                  tls_ca = \"{cert}\"\ntls_cert = \"{cert}\"\ntls_key = \"{key}\"\ntoken_file = \"{token}\"\n\
-                 metrics_path = \"{}\"\n",
+                 replay_token_file = \"{token}\"\nmetrics_path = \"{}\"\n",
                 shard_urls[0],
                 shard_urls[1],
                 train_metrics.display(),

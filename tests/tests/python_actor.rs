@@ -606,7 +606,10 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
         ensure!(wrong.log().contains("CERTIFICATE_VERIFY_FAILED"), "{}", wrong.log());
 
         let channel = stride_proto::auth::client_endpoint(&url, Some(&cert))?.connect().await?;
-        let mut client = pb::replay_service_client::ReplayServiceClient::new(channel);
+        // Reads need the token too.
+        let interceptor =
+            stride_proto::auth::TokenInterceptor::new(Some(stride_proto::auth::BearerToken::from_file(&token)?));
+        let mut client = pb::replay_service_client::ReplayServiceClient::with_interceptor(channel, interceptor);
         let info = client.info(pb::InfoRequest {}).await?.into_inner();
         let actors: Vec<u32> = info.actors.iter().map(|a| a.actor_id).collect();
         ensure!(actors == [7], "only the actor with the right CA got through: {info:?}");

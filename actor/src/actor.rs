@@ -335,7 +335,17 @@ fn collect_into(
         }
         _ => None,
     };
-    let source = watch.as_mut().map(|w| w as &mut dyn crate::policy::PolicySource);
+    let mut file = match (&config.policy.kind, &config.policy.weights) {
+        (crate::policy::PolicyKind::Learned, Some(path)) => {
+            Some(crate::policy::PolicyFile::open(path, config.policy.deterministic)?)
+        }
+        _ => None,
+    };
+    let source = match (watch.as_mut(), file.as_mut()) {
+        (Some(w), _) => Some(w as &mut dyn crate::policy::PolicySource),
+        (None, Some(f)) => Some(f as &mut dyn crate::policy::PolicySource),
+        (None, None) => None,
+    };
     let mut policy = build_policy(&config.policy, &spec, source)?;
     let limit = TimeLimit::new(config.env.episode_length(), dt)?;
     let mut builder = ChunkBuilder::new(actor_id, &spec, config.chunk_steps)?;
@@ -489,6 +499,7 @@ mod tests {
     #[derive(Default)]
     struct Collector {
         chunks: Vec<(ChunkMeta, Vec<f32>, Vec<f32>)>,
+        actions: Vec<f32>,
         finished: bool,
         stop_after: Option<(usize, &'static AtomicBool)>,
     }
@@ -496,6 +507,7 @@ mod tests {
     impl ChunkSink for Collector {
         fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
             self.chunks.push((chunk.meta.clone(), chunk.reward.to_vec(), chunk.obs.to_vec()));
+            self.actions.extend_from_slice(chunk.act);
             if let Some((n, flag)) = self.stop_after
                 && self.chunks.len() >= n
             {
@@ -556,6 +568,56 @@ mod tests {
         assert_eq!(sink.chunks.len(), 4, "nothing pending after a full chunk, so no extra chunk");
         assert!(sink.chunks.iter().all(|(m, ..)| !m.flags.ends_episode()));
         assert_eq!(report.mean_return, None);
+    }
+
+    #[test]
+    fn a_policy_file_acts_as_its_weights_say() {
+        use rand::SeedableRng;
+        use stride_policy::linear::Init;
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let weights = stride_policy::weights::PolicyWeights {
+            net: stride_policy::mlp::Mlp::new(
+                &[3, 8, 2],
+                Init::LecunNormal,
+                Init::VarianceScalingUniform(1.0),
+                &mut rng,
+            ),
+            head: stride_policy::tanh_gaussian::TanhGaussianHead::new(1),
+            obs_dim: 3,
+            dt: None,
+            action_scale: 2.0,
+            version: 7,
+            step: 70,
+        };
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("policy.safetensors");
+        std::fs::write(&path, weights.to_safetensors().expect("bytes")).expect("write");
+        let mut config = config();
+        config.episodes = Some(1);
+        config.policy.kind = crate::policy::PolicyKind::Learned;
+        config.policy.weights = Some(path.clone());
+        config.policy.deterministic = true;
+        assert!(config.policy.problems("policy").is_empty());
+        let mut sink = Collector::default();
+        let report = collect(&config, &mut sink, &AtomicBool::new(false)).expect("runs");
+        assert_eq!(report.steps, 150);
+        // Every recorded action is the file's deterministic action at the recorded observation.
+        let obs: Vec<f32> = sink.chunks.iter().flat_map(|(_, _, o)| o.iter().copied()).collect();
+        for (step, (o, a)) in obs.chunks_exact(3).zip(&sink.actions).enumerate() {
+            let want = weights.act(o, 0.01, true, &[]).expect("act")[0];
+            assert!((want - a).abs() < 1e-6, "step {step}: {a} vs {want}");
+        }
+        // Both a learner and a file, or a file for a scripted policy: refused naming the field.
+        config.policy.learner = Some("http://127.0.0.1:1".into());
+        assert!(config.policy.problems("policy").iter().any(|p| p.contains("policy.weights")));
+        config.policy.learner = None;
+        config.policy.kind = crate::policy::PolicyKind::Scripted;
+        assert!(config.policy.problems("policy").iter().any(|p| p.contains("policy.weights")));
+        // A file that is not a policy is an error naming it.
+        std::fs::write(&path, b"not a policy").expect("write");
+        config.policy.kind = crate::policy::PolicyKind::Learned;
+        let err = collect(&config, &mut Collector::default(), &AtomicBool::new(false)).unwrap_err();
+        assert!(err.to_string().contains("policy.weights"), "{err}");
     }
 
     #[test]

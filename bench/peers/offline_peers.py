@@ -805,6 +805,9 @@ class EvalSpec:
     env_kwargs: dict[str, Any]
     fixed_task: int | None
     sources: dict[str, str]
+    # A Rust env (the experiment actor's `[env]` table, e.g. pendulum): played by
+    # stride's own evaluator (`stride actor --weights`) with the peer's policy.
+    rust_env: dict[str, Any] | None = None
 
 
 class Evaluator:
@@ -845,6 +848,103 @@ class Evaluator:
             out.append({"episode": self.episode, "return": total, "steps": steps, "max_success": max_success})
             self.episode += 1
         return out
+
+
+class StrideEvaluator:
+    """One δt of a Rust env, played by stride's own evaluator: the peer's policy is
+    written in stride's policy format and `stride actor --weights` plays it with the
+    experiment evaluator's actor id, seed, episode length and reward."""
+
+    def __init__(self, spec: EvalSpec, stride_bin: Path, workdir: Path, index: int):
+        self.spec, self.stride_bin, self.workdir, self.index = spec, stride_bin, workdir, index
+        self.episode = 0
+
+    def play_weights(self, policy: bytes, episodes: int) -> list[dict[str, Any]]:
+        import subprocess
+
+        tag = f"{self.index}-{self.episode}"
+        weights = self.workdir / f"policy-{tag}.safetensors"
+        weights.write_bytes(policy)
+        metrics = self.workdir / f"eval-{tag}.jsonl"
+        env = dict(self.spec.rust_env or {})
+        env["dt"] = self.spec.dt
+        lines = [
+            f"actor_id = {EVALUATOR_ACTOR_ID + self.index}",
+            f"seed = {self.spec.seed}",
+            f"episodes = {episodes}",
+            "publish = false",
+            f"metrics_path = {json.dumps(str(metrics))}",
+            "[env]",
+            *(f"{k} = {json.dumps(v)}" for k, v in env.items() if not isinstance(v, dict)),
+            *(
+                f"{k} = {{ " + ", ".join(f"{ik} = {json.dumps(iv)}" for ik, iv in v.items()) + " }"
+                for k, v in env.items()
+                if isinstance(v, dict)
+            ),
+            "[policy]",
+            'kind = "learned"',
+            f"weights = {json.dumps(str(weights))}",
+            "deterministic = true",
+        ]
+        config = self.workdir / f"eval-{tag}.toml"
+        config.write_text("\n".join(lines) + "\n")
+        done = subprocess.run(
+            [str(self.stride_bin), "actor", "--config", str(config)], capture_output=True, text=True, check=False
+        )
+        if done.returncode != 0:
+            raise SystemExit(f"stride actor (evaluator at δt {self.spec.dt}) failed:\n{done.stderr[-2000:]}")
+        records = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+        out = [
+            {"episode": self.episode + i, "return": float(r["return"]), "steps": int(r["steps"]), "max_success": None}
+            for i, r in enumerate(rec for rec in records if rec.get("kind", "episode") == "episode")
+        ]
+        self.episode += episodes
+        return out
+
+
+def stride_policy(algo: Any, name: str, data: TrainData, obs_dim: int, act_dim: int, step: int) -> bytes:
+    """The algo's policy in stride's format (`policy/src/format.rs`): the encoder's
+    linear layers, then one layer giving [mean | raw log-std] (CQL: `_mu` and
+    `_logstd`; deterministic BC: `_fc` and zeros), log-std multiplier 1 and offset 0
+    (d3rlpy clamps the raw log-std itself; deterministic actions use the mean only)."""
+    import torch
+    from safetensors.numpy import save
+
+    module = algo.impl._modules.policy if name == "cql" else algo.impl._modules.imitator
+    linears = [m for m in module._encoder._layers if isinstance(m, torch.nn.Linear)]
+    tensors: dict[str, np.ndarray] = {}
+
+    def put(i: int, weight: np.ndarray, bias: np.ndarray) -> None:
+        tensors[f"policy.layers.{i}.kernel"] = np.ascontiguousarray(weight.T, dtype=np.float32)
+        tensors[f"policy.layers.{i}.bias"] = np.ascontiguousarray(bias, dtype=np.float32)
+
+    with torch.no_grad():
+        for i, layer in enumerate(linears):
+            put(i, layer.weight.numpy(), layer.bias.numpy())
+        if name == "cql":
+            w = np.concatenate([module._mu.weight.numpy(), module._logstd.weight.numpy()])
+            b = np.concatenate([module._mu.bias.numpy(), module._logstd.bias.numpy()])
+        else:
+            w = np.concatenate([module._fc.weight.numpy(), np.zeros_like(module._fc.weight.numpy())])
+            b = np.concatenate([module._fc.bias.numpy(), np.zeros_like(module._fc.bias.numpy())])
+        put(len(linears), w, b)
+    tensors["policy.log_std_multiplier"] = np.ones(1, np.float32)
+    tensors["policy.log_std_offset"] = np.zeros(1, np.float32)
+    meta = {
+        "format": "stride-tanh-gaussian-v1",
+        "obs_dim": str(obs_dim),
+        "act_dim": str(act_dim),
+        "layers": str(len(linears) + 1),
+        "action_scale": repr(float(data.action_scale)),
+        "version": str(step),
+        "step": str(step),
+    }
+    if data.dt_feature is not None:
+        values = sorted(data.dt_feature)
+        mean = float(np.mean(values))
+        std = float(np.std(values)) or 1.0
+        meta.update({"dt_values": ",".join(rust_float(v) for v in values), "dt_mean": repr(mean), "dt_std": repr(std)})
+    return bytes(save(tensors, metadata=meta))
 
 
 def summarise(episodes: list[dict[str, Any]]) -> dict[str, Any]:
@@ -946,7 +1046,7 @@ def eval_specs(
         elif py.get("gym_id"):
             gym_id, src["gym_id"] = py["gym_id"], "experiment.toml"
         elif actor is not None:
-            raise SystemExit(f"δt {dt}: the experiment's actor is a Rust env ({env_cfg.get('name')}); pass --gym-id")
+            gym_id, src["gym_id"] = str(env_cfg.get("name", "pendulum")), "experiment.toml (a Rust env)"
         else:
             gym_id, src["gym_id"] = env_id, "dataset env_id"
         if args.env_kwargs is not None:
@@ -961,6 +1061,8 @@ def eval_specs(
             fs, src["frame_skip"] = skips[i], "flag"
         elif py.get("frame_skip"):
             fs, src["frame_skip"] = int(py["frame_skip"]), "experiment.toml"
+        elif actor is not None and not py:
+            fs, src["frame_skip"] = 1, "a Rust env steps at its δt"
         else:
             base = base_dt(gym_id, kwargs, fixed)
             fs, src["frame_skip"] = round(dt / base), f"δt / simulator timestep {base}"
@@ -996,7 +1098,8 @@ def eval_specs(
                 "--eval-seed: no experiment.toml found beside the dataset to derive stride's evaluator seeds; "
                 "pass --eval-seed (one, or one per δt coarsest first) or --eval-episodes 0"
             )
-        specs.append(EvalSpec(dt, gym_id, fs, seed, steps, kwargs, fixed, src))
+        rust_env = dict(env_cfg) if actor is not None and not py and not args.gym_id else None
+        specs.append(EvalSpec(dt, gym_id, fs, seed, steps, kwargs, fixed, src, rust_env))
     return specs
 
 
@@ -1105,6 +1208,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, help="torch threads [1]")
     p.add_argument("--skip-bad", action="store_true", help="skip files that are not stride recordings")
     p.add_argument("--log-every", type=int, default=500, help="updates between progress lines on stderr")
+    p.add_argument(
+        "--stride-bin",
+        default=str(REPO / "target" / "debug" / "stride"),
+        help="the stride binary whose evaluator plays Rust envs (pendulum) [target/debug/stride]",
+    )
     return p
 
 
@@ -1211,7 +1319,17 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "algos": {},
     }
     for name in parse_list(args.algos, str):
-        result["algos"][name] = train_one(name, settings, data, specs, obs_dim, act_dim, args.log_every)
+        result["algos"][name] = train_one(
+            name,
+            settings,
+            data,
+            specs,
+            obs_dim,
+            act_dim,
+            args.log_every,
+            Path(args.stride_bin),
+            Path(args.out + ".eval"),
+        )
     result["wall_seconds"] = time.perf_counter() - started
     Path(args.out).write_text(json.dumps(jsonable(result), indent=1, allow_nan=False) + "\n")
     print(summary_line(result))
@@ -1219,11 +1337,24 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 def train_one(
-    name: str, s: Settings, data: TrainData, specs: list[EvalSpec], obs_dim: int, act_dim: int, log_every: int
+    name: str,
+    s: Settings,
+    data: TrainData,
+    specs: list[EvalSpec],
+    obs_dim: int,
+    act_dim: int,
+    log_every: int,
+    stride_bin: Path,
+    workdir: Path,
 ) -> dict[str, Any]:
     algo = make_algo(name, s, obs_dim, act_dim)
     sampler = Sampler(data, s.batch_size, s.seed)
-    evaluators = [Evaluator(spec) for spec in specs]
+    raw_obs_dim = obs_dim - (1 if data.dt_feature is not None else 0)
+    evaluators: list[Evaluator | StrideEvaluator] = [
+        StrideEvaluator(spec, stride_bin, workdir / name, i) if spec.rust_env is not None else Evaluator(spec)
+        for i, spec in enumerate(specs)
+    ]
+    (workdir / name).mkdir(parents=True, exist_ok=True)
     evaluations: list[dict[str, Any]] = []
     eval_s = 0.0
     recent: collections.deque[dict[str, float]] = collections.deque(maxlen=100)
@@ -1235,7 +1366,12 @@ def train_one(
         t0 = time.perf_counter()
         per_dt_out = {}
         for ev in evaluators:
-            per_dt_out[rust_float(ev.spec.dt)] = summarise(ev.play(policy_fn(algo, data, ev.spec.dt), s.eval_episodes))
+            if isinstance(ev, StrideEvaluator):
+                policy = stride_policy(algo, name, data, raw_obs_dim, act_dim, step)
+                played = ev.play_weights(policy, s.eval_episodes)
+            else:
+                played = ev.play(policy_fn(algo, data, ev.spec.dt), s.eval_episodes)
+            per_dt_out[rust_float(ev.spec.dt)] = summarise(played)
         eval_s += time.perf_counter() - t0
         scores = [v["max_success"] for v in per_dt_out.values()]
         line = {

@@ -198,6 +198,9 @@ pub struct ActorArgs {
     /// Act with the learner's latest policy from this PolicyService address.
     #[arg(long)]
     pub learner: Option<String>,
+    /// Act with the policy in this safetensors file (stride's policy format).
+    #[arg(long, conflicts_with = "learner")]
+    pub weights: Option<PathBuf>,
     /// With a learned policy: deterministic actions (evaluation).
     #[arg(long)]
     pub deterministic: bool,

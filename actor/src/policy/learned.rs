@@ -16,6 +16,7 @@
 //! # Layout
 //! - [`PolicySource`] — supplies a policy with the learner's parameters.
 //! - [`PolicyWatch`] — the subscription, the latest version and the learner's liveness.
+//! - [`PolicyFile`] — one policy from a safetensors file (a saved or converted policy).
 //! - [`LearnedPolicy`] — a [`BehaviourPolicy`] over the watched version.
 
 use std::sync::Arc;
@@ -264,6 +265,40 @@ async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
                 }
             }
         }
+    }
+}
+
+/// One policy read from a safetensors file, for the whole run (its version
+/// is the file's).
+#[derive(Debug)]
+pub struct PolicyFile {
+    latest: Latest,
+    deterministic: bool,
+}
+
+impl PolicyFile {
+    /// Reads and checks the policy at `path`.
+    pub fn open(path: &std::path::Path, deterministic: bool) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| ActorError::InvalidConfig {
+            problems: vec![format!("policy.weights: reading {}: {e}", path.display())],
+        })?;
+        let weights = PolicyWeights::from_safetensors(&bytes).map_err(|e| ActorError::InvalidConfig {
+            problems: vec![format!("policy.weights: {}: {e}", path.display())],
+        })?;
+        Ok(Self { latest: Arc::new(Mutex::new(Some(Arc::new(weights)))), deterministic })
+    }
+}
+
+impl PolicySource for PolicyFile {
+    fn policy(&mut self, spec: &EnvSpec) -> Result<Box<dyn BehaviourPolicy>> {
+        Ok(Box::new(LearnedPolicy {
+            latest: Arc::clone(&self.latest),
+            current: None,
+            deterministic: self.deterministic,
+            dt: spec.dt,
+            act_dim: spec.act_dim,
+            eps: Vec::new(),
+        }))
     }
 }
 

@@ -13,7 +13,8 @@
 //! - [`random`] — uniform actions in the bounds.
 //! - [`noise`] — OU noise, ε-random and random segments, and the [`Noisy`] wrapper.
 //! - [`learned`] — the learner's policy: [`PolicyWatch`] follows its
-//!   `WatchPolicy` stream and is the [`PolicySource`] of [`LearnedPolicy`]s.
+//!   `WatchPolicy` stream and is the [`PolicySource`] of [`LearnedPolicy`]s;
+//!   [`PolicyFile`] is one fixed policy read from a safetensors file.
 
 pub mod learned;
 pub mod noise;
@@ -26,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::EnvSpec;
 use crate::error::{ActorError, Result};
 
-pub use learned::{LearnedPolicy, PolicySource, PolicyWatch};
+pub use learned::{LearnedPolicy, PolicyFile, PolicySource, PolicyWatch};
 pub use noise::{ActionNoise, ActionOrigin, NoiseConfig, Noisy, OrnsteinUhlenbeck};
 pub use random::UniformRandom;
 pub use scripted::{BalanceGains, ScriptedConfig, ScriptedSwingUp};
@@ -73,6 +74,11 @@ pub struct PolicyConfig {
     /// PolicyService address for `learned`, e.g. `http://127.0.0.1:50052`.
     #[serde(default)]
     pub learner: Option<String>,
+    /// `learned` from a file instead of a learner: a policy in stride's
+    /// safetensors format (what `GetPolicy` returns and checkpoints hold, or a
+    /// peer's policy converted to it), fixed for the whole run.
+    #[serde(default)]
+    pub weights: Option<std::path::PathBuf>,
     /// `learned` only: act with `tanh(mean)` (evaluation) instead of sampling.
     #[serde(default)]
     pub deterministic: bool,
@@ -95,11 +101,18 @@ impl PolicyConfig {
     /// silently produce the wrong dataset.
     pub fn problems(&self, field: &str) -> Vec<String> {
         let mut problems = Vec::new();
-        if self.kind == PolicyKind::Learned && self.learner.as_deref().is_none_or(str::is_empty) {
+        let has_learner = self.learner.as_deref().is_some_and(|l| !l.is_empty());
+        if self.kind == PolicyKind::Learned && !has_learner && self.weights.is_none() {
             problems.push(format!(
                 "{field}.learner: `kind = \"learned\"` needs a learner: set `learner` to its PolicyService \
-                 address, e.g. learner = \"http://127.0.0.1:50052\""
+                 address, e.g. learner = \"http://127.0.0.1:50052\", or `weights` to a policy file"
             ));
+        }
+        if has_learner && self.weights.is_some() {
+            problems.push(format!("{field}.weights: a policy comes from a learner or from a file, not both"));
+        }
+        if self.weights.is_some() && self.kind != PolicyKind::Learned {
+            problems.push(format!("{field}.weights: only `kind = \"learned\"` acts with weights"));
         }
         problems.extend(self.scripted.problems(&format!("{field}.scripted")));
         problems.extend(self.noise.problems(&format!("{field}.noise")));

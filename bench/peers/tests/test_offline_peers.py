@@ -398,3 +398,39 @@ def test_rust_float_prints_as_rust_display() -> None:
         "0.00001",
         "0.30000000000000004",
     ]
+
+
+@pytest.mark.parametrize("algo", ["cql", "bc"])
+def test_a_peer_policy_in_strides_format_acts_as_the_peer(algo: str) -> None:
+    """The exported file, read as stride reads it (``policy/src/format.rs``:
+    ``x · kernel + bias``, ReLU between layers, action = scale · tanh(mean), the δt
+    feature (δt − mean) / std appended), gives d3rlpy's own deterministic action."""
+    from safetensors.numpy import load
+
+    dts = [0.02, 0.01, 0.005]
+    settings = offline_peers.Settings(
+        [8, 8], 16, 1, 3e-4, 3e-4, None, 5.0, 0.99, 3, 1.0, 0.0, 2.0, "per_dt", True, 1, 1, 1, 1000
+    )
+    feature = {dt: float((dt - np.mean(dts)) / np.std(dts)) for dt in dts}
+    data = offline_peers.TrainData([], [1.0] * 3, feature, 2.0)
+    peer = offline_peers.make_algo(algo, settings, 3 + 1, 1)
+    blob = offline_peers.stride_policy(peer, algo, data, 3, 1, 5)
+    header_len = int.from_bytes(blob[:8], "little")
+    header = json.loads(blob[8 : 8 + header_len])
+    assert header["__metadata__"]["format"] == "stride-tanh-gaussian-v1"
+    assert header["__metadata__"]["dt_values"] == "0.005,0.01,0.02"
+    tensors = load(blob)
+    layers = int(header["__metadata__"]["layers"])
+    rng = np.random.default_rng(0)
+    for dt in dts:
+        obs = rng.normal(size=(5, 3)).astype(np.float32)
+        mean_dt, std_dt = float(header["__metadata__"]["dt_mean"]), float(header["__metadata__"]["dt_std"])
+        x = np.concatenate([obs, np.full((5, 1), (dt - mean_dt) / std_dt, np.float32)], axis=1)
+        for i in range(layers):
+            x = x @ tensors[f"policy.layers.{i}.kernel"] + tensors[f"policy.layers.{i}.bias"]
+            if i + 1 < layers:
+                x = np.maximum(x, 0.0)
+        ours = 2.0 * np.tanh(x[:, :1])
+        theirs = offline_peers.policy_fn(peer, data, dt)
+        want = np.stack([theirs(o) for o in obs])
+        np.testing.assert_allclose(ours, want, rtol=1e-5, atol=1e-6)

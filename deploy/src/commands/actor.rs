@@ -50,6 +50,10 @@ pub fn config_from_args(args: &ActorArgs) -> anyhow::Result<ActorConfig> {
         config.policy.kind = PolicyKind::Learned;
         config.policy.learner = Some(learner.clone());
     }
+    if let Some(path) = &args.weights {
+        config.policy.kind = PolicyKind::Learned;
+        config.policy.weights = Some(path.clone());
+    }
     if args.deterministic {
         config.policy.deterministic = true;
     }

@@ -11,7 +11,17 @@ use stride_replay::{IngestOutcome, ReplayStore};
 /// Loads the datasets into a fresh store.
 /// Files that are not stride recordings are errors, or skipped if `skip_bad`.
 pub fn load(patterns: &[String], skip_bad: bool) -> anyhow::Result<(ReplayStore, LoadStats, u64)> {
-    let mut store = ReplayStore::new(u64::MAX, stride_replay::ingest_limits::IngestLimits::default());
+    load_into(patterns, skip_bad, u64::MAX)
+}
+
+/// [`load`] into tables of `capacity_per_table` transitions, as a replay with
+/// that capacity would hold them (older whole episodes evicted).
+pub fn load_into(
+    patterns: &[String],
+    skip_bad: bool,
+    capacity_per_table: u64,
+) -> anyhow::Result<(ReplayStore, LoadStats, u64)> {
+    let mut store = ReplayStore::new(capacity_per_table, stride_replay::ingest_limits::IngestLimits::default());
     let mut stats = LoadStats::default();
     let mut rejected = 0u64;
     dataset::load_files(patterns, skip_bad, &mut stats, |origin, chunk| {

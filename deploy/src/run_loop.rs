@@ -168,11 +168,13 @@ fn train_and_evaluate(
         }
         rows.push((actor.env.dt, actor.metrics_path.clone(), eval_metrics, random_metrics));
     }
-    // Offline mode: the behaviour policy's returns are the dataset's episodes.
+    // Offline mode: the behaviour policy's returns are the dataset's episodes,
+    // those the replay keeps (its capacity evicts the oldest).
     let dataset_returns: Vec<(f64, MeanReturn)> = if config.dataset.is_empty() {
         Vec::new()
     } else {
-        let (store, _, _) = crate::dataset_report::load(&config.dataset, false)?;
+        let capacity = config.replay.capacity_per_table;
+        let (store, _, _) = crate::dataset_report::load_into(&config.dataset, false, capacity)?;
         store.tables().iter().map(|t| (t.key().dt, MeanReturn::of(&t.finished_returns()))).collect()
     };
 
@@ -204,8 +206,12 @@ fn train_and_evaluate(
             learned: mean_return(eval, Some(final_version), Some(want))?,
         });
     }
-    let result =
-        RunResult { episode_seconds: config.actors.first().and_then(|a| a.env.episode_seconds), final_version, per_dt };
+    let result = RunResult {
+        episode_seconds: config.actors.first().and_then(|a| a.env.episode_seconds),
+        final_version,
+        method: config.learner.as_ref().map_or_else(|| "CQL adaptive".to_owned(), RunResult::method_of),
+        per_dt,
+    };
     result.write(run_dir)?;
     Ok(result.to_table(run_dir))
 }

@@ -71,11 +71,27 @@ pub struct RunResult {
     pub episode_seconds: Option<f64>,
     /// The final policy version the `learned` column played.
     pub final_version: u64,
+    /// What trained it, e.g. `CQL adaptive` or `BC` (files from before this
+    /// field read as CQL adaptive, the only learner `stride run` had then).
+    #[serde(default = "default_method")]
+    pub method: String,
     /// Per δt, in the order of the config's actors.
     pub per_dt: Vec<DtResult>,
 }
 
+fn default_method() -> String {
+    "CQL adaptive".into()
+}
+
 impl RunResult {
+    /// The column name of a learner: `BC`, or `CQL <sampler mode>`.
+    pub fn method_of(learner: &stride_learner::LearnerConfig) -> String {
+        match learner.objective {
+            stride_learner::config::Objective::Bc => "BC".into(),
+            stride_learner::config::Objective::Cql => format!("CQL {}", learner.sampler.mode.replace('_', "-")),
+        }
+    }
+
     /// Writes `result.json` into `run_dir`.
     pub fn write(&self, run_dir: &Path) -> anyhow::Result<()> {
         let path = run_dir.join(RUN_RESULT_FILE);
@@ -105,7 +121,7 @@ impl RunResult {
                 "dt [s]",
                 "behaviour",
                 "random",
-                format!("CQL v{}", self.final_version)
+                format!("{} v{}", self.method, self.final_version)
             );
             for row in &self.per_dt {
                 let col = |m: &MeanReturn| format!("{} ({:.1}, {} ep)", pct(m), cell(m), m.episodes);
@@ -132,7 +148,7 @@ impl RunResult {
             "dt [s]",
             "behaviour (dataset)",
             "random",
-            format!("CQL adaptive v{}", self.final_version)
+            format!("{} v{}", self.method, self.final_version)
         );
         for row in &self.per_dt {
             let _ = writeln!(

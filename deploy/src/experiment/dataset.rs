@@ -37,7 +37,24 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     let run_dir = dir.join("dataset");
     let summary = run_dir.join("summary.txt");
     let glob = dataset_glob(dir);
+    // The dataset section it was recorded from: a rerun with another one (a
+    // changed spec, or an old experiment directory) must not reuse it.
+    let recorded_from = run_dir.join("dataset-spec.toml");
+    let wanted = toml::to_string(&spec.dataset).context("serialising the dataset spec")?;
     if summary.exists() {
+        let found = std::fs::read_to_string(&recorded_from).unwrap_or_default();
+        if found != wanted {
+            anyhow::bail!(
+                "{} holds a dataset recorded from another dataset spec ({}); record the new one in another \
+                 experiment directory (--dir) or remove this one",
+                run_dir.display(),
+                if found.is_empty() {
+                    "an older stride that did not note it".to_owned()
+                } else {
+                    recorded_from.display().to_string()
+                }
+            );
+        }
         info!(dataset = %glob, "dataset already recorded; reusing it");
         return Ok(glob);
     }
@@ -74,6 +91,7 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     let (store, stats, rejected) = inspect::load(std::slice::from_ref(&glob), false)?;
     let report = inspect::report(&store, &stats, rejected);
     emit(&format!("\ndataset (stride inspect '{glob}'):\n{report}"))?;
+    std::fs::write(&recorded_from, &wanted).with_context(|| format!("writing {}", recorded_from.display()))?;
     std::fs::write(&summary, &report).with_context(|| format!("writing {}", summary.display()))?;
     Ok(glob)
 }
@@ -248,6 +266,25 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_dataset_recorded_from_another_spec_is_not_reused() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let data = dir.path().join("dataset");
+        std::fs::create_dir_all(&data).expect("mkdir");
+        std::fs::write(data.join("summary.txt"), "an older recording").expect("write");
+        let spec = ExperimentSpec::load("pendulum").expect("spec");
+        // An old directory (no note of its spec), then one from another spec.
+        let err = ensure_dataset(&spec, dir.path()).unwrap_err().to_string();
+        assert!(err.contains("another dataset spec") && err.contains("--dir"), "{err}");
+        let scripted = ExperimentSpec::load("pendulum-scripted").expect("spec");
+        std::fs::write(data.join("dataset-spec.toml"), toml::to_string(&scripted.dataset).expect("toml"))
+            .expect("write");
+        assert!(ensure_dataset(&spec, dir.path()).is_err());
+        // Recorded from this spec: reused.
+        std::fs::write(data.join("dataset-spec.toml"), toml::to_string(&spec.dataset).expect("toml")).expect("write");
+        assert_eq!(ensure_dataset(&spec, dir.path()).expect("reused"), dataset_glob(dir.path()));
+    }
 
     fn episode(episode: u64, steps: u64) -> EpisodeRecord {
         EpisodeRecord {

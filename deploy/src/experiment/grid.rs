@@ -108,7 +108,7 @@ mod tests {
 
     #[test]
     fn individual_training_is_one_unit_per_dt() {
-        let spec = ExperimentSpec::load("pendulum").expect("pendulum");
+        let spec = ExperimentSpec::load("pendulum-scripted").expect("pendulum-scripted");
         let grid = units(&spec);
         // 5 seeds × (3 mixing methods + 3 individual learners).
         assert_eq!(grid.len(), 30);
@@ -122,7 +122,7 @@ mod tests {
 
     #[test]
     fn seeds_by_method_sets_each_methods_seeds() {
-        let mut spec = ExperimentSpec::load("pendulum").expect("pendulum");
+        let mut spec = ExperimentSpec::load("pendulum-scripted").expect("pendulum-scripted");
         spec.methods.push(Method::Bc);
         spec.seeds_by_method = [(Method::MaxN, 3), (Method::Individual, 3), (Method::Bc, 2)].into();
         spec.validate().expect("valid");

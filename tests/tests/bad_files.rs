@@ -2,8 +2,9 @@
 //! `stride replay --load`: each is an error naming the file and the reason
 //! with a non-zero exit, `--skip-bad` goes on without it, and a stride segment
 //! cut short (a crashed recorder) loads up to its last whole message with a
-//! warning. And the other side of it: what an `Insert` reply acknowledged is
-//! in the segment after `kill -9` of the replay.
+//! warning, and `--load` finishes it into a valid MCAP file first. And the
+//! other side of it: what an `Insert` reply acknowledged is in the segment
+//! after `kill -9` of the replay.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -128,7 +129,16 @@ fn a_cut_segment_loads_up_to_its_last_whole_message() -> anyhow::Result<()> {
         dir.path(),
         &["replay", "--service-prefix", &prefix, "--no-shm", "--load", cut.to_str().unwrap()],
     )?;
-    assert!(replay.log().contains("mcap file ends early"), "{}", replay.log());
+    // `--load` finishes the cut file first: the same whole messages, now with a summary.
+    let log = replay.log();
+    assert!(log.contains("cut mcap segment finished"), "{log}");
+    assert!(
+        log.contains(&format!("chunks={whole}")) && log.contains(&format!("transitions={}", whole * 64 - 1)),
+        "{log}"
+    );
+    let finished = std::fs::read(&cut)?;
+    assert!(mcap::Summary::read(&finished)?.is_some(), "the cut file has a summary now");
+    assert_eq!(mcap::MessageStream::new(&finished)?.count() as u64, whole);
     assert!(replay.terminate(Duration::from_secs(20))?.success());
     Ok(())
 }

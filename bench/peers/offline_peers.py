@@ -894,9 +894,13 @@ class StrideEvaluator:
         if done.returncode != 0:
             raise SystemExit(f"stride actor (evaluator at δt {self.spec.dt}) failed:\n{done.stderr[-2000:]}")
         records = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+        # Each evaluation is a fresh `stride actor`: it plays episodes 0 … N-1 of the
+        # evaluator's seed (stride's own evaluators continue their counter across
+        # versions); the indices recorded are the ones it played.
         out = [
-            {"episode": self.episode + i, "return": float(r["return"]), "steps": int(r["steps"]), "max_success": None}
-            for i, r in enumerate(rec for rec in records if rec.get("kind", "episode") == "episode")
+            {"episode": int(r["episode"]), "return": float(r["return"]), "steps": int(r["steps"]), "max_success": None}
+            for r in records
+            if r.get("kind", "episode") == "episode"
         ]
         self.episode += episodes
         return out

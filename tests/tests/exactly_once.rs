@@ -3,7 +3,8 @@
 //! restarted on purpose (a new incarnation: new data) and a late chunk of the
 //! process it replaced (fenced off), and `kill -9` of the replay between
 //! storing an actor's first chunk and the actor seeing the reply. After each,
-//! `--load` of the recording and `--resume` on it rebuild the same tables.
+//! `--load` of the recording and `--resume` on it rebuild the same tables, and
+//! the resumed replay still holds each env id to its first shape.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -93,6 +94,10 @@ async fn reloaded(
     anyhow::ensure!(loaded.terminate(Duration::from_secs(20))?.success(), "{}", loaded.log());
     let (mut resumed, mut client) = replay(&dir.join("resume"), &["--record-dir", record, "--resume"]).await?;
     let from_resume = tables(&client.info(pb::InfoRequest {}).await?.into_inner());
+    // The env's shape came back with the recording: other dims are refused at a new δt too.
+    let odd = Chunk { dt: 0.02, obs_dim: 4, obs: vec![0.5; 16], ..chunk(99, 0, 0, 0, false) };
+    let ack = insert(&mut client, vec![odd]).await?;
+    anyhow::ensure!(ack.rejected == 1 && ack.first_error.contains("obs_dim"), "{ack:?}");
     drop(client);
     anyhow::ensure!(resumed.terminate(Duration::from_secs(20))?.success(), "{}", resumed.log());
     Ok((from_load, from_resume))

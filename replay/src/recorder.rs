@@ -288,6 +288,12 @@ impl SegmentWriter {
         let path = self.config.dir.join(format!("{}-{:05}.mcap", self.run_id, self.index));
         self.index += 1;
         let file = File::create(&path).map_err(|e| ReplayError::io(format!("creating {}", path.display()), e))?;
+        // An exclusive lock while the segment is written, so that another
+        // process's `--load` never "repairs" (rewrites) a live segment
+        // (`segment_repair`); released when the segment's handles close.
+        if let Err(e) = file.try_lock() {
+            warn!(path = %path.display(), error = %e, "could not lock the new segment; other processes cannot tell it is live");
+        }
         self.sync_handle = file.try_clone().ok();
         let compression = match self.config.compression.as_str() {
             "zstd" => Some(mcap::Compression::Zstd),

@@ -9,7 +9,9 @@
 //! the same header, schemas, channels (with their ids and metadata), metadata
 //! records and every whole message, in order. The new file is written beside
 //! the original, synced, and only then renamed over it (and the directory
-//! synced), so a crash during the repair leaves the original bytes.
+//! synced), so a crash during the repair leaves the original bytes. A
+//! recorder holds an exclusive lock on the segment it writes, and a segment
+//! that another process holds locked is live, not cut: it is never touched.
 //!
 //! # Layout
 //! - [`is_cut`] — a file that starts as MCAP but lacks its footer.
@@ -145,13 +147,27 @@ pub fn repair_cut_segments(dir: &Path) -> Result<u64> {
     Ok(repaired)
 }
 
-/// Repairs `path` if it is cut; true if it was (and now is whole).
+/// Repairs `path` if it is cut; true if it was (and now is whole). A segment
+/// a live recorder holds locked (it is being written, not cut) is left alone.
 pub fn repair_if_cut(path: &Path) -> bool {
     let Ok(bytes) = std::fs::read(path) else { return false };
     if !is_cut(&bytes) {
         return false;
     }
     drop(bytes);
+    let Ok(guard) = File::open(path) else { return false };
+    match guard.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            info!(path = %path.display(), "mcap segment is being written by a live recorder; not repaired");
+            return false;
+        }
+        // No locks on this filesystem: nothing tells a live segment from a cut one.
+        Err(std::fs::TryLockError::Error(e)) => {
+            warn!(path = %path.display(), error = %e, "cannot lock the segment to check it is not live; not repaired");
+            return false;
+        }
+    }
     match repair_segment(path) {
         Ok(kept) => {
             info!(path = %path.display(), messages = kept.messages, "cut mcap segment finished: it now has a summary");
@@ -236,6 +252,21 @@ mod tests {
             kept_some |= !before.is_empty();
         }
         assert!(kept_some, "some cut keeps messages");
+    }
+
+    #[test]
+    fn a_live_segment_is_never_rewritten() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let config = RecordConfig { dir: dir.path().to_owned(), ..RecordConfig::default() };
+        let recorder = Recorder::start(&config, "live").expect("recorder");
+        let live = std::fs::read_dir(dir.path()).expect("ls").next().expect("a segment").expect("entry").path();
+        let before = std::fs::read(&live).expect("read");
+        assert!(is_cut(&before), "an open segment has no footer yet");
+        // The lock is per open file: another open of the file sees it held.
+        assert_eq!(repair_cut_segments(dir.path()).expect("scan"), 0);
+        assert_eq!(std::fs::read(&live).expect("read"), before, "untouched");
+        recorder.finish().expect("finish");
+        assert!(!is_cut(&std::fs::read(&live).expect("read")));
     }
 
     #[test]

@@ -291,27 +291,13 @@ impl PolicyFile {
 
 impl PolicySource for PolicyFile {
     fn policy(&mut self, spec: &EnvSpec) -> Result<Box<dyn BehaviourPolicy>> {
-        Ok(Box::new(LearnedPolicy {
-            latest: Arc::clone(&self.latest),
-            current: None,
-            deterministic: self.deterministic,
-            dt: spec.dt,
-            act_dim: spec.act_dim,
-            eps: Vec::new(),
-        }))
+        Ok(Box::new(LearnedPolicy::over(&self.latest, self.deterministic, spec)))
     }
 }
 
 impl PolicySource for PolicyWatch {
     fn policy(&mut self, spec: &EnvSpec) -> Result<Box<dyn BehaviourPolicy>> {
-        Ok(Box::new(LearnedPolicy {
-            latest: Arc::clone(&self.latest),
-            current: None,
-            deterministic: self.deterministic,
-            dt: spec.dt,
-            act_dim: spec.act_dim,
-            eps: Vec::new(),
-        }))
+        Ok(Box::new(LearnedPolicy::over(&self.latest, self.deterministic, spec)))
     }
 }
 
@@ -327,6 +313,18 @@ pub struct LearnedPolicy {
 }
 
 impl LearnedPolicy {
+    /// A policy acting with whatever `latest` holds at each episode start.
+    fn over(latest: &Latest, deterministic: bool, spec: &EnvSpec) -> Self {
+        Self {
+            latest: Arc::clone(latest),
+            current: None,
+            deterministic,
+            dt: spec.dt,
+            act_dim: spec.act_dim,
+            eps: Vec::new(),
+        }
+    }
+
     /// The version acting now (0 before the first episode).
     pub fn version(&self) -> u64 {
         self.current.as_ref().map_or(0, |w| w.version)

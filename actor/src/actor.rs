@@ -195,11 +195,7 @@ fn run_over_insert(config: &ActorConfig, addr: &str, shutdown: &AtomicBool) -> R
 
 /// The bearer token of `config.token_file`, if set.
 fn read_token(config: &ActorConfig) -> Result<Option<stride_proto::auth::BearerToken>> {
-    config
-        .token_file
-        .as_deref()
-        .map(stride_proto::auth::BearerToken::from_file)
-        .transpose()
+    stride_proto::auth::BearerToken::from_optional_file(config.token_file.as_deref())
         .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("token_file: {e}")] })
 }
 

@@ -43,11 +43,7 @@ pub async fn run(
     };
     let mut builder = stride_proto::auth::server_builder("learner", addr, exposure)
         .map_err(|e| LearnerError::Config(vec![e.to_string()]))?;
-    let token = config
-        .token_file
-        .as_deref()
-        .map(stride_proto::auth::BearerToken::from_file)
-        .transpose()
+    let token = stride_proto::auth::BearerToken::from_optional_file(config.token_file.as_deref())
         .map_err(|e| LearnerError::Config(vec![format!("token_file: {e}")]))?;
     let stats = Arc::new(LearnerStats::new(&config.replay));
     let (health_reporter, health_service) = tonic_health::server::health_reporter();

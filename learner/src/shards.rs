@@ -67,11 +67,7 @@ pub type ShardClient = ReplayServiceClient<
 /// One client per address of `config.replay`, in order (the shard index).
 pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<ShardClient>> {
     let mut clients = Vec::with_capacity(config.replay.len());
-    let token = config
-        .replay_token_file
-        .as_deref()
-        .map(stride_proto::auth::BearerToken::from_file)
-        .transpose()
+    let token = stride_proto::auth::BearerToken::from_optional_file(config.replay_token_file.as_deref())
         .map_err(|e| LearnerError::Config(vec![format!("replay_token_file: {e}")]))?;
     for address in &config.replay {
         let deadline = Instant::now() + REPLAY_WAIT;

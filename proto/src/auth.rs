@@ -69,6 +69,12 @@ impl std::fmt::Debug for BearerToken {
 }
 
 impl BearerToken {
+    /// The token in `path` if a path is configured (a config's optional
+    /// `*token_file` field); `None` when none is.
+    pub fn from_optional_file(path: Option<&Path>) -> Result<Option<Self>, AuthError> {
+        path.map(Self::from_file).transpose()
+    }
+
     /// The token in `path` (surrounding whitespace ignored).
     pub fn from_file(path: &Path) -> Result<Self, AuthError> {
         let text = std::fs::read_to_string(path)

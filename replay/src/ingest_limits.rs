@@ -32,9 +32,9 @@ pub struct IngestLimits {
     /// Most steps in one chunk.
     pub max_chunk_steps: u32,
     /// Most (env, δt) tables; a chunk that would create one more is rejected.
-    /// Only tables holding a transition of an ended episode count.
+    /// Only tables holding a transition count (keys without one are pending).
     pub max_tables: usize,
-    /// Most (env, δt) keys with chunks but no ended episode yet; one more
+    /// Most (env, δt) keys with chunks but no transition yet; one more
     /// evicts the least recently written (its chunks are dropped, counted).
     pub max_pending_tables: usize,
     /// Most tables (pending or not) one live actor id may open.

@@ -191,17 +191,9 @@ pub async fn run(
     health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
     let reflection = stride_proto::reflection::service(stride_proto::reflection::REPLAY_SERVICE)
         .map_err(|e| ReplayError::Config(vec![format!("gRPC reflection: {e}")]))?;
-    let token = config
-        .token_file
-        .as_deref()
-        .map(stride_proto::auth::BearerToken::from_file)
-        .transpose()
+    let token = stride_proto::auth::BearerToken::from_optional_file(config.token_file.as_deref())
         .map_err(|e| ReplayError::Config(vec![format!("token_file: {e}")]))?;
-    let read_token = config
-        .read_token_file
-        .as_deref()
-        .map(stride_proto::auth::BearerToken::from_file)
-        .transpose()
+    let read_token = stride_proto::auth::BearerToken::from_optional_file(config.read_token_file.as_deref())
         .map_err(|e| ReplayError::Config(vec![format!("read_token_file: {e}")]))?;
     let service = ReplayServiceServer::new(ReplayGrpc::with_tokens(
         Arc::clone(&core),

@@ -36,7 +36,7 @@ async fn shard_info(
 
 /// Prints each replay's tables, actors and counters.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
-    let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
+    let token = stride_proto::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let answers = runtime.block_on(async {
         let asks: Vec<_> = args

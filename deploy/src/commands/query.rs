@@ -13,7 +13,7 @@ pub fn run(args: QueryArgs) -> anyhow::Result<()> {
         .split(',')
         .map(|v| v.trim().parse::<f32>().with_context(|| format!("`{v}` in --obs is not a number")))
         .collect::<anyhow::Result<_>>()?;
-    let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
+    let token = stride_proto::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
         let channel = stride_proto::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?

@@ -69,7 +69,7 @@ fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
 
 /// Pulls and prints one batch.
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
-    let token = args.token_file.as_deref().map(stride_proto::auth::BearerToken::from_file).transpose()?;
+    let token = stride_proto::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let batch = runtime.block_on(async {
         let channel = stride_proto::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?

@@ -51,7 +51,7 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
                 if found.is_empty() {
                     "an older stride that did not note it".to_owned()
                 } else {
-                    recorded_from.display().to_string()
+                    format!("{}, {}", recorded_from.display(), first_difference(&found, &wanted))
                 }
             );
         }
@@ -94,6 +94,27 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     std::fs::write(&recorded_from, &wanted).with_context(|| format!("writing {}", recorded_from.display()))?;
     std::fs::write(&summary, &report).with_context(|| format!("writing {}", summary.display()))?;
     Ok(glob)
+}
+
+/// Where two dataset specs first differ, for the refusal to reuse a dataset:
+/// the line number and both lines, so a user sees which setting changed.
+fn first_difference(recorded: &str, wanted: &str) -> String {
+    let mut recorded_lines = recorded.lines();
+    let mut wanted_lines = wanted.lines();
+    for line in 1.. {
+        match (recorded_lines.next(), wanted_lines.next()) {
+            (None, None) => break,
+            (a, b) if a == b => continue,
+            (a, b) => {
+                return format!(
+                    "line {line}: recorded `{}`, this spec `{}`",
+                    a.unwrap_or("(end)"),
+                    b.unwrap_or("(end)")
+                );
+            }
+        }
+    }
+    "the same lines, other line endings".to_owned()
 }
 
 /// One online agent at `actor`'s δt: `actor`'s episodes as warm-up, then
@@ -280,7 +301,8 @@ mod tests {
         let scripted = ExperimentSpec::load("pendulum-scripted").expect("spec");
         std::fs::write(data.join("dataset-spec.toml"), toml::to_string(&scripted.dataset).expect("toml"))
             .expect("write");
-        assert!(ensure_dataset(&spec, dir.path()).is_err());
+        let err = ensure_dataset(&spec, dir.path()).unwrap_err().to_string();
+        assert!(err.contains("line ") && err.contains("recorded `"), "names the first changed line: {err}");
         // Recorded from this spec: reused.
         std::fs::write(data.join("dataset-spec.toml"), toml::to_string(&spec.dataset).expect("toml")).expect("write");
         assert_eq!(ensure_dataset(&spec, dir.path()).expect("reused"), dataset_glob(dir.path()));

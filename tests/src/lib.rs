@@ -139,6 +139,14 @@ impl ChildGuard {
         }
         self.wait(timeout)
     }
+
+    /// SIGTERM, and fail (with its log) unless it exits cleanly within 20 s:
+    /// shutdown on a signal is part of every service's contract.
+    pub fn stop_cleanly(&mut self) -> anyhow::Result<()> {
+        let status = self.terminate(Duration::from_secs(20))?;
+        anyhow::ensure!(status.success(), "{} exited with {status} on SIGTERM; log:\n{}", self.name, self.log());
+        Ok(())
+    }
 }
 
 impl Drop for ChildGuard {

@@ -112,8 +112,8 @@ async fn only_token_holders_write_and_read_weights() -> anyhow::Result<()> {
                 }
             }
             drop((client, policy));
-            assert!(learner.terminate(Duration::from_secs(20))?.success());
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            learner.stop_cleanly()?;
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?
@@ -202,7 +202,7 @@ async fn over_tls_with_a_token_a_remote_actor_publishes() -> anyhow::Result<()> 
             let info = client.info(with_token(pb::InfoRequest {}, Some(&token))).await?.into_inner();
             assert_eq!(info.tables.iter().map(|t| t.complete_episodes).sum::<u64>(), 2, "{info:?}");
             drop(client);
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?
@@ -283,7 +283,7 @@ async fn over_tls_every_read_needs_the_read_or_the_write_token() -> anyhow::Resu
             let refused = info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map_or(0, |r| r.count);
             assert_eq!(refused, 1 + 2 * 3, "the read-token Insert and six reads without a valid token, counted");
             drop(client);
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?

@@ -139,7 +139,7 @@ fn a_cut_segment_loads_up_to_its_last_whole_message() -> anyhow::Result<()> {
     let finished = std::fs::read(&cut)?;
     assert!(mcap::Summary::read(&finished)?.is_some(), "the cut file has a summary now");
     assert_eq!(mcap::MessageStream::new(&finished)?.count() as u64, whole);
-    assert!(replay.terminate(Duration::from_secs(20))?.success());
+    replay.stop_cleanly()?;
     Ok(())
 }
 

@@ -135,7 +135,7 @@ async fn bad_chunks_are_counted_and_never_stored() -> anyhow::Result<()> {
         assert_eq!(rejected(&info, "act:length"), 1);
         assert_eq!(info.tables[0].transitions, 51);
         drop(client);
-        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        replay.stop_cleanly()?;
         Ok(())
     })
     .await
@@ -188,7 +188,7 @@ async fn bad_requests_name_the_field() -> anyhow::Result<()> {
         // And it keeps serving.
         client.sample(base).await.expect("still serving");
         drop(client);
-        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        replay.stop_cleanly()?;
         Ok(())
     })
     .await
@@ -260,7 +260,7 @@ async fn a_rejected_chunk_never_blocks_sampling_and_a_burst_leaves_no_table() ->
             assert!(prost::Message::encoded_len(&info) < 64 << 10, "Info stays small");
             client.sample(base).await.expect("still serving");
             drop(client);
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?
@@ -295,7 +295,7 @@ async fn an_endless_episode_stays_within_capacity() -> anyhow::Result<()> {
             assert!(info.tables[0].evicted_episodes > 0, "{info:?}");
             client.sample(pb::SampleRequest { batch_size: 32, ..Default::default() }).await.expect("still serving");
             drop(client);
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?
@@ -360,7 +360,7 @@ async fn a_flood_of_new_dts_or_shapes_cannot_lock_out_a_real_actor() -> anyhow::
             let dts = stride_proto::tensor::to_f32("dt", batch.dt.as_ref().expect("dt"))?;
             assert!(dts.iter().all(|&dt| (dt - 0.005).abs() < 1e-9), "{dts:?}");
             drop(client);
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?

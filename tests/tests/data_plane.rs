@@ -200,7 +200,7 @@ async fn three_actors_to_adaptive_batches_and_back_from_mcap() -> anyhow::Result
         let served = client2.info(pb::InfoRequest {}).await?.into_inner().samples_served;
         assert!(served >= 768 * 6, "rows served {served}");
         drop(client2);
-        assert!(offline.terminate(Duration::from_secs(20))?.success());
+        offline.stop_cleanly()?;
         Ok(())
     })
     .await

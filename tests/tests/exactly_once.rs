@@ -8,7 +8,6 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::time::Duration;
 
 use stride_proto::CHUNK_SCHEMA_VERSION;
 use stride_proto::pb::{self, Chunk};
@@ -91,7 +90,7 @@ async fn reloaded(
     let (mut loaded, mut client) = replay(&dir.join("load"), &["--load", &pattern]).await?;
     let from_load = tables(&client.info(pb::InfoRequest {}).await?.into_inner());
     drop(client);
-    anyhow::ensure!(loaded.terminate(Duration::from_secs(20))?.success(), "{}", loaded.log());
+    loaded.stop_cleanly()?;
     let (mut resumed, mut client) = replay(&dir.join("resume"), &["--record-dir", record, "--resume"]).await?;
     let from_resume = tables(&client.info(pb::InfoRequest {}).await?.into_inner());
     // The env's shape came back with the recording: other dims are refused at a new δt too.
@@ -99,7 +98,7 @@ async fn reloaded(
     let ack = insert(&mut client, vec![odd]).await?;
     anyhow::ensure!(ack.rejected == 1 && ack.first_error.contains("obs_dim"), "{ack:?}");
     drop(client);
-    anyhow::ensure!(resumed.terminate(Duration::from_secs(20))?.success(), "{}", resumed.log());
+    resumed.stop_cleanly()?;
     Ok((from_load, from_resume))
 }
 
@@ -142,7 +141,7 @@ async fn resent_restarted_and_stale_chunks_are_stored_exactly_once() -> anyhow::
         assert_eq!(info.duplicate_chunks, 3);
         let before = tables(&info);
         drop(client);
-        assert!(service.terminate(Duration::from_secs(20))?.success(), "{}", service.log());
+        service.stop_cleanly()?;
 
         // Counted in the files: incarnation 1 stored steps 0..12 once, incarnation 2 steps 0..8 once.
         let steps = recorded(&record)?;
@@ -177,7 +176,7 @@ async fn kill_9_between_storing_and_confirming_a_first_chunk_stores_it_once() ->
         assert_eq!((info.actors[0].restarts, info.tables[0].transitions), (0, 8), "{info:?}");
         let before = tables(&info);
         drop(client);
-        assert!(service.terminate(Duration::from_secs(20))?.success(), "{}", service.log());
+        service.stop_cleanly()?;
 
         let want: BTreeMap<_, _> = (0..8u64).map(|s| ((7, 0, s), 1)).collect();
         assert_eq!(recorded(&record)?, want, "every step exactly once in the files");

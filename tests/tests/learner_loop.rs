@@ -119,10 +119,10 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        assert!(evaluator.terminate(Duration::from_secs(20))?.success(), "{}", evaluator.log());
+        evaluator.stop_cleanly()?;
 
         drop((policy, watch, replay_client));
-        assert!(learner.terminate(Duration::from_secs(20))?.success(), "{}", learner.log());
+        learner.stop_cleanly()?;
         assert!(learner.log().contains("training finished"));
 
         // Metrics and a checkpoint were written; --resume continues the step count.
@@ -160,8 +160,8 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
         }
         drop(policy2);
         assert!(resumed.log().contains("resumed from checkpoint"), "{}", resumed.log());
-        assert!(resumed.terminate(Duration::from_secs(20))?.success());
-        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        resumed.stop_cleanly()?;
+        replay.stop_cleanly()?;
         assert!(services_with_prefix(&prefix).is_empty());
         Ok(())
     })
@@ -293,8 +293,8 @@ async fn a_learner_killed_and_resumed_never_reuses_a_version() -> anyhow::Result
             assert!(after.first().is_some_and(|w| w.version >= before.last().expect("seen").version));
             let text = std::fs::read_to_string(&metrics)?;
             assert_eq!(text.lines().filter(|l| l.contains("\"kind\":\"resume\"")).count(), 1, "{text}");
-            assert!(second.terminate(Duration::from_secs(20))?.success());
-            assert!(replay.terminate(Duration::from_secs(20))?.success());
+            second.stop_cleanly()?;
+            replay.stop_cleanly()?;
             Ok(())
         })
         .await?

@@ -4,8 +4,6 @@
 //! shows them (accepted chunks, transitions per table, rejections by reason)
 //! with the same numbers as `Info`; `--health-listen` serves health checks alone.
 
-use std::time::Duration;
-
 use anyhow::{Context, ensure};
 use stride_proto::pb;
 use stride_tests::{
@@ -46,7 +44,7 @@ async fn replay_serves_prometheus_metrics_matching_info() {
         ensure!(value("stride_replay_actor_highest_sequence{actor=\"3\"} ")? == highest as f64);
         ensure!(body.trim_end().ends_with("# EOF"), "OpenMetrics ends with # EOF");
         drop(client);
-        ensure!(replay.terminate(Duration::from_secs(20))?.success(), "{}", replay.log());
+        replay.stop_cleanly()?;
         Ok(())
     })
     .await
@@ -75,7 +73,7 @@ async fn the_health_port_answers_health_checks_and_nothing_else() {
         let refused = data.info(pb::InfoRequest {}).await.expect_err("no data on the health port");
         ensure!(refused.code() == stride_proto::tonic::Code::Unimplemented, "{refused:?}");
         drop((probe, data));
-        ensure!(replay.terminate(Duration::from_secs(20))?.success(), "{}", replay.log());
+        replay.stop_cleanly()?;
         Ok(())
     })
     .await

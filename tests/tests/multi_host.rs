@@ -291,9 +291,9 @@ async fn shards_learner_and_remote_actors_on_separate_hosts() -> anyhow::Result<
             );
         }
 
-        assert!(learner.terminate(Duration::from_secs(20))?.success(), "{}", learner.log());
+        learner.stop_cleanly()?;
         for shard in &mut shards {
-            assert!(shard.terminate(Duration::from_secs(20))?.success(), "{}", shard.log());
+            shard.stop_cleanly()?;
         }
         drop(network);
         Ok(())

@@ -522,7 +522,7 @@ async fn kill_9_of_the_replay_loses_and_duplicates_no_python_actor_step() {
         let stored: u64 = info.tables.iter().map(|t| t.episodes).sum();
         ensure!(stored == 2 * episodes, "{stored} episodes stored: {info:?}");
         drop(client);
-        ensure!(replay.terminate(Duration::from_secs(20))?.success());
+        replay.stop_cleanly()?;
         let steps = recorded_steps(&record)?;
         let twice: Vec<_> = steps.iter().filter(|&(_, &n)| n > 1).map(|(k, _)| k).collect();
         ensure!(twice.is_empty(), "recorded more than once: {twice:?}");
@@ -616,7 +616,7 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
         let complete: u64 = info.tables.iter().map(|t| t.complete_episodes).sum();
         ensure!(complete == 2, "{info:?}");
         drop(client);
-        ensure!(replay.terminate(Duration::from_secs(20))?.success());
+        replay.stop_cleanly()?;
         Ok(())
     })
     .await
@@ -677,7 +677,7 @@ async fn a_restarted_replay_gets_a_python_actors_backlog_before_newer_chunks() {
             info.tables.iter().fold((0, 0), |(e, t), table| (e + table.episodes, t + table.transitions));
         ensure!((episodes, transitions, gaps) == (3, 300, 0), "episodes, transitions, gaps: {info:?}");
         drop(client);
-        ensure!(replay.terminate(Duration::from_secs(20))?.success());
+        replay.stop_cleanly()?;
         Ok(())
     })
     .await

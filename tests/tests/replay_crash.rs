@@ -110,7 +110,7 @@ async fn crash_twice(over_insert: bool) -> anyhow::Result<()> {
             );
         }
         drop(client);
-        assert!(replay.terminate(Duration::from_secs(20))?.success());
+        replay.stop_cleanly()?;
 
         // Counted from the files alone.
         let steps = recorded_steps(&record)?;

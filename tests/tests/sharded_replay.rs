@@ -187,7 +187,7 @@ async fn a_learner_samples_every_shard_rejoins_a_restarted_one_and_reports_a_los
         assert!(lost_at.elapsed() < Duration::from_secs_f64(SHARD_TIMEOUT_SECONDS + 30.0));
         let log = learner.log();
         assert!(log.contains(&format!("replay shard 1 ({}) lost", urls[1])), "{log}");
-        assert!(shard0.terminate(Duration::from_secs(20))?.success(), "{}", shard0.log());
+        shard0.stop_cleanly()?;
         stride_tests::cleanup_dead_nodes();
         for prefix in [&prefix0, &prefix1] {
             assert!(stride_tests::services_with_prefix(prefix).is_empty(), "{prefix} left in /dev/shm");

@@ -1,50 +1,33 @@
-//! Publishes chunks zero-copy over iceoryx2 and wakes the replay.
+//! Publishes chunks zero-copy over iceoryx2 and wakes the replay: the
+//! iceoryx2 transport of the sender core ([`crate::sender::Streaming`]), whose
+//! rules (S1–S12) are `docs/PROTOCOL.md`.
 //!
 //! One actor owns one iceoryx2 node (`stride-actor-<id>`, signal handling off:
-//! the binary owns signals), one publisher on the chunk service and one notifier
-//! on the "chunks ready" event, all opened with the QoS of
-//! [`stride_proto::chunk_channel`].
+//! the binary owns signals), one publisher on the chunk service, one notifier
+//! on the "chunks ready" event and one subscriber to the receipts, all opened
+//! with the QoS of [`stride_proto::chunk_channel`].
 //!
-//! Zero loss: the publisher uses `RetryUntilDelivered`, so a full subscriber
-//! queue blocks the actor (back-pressure) instead of dropping a chunk, and a
-//! chunk that iceoryx2 drops anyway (full queue of a subscriber that has not
-//! started receiving) is sent again. A back-pressure handler keeps the wait
-//! interruptible: once the abort flag (see [`ChunkPublisher::abort_flag`]) is
-//! set, the blocked send gives up with [`ActorError::Interrupted`]; a send
-//! blocked for [`BLOCK_WARN_AFTER`] is logged once.
-//!
-//! iceoryx2 silently drops a sample in two cases that back-pressure does not
-//! cover: the subscriber has not yet opened this publisher's connection and its
-//! queue is full (the send reports zero receivers), or the publisher goes away
-//! before the subscriber ever opened the connection. So a send that reached no
-//! receiver while a subscriber exists is retried, and before the actor exits it
-//! waits for the replay's receipt ([`stride_proto::ChunkAck`]) of its last chunk
-//! ([`ChunkPublisher::wait_for_receipt`]).
-//!
-//! Across a replay crash: a receipt confirms only chunks the replay has made
-//! durable, so the publisher keeps a copy of every chunk until a receipt
-//! covers it (at most [`MAX_UNCONFIRMED`]; beyond that it waits, which
-//! back-pressures the actor). When no receipt has come for [`RESEND_AFTER`]
-//! while chunks wait, it removes dead iceoryx2 nodes (a killed replay's
-//! subscriber, whose full queue would otherwise block every send) and sends
-//! every unconfirmed chunk again, in order; a restarted replay drops the ones
-//! it already holds as duplicates. A send blocked for [`STALL_DISCARD`] is
-//! given up (the chunk stays unconfirmed and is sent again later). Once one
-//! chunk was not delivered, newer ones are only kept, not sent, until the
-//! re-send has delivered the whole backlog in order: the replay never sees a
-//! chunk before an older one, so a receipt (the highest sequence) never
-//! covers a chunk that did not arrive.
-//!
-//! "Delivered" only means a subscriber's queue took the chunk, and a killed
-//! replay's queue keeps taking chunks until its node is removed. So silence
-//! (no receipt for [`RESEND_AFTER`]) starts recovery too, and a subscriber
-//! port that was not there at the previous publish (a restarted replay, which
-//! holds none of the unconfirmed chunks) gets the whole backlog, in order,
-//! before any newer chunk. Without both, a restarted replay could receive a
-//! newer chunk first and store the older ones, re-sent later, as separate
-//! pieces of their episode. (A replay that subscribes in the microseconds
-//! between that check and the send still gets the newer chunk first; the
-//! replay then records a sequence gap, counted in `Info`.)
+//! What is iceoryx2's, and so decided here rather than in the core:
+//! - Back-pressure: the publisher uses `RetryUntilDelivered`, so a full
+//!   subscriber queue blocks the actor instead of dropping a chunk. A
+//!   back-pressure handler keeps the wait interruptible (the abort flag, see
+//!   [`ChunkPublisher::abort_flag`]: the blocked send fails with
+//!   [`ActorError::Interrupted`]), logs a send blocked for
+//!   [`BLOCK_WARN_AFTER`] once, and gives up a send blocked for
+//!   [`STALL_DISCARD`] (a dead replay's full queue): the chunk counts as not
+//!   delivered and the core sends it again later.
+//! - "Delivered": iceoryx2 drops a sample when the subscriber has not opened
+//!   this publisher's connection yet and its queue is full (the send reports
+//!   zero receivers). A send that reached no receiver while a subscriber
+//!   exists is therefore repeated; with no subscriber at all it is not
+//!   delivered.
+//! - A restarted replay is a subscriber port that was not there at the
+//!   previous publish (S7); a silent one (S5) may be dead, so its node is
+//!   removed before the re-send (a killed replay's queue keeps taking chunks
+//!   until then).
+//! - Before the actor exits it waits for the receipt of its last chunk
+//!   ([`ChunkPublisher::wait_for_receipt`], S12): iceoryx2 discards the
+//!   samples of a publisher that goes away before the subscriber opened them.
 //!
 //! Notifications cost a syscall, so they are throttled to one per
 //! `notify_interval`, except that a chunk ending an episode is always notified
@@ -54,8 +37,9 @@
 //! # Layout
 //! - [`PublisherSettings`] — names, sizes, throttle.
 //! - [`ChunkPublisher`] — `publish`, `publish_raw`, `wait_for_subscriber`,
-//!   `wait_for_receipt`.
+//!   `wait_for_receipt`; carries out the core's plans.
 //! - [`SubscriberWait`], [`PublisherStats`].
+//! - `Ports` — the iceoryx2 ports and one delivery (private).
 //! - `backpressure_handler` — the interruptible retry (private).
 
 use std::sync::Arc;
@@ -75,6 +59,7 @@ use stride_proto::{ChunkAck, ChunkFlags, ChunkHeader, ChunkView};
 use tracing::{debug, warn};
 
 use crate::error::{ActorError, Result};
+use crate::sender::{Held, Resend, Room, SendPlan, SenderRules, Streaming};
 
 /// Default minimum gap between two "chunks ready" notifications.
 pub const DEFAULT_NOTIFY_INTERVAL: Duration = Duration::from_millis(1);
@@ -87,18 +72,12 @@ const RECEIPT_POLL: Duration = Duration::from_millis(1);
 const RESEND_PAUSE: Duration = Duration::from_millis(1);
 /// Warn on the first and then every this many resends.
 const RESEND_WARN_EVERY: u64 = 1000;
-/// Chunks kept for re-sending before publishing waits for receipts.
-pub const MAX_UNCONFIRMED: usize = 4096;
-/// No receipt for this long while chunks wait: clean up and send them again.
-pub const RESEND_AFTER: Duration = Duration::from_secs(1);
 /// A send blocked this long (a full queue nobody drains) is given up.
 pub const STALL_DISCARD: Duration = Duration::from_secs(1);
 
 /// A send blocked this long is logged (once per send): shorter blocks are the
 /// normal rhythm of back-pressure from a busy replay.
 pub const BLOCK_WARN_AFTER: Duration = Duration::from_millis(100);
-/// How long publishing waits for room in a full re-send buffer by default.
-const DEFAULT_CONFIRM_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// How to open a [`ChunkPublisher`].
 #[derive(Debug, Clone, PartialEq)]
@@ -130,7 +109,7 @@ pub struct PublisherStats {
     pub chunks_sent: u64,
     /// Chunks sent while no subscriber was connected (kept, sent again later).
     pub chunks_unreceived: u64,
-    /// Chunks sent again because no receipt came for [`RESEND_AFTER`].
+    /// Chunks sent again (silence or a new replay, S5 and S7).
     pub resent_unconfirmed: u64,
     /// Sends given up after [`STALL_DISCARD`] (kept, sent again later).
     pub stalled_sends: u64,
@@ -142,40 +121,127 @@ pub struct PublisherStats {
     pub notifications: u64,
 }
 
-/// An actor's connection to the replay. Field order is drop order: ports, then
-/// services, then the node.
-pub struct ChunkPublisher {
+/// A published chunk as the sender core holds it until a receipt covers it.
+#[derive(Debug)]
+struct ShmChunk {
+    header: ChunkHeader,
+    payload: Vec<f32>,
+}
+
+impl Held for ShmChunk {
+    fn sequence(&self) -> u64 {
+        self.header.sequence
+    }
+    fn ends_episode(&self) -> bool {
+        ChunkFlags(self.header.flags).ends_episode()
+    }
+}
+
+/// The iceoryx2 side of a publisher: ports, services and node (field order is
+/// drop order), and what a delivery counts.
+struct Ports {
     publisher: Publisher<ipc::Service, [f32], ChunkHeader>,
     notifier: Notifier<ipc::Service>,
     receipts: Subscriber<ipc::Service, ChunkAck, ()>,
     chunk_service: ChunkService,
     _ready_event: ReadyEvent,
     _ack_service: AckService,
-    _node: Node<ipc::Service>,
-    names: ChannelNames,
+    node: Node<ipc::Service>,
     actor_id: u32,
+    abort: Arc<AtomicBool>,
+    /// Sends the back-pressure handler gave up on.
+    stalls: Arc<AtomicU64>,
+    stats: PublisherStats,
+}
+
+impl Ports {
+    /// Subscribers connected to the chunk service.
+    fn subscriber_count(&self) -> usize {
+        self.chunk_service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Sends one chunk until a subscriber takes it; false if nobody did (no
+    /// subscriber, or a send stalled on a queue nobody drains).
+    fn deliver(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<bool> {
+        let mut waiting_since: Option<Instant> = None;
+        loop {
+            let stalls = self.stalls.load(Ordering::Relaxed);
+            let receivers = self.send_once(header, payload)?;
+            if self.stalls.load(Ordering::Relaxed) != stalls {
+                // Given up after a long block: most likely a dead replay's queue.
+                self.stats.stalled_sends += 1;
+                self.remove_dead_nodes();
+                return Ok(false);
+            }
+            if receivers > 0 {
+                return Ok(true);
+            }
+            if self.subscriber_count() == 0 {
+                // Nobody to deliver to (the replay is gone): kept for re-sending.
+                self.stats.chunks_unreceived += 1;
+                debug!(actor_id = self.actor_id, seq = header.sequence, "chunk sent with no subscriber connected");
+                return Ok(false);
+            }
+            // A subscriber exists but has not opened its end of the connection while the
+            // queue is full, so iceoryx2 dropped the chunk instead of blocking. Nobody
+            // received it, so sending it again cannot duplicate it: retry like back-pressure.
+            if self.abort.load(Ordering::Relaxed) {
+                return Err(ActorError::Interrupted);
+            }
+            let since = *waiting_since.get_or_insert_with(Instant::now);
+            self.stats.resends += 1;
+            if self.stats.resends % RESEND_WARN_EVERY == 1 {
+                warn!(
+                    actor_id = self.actor_id,
+                    seq = header.sequence,
+                    waited_ms = since.elapsed().as_millis(),
+                    "replay subscribed but not receiving, actor waiting"
+                );
+            }
+            std::thread::sleep(RESEND_PAUSE);
+        }
+    }
+
+    /// Loans, fills and sends one sample; returns how many subscribers received it.
+    fn send_once(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<usize> {
+        let mut sample =
+            self.publisher.loan_slice_uninit(payload.len()).map_err(|e| ActorError::transport("loan chunk", e))?;
+        *sample.user_header_mut() = *header;
+        let sample = sample.write_from_slice(payload);
+        match sample.send() {
+            Ok(receivers) => Ok(receivers),
+            Err(SendError::UnableToDeliver) if self.abort.load(Ordering::Relaxed) => Err(ActorError::Interrupted),
+            Err(e) => Err(ActorError::transport("send chunk", e)),
+        }
+    }
+
+    /// Removes the resources of dead iceoryx2 nodes (a killed replay), so
+    /// sends stop going to its queue and a restarted replay is reached.
+    fn remove_dead_nodes(&self) {
+        let cleanup = self.node.try_cleanup_dead_nodes();
+        if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
+            warn!(
+                actor_id = self.actor_id,
+                cleaned = cleanup.cleanups,
+                failed = cleanup.failed_cleanups,
+                "removed dead iceoryx2 nodes (a replay that stopped without closing)"
+            );
+        }
+    }
+}
+
+/// An actor's connection to the replay: the iceoryx2 ports driven by the
+/// sender core ([`Streaming`]).
+pub struct ChunkPublisher {
+    ports: Ports,
+    core: Streaming<ShmChunk>,
+    names: ChannelNames,
     scratch: Vec<f32>,
     notify_interval: Duration,
     last_notify: Option<Instant>,
     notify_pending: bool,
-    abort: Arc<AtomicBool>,
-    stats: PublisherStats,
-    last_sequence: Option<u64>,
-    /// The incarnation of the chunks published (from their headers): receipts
-    /// for another process that used this actor id are not ours.
-    incarnation: Option<u64>,
-    acknowledged: Option<u64>,
-    /// Published chunks no receipt covers yet, oldest first.
-    unconfirmed: std::collections::VecDeque<(ChunkHeader, Vec<f32>)>,
     /// Payload buffers of confirmed chunks, for reuse.
     spare: Vec<Vec<f32>>,
-    /// When a receipt last confirmed something (or the buffer last filled from empty).
-    last_progress: Instant,
-    /// Sends the back-pressure handler gave up on.
-    stalls: Arc<AtomicU64>,
-    confirm_timeout: Duration,
-    /// A chunk was not delivered: newer ones wait for the re-send of the backlog.
-    recovering: bool,
     /// The chunk service's subscriber ports at the last publish.
     known_subscribers: Vec<iceoryx2::identifiers::UniqueSubscriberId>,
     /// Keep chunks until confirmed (off only for a subscriber that sends no receipts).
@@ -186,8 +252,8 @@ impl std::fmt::Debug for ChunkPublisher {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ChunkPublisher")
             .field("names", &self.names)
-            .field("actor_id", &self.actor_id)
-            .field("stats", &self.stats)
+            .field("actor_id", &self.ports.actor_id)
+            .field("stats", &self.ports.stats)
             .finish_non_exhaustive()
     }
 }
@@ -236,30 +302,26 @@ impl ChunkPublisher {
             ready_event.notifier_builder().create().map_err(|e| ActorError::transport("create notifier", e))?;
         debug!(actor_id, service = %names.chunks, "chunk publisher ready");
         Ok(Self {
-            publisher,
-            notifier,
-            receipts,
-            chunk_service,
-            _ready_event: ready_event,
-            _ack_service: ack_service,
-            _node: node,
+            ports: Ports {
+                publisher,
+                notifier,
+                receipts,
+                chunk_service,
+                _ready_event: ready_event,
+                _ack_service: ack_service,
+                node,
+                actor_id,
+                abort,
+                stalls,
+                stats: PublisherStats::default(),
+            },
+            core: Streaming::new(actor_id, SenderRules::default(), Instant::now()),
             names,
-            actor_id,
             scratch: Vec::with_capacity(settings.max_payload_len),
             notify_interval: settings.notify_interval,
             last_notify: None,
             notify_pending: false,
-            abort,
-            stats: PublisherStats::default(),
-            last_sequence: None,
-            incarnation: None,
-            acknowledged: None,
-            unconfirmed: std::collections::VecDeque::new(),
             spare: Vec::new(),
-            last_progress: Instant::now(),
-            stalls,
-            confirm_timeout: DEFAULT_CONFIRM_TIMEOUT,
-            recovering: false,
             known_subscribers: Vec::new(),
             keep_unconfirmed: true,
         })
@@ -273,10 +335,14 @@ impl ChunkPublisher {
         self.keep_unconfirmed = keep;
     }
 
-    /// How long publishing may wait for receipts when [`MAX_UNCONFIRMED`]
-    /// chunks are unconfirmed before it fails.
+    /// How long publishing may wait for receipts when
+    /// [`MAX_UNCONFIRMED`](crate::sender::MAX_UNCONFIRMED) chunks are
+    /// unconfirmed before it fails (S4).
     pub fn set_confirm_timeout(&mut self, timeout: Duration) {
-        self.confirm_timeout = timeout;
+        let rules = SenderRules { confirm_timeout: timeout, ..*self.core.backlog().rules() };
+        // Only before the first publish: the core starts empty.
+        debug_assert!(self.core.backlog().is_empty());
+        self.core = Streaming::new(self.ports.actor_id, rules, Instant::now());
     }
 
     /// The service names in use.
@@ -286,19 +352,19 @@ impl ChunkPublisher {
 
     /// Counters so far.
     pub fn stats(&self) -> PublisherStats {
-        PublisherStats { unconfirmed: self.unconfirmed.len() as u64, ..self.stats }
+        PublisherStats { unconfirmed: self.core.backlog().len() as u64, ..self.ports.stats }
     }
 
     /// Setting this flag makes a send blocked by back-pressure fail with
     /// [`ActorError::Interrupted`] (the handler runs on the sending thread, so
     /// another thread must set it).
     pub fn abort_flag(&self) -> Arc<AtomicBool> {
-        Arc::clone(&self.abort)
+        Arc::clone(&self.ports.abort)
     }
 
     /// Subscribers connected to the chunk service (the replay, monitors).
     pub fn subscriber_count(&self) -> usize {
-        self.chunk_service.dynamic_config().number_of_subscribers()
+        self.ports.subscriber_count()
     }
 
     /// Blocks until a subscriber is connected, `shutdown` is set, or `timeout` passes
@@ -345,31 +411,24 @@ impl ChunkPublisher {
     /// again once the replay answers (see the module docs); every published
     /// chunk is kept until a receipt covers it.
     pub fn publish_raw(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<()> {
-        self.incarnation = Some(header.incarnation);
         if !self.keep_unconfirmed {
-            self.deliver(header, payload)?;
-            self.stats.chunks_sent += 1;
+            self.ports.deliver(header, payload)?;
+            self.ports.stats.chunks_sent += 1;
             return Ok(());
         }
         self.wait_for_room()?;
-        // A replay that subscribed since the last publish gets the backlog
-        // first, in order (see the module docs).
-        if self.subscribers_appeared() && !self.unconfirmed.is_empty() {
-            self.recovering = true;
-            self.resend_unconfirmed("a replay subscribed")?;
-        }
-        if !self.recovering && !self.deliver(header, payload)? {
-            self.recovering = true;
+        // S7: a replay that subscribed since the last publish gets the backlog
+        // first, in order.
+        if self.subscribers_appeared() {
+            let plan = self.core.peer_appeared();
+            self.execute(plan)?;
         }
         let mut copy = self.spare.pop().unwrap_or_default();
         copy.clear();
         copy.extend_from_slice(payload);
-        if self.unconfirmed.is_empty() {
-            self.last_progress = Instant::now();
-        }
-        self.unconfirmed.push_back((*header, copy));
-        self.stats.chunks_sent += 1;
-        self.last_sequence = Some(self.last_sequence.map_or(header.sequence, |s| s.max(header.sequence)));
+        let plan = self.core.offer(ShmChunk { header: *header, payload: copy }, header.incarnation, Instant::now());
+        self.execute(plan)?;
+        self.ports.stats.chunks_sent += 1;
         // Keep the receipt queue drained (and its connection open): a queue
         // left full would make iceoryx2 drop the newest receipts.
         self.take_receipts()?;
@@ -382,66 +441,56 @@ impl ChunkPublisher {
         Ok(())
     }
 
-    /// Sends one chunk until a subscriber takes it; false if nobody did (no
-    /// subscriber, or a send stalled on a queue nobody drains).
-    fn deliver(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<bool> {
-        let mut waiting_since: Option<Instant> = None;
-        loop {
-            let stalls = self.stalls.load(Ordering::Relaxed);
-            let receivers = self.send_once(header, payload)?;
-            if self.stalls.load(Ordering::Relaxed) != stalls {
-                // Given up after a long block: most likely a dead replay's queue.
-                self.stats.stalled_sends += 1;
-                self.remove_dead_nodes();
-                return Ok(false);
+    /// Carries out the core's plan: sends the planned chunks in order until
+    /// one is not delivered, and reports how far it got.
+    fn execute(&mut self, plan: SendPlan) -> Result<()> {
+        let SendPlan::Send { range, resend } = plan else { return Ok(()) };
+        if let Some(why) = resend {
+            if why == Resend::Silence {
+                // The silent replay may be dead, its queue still taking chunks.
+                self.ports.remove_dead_nodes();
             }
-            if receivers > 0 {
-                return Ok(true);
+            if self.ports.subscriber_count() == 0 {
+                self.core.delivered(range, 0);
+                return Ok(());
             }
-            if self.subscriber_count() == 0 {
-                // Nobody to deliver to (the replay is gone): kept for re-sending.
-                self.stats.chunks_unreceived += 1;
-                debug!(actor_id = self.actor_id, seq = header.sequence, "chunk sent with no subscriber connected");
-                return Ok(false);
-            }
-            // A subscriber exists but has not opened its end of the connection while the
-            // queue is full, so iceoryx2 dropped the chunk instead of blocking. Nobody
-            // received it, so sending it again cannot duplicate it: retry like back-pressure.
-            if self.abort.load(Ordering::Relaxed) {
-                return Err(ActorError::Interrupted);
-            }
-            let since = *waiting_since.get_or_insert_with(Instant::now);
-            self.stats.resends += 1;
-            if self.stats.resends % RESEND_WARN_EVERY == 1 {
-                warn!(
-                    actor_id = self.actor_id,
-                    seq = header.sequence,
-                    waited_ms = since.elapsed().as_millis(),
-                    "replay subscribed but not receiving, actor waiting"
-                );
-            }
-            std::thread::sleep(RESEND_PAUSE);
-        }
-    }
-
-    /// Removes the resources of dead iceoryx2 nodes (a killed replay), so
-    /// sends stop going to its queue and a restarted replay is reached.
-    fn remove_dead_nodes(&self) {
-        let cleanup = self._node.try_cleanup_dead_nodes();
-        if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
             warn!(
-                actor_id = self.actor_id,
-                cleaned = cleanup.cleanups,
-                failed = cleanup.failed_cleanups,
-                "removed dead iceoryx2 nodes (a replay that stopped without closing)"
+                actor_id = self.ports.actor_id,
+                chunks = range.len(),
+                first_sequence = self.core.backlog().get(range.start).map(Held::sequence),
+                why = ?why,
+                "sending the unconfirmed chunks again"
             );
         }
+        let mut delivered = 0;
+        let mut result = Ok(());
+        for position in range.clone() {
+            let Some(chunk) = self.core.backlog().get(position) else { break };
+            match self.ports.deliver(&chunk.header, &chunk.payload) {
+                Ok(true) => {
+                    delivered += 1;
+                    if resend.is_some() {
+                        self.ports.stats.resent_unconfirmed += 1;
+                    }
+                }
+                Ok(false) => break,
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        self.core.delivered(range, delivered);
+        if resend.is_some() {
+            self.notify()?;
+        }
+        result
     }
 
     /// Whether a subscriber port appeared since the last call; remembers the current ones.
     fn subscribers_appeared(&mut self) -> bool {
         let mut now = Vec::with_capacity(self.known_subscribers.len() + 1);
-        self.chunk_service.dynamic_config().list_subscribers(|details| {
+        self.ports.chunk_service.dynamic_config().list_subscribers(|details| {
             now.push(details.subscriber_id);
             CallbackProgression::Continue
         });
@@ -450,84 +499,28 @@ impl ChunkPublisher {
         appeared
     }
 
-    /// Sends every unconfirmed chunk again if no receipt came for [`RESEND_AFTER`].
+    /// S5: sends every unconfirmed chunk again if no receipt came for
+    /// [`RESEND_AFTER`](crate::sender::RESEND_AFTER).
     fn resend_if_silent(&mut self) -> Result<()> {
-        if self.unconfirmed.is_empty() || self.last_progress.elapsed() < RESEND_AFTER {
-            return Ok(());
-        }
-        self.last_progress = Instant::now();
-        // Chunks a queue took may have died with the replay: newer ones are
-        // only kept until the backlog has been re-sent, in order.
-        self.recovering = true;
-        self.remove_dead_nodes();
-        self.resend_unconfirmed("no receipt for a while")
+        let plan = self.core.poll(Instant::now());
+        self.execute(plan)
     }
 
-    /// Sends every unconfirmed chunk again, oldest first (nothing without a
-    /// subscriber); recovery ends once the whole backlog was delivered.
-    fn resend_unconfirmed(&mut self, why: &'static str) -> Result<()> {
-        if self.subscriber_count() == 0 {
-            return Ok(());
-        }
-        warn!(
-            actor_id = self.actor_id,
-            chunks = self.unconfirmed.len(),
-            first_sequence = self.unconfirmed.front().map(|c| c.0.sequence),
-            why,
-            "sending the unconfirmed chunks again"
-        );
-        let pending = std::mem::take(&mut self.unconfirmed);
-        let mut result = Ok(());
-        let mut all_delivered = true;
-        for (header, payload) in &pending {
-            match self.deliver(header, payload) {
-                Ok(true) => self.stats.resent_unconfirmed += 1,
-                Ok(false) => {
-                    all_delivered = false;
-                    break;
-                }
-                Err(e) => {
-                    all_delivered = false;
-                    result = Err(e);
-                    break;
-                }
-            }
-        }
-        self.unconfirmed = pending;
-        // The backlog is in the replay's queue in order: newer chunks may follow.
-        self.recovering = !all_delivered;
-        self.notify()?;
-        result
-    }
-
-    /// Waits while [`MAX_UNCONFIRMED`] chunks are unconfirmed.
+    /// S4: waits while the backlog is full; fails after the confirm timeout.
     fn wait_for_room(&mut self) -> Result<()> {
-        let start = Instant::now();
-        while self.unconfirmed.len() >= MAX_UNCONFIRMED {
+        loop {
+            match self.core.room(Instant::now()) {
+                Room::Yes => return Ok(()),
+                Room::GiveUp { chunks, waited } => return Err(ActorError::Unconfirmed { chunks, waited }),
+                Room::Wait => {}
+            }
             self.take_receipts()?;
             self.resend_if_silent()?;
-            if self.abort.load(Ordering::Relaxed) {
+            if self.ports.abort.load(Ordering::Relaxed) {
                 return Err(ActorError::Interrupted);
-            }
-            if start.elapsed() >= self.confirm_timeout {
-                return Err(ActorError::Unconfirmed { chunks: self.unconfirmed.len(), waited: start.elapsed() });
             }
             self.notify()?;
             std::thread::sleep(RECEIPT_POLL);
-        }
-        Ok(())
-    }
-
-    /// Loans, fills and sends one sample; returns how many subscribers received it.
-    fn send_once(&mut self, header: &ChunkHeader, payload: &[f32]) -> Result<usize> {
-        let mut sample =
-            self.publisher.loan_slice_uninit(payload.len()).map_err(|e| ActorError::transport("loan chunk", e))?;
-        *sample.user_header_mut() = *header;
-        let sample = sample.write_from_slice(payload);
-        match sample.send() {
-            Ok(receivers) => Ok(receivers),
-            Err(SendError::UnableToDeliver) if self.abort.load(Ordering::Relaxed) => Err(ActorError::Interrupted),
-            Err(e) => Err(ActorError::transport("send chunk", e)),
         }
     }
 
@@ -539,7 +532,7 @@ impl ChunkPublisher {
     /// `true` at once if nothing was published.
     pub fn wait_for_receipt(&mut self, timeout: Duration, shutdown: &AtomicBool) -> Result<bool> {
         self.flush_notify()?;
-        let Some(last) = self.last_sequence else {
+        let Some(last) = self.core.backlog().last_sequence() else {
             return Ok(true);
         };
         let start = Instant::now();
@@ -549,25 +542,25 @@ impl ChunkPublisher {
                 // Stopping while the replay holds back: the chunks stay unconfirmed.
                 Err(ActorError::Interrupted) => {
                     warn!(
-                        actor_id = self.actor_id,
-                        unconfirmed_chunks = self.unconfirmed.len(),
+                        actor_id = self.ports.actor_id,
+                        unconfirmed_chunks = self.core.backlog().len(),
                         "stopped while re-sending"
                     );
                     return Ok(false);
                 }
                 other => other?,
             }
-            if self.acknowledged.is_some_and(|acked| acked >= last) {
-                debug!(actor_id = self.actor_id, seq = last, "replay confirmed the last chunk");
+            if self.core.backlog().all_confirmed() {
+                debug!(actor_id = self.ports.actor_id, seq = last, "replay confirmed the last chunk");
                 return Ok(true);
             }
             let waited = start.elapsed();
             if shutdown.load(Ordering::Relaxed) || waited >= timeout {
                 warn!(
-                    actor_id = self.actor_id,
+                    actor_id = self.ports.actor_id,
                     last_sequence = last,
-                    acknowledged = ?self.acknowledged,
-                    unconfirmed_chunks = self.unconfirmed.len(),
+                    acknowledged = ?self.core.backlog().acknowledged(),
+                    unconfirmed_chunks = self.core.backlog().len(),
                     waited_ms = waited.as_millis(),
                     "replay did not confirm the last chunks"
                 );
@@ -582,23 +575,16 @@ impl ChunkPublisher {
     /// Highest sequence the replay has confirmed so far (reads pending receipts).
     pub fn acknowledged(&mut self) -> Result<Option<u64>> {
         self.take_receipts()?;
-        Ok(self.acknowledged)
+        Ok(self.core.backlog().acknowledged())
     }
 
     fn take_receipts(&mut self) -> Result<()> {
-        while let Some(ack) = self.receipts.receive().map_err(|e| ActorError::transport("receive receipt", e))? {
+        while let Some(ack) = self.ports.receipts.receive().map_err(|e| ActorError::transport("receive receipt", e))? {
             let ack: &ChunkAck = ack.payload();
-            if ack.actor_id == self.actor_id && self.incarnation.is_none_or(|own| own == ack.incarnation) {
-                self.acknowledged =
-                    Some(self.acknowledged.map_or(ack.highest_sequence, |a| a.max(ack.highest_sequence)));
-            }
-        }
-        let Some(acked) = self.acknowledged else { return Ok(()) };
-        while self.unconfirmed.front().is_some_and(|(h, _)| h.sequence <= acked) {
-            if let Some((_, payload)) = self.unconfirmed.pop_front() {
-                self.spare.push(payload);
-            }
-            self.last_progress = Instant::now();
+            let spare = &mut self.spare;
+            self.core.receipt(ack.actor_id, ack.incarnation, ack.highest_sequence, Instant::now(), |chunk| {
+                spare.push(chunk.payload);
+            });
         }
         Ok(())
     }
@@ -609,10 +595,10 @@ impl ChunkPublisher {
     }
 
     fn notify(&mut self) -> Result<()> {
-        self.notifier.notify().map_err(|e| ActorError::transport("notify", e))?;
+        self.ports.notifier.notify().map_err(|e| ActorError::transport("notify", e))?;
         self.last_notify = Some(Instant::now());
         self.notify_pending = false;
-        self.stats.notifications += 1;
+        self.ports.stats.notifications += 1;
         Ok(())
     }
 }
@@ -620,7 +606,7 @@ impl ChunkPublisher {
 impl Drop for ChunkPublisher {
     fn drop(&mut self) {
         if let Err(e) = self.flush_notify() {
-            warn!(actor_id = self.actor_id, error = %e, "last notification failed");
+            warn!(actor_id = self.ports.actor_id, error = %e, "last notification failed");
         }
     }
 }

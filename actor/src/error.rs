@@ -91,6 +91,15 @@ pub enum ActorError {
     #[error("policy kind `learned` needs a learner that supplies policy weights; none is connected")]
     NeedsLearner,
 
+    /// The replay refused an `Insert` call for good (a token, a permission, a
+    /// TLS certificate, a malformed call): retrying cannot change it.
+    #[error("the replay at {replay} refused the chunks: {reason}")]
+    Refused {
+        /// The replay's address.
+        replay: String,
+        /// Its status, or the TLS failure.
+        reason: String,
+    },
     /// The replay confirmed none of the oldest chunks for too long.
     #[error("the replay confirmed none of {chunks} chunks for {:.0} s; they are not known to be stored", waited.as_secs_f64())]
     Unconfirmed {

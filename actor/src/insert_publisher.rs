@@ -1,19 +1,27 @@
-//! Publishes chunks to a replay on another host over gRPC `Insert`, with the
-//! same guarantee as the iceoryx2 path: nothing the replay has not made
+//! Publishes chunks to a replay on another host over gRPC `Insert`: the
+//! `Insert` transport of the sender core ([`crate::sender::Batched`]), whose
+//! rules (S1–S12) are `docs/PROTOCOL.md`. Nothing the replay has not made
 //! durable is forgotten.
 //!
-//! Chunks are kept until an `Insert` reply covers them (the replay answers
-//! only once every chunk of the call is durable). They go out in calls of up
-//! to [`BATCH_CHUNKS`] chunks, at an episode end, or after [`BATCH_WAIT`];
-//! a failed call (replay down, restarting, or not durable in time) is retried
-//! with the whole unconfirmed backlog after a back-off of 100 ms doubling to
-//! 2 s, reconnecting each time; a restarted replay (`--resume`) drops the
-//! chunks it already holds as duplicates. While [`MAX_UNCONFIRMED`] chunks
-//! wait, publishing blocks (back-pressure), and fails after the confirm
-//! timeout naming how many chunks are unconfirmed.
+//! The core decides what goes out and when (calls of at most
+//! [`MAX_CALL_CHUNKS`](crate::sender::MAX_CALL_CHUNKS), oldest first, one at a
+//! time; the whole unconfirmed backlog again after a failed call, with
+//! back-off); this file makes the calls. A call runs on a background thread
+//! while the actor steps on, since the replay answers only once every chunk
+//! of the call is durable. A failed call drops the connection: the replay may
+//! come back on the same address, and a restarted replay (`--resume`) drops
+//! the chunks it already holds as duplicates.
+//!
+//! What is gRPC's, and so decided here (S11): a call refused as
+//! `UNAUTHENTICATED`, `PERMISSION_DENIED` or `INVALID_ARGUMENT`, or a TLS
+//! handshake that rejects the replay's certificate, is final — publishing fails
+//! at once with [`ActorError::Refused`] instead of retrying into the confirm
+//! timeout. Everything else (unavailable, deadline, a replay restarting) is
+//! retried.
 //!
 //! # Layout
-//! - [`InsertPublisher`] — the backlog, the calls and the retries.
+//! - [`InsertPublisher`] — the calls, carried out for the core.
+//! - [`InsertStats`] — its counters.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -22,20 +30,19 @@ use std::time::{Duration, Instant};
 use stride_proto::ChunkView;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use stride_proto::tonic::transport::{Channel, Endpoint};
+use stride_proto::tonic::{Code, Status};
+use tokio::sync::oneshot;
 use tracing::{debug, warn};
 
-use crate::chunk_publisher::MAX_UNCONFIRMED;
 use crate::error::{ActorError, Result};
+use crate::sender::{Batched, CallFailure, Held, Room, SendPlan, SenderRules};
 
-/// Most chunks in one `Insert` call.
-pub const BATCH_CHUNKS: usize = 64;
-/// A partial batch is sent after this long.
-pub const BATCH_WAIT: Duration = Duration::from_millis(50);
-/// First and largest pause between two failed calls.
-const BACKOFF_START: Duration = Duration::from_millis(100);
-const BACKOFF_MAX: Duration = Duration::from_secs(2);
 /// Bound on one `Insert` call (the replay itself waits up to 10 s for durability).
 const CALL_TIMEOUT: Duration = Duration::from_secs(15);
+/// Bound on connecting to the replay.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
+/// Pause between two checks while waiting for room or a reply.
+const POLL: Duration = Duration::from_millis(2);
 
 /// Counters of an [`InsertPublisher`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -50,25 +57,46 @@ pub struct InsertStats {
     pub unconfirmed: u64,
 }
 
+impl Held for pb::Chunk {
+    fn sequence(&self) -> u64 {
+        self.sequence
+    }
+    fn ends_episode(&self) -> bool {
+        self.terminal || self.truncated
+    }
+}
+
+type Client = ReplayServiceClient<Channel>;
+
+/// How one call ended.
+#[derive(Debug)]
+enum CallOutcome {
+    Confirmed(pb::InsertAck),
+    Failed { failure: CallFailure, reason: String },
+}
+
+/// The call in flight: its reply arrives with the connection it used.
+type InFlight = oneshot::Receiver<(Option<Client>, CallOutcome)>;
+
 /// An actor's connection to a remote replay.
 #[derive(Debug)]
 pub struct InsertPublisher {
     addr: String,
     endpoint: Endpoint,
     runtime: tokio::runtime::Runtime,
-    client: Option<ReplayServiceClient<Channel>>,
-    backlog: Vec<pb::Chunk>,
-    oldest: Option<Instant>,
-    backoff: Duration,
-    next_try: Instant,
+    client: Option<Client>,
+    core: Batched<pb::Chunk>,
+    in_flight: Option<InFlight>,
     abort: Arc<AtomicBool>,
-    confirm_timeout: Duration,
     stats: InsertStats,
     token: Option<stride_proto::auth::BearerToken>,
+    /// Why the replay refused a call for good (S11).
+    refusal: Option<String>,
 }
 
 impl InsertPublisher {
-    /// A publisher to the replay at `addr` (`http://host:port`); connects lazily.
+    /// A publisher to the replay at `addr` (`http://host:port`, or `https://`
+    /// verified against `tls_ca`); connects lazily.
     pub fn new(
         addr: &str,
         confirm_timeout: Duration,
@@ -77,23 +105,25 @@ impl InsertPublisher {
     ) -> Result<Self> {
         let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca)
             .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("replay: {e}")] })?;
-        let runtime = tokio::runtime::Builder::new_current_thread()
+        // One worker: the call in flight runs while the actor steps.
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("stride-insert")
             .enable_all()
             .build()
             .map_err(|e| ActorError::transport("start the gRPC runtime", e))?;
+        let actor_id = 0; // Insert replies confirm calls, not an actor's receipts.
         Ok(Self {
             addr: addr.to_owned(),
             endpoint,
             runtime,
             client: None,
-            backlog: Vec::new(),
-            oldest: None,
-            backoff: BACKOFF_START,
-            next_try: Instant::now(),
+            core: Batched::new(actor_id, SenderRules { confirm_timeout, ..SenderRules::default() }),
+            in_flight: None,
             abort: Arc::new(AtomicBool::new(false)),
-            confirm_timeout,
             stats: InsertStats::default(),
             token,
+            refusal: None,
         })
     }
 
@@ -104,113 +134,194 @@ impl InsertPublisher {
 
     /// Counters so far.
     pub fn stats(&self) -> InsertStats {
-        InsertStats { unconfirmed: self.backlog.len() as u64, ..self.stats }
+        InsertStats { unconfirmed: self.core.backlog().len() as u64, ..self.stats }
     }
 
-    /// Keeps `chunk` and sends the backlog when a batch is due.
+    /// Keeps `chunk` and starts a call when the core says one is due; waits
+    /// while the backlog is full (S4).
     pub fn publish(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
-        let start = Instant::now();
-        while self.backlog.len() >= MAX_UNCONFIRMED {
-            self.try_send()?;
-            self.check_wait(start)?;
+        loop {
+            self.pump()?;
+            match self.core.room(Instant::now()) {
+                Room::Yes => break,
+                Room::GiveUp { chunks, waited } => return Err(ActorError::Unconfirmed { chunks, waited }),
+                Room::Wait => {}
+            }
+            if self.abort.load(Ordering::Relaxed) {
+                return Err(ActorError::Interrupted);
+            }
+            std::thread::sleep(POLL);
         }
-        self.oldest.get_or_insert_with(Instant::now);
-        self.backlog.push(chunk.to_proto());
+        let proto = chunk.to_proto();
+        let incarnation = proto.incarnation;
         self.stats.chunks += 1;
-        let due = self.backlog.len() >= BATCH_CHUNKS
-            || chunk.meta.flags.ends_episode()
-            || self.oldest.is_some_and(|t| t.elapsed() >= BATCH_WAIT);
-        if due {
-            self.try_send()?;
-        }
+        let plan = self.core.offer(proto, incarnation, Instant::now());
+        self.start(plan);
         Ok(())
     }
 
-    /// Sends until every kept chunk is confirmed; `Ok(false)` if `timeout`
-    /// passes or `shutdown` is set first.
+    /// Sends until every kept chunk is confirmed (S12); `Ok(false)` if
+    /// `timeout` passes or `shutdown` is set first.
     pub fn flush(&mut self, timeout: Duration, shutdown: &AtomicBool) -> Result<bool> {
+        self.core.drain();
         let start = Instant::now();
-        while !self.backlog.is_empty() {
-            match self.try_send() {
+        loop {
+            match self.pump() {
                 Err(ActorError::Interrupted) => return Ok(false),
                 other => other?,
             }
-            if self.backlog.is_empty() {
-                break;
+            if self.core.backlog().is_empty() {
+                return Ok(true);
             }
             if shutdown.load(Ordering::Relaxed) || start.elapsed() >= timeout {
-                warn!(replay = %self.addr, unconfirmed_chunks = self.backlog.len(), "replay did not confirm the last chunks");
+                warn!(replay = %self.addr, unconfirmed_chunks = self.core.backlog().len(), "replay did not confirm the last chunks");
                 return Ok(false);
             }
-            std::thread::sleep(Duration::from_millis(10));
+            std::thread::sleep(POLL);
         }
-        Ok(true)
     }
 
-    fn check_wait(&self, start: Instant) -> Result<()> {
-        if self.abort.load(Ordering::Relaxed) {
-            return Err(ActorError::Interrupted);
+    /// Takes the reply of the call in flight if it has come, then starts the
+    /// next call if one is due.
+    fn pump(&mut self) -> Result<()> {
+        if let Some(reason) = &self.refusal {
+            return Err(ActorError::Refused { replay: self.addr.clone(), reason: reason.clone() });
         }
-        if start.elapsed() >= self.confirm_timeout {
-            return Err(ActorError::Unconfirmed { chunks: self.backlog.len(), waited: start.elapsed() });
+        if let Some(mut call) = self.in_flight.take() {
+            match call.try_recv() {
+                Err(oneshot::error::TryRecvError::Empty) => self.in_flight = Some(call),
+                Err(oneshot::error::TryRecvError::Closed) => {
+                    self.finished(
+                        None,
+                        CallOutcome::Failed {
+                            failure: CallFailure::Transient,
+                            reason: "the call's task ended without a reply".into(),
+                        },
+                    );
+                }
+                Ok((client, outcome)) => self.finished(client, outcome),
+            }
         }
-        std::thread::sleep(Duration::from_millis(10));
+        if let Some(reason) = &self.refusal {
+            return Err(ActorError::Refused { replay: self.addr.clone(), reason: reason.clone() });
+        }
+        if self.in_flight.is_none() {
+            let plan = self.core.poll(Instant::now());
+            self.start(plan);
+        }
         Ok(())
     }
 
-    /// One `Insert` of the whole backlog, unless a back-off is running.
-    fn try_send(&mut self) -> Result<()> {
-        if self.backlog.is_empty() || Instant::now() < self.next_try {
-            return Ok(());
-        }
-        if self.abort.load(Ordering::Relaxed) {
-            return Err(ActorError::Interrupted);
-        }
-        let chunks = self.backlog.clone();
-        let sent = chunks.len();
-        let endpoint = self.endpoint.clone();
-        let mut client = self.client.take();
+    /// Starts the planned call in the background.
+    fn start(&mut self, plan: SendPlan) {
+        let SendPlan::Send { range, resend } = plan else { return };
+        let chunks: Vec<pb::Chunk> = range.filter_map(|i| self.core.backlog().get(i).cloned()).collect();
+        debug!(replay = %self.addr, chunks = chunks.len(), retry = resend.is_some(), "insert call");
         let mut request = stride_proto::tonic::Request::new(tokio_stream::iter(chunks));
         if let Some(token) = &self.token {
             token.attach(&mut request);
         }
-        let outcome = self.runtime.block_on(async {
-            if client.is_none() {
-                let channel = endpoint
-                    .connect_timeout(Duration::from_secs(2))
-                    .connect()
-                    .await
-                    .map_err(|e| format!("connect: {e}"))?;
-                client = Some(ReplayServiceClient::new(channel).max_encoding_message_size(64 << 20));
-            }
-            let c = client.as_mut().expect("connected above");
-            match tokio::time::timeout(CALL_TIMEOUT, c.insert(request)).await {
-                Ok(Ok(reply)) => Ok(reply.into_inner()),
-                Ok(Err(status)) => Err(format!("insert: {status}")),
-                Err(_) => Err(format!("insert: no reply within {CALL_TIMEOUT:?}")),
-            }
+        let endpoint = self.endpoint.clone();
+        // A re-send after a failure goes over a fresh connection (S10).
+        let client = if resend.is_some() { None } else { self.client.take() };
+        let (reply, in_flight) = oneshot::channel();
+        self.runtime.spawn(async move {
+            let outcome = call(endpoint, client, request).await;
+            let _ = reply.send(outcome);
         });
+        self.in_flight = Some(in_flight);
+    }
+
+    fn finished(&mut self, client: Option<Client>, outcome: CallOutcome) {
         match outcome {
-            Ok(ack) => {
+            CallOutcome::Confirmed(ack) => {
                 self.client = client;
                 // Every chunk of the call is durable (or refused for its content, counted there).
-                self.backlog.drain(..sent);
-                self.oldest = (!self.backlog.is_empty()).then(Instant::now);
-                self.backoff = BACKOFF_START;
+                self.core.call_succeeded(drop);
                 self.stats.calls += 1;
                 if ack.rejected > 0 {
                     warn!(replay = %self.addr, rejected = ack.rejected, first_error = %ack.first_error, "replay refused chunks");
                 }
                 debug!(accepted = ack.accepted, duplicates = ack.duplicates, "insert confirmed");
             }
-            Err(e) => {
-                // Drop the connection: the replay may come back on the same address.
+            CallOutcome::Failed { failure, reason } => {
+                self.client = None;
                 self.stats.failed_calls += 1;
-                warn!(replay = %self.addr, error = %e, unconfirmed_chunks = self.backlog.len(), retry_in_ms = self.backoff.as_millis(), "insert failed; the chunks are kept and sent again");
-                self.next_try = Instant::now() + self.backoff;
-                self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
+                match self.core.call_failed(failure, Instant::now()) {
+                    Some(pause) => warn!(
+                        replay = %self.addr,
+                        error = %reason,
+                        unconfirmed_chunks = self.core.backlog().len(),
+                        retry_in_ms = pause.as_millis(),
+                        "insert failed; the chunks are kept and sent again"
+                    ),
+                    None => {
+                        warn!(replay = %self.addr, error = %reason, "the replay refused the insert; not retrying");
+                        self.refusal = Some(reason);
+                    }
+                }
             }
         }
-        Ok(())
+    }
+}
+
+/// One `Insert` call over `client` (connecting first if there is none).
+async fn call(
+    endpoint: Endpoint,
+    mut client: Option<Client>,
+    request: stride_proto::tonic::Request<tokio_stream::Iter<std::vec::IntoIter<pb::Chunk>>>,
+) -> (Option<Client>, CallOutcome) {
+    if client.is_none() {
+        match endpoint.connect_timeout(CONNECT_TIMEOUT).connect().await {
+            Ok(channel) => {
+                client = Some(ReplayServiceClient::new(channel).max_encoding_message_size(64 << 20));
+            }
+            Err(e) => {
+                let tls = stride_proto::auth::tls_rejection(&e);
+                let failure = if tls.is_some() { CallFailure::Final } else { CallFailure::Transient };
+                let reason = tls.map_or_else(|| format!("connect: {e}"), |why| format!("TLS: {why}"));
+                return (None, CallOutcome::Failed { failure, reason });
+            }
+        }
+    }
+    let Some(c) = client.as_mut() else {
+        return (None, CallOutcome::Failed { failure: CallFailure::Transient, reason: "no connection".into() });
+    };
+    let outcome = match tokio::time::timeout(CALL_TIMEOUT, c.insert(request)).await {
+        Ok(Ok(reply)) => CallOutcome::Confirmed(reply.into_inner()),
+        Ok(Err(status)) => CallOutcome::Failed {
+            failure: classify(&status),
+            reason: format!("insert: {:?}: {}", status.code(), status.message()),
+        },
+        Err(_) => CallOutcome::Failed {
+            failure: CallFailure::Transient,
+            reason: format!("insert: no reply within {CALL_TIMEOUT:?}"),
+        },
+    };
+    (client, outcome)
+}
+
+/// S11: which refusals are final.
+fn classify(status: &Status) -> CallFailure {
+    match status.code() {
+        Code::Unauthenticated | Code::PermissionDenied | Code::InvalidArgument => CallFailure::Final,
+        // A TLS failure during the call's own connection attempt.
+        _ if stride_proto::auth::tls_rejection(status).is_some() => CallFailure::Final,
+        _ => CallFailure::Transient,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn s11_token_permission_and_malformed_calls_are_final_the_rest_transient() {
+        for code in [Code::Unauthenticated, Code::PermissionDenied, Code::InvalidArgument] {
+            assert_eq!(classify(&Status::new(code, "no")), CallFailure::Final, "{code:?}");
+        }
+        for code in [Code::Unavailable, Code::DeadlineExceeded, Code::ResourceExhausted, Code::Internal] {
+            assert_eq!(classify(&Status::new(code, "later")), CallFailure::Transient, "{code:?}");
+        }
     }
 }

@@ -15,8 +15,10 @@
 //! - [`env`] — the [`Env`] trait; [`pendulum`] — Gym's Pendulum-v1 at any δt.
 //! - [`episode`] — [`TimeLimit`]: truncation, as opposed to terminal states.
 //! - [`policy`] — [`BehaviourPolicy`]: scripted expert, random, noise, the learned seam.
-//! - [`chunk_builder`] — steps to chunks; [`chunk_publisher`] — chunks to iceoryx2;
-//!   [`insert_publisher`] — chunks to a replay on another host over gRPC `Insert`.
+//! - [`chunk_builder`] — steps to chunks.
+//! - [`sender`] — the zero-loss protocol (`docs/PROTOCOL.md`) as a state
+//!   machine free of I/O, driven by its two transports: [`chunk_publisher`]
+//!   (iceoryx2) and [`insert_publisher`] (a replay on another host over gRPC `Insert`).
 //! - [`python`] — actors in Python (`actor/python`): any Gymnasium env, run
 //!   as a `stride_actor` process from the same config.
 //! - [`error`] — [`ActorError`] and [`Result`].
@@ -32,6 +34,7 @@ pub mod insert_publisher;
 pub mod pendulum;
 pub mod policy;
 pub mod python;
+pub mod sender;
 
 pub use actor::{ActorReport, ChunkSink, StopReason, build_env, collect, run};
 pub use chunk_builder::ChunkBuilder;

@@ -191,6 +191,29 @@ pub fn client_endpoint(url: &str, ca: Option<&Path>) -> Result<Endpoint, AuthErr
     endpoint.tls_config(tls).map_err(|e| AuthError::Tls(format!("{url}: {e}")))
 }
 
+/// The TLS failure somewhere in `err`'s chain, if any: a handshake that
+/// rejected the peer's certificate (or spoke no TLS). A client treats it as
+/// final, since retrying the same certificate cannot succeed; a refused
+/// connection or a timeout is not one.
+pub fn tls_rejection(err: &(dyn std::error::Error + 'static)) -> Option<String> {
+    let mut next = Some(err);
+    while let Some(e) = next {
+        if let Some(tls) = e.downcast_ref::<rustls::Error>() {
+            return Some(tls.to_string());
+        }
+        // `io::Error::source` skips the error it wraps, so look inside.
+        if let Some(tls) = e
+            .downcast_ref::<std::io::Error>()
+            .and_then(|io| io.get_ref())
+            .and_then(|i| i.downcast_ref::<rustls::Error>())
+        {
+            return Some(tls.to_string());
+        }
+        next = e.source();
+    }
+    None
+}
+
 /// How a service is reached: TLS files and whether it has a token.
 #[derive(Debug, Clone, Copy)]
 pub struct Exposure<'a> {

@@ -198,6 +198,31 @@ async fn over_tls_with_a_token_a_remote_actor_publishes() -> anyhow::Result<()> 
             ];
             let mut actor = ChildGuard::spawn("actor", &args, &log)?;
             assert!(actor.wait(Duration::from_secs(60))?.success(), "{}", actor.log());
+            // S11 (docs/PROTOCOL.md): a wrong token or a CA that did not sign
+            // the replay's certificate is final. The actor fails with the
+            // refusal (not the 30 s confirm timeout's "confirmed none").
+            let wrong_token = dir.path().join("wrong-token");
+            std::fs::write(&wrong_token, "a-token-that-is-not-the-replays")?;
+            let rcgen::CertifiedKey { cert: other, .. } =
+                rcgen::generate_simple_self_signed(vec!["localhost".to_owned()])?;
+            let other_ca = dir.path().join("other-ca.pem");
+            std::fs::write(&other_ca, other.pem())?;
+            for (id, ca, token, expect) in [
+                ("5", cert_path.as_path(), wrong_token.as_path(), "Unauthenticated"),
+                ("6", other_ca.as_path(), token_path.as_path(), "TLS"),
+            ] {
+                let mut args = args.map(str::to_owned);
+                args[2] = id.to_owned();
+                args[12] = ca.display().to_string();
+                args[14] = token.display().to_string();
+                let log = dir.path().join(format!("actor-{id}.log"));
+                let args: Vec<&str> = args.iter().map(String::as_str).collect();
+                let mut refused = ChildGuard::spawn("actor", &args, &log)?;
+                let status = refused.wait(Duration::from_secs(25))?;
+                let text = refused.log();
+                assert!(!status.success(), "actor {id} must fail: {text}");
+                assert!(text.contains("refused the chunks") && text.contains(expect), "actor {id}: {text}");
+            }
             let token = BearerToken::from_file(&token_path)?;
             let info = client.info(with_token(pb::InfoRequest {}, Some(&token))).await?.into_inner();
             assert_eq!(info.tables.iter().map(|t| t.complete_episodes).sum::<u64>(), 2, "{info:?}");

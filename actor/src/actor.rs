@@ -1,7 +1,8 @@
 //! The actor loop: episodes of env and policy, cut into chunks, sent to the replay.
 //!
 //! [`run`] is what the `stride actor` binary calls: it validates the config,
-//! opens the iceoryx2 publisher, waits for the replay to subscribe, and then
+//! opens the [`ReplayChannel`] (iceoryx2, or `Insert` with `replay` set), waits
+//! for the replay, and then
 //! [`collect`]s until a budget is reached or `shutdown` is set. `collect` is the
 //! loop itself, written against [`ChunkSink`] so that it can be tested without
 //! shared memory.
@@ -20,10 +21,10 @@
 //! publisher goes away. [`ActorReport::confirmed`] says whether it came.
 //!
 //! # Layout
-//! - [`ChunkSink`] — where chunks go ([`ChunkPublisher`] or a test collector).
+//! - [`ChunkSink`] — where chunks go ([`ReplayChannel`] or a test collector).
 //! - [`ActorReport`], [`StopReason`] — what a run did.
 //! - [`build_env`] — the environment a config names.
-//! - [`collect`] — the loop; [`run`] — the loop over iceoryx2.
+//! - [`collect`] — the loop; [`run`] — the loop over the replay channel.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -34,14 +35,14 @@ use stride_proto::ChunkView;
 use tracing::{debug, info};
 
 use crate::chunk_builder::ChunkBuilder;
-use crate::chunk_publisher::{ChunkPublisher, PublisherSettings, PublisherStats, SubscriberWait};
+use crate::chunk_publisher::{PublisherStats, SubscriberWait};
 use crate::config::{ActorConfig, EnvConfig, EnvName};
 use crate::env::Env;
 use crate::episode::{EpisodeEnd, TimeLimit};
 use crate::error::{ActorError, Result};
-use crate::insert_publisher::InsertPublisher;
 use crate::pendulum::Pendulum;
 use crate::policy::{BehaviourPolicy, build_policy};
+use crate::replay_channel::{ChannelSpec, ReplayChannel, Target};
 
 /// How often the watcher thread forwards `shutdown` to a blocked publisher.
 const SHUTDOWN_POLL: Duration = Duration::from_millis(10);
@@ -60,13 +61,7 @@ pub trait ChunkSink {
     }
 }
 
-impl ChunkSink for InsertPublisher {
-    fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
-        self.publish(chunk)
-    }
-}
-
-impl ChunkSink for ChunkPublisher {
+impl ChunkSink for ReplayChannel {
     fn send_chunk(&mut self, chunk: &ChunkView<'_>) -> Result<()> {
         self.publish(chunk)
     }
@@ -141,62 +136,53 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
         // An evaluator: episodes and their returns, no data for the replay.
         return collect(config, &mut DiscardSink, shutdown);
     }
-    if let Some(addr) = &config.replay {
-        return run_over_insert(config, addr, shutdown);
-    }
     let spec = build_env(&config.env)?.spec().clone();
-    let max_payload_len = ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len();
-    let mut publisher = ChunkPublisher::new(&PublisherSettings {
+    let target = match &config.replay {
+        Some(addr) => {
+            Target::Insert { addr: addr.clone(), token_file: config.token_file.clone(), tls_ca: config.tls_ca.clone() }
+        }
+        None => Target::Shm {
+            service_prefix: config.service_prefix.clone(),
+            max_payload_len: ChunkBuilder::new(config.actor_id, &spec, config.chunk_steps)?.max_payload_len(),
+            notify_interval: config.notify_interval(),
+        },
+    };
+    let mut channel = ReplayChannel::open(&ChannelSpec {
         actor_id: config.actor_id,
-        service_prefix: config.service_prefix.clone(),
-        max_payload_len,
-        notify_interval: config.notify_interval(),
+        target,
+        confirm_timeout: config.wait_for_replay(),
     })?;
-    publisher.set_confirm_timeout(config.wait_for_replay());
     let actor_id = config.actor_id;
-    info!(actor_id, dt = spec.dt, service = %publisher.names().chunks, "waiting for the replay to subscribe");
-    if publisher.wait_for_subscriber(config.wait_for_replay(), shutdown)? == SubscriberWait::Shutdown {
+    info!(actor_id, dt = spec.dt, replay = %channel.describe(), "waiting for the replay");
+    if channel.wait_for_replay(config.wait_for_replay(), shutdown)? == SubscriberWait::Shutdown {
         info!(actor_id, "shutdown before the replay subscribed");
         return Ok(empty_report(config, spec.dt, StopReason::Shutdown));
     }
-
-    let abort = publisher.abort_flag();
+    let abort = channel.abort_flag();
     let mut report =
-        with_shutdown_forwarded(config.actor_id, &abort, shutdown, || collect(config, &mut publisher, shutdown))?;
-    // Exiting drops the publisher; iceoryx2 then discards chunks the replay has
-    // not opened yet, so wait for its receipt of the last one. After a shutdown
-    // request the wait is short: the replay may be stopping too.
-    let confirmed = if shutdown.load(Ordering::Relaxed) {
-        publisher.wait_for_receipt(SHUTDOWN_RECEIPT_WAIT, &AtomicBool::new(false))?
+        with_shutdown_forwarded(config.actor_id, &abort, shutdown, || collect(config, &mut channel, shutdown))?;
+    // S12: wait for the confirmation of the last chunk (iceoryx2 discards
+    // chunks the replay has not opened yet when the publisher goes away).
+    // After a shutdown request the wait is short: the replay may be stopping too.
+    report.confirmed = if shutdown.load(Ordering::Relaxed) {
+        channel.confirm(SHUTDOWN_RECEIPT_WAIT, &AtomicBool::new(false))?
     } else {
-        publisher.wait_for_receipt(config.wait_for_replay(), shutdown)?
+        channel.confirm(config.wait_for_replay(), shutdown)?
     };
-    report.confirmed = confirmed;
-    report.publisher = Some(publisher.stats());
-    report.unconfirmed_chunks = publisher.stats().unconfirmed;
-    info!(actor_id, confirmed, "chunks confirmed by the replay");
-    Ok(report)
-}
-
-/// [`run`] for a replay on another host: chunks over gRPC `Insert`.
-fn run_over_insert(config: &ActorConfig, addr: &str, shutdown: &AtomicBool) -> Result<ActorReport> {
-    let token = read_token(config)?;
-    let mut publisher = InsertPublisher::new(addr, config.wait_for_replay(), token, config.tls_ca.as_deref())?;
-    info!(actor_id = config.actor_id, replay = %addr, "publishing over gRPC Insert");
-    let abort = publisher.abort_flag();
-    let mut report =
-        with_shutdown_forwarded(config.actor_id, &abort, shutdown, || collect(config, &mut publisher, shutdown))?;
-    let wait = if shutdown.load(Ordering::Relaxed) { SHUTDOWN_RECEIPT_WAIT } else { config.wait_for_replay() };
-    report.confirmed = publisher.flush(wait, shutdown)?;
-    report.unconfirmed_chunks = publisher.stats().unconfirmed;
-    info!(actor_id = config.actor_id, confirmed = report.confirmed, stats = ?publisher.stats(), "chunks confirmed by the replay");
+    report.publisher = channel.shm_stats();
+    report.unconfirmed_chunks = channel.unconfirmed();
+    info!(
+        actor_id,
+        confirmed = report.confirmed,
+        unconfirmed = report.unconfirmed_chunks,
+        "chunks confirmed by the replay"
+    );
     Ok(report)
 }
 
 /// The bearer token of `config.token_file`, if set.
 fn read_token(config: &ActorConfig) -> Result<Option<stride_proto::auth::BearerToken>> {
-    stride_proto::auth::BearerToken::from_optional_file(config.token_file.as_deref())
-        .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("token_file: {e}")] })
+    crate::replay_channel::load_token(config.token_file.as_deref())
 }
 
 /// Runs `body` while a watcher thread turns `shutdown` into `abort`, so a

@@ -127,6 +127,11 @@ impl InsertPublisher {
         })
     }
 
+    /// The replay's address.
+    pub fn addr(&self) -> &str {
+        &self.addr
+    }
+
     /// Set to stop waiting: a blocked publish returns [`ActorError::Interrupted`].
     pub fn abort_flag(&self) -> Arc<AtomicBool> {
         Arc::clone(&self.abort)

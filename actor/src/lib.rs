@@ -18,7 +18,8 @@
 //! - [`chunk_builder`] — steps to chunks.
 //! - [`sender`] — the zero-loss protocol (`docs/PROTOCOL.md`) as a state
 //!   machine free of I/O, driven by its two transports: [`chunk_publisher`]
-//!   (iceoryx2) and [`insert_publisher`] (a replay on another host over gRPC `Insert`).
+//!   (iceoryx2) and [`insert_publisher`] (a replay on another host over gRPC
+//!   `Insert`); [`replay_channel`] — either, as one channel (Rust and Python actors).
 //! - [`python`] — actors in Python (`actor/python`): any Gymnasium env, run
 //!   as a `stride_actor` process from the same config.
 //! - [`error`] — [`ActorError`] and [`Result`].
@@ -34,6 +35,7 @@ pub mod insert_publisher;
 pub mod pendulum;
 pub mod policy;
 pub mod python;
+pub mod replay_channel;
 pub mod sender;
 
 pub use actor::{ActorReport, ChunkSink, StopReason, build_env, collect, run};
@@ -45,3 +47,4 @@ pub use episode::{EpisodeEnd, EpisodeLength, TimeLimit};
 pub use error::{ActorError, Result};
 pub use pendulum::{Pendulum, PendulumReward};
 pub use policy::{BehaviourPolicy, PolicyConfig, PolicyKind, PolicySource};
+pub use replay_channel::{ChannelSpec, ReplayChannel, Target};

@@ -33,7 +33,7 @@ def descriptor_set() -> bytes:
 
 
 def from_actor_chunk(c: Any) -> chunk_pb2.Chunk:
-    """``stride_actor.chunk_layout.Chunk`` (what a Python actor publishes) as the
+    """A chunk with the fields of ``stride_actor.actor.Chunk`` plus ``actor_id`` and ``incarnation`` as the
     protobuf the replay records."""
     obs = np.asarray(c.obs, np.float32)
     act = np.asarray(c.act, np.float32)

@@ -603,7 +603,8 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
         let mut wrong = actor(8, &other_ca)?.spawn(dir.path())?;
         let status = wrong.wait(Duration::from_secs(120))?;
         ensure!(!status.success(), "a wrong CA must fail:\n{}", wrong.log());
-        ensure!(wrong.log().contains("CERTIFICATE_VERIFY_FAILED"), "{}", wrong.log());
+        // S11: final, named, and not the confirm timeout's "confirmed none".
+        ensure!(wrong.log().contains("refused the chunks: TLS: invalid peer certificate"), "{}", wrong.log());
 
         let channel = stride_proto::auth::client_endpoint(&url, Some(&cert))?.connect().await?;
         // Reads need the token too.

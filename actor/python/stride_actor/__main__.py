@@ -163,9 +163,8 @@ def main(argv=None) -> int:
             raise EnvError("actor_id, seed: required")
         if not args.no_publish and not (args.service_prefix or args.replay):
             raise EnvError("replay: give --service-prefix (iceoryx2) or --replay (Insert), or --no-publish")
-        # Addresses and the CA file are checked here, before any stepping (exit 2).
-        publish_insert = args.replay and not args.no_publish and not args.service_prefix
-        replay = Endpoint(args.replay, args.tls_ca) if publish_insert else None
+        # The learner's address and the CA file are checked here, before any
+        # stepping (exit 2); the replay's when its channel opens (exit 2 too).
         learner = Endpoint(args.learner, args.tls_ca) if args.learner and args.policy == "learned" else None
         if args.episode_steps is not None and args.episode_steps < 1:
             raise EnvError(f"env.episode_steps: must be >= 1, got {args.episode_steps}")
@@ -220,61 +219,54 @@ def main(argv=None) -> int:
     )
     episodes_out = open(args.episodes_out, "a") if args.episodes_out else None
     started = time.monotonic()
-    from .insert_publisher import InsertRejected
-    from .shm_publisher import ActorInterrupted, Unconfirmed
     confirmed, unconfirmed, chunks = True, 0, 0
     results = []
     try:
         if args.no_publish:
             results = run_actor(settings, env, behaviour, NullPublisher(), episodes_out, stop)
-        elif args.service_prefix:
-            from .shm_publisher import ShmPublisher
+        else:
+            from . import _native
 
-            max_payload = settings.chunk_steps * (env.obs_dim + env.act_dim + 1) + env.obs_dim
-            publisher = ShmPublisher(settings.actor_id, args.service_prefix, max_payload, stop)
-            publisher.confirm_timeout = args.confirm_timeout
             try:
-                if not publisher.wait_for_subscriber(args.confirm_timeout):
-                    log.error("no replay subscribed to %s within %.0f s", publisher.names.chunks, args.confirm_timeout)
-                    return 1
+                if args.service_prefix:
+                    max_payload = settings.chunk_steps * (env.obs_dim + env.act_dim + 1) + env.obs_dim
+                    publisher = _native.Publisher.shm(
+                        settings.actor_id, args.service_prefix, max_payload, confirm_timeout=args.confirm_timeout
+                    )
+                else:
+                    publisher = _native.Publisher.insert(
+                        settings.actor_id,
+                        args.replay,
+                        token_file=args.token_file,
+                        tls_ca=args.tls_ca,
+                        confirm_timeout=args.confirm_timeout,
+                    )
+            except _native.InvalidConfig as e:
+                log.error("%s", e)
+                return 2
+            # A stop (signal, parent gone) also ends a publish the replay holds back.
+            threading.Thread(target=lambda: (stop.wait(), publisher.abort()), daemon=True).start()
+            try:
+                if not publisher.wait_for_replay(args.confirm_timeout):
+                    return 1  # stopped before the replay subscribed
                 try:
                     results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)
-                except ActorInterrupted:
+                except _native.Interrupted:
                     # Stopped while the replay held back: the kept chunks stay unconfirmed.
                     log.warning("stopped while waiting for the replay (actor_id=%d)", settings.actor_id)
-                except Unconfirmed as e:
+                except _native.ActorError as e:
                     log.error("%s", e)
-                # After a stop request the wait is short: the replay may be stopping too.
-                confirmed = publisher.wait_for_receipt(2.0 if stop.is_set() else args.confirm_timeout)
-                chunks, unconfirmed = publisher.stats.chunks_sent, publisher.unconfirmed
-            finally:
-                publisher.close()
-        else:
-            from .insert_publisher import InsertPublisher
-
-            publisher = InsertPublisher(replay, token, stop)
-            try:
-                refused = False
-                try:
-                    results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)
-                except InsertRejected as e:
-                    # Not authorised (or undecodable): sending again cannot help.
-                    log.error("the replay refused Insert: %s", e)
                     stop.set()
-                    refused = True
                 try:
-                    # The last call's refusal (e.g. a wrong token) often only arrives here.
-                    confirmed = not refused and publisher.flush(2.0 if stop.is_set() else args.confirm_timeout)
-                except InsertRejected as e:
-                    log.error("the replay refused Insert: %s", e)
+                    # After a stop the wait is short: the replay may be stopping too (S12).
+                    confirmed = publisher.confirm(2.0 if stop.is_set() else args.confirm_timeout)
+                except _native.ActorError as e:
+                    log.error("%s", e)
                     confirmed = False
-                chunks, unconfirmed = publisher.stats.chunks, publisher.unconfirmed
-                log.info(
-                    "insert totals accepted=%d duplicates=%d rejected=%d",
-                    publisher.stats.accepted,
-                    publisher.stats.duplicates,
-                    publisher.stats.rejected,
-                )
+                chunks, unconfirmed = publisher.chunks, publisher.unconfirmed
+            except _native.NoReplay as e:
+                log.error("%s", e)
+                return 1
             finally:
                 publisher.close()
     finally:

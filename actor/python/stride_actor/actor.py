@@ -10,6 +10,7 @@ signal.
 
 Layout
 ------
+- :class:`Chunk` — what a publisher takes.
 - :class:`ActorSettings` — what one actor runs.
 - :func:`run_actor` — the loop; returns per-episode results.
 """
@@ -25,9 +26,29 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .chunk_layout import Chunk
-
 log = logging.getLogger("stride_actor")
+
+
+@dataclass
+class Chunk:
+    """One chunk of an episode's steps, as a publisher takes it
+    (``stride_actor._native.Publisher.publish``; the Rust ``ChunkView``): float32
+    ``obs`` ``[steps, obs_dim]``, ``act`` ``[steps, act_dim]``, ``reward``
+    ``[steps]``, and ``final_obs`` ``[obs_dim]`` when it ends the episode. The
+    publisher adds the actor id and this process's incarnation."""
+
+    sequence: int
+    episode_id: int
+    first_step: int
+    env_id: str
+    dt: float
+    obs: np.ndarray
+    act: np.ndarray
+    reward: np.ndarray
+    episode_start: bool
+    terminal: bool = False
+    truncated: bool = False
+    final_obs: np.ndarray | None = None
 
 
 @dataclass
@@ -161,7 +182,6 @@ def run_actor(settings: ActorSettings, env, behaviour, publisher, episodes_out=N
             interrupted = stop.is_set() and not last
             if len(buf_rew) == settings.chunk_steps or last or interrupted:
                 chunk = Chunk(
-                    actor_id=settings.actor_id,
                     sequence=sequence,
                     episode_id=episode,
                     first_step=first_step,

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from ._native import Publisher
 from .actor import ActorSettings, episode_steps, run_actor
 from .behaviour import make_behaviour
 from .envs import make_env
@@ -45,16 +46,13 @@ def measure(mode: str, args, actor_id: int) -> float:
     if mode == "step":
         publisher, done = _Stepping(), lambda: True
     elif mode == "iceoryx2":
-        from .shm_publisher import ShmPublisher
-
-        publisher = ShmPublisher(actor_id, args.service_prefix, 64 * (env.obs_dim + env.act_dim + 1) + env.obs_dim)
-        publisher.wait_for_subscriber(30.0)
-        done = lambda: publisher.wait_for_receipt(30.0)  # noqa: E731
+        max_payload = 64 * (env.obs_dim + env.act_dim + 1) + env.obs_dim
+        publisher = Publisher.shm(actor_id, args.service_prefix, max_payload)
+        publisher.wait_for_replay(30.0)
+        done = lambda: publisher.confirm(30.0)  # noqa: E731
     else:
-        from .insert_publisher import InsertPublisher
-
-        publisher = InsertPublisher(args.replay)
-        done = lambda: publisher.flush(30.0)  # noqa: E731
+        publisher = Publisher.insert(actor_id, args.replay)
+        done = lambda: publisher.confirm(30.0)  # noqa: E731
     start = time.perf_counter()
     results = run_actor(settings, env, behaviour, publisher)
     if not done():

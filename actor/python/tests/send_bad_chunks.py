@@ -7,7 +7,8 @@ import sys
 
 import numpy as np
 
-from stride_actor.chunk_layout import Chunk
+from stride_actor._native import Publisher
+from stride_actor.actor import Chunk
 
 
 def chunk(seq, obs_dim, act_dim, nan=False):
@@ -15,7 +16,6 @@ def chunk(seq, obs_dim, act_dim, nan=False):
     if nan:
         obs[2, 1] = np.nan
     return Chunk(
-        actor_id=91,
         sequence=seq,
         episode_id=0,
         first_step=0,
@@ -36,22 +36,12 @@ p.add_argument("--replay")
 args = p.parse_args()
 good = chunk(0, 3, 1)
 if args.service_prefix:
-    from stride_actor.shm_publisher import ShmPublisher
-
-    pub = ShmPublisher(91, args.service_prefix, 1024)
-    assert pub.wait_for_subscriber(30.0)
-    pub.publish(good)
-    pub.publish(chunk(1, 3, 1, nan=True))
-    pub.publish(chunk(2, 3, 2))  # the table (bad-input, 0.05) has act_dim 1
-    pub.publish(chunk(3, 3, 1))
-    ok = pub.wait_for_receipt(30.0)
-    pub.close()
+    pub = Publisher.shm(91, args.service_prefix, 1024)
+    assert pub.wait_for_replay(30.0)
 else:
-    from stride_actor.insert_publisher import InsertPublisher
-
-    pub = InsertPublisher(args.replay)
-    for c in (good, chunk(1, 3, 1, nan=True), chunk(2, 3, 2), chunk(3, 3, 1)):
-        pub.publish(c)
-    ok = pub.flush(30.0)
-    print(f"accepted={pub.stats.accepted} rejected={pub.stats.rejected} first_error={pub.last_error}")
+    pub = Publisher.insert(91, args.replay)
+for c in (good, chunk(1, 3, 1, nan=True), chunk(2, 3, 2), chunk(3, 3, 1)):
+    pub.publish(c)
+ok = pub.confirm(30.0)
+pub.close()
 sys.exit(0 if ok else 1)

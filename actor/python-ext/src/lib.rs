@@ -1,0 +1,383 @@
+//! `stride_actor._native`: Python actors publish through the Rust actor client.
+//!
+//! A Python actor (`actor/python/stride_actor`) keeps what is Python's — the
+//! Gymnasium env, the behaviour policy, the episode loop — and hands each
+//! chunk to a [`Publisher`] of this module. The publisher owns a
+//! [`stride_actor::ReplayChannel`] (iceoryx2 or gRPC `Insert`, TLS, token): the
+//! sender core and transports of `docs/PROTOCOL.md`, the same code the Rust
+//! actors run, so the protocol exists once.
+//!
+//! iceoryx2 ports must stay on the thread that made them, and a publish may
+//! block (back-pressure, re-sends), so the channel lives on a thread of its
+//! own: Python's calls send it commands and wait for replies with the GIL
+//! released, so the actor's other Python threads (the policy follower, the
+//! parent watch) keep running. A publish is queued (a queue of one chunk:
+//! back-pressure still reaches the env), and an error it met is raised by the
+//! next call.
+//!
+//! # Layout
+//! - [`Publisher`] — `shm(…)`, `insert(…)`, `wait_for_replay`, `publish`,
+//!   `confirm`, `abort`, `chunks`, `unconfirmed`.
+//! - Exceptions: `ActorError` and its kinds `InvalidConfig`, `NoReplay`,
+//!   `Interrupted`, `Unconfirmed`, `Refused`.
+//! - `PROCESS_INCARNATION`, `CHUNK_SCHEMA_VERSION` — what this process's chunks carry.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, OnceLock, mpsc};
+use std::time::Duration;
+
+use pyo3::buffer::PyBuffer;
+use pyo3::create_exception;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use stride_actor::{ActorError as RustError, ChannelSpec, ReplayChannel, SubscriberWait, Target};
+use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkFlags, ChunkMeta, ChunkView};
+
+create_exception!(_native, ActorError, PyRuntimeError, "A Python actor's channel to the replay failed.");
+create_exception!(_native, InvalidConfig, ActorError, "A setting of the channel is invalid (the message names it).");
+create_exception!(_native, NoReplay, ActorError, "No replay subscribed within the wait.");
+create_exception!(_native, Interrupted, ActorError, "Stopped while the replay held the actor back.");
+create_exception!(_native, Unconfirmed, ActorError, "The replay confirmed no chunk for the confirm timeout (S4).");
+create_exception!(
+    _native,
+    Refused,
+    ActorError,
+    "The replay refused the chunks for good: token, permission, TLS (S11)."
+);
+
+/// The Python exception for an actor error, with its message.
+fn to_py(err: &RustError) -> PyErr {
+    let message = err.to_string();
+    match err {
+        RustError::InvalidConfig { .. } | RustError::EnvId(_) => InvalidConfig::new_err(message),
+        RustError::NoReplay { .. } => NoReplay::new_err(message),
+        RustError::Interrupted => Interrupted::new_err(message),
+        RustError::Unconfirmed { .. } => Unconfirmed::new_err(message),
+        RustError::Refused { .. } => Refused::new_err(message),
+        _ => ActorError::new_err(message),
+    }
+}
+
+/// The incarnation of every chunk this process publishes (S1): drawn once,
+/// non-zero.
+fn incarnation() -> u64 {
+    static INCARNATION: OnceLock<u64> = OnceLock::new();
+    *INCARNATION.get_or_init(|| {
+        loop {
+            let drawn: u64 = rand::random();
+            if drawn != 0 {
+                break drawn;
+            }
+        }
+    })
+}
+
+/// A chunk copied out of Python, owned by the channel thread.
+struct OwnedChunk {
+    meta: ChunkMeta,
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    reward: Vec<f32>,
+    final_obs: Option<Vec<f32>>,
+}
+
+impl OwnedChunk {
+    fn view(&self) -> ChunkView<'_> {
+        ChunkView {
+            meta: self.meta.clone(),
+            obs: &self.obs,
+            act: &self.act,
+            reward: &self.reward,
+            final_obs: self.final_obs.as_deref(),
+        }
+    }
+}
+
+/// What a Python call asks of the channel thread.
+enum Command {
+    Publish(Box<OwnedChunk>),
+    WaitForReplay { timeout: Duration, reply: mpsc::Sender<Result<bool, RustError>> },
+    Confirm { timeout: Duration, reply: mpsc::Sender<Result<bool, RustError>> },
+    Counts { reply: mpsc::Sender<(u64, u64)> },
+}
+
+/// The channel thread: opens the channel, then carries out commands until
+/// the publisher is closed.
+fn serve(
+    spec: ChannelSpec,
+    commands: mpsc::Receiver<Command>,
+    opened: mpsc::Sender<Result<Arc<AtomicBool>, RustError>>,
+    failure: Arc<Mutex<Option<RustError>>>,
+) {
+    let mut channel = match ReplayChannel::open(&spec) {
+        Ok(channel) => channel,
+        Err(e) => {
+            let _ = opened.send(Err(e));
+            return;
+        }
+    };
+    let abort = channel.abort_flag();
+    if opened.send(Ok(Arc::clone(&abort))).is_err() {
+        return;
+    }
+    // Waits end early once the actor aborts (its stop).
+    for command in commands {
+        match command {
+            Command::Publish(chunk) => {
+                let failed = failure.lock().map(|f| f.is_some()).unwrap_or(true);
+                if !failed && let Err(e) = channel.publish(&chunk.view()) {
+                    tracing::debug!(error = %e, "publish failed; raised by the next call");
+                    if let Ok(mut slot) = failure.lock() {
+                        *slot = Some(e);
+                    }
+                }
+            }
+            Command::WaitForReplay { timeout, reply } => {
+                let waited = channel.wait_for_replay(timeout, &abort).map(|w| w == SubscriberWait::Connected);
+                let _ = reply.send(waited);
+            }
+            Command::Confirm { timeout, reply } => {
+                // A confirmation is awaited even after a stop (with the short
+                // timeout the caller gives then): S12.
+                let _ =
+                    reply.send(channel.flush_notify().and_then(|()| channel.confirm(timeout, &AtomicBool::new(false))));
+            }
+            Command::Counts { reply } => {
+                let _ = reply.send((channel.chunks(), channel.unconfirmed()));
+            }
+        }
+    }
+}
+
+/// A Python actor's channel to its replay.
+///
+/// Open with `Publisher.shm(...)` (iceoryx2 on this host) or
+/// `Publisher.insert(...)` (gRPC `Insert`); `publish` every chunk; `confirm`
+/// before exiting; `abort` (from any thread) when the actor is asked to stop.
+#[pyclass(module = "stride_actor._native")]
+struct Publisher {
+    actor_id: u32,
+    commands: Option<mpsc::SyncSender<Command>>,
+    abort: Arc<AtomicBool>,
+    failure: Arc<Mutex<Option<RustError>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Publisher {
+    fn open(py: Python<'_>, spec: ChannelSpec) -> PyResult<Self> {
+        let actor_id = spec.actor_id;
+        let (commands, receiver) = mpsc::sync_channel(1);
+        let (opened_tx, opened) = mpsc::channel();
+        let failure = Arc::new(Mutex::new(None));
+        let thread_failure = Arc::clone(&failure);
+        let thread = std::thread::Builder::new()
+            .name(format!("stride-actor-{actor_id}-channel"))
+            .spawn(move || serve(spec, receiver, opened_tx, thread_failure))
+            .map_err(|e| ActorError::new_err(format!("cannot start the channel thread: {e}")))?;
+        let abort = py
+            .detach(move || opened.recv())
+            .map_err(|_| ActorError::new_err("the channel thread ended while opening"))?
+            .map_err(|e| to_py(&e))?;
+        Ok(Self { actor_id, commands: Some(commands), abort, failure, thread: Some(thread) })
+    }
+
+    fn send(&self, py: Python<'_>, command: Command) -> PyResult<()> {
+        let commands = self.commands.as_ref().ok_or_else(|| ActorError::new_err("the publisher is closed"))?;
+        py.detach(|| commands.send(command)).map_err(|_| ActorError::new_err("the channel thread has stopped"))
+    }
+
+    /// Raises the error a queued publish met, if any.
+    fn raise_failure(&self) -> PyResult<()> {
+        match self.failure.lock() {
+            Ok(slot) => slot.as_ref().map_or(Ok(()), |e| Err(to_py(e))),
+            Err(_) => Err(ActorError::new_err("the channel thread panicked")),
+        }
+    }
+
+    fn ask<T: Send>(&self, py: Python<'_>, make: impl FnOnce(mpsc::Sender<T>) -> Command) -> PyResult<T> {
+        let (reply, answer) = mpsc::channel();
+        self.send(py, make(reply))?;
+        py.detach(move || answer.recv()).map_err(|_| ActorError::new_err("the channel thread has stopped"))
+    }
+}
+
+fn seconds(value: f64, field: &str) -> PyResult<Duration> {
+    Duration::try_from_secs_f64(value)
+        .map_err(|_| PyValueError::new_err(format!("{field}: {value} is not a duration in seconds")))
+}
+
+/// A float32 array's values, C order, and its shape.
+fn floats(obj: &Bound<'_, PyAny>, field: &str) -> PyResult<(Vec<f32>, Vec<usize>)> {
+    let buffer = PyBuffer::<f32>::get(obj)
+        .map_err(|e| PyValueError::new_err(format!("{field}: expected a float32 array ({e})")))?;
+    let values = buffer.to_vec(obj.py()).map_err(|e| PyValueError::new_err(format!("{field}: {e}")))?;
+    Ok((values, buffer.shape().to_vec()))
+}
+
+/// The width of a `[steps, width]` array (a 1-D array of steps has width 1).
+fn width(shape: &[usize]) -> u32 {
+    shape.get(1).copied().unwrap_or(1).try_into().unwrap_or(u32::MAX)
+}
+
+#[pymethods]
+impl Publisher {
+    /// A channel to the replay on this host over iceoryx2: services
+    /// `<service_prefix>/chunks`, `/chunks_ready` and `/chunk_acks`;
+    /// `max_payload` floats per chunk expected; publishing fails when no chunk
+    /// is confirmed for `confirm_timeout` seconds (S4).
+    #[staticmethod]
+    #[pyo3(signature = (actor_id, service_prefix, max_payload, confirm_timeout = 30.0, notify_interval = 0.001))]
+    fn shm(
+        py: Python<'_>,
+        actor_id: u32,
+        service_prefix: String,
+        max_payload: usize,
+        confirm_timeout: f64,
+        notify_interval: f64,
+    ) -> PyResult<Self> {
+        let target = Target::Shm {
+            service_prefix,
+            max_payload_len: max_payload,
+            notify_interval: seconds(notify_interval, "notify_interval")?,
+        };
+        Self::open(py, ChannelSpec { actor_id, target, confirm_timeout: seconds(confirm_timeout, "confirm_timeout")? })
+    }
+
+    /// A channel to a replay on another host over gRPC `Insert`:
+    /// `http://host:port`, or `https://host:port` verified against the PEM CA
+    /// `tls_ca`; `token_file` holds the bearer token the replay requires.
+    #[staticmethod]
+    #[pyo3(signature = (actor_id, replay, token_file = None, tls_ca = None, confirm_timeout = 30.0))]
+    fn insert(
+        py: Python<'_>,
+        actor_id: u32,
+        replay: String,
+        token_file: Option<PathBuf>,
+        tls_ca: Option<PathBuf>,
+        confirm_timeout: f64,
+    ) -> PyResult<Self> {
+        let target = Target::Insert { addr: replay, token_file, tls_ca };
+        Self::open(py, ChannelSpec { actor_id, target, confirm_timeout: seconds(confirm_timeout, "confirm_timeout")? })
+    }
+
+    /// Waits up to `timeout` seconds for the replay (iceoryx2: until it
+    /// subscribes; `Insert`: at once). False if aborted first; raises
+    /// `NoReplay` when the wait runs out.
+    fn wait_for_replay(&self, py: Python<'_>, timeout: f64) -> PyResult<bool> {
+        let timeout = seconds(timeout, "timeout")?;
+        self.ask(py, |reply| Command::WaitForReplay { timeout, reply })?.map_err(|e| to_py(&e))
+    }
+
+    /// Publishes one chunk: an object with the fields of
+    /// `stride_actor.actor.Chunk` (`sequence`, `episode_id`, `first_step`,
+    /// `env_id`, `dt`, float32 `obs` `[steps, obs_dim]`, `act` `[steps,
+    /// act_dim]`, `reward` `[steps]`, `episode_start`, `terminal`,
+    /// `truncated`, `final_obs` `[obs_dim]` or None). Its layout is not checked
+    /// here: the replay refuses a bad chunk, naming the field. Blocks while the
+    /// replay holds the actor back; raises what an earlier publish met.
+    fn publish(&self, py: Python<'_>, chunk: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.raise_failure()?;
+        let (obs, obs_shape) = floats(&chunk.getattr("obs")?, "obs")?;
+        let (act, act_shape) = floats(&chunk.getattr("act")?, "act")?;
+        let (reward, _) = floats(&chunk.getattr("reward")?, "reward")?;
+        let final_obs = chunk.getattr("final_obs")?;
+        let final_obs = if final_obs.is_none() { None } else { Some(floats(&final_obs, "final_obs")?.0) };
+        let meta = ChunkMeta {
+            schema_version: CHUNK_SCHEMA_VERSION,
+            actor_id: self.actor_id,
+            incarnation: incarnation(),
+            sequence: chunk.getattr("sequence")?.extract()?,
+            episode_id: chunk.getattr("episode_id")?.extract()?,
+            first_step: chunk.getattr("first_step")?.extract()?,
+            env_id: chunk.getattr("env_id")?.extract()?,
+            dt: chunk.getattr("dt")?.extract()?,
+            obs_dim: width(&obs_shape),
+            act_dim: width(&act_shape),
+            step_count: reward.len().try_into().map_err(|_| PyValueError::new_err("reward: too many steps"))?,
+            flags: ChunkFlags::new(
+                chunk.getattr("episode_start")?.extract()?,
+                chunk.getattr("terminal")?.extract()?,
+                chunk.getattr("truncated")?.extract()?,
+            ),
+        };
+        self.send(py, Command::Publish(Box::new(OwnedChunk { meta, obs, act, reward, final_obs })))?;
+        self.raise_failure()
+    }
+
+    /// S12: sends what is held and waits up to `timeout` seconds for the
+    /// confirmation of every chunk published; whether it came. Raises what a
+    /// publish met (e.g. `Refused`).
+    fn confirm(&self, py: Python<'_>, timeout: f64) -> PyResult<bool> {
+        self.raise_failure()?;
+        let timeout = seconds(timeout, "timeout")?;
+        let confirmed = self.ask(py, |reply| Command::Confirm { timeout, reply })?.map_err(|e| to_py(&e))?;
+        self.raise_failure()?;
+        Ok(confirmed)
+    }
+
+    /// Makes a publish blocked on the replay give up (`Interrupted`) and every
+    /// later one fail; safe from any thread and from signal handlers.
+    fn abort(&self) {
+        self.abort.store(true, Ordering::Relaxed);
+    }
+
+    /// Chunks published so far.
+    #[getter]
+    fn chunks(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(self.ask(py, |reply| Command::Counts { reply })?.0)
+    }
+
+    /// Chunks no confirmation covers yet.
+    #[getter]
+    fn unconfirmed(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(self.ask(py, |reply| Command::Counts { reply })?.1)
+    }
+
+    /// Closes the channel (after `confirm`): the thread ends, the ports go.
+    fn close(&mut self, py: Python<'_>) {
+        self.commands = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = py.detach(|| thread.join());
+        }
+    }
+}
+
+impl Drop for Publisher {
+    fn drop(&mut self) {
+        self.commands = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// Rust's log lines (the channel's warnings: re-sends, refusals) on stderr,
+/// beside Python's; `RUST_LOG` filters them (default `info`).
+fn init_logging() {
+    static ONCE: OnceLock<()> = OnceLock::new();
+    ONCE.get_or_init(|| {
+        let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        let _ =
+            tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(std::io::stderr).try_init();
+    });
+}
+
+/// The module `stride_actor._native`.
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    init_logging();
+    let py = m.py();
+    m.add_class::<Publisher>()?;
+    m.add("ActorError", py.get_type::<ActorError>())?;
+    m.add("InvalidConfig", py.get_type::<InvalidConfig>())?;
+    m.add("NoReplay", py.get_type::<NoReplay>())?;
+    m.add("Interrupted", py.get_type::<Interrupted>())?;
+    m.add("Unconfirmed", py.get_type::<Unconfirmed>())?;
+    m.add("Refused", py.get_type::<Refused>())?;
+    m.add("PROCESS_INCARNATION", incarnation())?;
+    m.add("CHUNK_SCHEMA_VERSION", CHUNK_SCHEMA_VERSION)?;
+    Ok(())
+}

@@ -42,7 +42,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--actor-id", type=int, help="stable id, unique among one replay's actors")
     p.add_argument("--env", help="door-open, kitchen, or any Gymnasium id (e.g. Pendulum-v1)")
     p.add_argument("--env-kwargs", default="{}", help="JSON object passed to gymnasium.make")
-    p.add_argument("--frame-skip", type=int, default=1, help="physics steps per control step; δt is read from the simulator")
+    p.add_argument(
+        "--frame-skip", type=int, default=1, help="physics steps per control step; δt is read from the simulator"
+    )
     p.add_argument("--seed", type=int)
     p.add_argument("--episodes", type=int, help="complete episodes to play (absent: until stopped)")
     p.add_argument("--episode-seconds", type=float, default=10.0, help="episode length in simulated seconds")
@@ -60,12 +62,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--noise-std", type=float, default=0.0, help="Gaussian action noise of the scripted policy")
     p.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action per step")
     p.add_argument("--deterministic", action="store_true", help="learned policy: tanh(mean), for evaluation")
-    p.add_argument("--episodes-per-version", type=int, help="learned policy: episodes per version, then wait for the next")
+    p.add_argument(
+        "--episodes-per-version", type=int, help="learned policy: episodes per version, then wait for the next"
+    )
     p.add_argument("--learner", help="learner address for --policy learned (http://host:port, https://host:port)")
     p.add_argument("--chunk-steps", type=int, default=64)
     p.add_argument("--realtime", action="store_true", help="one step per δt of wall-clock time")
     p.add_argument("--service-prefix", help="iceoryx2 service prefix of a replay on this host")
-    p.add_argument("--replay", help="replay gRPC address for Insert (another host): http://host:port, https://host:port")
+    p.add_argument(
+        "--replay", help="replay gRPC address for Insert (another host): http://host:port, https://host:port"
+    )
     p.add_argument("--no-publish", action="store_true", help="play and report episodes only (an evaluator)")
     p.add_argument("--token-file", help="bearer token for Insert and WatchPolicy")
     p.add_argument(
@@ -157,7 +163,9 @@ def main(argv=None) -> int:
         env_kwargs = json.loads(args.env_kwargs)
         probe = make_env(args.env, args.frame_skip, args.seed or 0, 1, env_kwargs, args.fixed_task)
         if args.describe:
-            print(json.dumps({"env_id": probe.env_id, "dt": probe.dt, "obs_dim": probe.obs_dim, "act_dim": probe.act_dim}))
+            print(
+                json.dumps({"env_id": probe.env_id, "dt": probe.dt, "obs_dim": probe.obs_dim, "act_dim": probe.act_dim})
+            )
             return 0
         if args.actor_id is None or args.seed is None:
             raise EnvError("actor_id, seed: required")
@@ -244,8 +252,13 @@ def main(argv=None) -> int:
             except _native.InvalidConfig as e:
                 log.error("%s", e)
                 return 2
+
             # A stop (signal, parent gone) also ends a publish the replay holds back.
-            threading.Thread(target=lambda: (stop.wait(), publisher.abort()), daemon=True).start()
+            def abort_on_stop(channel: _native.Publisher = publisher) -> None:
+                stop.wait()
+                channel.abort()
+
+            threading.Thread(target=abort_on_stop, daemon=True).start()
             try:
                 if not publisher.wait_for_replay(args.confirm_timeout):
                     return 1  # stopped before the replay subscribed

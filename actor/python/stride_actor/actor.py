@@ -137,7 +137,9 @@ def _wait_for_new_version(behaviour, played: dict, per_version: int, stop: threa
     return False
 
 
-def run_actor(settings: ActorSettings, env, behaviour, publisher, episodes_out=None, stop: threading.Event | None = None):
+def run_actor(
+    settings: ActorSettings, env, behaviour, publisher, episodes_out=None, stop: threading.Event | None = None
+):
     """Plays episodes until the `episodes` or `total_steps` budget or `stop`,
     publishing every step; returns the results (the last one incomplete if stopped
     mid-episode: its steps are published, without an episode end)."""

@@ -17,9 +17,14 @@ Layout
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .envs import ActorEnv
+
+if TYPE_CHECKING:
+    from .policy import TanhGaussianPolicy
 
 
 class Behaviour:
@@ -68,7 +73,7 @@ class LearnedBehaviour(Behaviour):
 
     def __init__(self, env: ActorEnv, follower, rng: np.random.Generator, deterministic: bool):
         self.env, self.follower, self.rng, self.deterministic = env, follower, rng, deterministic
-        self._policy = None
+        self._policy: TanhGaussianPolicy | None = None
 
     def begin_episode(self):
         """False when the actor was stopped before the first version arrived."""
@@ -83,6 +88,8 @@ class LearnedBehaviour(Behaviour):
 
     def act(self, obs):
         p = self._policy
+        if p is None:
+            raise RuntimeError("act before begin_episode")
         eps = None if self.deterministic else self.rng.standard_normal(p.act_dim).astype(np.float32)
         return p.act(obs[None, :], self.env.dt, self.deterministic, eps)[0]
 

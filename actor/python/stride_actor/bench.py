@@ -43,23 +43,24 @@ def measure(mode: str, args, actor_id: int) -> float:
         episodes=args.episodes,
         episode_seconds=args.episode_seconds,
     )
+    publisher: _Stepping | Publisher
     if mode == "step":
-        publisher, done = _Stepping(), lambda: True
+        publisher = _Stepping()
     elif mode == "iceoryx2":
         max_payload = 64 * (env.obs_dim + env.act_dim + 1) + env.obs_dim
         publisher = Publisher.shm(actor_id, args.service_prefix, max_payload)
         publisher.wait_for_replay(30.0)
-        done = lambda: publisher.confirm(30.0)  # noqa: E731
     else:
         publisher = Publisher.insert(actor_id, args.replay)
-        done = lambda: publisher.confirm(30.0)  # noqa: E731
     start = time.perf_counter()
     results = run_actor(settings, env, behaviour, publisher)
-    if not done():
-        raise SystemExit(f"{mode}: the replay did not confirm every chunk")
-    elapsed = time.perf_counter() - start
-    if hasattr(publisher, "close"):
+    if isinstance(publisher, Publisher):
+        if not publisher.confirm(30.0):
+            raise SystemExit(f"{mode}: the replay did not confirm every chunk")
+        elapsed = time.perf_counter() - start
         publisher.close()
+    else:
+        elapsed = time.perf_counter() - start
     return sum(r.steps for r in results) / elapsed
 
 

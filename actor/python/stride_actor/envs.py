@@ -149,6 +149,10 @@ def make_env(
     """``door-open``, ``kitchen`` or any registered Gymnasium id (``kwargs`` go to
     ``gymnasium.make``); ``fixed_task`` freezes door-open's task variant."""
     kwargs = dict(kwargs or {})
+    # Checked before any env is built: Gymnasium would refuse a frame skip of 0
+    # with an error about `max_episode_steps` instead.
+    if int(frame_skip) < 1:
+        raise EnvError(f"frame_skip: must be ≥ 1, got {frame_skip}")
     if name in ("door-open", "door-open-v3"):
         return ActorEnv("door-open", DoorOpenEnv(seed, episode_steps, fixed_task), frame_skip)
     if fixed_task is not None:

@@ -50,7 +50,7 @@ def to_onnx(policy: TanhGaussianPolicy) -> onnx.ModelProto:
         nodes.append(helper.make_node("Concat", ["obs", "dt_feature"], ["net_in"], axis=1))
         x = "net_in"
     last = len(policy.kernels) - 1
-    for i, (w, b) in enumerate(zip(policy.kernels, policy.biases)):
+    for i, (w, b) in enumerate(zip(policy.kernels, policy.biases, strict=True)):
         nodes.append(helper.make_node("MatMul", [x, const(f"kernel_{i}", w)], [f"mm_{i}"]))
         nodes.append(helper.make_node("Add", [f"mm_{i}", const(f"bias_{i}", b)], [f"lin_{i}"]))
         x = f"lin_{i}"
@@ -73,7 +73,7 @@ def to_onnx(policy: TanhGaussianPolicy) -> onnx.ModelProto:
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="stride")
     model.ir_version = 8
     meta = {"format": "stride-tanh-gaussian-v1", "version": str(policy.version), "step": str(policy.step)}
-    if policy.dt_conditioned:
+    if policy.dt_values is not None:
         meta["dt_values"] = ",".join(repr(v) for v in policy.dt_values)
     for k, v in meta.items():
         model.metadata_props.add(key=k, value=v)
@@ -109,7 +109,8 @@ def main(argv=None) -> int:
         p.error("give a policy file or --learner")
     onnx.save(to_onnx(policy), args.out)
     print(
-        f"wrote {args.out}: version {policy.version}, obs {policy.obs_dim}, act {policy.act_dim}, dt input {policy.dt_conditioned}",
+        f"wrote {args.out}: version {policy.version}, obs {policy.obs_dim}, act {policy.act_dim}, "
+        f"dt input {policy.dt_conditioned}",
         file=sys.stderr,
     )
     return 0

@@ -69,6 +69,7 @@ class TanhGaussianPolicy:
         self.biases = [tensors[f"policy.layers.{i}.bias"].astype(np.float32) for i in range(layers)]
         self.log_std_multiplier = np.float32(tensors["policy.log_std_multiplier"][0])
         self.log_std_offset = np.float32(tensors["policy.log_std_offset"][0])
+        self.dt_values: list[float] | None
         if "dt_values" in meta:
             self.dt_values = [float(v) for v in meta["dt_values"].split(",")]
             n = len(self.dt_values)
@@ -81,11 +82,12 @@ class TanhGaussianPolicy:
         expected_in = self.obs_dim + (1 if self.dt_values is not None else 0)
         if self.kernels[0].shape[0] != expected_in or self.kernels[-1].shape[1] != 2 * self.act_dim:
             raise PolicyFormatError(
-                f"shapes: first kernel {self.kernels[0].shape}, last {self.kernels[-1].shape} for obs {self.obs_dim} act {self.act_dim}"
+                f"shapes: first kernel {self.kernels[0].shape}, last {self.kernels[-1].shape} "
+                f"for obs {self.obs_dim} act {self.act_dim}"
             )
 
     @classmethod
-    def from_file(cls, path: str) -> "TanhGaussianPolicy":
+    def from_file(cls, path: str) -> TanhGaussianPolicy:
         with open(path, "rb") as f:
             return cls(f.read())
 
@@ -107,7 +109,7 @@ class TanhGaussianPolicy:
             raise ValueError("obs: not finite")
         if self.dt_values is not None:
             x = np.concatenate([x, np.full((x.shape[0], 1), self.dt_feature(dt), dtype=np.float32)], axis=1)
-        for i, (w, b) in enumerate(zip(self.kernels, self.biases)):
+        for i, (w, b) in enumerate(zip(self.kernels, self.biases, strict=True)):
             x = x @ w + b
             if i + 1 < len(self.kernels):
                 x = np.maximum(x, np.float32(0.0))
@@ -184,9 +186,10 @@ class PolicyFollower:
                 if self._stop.is_set():
                     return
                 details = e.details() if hasattr(e, "details") else str(e)
+                code = e.code() if hasattr(e, "code") else e
                 log.info(
                     "WatchPolicy interrupted, reconnecting: %s: %s",
-                    getattr(e, "code", lambda: e)(),
+                    code,
                     self.endpoint.explain(details or ""),
                 )
                 time.sleep(0.2)

@@ -1,0 +1,141 @@
+"""pytest tests of the ``stride_actor`` package itself: env wrappers and δt, episode
+length, behaviour noise, chunking, and the extension module's error messages.
+
+The multi-process guarantees (kill -9 of the replay, TLS, tokens) are tested from
+Rust with real replays (``tests/tests/python_actor.rs``); these run in-process.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+
+import numpy as np
+import pytest
+
+from stride_actor import _native
+from stride_actor.actor import ActorSettings, Chunk, episode_seed, episode_steps, run_actor
+from stride_actor.behaviour import make_behaviour
+from stride_actor.envs import EnvError, make_env
+
+
+class Collector:
+    """A publisher that keeps the chunks (the loop's sink in these tests)."""
+
+    def __init__(self) -> None:
+        self.chunks: list[Chunk] = []
+
+    def publish(self, chunk: Chunk) -> None:
+        self.chunks.append(chunk)
+
+
+def test_episode_steps_follow_the_rust_rule() -> None:
+    assert episode_steps(5.0, 0.0125) == 400
+    assert episode_steps(5.0, 0.005) == 1000
+    # 0.3 / 0.1 is 2.9999999999999996 in floating point: the nearest whole number.
+    assert episode_steps(0.3, 0.1) == 3
+    # Not a whole number of steps: rounded up, so an episode lasts at least its length.
+    assert episode_steps(1.0, 0.3) == 4
+    with pytest.raises(ValueError, match="episode_seconds"):
+        episode_steps(0.0, 0.01)
+    with pytest.raises(ValueError, match="episode_seconds"):
+        episode_steps(1.0, float("nan"))
+
+
+def test_episode_seeds_are_fixed_per_episode_and_differ_between_episodes() -> None:
+    assert episode_seed(7, 3) == episode_seed(7, 3)
+    assert len({episode_seed(7, e) for e in range(100)}) == 100
+    assert episode_seed(7, 0) != episode_seed(8, 0)
+
+
+def test_dt_is_read_from_the_simulator_times_the_frame_skip() -> None:
+    # A MuJoCo env: the model's timestep times the frame skip (Hopper: 0.002 s).
+    for frame_skip in (1, 4, 8):
+        env = make_env("Hopper-v5", frame_skip, 0, 10)
+        assert env.dt == pytest.approx(0.002 * frame_skip, rel=1e-12)
+    # Without a MuJoCo model: the env's own `dt` (Pendulum: 0.05 s), actions repeated.
+    pendulum = make_env("Pendulum-v1", 2, 0, 10)
+    assert pendulum.dt == pytest.approx(0.1) and pendulum.repeat == 2
+    with pytest.raises(EnvError, match="frame_skip"):
+        make_env("Pendulum-v1", 0, 0, 10)
+    with pytest.raises(EnvError, match="fixed_task"):
+        make_env("Pendulum-v1", 1, 0, 10, fixed_task=3)
+
+
+def test_an_episode_is_cut_into_chunks_and_ends_truncated_at_its_length() -> None:
+    env = make_env("Pendulum-v1", 1, 0, 150)
+    behaviour = make_behaviour("random", env, np.random.default_rng(0))
+    settings = ActorSettings(
+        actor_id=1, env="Pendulum-v1", frame_skip=1, seed=3, episodes=2, episode_seconds=0.0, episode_steps=150
+    )
+    sink = Collector()
+    results = run_actor(settings, env, behaviour, sink)
+    assert [r.steps for r in results] == [150, 150] and all(r.complete for r in results)
+    # 150 steps in chunks of 64: 64 + 64 + 22 per episode, numbered in order.
+    assert [len(c.reward) for c in sink.chunks] == [64, 64, 22] * 2
+    assert [c.sequence for c in sink.chunks] == list(range(6))
+    assert [(c.episode_id, c.first_step) for c in sink.chunks[:3]] == [(0, 0), (0, 64), (0, 128)]
+    ends = [c for c in sink.chunks if c.truncated or c.terminal]
+    assert len(ends) == 2 and all(c.truncated and c.final_obs is not None for c in ends)
+    assert all(c.final_obs is None for c in sink.chunks if c not in ends)
+    assert all(c.obs.dtype == np.float32 and c.obs.shape == (len(c.reward), 3) for c in sink.chunks)
+    assert all(c.dt == pytest.approx(0.05) for c in sink.chunks)
+
+
+def test_random_and_noisy_scripted_actions_stay_in_bounds_and_the_noise_is_there() -> None:
+    env = make_env("door-open", 5, 0, 50, fixed_task=0)
+    rng = np.random.default_rng(1)
+    random = make_behaviour("random", env, rng)
+    obs = env.reset(seed=0)
+    actions = np.stack([random.act(obs) for _ in range(500)])
+    assert (actions >= env.act_low).all() and (actions <= env.act_high).all()
+    assert actions.std(axis=0).min() > 0.4, "uniform on [-1, 1] has std 0.58"
+    clean = make_behaviour("scripted", env, np.random.default_rng(2), 0.0)
+    noisy = make_behaviour("scripted", env, np.random.default_rng(2), 0.3)
+    clean.begin_episode()
+    noisy.begin_episode()
+    difference = np.stack([noisy.act(obs) - clean.act(obs) for _ in range(300)])
+    # Clipping to [-1, 1] only shrinks the noise.
+    assert 0.1 < difference.std() <= 0.3 + 0.02
+    assert (np.abs(difference) <= 2.0).all()
+    with pytest.raises(ValueError, match="policy"):
+        make_behaviour("scripted", make_env("Pendulum-v1", 1, 0, 10), rng)
+
+
+def test_the_extension_names_the_setting_it_refuses(tmp_path) -> None:
+    with pytest.raises(_native.InvalidConfig, match="tls_ca"):
+        _native.Publisher.insert(1, "https://127.0.0.1:9")
+    with pytest.raises(_native.InvalidConfig, match="token_file"):
+        _native.Publisher.insert(1, "http://127.0.0.1:9", token_file=str(tmp_path / "missing"))
+    with pytest.raises(ValueError, match="confirm_timeout"):
+        _native.Publisher.insert(1, "http://127.0.0.1:9", confirm_timeout=-1.0)
+    assert isinstance(_native.PROCESS_INCARNATION, int) and _native.PROCESS_INCARNATION != 0
+    assert _native.CHUNK_SCHEMA_VERSION == 2
+
+
+def test_a_chunk_of_the_wrong_type_is_refused_naming_the_field_and_no_replay_is_named() -> None:
+    # A unique iceoryx2 prefix: nothing else uses these services, and closing
+    # the publisher removes them from /dev/shm.
+    prefix = f"stride-pytest/{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    publisher = _native.Publisher.shm(5, prefix, 1024, confirm_timeout=0.2)
+    try:
+        with pytest.raises(_native.NoReplay, match="no replay subscribed"):
+            publisher.wait_for_replay(0.2)
+        chunk = Chunk(
+            sequence=0,
+            episode_id=0,
+            first_step=0,
+            env_id="pytest",
+            dt=0.05,
+            obs=np.zeros((2, 3), dtype=np.float64),  # float64: not what the layout holds
+            act=np.zeros((2, 1), dtype=np.float32),
+            reward=np.zeros(2, dtype=np.float32),
+            episode_start=True,
+        )
+        with pytest.raises(ValueError, match="obs: expected a float32 array"):
+            publisher.publish(chunk)
+        assert publisher.chunks == 0
+        # Nothing was published, so nothing waits for a confirmation.
+        assert publisher.confirm(0.1)
+    finally:
+        publisher.close()

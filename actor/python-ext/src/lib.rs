@@ -20,6 +20,8 @@
 //!   `confirm`, `abort`, `chunks`, `unconfirmed`.
 //! - Exceptions: `ActorError` and its kinds `InvalidConfig`, `NoReplay`,
 //!   `Interrupted`, `Unconfirmed`, `Refused`.
+//! - `load_config`, `default_config`, `DEFAULT_EPISODE_SECONDS` — the actor
+//!   config, parsed, defaulted and validated by Rust (one set of defaults).
 //! - `PROCESS_INCARNATION`, `CHUNK_SCHEMA_VERSION` — what this process's chunks carry.
 
 use std::path::PathBuf;
@@ -352,6 +354,29 @@ impl Drop for Publisher {
     }
 }
 
+/// The actor config in the TOML file `path` (the fields of the Rust
+/// `ActorConfig`, one file for `stride actor` and `python -m stride_actor`),
+/// parsed and validated by Rust with every default filled in, as JSON: Python
+/// reads the settings, Rust owns their names, defaults and checks. Raises
+/// `InvalidConfig` naming every bad field.
+#[pyfunction]
+fn load_config(path: PathBuf) -> PyResult<String> {
+    let text =
+        std::fs::read_to_string(&path).map_err(|e| InvalidConfig::new_err(format!("{}: {e}", path.display())))?;
+    let config: stride_actor::ActorConfig =
+        toml::from_str(&text).map_err(|e| InvalidConfig::new_err(format!("{}: {e}", path.display())))?;
+    config.validate().map_err(|e| to_py(&e))?;
+    serde_json::to_string(&config).map_err(|e| ActorError::new_err(format!("config as JSON: {e}")))
+}
+
+/// Every default of an actor config (`actor_id` and `seed`, which have none,
+/// are 0), as JSON: the command line's defaults are these.
+#[pyfunction]
+fn default_config() -> PyResult<String> {
+    serde_json::to_string(&stride_actor::ActorConfig::new(0, 0))
+        .map_err(|e| ActorError::new_err(format!("config as JSON: {e}")))
+}
+
 /// Rust's log lines (the channel's warnings: re-sends, refusals) on stderr,
 /// beside Python's; `RUST_LOG` filters them (default `info`).
 fn init_logging() {
@@ -371,6 +396,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     init_logging();
     let py = m.py();
     m.add_class::<Publisher>()?;
+    m.add_function(wrap_pyfunction!(load_config, m)?)?;
+    m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    m.add("DEFAULT_EPISODE_SECONDS", stride_actor::config::DEFAULT_EPISODE_SECONDS)?;
     m.add("ActorError", py.get_type::<ActorError>())?;
     m.add("InvalidConfig", py.get_type::<InvalidConfig>())?;
     m.add("NoReplay", py.get_type::<NoReplay>())?;

@@ -22,7 +22,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 
 import numpy as np
 
@@ -35,6 +34,10 @@ log = logging.getLogger("stride_actor")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    from . import _native
+
+    # The Rust ActorConfig's defaults (one set for the flags and for --config).
+    defaults = json.loads(_native.default_config())
     p = argparse.ArgumentParser(prog="python -m stride_actor", description=__doc__)
     p.add_argument("--config", help="a stride actor config (TOML) with a [python] section; replaces the flags below")
     p.add_argument("--describe", action="store_true", help="print {env_id, dt, obs_dim, act_dim} as JSON and exit")
@@ -47,7 +50,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     p.add_argument("--seed", type=int)
     p.add_argument("--episodes", type=int, help="complete episodes to play (absent: until stopped)")
-    p.add_argument("--episode-seconds", type=float, default=10.0, help="episode length in simulated seconds")
+    p.add_argument(
+        "--episode-seconds",
+        type=float,
+        default=_native.DEFAULT_EPISODE_SECONDS,
+        help="episode length in simulated seconds",
+    )
     p.add_argument(
         "--episode-steps",
         type=int,
@@ -66,7 +74,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--episodes-per-version", type=int, help="learned policy: episodes per version, then wait for the next"
     )
     p.add_argument("--learner", help="learner address for --policy learned (http://host:port, https://host:port)")
-    p.add_argument("--chunk-steps", type=int, default=64)
+    p.add_argument("--chunk-steps", type=int, default=defaults["chunk_steps"], help="steps per chunk")
     p.add_argument("--realtime", action="store_true", help="one step per δt of wall-clock time")
     p.add_argument("--service-prefix", help="iceoryx2 service prefix of a replay on this host")
     p.add_argument(
@@ -79,47 +87,54 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="CA certificate (PEM) that https:// --replay and --learner addresses are verified against",
     )
     p.add_argument("--episodes-out", help="append one JSON line per episode here")
-    p.add_argument("--confirm-timeout", type=float, default=60.0, help="seconds to wait for the replay's receipts")
+    p.add_argument(
+        "--confirm-timeout",
+        type=float,
+        default=defaults["wait_for_replay_seconds"],
+        help="seconds to wait for the replay (config: wait_for_replay_seconds): to subscribe, "
+        "to confirm a full backlog, to confirm the last chunks",
+    )
     p.add_argument("--log-format", choices=["text", "json"], default="text")
     return p.parse_args(argv)
 
 
 def apply_config(args: argparse.Namespace) -> None:
-    """Fills `args` from a stride ActorConfig TOML (field names of actor/src/config.rs)."""
-    with open(args.config, "rb") as f:
-        c = tomllib.load(f)
+    """Fills `args` from a stride ActorConfig TOML, parsed, defaulted and validated by
+    Rust (``_native.load_config``: the fields of actor/src/config.rs, one set of
+    defaults for ``stride actor`` and ``python -m stride_actor``)."""
+    from . import _native
+
+    c = json.loads(_native.load_config(args.config))
     py = c.get("python")
     if not py:
         raise EnvError("python: the config has no [python] section (a Rust actor config: run `stride actor`)")
     args.actor_id = c["actor_id"]
     args.seed = c["seed"]
     args.env = py["gym_id"]
-    args.frame_skip = py.get("frame_skip", 1)
-    args.env_kwargs = py.get("env_kwargs") or "{}"
-    args.noise_std = py.get("noise_std", 0.0)
-    args.epsilon = py.get("epsilon", 0.0)
-    args.fixed_task = py.get("fixed_task")
-    env = c.get("env", {})
-    if env.get("episode_steps") is not None and env.get("episode_seconds") is not None:
-        raise EnvError("env: give `episode_seconds` or `episode_steps`, not both")
-    args.episode_steps = env.get("episode_steps")
-    args.episode_seconds = env.get("episode_seconds") or 10.0
-    args.episodes = c.get("episodes")
-    args.total_steps = c.get("total_steps")
-    policy = c.get("policy", {})
-    args.policy = policy.get("kind", "scripted")
-    args.learner = policy.get("learner")
-    args.deterministic = policy.get("deterministic", False)
-    args.episodes_per_version = policy.get("episodes_per_version")
-    args.chunk_steps = c.get("chunk_steps", 64)
-    args.realtime = c.get("realtime", False)
-    args.replay = c.get("replay")
-    args.service_prefix = None if args.replay else c.get("service_prefix", "stride/default")
-    args.no_publish = not c.get("publish", True)
-    args.token_file = c.get("token_file")
-    args.tls_ca = c.get("tls_ca")
-    args.episodes_out = c.get("metrics_path")
-    args.confirm_timeout = float(c.get("wait_for_replay_seconds", 30.0))
+    args.frame_skip = py["frame_skip"]
+    args.env_kwargs = py["env_kwargs"] or "{}"
+    args.noise_std = py["noise_std"]
+    args.epsilon = py["epsilon"]
+    args.fixed_task = py["fixed_task"]
+    env = c["env"]
+    args.episode_steps = env["episode_steps"]
+    args.episode_seconds = env["episode_seconds"] or _native.DEFAULT_EPISODE_SECONDS
+    args.episodes = c["episodes"]
+    args.total_steps = c["total_steps"]
+    policy = c["policy"]
+    args.policy = policy["kind"]
+    args.learner = policy["learner"]
+    args.deterministic = policy["deterministic"]
+    args.episodes_per_version = policy["episodes_per_version"]
+    args.chunk_steps = c["chunk_steps"]
+    args.realtime = c["realtime"]
+    args.replay = c["replay"]
+    args.service_prefix = None if args.replay else c["service_prefix"]
+    args.no_publish = not c["publish"]
+    args.token_file = c["token_file"]
+    args.tls_ca = c["tls_ca"]
+    args.episodes_out = c["metrics_path"]
+    args.confirm_timeout = float(c["wait_for_replay_seconds"])
 
 
 class NullPublisher:

@@ -139,3 +139,26 @@ def test_a_chunk_of_the_wrong_type_is_refused_naming_the_field_and_no_replay_is_
         assert publisher.confirm(0.1)
     finally:
         publisher.close()
+
+
+def test_the_config_is_parsed_defaulted_and_checked_by_rust(tmp_path) -> None:
+    import json
+
+    good = tmp_path / "actor.toml"
+    good.write_text('actor_id = 4\nseed = 9\n[python]\ngym_id = "Pendulum-v1"\n')
+    config = json.loads(_native.load_config(str(good)))
+    defaults = json.loads(_native.default_config())
+    # Every default filled in, the same as the Rust actor's.
+    assert config["chunk_steps"] == defaults["chunk_steps"] == 64
+    assert config["wait_for_replay_seconds"] == defaults["wait_for_replay_seconds"]
+    assert config["python"]["frame_skip"] == 1 and config["python"]["fixed_task"] is None
+    assert config["policy"]["kind"] == "scripted" and config["publish"] is True
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("actor_id = 4\nseed = 9\nchunk_step = 8\n")
+    with pytest.raises(_native.InvalidConfig, match="unknown field `chunk_step`"):
+        _native.load_config(str(unknown))
+    bad = tmp_path / "bad.toml"
+    bad.write_text('actor_id = 4\nseed = 9\nchunk_steps = 0\n[python]\ngym_id = "x"\nframe_skip = 0\n')
+    # Every problem, each naming its field.
+    with pytest.raises(_native.InvalidConfig, match=r"python\.frame_skip.*chunk_steps"):
+        _native.load_config(str(bad))

@@ -247,8 +247,12 @@ async fn bad_chunks_from_python_are_refused_with_their_reason_and_not_stored() {
     .unwrap();
 }
 
+/// A Python actor's learned actions (the Rust forward pass through
+/// `stride_actor._native.LearnedPolicy`: obs, δt and the file crossing the
+/// binding) and the ONNX export (a graph Python builds from the weights) both
+/// equal the learner's `Act` on the same observations.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn numpy_forward_pass_and_onnx_export_equal_act() {
+async fn the_python_binding_and_the_onnx_export_equal_act() {
     use rand::SeedableRng;
     use std::sync::Arc;
     use stride_learner::policy_service::{PolicyGrpc, PolicyHub};
@@ -713,7 +717,7 @@ fn sigterm_stops_a_python_actor_waiting_for_its_first_policy() -> anyhow::Result
     let mut actor = ChildGuard::spawn_program("python actor", &python(), &args, &dir.path().join("actor.log"))?;
     // Until it has logged its wait, SIGTERM would only test interpreter start-up.
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while !actor.log().contains("WatchPolicy interrupted") {
+    while !actor.log().contains("waiting for the learner's first policy version") {
         ensure!(std::time::Instant::now() < deadline, "never waited for the learner:\n{}", actor.log());
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -1,8 +1,9 @@
 //! `stride_actor._native`: Python actors publish through the Rust actor client.
 //!
 //! A Python actor (`actor/python/stride_actor`) keeps what is Python's — the
-//! Gymnasium env, the behaviour policy, the episode loop — and hands each
-//! chunk to a [`Publisher`] of this module. The publisher owns a
+//! Gymnasium env, the behaviour noise, the episode loop — and hands each
+//! chunk to a [`Publisher`] of this module; a learned behaviour acts through
+//! a [`LearnedPolicy`]. The publisher owns a
 //! [`stride_actor::ReplayChannel`] (iceoryx2 or gRPC `Insert`, TLS, token): the
 //! sender core and transports of `docs/PROTOCOL.md`, the same code the Rust
 //! actors run, so the protocol exists once.
@@ -18,6 +19,8 @@
 //! # Layout
 //! - [`Publisher`] — `shm(…)`, `insert(…)`, `wait_for_replay`, `publish`,
 //!   `confirm`, `abort`, `chunks`, `unconfirmed`.
+//! - [`LearnedPolicy`] — `watch(…)` (the learner's versions) or `file(…)`,
+//!   `wait_first`, `begin_episode`, `act`: the Rust forward pass.
 //! - Exceptions: `ActorError` and its kinds `InvalidConfig`, `NoReplay`,
 //!   `Interrupted`, `Unconfirmed`, `Refused`.
 //! - `load_config`, `default_config`, `DEFAULT_EPISODE_SECONDS` — the actor
@@ -140,10 +143,12 @@ fn serve(
                 let _ = reply.send(waited);
             }
             Command::Confirm { timeout, reply } => {
-                // A confirmation is awaited even after a stop (with the short
-                // timeout the caller gives then): S12.
-                let _ =
-                    reply.send(channel.flush_notify().and_then(|()| channel.confirm(timeout, &AtomicBool::new(false))));
+                // S12, as the Rust actor: after a stop the confirmation is still
+                // awaited (for the short timeout the caller gives then); a stop
+                // during the wait ends it.
+                let never = AtomicBool::new(false);
+                let stop = if abort.load(Ordering::Relaxed) { &never } else { &*abort };
+                let _ = reply.send(channel.flush_notify().and_then(|()| channel.confirm(timeout, stop)));
             }
             Command::Counts { reply } => {
                 let _ = reply.send((channel.chunks(), channel.unconfirmed()));
@@ -184,9 +189,23 @@ impl Publisher {
         Ok(Self { actor_id, commands: Some(commands), abort, failure, thread: Some(thread) })
     }
 
-    fn send(&self, py: Python<'_>, command: Command) -> PyResult<()> {
+    /// Queues `command`, waiting while the channel thread is busy (a publish
+    /// the replay holds back); Python's signal handlers run meanwhile.
+    fn send(&self, py: Python<'_>, mut command: Command) -> PyResult<()> {
         let commands = self.commands.as_ref().ok_or_else(|| ActorError::new_err("the publisher is closed"))?;
-        py.detach(|| commands.send(command)).map_err(|_| ActorError::new_err("the channel thread has stopped"))
+        loop {
+            match commands.try_send(command) {
+                Ok(()) => return Ok(()),
+                Err(mpsc::TrySendError::Full(back)) => {
+                    command = back;
+                    py.detach(|| std::thread::sleep(QUEUE_POLL));
+                    py.check_signals()?;
+                }
+                Err(mpsc::TrySendError::Disconnected(_)) => {
+                    return Err(ActorError::new_err("the channel thread has stopped"));
+                }
+            }
+        }
     }
 
     /// Raises the error a queued publish met, if any.
@@ -200,7 +219,32 @@ impl Publisher {
     fn ask<T: Send>(&self, py: Python<'_>, make: impl FnOnce(mpsc::Sender<T>) -> Command) -> PyResult<T> {
         let (reply, answer) = mpsc::channel();
         self.send(py, make(reply))?;
-        py.detach(move || answer.recv()).map_err(|_| ActorError::new_err("the channel thread has stopped"))
+        receive(py, answer)
+    }
+}
+
+/// How often a Python call blocked in Rust lets Python's signal handlers run
+/// (a SIGTERM sets the actor's stop, which aborts the wait): Python runs
+/// handlers only between bytecodes of the main thread, never while it waits
+/// in Rust.
+const SIGNAL_POLL: Duration = Duration::from_millis(50);
+/// Pause between two tries to queue a command for a busy channel thread.
+const QUEUE_POLL: Duration = Duration::from_millis(1);
+
+/// The answer on `answer`, with the GIL released, running Python's signal
+/// handlers every [`SIGNAL_POLL`].
+fn receive<T: Send>(py: Python<'_>, answer: mpsc::Receiver<T>) -> PyResult<T> {
+    let mut answer = answer;
+    loop {
+        let (got, back) = py.detach(move || (answer.recv_timeout(SIGNAL_POLL), answer));
+        answer = back;
+        match got {
+            Ok(value) => return Ok(value),
+            Err(mpsc::RecvTimeoutError::Timeout) => py.check_signals()?,
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(ActorError::new_err("the channel thread has stopped"));
+            }
+        }
     }
 }
 
@@ -354,6 +398,141 @@ impl Drop for Publisher {
     }
 }
 
+/// Where a [`LearnedPolicy`] gets its versions.
+enum Versions {
+    /// The learner's `WatchPolicy` stream (reconnecting, health-checked).
+    Watch(stride_actor::policy::PolicyWatch),
+    /// One safetensors file, for the whole run.
+    Fixed(Arc<stride_policy::weights::PolicyWeights>),
+}
+
+/// A learned policy in Rust: the learner's newest version (or a file's),
+/// acting with the same forward pass as the learner's `Act` and the Rust
+/// actors (`stride_policy::weights::PolicyWeights::act`).
+///
+/// `begin_episode` takes the newest version for the episode (one version per
+/// episode line); `act` maps one observation to an action.
+#[pyclass(module = "stride_actor._native")]
+struct LearnedPolicy {
+    versions: Option<Versions>,
+    current: Option<Arc<stride_policy::weights::PolicyWeights>>,
+    interrupt: Arc<AtomicBool>,
+}
+
+impl LearnedPolicy {
+    fn latest(&self) -> Option<Arc<stride_policy::weights::PolicyWeights>> {
+        match self.versions.as_ref()? {
+            Versions::Watch(watch) => watch.latest(),
+            Versions::Fixed(weights) => Some(Arc::clone(weights)),
+        }
+    }
+}
+
+#[pymethods]
+impl LearnedPolicy {
+    /// Follows the learner at `learner` (`http://host:port`, or `https://`
+    /// verified against `tls_ca`), sending the bearer token of `token_file`.
+    #[staticmethod]
+    #[pyo3(signature = (learner, token_file = None, tls_ca = None))]
+    fn watch(learner: String, token_file: Option<PathBuf>, tls_ca: Option<PathBuf>) -> PyResult<Self> {
+        let token = stride_proto::auth::BearerToken::from_optional_file(token_file.as_deref())
+            .map_err(|e| InvalidConfig::new_err(format!("token_file: {e}")))?;
+        let watch = stride_actor::policy::PolicyWatch::start(&learner, true, token, tls_ca).map_err(|e| to_py(&e))?;
+        Ok(Self { versions: Some(Versions::Watch(watch)), current: None, interrupt: Arc::default() })
+    }
+
+    /// The policy in the safetensors file `path` (`policy.weights`).
+    #[staticmethod]
+    fn file(path: PathBuf) -> PyResult<Self> {
+        let bytes = std::fs::read(&path)
+            .map_err(|e| InvalidConfig::new_err(format!("policy.weights: {}: {e}", path.display())))?;
+        let weights = stride_policy::weights::PolicyWeights::from_safetensors(&bytes)
+            .map_err(|e| InvalidConfig::new_err(format!("policy.weights: {}: {e}", path.display())))?;
+        Ok(Self { versions: Some(Versions::Fixed(Arc::new(weights))), current: None, interrupt: Arc::default() })
+    }
+
+    /// Waits for a first version: True once there is one, False if
+    /// interrupted first; raises `ActorError` once the learner has not
+    /// answered (stream or health check) for `give_up_after` seconds.
+    fn wait_first(&self, py: Python<'_>, give_up_after: f64) -> PyResult<bool> {
+        let give_up_after = seconds(give_up_after, "give_up_after")?;
+        match self.versions.as_ref() {
+            Some(Versions::Watch(watch)) => {
+                let start = std::time::Instant::now();
+                loop {
+                    let deadline = std::time::Instant::now() + SIGNAL_POLL;
+                    let interrupt = &self.interrupt;
+                    let waited = py
+                        .detach(|| watch.wait_for_first_until(give_up_after, interrupt, start, Some(deadline)))
+                        .map_err(|e| to_py(&e))?;
+                    match waited {
+                        Some(arrived) => return Ok(arrived),
+                        None => py.check_signals()?,
+                    }
+                }
+            }
+            Some(Versions::Fixed(_)) => Ok(true),
+            None => Err(ActorError::new_err("the policy is closed")),
+        }
+    }
+
+    /// Ends a `wait_first` (from any thread): it returns False.
+    fn interrupt(&self) {
+        self.interrupt.store(true, Ordering::Relaxed);
+    }
+
+    /// The newest version received (None before the first).
+    #[getter]
+    fn latest_version(&self) -> Option<u64> {
+        self.latest().map(|w| w.version)
+    }
+
+    /// Takes the newest version for the next episode; False if there is none yet.
+    fn begin_episode(&mut self) -> bool {
+        self.current = self.latest();
+        self.current.is_some()
+    }
+
+    /// The episode's version (None before `begin_episode` found one).
+    #[getter]
+    fn version(&self) -> Option<u64> {
+        self.current.as_ref().map(|w| w.version)
+    }
+
+    /// The learner's update step of the episode's version.
+    #[getter]
+    fn step(&self) -> Option<u64> {
+        self.current.as_ref().map(|w| w.step)
+    }
+
+    /// The action for one float32 observation at control period `dt`:
+    /// tanh(mean) when `deterministic`, else with the standard normal draws
+    /// `eps` (float32, one per action dimension).
+    #[pyo3(signature = (obs, dt, deterministic, eps = None))]
+    fn act(
+        &self,
+        obs: &Bound<'_, PyAny>,
+        dt: f64,
+        deterministic: bool,
+        eps: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Vec<f32>> {
+        let weights =
+            self.current.as_ref().ok_or_else(|| ActorError::new_err("act before begin_episode found a version"))?;
+        let (obs, _) = floats(obs, "obs")?;
+        let eps = match eps {
+            Some(eps) => floats(eps, "eps")?.0,
+            None if deterministic => Vec::new(),
+            None => return Err(PyValueError::new_err("eps: a stochastic action needs its normal draws")),
+        };
+        weights.act(&obs, dt, deterministic, &eps).map_err(|e| PyValueError::new_err(format!("learned policy: {e}")))
+    }
+
+    /// Stops following the learner.
+    fn close(&mut self) {
+        self.versions = None;
+    }
+}
+
 /// The actor config in the TOML file `path` (the fields of the Rust
 /// `ActorConfig`, one file for `stride actor` and `python -m stride_actor`),
 /// parsed and validated by Rust with every default filled in, as JSON: Python
@@ -396,6 +575,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     init_logging();
     let py = m.py();
     m.add_class::<Publisher>()?;
+    m.add_class::<LearnedPolicy>()?;
     m.add_function(wrap_pyfunction!(load_config, m)?)?;
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
     m.add("DEFAULT_EPISODE_SECONDS", stride_actor::config::DEFAULT_EPISODE_SECONDS)?;

@@ -201,7 +201,6 @@ def main(argv=None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     watch_parent(stop)
-    token = open(args.token_file).read().strip() if args.token_file else None
     settings = ActorSettings(
         actor_id=args.actor_id,
         env=args.env,
@@ -220,17 +219,23 @@ def main(argv=None) -> int:
         episodes_per_version=args.episodes_per_version,
         realtime=args.realtime,
     )
-    follower = None
+    learned = None
     if settings.policy == "learned":
-        from .policy import PolicyFollower
+        from . import _native
 
         if learner is None:
             log.error("policy.learner: a learned policy needs the learner's address")
             return 2
-        follower = PolicyFollower(learner, token, interrupt=stop)
+        learned = _native.LearnedPolicy.watch(args.learner, token_file=args.token_file, tls_ca=args.tls_ca)
+
+        def interrupt_on_stop(policy: _native.LearnedPolicy = learned) -> None:
+            stop.wait()
+            policy.interrupt()
+
+        threading.Thread(target=interrupt_on_stop, daemon=True).start()
     rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 1]))
     behaviour = make_behaviour(
-        settings.policy, env, rng, settings.noise_std, settings.epsilon, follower, settings.deterministic
+        settings.policy, env, rng, settings.noise_std, settings.epsilon, learned, settings.deterministic
     )
     log.info(
         "actor starting actor_id=%d env=%s frame_skip=%d dt=%s steps_per_episode=%d",
@@ -298,8 +303,8 @@ def main(argv=None) -> int:
             finally:
                 publisher.close()
     finally:
-        if follower is not None:
-            follower.close()
+        if learned is not None:
+            learned.close()
         if episodes_out is not None:
             episodes_out.close()
     complete = [r for r in results if r.complete]

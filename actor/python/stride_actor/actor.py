@@ -130,8 +130,8 @@ def _wait_for_new_version(behaviour, played: dict, per_version: int, stop: threa
     """Evaluators: waits until the learner's latest version has fewer than
     `per_version` episodes played; False if stopped first."""
     while not stop.is_set():
-        policy = behaviour.follower.policy
-        if policy is not None and played.get(policy.version, 0) < per_version:
+        latest = behaviour.policy.latest_version
+        if latest is not None and played.get(latest, 0) < per_version:
             return True
         time.sleep(0.05)
     return False

@@ -24,7 +24,7 @@ import numpy as np
 from .envs import ActorEnv
 
 if TYPE_CHECKING:
-    from .policy import TanhGaussianPolicy
+    from ._native import LearnedPolicy
 
 
 class Behaviour:
@@ -69,32 +69,27 @@ class NoisyScripted(Behaviour):
 
 
 class LearnedBehaviour(Behaviour):
-    """The latest policy a :class:`~stride_actor.policy.PolicyFollower` holds."""
+    """A learned policy (``stride_actor._native.LearnedPolicy``: the learner's newest
+    version, or a file), acting through the Rust forward pass; one version per
+    episode, so an episode line names one version."""
 
-    def __init__(self, env: ActorEnv, follower, rng: np.random.Generator, deterministic: bool):
-        self.env, self.follower, self.rng, self.deterministic = env, follower, rng, deterministic
-        self._policy: TanhGaussianPolicy | None = None
+    def __init__(self, env: ActorEnv, policy: LearnedPolicy, rng: np.random.Generator, deterministic: bool):
+        self.env, self.policy, self.rng, self.deterministic = env, policy, rng, deterministic
 
     def begin_episode(self):
         """False when the actor was stopped before the first version arrived."""
-        # One version plays a whole episode, so an episode line names one version.
-        self._policy = self.follower.policy or self.follower.wait_first(60.0)
-        if self._policy is None:
-            if self.follower.interrupt.is_set():
-                return False
-            raise RuntimeError("learner: no policy version received within 60 s")
-        self.version, self.step = self._policy.version, self._policy.step
+        if self.policy.latest_version is None and not self.policy.wait_first(60.0):
+            return False
+        self.policy.begin_episode()
+        self.version, self.step = self.policy.version, self.policy.step
         return True
 
     def act(self, obs):
-        p = self._policy
-        if p is None:
-            raise RuntimeError("act before begin_episode")
-        eps = None if self.deterministic else self.rng.standard_normal(p.act_dim).astype(np.float32)
-        return p.act(obs[None, :], self.env.dt, self.deterministic, eps)[0]
+        eps = None if self.deterministic else self.rng.standard_normal(self.env.act_dim).astype(np.float32)
+        return np.asarray(self.policy.act(obs, self.env.dt, self.deterministic, eps), dtype=np.float32)
 
 
-def make_behaviour(kind: str, env: ActorEnv, rng, noise_std=0.0, epsilon=0.0, follower=None, deterministic=False):
+def make_behaviour(kind: str, env: ActorEnv, rng, noise_std=0.0, epsilon=0.0, policy=None, deterministic=False):
     if kind == "random":
         return RandomBehaviour(env, rng)
     if kind == "scripted":
@@ -108,7 +103,7 @@ def make_behaviour(kind: str, env: ActorEnv, rng, noise_std=0.0, epsilon=0.0, fo
             return NoisyScripted(env, SlideCabinetScript(env), rng, noise_std, epsilon)
         raise ValueError(f"policy: no scripted behaviour for {env.env_id!r} (use random or learned)")
     if kind == "learned":
-        if follower is None:
+        if policy is None:
             raise ValueError("learner: a learned behaviour needs --learner")
-        return LearnedBehaviour(env, follower, rng, deterministic)
+        return LearnedBehaviour(env, policy, rng, deterministic)
     raise ValueError(f"policy: unknown kind {kind!r} (scripted, random, learned)")

@@ -1,11 +1,17 @@
-"""Deterministic actions of a safetensors policy in numpy (stride_actor.policy) for
-the observations in a JSON file: {"obs": [[...]], "dt": δt}. Prints {"action": [[...]]}."""
+"""Deterministic actions of a safetensors policy through the actors' Rust forward pass
+(``stride_actor._native.LearnedPolicy``, the Python binding) for the observations in
+a JSON file: {"obs": [[...]], "dt": δt}. Prints {"action": [[...]]}."""
 
 import json
 import sys
 
-from stride_actor.policy import TanhGaussianPolicy
+import numpy as np
 
-spec = json.load(open(sys.argv[2]))
-policy = TanhGaussianPolicy.from_file(sys.argv[1])
-print(json.dumps({"action": policy.act(spec["obs"], spec["dt"], True).tolist()}))
+from stride_actor._native import LearnedPolicy
+
+with open(sys.argv[2]) as f:
+    spec = json.load(f)
+policy = LearnedPolicy.file(sys.argv[1])
+assert policy.begin_episode() and policy.latest_version is not None
+rows = [policy.act(np.asarray(obs, dtype=np.float32), spec["dt"], True) for obs in spec["obs"]]
+print(json.dumps({"action": rows}))

@@ -162,3 +162,12 @@ def test_the_config_is_parsed_defaulted_and_checked_by_rust(tmp_path) -> None:
     # Every problem, each naming its field.
     with pytest.raises(_native.InvalidConfig, match=r"python\.frame_skip.*chunk_steps"):
         _native.load_config(str(bad))
+
+
+def test_a_policy_file_that_is_missing_or_not_a_policy_is_refused_naming_the_setting(tmp_path) -> None:
+    with pytest.raises(_native.InvalidConfig, match=r"policy\.weights"):
+        _native.LearnedPolicy.file(str(tmp_path / "missing.safetensors"))
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a safetensors file")
+    with pytest.raises(_native.InvalidConfig, match=r"policy\.weights"):
+        _native.LearnedPolicy.file(str(junk))

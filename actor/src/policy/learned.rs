@@ -129,11 +129,33 @@ impl PolicyWatch {
     /// `shutdown`. Waits as long as the learner answers; an error once it has
     /// not answered for `give_up_after`.
     pub fn wait_for_first(&self, give_up_after: Duration, shutdown: &AtomicBool) -> Result<bool> {
-        let start = Instant::now();
+        let waited = self.wait_for_first_until(give_up_after, shutdown, Instant::now(), None)?;
+        Ok(waited.unwrap_or(false))
+    }
+
+    /// [`Self::wait_for_first`] in slices: `Ok(None)` once `deadline` passes
+    /// with no version yet (the caller may look at signals and call again,
+    /// passing the same `start`, which only times the log lines; the give-up is
+    /// the learner's silence, not the wait).
+    pub fn wait_for_first_until(
+        &self,
+        give_up_after: Duration,
+        shutdown: &AtomicBool,
+        start: Instant,
+        deadline: Option<Instant>,
+    ) -> Result<Option<bool>> {
         let mut next_log = start + WAITING_FIRST_LOG;
+        if start.elapsed() > WAITING_FIRST_LOG {
+            // A later slice: the next line at the next multiple of the period.
+            let periods = (start.elapsed() - WAITING_FIRST_LOG).as_secs() / WAITING_LOG_EVERY.as_secs().max(1) + 1;
+            next_log = start + WAITING_FIRST_LOG + WAITING_LOG_EVERY * u32::try_from(periods).unwrap_or(u32::MAX);
+        }
         while self.latest.lock().is_none() {
             if shutdown.load(Ordering::Relaxed) {
-                return Ok(false);
+                return Ok(Some(false));
+            }
+            if deadline.is_some_and(|d| Instant::now() >= d) {
+                return Ok(None);
             }
             {
                 let live = self.liveness.lock();
@@ -154,7 +176,7 @@ impl PolicyWatch {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        Ok(true)
+        Ok(Some(true))
     }
 
     /// The newest version received.

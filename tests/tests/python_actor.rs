@@ -543,8 +543,8 @@ async fn kill_9_of_the_replay_loses_and_duplicates_no_python_actor_step() {
 
 /// A Python actor publishes to a TLS-only replay that requires a token
 /// (`https://` address, `--tls-ca`, `--token-file`), as a remote actor would;
-/// with a CA that did not sign the replay's certificate it gets nowhere and
-/// exits with an error naming the verification failure.
+/// with a CA that did not sign the replay's certificate, or a wrong token, it
+/// gets nowhere and exits at once with an error naming the refusal (S11).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_python_actor_publishes_over_tls_with_a_token() {
     within(ASYNC_TEST_TIMEOUT, async {
@@ -582,7 +582,7 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
             ],
         )?;
         let url = format!("https://{addr}");
-        let actor = |id: u32, ca: &Path| -> anyhow::Result<PyActor> {
+        let actor = |id: u32, ca: &Path, token: &str| -> anyhow::Result<PyActor> {
             Ok(PyActor {
                 id,
                 env: "Pendulum-v1",
@@ -596,15 +596,21 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
                     "--tls-ca".into(),
                     path(ca)?,
                     "--token-file".into(),
-                    token_arg.clone(),
+                    token.to_owned(),
                     "--confirm-timeout".into(),
                     "3".into(),
                 ],
             })
         };
-        let mut good = actor(7, &cert)?.spawn(dir.path())?;
+        let mut good = actor(7, &cert, &token_arg)?.spawn(dir.path())?;
         ensure!(good.wait(Duration::from_secs(120))?.success(), "{}", good.log());
-        let mut wrong = actor(8, &other_ca)?.spawn(dir.path())?;
+        // S11: a wrong token is final too, named by the replay's status.
+        let wrong_token = dir.path().join("wrong-token");
+        std::fs::write(&wrong_token, "a-token-that-is-not-the-replays")?;
+        let mut unauthorised = actor(9, &cert, &path(&wrong_token)?)?.spawn(dir.path())?;
+        ensure!(!unauthorised.wait(Duration::from_secs(120))?.success(), "a wrong token must fail");
+        ensure!(unauthorised.log().contains("refused the chunks: insert: Unauthenticated"), "{}", unauthorised.log());
+        let mut wrong = actor(8, &other_ca, &token_arg)?.spawn(dir.path())?;
         let status = wrong.wait(Duration::from_secs(120))?;
         ensure!(!status.success(), "a wrong CA must fail:\n{}", wrong.log());
         // S11: final, named, and not the confirm timeout's "confirmed none".

@@ -88,6 +88,16 @@ struct OwnedChunk {
 }
 
 impl OwnedChunk {
+    fn of(view: &ChunkView<'_>) -> Self {
+        Self {
+            meta: view.meta.clone(),
+            obs: view.obs.to_vec(),
+            act: view.act.to_vec(),
+            reward: view.reward.to_vec(),
+            final_obs: view.final_obs.map(<[f32]>::to_vec),
+        }
+    }
+
     fn view(&self) -> ChunkView<'_> {
         ChunkView {
             meta: self.meta.clone(),
@@ -165,6 +175,8 @@ fn serve(
 #[pyclass(module = "stride_actor._native")]
 struct Publisher {
     actor_id: u32,
+    /// Cuts `step`s into chunks (set by `begin`): the Rust actors' rule.
+    builder: Mutex<Option<stride_actor::ChunkBuilder>>,
     commands: Option<mpsc::SyncSender<Command>>,
     abort: Arc<AtomicBool>,
     failure: Arc<Mutex<Option<RustError>>>,
@@ -186,7 +198,7 @@ impl Publisher {
             .detach(move || opened.recv())
             .map_err(|_| ActorError::new_err("the channel thread ended while opening"))?
             .map_err(|e| to_py(&e))?;
-        Ok(Self { actor_id, commands: Some(commands), abort, failure, thread: Some(thread) })
+        Ok(Self { actor_id, builder: Mutex::new(None), commands: Some(commands), abort, failure, thread: Some(thread) })
     }
 
     /// Queues `command`, waiting while the channel thread is busy (a publish
@@ -348,6 +360,82 @@ impl Publisher {
             ),
         };
         self.send(py, Command::Publish(Box::new(OwnedChunk { meta, obs, act, reward, final_obs })))?;
+        self.raise_failure()
+    }
+
+    /// Starts cutting steps into chunks for an env `env_id` at control period
+    /// `dt` with `obs_dim`-float observations and `act_dim`-float actions,
+    /// `chunk_steps` steps per chunk (the Rust `ChunkBuilder`: a chunk at every
+    /// `chunk_steps` steps and at every episode end, sequence numbers and
+    /// episode ids counted in Rust).
+    #[pyo3(signature = (env_id, dt, obs_dim, act_dim, chunk_steps = 64))]
+    fn begin(&self, env_id: String, dt: f64, obs_dim: usize, act_dim: usize, chunk_steps: usize) -> PyResult<()> {
+        let spec = stride_actor::EnvSpec {
+            env_id,
+            obs_dim,
+            act_dim,
+            dt,
+            action_low: vec![-1.0; act_dim],
+            action_high: vec![1.0; act_dim],
+        };
+        let builder = stride_actor::ChunkBuilder::new(self.actor_id, &spec, chunk_steps).map_err(|e| to_py(&e))?;
+        *self.builder.lock().map_err(|_| ActorError::new_err("the chunk builder panicked"))? = Some(builder);
+        Ok(())
+    }
+
+    /// Records one step (float32 `obs` the action was taken from, `act`, the
+    /// reward) and publishes the chunk it completes. `end` is `"terminal"` or
+    /// `"truncated"` on an episode's last step, with `final_obs` the
+    /// observation after it; the next step starts a new episode. Blocks while
+    /// the replay holds the actor back.
+    #[pyo3(signature = (obs, act, reward, end = None, final_obs = None))]
+    fn step(
+        &self,
+        py: Python<'_>,
+        obs: &Bound<'_, PyAny>,
+        act: &Bound<'_, PyAny>,
+        reward: f32,
+        end: Option<&str>,
+        final_obs: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
+        self.raise_failure()?;
+        let (obs, _) = floats(obs, "obs")?;
+        let (act, _) = floats(act, "act")?;
+        let kind = match end {
+            None => None,
+            Some("terminal") => Some(stride_actor::EpisodeEnd::Terminal),
+            Some("truncated") => Some(stride_actor::EpisodeEnd::Truncated),
+            Some(other) => return Err(PyValueError::new_err(format!("end: `{other}` is not terminal or truncated"))),
+        };
+        let final_obs = match (kind, final_obs) {
+            (Some(_), Some(f)) => Some(floats(f, "final_obs")?.0),
+            (Some(_), None) => {
+                return Err(PyValueError::new_err("final_obs: an episode end needs the observation after it"));
+            }
+            (None, _) => None,
+        };
+        let chunk = {
+            let mut slot = self.builder.lock().map_err(|_| ActorError::new_err("the chunk builder panicked"))?;
+            let builder = slot.as_mut().ok_or_else(|| ActorError::new_err("step before begin"))?;
+            let end = kind.zip(final_obs.as_deref());
+            builder.push_step(&obs, &act, reward, end).map_err(|e| to_py(&e))?.map(|view| OwnedChunk::of(&view))
+        };
+        if let Some(chunk) = chunk {
+            self.send(py, Command::Publish(Box::new(chunk)))?;
+        }
+        self.raise_failure()
+    }
+
+    /// Publishes the steps of the unfinished episode as a chunk without an
+    /// end (on a stop); nothing if none are pending.
+    fn flush(&self, py: Python<'_>) -> PyResult<()> {
+        let chunk = {
+            let mut slot = self.builder.lock().map_err(|_| ActorError::new_err("the chunk builder panicked"))?;
+            slot.as_mut().and_then(|b| b.flush().map(|view| OwnedChunk::of(&view)))
+        };
+        if let Some(chunk) = chunk {
+            self.send(py, Command::Publish(Box::new(chunk)))?;
+        }
         self.raise_failure()
     }
 

@@ -140,7 +140,13 @@ def apply_config(args: argparse.Namespace) -> None:
 class NullPublisher:
     """An evaluator's sink: nothing is published."""
 
-    def publish(self, chunk) -> None:
+    def begin(self, env_id: str, dt: float, obs_dim: int, act_dim: int, chunk_steps: int = 64) -> None:
+        pass
+
+    def step(self, obs, act, reward, end=None, final_obs=None) -> None:
+        pass
+
+    def flush(self) -> None:
         pass
 
 

@@ -1,9 +1,10 @@
-"""The episode loop of a Python actor: step the env at its δt, cut the steps into
-chunks, publish them, write one line per episode.
+"""The episode loop of a Python actor: step the env at its δt, publish every step,
+write one line per episode.
 
-Chunks carry ``chunk_steps`` steps (64 by default, as the Rust actors); the last
-chunk of an episode carries ``final_obs`` and is ``truncated`` when the episode ran
-its length in seconds, ``terminal`` when the env ended it. Episode lines are the
+The publisher (``stride_actor._native.Publisher``) cuts the steps into chunks of
+``chunk_steps`` steps with the Rust actors' ``ChunkBuilder``; an episode's last step
+is ``truncated`` when the episode ran its length, ``terminal`` when the env ended it,
+and carries the observation after it. Episode lines are the
 ``{"kind":"episode"}`` records of ``stride_proto::metric_lines::EpisodeRecord``, plus
 ``success`` (mean over the steps) and ``max_success`` for tasks with a success
 signal.
@@ -31,8 +32,9 @@ log = logging.getLogger("stride_actor")
 
 @dataclass
 class Chunk:
-    """One chunk of an episode's steps, as a publisher takes it
-    (``stride_actor._native.Publisher.publish``; the Rust ``ChunkView``): float32
+    """One chunk as ``stride_actor._native.Publisher.publish`` takes it as it is (the
+    Rust ``ChunkView``; for tests that send chunks of their own, e.g. broken ones —
+    actors publish ``step`` by ``step``): float32
     ``obs`` ``[steps, obs_dim]``, ``act`` ``[steps, act_dim]``, ``reward``
     ``[steps]``, and ``final_obs`` ``[obs_dim]`` when it ends the episode. The
     publisher adds the actor id and this process's incarnation."""
@@ -147,7 +149,7 @@ def run_actor(
     steps = settings.episode_steps or episode_steps(settings.episode_seconds, env.dt)
     per_version = settings.episodes_per_version if settings.policy == "learned" else None
     played: dict[int, int] = {}
-    sequence = 0
+    publisher.begin(env.env_id, env.dt, env.obs_dim, env.act_dim, settings.chunk_steps)
     total_steps = 0
     results = []
     episode = 0
@@ -161,8 +163,7 @@ def run_actor(
         obs = env.reset(seed=episode_seed(settings.seed, episode))
         if behaviour.begin_episode() is False:
             break  # stopped while waiting for the learner's first policy
-        buf_obs, buf_act, buf_rew = [], [], []
-        first_step = 0
+        taken = 0
         total, successes, max_success = 0.0, [], None
         complete = False
         pace = time.monotonic()
@@ -172,45 +173,28 @@ def run_actor(
                 time.sleep(max(0.0, pace - time.monotonic()))
             action = np.asarray(behaviour.act(obs), dtype=np.float32).reshape(env.act_dim)
             next_obs, reward, terminated, info = env.step(action)
-            buf_obs.append(obs)
-            buf_act.append(action)
-            buf_rew.append(reward)
             total += reward
             s = env.success(info)
             if s is not None:
                 successes.append(s)
                 max_success = s if max_success is None else max(max_success, s)
             last = terminated or t == steps - 1
-            interrupted = stop.is_set() and not last
-            if len(buf_rew) == settings.chunk_steps or last or interrupted:
-                chunk = Chunk(
-                    sequence=sequence,
-                    episode_id=episode,
-                    first_step=first_step,
-                    env_id=env.env_id,
-                    dt=env.dt,
-                    obs=np.stack(buf_obs).astype(np.float32),
-                    act=np.stack(buf_act).astype(np.float32),
-                    reward=np.asarray(buf_rew, dtype=np.float32),
-                    episode_start=first_step == 0,
-                    terminal=bool(terminated),
-                    truncated=bool(last and not terminated),
-                    final_obs=next_obs.astype(np.float32) if last else None,
-                )
-                publisher.publish(chunk)
-                sequence += 1
-                first_step += len(buf_rew)
-                buf_obs, buf_act, buf_rew = [], [], []
+            end = "terminal" if terminated else ("truncated" if last else None)
+            # The publisher cuts the steps into chunks (Rust's ChunkBuilder).
+            publisher.step(obs, action, reward, end, next_obs if end else None)
+            taken += 1
             obs = next_obs
             if last:
                 complete = True
                 break
-            if interrupted:
+            if stop.is_set():
+                # The unfinished episode's steps go out without an episode end.
+                publisher.flush()
                 break
-        total_steps += first_step
+        total_steps += taken
         result = EpisodeResult(
             episode=episode,
-            steps=first_step,
+            steps=taken,
             episode_return=total,
             success=float(np.mean(successes)) if successes else None,
             max_success=max_success,

@@ -26,7 +26,15 @@ from .envs import make_env
 
 
 class _Stepping:
-    def publish(self, chunk) -> None:
+    """Stepping only: a publisher that publishes nothing."""
+
+    def begin(self, env_id: str, dt: float, obs_dim: int, act_dim: int, chunk_steps: int = 64) -> None:
+        pass
+
+    def step(self, obs, act, reward, end=None, final_obs=None) -> None:
+        pass
+
+    def flush(self) -> None:
         pass
 
 

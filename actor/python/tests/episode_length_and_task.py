@@ -8,14 +8,10 @@ import threading
 
 import numpy as np
 
+from stride_actor.__main__ import NullPublisher
 from stride_actor.actor import ActorSettings, run_actor
 from stride_actor.behaviour import make_behaviour
 from stride_actor.envs import EnvError, make_env
-
-
-class Sink:
-    def publish(self, chunk) -> None:
-        pass
 
 
 def episode_lengths(frame_skip: int, steps: int) -> list[int]:
@@ -30,7 +26,7 @@ def episode_lengths(frame_skip: int, steps: int) -> list[int]:
         episode_steps=steps,
     )
     behaviour = make_behaviour("random", env, np.random.default_rng(0), 0.0, 0.0, None, False)
-    results = run_actor(settings, env, behaviour, Sink(), stop=threading.Event())
+    results = run_actor(settings, env, behaviour, NullPublisher(), stop=threading.Event())
     return [r.steps for r in results]
 
 

@@ -20,13 +20,21 @@ from stride_actor.envs import EnvError, make_env
 
 
 class Collector:
-    """A publisher that keeps the chunks (the loop's sink in these tests)."""
+    """A publisher that keeps the steps (the loop's sink in these tests)."""
 
     def __init__(self) -> None:
-        self.chunks: list[Chunk] = []
+        self.spec: tuple | None = None
+        self.steps: list[tuple[np.ndarray, np.ndarray, float, str | None, np.ndarray | None]] = []
+        self.flushes = 0
 
-    def publish(self, chunk: Chunk) -> None:
-        self.chunks.append(chunk)
+    def begin(self, env_id: str, dt: float, obs_dim: int, act_dim: int, chunk_steps: int = 64) -> None:
+        self.spec = (env_id, dt, obs_dim, act_dim, chunk_steps)
+
+    def step(self, obs, act, reward, end=None, final_obs=None) -> None:
+        self.steps.append((obs, act, reward, end, final_obs))
+
+    def flush(self) -> None:
+        self.flushes += 1
 
 
 def test_episode_steps_follow_the_rust_rule() -> None:
@@ -62,7 +70,7 @@ def test_dt_is_read_from_the_simulator_times_the_frame_skip() -> None:
         make_env("Pendulum-v1", 1, 0, 10, fixed_task=3)
 
 
-def test_an_episode_is_cut_into_chunks_and_ends_truncated_at_its_length() -> None:
+def test_episodes_end_truncated_at_their_length_and_every_step_is_published() -> None:
     env = make_env("Pendulum-v1", 1, 0, 150)
     behaviour = make_behaviour("random", env, np.random.default_rng(0))
     settings = ActorSettings(
@@ -71,15 +79,36 @@ def test_an_episode_is_cut_into_chunks_and_ends_truncated_at_its_length() -> Non
     sink = Collector()
     results = run_actor(settings, env, behaviour, sink)
     assert [r.steps for r in results] == [150, 150] and all(r.complete for r in results)
-    # 150 steps in chunks of 64: 64 + 64 + 22 per episode, numbered in order.
-    assert [len(c.reward) for c in sink.chunks] == [64, 64, 22] * 2
-    assert [c.sequence for c in sink.chunks] == list(range(6))
-    assert [(c.episode_id, c.first_step) for c in sink.chunks[:3]] == [(0, 0), (0, 64), (0, 128)]
-    ends = [c for c in sink.chunks if c.truncated or c.terminal]
-    assert len(ends) == 2 and all(c.truncated and c.final_obs is not None for c in ends)
-    assert all(c.final_obs is None for c in sink.chunks if c not in ends)
-    assert all(c.obs.dtype == np.float32 and c.obs.shape == (len(c.reward), 3) for c in sink.chunks)
-    assert all(c.dt == pytest.approx(0.05) for c in sink.chunks)
+    # The publisher learns the env's shape and δt (it cuts the chunks).
+    assert sink.spec is not None and sink.spec[0] == "Pendulum-v1" and sink.spec[2:] == (3, 1, 64)
+    assert sink.spec[1] == pytest.approx(0.05)
+    assert len(sink.steps) == 300
+    ends = [i for i, step in enumerate(sink.steps) if step[3] is not None]
+    assert ends == [149, 299] and all(sink.steps[i][3] == "truncated" for i in ends)
+    for i in ends:
+        final_obs = sink.steps[i][4]
+        assert final_obs is not None and final_obs.shape == (3,)
+    assert all(s[4] is None for i, s in enumerate(sink.steps) if i not in ends)
+    assert all(s[0].dtype == np.float32 and s[1].dtype == np.float32 for s in sink.steps)
+    assert abs(sum(s[2] for s in sink.steps[:150]) - results[0].episode_return) < 1e-6
+    assert sink.flushes == 0, "no stop, so no unfinished episode"
+
+
+def test_the_extension_cuts_steps_into_chunks_and_names_bad_steps() -> None:
+    prefix = f"stride-pytest/{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    publisher = _native.Publisher.shm(6, prefix, 1024, confirm_timeout=0.2)
+    try:
+        with pytest.raises(_native.ActorError, match="step before begin"):
+            publisher.step(np.zeros(3, np.float32), np.zeros(1, np.float32), 0.0)
+        publisher.begin("pytest", 0.05, 3, 1, 4)
+        with pytest.raises(_native.ActorError, match="obs"):
+            publisher.step(np.zeros(2, np.float32), np.zeros(1, np.float32), 0.0)
+        with pytest.raises(ValueError, match="end"):
+            publisher.step(np.zeros(3, np.float32), np.zeros(1, np.float32), 0.0, "done", np.zeros(3, np.float32))
+        with pytest.raises(ValueError, match="final_obs"):
+            publisher.step(np.zeros(3, np.float32), np.zeros(1, np.float32), 0.0, "terminal")
+    finally:
+        publisher.close()
 
 
 def test_random_and_noisy_scripted_actions_stay_in_bounds_and_the_noise_is_there() -> None:

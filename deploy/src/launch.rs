@@ -305,7 +305,7 @@ fn episodes_at_step(path: Option<&Path>, step: u64) -> anyhow::Result<usize> {
 /// returns appended to `metrics` (emptied first), nothing published.
 pub fn evaluator(actor: &ActorConfig, actor_id: u32, episodes: u64, metrics: &Path) -> ActorConfig {
     let mut eval = actor.clone();
-    eval.seed = actor.seed + u64::from(actor_id);
+    eval.seed = crate::companion_ids::Companion::Evaluator.seed(actor.seed, actor_id);
     eval.actor_id = actor_id;
     eval.episodes = None;
     eval.total_steps = None;

@@ -10,6 +10,7 @@
 //! - [`supervisor`] — child processes of a run, killed when dropped.
 //! - [`launch`] — starting services and actors, waiting for them, a learner
 //!   with its evaluators (shared by `run` and `experiment`).
+//! - [`companion_ids`] — ids and seeds of evaluators, random baselines, online actors.
 //! - [`run_loop`] — the whole loop of `stride run`: collect, train with
 //!   evaluators, compare, stop.
 //! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
@@ -23,6 +24,7 @@
 
 pub mod cli;
 pub mod commands;
+pub mod companion_ids;
 pub mod dataset_report;
 pub mod experiment;
 pub mod launch;

@@ -243,6 +243,13 @@ impl RunConfig {
             if self.actors[..i].iter().any(|a| a.actor_id == actor.actor_id) {
                 problems.push(format!("actors[{i}].actor_id: {} is used twice", actor.actor_id));
             }
+            if actor.actor_id >= crate::companion_ids::FIRST_COMPANION_ID {
+                problems.push(format!(
+                    "actors[{i}].actor_id: {} is in the evaluators' and baselines' ids; use one below {}",
+                    actor.actor_id,
+                    crate::companion_ids::FIRST_COMPANION_ID
+                ));
+            }
         }
         if !problems.is_empty() {
             bail!("{}", problems.join("; "));
@@ -354,6 +361,14 @@ mod tests {
         );
         let err = RunConfig::load_with(None, &["learner.reward_scale=0".to_owned()]).unwrap_err();
         assert!(format!("{err:#}").contains("learner.reward_scale"), "{err:#}");
+    }
+
+    #[test]
+    fn a_collection_actor_id_among_the_companions_ids_is_refused() {
+        let mut config = RunConfig::load(None).expect("default");
+        config.actors[1].actor_id = crate::companion_ids::FIRST_COMPANION_ID + 1;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("actors[1].actor_id: 1001 is in the evaluators'"), "{err}");
     }
 
     #[test]

@@ -22,6 +22,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::info;
 
+use crate::companion_ids::Companion;
 use crate::launch::{self, EvaluationPlan, Launch, episode_records};
 use crate::output::emit;
 use crate::run_config::RunConfig;
@@ -129,12 +130,15 @@ fn train_and_evaluate(
     };
     let mut rows = Vec::new();
     for (i, actor) in config.actors.iter().enumerate() {
+        // RunConfig::validate keeps the collection actors within one block.
+        let companion = |kind: Companion| kind.actor_id(i).context("more collection actors than companion ids");
         let eval_metrics = run_dir.join(format!("eval-{}.jsonl", actor.actor_id));
-        let eval = launch::evaluator(actor, 1000 + i as u32, config.evaluation.episodes, &eval_metrics);
+        let eval =
+            launch::evaluator(actor, companion(Companion::Evaluator)?, config.evaluation.episodes, &eval_metrics);
         plan.evaluators.push((format!("eval-{}", actor.actor_id), eval));
         let mut random = actor.clone();
-        random.actor_id = 2000 + i as u32;
-        random.seed = actor.seed + 2000;
+        random.actor_id = companion(Companion::RandomBaseline)?;
+        random.seed = Companion::RandomBaseline.seed(actor.seed, random.actor_id);
         random.episodes = Some(config.evaluation.episodes);
         random.total_steps = None;
         random.publish = false;
@@ -147,8 +151,8 @@ fn train_and_evaluate(
         if config.online {
             // Online: the same actor, now following the learner, adds data while it trains.
             let mut online = actor.clone();
-            online.actor_id = 3000 + i as u32;
-            online.seed = actor.seed + 3000;
+            online.actor_id = companion(Companion::Online)?;
+            online.seed = Companion::Online.seed(actor.seed, online.actor_id);
             online.episodes = None;
             online.total_steps = None;
             online.policy = stride_actor::PolicyConfig {

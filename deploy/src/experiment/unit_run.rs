@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use tracing::info;
 
+use crate::companion_ids::Companion;
 use crate::experiment::grid::{Unit, UnitRecord};
 use crate::experiment::spec::{ExperimentSpec, Method};
 use crate::launch::{self, EvaluationPlan, Launch};
@@ -105,8 +106,8 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
             bail!("no dataset actor at δt {dt} to evaluate with");
         };
         let metrics = dir.join(format!("eval-{dt}.jsonl"));
-        plan.evaluators
-            .push((format!("eval-{dt}"), launch::evaluator(actor, 1000 + i as u32, spec.eval_episodes, &metrics)));
+        let id = Companion::Evaluator.actor_id(i).context("more evaluation δts than evaluator ids")?;
+        plan.evaluators.push((format!("eval-{dt}"), launch::evaluator(actor, id, spec.eval_episodes, &metrics)));
     }
     let launch = Launch { exe: &ctx.exe, dir: &dir, logs: &logs, stop: ctx.stop };
     let mut sup = Supervisor::default();

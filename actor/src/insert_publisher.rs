@@ -279,7 +279,8 @@ async fn call(
     if client.is_none() {
         match endpoint.connect_timeout(CONNECT_TIMEOUT).connect().await {
             Ok(channel) => {
-                client = Some(ReplayServiceClient::new(channel).max_encoding_message_size(64 << 20));
+                client =
+                    Some(ReplayServiceClient::new(channel).max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES));
             }
             Err(e) => {
                 let tls = stride_proto::auth::tls_rejection(&e);

@@ -169,7 +169,7 @@ impl Launch<'_> {
         let mut policy = runtime
             .block_on(PolicyServiceClient::connect(url.clone()))
             .with_context(|| format!("connecting to the learner at {addr}"))?
-            .max_decoding_message_size(64 << 20);
+            .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let updates = plan.learner.updates;
         let started = Instant::now();
         let (mut step, mut version, mut moved_at, mut last_log) = (None::<u64>, 0, Instant::now(), Instant::now());

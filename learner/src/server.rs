@@ -94,7 +94,8 @@ pub async fn run(
             .add_service(health_service)
             .add_service(reflection)
             .add_service(
-                PolicyServiceServer::new(PolicyGrpc::with_token(hub, token)).max_encoding_message_size(64 << 20),
+                PolicyServiceServer::new(PolicyGrpc::with_token(hub, token))
+                    .max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES),
             )
             .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal)
     })

@@ -88,7 +88,10 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
             }
         };
         let interceptor = stride_proto::auth::TokenInterceptor::new(token.clone());
-        clients.push(ReplayServiceClient::with_interceptor(channel, interceptor).max_decoding_message_size(64 << 20));
+        clients.push(
+            ReplayServiceClient::with_interceptor(channel, interceptor)
+                .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES),
+        );
     }
     Ok(clients)
 }

@@ -54,6 +54,11 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "
 /// Fully-qualified protobuf name of the chunk message (the MCAP schema name).
 pub const CHUNK_MESSAGE_NAME: &str = "stride.v1.Chunk";
 
+/// The largest gRPC message any stride service or client sends or accepts
+/// (tonic's default is 4 MiB): a 65 536-row batch of a 39-float observation is
+/// ~25 MB, a 256-256 policy's safetensors ~0.3 MB.
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
 pub use chunk_layout::{CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, ChunkAck, ChunkFlags, ChunkHeader};
 pub use chunk_view::{ChunkMeta, ChunkView, LayoutError};
 pub use status::ServiceError;

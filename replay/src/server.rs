@@ -34,9 +34,6 @@ use crate::validation::Rejection;
 /// How long open gRPC connections may take to close after shutdown.
 const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(2);
 
-/// Largest gRPC message (a 65 536-row batch of a 39-float observation is ~25 MB).
-const MAX_MESSAGE_BYTES: usize = 64 << 20;
-
 /// What a replay run did.
 #[derive(Debug, Clone, Default)]
 pub struct ReplayReport {
@@ -201,8 +198,8 @@ pub async fn run(
         token,
         read_token,
     ))
-    .max_decoding_message_size(MAX_MESSAGE_BYTES)
-    .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES)
+    .max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
     let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
     let exposure = stride_proto::auth::Exposure {
         tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),

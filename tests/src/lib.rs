@@ -218,7 +218,7 @@ pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayClient> {
         .into_inner()
         .status;
     anyhow::ensure!(status == stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
-    Ok(ReplayServiceClient::new(channel).max_decoding_message_size(64 << 20))
+    Ok(ReplayServiceClient::new(channel).max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES))
 }
 
 /// Removes the iceoryx2 resources of dead nodes (processes killed with

@@ -38,7 +38,7 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
         let (mut learner, learner_addr) =
             start_service("learner", dir.path(), &["learner", "--config", config.to_str().unwrap()])?;
         let mut policy =
-            PolicyServiceClient::connect(format!("http://{learner_addr}")).await?.max_decoding_message_size(64 << 20);
+            PolicyServiceClient::connect(format!("http://{learner_addr}")).await?.max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
 
         // An evaluator follows the learner while it trains: deterministic episodes,
         // nothing published, one metrics line per episode.
@@ -206,7 +206,9 @@ async fn watch_versions(
     timeout: Duration,
     mut until: impl FnMut(&[PolicyWeights]) -> bool,
 ) -> anyhow::Result<Vec<PolicyWeights>> {
-    let mut client = PolicyServiceClient::connect(format!("http://{addr}")).await?.max_decoding_message_size(64 << 20);
+    let mut client = PolicyServiceClient::connect(format!("http://{addr}"))
+        .await?
+        .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
     let mut stream = client.watch_policy(WatchPolicyRequest { after_version: None }).await?.into_inner();
     let deadline = Instant::now() + timeout;
     let mut seen = Vec::new();

@@ -233,7 +233,8 @@ async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
                 continue;
             }
         };
-        let mut client = PolicyServiceClient::new(channel.clone()).max_decoding_message_size(64 << 20);
+        let mut client =
+            PolicyServiceClient::new(channel.clone()).max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let mut health = HealthClient::new(channel);
         let mut request = stride_proto::tonic::Request::new(WatchPolicyRequest { after_version: after });
         if let Some(token) = &shared.token {

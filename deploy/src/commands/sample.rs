@@ -77,8 +77,8 @@ pub fn run(args: SampleArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;
         let interceptor = stride_proto::auth::TokenInterceptor::new(token);
-        let mut client =
-            ReplayServiceClient::with_interceptor(channel, interceptor).max_decoding_message_size(64 << 20);
+        let mut client = ReplayServiceClient::with_interceptor(channel, interceptor)
+            .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let mut request = stride_proto::tonic::Request::new(request_from_args(&args));
         request.set_timeout(Duration::from_secs_f64(args.wait.max(0.001)));
         let batch = client.sample(request).await.context("sample failed")?.into_inner();

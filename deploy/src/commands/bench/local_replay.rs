@@ -34,8 +34,9 @@ impl LocalReplay {
                 let _ = stopped.await;
             }));
             let addr = ready.await.context("the replay stopped before serving")?;
-            let client =
-                ReplayServiceClient::connect(format!("http://{addr}")).await?.max_decoding_message_size(64 << 20);
+            let client = ReplayServiceClient::connect(format!("http://{addr}"))
+                .await?
+                .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
             anyhow::Ok((task, client, addr))
         })?;
         Ok(Self { runtime, stop: Some(stop), task, client, addr })

@@ -18,7 +18,7 @@ use crate::error::{AnalysisError, Result};
 use crate::method;
 use crate::reference::Reference;
 use crate::run::{RunData, load_run};
-use crate::unit::{UNIT_FILE, UnitSpec};
+use crate::unit::{self, UNIT_FILE, UnitSpec};
 
 /// Folder of an experiment that holds one sub-folder per unit.
 pub const RUNS_DIR: &str = "runs";
@@ -86,7 +86,7 @@ pub fn load_experiment(dir: &Path) -> Result<Experiment> {
     let mut unreadable_units = 0;
     for unit_dir in dirs {
         let name = unit_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let spec = match UnitSpec::load(&unit_dir) {
+        let spec = match unit::load(&unit_dir) {
             Ok(spec) => spec,
             Err(error) => {
                 warn!(unit = %name, %error, "skipping unit with unreadable unit.json");
@@ -94,7 +94,8 @@ pub fn load_experiment(dir: &Path) -> Result<Experiment> {
                 continue;
             }
         };
-        let data = load_run(&unit_dir, spec.eval_every)?;
+        // 0: an older unit.json without it.
+        let data = load_run(&unit_dir, Some(spec.eval_every).filter(|&e| e > 0))?;
         units.push(Unit { name, spec, data });
     }
     units.sort_by(|a, b| {

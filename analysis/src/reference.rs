@@ -2,34 +2,21 @@
 //!
 //! `behaviour` is the dataset's own episodes, `scripted` the noise-free swing-up
 //! controller (near the ceiling), `random` uniform random torques (the floor). Every key
-//! is optional; a missing file only loses those columns.
+//! is optional; a missing file only loses those columns. The file's type is
+//! [`stride_proto::experiment_records::ReferenceRecord`], the one `stride experiment` writes.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use serde::Deserialize;
+use stride_proto::experiment_records::{MAX_SUCCESS_SCORE, ReferenceRecord};
 
 use crate::dt::Dt;
 use crate::error::{AnalysisError, Result};
 
-/// File name of the reference returns in an experiment directory.
-pub const REFERENCE_FILE: &str = "reference.json";
+pub use stride_proto::experiment_records::REFERENCE_FILE;
 
 /// Reference policies in the order the table shows them; others follow by name.
 pub const POLICY_ORDER: [&str; 3] = ["behaviour", "scripted", "random"];
-
-#[derive(Debug, Deserialize)]
-struct RawReference {
-    #[serde(default)]
-    episode_seconds: Option<f64>,
-    #[serde(default)]
-    dts: Vec<f64>,
-    #[serde(default)]
-    policies: BTreeMap<String, BTreeMap<String, Vec<f64>>>,
-    /// `"max_success"`: the values are each episode's max success, not returns.
-    #[serde(default)]
-    score: Option<String>,
-}
 
 /// The parsed reference file.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -53,7 +40,8 @@ impl Reference {
             return Ok(None);
         }
         let text = std::fs::read_to_string(&path).map_err(|e| AnalysisError::io("reading", &path, e))?;
-        let raw: RawReference = serde_json::from_str(&text).map_err(|source| AnalysisError::Json { path, source })?;
+        let raw: ReferenceRecord =
+            serde_json::from_str(&text).map_err(|source| AnalysisError::Json { path, source })?;
         let mut policies: Vec<(String, BTreeMap<Dt, Vec<f64>>)> = raw
             .policies
             .into_iter()
@@ -67,7 +55,7 @@ impl Reference {
             (POLICY_ORDER.iter().position(|p| p == name).unwrap_or(POLICY_ORDER.len()), name.clone())
         });
         Ok(Some(Self {
-            max_success: raw.score.as_deref() == Some("max_success"),
+            max_success: raw.score.as_deref() == Some(MAX_SUCCESS_SCORE),
             episode_seconds: raw.episode_seconds,
             dts: raw.dts.into_iter().map(Dt::new).collect(),
             policies,

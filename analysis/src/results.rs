@@ -360,7 +360,7 @@ pub fn analyse(experiment: &Experiment) -> ExperimentResults {
     let methods: Vec<MethodResults> =
         experiment.methods().iter().map(|m| analyse_method(experiment, m, &dts)).collect();
     let complete = || experiment.units.iter().filter(|u| u.spec.complete);
-    let mut updates: Vec<u64> = complete().filter_map(|u| u.spec.updates).collect();
+    let mut updates: Vec<u64> = complete().map(|u| u.spec.updates).filter(|&n| n > 0).collect();
     updates.sort_unstable();
     updates.dedup();
     let mut results = ExperimentResults {

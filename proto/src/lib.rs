@@ -13,6 +13,7 @@
 //! - [`chunk_view`] — a borrowed, layout-checked view of one chunk, built from
 //!   shared memory or from a protobuf [`pb::Chunk`]; what the replay validates.
 //! - [`dt`] — δt snapped to one resolution before it keys a table.
+//! - [`experiment_records`] — `unit.json` and `reference.json`, written by deploy, read by analysis.
 //! - [`chunk_channel`] — iceoryx2 service names and the zero-loss QoS that actors
 //!   and the replay must agree on.
 //! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
@@ -30,6 +31,7 @@ pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod dt;
+pub mod experiment_records;
 pub mod metric_lines;
 pub mod ops_ports;
 pub mod reflection;

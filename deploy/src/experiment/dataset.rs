@@ -230,7 +230,7 @@ fn play(
 /// Writes `reference.json` unless it exists: the dataset's episode returns and
 /// `reference_episodes` episodes of the noise-free scripted and the random policy per δt.
 pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &AtomicBool) -> anyhow::Result<()> {
-    let path = dir.join("reference.json");
+    let path = dir.join(stride_proto::experiment_records::REFERENCE_FILE);
     if path.exists() {
         return Ok(());
     }
@@ -271,14 +271,15 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
         let random_records = play(actor, uniform, n, &scratch.join(format!("random-{dt}.jsonl")), stop)?;
         random.insert(dt.to_string(), scores(&random_records, success));
     }
-    let mut reference = serde_json::json!({
-        "episode_seconds": spec.episode_seconds(),
-        "dts": spec.dts(),
-        "policies": { "behaviour": behaviour, "scripted": scripted, "random": random },
-    });
-    if success {
-        reference["score"] = "max_success".into();
-    }
+    let reference = stride_proto::experiment_records::ReferenceRecord {
+        episode_seconds: spec.episode_seconds(),
+        dts: spec.dts(),
+        policies: [("behaviour", behaviour), ("scripted", scripted), ("random", random)]
+            .into_iter()
+            .map(|(name, scores)| (name.to_owned(), scores))
+            .collect(),
+        score: success.then(|| stride_proto::experiment_records::MAX_SUCCESS_SCORE.to_owned()),
+    };
     std::fs::write(&path, serde_json::to_string_pretty(&reference)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())

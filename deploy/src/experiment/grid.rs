@@ -7,11 +7,9 @@
 //! # Layout
 //! - [`Unit`] — one learner with its evaluators.
 //! - [`units`] — the grid of a spec.
-//! - [`UnitRecord`] — `unit.json`.
+//! - [`UnitRecord`] (owned by `stride_proto::experiment_records`), [`UnitFile`] — `unit.json` read and written.
 
 use std::path::{Path, PathBuf};
-
-use serde::{Deserialize, Serialize};
 
 use crate::experiment::spec::{ExperimentSpec, Method};
 
@@ -62,42 +60,27 @@ pub fn units(spec: &ExperimentSpec) -> Vec<Unit> {
     out
 }
 
-/// `unit.json`: what the analysis reads about a unit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct UnitRecord {
-    /// Method name.
-    pub method: String,
-    /// Learner seed.
-    pub seed: u64,
-    /// The one δt of individual training.
-    pub dt_filter: Option<f64>,
-    /// δts evaluated.
-    pub eval_dts: Vec<f64>,
-    /// Update budget.
-    pub updates: u64,
-    /// Updates between evaluations.
-    pub eval_every: u64,
-    /// Episode length of the evaluations in seconds (absent when counted in steps).
-    pub episode_seconds: Option<f64>,
-    /// True once training and the last evaluation finished.
-    pub complete: bool,
-    /// Wall-clock seconds the unit took.
-    #[serde(default)]
-    pub seconds: f64,
+use stride_proto::experiment_records::UNIT_FILE;
+pub use stride_proto::experiment_records::UnitRecord;
+
+/// Reading and writing [`UnitRecord`]s in a unit's directory.
+pub trait UnitFile: Sized {
+    /// Reads `dir/unit.json`; `None` if missing or unreadable.
+    fn read(dir: &Path) -> Option<Self>;
+    /// Writes `dir/unit.json` (atomically: a crash never leaves half a file).
+    fn write(&self, dir: &Path) -> anyhow::Result<()>;
 }
 
-impl UnitRecord {
-    /// Reads `dir/unit.json`; `None` if missing or unreadable.
-    pub fn read(dir: &Path) -> Option<Self> {
-        let text = std::fs::read_to_string(dir.join("unit.json")).ok()?;
+impl UnitFile for UnitRecord {
+    fn read(dir: &Path) -> Option<Self> {
+        let text = std::fs::read_to_string(dir.join(UNIT_FILE)).ok()?;
         serde_json::from_str(&text).ok()
     }
 
-    /// Writes `dir/unit.json` (atomically: a crash never leaves half a file).
-    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
-        let tmp = dir.join("unit.json.tmp");
+    fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        let tmp = dir.join(format!("{UNIT_FILE}.tmp"));
         std::fs::write(&tmp, serde_json::to_string_pretty(self)?)?;
-        std::fs::rename(&tmp, dir.join("unit.json"))?;
+        std::fs::rename(&tmp, dir.join(UNIT_FILE))?;
         Ok(())
     }
 }

@@ -19,7 +19,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use parking_lot::Mutex;
 use tracing::{error, info};
 
-use crate::experiment::grid::{Unit, UnitRecord};
+use crate::experiment::grid::{Unit, UnitFile, UnitRecord};
 use crate::experiment::unit_run::{UnitContext, run_unit};
 
 /// How often the bar refreshes.

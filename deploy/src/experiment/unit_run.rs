@@ -18,7 +18,7 @@ use anyhow::{Context, bail};
 use tracing::info;
 
 use crate::companion_ids::Companion;
-use crate::experiment::grid::{Unit, UnitRecord};
+use crate::experiment::grid::{Unit, UnitFile, UnitRecord};
 use crate::experiment::spec::{ExperimentSpec, Method};
 use crate::launch::{self, EvaluationPlan, Launch};
 use crate::q_grid;

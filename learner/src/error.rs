@@ -15,9 +15,22 @@ pub enum LearnerError {
     /// A batch or a policy could not be used.
     #[error(transparent)]
     Weights(#[from] stride_policy::weights::WeightsError),
-    /// The gRPC server failed.
+    /// A listening socket could not be bound or read (the gRPC port, the
+    /// metrics or health port).
+    #[error("{what}: {source}")]
+    Bind {
+        /// Which socket.
+        what: &'static str,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The gRPC server failed while serving.
     #[error("grpc server: {0}")]
-    Transport(String),
+    Serve(#[source] stride_proto::tonic::transport::Error),
+    /// The training task or thread ended without a result (it panicked or was cancelled).
+    #[error("training task failed: {0}")]
+    Training(#[source] tokio::task::JoinError),
     /// A replay shard stayed unreachable past the learner's shard timeout.
     #[error("replay shard {shard} ({address}) lost for {waited:?}: {reason}")]
     ShardLost {

@@ -35,7 +35,8 @@ pub async fn run(
     config.validate().map_err(LearnerError::Config)?;
     let hub = Arc::new(PolicyHub::default());
     let stop = Arc::new(AtomicBool::new(false));
-    let addr = listener.local_addr().map_err(|e| LearnerError::Transport(e.to_string()))?;
+    let addr =
+        listener.local_addr().map_err(|source| LearnerError::Bind { what: "the gRPC listener's address", source })?;
     let exposure = stride_proto::auth::Exposure {
         tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
         token: config.token_file.is_some(),
@@ -57,7 +58,7 @@ pub async fn run(
         config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
     )
     .await
-    .map_err(|e| LearnerError::Transport(format!("binding {e}")))?;
+    .map_err(|source| LearnerError::Bind { what: "binding the metrics or health port", source })?;
     // Training that fails (a replay shard lost, a bad batch) stops the service,
     // so the process exits with the error instead of serving a stale policy.
     let (done_tx, done_rx) = tokio::sync::oneshot::channel::<bool>();
@@ -108,8 +109,8 @@ pub async fn run(
             error!(error = %e, "training failed");
             return Err(e);
         }
-        Err(e) => return Err(LearnerError::Transport(format!("training task failed: {e}"))),
+        Err(e) => return Err(LearnerError::Training(e)),
     };
-    served.map_err(|e| LearnerError::Transport(e.to_string()))?;
+    served.map_err(LearnerError::Serve)?;
     Ok(report)
 }

@@ -297,7 +297,7 @@ pub async fn train(
     .await;
     // The feed goes with the training, whatever became of it.
     feeder.abort();
-    let report = report.map_err(|e| LearnerError::Transport(format!("training thread failed: {e}")))??;
+    let report = report.map_err(LearnerError::Training)??;
     info!(
         updates = report.updates,
         versions = report.versions,

@@ -42,9 +42,19 @@ pub enum ReplayError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// The gRPC server failed.
+    /// The gRPC server failed while serving.
     #[error("grpc server: {0}")]
-    Transport(String),
+    Serve(#[source] stride_proto::tonic::transport::Error),
+    /// A background task (dataset loader, resume loader, recorder) ended
+    /// without a result: it panicked or was cancelled.
+    #[error("{task} failed: {source}")]
+    Task {
+        /// Which task.
+        task: &'static str,
+        /// Its end.
+        #[source]
+        source: tokio::task::JoinError,
+    },
     /// A request-level failure.
     #[error(transparent)]
     Service(#[from] ServiceError),

@@ -164,7 +164,7 @@ pub async fn run(
         let (patterns, skip_bad) = (config.load.clone(), config.skip_bad_files);
         report.loaded = tokio::task::spawn_blocking(move || load_datasets(&core, &patterns, skip_bad))
             .await
-            .map_err(|e| ReplayError::Transport(format!("dataset loader panicked: {e}")))??;
+            .map_err(|source| ReplayError::Task { task: "the dataset loader", source })??;
     }
     if let Some(record) = &config.record {
         let mut lineage = None;
@@ -173,7 +173,7 @@ pub async fn run(
             let dir = record.dir.clone();
             lineage = tokio::task::spawn_blocking(move || resume_recording(&core, &dir))
                 .await
-                .map_err(|e| ReplayError::Transport(format!("resume loader panicked: {e}")))??;
+                .map_err(|source| ReplayError::Task { task: "the resume loader", source })??;
         }
         let run_id = new_run_id();
         core.set_recorder(Recorder::start_in_lineage(record, &run_id, lineage.as_deref().unwrap_or(&run_id))?);
@@ -248,9 +248,9 @@ pub async fn run(
     if let Some(recorder) = core.take_recorder() {
         report.recorded = tokio::task::spawn_blocking(move || recorder.finish())
             .await
-            .map_err(|e| ReplayError::Transport(format!("recorder panicked: {e}")))??;
+            .map_err(|source| ReplayError::Task { task: "the recorder", source })??;
     }
     report.info = core.info();
-    served.map_err(|e| ReplayError::Transport(e.to_string()))?;
+    served.map_err(ReplayError::Serve)?;
     Ok(report)
 }

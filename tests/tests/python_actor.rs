@@ -115,6 +115,8 @@ fn generated_grpc_stubs_match_the_protos() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn python_actors_over_iceoryx2_and_insert_lose_nothing_and_tag_the_simulators_dt() {
+    // The venv and the extension first (minutes on a fresh clone), outside the test's deadlines.
+    python();
     within(ASYNC_TEST_TIMEOUT, async {
         let dir = tempfile::tempdir()?;
         let data = dir.path().join("data");
@@ -393,6 +395,8 @@ fn door_open_actors(table: &str, episodes: u32) -> String {
 
 #[test]
 fn stride_run_takes_python_actors_from_its_config() -> anyhow::Result<()> {
+    // The venv and the extension first (minutes on a fresh clone), outside the test's deadlines.
+    python();
     let tmp = tempfile::tempdir()?;
     let run_dir = tmp.path().join("run");
     let config = format!(
@@ -422,6 +426,8 @@ fn stride_run_takes_python_actors_from_its_config() -> anyhow::Result<()> {
 
 #[test]
 fn a_tiny_door_open_experiment_is_scored_by_max_success() -> anyhow::Result<()> {
+    // The venv and the extension first (minutes on a fresh clone), outside the test's deadlines.
+    python();
     let tmp = tempfile::tempdir()?;
     let exp = tmp.path().join("exp");
     let spec = format!(
@@ -465,6 +471,8 @@ fn a_tiny_door_open_experiment_is_scored_by_max_success() -> anyhow::Result<()> 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_9_of_the_replay_loses_and_duplicates_no_python_actor_step() {
+    // The venv and the extension first (minutes on a fresh clone), outside the test's deadlines.
+    python();
     use stride_tests::start_service_on;
     within(ASYNC_TEST_TIMEOUT, async {
         let dir = tempfile::tempdir()?;
@@ -642,6 +650,8 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
 /// pieces and lost a transition per piece.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_replay_gets_a_python_actors_backlog_before_newer_chunks() {
+    // The venv and the extension first (minutes on a fresh clone), outside the test's deadlines.
+    python();
     use stride_tests::start_service_on;
     within(ASYNC_TEST_TIMEOUT, async {
         let dir = tempfile::tempdir()?;
@@ -738,6 +748,8 @@ fn sigterm_stops_a_python_actor_waiting_for_its_first_policy() -> anyhow::Result
 /// itself instead of running on as an orphan.
 #[test]
 fn a_python_actor_stops_when_its_stride_actor_is_killed() -> anyhow::Result<()> {
+    // The venv and the extension first (minutes on a fresh clone), outside the test's deadlines.
+    python();
     let dir = tempfile::tempdir()?;
     let config = dir.path().join("actor.toml");
     // Real time and no replay needed: an evaluator that would play for minutes.

@@ -29,6 +29,15 @@ pub const DEFAULT_CHUNK_STEPS: usize = 64;
 /// Largest chunk payload in floats (256 MiB), far above any sensible chunk.
 pub const MAX_CHUNK_FLOATS: usize = 1 << 26;
 
+/// This process's incarnation (schema 2): drawn once from the OS generator,
+/// non-zero. A restarted actor (same actor id) is a new process and so a new
+/// incarnation: the replay never mistakes its sequence 0 for a re-send of the
+/// old process's. Every chunk this process builds or sends carries it.
+pub fn process_incarnation() -> u64 {
+    static INCARNATION: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    *INCARNATION.get_or_init(|| rand::random::<u64>().max(1))
+}
+
 /// Accumulates steps and emits chunks; one per actor.
 #[derive(Debug)]
 pub struct ChunkBuilder {
@@ -94,10 +103,7 @@ impl ChunkBuilder {
             chunk_sequence: 0,
             chunk_end: None,
             emitted: false,
-            // Drawn from the OS generator: a restarted actor (same actor id)
-            // is a new incarnation, so the replay never mistakes its
-            // sequence 0 for a re-send of the old process's.
-            incarnation: rand::random::<u64>().max(1),
+            incarnation: process_incarnation(),
         })
     }
 

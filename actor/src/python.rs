@@ -1,14 +1,15 @@
 //! Python actors: an [`ActorConfig`] with a `[python]` section runs as
 //! `python -m stride_actor --config <file>` (the package in `actor/python`),
-//! which reads the same config, steps a Gymnasium env at its frame skip with
-//! δt read from the simulator, and publishes the same chunks with the same
-//! protocol as the Rust actors. [`run`] starts it, forwards the shutdown flag
+//! which reads the same config (parsed by this crate through the extension
+//! module `stride_actor._native`, `actor/python-ext`), steps a Gymnasium env at
+//! its frame skip with δt read from the simulator, and publishes through this
+//! crate's [`crate::ReplayChannel`] and [`crate::ChunkBuilder`]. [`run`] starts it, forwards the shutdown flag
 //! as SIGTERM, and reads its [`PythonReport`] back.
 //!
 //! The interpreter is the project's own venv with the pins of
 //! `actor/python/requirements.txt` and `stride_actor` installed, created on
 //! first use by `actor/python/setup_venv.sh` (idempotent, locked, rebuilt when
-//! the pins change); `STRIDE_PYTHON` names another interpreter that has
+//! the pins change; the extension is rebuilt by cargo whenever its sources change); `STRIDE_PYTHON` names another interpreter that has
 //! `stride_actor` (a user's own environment after `pip install ./actor/python`).
 //!
 //! # Layout

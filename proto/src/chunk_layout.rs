@@ -179,8 +179,7 @@ mod tests {
 
     #[test]
     fn header_is_plain_and_stable() {
-        // Changing the size is a layout change: bump CHUNK_SCHEMA_VERSION with it
-        // (and the Python mirror, `actor/python/stride_actor/chunk_layout.py`).
+        // Changing the size is a layout change: bump CHUNK_SCHEMA_VERSION with it.
         assert_eq!((CHUNK_SCHEMA_VERSION, std::mem::size_of::<ChunkHeader>()), (2, 96));
         assert_eq!(std::mem::size_of::<ChunkAck>(), 32);
     }

@@ -23,6 +23,7 @@
 //!   `wait_first`, `begin_episode`, `act`: the Rust forward pass.
 //! - Exceptions: `ActorError` and its kinds `InvalidConfig`, `NoReplay`,
 //!   `Interrupted`, `Unconfirmed`, `Refused`.
+//! - `check_endpoint` — an address and its CA, by the Rust clients' rule.
 //! - `load_config`, `default_config`, `DEFAULT_EPISODE_SECONDS` — the actor
 //!   config, parsed, defaulted and validated by Rust (one set of defaults).
 //! - `PROCESS_INCARNATION`, `CHUNK_SCHEMA_VERSION` — what this process's chunks carry.
@@ -62,20 +63,6 @@ fn to_py(err: &RustError) -> PyErr {
         RustError::Refused { .. } => Refused::new_err(message),
         _ => ActorError::new_err(message),
     }
-}
-
-/// The incarnation of every chunk this process publishes (S1): drawn once,
-/// non-zero.
-fn incarnation() -> u64 {
-    static INCARNATION: OnceLock<u64> = OnceLock::new();
-    *INCARNATION.get_or_init(|| {
-        loop {
-            let drawn: u64 = rand::random();
-            if drawn != 0 {
-                break drawn;
-            }
-        }
-    })
 }
 
 /// A chunk copied out of Python, owned by the channel thread.
@@ -344,7 +331,7 @@ impl Publisher {
         let meta = ChunkMeta {
             schema_version: CHUNK_SCHEMA_VERSION,
             actor_id: self.actor_id,
-            incarnation: incarnation(),
+            incarnation: stride_actor::chunk_builder::process_incarnation(),
             sequence: chunk.getattr("sequence")?.extract()?,
             episode_id: chunk.getattr("episode_id")?.extract()?,
             first_step: chunk.getattr("first_step")?.extract()?,
@@ -621,6 +608,18 @@ impl LearnedPolicy {
     }
 }
 
+/// Checks a replay or learner address and its CA the way every Rust client
+/// does (`stride_proto::auth::client_endpoint`): `http://host:port` plain,
+/// `https://host:port` verified against the PEM CA `tls_ca` (required, read
+/// now). Raises `InvalidConfig` naming the problem.
+#[pyfunction]
+#[pyo3(signature = (address, tls_ca = None))]
+fn check_endpoint(address: &str, tls_ca: Option<PathBuf>) -> PyResult<()> {
+    stride_proto::auth::client_endpoint(address, tls_ca.as_deref())
+        .map(drop)
+        .map_err(|e| InvalidConfig::new_err(format!("{address}: {e}")))
+}
+
 /// The actor config in the TOML file `path` (the fields of the Rust
 /// `ActorConfig`, one file for `stride actor` and `python -m stride_actor`),
 /// parsed and validated by Rust with every default filled in, as JSON: Python
@@ -665,6 +664,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Publisher>()?;
     m.add_class::<LearnedPolicy>()?;
     m.add_function(wrap_pyfunction!(load_config, m)?)?;
+    m.add_function(wrap_pyfunction!(check_endpoint, m)?)?;
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
     m.add("DEFAULT_EPISODE_SECONDS", stride_actor::config::DEFAULT_EPISODE_SECONDS)?;
     m.add("ActorError", py.get_type::<ActorError>())?;
@@ -673,7 +673,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("Interrupted", py.get_type::<Interrupted>())?;
     m.add("Unconfirmed", py.get_type::<Unconfirmed>())?;
     m.add("Refused", py.get_type::<Refused>())?;
-    m.add("PROCESS_INCARNATION", incarnation())?;
+    m.add("PROCESS_INCARNATION", stride_actor::chunk_builder::process_incarnation())?;
     m.add("CHUNK_SCHEMA_VERSION", CHUNK_SCHEMA_VERSION)?;
     Ok(())
 }

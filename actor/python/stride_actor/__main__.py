@@ -25,17 +25,15 @@ import time
 
 import numpy as np
 
+from . import _native
 from .actor import ActorSettings, episode_steps, run_actor
 from .behaviour import make_behaviour
-from .channel import Endpoint
 from .envs import EnvError, make_env
 
 log = logging.getLogger("stride_actor")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from . import _native
-
     # The Rust ActorConfig's defaults (one set for the flags and for --config).
     defaults = json.loads(_native.default_config())
     p = argparse.ArgumentParser(prog="python -m stride_actor", description=__doc__)
@@ -102,8 +100,6 @@ def apply_config(args: argparse.Namespace) -> None:
     """Fills `args` from a stride ActorConfig TOML, parsed, defaulted and validated by
     Rust (``_native.load_config``: the fields of actor/src/config.rs, one set of
     defaults for ``stride actor`` and ``python -m stride_actor``)."""
-    from . import _native
-
     c = json.loads(_native.load_config(args.config))
     py = c.get("python")
     if not py:
@@ -194,12 +190,14 @@ def main(argv=None) -> int:
             raise EnvError("replay: give --service-prefix (iceoryx2) or --replay (Insert), or --no-publish")
         # The learner's address and the CA file are checked here, before any
         # stepping (exit 2); the replay's when its channel opens (exit 2 too).
-        learner = Endpoint(args.learner, args.tls_ca) if args.learner and args.policy == "learned" else None
+        learner = args.learner if args.learner and args.policy == "learned" else None
+        if learner is not None:
+            _native.check_endpoint(learner, args.tls_ca)
         if args.episode_steps is not None and args.episode_steps < 1:
             raise EnvError(f"env.episode_steps: must be >= 1, got {args.episode_steps}")
         steps = args.episode_steps or episode_steps(args.episode_seconds, probe.dt)
         env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs, args.fixed_task)
-    except (EnvError, ValueError, KeyError) as e:
+    except (EnvError, ValueError, KeyError, _native.InvalidConfig) as e:
         log.error("%s", e)
         return 2
 
@@ -227,8 +225,6 @@ def main(argv=None) -> int:
     )
     learned = None
     if settings.policy == "learned":
-        from . import _native
-
         if learner is None:
             log.error("policy.learner: a learned policy needs the learner's address")
             return 2
@@ -259,8 +255,6 @@ def main(argv=None) -> int:
         if args.no_publish:
             results = run_actor(settings, env, behaviour, NullPublisher(), episodes_out, stop)
         else:
-            from . import _native
-
             try:
                 if args.service_prefix:
                     max_payload = settings.chunk_steps * (env.obs_dim + env.act_dim + 1) + env.obs_dim

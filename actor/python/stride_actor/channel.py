@@ -1,13 +1,10 @@
-"""gRPC channels to a replay or learner: ``http://host:port`` plain, ``https://host:port``
-TLS verified against a CA certificate, as the Rust actors'
-``stride_proto::auth::client_endpoint`` (``proto/src/auth.rs``) does.
-
-Both the ``Insert`` publisher and the ``WatchPolicy`` follower open their channels
-here, and only here: they reconnect on their own schedules (a fresh channel after
-each failure), and one place that knows the address rules means the two cannot
-drift apart — a TLS-only learner reached in plain text, or an https address that
-one of them silently treats as plain. The bearer token is not part of the channel:
-callers attach it as ``authorization`` metadata on each call, as before.
+"""gRPC channels from Python to a learner (the ONNX export's ``GetPolicy``):
+``http://host:port`` plain, ``https://host:port`` TLS verified against a CA
+certificate, as the Rust clients' ``stride_proto::auth::client_endpoint``
+(``proto/src/auth.rs``) does. Actors do not use it: their replay channel and policy
+watch are Rust's (``stride_actor._native``), and ``_native.check_endpoint`` checks
+their addresses by the Rust rule itself. The bearer token is not part of the
+channel: callers attach it as ``authorization`` metadata on each call.
 
 Rules, the Rust ones (``docs/DATA_PLANE.md``, "Who may write"):
 

@@ -138,6 +138,12 @@ def test_the_extension_names_the_setting_it_refuses(tmp_path) -> None:
         _native.Publisher.insert(1, "http://127.0.0.1:9", token_file=str(tmp_path / "missing"))
     with pytest.raises(ValueError, match="confirm_timeout"):
         _native.Publisher.insert(1, "http://127.0.0.1:9", confirm_timeout=-1.0)
+    # Addresses by the Rust clients' rule: https needs its CA, other schemes are refused.
+    _native.check_endpoint("http://127.0.0.1:9")
+    with pytest.raises(_native.InvalidConfig, match="tls_ca"):
+        _native.check_endpoint("https://127.0.0.1:9")
+    with pytest.raises(_native.InvalidConfig, match="CA certificate"):
+        _native.check_endpoint("https://127.0.0.1:9", str(tmp_path / "missing.pem"))
     assert isinstance(_native.PROCESS_INCARNATION, int) and _native.PROCESS_INCARNATION != 0
     assert _native.CHUNK_SCHEMA_VERSION == 2
 

@@ -331,6 +331,7 @@ fn collect_into(
     let mut policy = build_policy(&config.policy, &spec, source)?;
     let limit = TimeLimit::new(config.env.episode_length(), dt)?;
     let mut builder = ChunkBuilder::new(actor_id, &spec, config.chunk_steps)?;
+    let source = crate::provenance::source(config, env.provenance(limit.max_steps()))?;
     let mut rng = Pcg64Mcg::seed_from_u64(config.seed);
     let mut obs = vec![0.0_f32; spec.obs_dim];
     let mut next_obs = vec![0.0_f32; spec.obs_dim];
@@ -372,6 +373,18 @@ fn collect_into(
         played_of_version += 1;
         env.reset(&mut rng, &mut obs)?;
         let episode = builder.episodes_started();
+        // Resets draw from the actor's one generator, so the record keeps the
+        // state it produced rather than a seed.
+        builder.set_episode_record(stride_proto::episode_record::EpisodeRecord::new(
+            source.clone(),
+            stride_proto::episode_record::EpisodeStart {
+                index: episode,
+                seed: None,
+                reset_state: env.reset_state(),
+                task: None,
+                policy_version: policy.version(),
+            },
+        ))?;
         let mut episode_return = 0.0_f64;
         let mut t = 0_u64;
         loop {

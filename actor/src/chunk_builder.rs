@@ -9,15 +9,19 @@
 //!
 //! Per actor, chunk sequence numbers go up by one per chunk and episode ids by
 //! one per episode; the replay uses both to detect loss and reordering. The
-//! first chunk of an episode has `EPISODE_START` and `first_step = 0`.
+//! first chunk of an episode has `EPISODE_START` and `first_step = 0`, and
+//! carries the episode's record when one was set for it
+//! ([`ChunkBuilder::set_episode_record`], schema 3).
 //!
 //! Buffers are allocated once for a full chunk and reused; an emitted chunk is
 //! a [`ChunkView`] borrowing them, valid until the next push.
 //!
 //! # Layout
-//! - [`ChunkBuilder`] — `push_step` (emits on full chunk or episode end),
-//!   `flush` (emits a partial chunk without an end, e.g. on shutdown).
+//! - [`ChunkBuilder`] — `set_episode_record` (the next episode's provenance),
+//!   `push_step` (emits on full chunk or episode end), `flush` (emits a partial
+//!   chunk without an end, e.g. on shutdown).
 
+use stride_proto::episode_record::EpisodeRecord;
 use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkFlags, ChunkMeta, ChunkView};
 
 use crate::env::EnvSpec;
@@ -63,6 +67,10 @@ pub struct ChunkBuilder {
     emitted: bool,
     /// This process's id in every chunk (schema 2): random, non-zero.
     incarnation: u64,
+    /// The record set for the next episode (JSON), taken when it starts.
+    next_record: Vec<u8>,
+    /// The open episode's record, carried by its first chunk.
+    record: Vec<u8>,
 }
 
 impl ChunkBuilder {
@@ -104,7 +112,28 @@ impl ChunkBuilder {
             chunk_end: None,
             emitted: false,
             incarnation: process_incarnation(),
+            next_record: Vec::new(),
+            record: Vec::new(),
         })
+    }
+
+    /// Sets the record the next episode's first chunk carries: what made it
+    /// and how to make it again. Its `episode.index` is set to the episode's
+    /// id. Call it between episodes (after an episode end, before the next
+    /// step); during an episode it is an error, as the record is the
+    /// episode's start.
+    pub fn set_episode_record(&mut self, mut record: EpisodeRecord) -> Result<()> {
+        if self.episode.is_some() {
+            return Err(ActorError::InvalidConfig {
+                problems: vec![format!(
+                    "episode_record: episode {} is open; a record is set before an episode's first step",
+                    self.next_episode_id.saturating_sub(1)
+                )],
+            });
+        }
+        record.episode.index = self.next_episode_id;
+        self.next_record = record.to_json()?;
+        Ok(())
     }
 
     /// The incarnation this builder stamps on its chunks.
@@ -157,6 +186,7 @@ impl ChunkBuilder {
             None => {
                 let id = self.next_episode_id;
                 self.next_episode_id += 1;
+                self.record = std::mem::take(&mut self.next_record);
                 (id, 0)
             }
         };
@@ -216,6 +246,7 @@ impl ChunkBuilder {
         let (terminal, truncated) = self.chunk_end.map_or((false, false), EpisodeEnd::flag_bits);
         // Dims and chunk_steps were checked to fit u32 in `new`.
         let as_u32 = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+        let starts_episode = self.chunk_first_step == 0;
         ChunkView {
             meta: ChunkMeta {
                 schema_version: CHUNK_SCHEMA_VERSION,
@@ -229,12 +260,13 @@ impl ChunkBuilder {
                 obs_dim: as_u32(self.obs_dim),
                 act_dim: as_u32(self.act_dim),
                 step_count: as_u32(self.reward.len()),
-                flags: ChunkFlags::new(self.chunk_first_step == 0, terminal, truncated),
+                flags: ChunkFlags::new(starts_episode, terminal, truncated),
             },
             obs: &self.obs,
             act: &self.act,
             reward: &self.reward,
             final_obs: self.chunk_end.is_some().then_some(self.final_obs.as_slice()),
+            episode_record: (starts_episode && !self.record.is_empty()).then_some(self.record.as_slice()),
         }
     }
 }
@@ -349,6 +381,51 @@ mod tests {
         assert_eq!((view.meta.sequence, view.meta.step_count, view.meta.first_step), (1, 1, 3));
         assert!(!view.meta.flags.episode_start() && view.meta.flags.truncated());
         assert_eq!(view.meta.episode_id, 0);
+    }
+
+    #[test]
+    fn each_episode_carries_its_own_record_on_its_first_chunk_only() {
+        let mut builder = ChunkBuilder::new(1, &spec(), 2).expect("valid");
+        let record = |seed| {
+            let mut r = stride_proto::synthetic::episode_record("pendulum", 1, 99, 0.01);
+            r.episode.seed = Some(seed);
+            r
+        };
+        builder.set_episode_record(record(40)).expect("between episodes");
+        let mut seen = Vec::new();
+        for episode in 0..3u64 {
+            if episode == 2 {
+                // No record set: the episode carries none (an older caller).
+            } else if episode > 0 {
+                builder.set_episode_record(record(40 + episode)).expect("between episodes");
+            }
+            for k in 0..5 {
+                let end = (k == 4).then_some((EpisodeEnd::Truncated, [0.0_f32, 0.0].as_slice()));
+                if let Some(view) = builder.push_step(&[0.0, 1.0], &[0.5], 0.0, end).expect("push") {
+                    let parsed = view.episode_record.map(|r| EpisodeRecord::parse(r).expect("valid record"));
+                    seen.push((
+                        view.meta.episode_id,
+                        view.meta.flags.episode_start(),
+                        parsed.map(|r| (r.episode.index, r.episode.seed)),
+                    ));
+                }
+                if k == 1 && episode == 0 {
+                    assert!(builder.set_episode_record(record(0)).is_err(), "an open episode's record is fixed");
+                }
+            }
+        }
+        let expected = [
+            (0, true, Some((0, Some(40)))),
+            (0, false, None),
+            (0, false, None),
+            (1, true, Some((1, Some(41)))),
+            (1, false, None),
+            (1, false, None),
+            (2, true, None),
+            (2, false, None),
+            (2, false, None),
+        ];
+        assert_eq!(seen, expected);
     }
 
     #[test]

@@ -225,6 +225,29 @@ impl ActorConfig {
         }
     }
 
+    /// The config as the actor runs it, as TOML: every default filled in, and
+    /// the settings that do not apply left out (a Python actor has no
+    /// `env.name`, `env.dt`, `env.reward`, `policy.scripted` or `policy.noise`:
+    /// its env, δt and noise are its `[python]` section's). What run
+    /// directories keep and what every episode record carries.
+    pub fn to_toml(&self) -> Result<String> {
+        let invalid = |e: &dyn std::fmt::Display| ActorError::InvalidConfig { problems: vec![format!("as TOML: {e}")] };
+        let mut value = toml::Table::try_from(self).map_err(|e| invalid(&e))?;
+        if self.python.is_some() {
+            if let Some(toml::Value::Table(env)) = value.get_mut("env") {
+                for key in ["name", "dt", "reward"] {
+                    env.remove(key);
+                }
+            }
+            if let Some(toml::Value::Table(policy)) = value.get_mut("policy") {
+                for key in ["scripted", "noise"] {
+                    policy.remove(key);
+                }
+            }
+        }
+        toml::to_string_pretty(&value).map_err(|e| invalid(&e))
+    }
+
     /// Checks every setting; the error lists all problems, one per field.
     pub fn validate(&self) -> Result<()> {
         let mut problems = self.env.problems("env");

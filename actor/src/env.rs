@@ -16,7 +16,8 @@
 //!   and the policies are built from.
 //! - [`StepResult`] — reward and terminal flag of one step.
 //! - [`Env`] — reset and step, writing observations into caller buffers so the
-//!   hot loop does not allocate.
+//!   hot loop does not allocate; what an episode record needs to build the env
+//!   and its episode again (`provenance`, `reset_state`, `restore`).
 
 use rand::RngCore;
 
@@ -114,6 +115,24 @@ pub trait Env: Send {
 
     /// Applies `action` for one control period and writes the next observation.
     fn step(&mut self, action: &[f32], obs_out: &mut [f32]) -> Result<StepResult>;
+
+    /// What an episode record says of this env (the actor fills in the time limit).
+    fn provenance(&self, max_episode_steps: u64) -> stride_proto::episode_record::EnvProvenance;
+
+    /// The exact state right after the last [`Env::reset`], for the episode
+    /// record; `None` if the env cannot be put back into a given state.
+    fn reset_state(&self) -> Option<Vec<f64>> {
+        None
+    }
+
+    /// Starts an episode from `state` (a [`Env::reset_state`] of an earlier
+    /// reset) and writes its observation: re-simulation from a recording.
+    fn restore(&mut self, state: &[f64], obs_out: &mut [f32]) -> Result<()> {
+        let _ = (state, obs_out);
+        Err(ActorError::InvalidConfig {
+            problems: vec![format!("episode.reset_state: env `{}` cannot be restored to a state", self.spec().env_id)],
+        })
+    }
 }
 
 #[cfg(test)]

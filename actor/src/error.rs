@@ -55,6 +55,9 @@ pub enum ActorError {
     /// A chunk does not match its own header.
     #[error("chunk layout: {0}")]
     Layout(#[from] LayoutError),
+    /// An episode record that cannot be sent (too long, or a value it cannot hold).
+    #[error(transparent)]
+    EpisodeRecord(#[from] stride_proto::episode_record::RecordError),
 
     /// The iceoryx2 chunk or ready services could not be opened.
     #[error(transparent)]

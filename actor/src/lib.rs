@@ -16,6 +16,8 @@
 //! - [`episode`] — [`TimeLimit`]: truncation, as opposed to terminal states.
 //! - [`policy`] — [`BehaviourPolicy`]: scripted expert, random, noise, the learned seam.
 //! - [`chunk_builder`] — steps to chunks.
+//! - [`provenance`] — the episode records every episode's first chunk carries;
+//!   [`resimulate`] — a recorded episode played again from its record.
 //! - [`sender`] — the zero-loss protocol (`docs/PROTOCOL.md`) as a state
 //!   machine free of I/O, driven by its two transports: [`chunk_publisher`]
 //!   (iceoryx2) and [`insert_publisher`] (a replay on another host over gRPC
@@ -34,8 +36,10 @@ pub mod error;
 pub mod insert_publisher;
 pub mod pendulum;
 pub mod policy;
+pub mod provenance;
 pub mod python;
 pub mod replay_channel;
+pub mod resimulate;
 pub mod sender;
 
 pub use actor::{ActorReport, ChunkSink, StopReason, build_env, collect, run};

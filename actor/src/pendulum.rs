@@ -198,6 +198,41 @@ impl Env for Pendulum {
         self.write_obs(obs_out)?;
         Ok(StepResult { reward: reward as f32, terminal: false })
     }
+
+    fn provenance(&self, max_episode_steps: u64) -> stride_proto::episode_record::EnvProvenance {
+        stride_proto::episode_record::EnvProvenance {
+            env_id: self.spec.env_id.clone(),
+            simulator: "stride".into(),
+            name: PENDULUM_ENV_ID.into(),
+            packages: Default::default(),
+            // The reward is part of the dynamics a re-simulation needs.
+            kwargs: serde_json::to_value(&self.reward).ok().map(|reward| serde_json::json!({ "reward": reward })),
+            dt: self.spec.dt,
+            frame_skip: None,
+            sim_timestep: None,
+            max_episode_steps,
+        }
+    }
+
+    fn reset_state(&self) -> Option<Vec<f64>> {
+        Some(vec![self.theta, self.theta_dot])
+    }
+
+    fn restore(&mut self, state: &[f64], obs_out: &mut [f32]) -> Result<()> {
+        let &[theta, theta_dot] = state else {
+            return Err(ActorError::InvalidConfig {
+                problems: vec![format!(
+                    "episode.reset_state: the pendulum's state is [θ, θ̇], got {} values",
+                    state.len()
+                )],
+            });
+        };
+        if !(theta.is_finite() && theta_dot.is_finite()) {
+            return Err(ActorError::NonFinite { what: "reset_state" });
+        }
+        self.set_state(theta, theta_dot);
+        self.write_obs(obs_out)
+    }
 }
 
 #[cfg(test)]

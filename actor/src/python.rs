@@ -163,7 +163,7 @@ pub struct PythonReport {
 
 fn write_config(config: &ActorConfig, dir: &Path) -> Result<PathBuf> {
     let path = dir.join(format!("python-actor-{}-{}.toml", config.actor_id, std::process::id()));
-    let text = toml::to_string(config).map_err(|e| ActorError::Python(format!("actor config as TOML: {e}")))?;
+    let text = config.to_toml()?;
     std::fs::write(&path, text).map_err(|e| ActorError::Python(format!("writing {}: {e}", path.display())))?;
     Ok(path)
 }

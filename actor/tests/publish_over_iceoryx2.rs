@@ -329,6 +329,8 @@ fn raw_chunks_arrive_unchecked() -> Result<()> {
         act_dim: 1,
         step_count: 2,
         flags: ChunkFlags::EPISODE_START,
+        record_bytes: 0,
+        reserved: 0,
     };
     let good = [1.0, 0.0, 0.1, 0.9, 0.1, 0.2, 0.5, -0.5, 0.0, 1.0];
     publisher.publish_raw(&header, &good)?;

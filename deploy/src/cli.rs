@@ -413,6 +413,9 @@ pub struct InspectArgs {
     /// Skip (with a warning) files that are not stride recordings instead of failing.
     #[arg(long)]
     pub skip_bad: bool,
+    /// Print every episode's record (JSON, one line each) after the summary.
+    #[arg(long)]
+    pub records: bool,
 }
 
 /// `stride bench`.

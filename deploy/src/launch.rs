@@ -119,7 +119,7 @@ impl Launch<'_> {
     /// Starts `stride actor` with `config` written to `<dir>/<name>.toml`.
     pub fn spawn_actor(&self, sup: &mut Supervisor, name: &str, config: &ActorConfig) -> anyhow::Result<usize> {
         let path = self.dir.join(format!("{name}.toml"));
-        write_toml(&path, config)?;
+        std::fs::write(&path, config.to_toml()?).with_context(|| format!("writing {}", path.display()))?;
         let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
         sup.spawn(name, self.exe, &args, &self.log(name))
     }

@@ -178,7 +178,7 @@ fn train_and_evaluate(
         Vec::new()
     } else {
         let capacity = config.replay.capacity_per_table;
-        let (store, _, _) = crate::dataset_report::load_into(&config.dataset, false, capacity)?;
+        let (store, _, _, _) = crate::dataset_report::load_into(&config.dataset, false, capacity)?;
         store.tables().iter().map(|t| (t.key().dt, MeanReturn::of(&t.finished_returns()))).collect()
     };
 

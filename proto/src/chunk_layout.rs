@@ -9,6 +9,8 @@
 //! act       step_count × act_dim
 //! reward    step_count
 //! final_obs obs_dim            only when flags has TERMINAL or TRUNCATED
+//! record    ⌈record_bytes / 4⌉ the episode record's bytes, zero padded
+//!                              (schema 3, only on an episode's first chunk)
 //! ```
 //!
 //! # Layout
@@ -19,9 +21,18 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the chunk layout (header and payload order). Bump on any change.
-/// 2 added [`ChunkHeader::incarnation`]; version 1 chunks (recordings, `Insert`)
-/// are still read.
-pub const CHUNK_SCHEMA_VERSION: u32 = 2;
+/// 3 added [`ChunkHeader::record_bytes`] (the episode record, see
+/// [`crate::episode_record`]); 2 added [`ChunkHeader::incarnation`]. Version 1
+/// and 2 chunks (recordings, `Insert`) are still read.
+pub const CHUNK_SCHEMA_VERSION: u32 = 3;
+
+/// The last layout without an episode record (chunks of an older actor or recording).
+pub const CHUNK_SCHEMA_VERSION_V2: u32 = 2;
+
+/// The largest episode record a chunk may carry: far above what a record
+/// holds (an actor's config and a few versions: ~2–4 KiB), small beside an
+/// episode's data.
+pub const MAX_EPISODE_RECORD_BYTES: usize = 64 << 10;
 
 /// The oldest chunk layout the replay still reads (no incarnation).
 pub const CHUNK_SCHEMA_VERSION_V1: u32 = 1;
@@ -33,7 +44,7 @@ pub const ENV_ID_BYTES: usize = 32;
 #[repr(C)]
 // `Default` because iceoryx2 writes a default user header before the publisher fills it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("stride.v2.ChunkHeader")]
+#[type_name("stride.v3.ChunkHeader")]
 pub struct ChunkHeader {
     /// [`CHUNK_SCHEMA_VERSION`] of the writer.
     pub schema_version: u32,
@@ -60,6 +71,10 @@ pub struct ChunkHeader {
     /// The publishing process: random, non-zero, drawn once at actor start
     /// (see `Chunk.incarnation` in `chunk.proto`).
     pub incarnation: u64,
+    /// Bytes of the episode record at the payload's end (0: none).
+    pub record_bytes: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
 }
 
 /// The replay's receipt for one actor: every chunk up to `highest_sequence` is
@@ -131,12 +146,18 @@ impl ChunkFlags {
     }
 }
 
-/// Payload floats implied by the dims, step count and flags, or `None` on overflow.
+/// Payload floats implied by the dims, step count and flags (without the
+/// episode record), or `None` on overflow.
 pub fn payload_len(obs_dim: u32, act_dim: u32, step_count: u32, flags: ChunkFlags) -> Option<usize> {
     let per_step = (obs_dim as usize).checked_add(act_dim as usize)?.checked_add(1)?;
     let steps = per_step.checked_mul(step_count as usize)?;
     let tail = if flags.ends_episode() { obs_dim as usize } else { 0 };
     steps.checked_add(tail)
+}
+
+/// Payload floats that hold a `record_bytes`-byte episode record.
+pub fn record_words(record_bytes: usize) -> usize {
+    record_bytes.div_ceil(4)
 }
 
 /// Encodes an environment name into the header's fixed bytes; `None` if it does not fit.
@@ -180,7 +201,7 @@ mod tests {
     #[test]
     fn header_is_plain_and_stable() {
         // Changing the size is a layout change: bump CHUNK_SCHEMA_VERSION with it.
-        assert_eq!((CHUNK_SCHEMA_VERSION, std::mem::size_of::<ChunkHeader>()), (2, 96));
+        assert_eq!((CHUNK_SCHEMA_VERSION, std::mem::size_of::<ChunkHeader>()), (3, 104));
         assert_eq!(std::mem::size_of::<ChunkAck>(), 32);
     }
 }

@@ -7,7 +7,7 @@
 //!
 //! # Layout
 //! - [`ChunkMeta`] — the header fields, transport independent.
-//! - [`ChunkView`] — meta plus the four payload blocks.
+//! - [`ChunkView`] — meta plus the four payload blocks and the episode record.
 //! - [`LayoutError`] — which field disagrees with which length.
 
 use crate::chunk_layout::{self, ChunkFlags, ChunkHeader};
@@ -55,6 +55,9 @@ pub struct ChunkView<'a> {
     pub reward: &'a [f32],
     /// `[obs_dim]` when the chunk ends its episode.
     pub final_obs: Option<&'a [f32]>,
+    /// The episode's record (JSON, [`crate::episode_record`]), schema 3, on
+    /// the chunk that starts the episode; `None` when it carries none.
+    pub episode_record: Option<&'a [u8]>,
 }
 
 /// A chunk whose arrays do not match its header.
@@ -76,6 +79,12 @@ pub enum LayoutError {
     /// The environment name is not UTF-8.
     #[error("field `env_id`: not valid UTF-8")]
     EnvId,
+    /// The episode record is longer than the layout allows.
+    #[error("field `episode_record`: {bytes} bytes, at most {max}", max = chunk_layout::MAX_EPISODE_RECORD_BYTES)]
+    RecordTooLong {
+        /// Its length.
+        bytes: usize,
+    },
 }
 
 impl LayoutError {
@@ -85,6 +94,7 @@ impl LayoutError {
             LayoutError::Length { field, .. } => field,
             LayoutError::Overflow => "step_count",
             LayoutError::EnvId => "env_id",
+            LayoutError::RecordTooLong { .. } => "episode_record",
         }
     }
 }
@@ -123,15 +133,23 @@ impl<'a> ChunkView<'a> {
     pub fn from_shm(header: &ChunkHeader, payload: &'a [f32]) -> Result<Self, LayoutError> {
         let meta = ChunkMeta::from_header(header)?;
         let (obs_len, act_len, rew_len, final_len) = meta.block_lens()?;
-        let expected = obs_len + act_len + rew_len + final_len;
+        let record_bytes = header.record_bytes as usize;
+        if record_bytes > chunk_layout::MAX_EPISODE_RECORD_BYTES {
+            return Err(LayoutError::RecordTooLong { bytes: record_bytes });
+        }
+        let expected = obs_len + act_len + rew_len + final_len + chunk_layout::record_words(record_bytes);
         if payload.len() != expected {
             return Err(LayoutError::Length { field: "payload", expected, actual: payload.len() });
         }
         let (obs, rest) = payload.split_at(obs_len);
         let (act, rest) = rest.split_at(act_len);
         let (reward, rest) = rest.split_at(rew_len);
-        let final_obs = meta.flags.ends_episode().then_some(rest);
-        Ok(Self { meta, obs, act, reward, final_obs })
+        let (final_block, record_block) = rest.split_at(final_len);
+        let final_obs = meta.flags.ends_episode().then_some(final_block);
+        // The record's bytes ride in f32 words (iceoryx2 payloads are `[f32]`);
+        // viewed back as bytes without copying, padding dropped.
+        let episode_record = (record_bytes > 0).then(|| &bytemuck::cast_slice::<f32, u8>(record_block)[..record_bytes]);
+        Ok(Self { meta, obs, act, reward, final_obs, episode_record })
     }
 
     /// Views a protobuf chunk, checking each array against the header.
@@ -155,8 +173,12 @@ impl<'a> ChunkView<'a> {
         check_len("act", act_len, chunk.act.len())?;
         check_len("reward", rew_len, chunk.reward.len())?;
         check_len("final_obs", final_len, chunk.final_obs.len())?;
+        if chunk.episode_record.len() > chunk_layout::MAX_EPISODE_RECORD_BYTES {
+            return Err(LayoutError::RecordTooLong { bytes: chunk.episode_record.len() });
+        }
         let final_obs = meta.flags.ends_episode().then_some(chunk.final_obs.as_slice());
-        Ok(Self { meta, obs: &chunk.obs, act: &chunk.act, reward: &chunk.reward, final_obs })
+        let episode_record = (!chunk.episode_record.is_empty()).then_some(&chunk.episode_record[..]);
+        Ok(Self { meta, obs: &chunk.obs, act: &chunk.act, reward: &chunk.reward, final_obs, episode_record })
     }
 
     /// The protobuf form of this chunk (what MCAP records and `Insert` carries).
@@ -181,6 +203,7 @@ impl<'a> ChunkView<'a> {
             reward: self.reward.to_vec(),
             final_obs: self.final_obs.map(<[f32]>::to_vec).unwrap_or_default(),
             incarnation: m.incarnation,
+            episode_record: self.episode_record.map(<[u8]>::to_vec).unwrap_or_default(),
         }
     }
 
@@ -200,6 +223,10 @@ impl<'a> ChunkView<'a> {
             step_count: m.step_count,
             flags: m.flags.0,
             incarnation: m.incarnation,
+            // A record longer than u32 cannot come from a view that passed the
+            // layout check; saturating keeps an unchecked one refused downstream.
+            record_bytes: self.episode_record.map_or(0, |r| u32::try_from(r.len()).unwrap_or(u32::MAX)),
+            reserved: 0,
         })
     }
 
@@ -211,6 +238,13 @@ impl<'a> ChunkView<'a> {
         out.extend_from_slice(self.reward);
         if let Some(f) = self.final_obs {
             out.extend_from_slice(f);
+        }
+        if let Some(record) = self.episode_record {
+            out.extend(record.chunks(4).map(|word| {
+                let mut bytes = [0u8; 4];
+                bytes[..word.len()].copy_from_slice(word);
+                f32::from_ne_bytes(bytes)
+            }));
         }
     }
 }
@@ -244,6 +278,7 @@ mod tests {
             act: vec![0.5, -0.5],
             reward: vec![0.0, 1.0],
             final_obs: if ended { vec![7.0, 8.0, 9.0] } else { vec![] },
+            episode_record: Vec::new(),
         }
     }
 
@@ -259,6 +294,37 @@ mod tests {
             assert_eq!(shm, view);
             assert_eq!(shm.to_proto(), chunk);
         }
+    }
+
+    #[test]
+    fn episode_records_survive_both_transports() {
+        // Lengths 1..=7 cover every padding of the last f32 word.
+        for len in [1usize, 2, 3, 4, 5, 7, 1000] {
+            let mut chunk = sample_chunk(false);
+            chunk.episode_start = true;
+            chunk.episode_record = (0..len).map(|i| b'a' + (i % 26) as u8).collect();
+            let view = ChunkView::from_proto(&chunk).expect("valid");
+            let header = view.header().expect("env fits");
+            assert_eq!(header.record_bytes as usize, len);
+            let mut payload = Vec::new();
+            view.write_payload(&mut payload);
+            let shm = ChunkView::from_shm(&header, &payload).expect("valid");
+            assert_eq!(shm.episode_record, Some(&chunk.episode_record[..]));
+            assert_eq!(shm.to_proto(), chunk);
+        }
+        let mut chunk = sample_chunk(false);
+        chunk.episode_record = vec![b'x'; chunk_layout::MAX_EPISODE_RECORD_BYTES + 1];
+        assert_eq!(ChunkView::from_proto(&chunk).unwrap_err().field(), "episode_record");
+        let short = sample_chunk(false);
+        let view = ChunkView::from_proto(&short).expect("valid");
+        let mut header = view.header().expect("fits");
+        header.record_bytes = u32::MAX;
+        let mut payload = Vec::new();
+        view.write_payload(&mut payload);
+        assert_eq!(ChunkView::from_shm(&header, &payload).unwrap_err().field(), "episode_record");
+        // A header that claims a record the payload does not hold.
+        header.record_bytes = 8;
+        assert_eq!(ChunkView::from_shm(&header, &payload).unwrap_err().field(), "payload");
     }
 
     #[test]

@@ -12,6 +12,8 @@
 //!   the order of its f32 payload.
 //! - [`chunk_view`] — a borrowed, layout-checked view of one chunk, built from
 //!   shared memory or from a protobuf [`pb::Chunk`]; what the replay validates.
+//! - [`episode_record`] — what made an episode and how to make it again (JSON on
+//!   its first chunk): the provenance every recording carries.
 //! - [`dt`] — δt snapped to one resolution before it keys a table.
 //! - [`experiment_records`] — `unit.json` and `reference.json`, written by deploy, read by analysis.
 //! - [`chunk_channel`] — iceoryx2 service names and the zero-loss QoS that actors
@@ -31,6 +33,7 @@ pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod dt;
+pub mod episode_record;
 pub mod experiment_records;
 pub mod metric_lines;
 pub mod ops_ports;
@@ -61,6 +64,9 @@ pub const CHUNK_MESSAGE_NAME: &str = "stride.v1.Chunk";
 /// ~25 MB, a 256-256 policy's safetensors ~0.3 MB.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
-pub use chunk_layout::{CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, ChunkAck, ChunkFlags, ChunkHeader};
+pub use chunk_layout::{
+    CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, CHUNK_SCHEMA_VERSION_V2, ChunkAck, ChunkFlags, ChunkHeader,
+    MAX_EPISODE_RECORD_BYTES,
+};
 pub use chunk_view::{ChunkMeta, ChunkView, LayoutError};
 pub use status::ServiceError;

@@ -4,9 +4,37 @@
 //!
 //! # Layout
 //! - [`whole_episode`] — one episode in one chunk, cut by its time limit.
+//! - [`episode_record`] — a valid episode record of a synthetic actor.
 
 use crate::CHUNK_SCHEMA_VERSION;
+use crate::episode_record::{Behaviour, EnvProvenance, EpisodeRecord, EpisodeStart, Source};
 use crate::pb::Chunk;
+
+/// A valid record of episode `index` of `actor` on `env_id` at `dt`, as a
+/// synthetic actor (simulator `synthetic`) would write it.
+pub fn episode_record(env_id: &str, actor: u32, index: u64, dt: f64) -> EpisodeRecord {
+    EpisodeRecord::new(
+        Source {
+            stride_version: env!("CARGO_PKG_VERSION").into(),
+            stride_commit: "unknown".into(),
+            actor_id: actor,
+            env: EnvProvenance {
+                env_id: env_id.into(),
+                simulator: "synthetic".into(),
+                name: env_id.into(),
+                packages: Default::default(),
+                kwargs: None,
+                dt,
+                frame_skip: None,
+                sim_timestep: None,
+                max_episode_steps: 1000,
+            },
+            behaviour: Behaviour { kind: "fixed".into(), settings: serde_json::json!({"action": 0.5}) },
+            actor_config: format!("actor_id = {actor}\n"),
+        },
+        EpisodeStart { index, seed: Some(index), reset_state: None, task: None, policy_version: None },
+    )
+}
 
 /// Episode `episode` of `actor` as one chunk of `steps` steps at `dt`: obs in
 /// 0..7, actions 0.5, reward 1 every third step, truncated (a time limit).

@@ -697,6 +697,7 @@ mod tests {
             act: vec![0.2; s],
             reward: vec![1.0; s],
             final_obs: if end { vec![0.3; 3] } else { vec![] },
+            episode_record: Vec::new(),
         }
     }
 

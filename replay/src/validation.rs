@@ -11,7 +11,10 @@
 
 use std::fmt;
 
-use stride_proto::{CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, ChunkFlags, ChunkView, LayoutError};
+use stride_proto::episode_record::EpisodeRecord;
+use stride_proto::{
+    CHUNK_SCHEMA_VERSION, CHUNK_SCHEMA_VERSION_V1, CHUNK_SCHEMA_VERSION_V2, ChunkFlags, ChunkView, LayoutError,
+};
 
 /// Why a chunk was refused.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -48,6 +51,7 @@ impl From<LayoutError> for Rejection {
             LayoutError::Length { .. } => "length",
             LayoutError::Overflow => "overflow",
             LayoutError::EnvId => "not_utf8",
+            LayoutError::RecordTooLong { .. } => "too_long",
         };
         Rejection::new(err.field(), kind, err.to_string())
     }
@@ -97,6 +101,19 @@ pub fn validate_chunk(chunk: &ChunkView<'_>) -> Result<(), Rejection> {
     if m.step_count == 0 && !m.flags.ends_episode() {
         return Err(Rejection::new("step_count", "zero", "an empty chunk must end its episode"));
     }
+    if let Some(record) = chunk.episode_record {
+        if m.schema_version <= CHUNK_SCHEMA_VERSION_V2 {
+            return Err(Rejection::new("episode_record", "before_schema_3", "schemas 1 and 2 carry no episode record"));
+        }
+        if !m.flags.episode_start() {
+            return Err(Rejection::new(
+                "episode_record",
+                "not_episode_start",
+                "only the chunk that starts an episode carries its record",
+            ));
+        }
+        EpisodeRecord::parse(record).map_err(|e| Rejection::new("episode_record", e.kind(), e.to_string()))?;
+    }
     check_finite("obs", chunk.obs)?;
     check_finite("act", chunk.act)?;
     check_finite("reward", chunk.reward)?;
@@ -140,7 +157,12 @@ mod tests {
             reward: vec![0.0],
             final_obs: vec![],
             incarnation: 0x5eed,
+            episode_record: record(),
         }
+    }
+
+    fn record() -> Vec<u8> {
+        stride_proto::synthetic::episode_record("pendulum", 1, 0, 0.01).to_json().expect("valid")
     }
 
     fn reason(chunk: &Chunk) -> String {
@@ -156,13 +178,39 @@ mod tests {
             (Box::new(|c| c.schema_version = 9), "schema_version:unsupported"),
             (Box::new(|c| c.schema_version = 0), "schema_version:unsupported"),
             (Box::new(|c| c.incarnation = 0), "incarnation:zero"),
-            (Box::new(|c| c.schema_version = 1), "incarnation:in_schema_1"),
+            (
+                Box::new(|c| {
+                    c.schema_version = 1;
+                    c.episode_record.clear();
+                }),
+                "incarnation:in_schema_1",
+            ),
             (
                 Box::new(|c| {
                     c.schema_version = 1;
                     c.incarnation = 0;
+                    c.episode_record.clear();
                 }),
                 "ok",
+            ),
+            (Box::new(|c| c.schema_version = 2), "episode_record:before_schema_3"),
+            (
+                Box::new(|c| {
+                    c.schema_version = 2;
+                    c.episode_record.clear();
+                }),
+                "ok",
+            ),
+            (Box::new(|c| c.episode_record.clear()), "ok"),
+            (Box::new(|c| c.episode_start = false), "episode_record:not_episode_start"),
+            (Box::new(|c| c.episode_record = b"{\"schema\": 1}".to_vec()), "episode_record:invalid"),
+            (Box::new(|c| c.episode_record = vec![0xff, 0xfe]), "episode_record:invalid"),
+            (
+                Box::new(|c| {
+                    c.episode_record =
+                        String::from_utf8(record()).expect("utf8").replace("episode/1", "episode/2").into_bytes();
+                }),
+                "episode_record:schema",
             ),
             (Box::new(|c| c.dt = 0.0), "dt:not_positive"),
             (Box::new(|c| c.dt = -0.01), "dt:not_positive"),

@@ -49,42 +49,60 @@ fn chunk() -> impl Strategy<Value = Chunk> {
         (env_id(), dt(), prop_oneof![9 => Just(3u32), 1 => 0u32..20_000], 1u32..3, 0u32..40),
         (any::<bool>(), any::<bool>(), any::<bool>(), 0usize..3),
         prop::collection::vec(float(), 0..400),
+        (0u8..4, prop::collection::vec(any::<u8>(), 0..64)),
     )
-        .prop_map(|((schema, actor, seq, episode, first), (env, dt, obs_dim, act_dim, steps), flags, pool)| {
-            let (start, terminal, truncated, shape) = flags;
-            let s = steps as usize;
-            let take = |n: usize, skew: usize| -> Vec<f32> {
-                // shape 0: the right lengths; 1, 2: off by some.
-                let n = match shape {
-                    0 => n,
-                    1 => n.saturating_sub(skew),
-                    _ => n + skew,
+        .prop_map(
+            |((schema, actor, seq, episode, first), (env, dt, obs_dim, act_dim, steps), flags, pool, record)| {
+                let (start, terminal, truncated, shape) = flags;
+                let s = steps as usize;
+                let take = |n: usize, skew: usize| -> Vec<f32> {
+                    // shape 0: the right lengths; 1, 2: off by some.
+                    let n = match shape {
+                        0 => n,
+                        1 => n.saturating_sub(skew),
+                        _ => n + skew,
+                    };
+                    (0..n).map(|i| pool.get(i % pool.len().max(1)).copied().unwrap_or(0.5)).collect()
                 };
-                (0..n).map(|i| pool.get(i % pool.len().max(1)).copied().unwrap_or(0.5)).collect()
-            };
-            let ends = terminal || truncated;
-            Chunk {
-                schema_version: schema,
-                actor_id: actor,
-                // Mostly the right incarnation for the schema, sometimes not.
-                incarnation: if schema >= 2 || seq % 5 == 0 { u64::from(actor % 3) } else { 0 },
-                sequence: seq,
-                episode_id: episode,
-                first_step: first,
-                env_id: env,
-                dt,
-                obs_dim,
-                act_dim,
-                step_count: steps,
-                episode_start: start,
-                terminal,
-                truncated,
-                obs: take(s * obs_dim.min(64) as usize, 1),
-                act: take(s * act_dim as usize, 1),
-                reward: take(s, 2),
-                final_obs: if ends { take(obs_dim.min(64) as usize, 1) } else { Vec::new() },
-            }
-        })
+                let ends = terminal || truncated;
+                Chunk {
+                    schema_version: schema,
+                    actor_id: actor,
+                    // Mostly the right incarnation for the schema, sometimes not.
+                    incarnation: if schema >= 2 || seq % 5 == 0 { u64::from(actor % 3) } else { 0 },
+                    sequence: seq,
+                    episode_id: episode,
+                    first_step: first,
+                    env_id: env,
+                    dt,
+                    obs_dim,
+                    act_dim,
+                    step_count: steps,
+                    episode_start: start,
+                    terminal,
+                    truncated,
+                    obs: take(s * obs_dim.min(64) as usize, 1),
+                    act: take(s * act_dim as usize, 1),
+                    reward: take(s, 2),
+                    final_obs: if ends { take(obs_dim.min(64) as usize, 1) } else { Vec::new() },
+                    // None, a valid record, random bytes, or a valid record cut short.
+                    episode_record: match record.0 {
+                        0 => Vec::new(),
+                        1 => valid_record(actor, episode),
+                        2 => record.1,
+                        _ => {
+                            let mut r = valid_record(actor, episode);
+                            r.truncate(record.1.len());
+                            r
+                        }
+                    },
+                }
+            },
+        )
+}
+
+fn valid_record(actor: u32, episode: u64) -> Vec<u8> {
+    stride_proto::synthetic::episode_record("pendulum", actor, episode, 0.01).to_json().unwrap_or_default()
 }
 
 /// Offers `chunks` to a small store and checks its invariants after each.
@@ -142,21 +160,24 @@ proptest! {
     #[test]
     fn any_header_over_any_payload(
         obs_dim in any::<u32>(), act_dim in any::<u32>(), steps in any::<u32>(), flags in any::<u32>(),
-        small in (0u32..8, 0u32..4, 0u32..8), use_small in any::<bool>(),
+        small in (0u32..8, 0u32..4, 0u32..8), use_small in any::<bool>(), record_bytes in prop_oneof![0u32..12, any::<u32>()],
         env in prop::collection::vec(any::<u8>(), ENV_ID_BYTES), payload in prop::collection::vec(float(), 0..256),
     ) {
         let (obs_dim, act_dim, steps) = if use_small { small } else { (obs_dim, act_dim, steps) };
         let header = ChunkHeader {
             schema_version: CHUNK_SCHEMA_VERSION, actor_id: 1, sequence: 0, episode_id: 0, first_step: 0, dt: 0.01,
             incarnation: 1, env_id: env.try_into().unwrap_or_else(|_| encode_env_id("pendulum").unwrap_or_default()),
-            obs_dim, act_dim, step_count: steps, flags,
+            obs_dim, act_dim, step_count: steps, flags, record_bytes, reserved: 0,
         };
         if let Ok(view) = ChunkView::from_shm(&header, &payload) {
             let s = view.meta.step_count as usize;
             prop_assert_eq!(view.obs.len(), s * view.meta.obs_dim as usize);
             prop_assert_eq!(view.act.len(), s * view.meta.act_dim as usize);
             prop_assert_eq!(view.reward.len(), s);
-            let total = view.obs.len() + view.act.len() + view.reward.len() + view.final_obs.map_or(0, <[f32]>::len);
+            let record = view.episode_record.map_or(0, <[u8]>::len);
+            prop_assert_eq!(record, record_bytes as usize);
+            let total = view.obs.len() + view.act.len() + view.reward.len() + view.final_obs.map_or(0, <[f32]>::len)
+                + stride_proto::chunk_layout::record_words(record);
             prop_assert_eq!(total, payload.len());
         }
     }

@@ -71,6 +71,7 @@ fn generate(rng: &mut Pcg64Mcg) -> (ReplayStore, HashMap<(u32, u64), Trajectory>
                     act: act[first..first + steps].to_vec(),
                     reward: reward[first..first + steps].to_vec(),
                     final_obs: if ends { obs[len].to_vec() } else { vec![] },
+                    episode_record: Vec::new(),
                 };
                 seq += 1;
                 let out = store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).expect("layout"));

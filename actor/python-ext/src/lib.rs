@@ -17,16 +17,19 @@
 //! next call.
 //!
 //! # Layout
-//! - [`Publisher`] — `shm(…)`, `insert(…)`, `wait_for_replay`, `publish`,
-//!   `confirm`, `abort`, `chunks`, `unconfirmed`.
+//! - [`Publisher`] — `shm(…)`, `insert(…)`, `wait_for_replay`, `begin`,
+//!   `set_episode_record`, `step`, `flush`, `publish`, `confirm`, `abort`,
+//!   `chunks`, `unconfirmed`.
 //! - [`LearnedPolicy`] — `watch(…)` (the learner's versions) or `file(…)`,
 //!   `wait_first`, `begin_episode`, `act`: the Rust forward pass.
 //! - Exceptions: `ActorError` and its kinds `InvalidConfig`, `NoReplay`,
 //!   `Interrupted`, `Unconfirmed`, `Refused`.
 //! - `check_endpoint` — an address and its CA, by the Rust clients' rule.
-//! - `load_config`, `default_config`, `DEFAULT_EPISODE_SECONDS` — the actor
-//!   config, parsed, defaulted and validated by Rust (one set of defaults).
-//! - `PROCESS_INCARNATION`, `CHUNK_SCHEMA_VERSION` — what this process's chunks carry.
+//! - `load_config`, `default_config`, `config_toml`, `DEFAULT_EPISODE_SECONDS` —
+//!   the actor config, parsed, defaulted and validated by Rust (one set of
+//!   defaults), and as the TOML an episode record keeps.
+//! - `PROCESS_INCARNATION`, `CHUNK_SCHEMA_VERSION`, `EPISODE_RECORD_SCHEMA`,
+//!   `STRIDE_VERSION`, `STRIDE_COMMIT` — what this process's chunks carry.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -38,6 +41,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use stride_actor::{ActorError as RustError, ChannelSpec, ReplayChannel, SubscriberWait, Target};
+use stride_proto::episode_record::EpisodeRecord;
 use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkFlags, ChunkMeta, ChunkView};
 
 create_exception!(_native, ActorError, PyRuntimeError, "A Python actor's channel to the replay failed.");
@@ -72,6 +76,7 @@ struct OwnedChunk {
     act: Vec<f32>,
     reward: Vec<f32>,
     final_obs: Option<Vec<f32>>,
+    episode_record: Option<Vec<u8>>,
 }
 
 impl OwnedChunk {
@@ -82,6 +87,7 @@ impl OwnedChunk {
             act: view.act.to_vec(),
             reward: view.reward.to_vec(),
             final_obs: view.final_obs.map(<[f32]>::to_vec),
+            episode_record: view.episode_record.map(<[u8]>::to_vec),
         }
     }
 
@@ -92,6 +98,7 @@ impl OwnedChunk {
             act: &self.act,
             reward: &self.reward,
             final_obs: self.final_obs.as_deref(),
+            episode_record: self.episode_record.as_deref(),
         }
     }
 }
@@ -346,7 +353,12 @@ impl Publisher {
                 chunk.getattr("truncated")?.extract()?,
             ),
         };
-        self.send(py, Command::Publish(Box::new(OwnedChunk { meta, obs, act, reward, final_obs })))?;
+        // A raw chunk may carry a record (bytes, or None): unchecked here, as its layout.
+        let episode_record = match chunk.getattr("episode_record") {
+            Ok(value) if !value.is_none() => Some(value.extract::<Vec<u8>>()?),
+            _ => None,
+        };
+        self.send(py, Command::Publish(Box::new(OwnedChunk { meta, obs, act, reward, final_obs, episode_record })))?;
         self.raise_failure()
     }
 
@@ -368,6 +380,17 @@ impl Publisher {
         let builder = stride_actor::ChunkBuilder::new(self.actor_id, &spec, chunk_steps).map_err(|e| to_py(&e))?;
         *self.builder.lock().map_err(|_| ActorError::new_err("the chunk builder panicked"))? = Some(builder);
         Ok(())
+    }
+
+    /// Sets the record the next episode's first chunk carries: JSON of
+    /// schema `EPISODE_RECORD_SCHEMA` (the Rust `EpisodeRecord`; its
+    /// `episode.index` is set to the episode's id). Call it between episodes;
+    /// raises `ValueError` naming the field of a record that does not parse.
+    fn set_episode_record(&self, record: &str) -> PyResult<()> {
+        let record = EpisodeRecord::parse(record.as_bytes()).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let mut slot = self.builder.lock().map_err(|_| ActorError::new_err("the chunk builder panicked"))?;
+        let builder = slot.as_mut().ok_or_else(|| ActorError::new_err("set_episode_record before begin"))?;
+        builder.set_episode_record(record).map_err(|e| to_py(&e))
     }
 
     /// Records one step (float32 `obs` the action was taken from, `act`, the
@@ -635,6 +658,18 @@ fn load_config(path: PathBuf) -> PyResult<String> {
     serde_json::to_string(&config).map_err(|e| ActorError::new_err(format!("config as JSON: {e}")))
 }
 
+/// An actor config given as JSON (what `load_config` returns, or the same
+/// fields built from a command line), validated, as the TOML it runs as: every
+/// default filled in, what does not apply left out (the Rust
+/// `ActorConfig::to_toml`). The `actor_config` of every episode record.
+#[pyfunction]
+fn config_toml(config: &str) -> PyResult<String> {
+    let config: stride_actor::ActorConfig =
+        serde_json::from_str(config).map_err(|e| InvalidConfig::new_err(format!("actor config: {e}")))?;
+    config.validate().map_err(|e| to_py(&e))?;
+    config.to_toml().map_err(|e| to_py(&e))
+}
+
 /// Every default of an actor config (`actor_id` and `seed`, which have none,
 /// are 0), as JSON: the command line's defaults are these.
 #[pyfunction]
@@ -666,6 +701,10 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(load_config, m)?)?;
     m.add_function(wrap_pyfunction!(check_endpoint, m)?)?;
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    m.add_function(wrap_pyfunction!(config_toml, m)?)?;
+    m.add("EPISODE_RECORD_SCHEMA", stride_proto::episode_record::EPISODE_RECORD_SCHEMA)?;
+    m.add("STRIDE_VERSION", stride_actor::provenance::STRIDE_VERSION)?;
+    m.add("STRIDE_COMMIT", stride_actor::provenance::STRIDE_COMMIT)?;
     m.add("DEFAULT_EPISODE_SECONDS", stride_actor::config::DEFAULT_EPISODE_SECONDS)?;
     m.add("ActorError", py.get_type::<ActorError>())?;
     m.add("InvalidConfig", py.get_type::<InvalidConfig>())?;

@@ -101,6 +101,7 @@ def apply_config(args: argparse.Namespace) -> None:
     Rust (``_native.load_config``: the fields of actor/src/config.rs, one set of
     defaults for ``stride actor`` and ``python -m stride_actor``)."""
     c = json.loads(_native.load_config(args.config))
+    args.config_json = c
     py = c.get("python")
     if not py:
         raise EnvError("python: the config has no [python] section (a Rust actor config: run `stride actor`)")
@@ -144,6 +145,73 @@ class NullPublisher:
 
     def flush(self) -> None:
         pass
+
+    def set_episode_record(self, record: str) -> None:
+        pass
+
+
+def config_of_args(args: argparse.Namespace) -> dict:
+    """The actor config a command line without ``--config`` amounts to (the fields
+    of the Rust ``ActorConfig``; unset ones take its defaults)."""
+    config = {
+        "actor_id": args.actor_id,
+        "seed": args.seed,
+        "chunk_steps": args.chunk_steps,
+        "episodes": args.episodes,
+        "realtime": args.realtime,
+        "replay": args.replay,
+        "service_prefix": args.service_prefix,
+        "publish": not args.no_publish,
+        "token_file": args.token_file,
+        "tls_ca": args.tls_ca,
+        "metrics_path": args.episodes_out,
+        # One length: steps when given, else seconds (the Rust config takes one).
+        "env": {"episode_steps": args.episode_steps}
+        if args.episode_steps is not None
+        else {"episode_seconds": args.episode_seconds},
+        "policy": {
+            "kind": args.policy,
+            "learner": args.learner,
+            "deterministic": args.deterministic,
+            "episodes_per_version": args.episodes_per_version,
+        },
+        "python": {
+            "gym_id": args.env,
+            "frame_skip": args.frame_skip,
+            "env_kwargs": args.env_kwargs,
+            "noise_std": args.noise_std,
+            "epsilon": args.epsilon,
+            "fixed_task": args.fixed_task,
+        },
+    }
+
+    def present(value):
+        if isinstance(value, dict):
+            return {k: present(v) for k, v in value.items() if v is not None}
+        return value
+
+    return present(config)
+
+
+def record_source(args: argparse.Namespace, env, steps: int) -> dict:
+    """``source`` of this actor's episode records (the Rust ``Source``)."""
+    config = getattr(args, "config_json", None) or config_of_args(args)
+    return {
+        "stride_version": _native.STRIDE_VERSION,
+        "stride_commit": _native.STRIDE_COMMIT,
+        "actor_id": args.actor_id,
+        "env": env.provenance(steps),
+        "behaviour": {
+            "kind": args.policy,
+            "settings": {
+                "noise_std": args.noise_std,
+                "epsilon": args.epsilon,
+                "deterministic": args.deterministic,
+                "learner": args.learner,
+            },
+        },
+        "actor_config": _native.config_toml(json.dumps(config)),
+    }
 
 
 def watch_parent(stop: threading.Event) -> None:
@@ -197,6 +265,7 @@ def main(argv=None) -> int:
             raise EnvError(f"env.episode_steps: must be >= 1, got {args.episode_steps}")
         steps = args.episode_steps or episode_steps(args.episode_seconds, probe.dt)
         env = make_env(args.env, args.frame_skip, args.seed, steps, env_kwargs, args.fixed_task)
+        source = record_source(args, env, steps)
     except (EnvError, ValueError, KeyError, _native.InvalidConfig) as e:
         log.error("%s", e)
         return 2
@@ -222,6 +291,7 @@ def main(argv=None) -> int:
         total_steps=args.total_steps,
         episodes_per_version=args.episodes_per_version,
         realtime=args.realtime,
+        source=source,
     )
     learned = None
     if settings.policy == "learned":
@@ -253,7 +323,9 @@ def main(argv=None) -> int:
     results = []
     try:
         if args.no_publish:
-            results = run_actor(settings, env, behaviour, NullPublisher(), episodes_out, stop)
+            results = run_actor(
+                settings, env, behaviour, NullPublisher(), episodes_out, stop, _native.EPISODE_RECORD_SCHEMA
+            )
         else:
             try:
                 if args.service_prefix:
@@ -283,7 +355,9 @@ def main(argv=None) -> int:
                 if not publisher.wait_for_replay(args.confirm_timeout):
                     return 1  # stopped before the replay subscribed
                 try:
-                    results = run_actor(settings, env, behaviour, publisher, episodes_out, stop)
+                    results = run_actor(
+                        settings, env, behaviour, publisher, episodes_out, stop, _native.EPISODE_RECORD_SCHEMA
+                    )
                 except _native.Interrupted:
                     # Stopped while the replay held back: the kept chunks stay unconfirmed.
                     log.warning("stopped while waiting for the replay (actor_id=%d)", settings.actor_id)

@@ -9,10 +9,16 @@ and carries the observation after it. Episode lines are the
 ``success`` (mean over the steps) and ``max_success`` for tasks with a success
 signal.
 
+Each episode's first chunk carries the episode's record (the Rust
+``stride_proto::episode_record::EpisodeRecord``, JSON): the actor's ``source`` and
+the episode's reset seed, task variant and policy version, so a recording says how
+to make every episode again (:mod:`stride_actor.resimulate`).
+
 Layout
 ------
 - :class:`Chunk` — what a publisher takes.
 - :class:`ActorSettings` — what one actor runs.
+- :func:`episode_seed`, :func:`episode_record` — an episode's reset and its record.
 - :func:`run_actor` — the loop; returns per-episode results.
 """
 
@@ -51,6 +57,8 @@ class Chunk:
     terminal: bool = False
     truncated: bool = False
     final_obs: np.ndarray | None = None
+    # The episode's record (JSON bytes), on the chunk that starts it; None: none.
+    episode_record: bytes | None = None
 
 
 @dataclass
@@ -74,6 +82,9 @@ class ActorSettings:
     episodes_per_version: int | None = None
     # One step per δt of wall-clock time, as a robot (and the Rust actors' `realtime`).
     realtime: bool = False
+    # `source` of every episode record (stride, actor, env, behaviour, config);
+    # None: episodes carry no record.
+    source: dict | None = None
 
 
 @dataclass
@@ -109,6 +120,25 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
+def episode_record(
+    schema: str, source: dict, episode: int, seed: int, task: dict | None, policy_version: int | None
+) -> str:
+    """The record of one episode (field names exactly as the Rust ``EpisodeRecord``)."""
+    return json.dumps(
+        {
+            "schema": schema,
+            "source": source,
+            "episode": {
+                "index": episode,
+                "seed": seed,
+                "reset_state": None,
+                "task": task,
+                "policy_version": policy_version,
+            },
+        }
+    )
+
+
 def episode_line(actor_id: int, dt: float, r: EpisodeResult) -> str:
     """One ``EpisodeRecord`` line (field names exactly as the Rust type)."""
     record = {
@@ -140,7 +170,13 @@ def _wait_for_new_version(behaviour, played: dict, per_version: int, stop: threa
 
 
 def run_actor(
-    settings: ActorSettings, env, behaviour, publisher, episodes_out=None, stop: threading.Event | None = None
+    settings: ActorSettings,
+    env,
+    behaviour,
+    publisher,
+    episodes_out=None,
+    stop: threading.Event | None = None,
+    record_schema: str = "stride.episode/1",
 ):
     """Plays episodes until the `episodes` or `total_steps` budget or `stop`,
     publishing every step; returns the results (the last one incomplete if stopped
@@ -160,9 +196,13 @@ def run_actor(
             break
         if per_version is not None and not _wait_for_new_version(behaviour, played, per_version, stop):
             break
-        obs = env.reset(seed=episode_seed(settings.seed, episode))
+        seed = episode_seed(settings.seed, episode)
+        obs = env.reset(seed=seed)
         if behaviour.begin_episode() is False:
             break  # stopped while waiting for the learner's first policy
+        if settings.source is not None:
+            record = episode_record(record_schema, settings.source, episode, seed, env.task(), behaviour.version)
+            publisher.set_episode_record(record)
         taken = 0
         total, successes, max_success = 0.0, [], None
         complete = False

@@ -19,15 +19,40 @@ frame skip:
   the inner robot env (its constructor checks ``render_fps`` against 40); the
   observation is the 59-float ``observation`` entry of its Dict observation.
 
+Every episode record (``stride_proto::episode_record``) says how to build the env
+again: :meth:`ActorEnv.provenance` (the name, the versions of the packages that define
+its dynamics, frame skip, the simulator's timestep) and :meth:`ActorEnv.task` (the
+episode's task variant, e.g. door-open's MT1 task index and door position), which
+:meth:`ActorEnv.reset` takes back for a re-simulation.
+
 Layout
 ------
-- :class:`ActorEnv` — reset / step with flat float32 observations, ``dt``, ``env_id``.
+- :class:`ActorEnv` — reset / step with flat float32 observations, ``dt``, ``env_id``;
+  ``provenance`` and ``task`` for the episode records.
 - :func:`make_env` — by name.
+- :func:`package_versions` — the installed versions of the packages an env depends on.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
+from typing import Any
+
 import numpy as np
+
+# The packages whose versions define an env's dynamics (those installed are recorded).
+DYNAMICS_PACKAGES = ("gymnasium", "mujoco", "metaworld", "gymnasium-robotics", "numpy")
+
+
+def package_versions(names=DYNAMICS_PACKAGES) -> dict[str, str]:
+    """``{package: version}`` of those of `names` that are installed."""
+    found = {}
+    for name in names:
+        try:
+            found[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return found
 
 
 class EnvError(ValueError):
@@ -44,8 +69,11 @@ def _mujoco_model(env):
 class ActorEnv:
     """One environment at one control frequency."""
 
-    def __init__(self, env_id: str, gym_env, frame_skip: int):
+    def __init__(self, env_id: str, gym_env, frame_skip: int, name: str | None = None, kwargs: dict | None = None):
         self.env_id = env_id
+        # The env as its simulator names it (with its version), and what it was made with.
+        self.name = name or env_id
+        self.kwargs = dict(kwargs or {})
         self.env = gym_env
         self.frame_skip = int(frame_skip)
         if self.frame_skip < 1:
@@ -54,13 +82,15 @@ class ActorEnv:
         sim = _mujoco_model(gym_env.unwrapped)
         if sim is not None:
             sim.frame_skip = self.frame_skip
-            self.dt = float(sim.model.opt.timestep) * self.frame_skip
+            self.sim_timestep: float | None = float(sim.model.opt.timestep)
+            self.dt = self.sim_timestep * self.frame_skip
             self._sim = sim
         else:
             base = getattr(gym_env.unwrapped, "dt", None)
             if base is None:
                 raise EnvError(f"dt: {env_id} exposes no MuJoCo model and no `dt`; it cannot be tagged")
             self.repeat = self.frame_skip
+            self.sim_timestep = float(base)
             self.dt = float(base) * self.frame_skip
             self._sim = None
         space = gym_env.action_space
@@ -77,9 +107,35 @@ class ActorEnv:
             obs = obs["observation"]
         return np.asarray(obs, dtype=np.float32).reshape(-1)
 
-    def reset(self, seed: int) -> np.ndarray:
+    def reset(self, seed: int, task: dict | None = None) -> np.ndarray:
+        """Starts an episode from `seed`; `task` (a :meth:`task` of an earlier
+        episode) puts back that episode's task variant."""
+        if task is not None:
+            restore = getattr(self.env, "restore_task", None)
+            if restore is None:
+                raise EnvError(f"episode.task: {self.env_id} has no task variants to restore")
+            restore(task)
         obs, _info = self.env.reset(seed=seed)
         return self.flatten(obs)
+
+    def task(self) -> dict | None:
+        """The current episode's task variant (after :meth:`reset`), if the env has them."""
+        record = getattr(self.env, "task_record", None)
+        return record() if record is not None else None
+
+    def provenance(self, max_episode_steps: int) -> dict[str, Any]:
+        """``source.env`` of an episode record: enough to build this env again."""
+        return {
+            "env_id": self.env_id,
+            "simulator": "gymnasium",
+            "name": self.name,
+            "packages": package_versions(),
+            "kwargs": self.kwargs or None,
+            "dt": self.dt,
+            "frame_skip": self.frame_skip,
+            "sim_timestep": self.sim_timestep,
+            "max_episode_steps": int(max_episode_steps),
+        }
 
     def step(self, action: np.ndarray):
         """(obs, reward, terminated, info) after one control step of δt."""
@@ -113,7 +169,8 @@ class DoorOpenEnv:
         import metaworld
 
         self._fixed = fixed_task is not None
-        self._mt1 = metaworld.MT1(self.NAME, seed=fixed_task if self._fixed else seed)
+        self._mt1_seed = fixed_task if fixed_task is not None else seed
+        self._mt1 = metaworld.MT1(self.NAME, seed=self._mt1_seed)
         self._env = self._mt1.train_classes[self.NAME]()
         self._env.set_task(self._mt1.train_tasks[0])
         self._env.max_path_length = max_steps
@@ -121,13 +178,43 @@ class DoorOpenEnv:
         self.action_space = self._env.action_space
         self.observation_space = self._env.observation_space
         self.task_index = 0
+        self._restored: int | None = None
 
     @property
     def unwrapped(self):
         return self._env
 
+    def task_record(self) -> dict:
+        """The episode's task: MT1's seed and task index (which rebuild it), and the
+        door's and goal's positions it placed (for people)."""
+
+        def position(name: str) -> list[float] | None:
+            value = getattr(self._env, name, None)
+            return None if value is None else [float(v) for v in np.asarray(value).reshape(-1)]
+
+        return {
+            "mt1_seed": int(self._mt1_seed),
+            "task_index": int(self.task_index),
+            "fixed_task": self._fixed,
+            "obj_init_pos": position("obj_init_pos"),
+            "target_pos": position("_target_pos"),
+        }
+
+    def restore_task(self, task: dict) -> None:
+        """The next reset uses `task`'s variant (a :meth:`task_record`)."""
+        if int(task.get("mt1_seed", -1)) != int(self._mt1_seed):
+            raise EnvError(
+                f"episode.task.mt1_seed: {task.get('mt1_seed')} recorded, this env's MT1 was built with {self._mt1_seed}"
+            )
+        index = int(task["task_index"])
+        if not 0 <= index < len(self._mt1.train_tasks):
+            raise EnvError(f"episode.task.task_index: {index} is not one of MT1's {len(self._mt1.train_tasks)} tasks")
+        self._restored = index
+
     def reset(self, seed: int | None = None):
-        if not self._fixed:
+        if self._restored is not None:
+            self.task_index, self._restored = self._restored, None
+        elif not self._fixed:
             self.task_index = int(self._rng.integers(len(self._mt1.train_tasks)))
         self._env.set_task(self._mt1.train_tasks[self.task_index])
         if seed is not None:
@@ -154,7 +241,7 @@ def make_env(
     if int(frame_skip) < 1:
         raise EnvError(f"frame_skip: must be ≥ 1, got {frame_skip}")
     if name in ("door-open", "door-open-v3"):
-        return ActorEnv("door-open", DoorOpenEnv(seed, episode_steps, fixed_task), frame_skip)
+        return ActorEnv("door-open", DoorOpenEnv(seed, episode_steps, fixed_task), frame_skip, DoorOpenEnv.NAME)
     if fixed_task is not None:
         raise EnvError(f"python.fixed_task: only door-open has task variants, not {name!r}")
     import gymnasium as gym
@@ -165,9 +252,9 @@ def make_env(
         gym.register_envs(gymnasium_robotics)
         kwargs.setdefault("tasks_to_complete", ["microwave", "kettle", "light switch", "slide cabinet"])
         env = gym.make("FrankaKitchen-v1", max_episode_steps=episode_steps, **kwargs)
-        return ActorEnv("kitchen", env, frame_skip)
+        return ActorEnv("kitchen", env, frame_skip, "FrankaKitchen-v1", kwargs)
     # Gymnasium's TimeLimit counts env steps, which are control steps for MuJoCo
     # envs and physics steps for action-repeated ones: room for the longer count;
     # the episode loop ends episodes at `episode_steps` control steps itself.
     env = gym.make(name, max_episode_steps=episode_steps * frame_skip, **kwargs)
-    return ActorEnv(name, env, frame_skip)
+    return ActorEnv(name, env, frame_skip, name, kwargs)

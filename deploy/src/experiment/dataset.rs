@@ -88,8 +88,8 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
             }
         }
     }
-    let (store, stats, rejected) = inspect::load(std::slice::from_ref(&glob), false)?;
-    let report = inspect::report(&store, &stats, rejected);
+    let (store, stats, rejected, provenance) = inspect::load(std::slice::from_ref(&glob), false)?;
+    let report = inspect::report(&store, &stats, rejected) + &inspect::provenance_report(&provenance, false);
     emit(&format!("\ndataset (stride inspect '{glob}'):\n{report}"))?;
     std::fs::write(&recorded_from, &wanted).with_context(|| format!("writing {}", recorded_from.display()))?;
     std::fs::write(&summary, &report).with_context(|| format!("writing {}", summary.display()))?;
@@ -247,7 +247,7 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
             behaviour.entry(actor.env.dt.to_string()).or_default().extend(scores(&records, true));
         }
     } else {
-        let (store, _, _) = inspect::load(&[glob.to_owned()], false)?;
+        let (store, _, _, _) = inspect::load(&[glob.to_owned()], false)?;
         for table in store.tables() {
             behaviour.entry(table.key().dt.to_string()).or_default().extend(table.finished_returns());
         }

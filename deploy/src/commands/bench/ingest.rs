@@ -48,6 +48,12 @@ fn bench_chunk(actor: u32, seq: u64, dt: f64) -> Chunk {
         act: vec![0.1; s],
         reward: vec![0.5; s],
         final_obs: if ends { vec![0.0; BENCH_OBS as usize] } else { vec![] },
+        // Every episode's first chunk carries its record, as actors send them.
+        episode_record: if seq.is_multiple_of(8) {
+            stride_proto::synthetic::episode_record("bench", actor, seq / 8, dt).to_json().unwrap_or_default()
+        } else {
+            Vec::new()
+        },
     }
 }
 

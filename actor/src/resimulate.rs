@@ -73,15 +73,16 @@ pub struct EpisodeCheck {
 }
 
 impl EpisodeCheck {
-    /// A check of episode `episode` that failed before any step.
+    /// A check of episode `episode` that failed before any step (its
+    /// differences are 0: nothing was compared; `error` says why).
     pub fn failed(actor_id: u32, incarnation: u64, episode: u64, error: String) -> Self {
         Self {
             actor_id,
             incarnation,
             episode,
             steps: 0,
-            max_obs_diff: f64::INFINITY,
-            max_reward_diff: f64::INFINITY,
+            max_obs_diff: 0.0,
+            max_reward_diff: 0.0,
             differing_values: 0,
             end_matches: false,
             error: Some(error),

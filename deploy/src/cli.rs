@@ -38,6 +38,10 @@ pub enum Command {
     Sample(SampleArgs),
     /// Summarise MCAP datasets: tables, δt, episodes, transitions, returns.
     Inspect(InspectArgs),
+    /// Play every recorded episode again from the files alone (each episode's
+    /// record builds its env and its start) and compare observations and
+    /// rewards with the recording; fails unless all come back.
+    Resimulate(ResimulateArgs),
     /// Show a running replay's tables, actors and rejection counters.
     Info(InfoArgs),
     /// Train CQL on batches streamed from a replay and serve the policy over gRPC.
@@ -416,6 +420,17 @@ pub struct InspectArgs {
     /// Print every episode's record (JSON, one line each) after the summary.
     #[arg(long)]
     pub records: bool,
+}
+
+/// `stride resimulate`.
+#[derive(Debug, Args)]
+pub struct ResimulateArgs {
+    /// MCAP files or glob patterns, e.g. 'data/**/*.mcap'.
+    #[arg(required = true)]
+    pub patterns: Vec<String>,
+    /// Largest accepted |recorded − re-simulated| (0: bit for bit).
+    #[arg(long, default_value_t = 0.0)]
+    pub tolerance: f64,
 }
 
 /// `stride bench`.

@@ -138,12 +138,12 @@ pub fn provenance_report(provenance: &Provenance, all_records: bool) -> String {
         if let (Some(first), Some(last)) = (first, last) {
             let _ = writeln!(
                 out,
-                "  episodes {}..={}: first seed {:?}, task {}, reset state {:?}",
+                "  episodes {}..={}, the first: seed {}, task {}, reset state {}",
                 first.index,
                 last.index,
-                first.seed,
+                first.seed.map_or("-".to_owned(), |s| s.to_string()),
                 first.task.as_ref().map_or("-".to_owned(), ToString::to_string),
-                first.reset_state,
+                first.reset_state.as_ref().map_or("-".to_owned(), |s| format!("{s:?}")),
             );
         }
         if entry.changed_source > 0 {

@@ -47,6 +47,11 @@ use crate::table::TableKey;
 /// Chunks queued for the writer before ingest blocks.
 const QUEUE_CHUNKS: usize = 4096;
 
+/// Name of the MCAP metadata record that repeats an episode's record in a
+/// segment its first chunk is not in; keys `actor_id`, `incarnation`,
+/// `episode_id` (decimal) and `episode_record` (the record's JSON).
+pub const EPISODE_METADATA: &str = "stride.episode";
+
 /// What a finished recording wrote.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RecordStats {
@@ -189,6 +194,10 @@ struct SegmentWriter {
     stats: RecordStats,
     /// A second handle on the open segment, for `fsync`.
     sync_handle: Option<File>,
+    /// Per actor process (actor, incarnation): its open episode and that episode's record.
+    records: HashMap<(u32, u64), (u64, Vec<u8>)>,
+    /// Episodes (actor, incarnation, episode) whose record the open segment holds.
+    records_here: std::collections::HashSet<(u32, u64, u64)>,
 }
 
 impl SegmentWriter {
@@ -205,6 +214,8 @@ impl SegmentWriter {
             bytes: 0,
             stats: RecordStats::default(),
             sync_handle: None,
+            records: HashMap::new(),
+            records_here: std::collections::HashSet::new(),
         }
     }
 
@@ -256,6 +267,7 @@ impl SegmentWriter {
             self.open_segment()?;
         }
         let channel_id = self.channel(chunk)?;
+        self.episode_record(chunk)?;
         let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
         let header = MessageHeader { channel_id, sequence: chunk.sequence as u32, log_time: now, publish_time: now };
         let (path, writer) = self.current.as_mut().expect("opened above");
@@ -264,6 +276,42 @@ impl SegmentWriter {
             .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
         self.bytes += buf.len() as u64;
         self.stats.messages += 1;
+        Ok(())
+    }
+
+    /// Keeps an episode's record from its first chunk, and writes it into a
+    /// segment the episode continues in before its first chunk there.
+    fn episode_record(&mut self, chunk: &pb::Chunk) -> Result<()> {
+        let process = (chunk.actor_id, chunk.incarnation);
+        let episode = (chunk.actor_id, chunk.incarnation, chunk.episode_id);
+        if chunk.episode_start {
+            if chunk.episode_record.is_empty() {
+                self.records.remove(&process);
+            } else {
+                self.records.insert(process, (chunk.episode_id, chunk.episode_record.clone()));
+                self.records_here.insert(episode);
+            }
+            return Ok(());
+        }
+        let Some((open, record)) = self.records.get(&process) else { return Ok(()) };
+        if *open != chunk.episode_id || self.records_here.contains(&episode) {
+            return Ok(());
+        }
+        let metadata = mcap::records::Metadata {
+            name: EPISODE_METADATA.into(),
+            metadata: BTreeMap::from([
+                ("actor_id".to_string(), chunk.actor_id.to_string()),
+                ("incarnation".to_string(), chunk.incarnation.to_string()),
+                ("episode_id".to_string(), chunk.episode_id.to_string()),
+                // Validated as JSON at ingest, so UTF-8.
+                ("episode_record".to_string(), String::from_utf8_lossy(record).into_owned()),
+            ]),
+        };
+        let (path, writer) = self.current.as_mut().expect("opened by write");
+        writer
+            .write_metadata(&metadata)
+            .map_err(|e| ReplayError::Mcap { path: path.display().to_string(), message: e.to_string() })?;
+        self.records_here.insert(episode);
         Ok(())
     }
 
@@ -320,6 +368,7 @@ impl SegmentWriter {
         };
         writer.write_metadata(&metadata).map_err(mcap_err)?;
         self.channels.clear();
+        self.records_here.clear();
         self.bytes = 0;
         info!(path = %path.display(), "mcap segment opened");
         self.current = Some((path, writer));

@@ -421,6 +421,41 @@ fn stride_run_takes_python_actors_from_its_config() -> anyhow::Result<()> {
         }
     }
     ensure!(run.log().contains("episodes that succeeded at some step"), "the table reports success");
+    // A Python actor's config as written holds only what applies to it.
+    let written = std::fs::read_to_string(run_dir.join("actor-0.toml"))?;
+    ensure!(!written.contains("pendulum") && !written.contains("[env.reward]"), "{written}");
+    ensure!(written.contains("gym_id = \"door-open\""), "{written}");
+    // The recording alone, copied away from the run: its provenance, and every
+    // episode re-simulated in fresh envs (each with its own door position).
+    let shared = tmp.path().join("shared");
+    std::fs::create_dir(&shared)?;
+    let recorded = stride_replay::dataset::expand_patterns(&[format!("{}/data/**/*.mcap", run_dir.display())])?;
+    for (i, path) in recorded.iter().enumerate() {
+        std::fs::copy(path, shared.join(format!("{i}.mcap")))?;
+    }
+    std::fs::remove_dir_all(&run_dir)?;
+    let pattern = format!("{}/*.mcap", shared.display());
+    let stride_out = |args: &[&str]| -> anyhow::Result<(bool, String)> {
+        let out = std::process::Command::new(stride_tests::stride_bin()).args(args).output()?;
+        Ok((
+            out.status.success(),
+            format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)),
+        ))
+    };
+    let (ok, inspect) = stride_out(&["inspect", &pattern])?;
+    ensure!(ok && inspect.contains("provenance: 2 actor process(es), 0 episode(s) without a record"), "{inspect}");
+    for wanted in [
+        "gymnasium `door-open-v3`",
+        "frame skip 5, simulator timestep 0.0025 s",
+        "metaworld 3.1.1",
+        "mujoco 3.3.0",
+        "\"mt1_seed\":30",
+    ] {
+        ensure!(inspect.contains(wanted), "`{wanted}` in {inspect}");
+    }
+    let (ok, checked) = stride_out(&["resimulate", &pattern])?;
+    ensure!(ok, "{checked}");
+    ensure!(checked.contains("re-simulated 4 episode(s): 4 bit for bit"), "{checked}");
     Ok(())
 }
 

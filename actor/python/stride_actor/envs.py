@@ -35,6 +35,7 @@ Layout
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 from typing import Any
 
@@ -48,10 +49,8 @@ def package_versions(names=DYNAMICS_PACKAGES) -> dict[str, str]:
     """``{package: version}`` of those of `names` that are installed."""
     found = {}
     for name in names:
-        try:
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
             found[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            pass
     return found
 
 
@@ -204,7 +203,8 @@ class DoorOpenEnv:
         """The next reset uses `task`'s variant (a :meth:`task_record`)."""
         if int(task.get("mt1_seed", -1)) != int(self._mt1_seed):
             raise EnvError(
-                f"episode.task.mt1_seed: {task.get('mt1_seed')} recorded, this env's MT1 was built with {self._mt1_seed}"
+                f"episode.task.mt1_seed: {task.get('mt1_seed')} recorded, "
+                f"this env's MT1 was built with {self._mt1_seed}"
             )
         index = int(task["task_index"])
         if not 0 <= index < len(self._mt1.train_tasks):

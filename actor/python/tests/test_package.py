@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from stride_actor import _native
-from stride_actor.actor import ActorSettings, Chunk, episode_seed, episode_steps, run_actor
+from stride_actor.actor import ActorSettings, Chunk, episode_record, episode_seed, episode_steps, run_actor
 from stride_actor.behaviour import make_behaviour
 from stride_actor.envs import EnvError, make_env
 
@@ -145,7 +145,7 @@ def test_the_extension_names_the_setting_it_refuses(tmp_path) -> None:
     with pytest.raises(_native.InvalidConfig, match="CA certificate"):
         _native.check_endpoint("https://127.0.0.1:9", str(tmp_path / "missing.pem"))
     assert isinstance(_native.PROCESS_INCARNATION, int) and _native.PROCESS_INCARNATION != 0
-    assert _native.CHUNK_SCHEMA_VERSION == 2
+    assert _native.CHUNK_SCHEMA_VERSION == 3
 
 
 def test_a_chunk_of_the_wrong_type_is_refused_naming_the_field_and_no_replay_is_named() -> None:
@@ -206,3 +206,59 @@ def test_a_policy_file_that_is_missing_or_not_a_policy_is_refused_naming_the_set
     junk.write_bytes(b"not a safetensors file")
     with pytest.raises(_native.InvalidConfig, match=r"policy\.weights"):
         _native.LearnedPolicy.file(str(junk))
+
+
+def test_episode_records_are_checked_by_rust_naming_the_field() -> None:
+    prefix = f"stride-pytest/{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    publisher = _native.Publisher.shm(7, prefix, 1024, confirm_timeout=0.2)
+    env = make_env("Pendulum-v1", 1, 0, 10)
+    source = {
+        "stride_version": _native.STRIDE_VERSION,
+        "stride_commit": _native.STRIDE_COMMIT,
+        "actor_id": 7,
+        "env": env.provenance(10),
+        "behaviour": {"kind": "random", "settings": {}},
+        "actor_config": _native.config_toml('{"actor_id": 7, "seed": 1, "python": {"gym_id": "Pendulum-v1"}}'),
+    }
+    record = episode_record(_native.EPISODE_RECORD_SCHEMA, source, 0, 5, None, None)
+    try:
+        with pytest.raises(_native.ActorError, match="set_episode_record before begin"):
+            publisher.set_episode_record(record)
+        publisher.begin("pytest", env.dt, 3, 1, 4)
+        publisher.set_episode_record(record)
+        with pytest.raises(ValueError, match=r"episode_record\.schema"):
+            publisher.set_episode_record(record.replace("stride.episode/1", "stride.episode/9"))
+        with pytest.raises(ValueError, match="sede"):
+            publisher.set_episode_record(record.replace('"seed"', '"sede"'))
+        with pytest.raises(ValueError, match=r"episode\.task"):
+            bad_task = episode_record(_native.EPISODE_RECORD_SCHEMA, source, 0, 5, [1], None)  # type: ignore[arg-type]
+            publisher.set_episode_record(bad_task)
+        publisher.step(np.zeros(3, np.float32), np.zeros(1, np.float32), 0.0)
+        with pytest.raises(_native.ActorError, match="is open"):
+            publisher.set_episode_record(record)
+    finally:
+        publisher.close()
+    # The config a record keeps: the Python actor's settings, without the Rust env's.
+    toml = str(source["actor_config"])
+    assert 'gym_id = "Pendulum-v1"' in toml and "pendulum" not in toml.replace("Pendulum-v1", "")
+
+
+def test_a_door_open_episode_replays_from_its_seed_and_task_in_a_fresh_env() -> None:
+    first = make_env("door-open", 5, 11, 30)
+    obs = first.reset(seed=123)
+    task = first.task()
+    assert task is not None and task["mt1_seed"] == 11 and not task["fixed_task"]
+    actions = np.random.default_rng(0).uniform(-1, 1, (30, first.act_dim)).astype(np.float32)
+    recorded = [obs] + [first.step(a)[0] for a in actions]
+    # A second episode of the first env moves its task on; a fresh env given the
+    # record's seed and task plays the first one again, bit for bit.
+    first.reset(seed=124)
+    again = make_env("door-open", 5, 11, 30)
+    replayed = [again.reset(seed=123, task=task)] + [again.step(a)[0] for a in actions]
+    assert all(np.array_equal(a, b) for a, b in zip(recorded, replayed, strict=True))
+    with pytest.raises(EnvError, match=r"episode\.task\.mt1_seed"):
+        make_env("door-open", 5, 12, 30).reset(seed=1, task=task)
+    with pytest.raises(EnvError, match=r"episode\.task\.task_index"):
+        again.reset(seed=1, task={**task, "task_index": 50})
+    with pytest.raises(EnvError, match=r"episode\.task"):
+        make_env("Pendulum-v1", 1, 0, 10).reset(seed=1, task=task)

@@ -9,6 +9,7 @@ pub mod learner;
 pub mod plot;
 pub mod query;
 pub mod replay;
+pub mod resimulate;
 pub mod run;
 pub mod sample;
 
@@ -22,6 +23,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Actor(args) => actor::run(args),
         Command::Sample(args) => sample::run(args),
         Command::Inspect(args) => inspect::run(args),
+        Command::Resimulate(args) => resimulate::run(args),
         Command::Info(args) => info::run(args),
         Command::Learner(args) => learner::run(args),
         Command::Query(args) => query::run(args),

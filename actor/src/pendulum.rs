@@ -211,6 +211,8 @@ impl Env for Pendulum {
             frame_skip: None,
             sim_timestep: None,
             max_episode_steps,
+            action_low: self.spec.action_low.clone(),
+            action_high: self.spec.action_high.clone(),
         }
     }
 

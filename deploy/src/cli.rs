@@ -42,6 +42,12 @@ pub enum Command {
     /// record builds its env and its start) and compare observations and
     /// rewards with the recording; fails unless all come back.
     Resimulate(ResimulateArgs),
+    /// Write recordings as Minari datasets, one per (env, δt) table, loadable
+    /// by `minari.load_dataset` (and so by d3rlpy and CORL).
+    Export(ExportArgs),
+    /// Turn a Minari dataset into a stride recording (`stride replay --load` serves
+    /// it), after checking every episode; a refused dataset writes nothing.
+    Import(ImportArgs),
     /// Show a running replay's tables, actors and rejection counters.
     Info(InfoArgs),
     /// Train CQL on batches streamed from a replay and serve the policy over gRPC.
@@ -431,6 +437,43 @@ pub struct ResimulateArgs {
     /// Largest accepted |recorded − re-simulated| (0: bit for bit).
     #[arg(long, default_value_t = 0.0)]
     pub tolerance: f64,
+}
+
+/// `stride export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Namespace of the Minari datasets: `NAME/<env>-dt<δt in µs>us-v0` per table.
+    #[arg(long, value_name = "NAME")]
+    pub minari: String,
+    /// MCAP files or glob patterns, e.g. 'data/**/*.mcap'.
+    #[arg(required = true)]
+    pub patterns: Vec<String>,
+    /// Where Minari keeps datasets (default: `MINARI_DATASETS_PATH`, else ~/.minari/datasets).
+    #[arg(long)]
+    pub minari_dir: Option<PathBuf>,
+}
+
+/// `stride import`.
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// The Minari dataset id, as `minari.load_dataset` takes it.
+    #[arg(long, value_name = "DATASET_ID")]
+    pub minari: String,
+    /// Directory for the recording (must not exist, or be empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Control period in seconds (default: the dataset's stride metadata, else its env's `dt`).
+    #[arg(long)]
+    pub dt: Option<f64>,
+    /// Env id of the table (default: the dataset's stride metadata, else its env spec's id).
+    #[arg(long)]
+    pub env_id: Option<String>,
+    /// Actor id for the episodes of a dataset stride did not write.
+    #[arg(long, default_value_t = 0)]
+    pub actor_id: u32,
+    /// Where Minari keeps datasets (default: `MINARI_DATASETS_PATH`, else ~/.minari/datasets).
+    #[arg(long)]
+    pub minari_dir: Option<PathBuf>,
 }
 
 /// `stride bench`.

@@ -84,6 +84,10 @@ pub struct EnvProvenance {
     pub sim_timestep: Option<f64>,
     /// The time limit: an episode is truncated after this many steps.
     pub max_episode_steps: u64,
+    /// Lower bound of each action dimension (the action space).
+    pub action_low: Vec<f32>,
+    /// Upper bound of each action dimension.
+    pub action_high: Vec<f32>,
 }
 
 /// The behaviour policy of a recording.
@@ -194,6 +198,15 @@ impl EpisodeRecord {
         let env = &self.source.env;
         if !(env.dt.is_finite() && env.dt > 0.0) {
             return Err(RecordError::Value { field: "source.env.dt", detail: format!("{} is not > 0", env.dt) });
+        }
+        let bounds_ok = env.action_low.len() == env.action_high.len()
+            && !env.action_low.is_empty()
+            && env.action_low.iter().zip(&env.action_high).all(|(lo, hi)| lo.is_finite() && hi.is_finite() && lo < hi);
+        if !bounds_ok {
+            return Err(RecordError::Value {
+                field: "source.env.action_low",
+                detail: "action bounds: one finite low < high per action dimension".into(),
+            });
         }
         if env.sim_timestep.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
             return Err(RecordError::Value { field: "source.env.sim_timestep", detail: "must be > 0".into() });

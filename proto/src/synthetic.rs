@@ -28,6 +28,8 @@ pub fn episode_record(env_id: &str, actor: u32, index: u64, dt: f64) -> EpisodeR
                 frame_skip: None,
                 sim_timestep: None,
                 max_episode_steps: 1000,
+                action_low: vec![-1.0],
+                action_high: vec![1.0],
             },
             behaviour: Behaviour { kind: "fixed".into(), settings: serde_json::json!({"action": 0.5}) },
             actor_config: format!("actor_id = {actor}\n"),

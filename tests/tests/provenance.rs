@@ -2,10 +2,14 @@
 //! its record (what made it and how to make it again), `stride inspect`
 //! prints it, and `stride resimulate` plays every episode again from the files
 //! alone and gets the recorded observations and rewards back bit for bit.
-//! A recording without records is refused by name. (The Python actors' side,
-//! door-open, is in `python_actor.rs`.)
+//! A recording without records is refused by name. Recordings go to Minari
+//! datasets (`stride export --minari`, loadable by `minari.load_dataset`) and
+//! back (`stride import --minari`) with the same transitions and records, and a
+//! Minari dataset stride cannot serve is refused with nothing written. (The
+//! Python actors' side, door-open, is in `python_actor.rs`; the Minari
+//! refusals field by field in `actor/python/tests/test_minari_io.py`.)
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -155,5 +159,98 @@ fn a_recording_without_episode_records_cannot_be_re_simulated() -> anyhow::Resul
     let (ok, checked) = stride(&["resimulate", &pattern])?;
     ensure!(!ok, "an episode without a record did not come back: {checked}");
     ensure!(checked.contains("episode 0: episode_record: its first chunk has no record"), "{checked}");
+    Ok(())
+}
+
+/// Runs the pendulum run of [`pendulum_run_config`] in `dir`; the pattern of its recording.
+fn record_pendulum(dir: &Path) -> anyhow::Result<String> {
+    let run_dir = dir.join("run");
+    let config = dir.join("pendulum.toml");
+    std::fs::write(&config, pendulum_run_config(&run_dir))?;
+    let mut run = ChildGuard::spawn("run", &["run", config.to_str().unwrap()], &dir.join("run.log"))?;
+    ensure!(run.wait(Duration::from_secs(300))?.success(), "{}", run.log());
+    Ok(format!("{}/data/**/*.mcap", run_dir.display()))
+}
+
+/// Per table topic, its episodes as (actor, episode, obs, act, reward), sorted.
+type Tables = BTreeMap<String, Vec<(u32, u64, Vec<f32>, Vec<f32>, Vec<f32>)>>;
+
+fn tables(pattern: &str) -> anyhow::Result<Tables> {
+    let (store, _, rejected, _) = stride_deploy::dataset_report::load(&[pattern.to_owned()], false)?;
+    ensure!(rejected == 0, "{rejected} chunk(s) of {pattern} refused");
+    let mut out = Tables::new();
+    for table in store.tables() {
+        let mut episodes: Vec<_> = table
+            .episodes()
+            .iter()
+            .map(|e| (e.actor_id, e.episode_id, e.obs.clone(), e.act.clone(), e.reward.clone()))
+            .collect();
+        episodes.sort_by_key(|e| (e.0, e.1));
+        out.insert(table.key().topic(), episodes);
+    }
+    Ok(out)
+}
+
+#[test]
+fn a_recording_goes_to_minari_and_back_with_the_same_transitions() -> anyhow::Result<()> {
+    // The venv (minari, h5py) first: minutes on a fresh clone.
+    let python = stride_actor::python::interpreter()?;
+    let tmp = tempfile::tempdir()?;
+    let recorded = record_pendulum(tmp.path())?;
+    let minari_dir = tmp.path().join("minari");
+    let minari = minari_dir.to_str().unwrap();
+    let (ok, exported) = stride(&["export", "--minari", "shared", "--minari-dir", minari, &recorded])?;
+    ensure!(ok, "{exported}");
+    let ids = ["shared/pendulum-dt20000us-v0", "shared/pendulum-dt5000us-v0"];
+    for id in ids {
+        ensure!(exported.contains(id), "one dataset per δt: {exported}");
+    }
+    // Loadable as Minari users load datasets, with the steps and the period.
+    let check = "import minari, sys\n\
+                 for i in sys.argv[1:]:\n    d = minari.load_dataset(i)\n    \
+                 print(i, d.total_episodes, d.total_steps, d.storage.metadata['stride']['dt'], d.spec.action_space.high[0])";
+    let out = Command::new(&python).args(["-c", check]).args(ids).env("MINARI_DATASETS_PATH", minari).output()?;
+    let listed = String::from_utf8_lossy(&out.stdout);
+    ensure!(out.status.success(), "{listed}{}", String::from_utf8_lossy(&out.stderr));
+    ensure!(listed.contains("shared/pendulum-dt20000us-v0 3 300 0.02 2.0"), "{listed}");
+    ensure!(listed.contains("shared/pendulum-dt5000us-v0 3 1200 0.005 2.0"), "{listed}");
+    // And back: the same episodes, step for step, with their records.
+    let mut merged = Tables::new();
+    for (i, id) in ids.iter().enumerate() {
+        let out = tmp.path().join(format!("imported-{i}"));
+        let (ok, imported) =
+            stride(&["import", "--minari", id, "--minari-dir", minari, "--out", out.to_str().unwrap()])?;
+        ensure!(ok, "{imported}");
+        merged.extend(tables(&format!("{}/*.mcap", out.display()))?);
+    }
+    ensure!(merged == tables(&recorded)?, "the round trip changed the transitions");
+    let (ok, checked) = stride(&["resimulate", &format!("{}/imported-*/*.mcap", tmp.path().display())])?;
+    ensure!(ok && checked.contains("0.000e0"), "imported episodes keep their records: {checked}");
+    Ok(())
+}
+
+#[test]
+fn a_minari_dataset_stride_cannot_serve_writes_nothing() -> anyhow::Result<()> {
+    let python = stride_actor::python::interpreter()?;
+    let tmp = tempfile::tempdir()?;
+    let minari = tmp.path().join("minari");
+    // A dataset with a NaN reward in its last step (Minari accepts it).
+    let make = "import numpy as np, gymnasium as gym, minari\n\
+                from minari.data_collector import EpisodeBuffer\n\
+                T = 100\n\
+                r = np.zeros(T, np.float32); r[-1] = np.nan\n\
+                b = EpisodeBuffer(observations=np.zeros((T + 1, 3), np.float32), actions=np.zeros((T, 1), np.float32), \
+                rewards=r, terminations=np.zeros(T, bool), truncations=np.r_[np.zeros(T - 1, bool), True])\n\
+                minari.create_dataset_from_buffers('bad/nan-v0', [b], observation_space=gym.spaces.Box(-np.inf, np.inf, (3,)), \
+                action_space=gym.spaces.Box(-1.0, 1.0, (1,)))";
+    let out = Command::new(&python).args(["-c", make]).env("MINARI_DATASETS_PATH", &minari).output()?;
+    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let target = tmp.path().join("imported");
+    let args = ["import", "--minari", "bad/nan-v0", "--dt", "0.05", "--env-id", "toy", "--out"];
+    let (ok, refused) =
+        stride(&[&args[..], &[target.to_str().unwrap(), "--minari-dir", minari.to_str().unwrap()]].concat())?;
+    ensure!(!ok, "{refused}");
+    ensure!(refused.contains("minari dataset bad/nan-v0: episode 0: rewards: non-finite values"), "{refused}");
+    ensure!(!target.exists() && !target.with_extension("partial").exists(), "nothing half-imported");
     Ok(())
 }

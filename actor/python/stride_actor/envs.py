@@ -134,6 +134,8 @@ class ActorEnv:
             "frame_skip": self.frame_skip,
             "sim_timestep": self.sim_timestep,
             "max_episode_steps": int(max_episode_steps),
+            "action_low": [float(v) for v in self.act_low],
+            "action_high": [float(v) for v in self.act_high],
         }
 
     def step(self, action: np.ndarray):

@@ -15,7 +15,7 @@ One JSON object per episode is written with ``--json``: the fields of the Rust
 
 Layout
 ------
-- :func:`read_episodes` — the episodes of MCAP files, chunks joined in step order.
+- :func:`build_env` — the env of an episode record.
 - :func:`resimulate` — one episode played again.
 - :func:`main` — the command line.
 """
@@ -23,80 +23,18 @@ Layout
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import logging
 import sys
 import tomllib
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
 
 from stride_actor.envs import make_env
-from stride_actor.pb.stride.v1 import chunk_pb2
+from stride_actor.recording import Episode, expand, read_episodes
 
 log = logging.getLogger("stride_actor.resimulate")
-
-CHUNK_SCHEMA = "stride.v1.Chunk"
-
-
-@dataclass
-class Episode:
-    """One recorded episode: the record of its first chunk and its steps."""
-
-    actor_id: int
-    incarnation: int
-    episode: int
-    record: dict | None = None
-    obs_dim: int = 0
-    act_dim: int = 0
-    obs: list[np.ndarray] = field(default_factory=list)
-    act: list[np.ndarray] = field(default_factory=list)
-    reward: list[np.ndarray] = field(default_factory=list)
-    final_obs: np.ndarray | None = None
-    terminal: bool = False
-    next_step: int = 0
-    gap: bool = False
-
-
-def expand(patterns: list[str]) -> list[Path]:
-    paths: list[Path] = []
-    for pattern in patterns:
-        found = sorted(glob.glob(pattern, recursive=True))
-        if not found:
-            raise SystemExit(f"{pattern}: no such file")
-        paths.extend(Path(p) for p in found)
-    return paths
-
-
-def read_episodes(paths: list[Path]) -> list[Episode]:
-    """Every episode in `paths` (in the order its first chunk appears)."""
-    episodes: dict[tuple[int, int, int], Episode] = {}
-    for path in paths:
-        with open(path, "rb") as f:
-            for schema, _channel, message in make_reader(f).iter_messages():
-                if schema is None or schema.name != CHUNK_SCHEMA:
-                    continue
-                c = chunk_pb2.Chunk.FromString(message.data)
-                key = (c.actor_id, c.incarnation, c.episode_id)
-                e = episodes.setdefault(key, Episode(c.actor_id, c.incarnation, c.episode_id))
-                if c.episode_start and c.episode_record:
-                    e.record = json.loads(c.episode_record)
-                if c.first_step != e.next_step:
-                    e.gap = True
-                e.obs_dim, e.act_dim = c.obs_dim, c.act_dim
-                steps = c.step_count
-                e.obs.append(np.asarray(c.obs, np.float32).reshape(steps, c.obs_dim))
-                e.act.append(np.asarray(c.act, np.float32).reshape(steps, c.act_dim))
-                e.reward.append(np.asarray(c.reward, np.float32))
-                e.next_step = c.first_step + steps
-                if c.terminal or c.truncated:
-                    e.final_obs = np.asarray(c.final_obs, np.float32)
-                    e.terminal = c.terminal
-    return list(episodes.values())
 
 
 def check(e: Episode, **fields: Any) -> dict:
@@ -141,9 +79,7 @@ def resimulate(e: Episode) -> dict:
         env = build_env(e.record)
     except (ValueError, KeyError, tomllib.TOMLDecodeError) as err:
         return check(e, error=str(err))
-    obs = np.concatenate(e.obs) if e.obs else np.zeros((0, e.obs_dim), np.float32)
-    act = np.concatenate(e.act) if e.act else np.zeros((0, e.act_dim), np.float32)
-    reward = np.concatenate(e.reward) if e.reward else np.zeros(0, np.float32)
+    obs, act, reward = e.arrays()
     start = e.record["episode"]
     again = env.reset(seed=start["seed"], task=start.get("task"))
     max_obs, max_reward, differing = 0.0, 0.0, 0
@@ -189,7 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="write one EpisodeCheck per line here")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    episodes = [e for e in read_episodes(expand(args.patterns)) if is_python_episode(e)]
+    try:
+        episodes = [e for e in read_episodes(expand(args.patterns)) if is_python_episode(e)]
+    except FileNotFoundError as err:
+        log.error("%s", err)
+        return 2
     checks = []
     for e in episodes:
         c = resimulate(e)

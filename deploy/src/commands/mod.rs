@@ -6,6 +6,7 @@ pub mod experiment;
 pub mod info;
 pub mod inspect;
 pub mod learner;
+pub mod minari;
 pub mod plot;
 pub mod query;
 pub mod replay;
@@ -24,6 +25,8 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Sample(args) => sample::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Resimulate(args) => resimulate::run(args),
+        Command::Export(args) => minari::export(args),
+        Command::Import(args) => minari::import(args),
         Command::Info(args) => info::run(args),
         Command::Learner(args) => learner::run(args),
         Command::Query(args) => query::run(args),

@@ -547,11 +547,27 @@ def iter_chunks(path: Path, stats: LoadStats) -> Iterator[tuple[str, ChunkData]]
 
 
 def load(
-    patterns: Sequence[str], skip_bad: bool = False, capacity: int = DEFAULT_CAPACITY_PER_TABLE
+    patterns: Sequence[str],
+    skip_bad: bool = False,
+    capacity: int = DEFAULT_CAPACITY_PER_TABLE,
+    minari_ids: Sequence[str] = (),
 ) -> tuple[Store, LoadStats, list[Path]]:
-    """Every chunk of every file matching `patterns`, through the replay's ingest."""
+    """Every chunk of every file matching `patterns`, and of every Minari dataset in
+    `minari_ids` (as ``stride import --minari`` reads them:
+    ``stride_actor.minari_io``), through the replay's ingest."""
     store, stats = Store(capacity), LoadStats()
-    files = expand_patterns(patterns)
+    if minari_ids:
+        from stride_actor.minari_io import DatasetError as MinariError
+        from stride_actor.minari_io import import_chunks
+
+        for dataset in minari_ids:
+            try:
+                for data in import_chunks(dataset, None, None, 0):
+                    store.ingest(f"minari:{dataset}", ChunkData.from_proto(chunk_pb2.Chunk.FromString(data)))
+                    stats.chunks += 1
+            except MinariError as e:
+                raise SystemExit(str(e)) from e
+    files = expand_patterns(patterns) if patterns else []
     for path in files:
         try:
             for origin, chunk in iter_chunks(path, stats):
@@ -1171,7 +1187,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="d3rlpy CQL and BC on a stride MCAP dataset, evaluated on stride's evaluator episodes.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("datasets", nargs="+", help="MCAP files or glob patterns (quote them)")
+    p.add_argument("datasets", nargs="*", help="MCAP files or glob patterns (quote them)")
+    p.add_argument(
+        "--minari",
+        action="append",
+        default=[],
+        metavar="DATASET_ID",
+        help="a Minari dataset (minari.load_dataset id; e.g. one `stride export --minari` wrote), repeatable",
+    )
     p.add_argument("--out", required=True, help="JSON result file")
     p.add_argument("--algos", default="cql,bc", help="cql, bc or both")
     p.add_argument("--env-id", help="the dataset env to train on (default: its only one)")
@@ -1222,8 +1245,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
+    if not args.datasets and not args.minari:
+        raise SystemExit("datasets: give MCAP files or patterns, or --minari DATASET_ID")
     started = time.perf_counter()
-    store, stats, files = load(args.datasets, args.skip_bad, args.capacity_per_table or DEFAULT_CAPACITY_PER_TABLE)
+    store, stats, files = load(
+        args.datasets, args.skip_bad, args.capacity_per_table or DEFAULT_CAPACITY_PER_TABLE, args.minari
+    )
     if not store.tables:
         raise SystemExit("the dataset holds no table")
     exp_path = (
@@ -1232,7 +1259,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     experiment: dict[str, Any] | None = tomllib.loads(exp_path.read_text()) if exp_path else None
     settings, sources = resolve(args, (experiment or {}).get("learner", {}), experiment or {})
     if settings.capacity_per_table != store.capacity:
-        store, stats, files = load(args.datasets, args.skip_bad, settings.capacity_per_table)
+        store, stats, files = load(args.datasets, args.skip_bad, settings.capacity_per_table, args.minari)
 
     envs = sorted({t.env_id for t in store.tables.values()})
     env_id = args.env_id or (envs[0] if len(envs) == 1 else None)
@@ -1286,6 +1313,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "experiment": str(exp_path) if exp_path else None,
         "dataset": {
             "patterns": list(args.datasets),
+            "minari": list(args.minari),
             "files": [str(f) for f in files],
             "load": dataclasses.asdict(stats),
             "accepted_chunks": store.accepted_chunks,

@@ -208,7 +208,7 @@ fn hostile(rng: &mut rand_pcg::Pcg64Mcg, seq: u64) -> Chunk {
             c.obs_dim = rng.random_range(16_385..1 << 20);
         }
         5 => c.act.truncate(rng.random_range(0..8)),
-        6 => c.schema_version = rng.random_range(3..1000),
+        6 => c.schema_version = rng.random_range(stride_proto::CHUNK_SCHEMA_VERSION + 1..1000),
         7 => c.env_id.clear(),
         _ => c.terminal = true,
     }

@@ -224,8 +224,19 @@ fn a_recording_goes_to_minari_and_back_with_the_same_transitions() -> anyhow::Re
         merged.extend(tables(&format!("{}/*.mcap", out.display()))?);
     }
     ensure!(merged == tables(&recorded)?, "the round trip changed the transitions");
-    let (ok, checked) = stride(&["resimulate", &format!("{}/imported-*/*.mcap", tmp.path().display())])?;
+    let imported = format!("{}/imported-*/*.mcap", tmp.path().display());
+    let (ok, checked) = stride(&["resimulate", &imported])?;
     ensure!(ok && checked.contains("0.000e0"), "imported episodes keep their records: {checked}");
+    // A learner trains on the imported recording (offline: `dataset`, no collection).
+    let run_dir = tmp.path().join("offline");
+    let config = pendulum_run_config(&run_dir).replace("[replay]", &format!("dataset = [\"{imported}\"]\n\n[replay]"));
+    let config = config.replace("[replay.record]\ndir = \"data\"\nsegment_bytes = 20000\n", "");
+    let path = tmp.path().join("offline.toml");
+    std::fs::write(&path, config)?;
+    let mut run = ChildGuard::spawn("offline", &["run", path.to_str().unwrap()], &tmp.path().join("offline.log"))?;
+    ensure!(run.wait(Duration::from_secs(300))?.success(), "{}", run.log());
+    let result = stride_deploy::run_result::RunResult::read(&run_dir)?;
+    ensure!(result.per_dt.len() == 2, "trained and evaluated at both δt: {:?}", result.per_dt);
     Ok(())
 }
 

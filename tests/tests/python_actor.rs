@@ -456,6 +456,14 @@ fn stride_run_takes_python_actors_from_its_config() -> anyhow::Result<()> {
     let (ok, checked) = stride_out(&["resimulate", &pattern])?;
     ensure!(ok, "{checked}");
     ensure!(checked.contains("re-simulated 4 episode(s): 4 bit for bit"), "{checked}");
+    // And shared as Minari datasets, one per frame skip.
+    let minari = tmp.path().join("minari");
+    let (ok, exported) =
+        stride_out(&["export", "--minari", "door", "--minari-dir", minari.to_str().unwrap(), &pattern])?;
+    ensure!(ok, "{exported}");
+    for id in ["door/door-open-dt12500us-v0", "door/door-open-dt25000us-v0"] {
+        ensure!(exported.contains(id) && minari.join(id).join("metadata.json").exists(), "{id}: {exported}");
+    }
     Ok(())
 }
 

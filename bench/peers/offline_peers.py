@@ -65,7 +65,7 @@ from stride_actor.pb.stride.v1 import chunk_pb2  # noqa: E402
 
 # --- stride's constants -------------------------------------------------------------
 
-CHUNK_SCHEMA_VERSIONS = (1, 2)  # proto/src/chunk_layout.rs: 2 adds `incarnation`
+CHUNK_SCHEMA_VERSIONS = (1, 2, 3)  # proto/src/chunk_layout.rs: 2 adds `incarnation`, 3 `episode_record`
 CHUNK_MESSAGE_NAME = "stride.v1.Chunk"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ACTION_CLIP = 0.999  # learner/src/batch_decode.rs
@@ -108,6 +108,7 @@ class ChunkData:
     reward: np.ndarray
     final_obs: np.ndarray
     incarnation: int = 0
+    episode_record: bytes = b""
 
     @classmethod
     def from_proto(cls, c: chunk_pb2.Chunk) -> ChunkData:
@@ -133,6 +134,7 @@ class ChunkData:
             arr(c.reward),
             arr(c.final_obs),
             c.incarnation,
+            bytes(c.episode_record),
         )
 
     @property
@@ -277,6 +279,18 @@ def validate(chunk: ChunkData) -> str | None:
         return "incarnation:zero"
     if chunk.schema_version == 1 and chunk.incarnation != 0:
         return "incarnation:in_schema_1"
+    if chunk.episode_record:
+        # replay/src/validation.rs; the record's typed parse is stride_proto's
+        # (EpisodeRecord::parse), here only that it is a JSON object.
+        if chunk.schema_version <= 2:
+            return "episode_record:before_schema_3"
+        if not chunk.episode_start:
+            return "episode_record:not_episode_start"
+        try:
+            if not isinstance(json.loads(chunk.episode_record), dict):
+                return "episode_record:invalid"
+        except ValueError:
+            return "episode_record:invalid"
     if chunk.terminal and chunk.truncated:
         return "flags:terminal_and_truncated"
     if not chunk.env_id:

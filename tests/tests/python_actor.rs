@@ -462,7 +462,7 @@ fn stride_run_takes_python_actors_from_its_config() -> anyhow::Result<()> {
         stride_out(&["export", "--minari", "door", "--minari-dir", minari.to_str().unwrap(), &pattern])?;
     ensure!(ok, "{exported}");
     for id in ["door/door-open-dt12500us-v0", "door/door-open-dt25000us-v0"] {
-        ensure!(exported.contains(id) && minari.join(id).join("metadata.json").exists(), "{id}: {exported}");
+        ensure!(exported.contains(id) && minari.join(id).join("data/metadata.json").exists(), "{id}: {exported}");
     }
     Ok(())
 }

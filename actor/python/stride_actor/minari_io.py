@@ -33,6 +33,7 @@ import logging
 import math
 import struct
 import sys
+import warnings
 import zlib
 from collections.abc import Iterator
 from typing import Any
@@ -110,17 +111,21 @@ def export(name: str, patterns: list[str]) -> list[str]:
             sources.setdefault((e.actor_id, e.incarnation), e.record["source"])
         packages = first["source"]["env"].get("packages", {})
         did = dataset_id(name, env_id, dt)
-        dataset = minari.create_dataset_from_buffers(
-            did,
-            buffers,
-            observation_space=gym.spaces.Box(-np.inf, np.inf, (table[0].obs_dim,), np.float32),
-            action_space=gym.spaces.Box(low, high, dtype=np.float32),
-            algorithm_name="stride",
-            code_permalink=f"stride {first['source']['stride_version']} ({first['source']['stride_commit']})",
-            description=f"stride recording of {env_id} at dt {dt} s ({len(sources)} actor process(es))",
-            requirements=[f"{k}=={v}" for k, v in sorted(packages.items())],
-            data_format="hdf5",
-        )
+        with warnings.catch_warnings():
+            # Minari asks for an author, an e-mail and an env spec; the provenance is
+            # in the stride metadata instead (and a stride env has no Gymnasium spec).
+            warnings.filterwarnings("ignore", category=UserWarning, module="minari")
+            dataset = minari.create_dataset_from_buffers(
+                did,
+                buffers,
+                observation_space=gym.spaces.Box(-np.inf, np.inf, (table[0].obs_dim,), np.float32),
+                action_space=gym.spaces.Box(low, high, dtype=np.float32),
+                algorithm_name="stride",
+                code_permalink=f"stride {first['source']['stride_version']} ({first['source']['stride_commit']})",
+                description=f"stride recording of {env_id} at dt {dt} s ({len(sources)} actor process(es))",
+                requirements=[f"{k}=={v}" for k, v in sorted(packages.items())],
+                data_format="hdf5",
+            )
         dataset.storage.update_metadata(
             {
                 "stride": {

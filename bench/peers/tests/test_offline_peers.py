@@ -350,12 +350,8 @@ class _Follow:
         return np.asarray(self._act(obs))
 
 
-class _Discard:
-    def publish(self, chunk: Any) -> None:
-        pass
-
-
 def test_evaluation_plays_stride_actors_own_episodes() -> None:
+    from stride_actor.__main__ import NullPublisher
     from stride_actor.actor import ActorSettings, run_actor
     from stride_actor.envs import make_env
 
@@ -375,7 +371,7 @@ def test_evaluation_plays_stride_actors_own_episodes() -> None:
         ),
         env,
         _Follow(offline_peers.policy_fn(algo, data, env.dt)),
-        _Discard(),
+        NullPublisher(),
     )
     assert [e["return"] for e in ours] == [r.episode_return for r in theirs]
     assert [e["max_success"] for e in ours] == [r.max_success for r in theirs]

@@ -181,7 +181,7 @@ pub fn run(config: &ActorConfig, shutdown: &AtomicBool) -> Result<ActorReport> {
 }
 
 /// The bearer token of `config.token_file`, if set.
-fn read_token(config: &ActorConfig) -> Result<Option<stride_proto::auth::BearerToken>> {
+fn read_token(config: &ActorConfig) -> Result<Option<stride_service::auth::BearerToken>> {
     crate::replay_channel::load_token(config.token_file.as_deref())
 }
 

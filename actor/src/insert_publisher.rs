@@ -89,7 +89,7 @@ pub struct InsertPublisher {
     in_flight: Option<InFlight>,
     abort: Arc<AtomicBool>,
     stats: InsertStats,
-    token: Option<stride_proto::auth::BearerToken>,
+    token: Option<stride_service::auth::BearerToken>,
     /// Why the replay refused a call for good (S11).
     refusal: Option<String>,
 }
@@ -100,10 +100,10 @@ impl InsertPublisher {
     pub fn new(
         addr: &str,
         confirm_timeout: Duration,
-        token: Option<stride_proto::auth::BearerToken>,
+        token: Option<stride_service::auth::BearerToken>,
         tls_ca: Option<&std::path::Path>,
     ) -> Result<Self> {
-        let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca)
+        let endpoint = stride_service::auth::client_endpoint(addr, tls_ca)
             .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("replay: {e}")] })?;
         // One worker: the call in flight runs while the actor steps.
         let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -283,7 +283,7 @@ async fn call(
                     Some(ReplayServiceClient::new(channel).max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES));
             }
             Err(e) => {
-                let tls = stride_proto::auth::tls_rejection(&e);
+                let tls = stride_service::auth::tls_rejection(&e);
                 let failure = if tls.is_some() { CallFailure::Final } else { CallFailure::Transient };
                 let reason = tls.map_or_else(|| format!("connect: {e}"), |why| format!("TLS: {why}"));
                 return (None, CallOutcome::Failed { failure, reason });
@@ -312,7 +312,7 @@ fn classify(status: &Status) -> CallFailure {
     match status.code() {
         Code::Unauthenticated | Code::PermissionDenied | Code::InvalidArgument => CallFailure::Final,
         // A TLS failure during the call's own connection attempt.
-        _ if stride_proto::auth::tls_rejection(status).is_some() => CallFailure::Final,
+        _ if stride_service::auth::tls_rejection(status).is_some() => CallFailure::Final,
         _ => CallFailure::Transient,
     }
 }

@@ -54,8 +54,8 @@ pub struct ChannelSpec {
 }
 
 /// The bearer token in `path`, if one is given (the replay's and the learner's).
-pub(crate) fn load_token(path: Option<&std::path::Path>) -> Result<Option<stride_proto::auth::BearerToken>> {
-    stride_proto::auth::BearerToken::from_optional_file(path)
+pub(crate) fn load_token(path: Option<&std::path::Path>) -> Result<Option<stride_service::auth::BearerToken>> {
+    stride_service::auth::BearerToken::from_optional_file(path)
         .map_err(|e| ActorError::InvalidConfig { problems: vec![format!("token_file: {e}")] })
 }
 

@@ -1,7 +1,7 @@
 //! Tolerant reading of JSONL metrics files.
 //!
 //! Metrics files are appended to by running processes, so a killed run leaves a torn last
-//! line. Each line is parsed strictly as its `stride_proto::metric_lines` record; a line
+//! line. Each line is parsed strictly as its `stride_records::metric_lines` record; a line
 //! that is not JSON, or is a line of the wanted `kind` whose fields are not exactly the
 //! record's, is skipped and counted; lines of other kinds are ignored silently, as the
 //! format allows them. Each skipped line is logged with its
@@ -10,7 +10,7 @@
 
 use std::path::Path;
 
-use stride_proto::metric_lines::{MetricRecord, parse_line};
+use stride_records::metric_lines::{MetricRecord, parse_line};
 use tracing::warn;
 
 use crate::error::{AnalysisError, Result};

@@ -16,7 +16,7 @@
 //! - `dt.rs`: δt as a map key that f32, f64 and string spellings agree on.
 //! - `jsonl.rs`: tolerant JSONL reading (malformed lines skipped and counted).
 //! - `unit.rs`, `reference.rs`: the experiment's JSON files (the metric lines are
-//!   `stride_proto::metric_lines`).
+//!   `stride_records::metric_lines`).
 //! - `run.rs`: one run directory grouped into train series, evaluation points, Q-grids.
 //! - `experiment.rs`: an experiment directory: reference plus units.
 //! - `stats.rs`, `normalize.rs`: mean/std/CI and the normalized return.

@@ -3,17 +3,17 @@
 //! `behaviour` is the dataset's own episodes, `scripted` the noise-free swing-up
 //! controller (near the ceiling), `random` uniform random torques (the floor). Every key
 //! is optional; a missing file only loses those columns. The file's type is
-//! [`stride_proto::experiment_records::ReferenceRecord`], the one `stride experiment` writes.
+//! [`stride_records::experiment_records::ReferenceRecord`], the one `stride experiment` writes.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use stride_proto::experiment_records::{MAX_SUCCESS_SCORE, ReferenceRecord};
+use stride_records::experiment_records::{MAX_SUCCESS_SCORE, ReferenceRecord};
 
 use crate::dt::Dt;
 use crate::error::{AnalysisError, Result};
 
-pub use stride_proto::experiment_records::REFERENCE_FILE;
+pub use stride_records::experiment_records::REFERENCE_FILE;
 
 /// Reference policies in the order the table shows them; others follow by name.
 pub const POLICY_ORDER: [&str; 3] = ["behaviour", "scripted", "random"];

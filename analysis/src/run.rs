@@ -13,7 +13,7 @@ use tracing::warn;
 use crate::dt::Dt;
 use crate::error::{AnalysisError, Result};
 use crate::jsonl::read_kind;
-use stride_proto::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord};
+use stride_records::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord};
 
 /// Name of the learner's metrics file in a run directory.
 pub const LEARNER_METRICS: &str = "learner-metrics.jsonl";
@@ -235,7 +235,7 @@ mod tests {
     fn groups_episodes_by_version_and_falls_back_to_version_times_interval() {
         let dir = tempfile::tempdir().unwrap();
         let episode = |episode: u64, episode_return: f64, version: u64| {
-            stride_proto::metric_lines::to_line(&EpisodeRecord {
+            stride_records::metric_lines::to_line(&EpisodeRecord {
                 actor_id: 1000,
                 dt: 0.02,
                 episode,
@@ -272,7 +272,7 @@ mod tests {
     fn reads_mean_q_per_dt_from_f32_keys() {
         let dir = tempfile::tempdir().unwrap();
         let train = |step: u64, q: [(&str, Option<f32>); 2]| {
-            stride_proto::metric_lines::to_line(&TrainRecord {
+            stride_records::metric_lines::to_line(&TrainRecord {
                 step,
                 td_loss: [Some(1.0); 2],
                 cql_loss: [Some(0.5); 2],

@@ -1,10 +1,10 @@
 //! `unit.json`: what one run of an experiment was (method, seed, δt filter,
-//! length). The type is [`stride_proto::experiment_records::UnitRecord`], the
+//! length). The type is [`stride_records::experiment_records::UnitRecord`], the
 //! one `stride experiment` writes.
 
 use std::path::Path;
 
-pub use stride_proto::experiment_records::{UNIT_FILE, UnitRecord as UnitSpec};
+pub use stride_records::experiment_records::{UNIT_FILE, UnitRecord as UnitSpec};
 
 use crate::error::{AnalysisError, Result};
 

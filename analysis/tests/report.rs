@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde_json::json;
 use stride_analysis::{AnalysisError, analyse_experiment, plot_dir, write_experiment_report};
-use stride_proto::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord, to_line};
+use stride_records::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord, to_line};
 
 const DTS: [f64; 3] = [0.02, 0.01, 0.005];
 const T: f64 = 10.0;

@@ -148,7 +148,7 @@ impl Launch<'_> {
             }
             config
         };
-        let token = stride_proto::auth::BearerToken::from_optional_file(plan.learner.token_file.as_deref())?;
+        let token = stride_service::auth::BearerToken::from_optional_file(plan.learner.token_file.as_deref())?;
         let mut evaluators = Vec::new();
         for (name, config) in &plan.evaluators {
             let config = follow(config);

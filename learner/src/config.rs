@@ -304,7 +304,7 @@ impl LearnerConfig {
             problems
                 .push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_SHARD_TIMEOUT_SECONDS} (a day)"));
         }
-        problems.extend(stride_proto::ops_ports::address_problems(
+        problems.extend(stride_service::ops_ports::address_problems(
             self.metrics_listen.as_deref(),
             self.health_listen.as_deref(),
         ));

@@ -1,6 +1,6 @@
 //! What the learner reports to Prometheus: counters the training loop and the
 //! batch feed update as they go, rendered at each scrape (`GET /metrics`,
-//! served by `stride_proto::ops_ports`).
+//! served by `stride_service::ops_ports`).
 //!
 //! | metric | type | labels |
 //! |---|---|---|

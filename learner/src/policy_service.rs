@@ -71,7 +71,7 @@ impl PolicyHub {
 #[derive(Debug, Clone)]
 pub struct PolicyGrpc {
     hub: Arc<PolicyHub>,
-    token: Option<Arc<stride_proto::auth::BearerToken>>,
+    token: Option<Arc<stride_service::auth::BearerToken>>,
 }
 
 impl PolicyGrpc {
@@ -81,12 +81,12 @@ impl PolicyGrpc {
     }
 
     /// A service whose RPCs (all of which expose weights) require `token`.
-    pub fn with_token(hub: Arc<PolicyHub>, token: Option<stride_proto::auth::BearerToken>) -> Self {
+    pub fn with_token(hub: Arc<PolicyHub>, token: Option<stride_service::auth::BearerToken>) -> Self {
         Self { hub, token: token.map(Arc::new) }
     }
 
     fn authorize<T>(&self, request: &Request<T>) -> Result<(), Status> {
-        stride_proto::auth::check_optional(self.token.as_deref(), request.metadata()).inspect_err(|status| {
+        stride_service::auth::check_optional(self.token.as_deref(), request.metadata()).inspect_err(|status| {
             tracing::warn!(remote = ?request.remote_addr(), reason = status.message(), "policy request refused: not authenticated");
         })
     }

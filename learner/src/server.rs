@@ -37,22 +37,22 @@ pub async fn run(
     let stop = Arc::new(AtomicBool::new(false));
     let addr =
         listener.local_addr().map_err(|source| LearnerError::Bind { what: "the gRPC listener's address", source })?;
-    let exposure = stride_proto::auth::Exposure {
+    let exposure = stride_service::auth::Exposure {
         tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
         token: config.token_file.is_some(),
         insecure: config.insecure,
     };
-    let mut builder = stride_proto::auth::server_builder("learner", addr, exposure)
+    let mut builder = stride_service::auth::server_builder("learner", addr, exposure)
         .map_err(|e| LearnerError::Config(vec![e.to_string()]))?;
-    let token = stride_proto::auth::BearerToken::from_optional_file(config.token_file.as_deref())
+    let token = stride_service::auth::BearerToken::from_optional_file(config.token_file.as_deref())
         .map_err(|e| LearnerError::Config(vec![format!("token_file: {e}")]))?;
     let stats = Arc::new(LearnerStats::new(&config.replay));
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
     // Prometheus metrics and the probes' health port on their own listeners.
     let render_stats = Arc::clone(&stats);
-    let render: stride_proto::ops_ports::Render = Arc::new(move || crate::metrics::render(&render_stats));
-    let ops = stride_proto::ops_ports::OpsPorts::start(
+    let render: stride_service::ops_ports::Render = Arc::new(move || crate::metrics::render(&render_stats));
+    let ops = stride_service::ops_ports::OpsPorts::start(
         "learner",
         config.metrics_listen.as_deref().map(|listen| (listen, render)),
         config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
@@ -76,7 +76,7 @@ pub async fn run(
             std::future::pending::<()>().await;
         }
     };
-    let reflection = stride_proto::reflection::service(stride_proto::reflection::POLICY_SERVICE)
+    let reflection = stride_service::reflection::service(stride_service::reflection::POLICY_SERVICE)
         .map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
     info!(%addr, replay = ?config.replay, "learner ready");
     on_ready(addr);
@@ -90,7 +90,7 @@ pub async fn run(
         }
         stop_signal.store(true, Ordering::Relaxed);
     };
-    let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
+    let served = stride_service::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
         builder
             .add_service(health_service)
             .add_service(reflection)

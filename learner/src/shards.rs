@@ -61,17 +61,17 @@ const PING_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// A client of one replay shard; every call carries the replay token (if any).
 pub type ShardClient = ReplayServiceClient<
-    stride_proto::tonic::service::interceptor::InterceptedService<Channel, stride_proto::auth::TokenInterceptor>,
+    stride_proto::tonic::service::interceptor::InterceptedService<Channel, stride_service::auth::TokenInterceptor>,
 >;
 
 /// One client per address of `config.replay`, in order (the shard index).
 pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<ShardClient>> {
     let mut clients = Vec::with_capacity(config.replay.len());
-    let token = stride_proto::auth::BearerToken::from_optional_file(config.replay_token_file.as_deref())
+    let token = stride_service::auth::BearerToken::from_optional_file(config.replay_token_file.as_deref())
         .map_err(|e| LearnerError::Config(vec![format!("replay_token_file: {e}")]))?;
     for address in &config.replay {
         let deadline = Instant::now() + REPLAY_WAIT;
-        let endpoint = stride_proto::auth::client_endpoint(address, config.tls_ca.as_deref())
+        let endpoint = stride_service::auth::client_endpoint(address, config.tls_ca.as_deref())
             .map_err(|e| LearnerError::Config(vec![format!("replay: {address}: {e}")]))?
             .connect_timeout(PING_TIMEOUT)
             .http2_keep_alive_interval(PING_EVERY)
@@ -87,7 +87,7 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
                 Err(e) => return Err(LearnerError::Replay(format!("cannot reach {address}: {e}"))),
             }
         };
-        let interceptor = stride_proto::auth::TokenInterceptor::new(token.clone());
+        let interceptor = stride_service::auth::TokenInterceptor::new(token.clone());
         clients.push(
             ReplayServiceClient::with_interceptor(channel, interceptor)
                 .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES),

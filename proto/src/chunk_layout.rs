@@ -29,10 +29,7 @@ pub const CHUNK_SCHEMA_VERSION: u32 = 3;
 /// The last layout without an episode record (chunks of an older actor or recording).
 pub const CHUNK_SCHEMA_VERSION_V2: u32 = 2;
 
-/// The largest episode record a chunk may carry: far above what a record
-/// holds (an actor's config and a few versions: ~2–4 KiB), small beside an
-/// episode's data.
-pub const MAX_EPISODE_RECORD_BYTES: usize = 64 << 10;
+pub use stride_records::episode_record::MAX_EPISODE_RECORD_BYTES;
 
 /// The oldest chunk layout the replay still reads (no incarnation).
 pub const CHUNK_SCHEMA_VERSION_V1: u32 = 1;

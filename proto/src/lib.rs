@@ -2,7 +2,9 @@
 //!
 //! Processes talk to each other only through the types defined here (and the
 //! policy's safetensors format, owned by `stride-policy`), so that a change to
-//! a contract is a change to this crate.
+//! a contract is a change to this crate. What services run on (tokens, TLS,
+//! serving, health, reflection, the metrics port) is `stride-service`; the
+//! file records are `stride-records`.
 //!
 //! # Layout
 //! - `proto/stride/v1/*.proto` — protobuf messages and gRPC services, compiled by
@@ -12,40 +14,27 @@
 //!   the order of its f32 payload.
 //! - [`chunk_view`] — a borrowed, layout-checked view of one chunk, built from
 //!   shared memory or from a protobuf [`pb::Chunk`]; what the replay validates.
-//! - [`episode_record`] — what made an episode and how to make it again (JSON on
-//!   its first chunk): the provenance every recording carries.
 //! - [`dt`] — δt snapped to one resolution before it keys a table.
-//! - [`experiment_records`] — `unit.json` and `reference.json`, written by deploy, read by analysis.
 //! - [`chunk_channel`] — iceoryx2 service names and the zero-loss QoS that actors
 //!   and the replay must agree on.
 //! - [`tensor`] — dense f32 tensors in a [`pb::Tensor`].
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
-//! - [`serving`] — how every stride gRPC server stops (bounded grace).
-//! - [`reflection`] — gRPC server reflection, for `grpcurl list`.
-//! - [`ops_ports`] — the plaintext Prometheus `/metrics` and health-only ports.
-//! - [`auth`] — bearer tokens on writes and weights; where a service may listen.
-//! - [`metric_lines`] — the JSONL metric records every process writes and the
-//!   analysis reads.
+//! - [`episode_record`], [`experiment_records`], [`metric_lines`] — the file
+//!   records, owned by `stride-records` and re-exported here.
 //! - [`synthetic`] — valid chunks of a given shape for benchmarks.
 
-pub mod auth;
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod dt;
-pub mod episode_record;
-pub mod experiment_records;
-pub mod metric_lines;
-pub mod ops_ports;
-pub mod reflection;
-pub mod serving;
 pub mod status;
 pub mod synthetic;
 pub mod tensor;
 
 pub use prost;
+/// The file records (`stride-records`), re-exported under their names here.
+pub use stride_records::{episode_record, experiment_records, metric_lines};
 pub use tonic;
-pub use tonic_health;
 
 /// Code generated from `proto/stride/v1/*.proto`.
 #[allow(missing_docs, clippy::all)]

@@ -160,7 +160,7 @@ impl ReplayConfig {
         if self.listen.parse::<std::net::SocketAddr>().is_err() {
             problems.push(format!("listen: `{}` is not an ip:port address", self.listen));
         }
-        problems.extend(stride_proto::ops_ports::address_problems(
+        problems.extend(stride_service::ops_ports::address_problems(
             self.metrics_listen.as_deref(),
             self.health_listen.as_deref(),
         ));

@@ -41,8 +41,8 @@ const DURABLE_WAIT: Duration = Duration::from_secs(10);
 pub struct ReplayGrpc {
     core: Arc<ReplayCore>,
     default_prefetch: u32,
-    token: Option<Arc<stride_proto::auth::BearerToken>>,
-    reads: Arc<stride_proto::auth::ReadAccess>,
+    token: Option<Arc<stride_service::auth::BearerToken>>,
+    reads: Arc<stride_service::auth::ReadAccess>,
 }
 
 impl ReplayGrpc {
@@ -52,10 +52,10 @@ impl ReplayGrpc {
     pub fn with_tokens(
         core: Arc<ReplayCore>,
         default_prefetch: u32,
-        token: Option<stride_proto::auth::BearerToken>,
-        read_token: Option<stride_proto::auth::BearerToken>,
+        token: Option<stride_service::auth::BearerToken>,
+        read_token: Option<stride_service::auth::BearerToken>,
     ) -> Self {
-        let reads = Arc::new(stride_proto::auth::ReadAccess::new(read_token, token.clone()));
+        let reads = Arc::new(stride_service::auth::ReadAccess::new(read_token, token.clone()));
         Self { core, default_prefetch, token: token.map(Arc::new), reads }
     }
 
@@ -216,7 +216,7 @@ impl ReplayService for ReplayGrpc {
     /// acknowledgement, and a client that gets none sends the chunks again.
     #[instrument(skip_all)]
     async fn insert(&self, request: Request<Streaming<pb::Chunk>>) -> Result<Response<InsertAck>, Status> {
-        if let Err(status) = stride_proto::auth::check_optional(self.token.as_deref(), request.metadata()) {
+        if let Err(status) = stride_service::auth::check_optional(self.token.as_deref(), request.metadata()) {
             warn!(remote = ?request.remote_addr(), reason = status.message(), "insert refused: not authenticated");
             self.core.count_unauthenticated();
             return Err(status);

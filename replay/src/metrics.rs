@@ -1,7 +1,7 @@
 //! The replay's Prometheus endpoint: `GET /metrics` in the OpenMetrics text
 //! format (`prometheus-client`), rendered at each scrape from the same
 //! counters `Info` reports, so the two never disagree and nothing is counted
-//! twice. The HTTP endpoint is `stride_proto::ops_ports`.
+//! twice. The HTTP endpoint is `stride_service::ops_ports`.
 //!
 //! | metric | type | labels |
 //! |---|---|---|

@@ -186,11 +186,11 @@ pub async fn run(
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
-    let reflection = stride_proto::reflection::service(stride_proto::reflection::REPLAY_SERVICE)
+    let reflection = stride_service::reflection::service(stride_service::reflection::REPLAY_SERVICE)
         .map_err(|e| ReplayError::Config(vec![format!("gRPC reflection: {e}")]))?;
-    let token = stride_proto::auth::BearerToken::from_optional_file(config.token_file.as_deref())
+    let token = stride_service::auth::BearerToken::from_optional_file(config.token_file.as_deref())
         .map_err(|e| ReplayError::Config(vec![format!("token_file: {e}")]))?;
-    let read_token = stride_proto::auth::BearerToken::from_optional_file(config.read_token_file.as_deref())
+    let read_token = stride_service::auth::BearerToken::from_optional_file(config.read_token_file.as_deref())
         .map_err(|e| ReplayError::Config(vec![format!("read_token_file: {e}")]))?;
     let service = ReplayServiceServer::new(ReplayGrpc::with_tokens(
         Arc::clone(&core),
@@ -201,19 +201,19 @@ pub async fn run(
     .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES)
     .max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
     let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
-    let exposure = stride_proto::auth::Exposure {
+    let exposure = stride_service::auth::Exposure {
         tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
         // Data leaves only with a token, and only token holders write.
         token: config.token_file.is_some(),
         insecure: config.insecure,
     };
-    let mut builder = stride_proto::auth::server_builder("replay", addr, exposure)
+    let mut builder = stride_service::auth::server_builder("replay", addr, exposure)
         .map_err(|e| ReplayError::Config(vec![e.to_string()]))?;
     // Prometheus metrics and the probes' health port on their own listeners,
     // stopped with the gRPC server.
     let snapshot_core = Arc::clone(&core);
-    let render: stride_proto::ops_ports::Render = Arc::new(move || crate::metrics::render(&snapshot_core.info()));
-    let ops = stride_proto::ops_ports::OpsPorts::start(
+    let render: stride_service::ops_ports::Render = Arc::new(move || crate::metrics::render(&snapshot_core.info()));
+    let ops = stride_service::ops_ports::OpsPorts::start(
         "replay",
         config.metrics_listen.as_deref().map(|listen| (listen, render)),
         config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
@@ -230,7 +230,7 @@ pub async fn run(
         shutdown.await;
         core_for_signal.shutdown.store(true, Ordering::Relaxed);
     };
-    let served = stride_proto::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
+    let served = stride_service::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
         builder.add_service(health_service).add_service(reflection).add_service(service).serve_with_incoming_shutdown(
             // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
             stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),

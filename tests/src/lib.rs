@@ -211,13 +211,13 @@ pub type ReplayClient = ReplayServiceClient<Channel>;
 pub async fn connect_replay(addr: &str) -> anyhow::Result<ReplayClient> {
     let url = format!("http://{addr}");
     let channel = Channel::from_shared(url.clone())?.connect().await.with_context(|| format!("connecting {url}"))?;
-    let mut health = stride_proto::tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let mut health = stride_service::tonic_health::pb::health_client::HealthClient::new(channel.clone());
     let status = health
-        .check(stride_proto::tonic_health::pb::HealthCheckRequest { service: "stride.v1.ReplayService".into() })
+        .check(stride_service::tonic_health::pb::HealthCheckRequest { service: "stride.v1.ReplayService".into() })
         .await?
         .into_inner()
         .status;
-    anyhow::ensure!(status == stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    anyhow::ensure!(status == stride_service::tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
     Ok(ReplayServiceClient::new(channel).max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES))
 }
 

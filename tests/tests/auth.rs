@@ -11,9 +11,9 @@
 use std::time::Duration;
 
 use stride_proto::CHUNK_SCHEMA_VERSION;
-use stride_proto::auth::BearerToken;
 use stride_proto::pb::{self, Chunk, GetPolicyRequest, policy_service_client::PolicyServiceClient};
 use stride_proto::tonic::{Code, Request};
+use stride_service::auth::BearerToken;
 use stride_tests::{ChildGuard, connect_replay, start_service, unique_prefix};
 
 fn episode(actor: u32) -> Chunk {
@@ -167,7 +167,7 @@ async fn over_tls_with_a_token_a_remote_actor_publishes() -> anyhow::Result<()> 
             ];
             let (mut replay, addr) = start_service("replay", dir.path(), &replay_args)?;
             let url = format!("https://{addr}");
-            let channel = stride_proto::auth::client_endpoint(&url, Some(&cert_path))?.connect().await?;
+            let channel = stride_service::auth::client_endpoint(&url, Some(&cert_path))?.connect().await?;
             let mut client = stride_proto::pb::replay_service_client::ReplayServiceClient::new(channel);
             let err = client.insert(insert(episode(1), None)).await.unwrap_err();
             assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
@@ -267,7 +267,7 @@ async fn over_tls_every_read_needs_the_read_or_the_write_token() -> anyhow::Resu
             ];
             let replay_args: Vec<&str> = replay_args.iter().map(String::as_str).collect();
             let (mut replay, addr) = start_service("replay", dir.path(), &replay_args)?;
-            let channel = stride_proto::auth::client_endpoint(&format!("https://{addr}"), Some(&path("cert.pem")))?
+            let channel = stride_service::auth::client_endpoint(&format!("https://{addr}"), Some(&path("cert.pem")))?
                 .connect()
                 .await?;
             let mut client = stride_proto::pb::replay_service_client::ReplayServiceClient::new(channel.clone());
@@ -295,14 +295,16 @@ async fn over_tls_every_read_needs_the_read_or_the_write_token() -> anyhow::Resu
                 }
             }
             // Probes need no token.
-            let mut health = stride_proto::tonic_health::pb::health_client::HealthClient::new(channel);
+            let mut health = stride_service::tonic_health::pb::health_client::HealthClient::new(channel);
             let status = health
-                .check(stride_proto::tonic_health::pb::HealthCheckRequest { service: "stride.v1.ReplayService".into() })
+                .check(stride_service::tonic_health::pb::HealthCheckRequest {
+                    service: "stride.v1.ReplayService".into(),
+                })
                 .await?
                 .into_inner();
             assert_eq!(
                 status.status,
-                stride_proto::tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+                stride_service::tonic_health::pb::health_check_response::ServingStatus::Serving as i32
             );
             let info = client.info(with_token(pb::InfoRequest {}, Some(&read))).await?.into_inner();
             let refused = info.rejected.iter().find(|r| r.reason == "token:unauthenticated").map_or(0, |r| r.count);

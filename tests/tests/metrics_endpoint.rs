@@ -55,7 +55,7 @@ async fn replay_serves_prometheus_metrics_matching_info() {
 /// probe gets SERVING there, and the data service is not reachable through it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_health_port_answers_health_checks_and_nothing_else() {
-    use stride_proto::tonic_health::pb::{HealthCheckRequest, health_check_response::ServingStatus, health_client};
+    use stride_service::tonic_health::pb::{HealthCheckRequest, health_check_response::ServingStatus, health_client};
     within(ASYNC_TEST_TIMEOUT, async {
         let dir = tempfile::tempdir()?;
         let prefix = unique_prefix("health-port");

@@ -294,7 +294,7 @@ async fn the_python_binding_and_the_onnx_export_equal_act() {
             // The learner's weight RPCs need the token (as a deployed learner's do).
             let token_path = dir.path().join("token");
             std::fs::write(&token_path, "a-token-for-the-export-test")?;
-            let token = stride_proto::auth::BearerToken::from_file(&token_path)?;
+            let token = stride_service::auth::BearerToken::from_file(&token_path)?;
             let server = tokio::spawn(
                 stride_proto::tonic::transport::Server::builder()
                     .add_service(PolicyServiceServer::new(PolicyGrpc::with_token(hub, Some(token.clone()))))
@@ -667,10 +667,10 @@ async fn a_python_actor_publishes_over_tls_with_a_token() {
         // S11: final, named, and not the confirm timeout's "confirmed none".
         ensure!(wrong.log().contains("refused the chunks: TLS: invalid peer certificate"), "{}", wrong.log());
 
-        let channel = stride_proto::auth::client_endpoint(&url, Some(&cert))?.connect().await?;
+        let channel = stride_service::auth::client_endpoint(&url, Some(&cert))?.connect().await?;
         // Reads need the token too.
         let interceptor =
-            stride_proto::auth::TokenInterceptor::new(Some(stride_proto::auth::BearerToken::from_file(&token)?));
+            stride_service::auth::TokenInterceptor::new(Some(stride_service::auth::BearerToken::from_file(&token)?));
         let mut client = pb::replay_service_client::ReplayServiceClient::with_interceptor(channel, interceptor);
         let info = client.info(pb::InfoRequest {}).await?.into_inner();
         let actors: Vec<u32> = info.actors.iter().map(|a| a.actor_id).collect();

@@ -533,7 +533,7 @@ impl LearnedPolicy {
     #[staticmethod]
     #[pyo3(signature = (learner, token_file = None, tls_ca = None))]
     fn watch(learner: String, token_file: Option<PathBuf>, tls_ca: Option<PathBuf>) -> PyResult<Self> {
-        let token = stride_proto::auth::BearerToken::from_optional_file(token_file.as_deref())
+        let token = stride_service::auth::BearerToken::from_optional_file(token_file.as_deref())
             .map_err(|e| InvalidConfig::new_err(format!("token_file: {e}")))?;
         let watch = stride_actor::policy::PolicyWatch::start(&learner, true, token, tls_ca).map_err(|e| to_py(&e))?;
         Ok(Self { versions: Some(Versions::Watch(watch)), current: None, interrupt: Arc::default() })
@@ -632,13 +632,13 @@ impl LearnedPolicy {
 }
 
 /// Checks a replay or learner address and its CA the way every Rust client
-/// does (`stride_proto::auth::client_endpoint`): `http://host:port` plain,
+/// does (`stride_service::auth::client_endpoint`): `http://host:port` plain,
 /// `https://host:port` verified against the PEM CA `tls_ca` (required, read
 /// now). Raises `InvalidConfig` naming the problem.
 #[pyfunction]
 #[pyo3(signature = (address, tls_ca = None))]
 fn check_endpoint(address: &str, tls_ca: Option<PathBuf>) -> PyResult<()> {
-    stride_proto::auth::client_endpoint(address, tls_ca.as_deref())
+    stride_service::auth::client_endpoint(address, tls_ca.as_deref())
         .map(drop)
         .map_err(|e| InvalidConfig::new_err(format!("{address}: {e}")))
 }

@@ -1,7 +1,7 @@
 """gRPC channels from Python to a learner (the ONNX export's ``GetPolicy``):
 ``http://host:port`` plain, ``https://host:port`` TLS verified against a CA
-certificate, as the Rust clients' ``stride_proto::auth::client_endpoint``
-(``proto/src/auth.rs``) does. Actors do not use it: their replay channel and policy
+certificate, as the Rust clients' ``stride_service::auth::client_endpoint``
+(``service/src/auth.rs``) does. Actors do not use it: their replay channel and policy
 watch are Rust's (``stride_actor._native``), and ``_native.check_endpoint`` checks
 their addresses by the Rust rule itself. The bearer token is not part of the
 channel: callers attach it as ``authorization`` metadata on each call.

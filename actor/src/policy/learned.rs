@@ -31,8 +31,8 @@ use stride_policy::weights::PolicyWeights;
 use stride_proto::pb::WatchPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
 use stride_proto::tonic::transport::Channel;
-use stride_proto::tonic_health::pb::health_check_response::ServingStatus;
-use stride_proto::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+use stride_service::tonic_health::pb::health_check_response::ServingStatus;
+use stride_service::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 use tracing::{debug, info, warn};
 
 use crate::env::EnvSpec;
@@ -94,7 +94,7 @@ impl PolicyWatch {
     pub fn start(
         addr: &str,
         deterministic: bool,
-        token: Option<stride_proto::auth::BearerToken>,
+        token: Option<stride_service::auth::BearerToken>,
         tls_ca: Option<std::path::PathBuf>,
     ) -> Result<Self> {
         let latest: Latest = Arc::new(Mutex::new(None));
@@ -199,12 +199,12 @@ struct Shared {
     addr: String,
     latest: Latest,
     liveness: Arc<Mutex<Liveness>>,
-    token: Option<stride_proto::auth::BearerToken>,
+    token: Option<stride_service::auth::BearerToken>,
     tls_ca: Option<std::path::PathBuf>,
 }
 
 async fn connect(addr: &str, tls_ca: Option<&std::path::Path>) -> std::result::Result<Channel, String> {
-    let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca).map_err(|e| format!("learner address: {e}"))?;
+    let endpoint = stride_service::auth::client_endpoint(addr, tls_ca).map_err(|e| format!("learner address: {e}"))?;
     endpoint.connect_timeout(CALL_TIMEOUT).connect().await.map_err(|e| format!("connect: {e}"))
 }
 

@@ -22,11 +22,11 @@ const SHARD_ANSWER: Duration = Duration::from_secs(5);
 async fn shard_info(
     addr: &str,
     tls_ca: Option<&std::path::Path>,
-    token: Option<stride_proto::auth::BearerToken>,
+    token: Option<stride_service::auth::BearerToken>,
 ) -> anyhow::Result<pb::ReplayInfo> {
-    let endpoint = stride_proto::auth::client_endpoint(addr, tls_ca)?.connect_timeout(SHARD_ANSWER);
+    let endpoint = stride_service::auth::client_endpoint(addr, tls_ca)?.connect_timeout(SHARD_ANSWER);
     let channel = endpoint.connect().await.with_context(|| format!("connecting to {addr}"))?;
-    let mut client = ReplayServiceClient::with_interceptor(channel, stride_proto::auth::TokenInterceptor::new(token));
+    let mut client = ReplayServiceClient::with_interceptor(channel, stride_service::auth::TokenInterceptor::new(token));
     let info = tokio::time::timeout(SHARD_ANSWER, client.info(pb::InfoRequest {}))
         .await
         .with_context(|| format!("{addr} did not answer within {SHARD_ANSWER:?}"))?
@@ -36,7 +36,7 @@ async fn shard_info(
 
 /// Prints each replay's tables, actors and counters.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
-    let token = stride_proto::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
+    let token = stride_service::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let answers = runtime.block_on(async {
         let asks: Vec<_> = args

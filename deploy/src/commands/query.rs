@@ -13,10 +13,10 @@ pub fn run(args: QueryArgs) -> anyhow::Result<()> {
         .split(',')
         .map(|v| v.trim().parse::<f32>().with_context(|| format!("`{v}` in --obs is not a number")))
         .collect::<anyhow::Result<_>>()?;
-    let token = stride_proto::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
+    let token = stride_service::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
-        let channel = stride_proto::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
+        let channel = stride_service::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
             .connect()
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;

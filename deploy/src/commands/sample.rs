@@ -69,14 +69,14 @@ fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
 
 /// Pulls and prints one batch.
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
-    let token = stride_proto::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
+    let token = stride_service::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let batch = runtime.block_on(async {
-        let channel = stride_proto::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
+        let channel = stride_service::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
             .connect()
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;
-        let interceptor = stride_proto::auth::TokenInterceptor::new(token);
+        let interceptor = stride_service::auth::TokenInterceptor::new(token);
         let mut client = ReplayServiceClient::with_interceptor(channel, interceptor)
             .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let mut request = stride_proto::tonic::Request::new(request_from_args(&args));

@@ -40,7 +40,7 @@ fn act_latency(calls: usize) -> anyhow::Result<(Latency, Latency)> {
     use stride_proto::pb::ActRequest;
     use stride_proto::pb::policy_service_client::PolicyServiceClient;
     use stride_proto::pb::policy_service_server::PolicyServiceServer;
-    use stride_proto::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+    use stride_service::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async {
         let cql = stride_learner::cql::Cql::new(stride_learner::cql::CqlConfig::paper(4, 1, vec![256, 256]));
@@ -56,7 +56,7 @@ fn act_latency(calls: usize) -> anyhow::Result<(Latency, Latency)> {
         })?;
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let addr = listener.local_addr()?;
-        let (_reporter, health) = stride_proto::tonic_health::server::health_reporter();
+        let (_reporter, health) = stride_service::tonic_health::server::health_reporter();
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(
             stride_proto::tonic::transport::Server::builder()

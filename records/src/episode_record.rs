@@ -19,7 +19,10 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::chunk_layout::MAX_EPISODE_RECORD_BYTES;
+/// The largest episode record a chunk may carry: far above what a record
+/// holds (an actor's config and a few versions: ~2–4 KiB), small beside an
+/// episode's data. The chunk layout (`stride_proto::chunk_layout`) re-exports it.
+pub const MAX_EPISODE_RECORD_BYTES: usize = 64 << 10;
 
 /// The value of [`EpisodeRecord::schema`] this version writes and reads.
 pub const EPISODE_RECORD_SCHEMA: &str = "stride.episode/1";
@@ -232,9 +235,35 @@ mod tests {
     use super::*;
 
     fn record() -> EpisodeRecord {
-        let mut r = crate::synthetic::episode_record("pendulum", 3, 7, 0.01);
-        r.episode.reset_state = Some(vec![0.1 + 0.2, -std::f64::consts::PI]);
-        r
+        EpisodeRecord::new(
+            Source {
+                stride_version: "0.1.0".into(),
+                stride_commit: "abc".into(),
+                actor_id: 3,
+                env: EnvProvenance {
+                    env_id: "pendulum".into(),
+                    simulator: "stride".into(),
+                    name: "pendulum".into(),
+                    packages: BTreeMap::new(),
+                    kwargs: None,
+                    dt: 0.01,
+                    frame_skip: None,
+                    sim_timestep: None,
+                    max_episode_steps: 1000,
+                    action_low: vec![-2.0],
+                    action_high: vec![2.0],
+                },
+                behaviour: Behaviour { kind: "scripted".into(), settings: serde_json::json!({"noise_std": 0.3}) },
+                actor_config: "actor_id = 3\n".into(),
+            },
+            EpisodeStart {
+                index: 7,
+                seed: None,
+                reset_state: Some(vec![0.1 + 0.2, -std::f64::consts::PI]),
+                task: None,
+                policy_version: Some(4),
+            },
+        )
     }
 
     #[test]

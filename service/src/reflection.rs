@@ -1,7 +1,7 @@
 //! gRPC server reflection (`grpc.reflection.v1`) for the replay and the
 //! learner, so that `grpcurl -plaintext host:port list` and `describe` work
 //! without the `.proto` files: it serves stride's own descriptor set
-//! ([`crate::FILE_DESCRIPTOR_SET`], the one MCAP records) and the health
+//! ([`stride_proto::FILE_DESCRIPTOR_SET`], the one MCAP records) and the health
 //! service's. Each port lists only what it serves: its own stride service,
 //! `grpc.health.v1.Health` and reflection itself (the descriptor set holds
 //! every stride service; describing a message type works for all of them).
@@ -21,7 +21,7 @@ pub const POLICY_SERVICE: &str = "stride.v1.PolicyService";
 /// The reflection service of a port serving `served` (plus health and reflection).
 pub fn service(served: &str) -> Result<ServerReflectionServer<impl ServerReflection>, tonic_reflection::server::Error> {
     tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(crate::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(stride_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .with_service_name(served)
         .with_service_name("grpc.health.v1.Health")

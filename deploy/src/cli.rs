@@ -241,20 +241,19 @@ pub struct SecurityArgs {
 }
 
 impl SecurityArgs {
-    /// Applies the options given to a service config's fields of the same names.
-    pub fn apply(
-        &self,
-        token_file: &mut Option<PathBuf>,
-        tls_cert: &mut Option<PathBuf>,
-        tls_key: &mut Option<PathBuf>,
-        insecure: &mut bool,
-    ) {
-        for (given, field) in [(&self.token_file, token_file), (&self.tls_cert, tls_cert), (&self.tls_key, tls_key)] {
+    /// Applies the options given to a service's serving settings of the same names.
+    pub fn apply(&self, serving: &mut stride_service::ServingConfig) {
+        let fields = [
+            (&self.token_file, &mut serving.token_file),
+            (&self.tls_cert, &mut serving.tls_cert),
+            (&self.tls_key, &mut serving.tls_key),
+        ];
+        for (given, field) in fields {
             if given.is_some() {
                 field.clone_from(given);
             }
         }
-        *insecure |= self.insecure;
+        serving.insecure |= self.insecure;
     }
 }
 

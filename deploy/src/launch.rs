@@ -144,11 +144,11 @@ impl Launch<'_> {
             let mut config = config.clone();
             if config.policy.kind == stride_actor::PolicyKind::Learned {
                 config.policy.learner = Some(url.clone());
-                config.token_file = config.token_file.or_else(|| plan.learner.token_file.clone());
+                config.token_file = config.token_file.or_else(|| plan.learner.serving.token_file.clone());
             }
             config
         };
-        let token = stride_service::auth::BearerToken::from_optional_file(plan.learner.token_file.as_deref())?;
+        let token = stride_service::auth::BearerToken::from_optional_file(plan.learner.serving.token_file.as_deref())?;
         let mut evaluators = Vec::new();
         for (name, config) in &plan.evaluators {
             let config = follow(config);

@@ -209,8 +209,8 @@ impl RunConfig {
             let fixed_port = |addr: &str| addr.parse::<std::net::SocketAddr>().is_ok_and(|a| a.port() != 0);
             for (field, addr) in [
                 ("listen", Some(self.replay.listen.as_str())),
-                ("metrics_listen", self.replay.metrics_listen.as_deref()),
-                ("health_listen", self.replay.health_listen.as_deref()),
+                ("metrics_listen", self.replay.serving.metrics_listen.as_deref()),
+                ("health_listen", self.replay.serving.health_listen.as_deref()),
             ] {
                 if addr.is_some_and(fixed_port) {
                     problems.push(format!(

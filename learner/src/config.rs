@@ -194,24 +194,15 @@ pub struct LearnerConfig {
     /// Run the two critics on two threads; turn off when several learners
     /// share the machine's cores.
     pub parallel_critics: bool,
-    /// A file holding the bearer token that `WatchPolicy`, `GetPolicy` and
-    /// `Act` require (absent: no token).
-    pub token_file: Option<std::path::PathBuf>,
-    /// TLS certificate chain (PEM); with `tls_key`, the service speaks TLS only.
-    pub tls_cert: Option<std::path::PathBuf>,
-    /// TLS private key (PEM).
-    pub tls_key: Option<std::path::PathBuf>,
     /// CA certificate (PEM) that an `https://` replay address is verified against.
     pub tls_ca: Option<std::path::PathBuf>,
     /// A file holding the bearer token sent to the replay with every call
     /// (`Info`, `SampleStream`): its read token, or its write token.
     pub replay_token_file: Option<std::path::PathBuf>,
-    /// Allow a non-loopback listen address without TLS and a token.
-    pub insecure: bool,
-    /// Serve Prometheus metrics at `http://<this>/metrics` (absent: none).
-    pub metrics_listen: Option<String>,
-    /// Serve only the gRPC health service, plaintext, here (absent: none).
-    pub health_listen: Option<String>,
+    /// Token (`WatchPolicy`, `GetPolicy`, `Act`), TLS and the metrics and
+    /// health ports: the keys every stride service takes.
+    #[serde(flatten)]
+    pub serving: stride_service::ServingConfig,
 }
 
 /// The longest `shard_timeout_seconds`: a day.
@@ -260,14 +251,9 @@ impl Default for LearnerConfig {
             metrics_every: 500,
             seed: 0,
             parallel_critics: true,
-            token_file: None,
             replay_token_file: None,
-            tls_cert: None,
-            tls_key: None,
             tls_ca: None,
-            insecure: false,
-            metrics_listen: None,
-            health_listen: None,
+            serving: stride_service::ServingConfig::default(),
         }
     }
 }
@@ -304,13 +290,7 @@ impl LearnerConfig {
             problems
                 .push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_SHARD_TIMEOUT_SECONDS} (a day)"));
         }
-        problems.extend(stride_service::ops_ports::address_problems(
-            self.metrics_listen.as_deref(),
-            self.health_listen.as_deref(),
-        ));
-        if self.tls_cert.is_some() != self.tls_key.is_some() {
-            problems.push("tls_cert, tls_key: give both or neither".into());
-        }
+        problems.extend(self.serving.problems());
         if !matches!(self.sampler.mode.as_str(), "one_step" | "adaptive" | "max_n" | "fixed") {
             problems.push(format!("sampler.mode: `{}` is not one_step, adaptive, max_n or fixed", self.sampler.mode));
         }

@@ -12,7 +12,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use stride_proto::pb::policy_service_server::PolicyServiceServer;
-use stride_proto::tonic::transport::server::TcpIncoming;
 use tokio::net::TcpListener;
 use tracing::{error, info};
 
@@ -37,28 +36,25 @@ pub async fn run(
     let stop = Arc::new(AtomicBool::new(false));
     let addr =
         listener.local_addr().map_err(|source| LearnerError::Bind { what: "the gRPC listener's address", source })?;
-    let exposure = stride_service::auth::Exposure {
-        tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
-        token: config.token_file.is_some(),
-        insecure: config.insecure,
-    };
-    let mut builder = stride_service::auth::server_builder("learner", addr, exposure)
-        .map_err(|e| LearnerError::Config(vec![e.to_string()]))?;
-    let token = stride_service::auth::BearerToken::from_optional_file(config.token_file.as_deref())
-        .map_err(|e| LearnerError::Config(vec![format!("token_file: {e}")]))?;
     let stats = Arc::new(LearnerStats::new(&config.replay));
-    let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
-    // Prometheus metrics and the probes' health port on their own listeners.
+    // Prometheus metrics render the training counters.
     let render_stats = Arc::clone(&stats);
     let render: stride_service::ops_ports::Render = Arc::new(move || crate::metrics::render(&render_stats));
-    let ops = stride_service::ops_ports::OpsPorts::start(
+    let front = stride_service::ServiceFront::open(
         "learner",
-        config.metrics_listen.as_deref().map(|listen| (listen, render)),
-        config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
+        &config.serving,
+        addr,
+        stride_service::reflection::POLICY_SERVICE,
+        render,
     )
     .await
-    .map_err(|source| LearnerError::Bind { what: "binding the metrics or health port", source })?;
+    .map_err(|e| match e {
+        stride_service::FrontError::Bind(source) => {
+            LearnerError::Bind { what: "binding the metrics or health port", source }
+        }
+        other => LearnerError::Config(vec![other.to_string()]),
+    })?;
+    front.health.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
     // Training that fails (a replay shard lost, a bad batch) stops the service,
     // so the process exits with the error instead of serving a stale policy.
     let (done_tx, done_rx) = tokio::sync::oneshot::channel::<bool>();
@@ -76,8 +72,6 @@ pub async fn run(
             std::future::pending::<()>().await;
         }
     };
-    let reflection = stride_service::reflection::service(stride_service::reflection::POLICY_SERVICE)
-        .map_err(|e| LearnerError::Config(vec![format!("gRPC reflection: {e}")]))?;
     info!(%addr, replay = ?config.replay, "learner ready");
     on_ready(addr);
     // Watchers (actors, evaluators) keep streams open forever: after shutdown
@@ -90,19 +84,21 @@ pub async fn run(
         }
         stop_signal.store(true, Ordering::Relaxed);
     };
-    let served = stride_service::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
-        builder
-            .add_service(health_service)
-            .add_service(reflection)
-            .add_service(
-                PolicyServiceServer::new(PolicyGrpc::with_token(hub, token))
-                    .max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES),
-            )
-            .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal)
-    })
-    .await;
+    let token = front.token.clone();
+    let served = front
+        .serve(
+            |router| {
+                router.add_service(
+                    PolicyServiceServer::new(PolicyGrpc::with_token(hub, token))
+                        .max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES),
+                )
+            },
+            listener,
+            shutdown,
+            SHUTDOWN_GRACE,
+        )
+        .await;
     stop.store(true, Ordering::Relaxed);
-    ops.stop().await;
     let report = match training.await {
         Ok(Ok(report)) => report,
         Ok(Err(e)) => {

@@ -48,26 +48,14 @@ pub struct ReplayConfig {
     pub ingest_wake_ms: u64,
     /// Bounds on chunks and on the tables, actors and episodes they create.
     pub limits: IngestLimits,
-    /// A file holding the bearer token that `Insert` requires (absent: no
-    /// token). Without a `read_token_file` it guards `Sample`, `SampleStream`
-    /// and `Info` too.
-    pub token_file: Option<PathBuf>,
     /// A file holding the bearer token that `Sample`, `SampleStream` and
     /// `Info` require (the write token is accepted too), for learners and
     /// readers that must not write. Health and reflection stay open.
     pub read_token_file: Option<PathBuf>,
-    /// TLS certificate chain (PEM); with `tls_key`, the service speaks TLS only.
-    pub tls_cert: Option<PathBuf>,
-    /// TLS private key (PEM).
-    pub tls_key: Option<PathBuf>,
-    /// Allow a non-loopback listen address without TLS and a token.
-    pub insecure: bool,
-    /// Serve Prometheus metrics at `http://<this>/metrics` (absent: no endpoint),
-    /// e.g. `127.0.0.1:9464`. Names and meanings: `docs/DATA_PLANE.md`, "Metrics".
-    pub metrics_listen: Option<String>,
-    /// Serve only the gRPC health service, plaintext, on this address (absent:
-    /// none), for probes that speak neither TLS nor tokens (the kubelet's).
-    pub health_listen: Option<String>,
+    /// Token (`Insert`; without `read_token_file` the reads too), TLS and the
+    /// metrics and health ports: the keys every stride service takes.
+    #[serde(flatten)]
+    pub serving: stride_service::ServingConfig,
 }
 
 /// Rolling MCAP segments.
@@ -123,13 +111,8 @@ impl Default for ReplayConfig {
             rate_limit: None,
             ingest_wake_ms: 20,
             limits: IngestLimits::default(),
-            token_file: None,
             read_token_file: None,
-            tls_cert: None,
-            tls_key: None,
-            insecure: false,
-            metrics_listen: None,
-            health_listen: None,
+            serving: stride_service::ServingConfig::default(),
         }
     }
 }
@@ -160,10 +143,7 @@ impl ReplayConfig {
         if self.listen.parse::<std::net::SocketAddr>().is_err() {
             problems.push(format!("listen: `{}` is not an ip:port address", self.listen));
         }
-        problems.extend(stride_service::ops_ports::address_problems(
-            self.metrics_listen.as_deref(),
-            self.health_listen.as_deref(),
-        ));
+        problems.extend(self.serving.problems());
         if self.service_prefix.is_empty() {
             problems.push("service_prefix: must not be empty".into());
         }
@@ -180,9 +160,6 @@ impl ReplayConfig {
             problems.push("default_prefetch: must be > 0".into());
         }
         problems.extend(self.limits.problems());
-        if self.tls_cert.is_some() != self.tls_key.is_some() {
-            problems.push("tls_cert, tls_key: give both or neither".into());
-        }
         if let Some(record) = &self.record {
             if record.segment_bytes < 4096 {
                 problems.push("record.segment_bytes: must be at least 4096".into());

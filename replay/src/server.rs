@@ -184,42 +184,33 @@ pub async fn run(
         None
     };
 
-    let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
-    let reflection = stride_service::reflection::service(stride_service::reflection::REPLAY_SERVICE)
-        .map_err(|e| ReplayError::Config(vec![format!("gRPC reflection: {e}")]))?;
-    let token = stride_service::auth::BearerToken::from_optional_file(config.token_file.as_deref())
-        .map_err(|e| ReplayError::Config(vec![format!("token_file: {e}")]))?;
+    let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
+    // Prometheus metrics render the store's `Info`.
+    let snapshot_core = Arc::clone(&core);
+    let render: stride_service::ops_ports::Render = Arc::new(move || crate::metrics::render(&snapshot_core.info()));
+    let front = stride_service::ServiceFront::open(
+        "replay",
+        &config.serving,
+        addr,
+        stride_service::reflection::REPLAY_SERVICE,
+        render,
+    )
+    .await
+    .map_err(|e| match e {
+        stride_service::FrontError::Bind(source) => ReplayError::io("binding an operations port", source),
+        other => ReplayError::Config(vec![other.to_string()]),
+    })?;
+    front.health.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
     let read_token = stride_service::auth::BearerToken::from_optional_file(config.read_token_file.as_deref())
         .map_err(|e| ReplayError::Config(vec![format!("read_token_file: {e}")]))?;
     let service = ReplayServiceServer::new(ReplayGrpc::with_tokens(
         Arc::clone(&core),
         config.default_prefetch,
-        token,
+        front.token.clone(),
         read_token,
     ))
     .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES)
     .max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
-    let addr = listener.local_addr().map_err(|e| ReplayError::io("reading the listen address", e))?;
-    let exposure = stride_service::auth::Exposure {
-        tls: config.tls_cert.as_deref().zip(config.tls_key.as_deref()),
-        // Data leaves only with a token, and only token holders write.
-        token: config.token_file.is_some(),
-        insecure: config.insecure,
-    };
-    let mut builder = stride_service::auth::server_builder("replay", addr, exposure)
-        .map_err(|e| ReplayError::Config(vec![e.to_string()]))?;
-    // Prometheus metrics and the probes' health port on their own listeners,
-    // stopped with the gRPC server.
-    let snapshot_core = Arc::clone(&core);
-    let render: stride_service::ops_ports::Render = Arc::new(move || crate::metrics::render(&snapshot_core.info()));
-    let ops = stride_service::ops_ports::OpsPorts::start(
-        "replay",
-        config.metrics_listen.as_deref().map(|listen| (listen, render)),
-        config.health_listen.as_deref().map(|listen| (listen, health_reporter.clone())),
-    )
-    .await
-    .map_err(|e| ReplayError::io("binding an operations port", e))?;
     info!(%addr, prefix = %config.service_prefix, "replay ready");
     on_ready(addr);
     // The shutdown signal also stops sample streams (they see the flag), and open
@@ -230,18 +221,10 @@ pub async fn run(
         shutdown.await;
         core_for_signal.shutdown.store(true, Ordering::Relaxed);
     };
-    let served = stride_service::serving::serve_with_grace(shutdown, SHUTDOWN_GRACE, |signal| {
-        builder.add_service(health_service).add_service(reflection).add_service(service).serve_with_incoming_shutdown(
-            // No Nagle: a small batch must not wait for the peer's delayed ACK (~40 ms).
-            stride_proto::tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
-            signal,
-        )
-    })
-    .await;
+    let served = front.serve(|router| router.add_service(service), listener, shutdown, SHUTDOWN_GRACE).await;
 
     info!("replay stopping");
     core.shutdown.store(true, Ordering::Relaxed);
-    ops.stop().await;
     if let Some(ingest) = ingest {
         tokio::task::spawn_blocking(move || ingest.join()).await.ok();
     }

@@ -3,6 +3,9 @@
 //! depend on.
 //!
 //! # Layout
+//! - [`serving_config`] — [`ServingConfig`]: token, TLS and the operations
+//!   ports, flattened into the replay's and the learner's configs.
+//! - [`front`] — [`ServiceFront`]: everything a service stands behind, built once.
 //! - [`auth`] — bearer tokens on writes, reads and weights; TLS for servers
 //!   and clients; where a service may listen.
 //! - [`serving`] — how every stride gRPC server stops (bounded grace).
@@ -10,8 +13,12 @@
 //! - [`reflection`] — gRPC server reflection, for `grpcurl list`.
 
 pub mod auth;
+pub mod front;
 pub mod ops_ports;
 pub mod reflection;
 pub mod serving;
+pub mod serving_config;
 
+pub use front::{FrontError, ServiceFront};
+pub use serving_config::ServingConfig;
 pub use tonic_health;

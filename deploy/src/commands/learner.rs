@@ -23,10 +23,10 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
         config.replay = args.replay.clone();
     }
     if let Some(listen) = &args.metrics_listen {
-        config.metrics_listen = Some(listen.clone());
+        config.serving.metrics_listen = Some(listen.clone());
     }
     if let Some(listen) = &args.health_listen {
-        config.health_listen = Some(listen.clone());
+        config.serving.health_listen = Some(listen.clone());
     }
     if let Some(listen) = &args.listen {
         config.listen = listen.clone();
@@ -40,7 +40,7 @@ pub fn config_from_args(args: &LearnerArgs) -> anyhow::Result<LearnerConfig> {
     if args.resume {
         config.resume = true;
     }
-    args.security.apply(&mut config.token_file, &mut config.tls_cert, &mut config.tls_key, &mut config.insecure);
+    args.security.apply(&mut config.serving);
     if let Some(path) = &args.replay_token_file {
         config.replay_token_file = Some(path.clone());
     }

@@ -22,10 +22,10 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
         config.listen = listen.clone();
     }
     if let Some(listen) = &args.metrics_listen {
-        config.metrics_listen = Some(listen.clone());
+        config.serving.metrics_listen = Some(listen.clone());
     }
     if let Some(listen) = &args.health_listen {
-        config.health_listen = Some(listen.clone());
+        config.serving.health_listen = Some(listen.clone());
     }
     if !args.load.is_empty() {
         config.load = args.load.clone();
@@ -49,7 +49,7 @@ pub fn config_from_args(args: &ReplayArgs) -> anyhow::Result<ReplayConfig> {
     if args.skip_bad {
         config.skip_bad_files = true;
     }
-    args.security.apply(&mut config.token_file, &mut config.tls_cert, &mut config.tls_key, &mut config.insecure);
+    args.security.apply(&mut config.serving);
     if let Some(path) = &args.read_token_file {
         config.read_token_file = Some(path.clone());
     }

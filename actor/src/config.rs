@@ -32,7 +32,7 @@ pub const MAX_CHUNK_STEPS: usize = 1 << 16;
 pub const DEFAULT_EPISODE_SECONDS: f64 = 10.0;
 
 /// Settings of one actor.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ActorConfig {
     /// Stable id of this actor, unique among the actors of one replay (required).
@@ -108,7 +108,7 @@ fn default_publish() -> bool {
 }
 
 /// Environments an actor can run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum EnvName {
     /// Gym's Pendulum-v1 at control period `dt`.
@@ -117,7 +117,7 @@ pub enum EnvName {
 }
 
 /// Environment settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
     /// Which environment.

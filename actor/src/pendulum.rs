@@ -41,7 +41,7 @@ pub const MAX_SPEED: f64 = 8.0;
 pub const MAX_TORQUE: f64 = 2.0;
 
 /// Reward of a pendulum step, evaluated on the pre-step state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PendulumReward {
     /// `scale · δt` while upright and slow, else 0 (the paper's data, reconstructed).

@@ -33,7 +33,7 @@ use crate::config::ActorConfig;
 use crate::error::{ActorError, Result};
 
 /// The environment of a Python actor.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PythonEnvConfig {
     /// `door-open` (Meta-World `door-open-v3`), `kitchen` (FrankaKitchen-v1),

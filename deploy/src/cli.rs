@@ -48,6 +48,9 @@ pub enum Command {
     /// Turn a Minari dataset into a stride recording (`stride replay --load` serves
     /// it), after checking every episode; a refused dataset writes nothing.
     Import(ImportArgs),
+    /// Print docs/CONFIG.md: every key of every config file, with its type,
+    /// default and meaning, from the config types themselves.
+    ConfigReference,
     /// Show a running replay's tables, actors and rejection counters.
     Info(InfoArgs),
     /// Train CQL on batches streamed from a replay and serve the policy over gRPC.

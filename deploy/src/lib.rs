@@ -19,12 +19,14 @@
 //! - [`dataset_report`] — a dataset loaded through the replay's ingest, summarised.
 //! - [`output`] — a command's output on stdout.
 //! - [`overrides`] — `--set key=value` onto any config field.
+//! - [`config_reference`] — docs/CONFIG.md, generated from the config types.
 //! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.
 
 pub mod cli;
 pub mod commands;
 pub mod companion_ids;
+pub mod config_reference;
 pub mod dataset_report;
 pub mod experiment;
 pub mod launch;

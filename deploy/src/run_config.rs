@@ -35,7 +35,7 @@ pub fn distinct_dts(actors: &[ActorConfig]) -> Vec<f64> {
 pub const DEFAULT_RUN_CONFIG: &str = include_str!("../configs/default.toml");
 
 /// A multi-process run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// Logs, per-process configs and data of the run go here.
@@ -72,7 +72,7 @@ pub struct RunConfig {
 }
 
 /// The online actors of `stride run --online`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct OnlineActorConfig {
     /// One step per δt of wall-clock time, as a robot (the default). Off, the
@@ -89,7 +89,7 @@ impl Default for OnlineActorConfig {
 }
 
 /// How an actor reaches its replay shard.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Transport {
     /// Co-located: shared memory on the replay's host.
@@ -100,7 +100,7 @@ pub enum Transport {
 }
 
 /// Where one actor publishes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ActorRoute {
     /// The actor (its `actor_id` in `actors`).
@@ -115,7 +115,7 @@ pub struct ActorRoute {
 /// Replay shards: each its own `stride replay` process with its own tables,
 /// recording (`<record dir>/shard-<i>`) and iceoryx2 services; the learner
 /// samples all of them (`learner/src/shards.rs`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShardingConfig {
     /// Number of replay processes.
@@ -143,7 +143,7 @@ impl ShardingConfig {
 
 /// Evaluation of a run: deterministic episodes of the final policy at every δt
 /// next to the behaviour policy's episodes and uniform random ones.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvaluationConfig {
     /// Episodes per δt for the final policy and for the random baseline.

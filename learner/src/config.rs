@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::cql::RegulariserState;
 
 /// Which batches the learner asks the replay for.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SamplerConfig {
     /// `one_step` (naive mixing), `adaptive` (n = N/δt), `max_n`, or `fixed`.
@@ -60,7 +60,7 @@ impl Default for SamplerConfig {
 }
 
 /// How γ applies to tables of different δt (the replay computes it).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DiscountScaling {
     /// γ_δt = γ^(δt / coarsest δt).
@@ -79,7 +79,7 @@ impl From<DiscountScaling> for stride_proto::pb::DiscountScaling {
 }
 
 /// How a fractional n becomes an integer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Rounding {
     /// ceil(n) with probability frac(n), else floor(n).
@@ -98,7 +98,7 @@ impl From<Rounding> for stride_proto::pb::Rounding {
 }
 
 /// What the learner optimises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Objective {
     /// CQL(H) with SAC's policy and α losses (the paper).
@@ -110,7 +110,7 @@ pub enum Objective {
 }
 
 /// Where the CQL regulariser is evaluated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RegulariserAt {
     /// `s_{t+n}` with the data action `a_{t+n}` (the paper).
@@ -129,7 +129,7 @@ impl From<RegulariserAt> for RegulariserState {
 }
 
 /// The learner service.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnerConfig {
     /// Replay address, e.g. `http://127.0.0.1:50051`, or a list of them: the

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::ingest_limits::IngestLimits;
 
 /// Everything the replay service needs to start.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
     /// gRPC listen address; port 0 picks a free port.
@@ -59,7 +59,7 @@ pub struct ReplayConfig {
 }
 
 /// Rolling MCAP segments.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecordConfig {
     /// Directory for segment files (created if missing).
@@ -85,7 +85,7 @@ pub struct RecordConfig {
 
 /// Reverb-style `SampleToInsertRatio`: keeps sampled rows per inserted
 /// transition near `samples_per_insert`, blocking the faster side.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RateLimitConfig {
     /// Target sampled rows per inserted transition.

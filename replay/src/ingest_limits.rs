@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::validation::Rejection;
 
 /// Bounds on chunks and on what they may create.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct IngestLimits {
     /// Longest environment name, in bytes (names become MCAP topics and

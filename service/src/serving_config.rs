@@ -16,7 +16,7 @@ use crate::auth::Exposure;
 ///
 /// Flattened, a field's type error would lose its key (serde's flatten reads
 /// these from the outer table's leftovers), so each field names itself.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default)]
 pub struct ServingConfig {
     /// A file holding the bearer token the service's guarded RPCs require

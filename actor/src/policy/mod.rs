@@ -52,7 +52,7 @@ pub trait BehaviourPolicy: Send {
 }
 
 /// Which base policy an actor runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PolicyKind {
     /// The scripted swing-up and balance controller (pendulum only).
@@ -65,7 +65,7 @@ pub enum PolicyKind {
 }
 
 /// Behaviour policy settings.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PolicyConfig {
     /// Base policy: `scripted`, `random` or `learned` (the learner's latest version).

@@ -33,7 +33,7 @@ use crate::policy::BehaviourPolicy;
 use crate::policy::random::sample_uniform;
 
 /// Noise settings; every mechanism is off by default.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NoiseConfig {
     /// OU mean-reversion rate θ in 1/s (correlation time 1/θ seconds).

@@ -30,7 +30,7 @@ pub const MODEL_A: f64 = 15.0;
 pub const MODEL_B: f64 = 3.0;
 
 /// Gains of the balance controller `u = −(Kp θ + Kd θ̇)`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum BalanceGains {
     /// LQR gains (10.92, 2.88) of the linearised model.
@@ -51,7 +51,7 @@ impl BalanceGains {
 }
 
 /// Settings of the scripted controller.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScriptedConfig {
     /// Energy-pumping gain k of the swing-up law.

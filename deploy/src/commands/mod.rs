@@ -26,6 +26,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Inspect(args) => inspect::run(args),
         Command::Resimulate(args) => resimulate::run(args),
         Command::Export(args) => minari::export(args),
+        Command::ConfigReference => crate::output::emit(&crate::config_reference::config_reference()),
         Command::Import(args) => minari::import(args),
         Command::Info(args) => info::run(args),
         Command::Learner(args) => learner::run(args),

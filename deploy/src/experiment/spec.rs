@@ -38,7 +38,7 @@ pub const DOOR_OPEN_PAPER: &str = include_str!("../../configs/experiments/door-o
 
 /// How one learner trains; every method is δt-conditioned (where the spec's
 /// learner is) except individual training, whose learners each see one δt.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
     /// One-step targets on the mixed data.
@@ -76,7 +76,7 @@ impl Method {
 }
 
 /// The behaviour data: one collection actor (or more) per δt, recorded once.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetSpec {
     /// The collection actors (their `episodes` budgets set the dataset size).
@@ -93,7 +93,7 @@ pub struct DatasetSpec {
 
 /// One online agent per δt (`stride run --online` with one actor, the
 /// learner's policy followed as fast as the replay's rate limit allows).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct OnlineAgentSpec {
     /// The agent's learner: SAC with `cql_weight = 0`; `updates` sets the
@@ -113,7 +113,7 @@ fn default_agent_eval_episodes() -> u64 {
 }
 
 /// Everything one experiment needs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ExperimentSpec {
     /// Experiment directory: dataset, runs, results, figures.

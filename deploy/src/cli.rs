@@ -269,19 +269,6 @@ pub enum PolicyArg {
     Random,
 }
 
-/// Sampling modes on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ModeArg {
-    /// Naive mixing: 1-step for every row.
-    OneStep,
-    /// n = N / δt.
-    Adaptive,
-    /// n = N / min δt for every row.
-    MaxN,
-    /// n = --fixed-n.
-    Fixed,
-}
-
 /// `stride sample`.
 #[derive(Debug, Args)]
 pub struct SampleArgs {
@@ -297,9 +284,10 @@ pub struct SampleArgs {
     /// Rows in the batch.
     #[arg(long, default_value_t = 256)]
     pub batch_size: u32,
-    /// Horizon rule.
-    #[arg(long, value_enum, default_value = "adaptive")]
-    pub mode: ModeArg,
+    /// Horizon rule: one_step (naive mixing), adaptive (n = N / δt), max_n
+    /// (n = N / the finest δt) or fixed (n = --fixed-n), as in learner configs.
+    #[arg(long, default_value = "adaptive")]
+    pub mode: stride_proto::SampleMode,
     /// Horizon N in seconds (0: the largest δt present).
     #[arg(long, default_value_t = 0.0)]
     pub horizon: f64,

@@ -88,7 +88,7 @@ impl RunResult {
     pub fn method_of(learner: &stride_learner::LearnerConfig) -> String {
         match learner.objective {
             stride_learner::config::Objective::Bc => "BC".into(),
-            stride_learner::config::Objective::Cql => format!("CQL {}", learner.sampler.mode.replace('_', "-")),
+            stride_learner::config::Objective::Cql => format!("CQL {}", learner.sampler.mode.name().replace('_', "-")),
         }
     }
 

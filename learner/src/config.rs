@@ -18,7 +18,7 @@ use crate::cql::RegulariserState;
 #[serde(deny_unknown_fields, default)]
 pub struct SamplerConfig {
     /// `one_step` (naive mixing), `adaptive` (n = N/δt), `max_n`, or `fixed`.
-    pub mode: String,
+    pub mode: stride_proto::SampleMode,
     /// n for `fixed`.
     pub fixed_n: u32,
     /// Horizon N in seconds (0: the largest δt).
@@ -46,7 +46,7 @@ pub struct SamplerConfig {
 impl Default for SamplerConfig {
     fn default() -> Self {
         Self {
-            mode: "adaptive".into(),
+            mode: stride_proto::SampleMode::Adaptive,
             fixed_n: 0,
             horizon_seconds: 0.0,
             gamma: 0.99,
@@ -291,10 +291,7 @@ impl LearnerConfig {
                 .push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_SHARD_TIMEOUT_SECONDS} (a day)"));
         }
         problems.extend(self.serving.problems());
-        if !matches!(self.sampler.mode.as_str(), "one_step" | "adaptive" | "max_n" | "fixed") {
-            problems.push(format!("sampler.mode: `{}` is not one_step, adaptive, max_n or fixed", self.sampler.mode));
-        }
-        if self.sampler.mode == "fixed" && self.sampler.fixed_n == 0 {
+        if self.sampler.mode == stride_proto::SampleMode::Fixed && self.sampler.fixed_n == 0 {
             problems.push("sampler.fixed_n: mode fixed needs fixed_n >= 1".into());
         }
         if self.listen.parse::<std::net::SocketAddr>().is_err() {
@@ -331,7 +328,7 @@ impl LearnerConfig {
         if self.objective == Objective::Bc && self.bc_warmup_updates > 0 {
             problems.push("bc_warmup_updates: objective bc is behaviour cloning throughout; leave it 0".into());
         }
-        if self.objective == Objective::Bc && self.sampler.mode != "one_step" {
+        if self.objective == Objective::Bc && self.sampler.mode != stride_proto::SampleMode::OneStep {
             problems.push(format!(
                 "sampler.mode: objective bc uses only (s, a) pairs; `{}` asks for n-step targets it never reads (use one_step)",
                 self.sampler.mode
@@ -366,7 +363,7 @@ mod tests {
         c.validate().expect("valid");
         assert_eq!((c.hidden.as_slice(), c.cql_weight, c.batch_size), (&[256, 256][..], 5.0, 256));
         let parsed: LearnerConfig = toml::from_str("updates = 10\n[sampler]\nmode = \"max_n\"\n").expect("parses");
-        assert_eq!(parsed.sampler.mode, "max_n");
+        assert_eq!(parsed.sampler.mode, stride_proto::SampleMode::MaxN);
         assert!(toml::from_str::<LearnerConfig>("update = 10").is_err());
         let one: LearnerConfig = toml::from_str("replay = \"http://a:1\"").expect("one address");
         let two: LearnerConfig = toml::from_str("replay = [\"http://a:1\", \"http://b:1\"]").expect("shards");
@@ -430,7 +427,7 @@ mod tests {
         let bc = LearnerConfig {
             objective: Objective::Bc,
             bc_warmup_updates: 10,
-            sampler: SamplerConfig { mode: "one_step".into(), ..SamplerConfig::default() },
+            sampler: SamplerConfig { mode: stride_proto::SampleMode::OneStep, ..SamplerConfig::default() },
             ..LearnerConfig::default()
         };
         assert!(bc.validate().unwrap_err().iter().any(|p| p.starts_with("bc_warmup_updates:")));

@@ -162,12 +162,7 @@ pub struct FeedPlan {
 
 /// The request of `config.sampler` as one replay would take it.
 pub fn base_request(config: &LearnerConfig) -> pb::SampleRequest {
-    let mode = match config.sampler.mode.as_str() {
-        "one_step" => pb::SampleMode::OneStep,
-        "max_n" => pb::SampleMode::MaxN,
-        "fixed" => pb::SampleMode::Fixed,
-        _ => pb::SampleMode::Adaptive,
-    };
+    let mode = config.sampler.mode.wire();
     pb::SampleRequest {
         batch_size: config.batch_size,
         mode: mode as i32,

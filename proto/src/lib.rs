@@ -21,12 +21,14 @@
 //! - [`status`] — the one table that maps domain errors to `tonic::Status`.
 //! - [`episode_record`], [`experiment_records`], [`metric_lines`] — the file
 //!   records, owned by `stride-records` and re-exported here.
+//! - [`sample_mode`] — [`SampleMode`], the one sample mode of configs, CLI and wire.
 //! - [`synthetic`] — valid chunks of a given shape for benchmarks.
 
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod dt;
+pub mod sample_mode;
 pub mod status;
 pub mod synthetic;
 pub mod tensor;
@@ -58,4 +60,5 @@ pub use chunk_layout::{
     MAX_EPISODE_RECORD_BYTES,
 };
 pub use chunk_view::{ChunkMeta, ChunkView, LayoutError};
+pub use sample_mode::SampleMode;
 pub use status::ServiceError;

@@ -10,7 +10,7 @@
 //! - [`SamplePlan`] — selected tables, rows per table and each table's n draw.
 
 use stride_proto::ServiceError;
-use stride_proto::pb::{self, DiscountScaling, Mix, SampleMode};
+use stride_proto::pb::{self, DiscountScaling, Mix};
 
 use crate::horizon::{HorizonRule, Rounding, StepsDraw, per_step_gamma};
 use crate::store::ReplayStore;
@@ -38,26 +38,15 @@ pub enum MixRule {
     Proportional,
 }
 
-/// Which horizon rule, before the tables fix N and min δt.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModeKind {
-    /// n = 1.
-    OneStep,
-    /// n = N / δt.
-    Adaptive,
-    /// n = N / min δt.
-    MaxN,
-    /// n given.
-    Fixed(u32),
-}
-
 /// A checked request.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SampleSpec {
     /// Rows per batch.
     pub batch_size: usize,
     /// Horizon rule.
-    pub mode: ModeKind,
+    pub mode: stride_proto::SampleMode,
+    /// n of `fixed` (checked: 1 ..= the server's window limit); 0 otherwise.
+    pub fixed_n: u32,
     /// N in seconds; `None` means the largest selected δt.
     pub horizon_seconds: Option<f64>,
     /// Rounding of fractional n.
@@ -94,11 +83,10 @@ impl SampleSpec {
                 format!("{} is above the server's maximum {}", req.batch_size, limits.max_batch_size),
             ));
         }
-        let mode = match SampleMode::try_from(req.mode) {
-            Ok(SampleMode::Unspecified | SampleMode::Adaptive) => ModeKind::Adaptive,
-            Ok(SampleMode::OneStep) => ModeKind::OneStep,
-            Ok(SampleMode::MaxN) => ModeKind::MaxN,
-            Ok(SampleMode::Fixed) => {
+        let mode = stride_proto::SampleMode::from_wire(req.mode)
+            .ok_or_else(|| ServiceError::invalid("mode", format!("unknown sample mode {}", req.mode)))?;
+        let fixed_n = match mode {
+            stride_proto::SampleMode::Fixed => {
                 if req.fixed_n == 0 {
                     return Err(ServiceError::invalid("fixed_n", "SAMPLE_MODE_FIXED needs fixed_n >= 1"));
                 }
@@ -108,11 +96,9 @@ impl SampleSpec {
                         format!("{} is beyond the window limit {}", req.fixed_n, limits.max_n),
                     ));
                 }
-                ModeKind::Fixed(req.fixed_n)
+                req.fixed_n
             }
-            Err(_) => {
-                return Err(ServiceError::invalid("mode", format!("unknown sample mode {}", req.mode)));
-            }
+            _ => 0,
         };
         let rounding = match pb::Rounding::try_from(req.rounding) {
             Ok(pb::Rounding::Unspecified | pb::Rounding::Bernoulli) => Rounding::Bernoulli,
@@ -156,6 +142,7 @@ impl SampleSpec {
         Ok(Self {
             batch_size: req.batch_size as usize,
             mode,
+            fixed_n,
             horizon_seconds: (req.horizon_seconds > 0.0).then_some(req.horizon_seconds),
             rounding,
             gamma,
@@ -264,10 +251,10 @@ impl SampleSpec {
         let min_dt = self.finest_dt.unwrap_or_else(|| dts.fold(f64::MAX, f64::min));
         let horizon_seconds = self.horizon_seconds.unwrap_or(max_dt);
         let rule = match self.mode {
-            ModeKind::OneStep => HorizonRule::OneStep,
-            ModeKind::Adaptive => HorizonRule::Adaptive { horizon_seconds },
-            ModeKind::MaxN => HorizonRule::MaxN { horizon_seconds, min_dt },
-            ModeKind::Fixed(n) => HorizonRule::Fixed(n),
+            stride_proto::SampleMode::OneStep => HorizonRule::OneStep,
+            stride_proto::SampleMode::Adaptive => HorizonRule::Adaptive { horizon_seconds },
+            stride_proto::SampleMode::MaxN => HorizonRule::MaxN { horizon_seconds, min_dt },
+            stride_proto::SampleMode::Fixed => HorizonRule::Fixed(self.fixed_n),
         };
         let mut plans = Vec::with_capacity(selected.len());
         for &i in &selected {
@@ -363,8 +350,8 @@ mod tests {
         // A shard holding only the 0.01 table, told N, the coarsest and the finest δt.
         let mut shard = ReplayStore::new(u64::MAX, IngestLimits::default());
         episode(&mut shard, 1, 0.01, 200);
-        for mode in [SampleMode::Adaptive, SampleMode::MaxN] {
-            let request = pb::SampleRequest { batch_size: 64, mode: mode as i32, ..Default::default() };
+        for mode in [stride_proto::SampleMode::Adaptive, stride_proto::SampleMode::MaxN] {
+            let request = pb::SampleRequest { batch_size: 64, mode: mode.wire() as i32, ..Default::default() };
             let one = SampleSpec::from_request(&request, &LIMITS).expect("valid").plan(&whole, &LIMITS).expect("plan");
             // The whole replay's plan for its 0.01 table (the first table stored).
             let one = one.tables.iter().find(|t| t.table == 0).expect("the 0.01 table is planned");

@@ -7,18 +7,13 @@ use anyhow::Context;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use stride_proto::tensor;
 
-use crate::cli::{ModeArg, SampleArgs};
+use crate::cli::SampleArgs;
 use crate::output::emit;
 use crate::summary;
 
 /// The request the arguments describe.
 pub fn request_from_args(args: &SampleArgs) -> pb::SampleRequest {
-    let mode = match args.mode {
-        ModeArg::OneStep => pb::SampleMode::OneStep,
-        ModeArg::Adaptive => pb::SampleMode::Adaptive,
-        ModeArg::MaxN => pb::SampleMode::MaxN,
-        ModeArg::Fixed => pb::SampleMode::Fixed,
-    };
+    let mode = args.mode.wire();
     pb::SampleRequest {
         batch_size: args.batch_size,
         mode: mode as i32,

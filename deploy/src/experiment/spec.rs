@@ -66,11 +66,11 @@ impl Method {
     }
 
     /// The replay's sample mode for this method.
-    pub fn sample_mode(self) -> &'static str {
+    pub fn sample_mode(self) -> stride_proto::SampleMode {
         match self {
-            Self::Naive | Self::Individual | Self::Bc => "one_step",
-            Self::Adaptive => "adaptive",
-            Self::MaxN => "max_n",
+            Self::Naive | Self::Individual | Self::Bc => stride_proto::SampleMode::OneStep,
+            Self::Adaptive => stride_proto::SampleMode::Adaptive,
+            Self::MaxN => stride_proto::SampleMode::MaxN,
         }
     }
 }

@@ -50,7 +50,7 @@ pub fn learner_config(ctx: &UnitContext<'_>, unit: &Unit, dir: &Path) -> stride_
     let mut learner = spec.learner.clone();
     learner.replay = vec![ctx.replay_url.clone()];
     learner.listen = "127.0.0.1:0".into();
-    learner.sampler.mode = unit.method.sample_mode().into();
+    learner.sampler.mode = unit.method.sample_mode();
     learner.sampler.dt_filter = unit.dt_filter.into_iter().collect();
     // One δt alone needs no δt feature (it would be constant).
     learner.dt_conditioning = spec.learner.dt_conditioning && unit.method != Method::Individual;

@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 
 use stride_proto::ChunkView;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
-use stride_proto::tonic::transport::{Channel, Endpoint};
+use stride_proto::tonic::transport::Endpoint;
 use stride_proto::tonic::{Code, Status};
 use tokio::sync::oneshot;
 use tracing::{debug, warn};
@@ -66,7 +66,7 @@ impl Held for pb::Chunk {
     }
 }
 
-type Client = ReplayServiceClient<Channel>;
+type Client = ReplayServiceClient<stride_service::client::Authed>;
 
 /// How one call ended.
 #[derive(Debug)]
@@ -222,16 +222,13 @@ impl InsertPublisher {
         let SendPlan::Send { range, resend } = plan else { return };
         let chunks: Vec<pb::Chunk> = range.filter_map(|i| self.core.backlog().get(i).cloned()).collect();
         debug!(replay = %self.addr, chunks = chunks.len(), retry = resend.is_some(), "insert call");
-        let mut request = stride_proto::tonic::Request::new(tokio_stream::iter(chunks));
-        if let Some(token) = &self.token {
-            token.attach(&mut request);
-        }
-        let endpoint = self.endpoint.clone();
+        let request = stride_proto::tonic::Request::new(tokio_stream::iter(chunks));
+        let (endpoint, token) = (self.endpoint.clone(), self.token.clone());
         // A re-send after a failure goes over a fresh connection (S10).
         let client = if resend.is_some() { None } else { self.client.take() };
         let (reply, in_flight) = oneshot::channel();
         self.runtime.spawn(async move {
-            let outcome = call(endpoint, client, request).await;
+            let outcome = call(endpoint, token, client, request).await;
             let _ = reply.send(outcome);
         });
         self.in_flight = Some(in_flight);
@@ -273,12 +270,14 @@ impl InsertPublisher {
 /// One `Insert` call over `client` (connecting first if there is none).
 async fn call(
     endpoint: Endpoint,
+    token: Option<stride_service::auth::BearerToken>,
     mut client: Option<Client>,
     request: stride_proto::tonic::Request<tokio_stream::Iter<std::vec::IntoIter<pb::Chunk>>>,
 ) -> (Option<Client>, CallOutcome) {
     if client.is_none() {
         match endpoint.connect_timeout(CONNECT_TIMEOUT).connect().await {
             Ok(channel) => {
+                let channel = stride_service::client::authed(channel, token);
                 client =
                     Some(ReplayServiceClient::new(channel).max_encoding_message_size(stride_proto::MAX_MESSAGE_BYTES));
             }

@@ -165,10 +165,13 @@ impl Launch<'_> {
         needed.extend(evaluators.iter().map(|e| e.2));
         needed.extend(&running);
 
-        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-        let mut policy = runtime
-            .block_on(PolicyServiceClient::connect(url.clone()))
-            .with_context(|| format!("connecting to the learner at {addr}"))?
+        let blocking = stride_service::client::Blocking::new()?;
+        let channel = blocking
+            .within("connecting to the learner", SERVER_START_TIMEOUT, async {
+                stride_proto::tonic::transport::Endpoint::from_shared(url.clone())?.connect().await
+            })?
+            .with_context(|| format!("connecting to the learner at {addr}"))?;
+        let mut policy = PolicyServiceClient::new(stride_service::client::authed(channel, token.clone()))
             .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let updates = plan.learner.updates;
         let started = Instant::now();
@@ -184,12 +187,7 @@ impl Launch<'_> {
                 bail!("interrupted");
             }
             sup.check(&needed, &finite)?;
-            let mut request = stride_proto::tonic::Request::new(GetPolicyRequest {});
-            if let Some(token) = &token {
-                token.attach(&mut request);
-            }
-            let call = runtime
-                .block_on(async { tokio::time::timeout(Duration::from_secs(5), policy.get_policy(request)).await });
+            let call = blocking.within("GetPolicy", Duration::from_secs(5), policy.get_policy(GetPolicyRequest {}));
             if let Ok(Ok(latest)) = call {
                 let latest = latest.into_inner();
                 if step != Some(latest.step) {
@@ -216,7 +214,7 @@ impl Launch<'_> {
             std::thread::sleep(POLL);
         }
         drop(policy);
-        drop(runtime);
+        drop(blocking);
         info!(seconds = started.elapsed().as_secs_f64(), version, "training done; evaluating the final version");
 
         // Evaluation of the final version (episodes tagged with its step).

@@ -242,13 +242,12 @@ fn write_pendulum_q_grid(config: &RunConfig, learner: &stride_learner::LearnerCo
 /// several shards added up), or `None` if a shard does not answer within a
 /// few seconds.
 fn replay_info(
-    runtime: &tokio::runtime::Runtime,
-    clients: &mut [ReplayServiceClient<stride_proto::tonic::transport::Channel>],
+    blocking: &stride_service::client::Blocking,
+    clients: &mut [ReplayServiceClient<stride_service::client::Authed>],
 ) -> Option<pb::ReplayInfo> {
     let mut merged = pb::ReplayInfo::default();
     for client in clients {
-        let call = runtime
-            .block_on(async { tokio::time::timeout(Duration::from_secs(5), client.info(pb::InfoRequest {})).await });
+        let call = blocking.within("Info", Duration::from_secs(5), client.info(pb::InfoRequest {}));
         let info = call.ok()?.ok()?.into_inner();
         for t in info.tables {
             match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && (m.dt - t.dt).abs() < 1e-9) {
@@ -309,20 +308,25 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
         actors.push(launch.spawn_actor(&mut sup, &format!("actor-{}", actor.actor_id), &placed)?);
     }
 
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let blocking = stride_service::client::Blocking::new()?;
+    // Reads take the read token, else the write token (the replay accepts either).
+    let read_token = config.replay.read_token_file.as_deref().or(config.replay.serving.token_file.as_deref());
+    let token = stride_service::auth::BearerToken::from_optional_file(read_token)?;
     let mut clients = Vec::with_capacity(addrs.len());
     for addr in &addrs {
-        clients.push(
-            runtime
-                .block_on(ReplayServiceClient::connect(format!("http://{addr}")))
-                .with_context(|| format!("connecting to the replay at {addr}"))?,
-        );
+        let url = format!("http://{addr}");
+        let channel = blocking
+            .within("connecting to the replay", Duration::from_secs(30), async {
+                stride_proto::tonic::transport::Endpoint::from_shared(url)?.connect().await
+            })?
+            .with_context(|| format!("connecting to the replay at {addr}"))?;
+        clients.push(ReplayServiceClient::new(stride_service::client::authed(channel, token.clone())));
     }
     let mut progress = Progress::new(&config);
     let started = Instant::now();
     let (mut seen_chunks, mut moved_at) = (0, Instant::now());
     let outcome = loop {
-        if let Some(info) = replay_info(&runtime, &mut clients) {
+        if let Some(info) = replay_info(&blocking, &mut clients) {
             progress.update(&info);
             if info.accepted_chunks != seen_chunks {
                 (seen_chunks, moved_at) = (info.accepted_chunks, Instant::now());
@@ -351,13 +355,13 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
     let mut stable = 0;
     while outcome.is_ok() && stable < 3 {
         std::thread::sleep(Duration::from_millis(100));
-        let info = replay_info(&runtime, &mut clients);
+        let info = replay_info(&blocking, &mut clients);
         let same = info.as_ref().map(|i| i.accepted_chunks) == final_info.as_ref().map(|i| i.accepted_chunks);
         stable = if same { stable + 1 } else { 0 };
         final_info = info;
     }
     if final_info.is_none() {
-        final_info = replay_info(&runtime, &mut clients);
+        final_info = replay_info(&blocking, &mut clients);
     }
     if let Some(info) = &final_info {
         progress.update(info);
@@ -370,7 +374,7 @@ pub fn execute(mut config: RunConfig) -> anyhow::Result<()> {
         _ => None,
     };
     // The connection tasks live on this runtime: dropping it closes the sockets.
-    drop(runtime);
+    drop(blocking);
     // Stop the actors first, then the replay, so the replay records everything.
     sup.stop_all(&actors, GRACE);
     for &replay in &replays {

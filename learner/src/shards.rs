@@ -38,7 +38,6 @@ use std::time::{Duration, Instant};
 use rand::seq::SliceRandom as _;
 use rand::{Rng, SeedableRng as _};
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
-use tonic::transport::Channel;
 use tracing::{info, warn};
 
 use crate::batch_decode::{OwnedBatch, RewardTransform, decode};
@@ -60,9 +59,7 @@ const PING_EVERY: Duration = Duration::from_secs(10);
 const PING_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// A client of one replay shard; every call carries the replay token (if any).
-pub type ShardClient = ReplayServiceClient<
-    stride_proto::tonic::service::interceptor::InterceptedService<Channel, stride_service::auth::TokenInterceptor>,
->;
+pub type ShardClient = ReplayServiceClient<stride_service::client::Authed>;
 
 /// One client per address of `config.replay`, in order (the shard index).
 pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<ShardClient>> {
@@ -87,9 +84,8 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
                 Err(e) => return Err(LearnerError::Replay(format!("cannot reach {address}: {e}"))),
             }
         };
-        let interceptor = stride_service::auth::TokenInterceptor::new(token.clone());
         clients.push(
-            ReplayServiceClient::with_interceptor(channel, interceptor)
+            ReplayServiceClient::new(stride_service::client::authed(channel, token.clone()))
                 .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES),
         );
     }

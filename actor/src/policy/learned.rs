@@ -234,12 +234,10 @@ async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
             }
         };
         let mut client =
-            PolicyServiceClient::new(channel.clone()).max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
+            PolicyServiceClient::new(stride_service::client::authed(channel.clone(), shared.token.clone()))
+                .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let mut health = HealthClient::new(channel);
-        let mut request = stride_proto::tonic::Request::new(WatchPolicyRequest { after_version: after });
-        if let Some(token) = &shared.token {
-            token.attach(&mut request);
-        }
+        let request = stride_proto::tonic::Request::new(WatchPolicyRequest { after_version: after });
         let mut stream = match client.watch_policy(request).await {
             Ok(s) => s.into_inner(),
             Err(e) => {

@@ -26,7 +26,7 @@ async fn shard_info(
 ) -> anyhow::Result<pb::ReplayInfo> {
     let endpoint = stride_service::auth::client_endpoint(addr, tls_ca)?.connect_timeout(SHARD_ANSWER);
     let channel = endpoint.connect().await.with_context(|| format!("connecting to {addr}"))?;
-    let mut client = ReplayServiceClient::with_interceptor(channel, stride_service::auth::TokenInterceptor::new(token));
+    let mut client = ReplayServiceClient::new(stride_service::client::authed(channel, token));
     let info = tokio::time::timeout(SHARD_ANSWER, client.info(pb::InfoRequest {}))
         .await
         .with_context(|| format!("{addr} did not answer within {SHARD_ANSWER:?}"))?
@@ -37,8 +37,8 @@ async fn shard_info(
 /// Prints each replay's tables, actors and counters.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let token = stride_service::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let answers = runtime.block_on(async {
+    let blocking = stride_service::client::Blocking::new()?;
+    let answers = blocking.run(async {
         let asks: Vec<_> = args
             .addr
             .iter()

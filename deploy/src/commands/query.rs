@@ -6,6 +6,9 @@ use stride_proto::pb::{ActRequest, policy_service_client::PolicyServiceClient};
 use crate::cli::QueryArgs;
 use crate::output::emit;
 
+/// Bound on connecting and the `Act` call.
+const QUERY_DEADLINE: std::time::Duration = std::time::Duration::from_secs(30);
+
 /// Prints the action(s) and the policy version that answered.
 pub fn run(args: QueryArgs) -> anyhow::Result<()> {
     let obs: Vec<f32> = args
@@ -14,24 +17,16 @@ pub fn run(args: QueryArgs) -> anyhow::Result<()> {
         .map(|v| v.trim().parse::<f32>().with_context(|| format!("`{v}` in --obs is not a number")))
         .collect::<anyhow::Result<_>>()?;
     let token = stride_service::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let response = runtime.block_on(async {
+    let blocking = stride_service::client::Blocking::new()?;
+    let response = blocking.within("Act", QUERY_DEADLINE, async {
         let channel = stride_service::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
             .connect()
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;
-        let mut client = PolicyServiceClient::new(channel);
-        let mut request = stride_proto::tonic::Request::new(ActRequest {
-            obs,
-            dt: args.dt,
-            deterministic: !args.stochastic,
-            seed: None,
-        });
-        if let Some(token) = &token {
-            token.attach(&mut request);
-        }
+        let mut client = PolicyServiceClient::new(stride_service::client::authed(channel, token));
+        let request = ActRequest { obs, dt: args.dt, deterministic: !args.stochastic, seed: None };
         anyhow::Ok(client.act(request).await.context("act failed")?.into_inner())
-    })?;
+    })??;
     let actions: Vec<String> = response.action.iter().map(|a| format!("{a:.6}")).collect();
     emit(&format!("action [{}]  (policy version {})\n", actions.join(", "), response.version))
 }

@@ -65,14 +65,13 @@ fn batch_json(batch: &pb::Batch) -> anyhow::Result<serde_json::Value> {
 /// Pulls and prints one batch.
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
     let token = stride_service::auth::BearerToken::from_optional_file(args.token_file.as_deref())?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let batch = runtime.block_on(async {
+    let blocking = stride_service::client::Blocking::new()?;
+    let batch = blocking.run(async {
         let channel = stride_service::auth::client_endpoint(&args.addr, args.tls_ca.as_deref())?
             .connect()
             .await
             .with_context(|| format!("connecting to {}", args.addr))?;
-        let interceptor = stride_service::auth::TokenInterceptor::new(token);
-        let mut client = ReplayServiceClient::with_interceptor(channel, interceptor)
+        let mut client = ReplayServiceClient::new(stride_service::client::authed(channel, token))
             .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
         let mut request = stride_proto::tonic::Request::new(request_from_args(&args));
         request.set_timeout(Duration::from_secs_f64(args.wait.max(0.001)));

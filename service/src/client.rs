@@ -49,6 +49,8 @@ impl Blocking {
     }
 
     /// Runs `call` to completion, or fails after `deadline` naming `what`.
+    /// `call` is polled on this runtime: pass it unstarted (an `async` block
+    /// or a call of an `async fn`), not a timer made outside a runtime.
     pub fn within<F: Future>(&self, what: &str, deadline: Duration, call: F) -> Result<F::Output, DeadlinePassed> {
         self.runtime
             .block_on(async { tokio::time::timeout(deadline, call).await })
@@ -69,7 +71,9 @@ mod tests {
     fn a_call_past_its_deadline_is_named() {
         let blocking = Blocking::new().expect("runtime");
         assert_eq!(blocking.within("quick", Duration::from_secs(5), async { 7 }).expect("in time"), 7);
-        let slow = blocking.within("GetPolicy", Duration::from_millis(10), tokio::time::sleep(Duration::from_secs(5)));
+        let slow = blocking.within("GetPolicy", Duration::from_millis(10), async {
+            tokio::time::sleep(Duration::from_secs(5)).await;
+        });
         assert!(slow.unwrap_err().to_string().starts_with("GetPolicy: no answer within"));
     }
 }

@@ -64,12 +64,13 @@ pub enum ActorError {
     Channel(#[from] ChannelError),
 
     /// iceoryx2 failed to create the node, a port, or to loan, send or notify.
-    #[error("iceoryx2 {operation} failed: {reason}")]
+    #[error("iceoryx2 {operation} failed: {source}")]
     Transport {
         /// What was attempted, e.g. `create publisher`.
         operation: &'static str,
-        /// iceoryx2's error, `Debug` formatted.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 
     /// No replay subscriber connected within the configured wait.
@@ -132,9 +133,9 @@ pub enum ActorError {
 }
 
 impl ActorError {
-    /// Wraps an iceoryx2 error of any type.
-    pub(crate) fn transport(operation: &'static str, err: impl std::fmt::Debug) -> Self {
-        Self::Transport { operation, reason: format!("{err:?}") }
+    /// Wraps an iceoryx2 error of any type, keeping it as the source.
+    pub(crate) fn transport(operation: &'static str, err: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Transport { operation, source: Box::new(err) }
     }
 
     /// Checks a buffer length, the most common input check of the crate.

@@ -63,25 +63,27 @@ impl ChannelNames {
 #[derive(Debug, thiserror::Error)]
 pub enum ChannelError {
     /// The service name is not a valid iceoryx2 name.
-    #[error("invalid iceoryx2 service name `{name}`: {reason}")]
+    #[error("invalid iceoryx2 service name `{name}`: {source}")]
     Name {
         /// The name.
         name: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: iceoryx2::service::service_name::ServiceNameError,
     },
     /// iceoryx2 refused to open or create the service.
-    #[error("cannot open iceoryx2 service `{name}`: {reason}")]
+    #[error("cannot open iceoryx2 service `{name}`: {source}")]
     Open {
         /// The name.
         name: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
 fn service_name(name: &str) -> Result<ServiceName, ChannelError> {
-    ServiceName::new(name).map_err(|e| ChannelError::Name { name: name.into(), reason: format!("{e:?}") })
+    ServiceName::new(name).map_err(|source| ChannelError::Name { name: name.into(), source })
 }
 
 /// Opens (or creates) the chunk publish-subscribe service with the zero-loss QoS.
@@ -96,7 +98,7 @@ pub fn open_chunk_service(node: &Node<ipc::Service>, names: &ChannelNames) -> Re
         .history_size(0)
         .enable_safe_overflow(false)
         .open_or_create()
-        .map_err(|e| ChannelError::Open { name: names.chunks.clone(), reason: format!("{e:?}") })
+        .map_err(|e| ChannelError::Open { name: names.chunks.clone(), source: Box::new(e) })
 }
 
 /// Opens (or creates) the "chunks ready" event service.
@@ -107,7 +109,7 @@ pub fn open_ready_event(node: &Node<ipc::Service>, names: &ChannelNames) -> Resu
         .max_listeners(MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .open_or_create()
-        .map_err(|e| ChannelError::Open { name: names.ready.clone(), reason: format!("{e:?}") })
+        .map_err(|e| ChannelError::Open { name: names.ready.clone(), source: Box::new(e) })
 }
 
 /// Receipts kept per actor subscriber; only the newest matters, so the oldest
@@ -126,5 +128,5 @@ pub fn open_ack_service(node: &Node<ipc::Service>, names: &ChannelNames) -> Resu
         .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(|e| ChannelError::Open { name: names.acks.clone(), reason: format!("{e:?}") })
+        .map_err(|e| ChannelError::Open { name: names.acks.clone(), source: Box::new(e) })
 }

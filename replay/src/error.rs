@@ -16,8 +16,17 @@ pub enum ReplayError {
     #[error("invalid replay config: {}", .0.join("; "))]
     Config(Vec<String>),
     /// iceoryx2 could not be set up.
-    #[error("iceoryx2: {0}")]
-    Ipc(String),
+    #[error("iceoryx2: {what}: {source}")]
+    Ipc {
+        /// What was being set up.
+        what: &'static str,
+        /// iceoryx2's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// The iceoryx2 ingest thread ended before it was ready.
+    #[error("the iceoryx2 ingest thread ended during its setup")]
+    IngestThread,
     /// Reading or writing an MCAP dataset failed.
     #[error("mcap {path}: {message}")]
     Mcap {

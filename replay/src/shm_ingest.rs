@@ -48,18 +48,22 @@ impl ShmIngest {
             .name("shm-ingest".into())
             .spawn(move || {
                 let setup = || -> Result<_> {
-                    let ipc = |e: &dyn std::fmt::Debug| ReplayError::Ipc(format!("{e:?}"));
+                    fn ipc<E: std::error::Error + Send + Sync + 'static>(
+                        what: &'static str,
+                    ) -> impl FnOnce(E) -> ReplayError {
+                        move |e| ReplayError::Ipc { what, source: Box::new(e) }
+                    }
                     let node = NodeBuilder::new()
-                        .name(&NodeName::new("stride-replay").map_err(|e| ipc(&e))?)
+                        .name(&NodeName::new("stride-replay").map_err(ipc("node name"))?)
                         .signal_handling_mode(SignalHandlingMode::Disabled)
                         .create::<ipc::Service>()
-                        .map_err(|e| ipc(&e))?;
-                    let chunks = open_chunk_service(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
-                    let ready = open_ready_event(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
-                    let subscriber = chunks.subscriber_builder().create().map_err(|e| ipc(&e))?;
-                    let listener = ready.listener_builder().create().map_err(|e| ipc(&e))?;
-                    let acks = open_ack_service(&node, &names).map_err(|e| ReplayError::Ipc(e.to_string()))?;
-                    let ack_publisher = acks.publisher_builder().create().map_err(|e| ipc(&e))?;
+                        .map_err(ipc("node"))?;
+                    let chunks = open_chunk_service(&node, &names).map_err(ipc("chunk service"))?;
+                    let ready = open_ready_event(&node, &names).map_err(ipc("ready event"))?;
+                    let subscriber = chunks.subscriber_builder().create().map_err(ipc("chunk subscriber"))?;
+                    let listener = ready.listener_builder().create().map_err(ipc("ready listener"))?;
+                    let acks = open_ack_service(&node, &names).map_err(ipc("receipt service"))?;
+                    let ack_publisher = acks.publisher_builder().create().map_err(ipc("receipt publisher"))?;
                     Ok((node, chunks, ready, subscriber, listener, (acks, ack_publisher)))
                 };
                 match setup() {
@@ -81,7 +85,7 @@ impl ShmIngest {
                 let _ = thread.join();
                 Err(e)
             }
-            Err(_) => Err(ReplayError::Ipc("ingest thread died during setup".into())),
+            Err(_) => Err(ReplayError::IngestThread),
         }
     }
 

@@ -2,6 +2,10 @@
 //! the paper's experiments from one config, starts each service on its own,
 //! pulls batches, inspects datasets, redraws figures, runs the benchmarks.
 //!
+//! The binary (`main.rs`) needs [`cli`], [`logging`] and [`commands::dispatch`];
+//! the tests read [`run_config`], [`experiment`], [`run_result`],
+//! [`dataset_report`] and [`config_reference`]. Everything else is `pub(crate)`.
+//!
 //! # Layout
 //! - [`cli`] — clap definitions; every option documented for `--help`.
 //! - [`logging`] — tracing set-up (text or JSON).
@@ -25,18 +29,18 @@
 
 pub mod cli;
 pub mod commands;
-pub mod companion_ids;
+pub(crate) mod companion_ids;
 pub mod config_reference;
 pub mod dataset_report;
 pub mod experiment;
-pub mod launch;
+pub(crate) mod launch;
 pub mod logging;
-pub mod output;
-pub mod overrides;
-pub mod q_grid;
+pub(crate) mod output;
+pub(crate) mod overrides;
+pub(crate) mod q_grid;
 pub mod run_config;
-pub mod run_loop;
+pub(crate) mod run_loop;
 pub mod run_result;
-pub mod shutdown;
-pub mod summary;
-pub mod supervisor;
+pub(crate) mod shutdown;
+pub(crate) mod summary;
+pub(crate) mod supervisor;

@@ -100,11 +100,6 @@ impl Supervisor {
         matches!(self.poll(idx), Ok(Some(_)))
     }
 
-    /// Name and log file of child `idx`.
-    pub fn describe(&self, idx: usize) -> (&str, &Path) {
-        (&self.children[idx].name, &self.children[idx].log)
-    }
-
     /// SIGTERM to child `idx`.
     pub fn terminate(&mut self, idx: usize) {
         let managed = &mut self.children[idx];

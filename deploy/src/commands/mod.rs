@@ -1,18 +1,18 @@
 //! One module per subcommand; [`dispatch`] picks it.
 
-pub mod actor;
-pub mod bench;
-pub mod experiment;
-pub mod info;
-pub mod inspect;
-pub mod learner;
-pub mod minari;
-pub mod plot;
-pub mod query;
-pub mod replay;
-pub mod resimulate;
-pub mod run;
-pub mod sample;
+pub(crate) mod actor;
+pub(crate) mod bench;
+pub(crate) mod experiment;
+pub(crate) mod info;
+pub(crate) mod inspect;
+pub(crate) mod learner;
+pub(crate) mod minari;
+pub(crate) mod plot;
+pub(crate) mod query;
+pub(crate) mod replay;
+pub(crate) mod resimulate;
+pub(crate) mod run;
+pub(crate) mod sample;
 
 use crate::cli::Command;
 

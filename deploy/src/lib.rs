@@ -9,20 +9,20 @@
 //! # Layout
 //! - [`cli`] — clap definitions; every option documented for `--help`.
 //! - [`logging`] — tracing set-up (text or JSON).
-//! - [`shutdown`] — SIGINT/SIGTERM as a flag and as a future.
+//! - `shutdown` — SIGINT/SIGTERM as a flag and as a future.
 //! - [`run_config`] — the TOML of a multi-process run, with the embedded default.
-//! - [`supervisor`] — child processes of a run, killed when dropped.
-//! - [`launch`] — starting services and actors, waiting for them, a learner
+//! - `supervisor` — child processes of a run, killed when dropped.
+//! - `launch` — starting services and actors, waiting for them, a learner
 //!   with its evaluators (shared by `run` and `experiment`).
-//! - [`companion_ids`] — ids and seeds of evaluators, random baselines, online actors.
-//! - [`run_loop`] — the whole loop of `stride run`: collect, train with
+//! - `companion_ids` — ids and seeds of evaluators, random baselines, online actors.
+//! - `run_loop` — the whole loop of `stride run`: collect, train with
 //!   evaluators, compare, stop.
-//! - [`summary`] — per-δt tables printed by `run`, `sample` and `inspect`.
+//! - `summary` — per-δt tables printed by `run`, `sample` and `inspect`.
 //! - [`run_result`] — `result.json`: what a run with a learner measured.
-//! - [`q_grid`] — Q over the pendulum's state space from a checkpoint.
+//! - `q_grid` — Q over the pendulum's state space from a checkpoint.
 //! - [`dataset_report`] — a dataset loaded through the replay's ingest, summarised.
-//! - [`output`] — a command's output on stdout.
-//! - [`overrides`] — `--set key=value` onto any config field.
+//! - `output` — a command's output on stdout.
+//! - `overrides` — `--set key=value` onto any config field.
 //! - [`config_reference`] — docs/CONFIG.md, generated from the config types.
 //! - [`experiment`] — `stride experiment`: dataset, grid of learners, scheduler.
 //! - [`commands`] — one module per subcommand.

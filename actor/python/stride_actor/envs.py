@@ -250,9 +250,19 @@ def make_env(
 
     if name in ("kitchen", "FrankaKitchen-v1"):
         import gymnasium_robotics
+        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_INDICES
 
         gym.register_envs(gymnasium_robotics)
         kwargs.setdefault("tasks_to_complete", ["microwave", "kettle", "light switch", "slide cabinet"])
+        tasks = kwargs["tasks_to_complete"]
+        if not isinstance(tasks, list) or not tasks:
+            raise EnvError("python.env_kwargs.tasks_to_complete: a non-empty list of FrankaKitchen sub-tasks")
+        for task in tasks:
+            if task not in OBS_ELEMENT_INDICES:
+                raise EnvError(
+                    f"python.env_kwargs.tasks_to_complete: {task!r} is not a FrankaKitchen sub-task "
+                    f"(one of {sorted(OBS_ELEMENT_INDICES)})"
+                )
         env = gym.make("FrankaKitchen-v1", max_episode_steps=episode_steps, **kwargs)
         return ActorEnv("kitchen", env, frame_skip, "FrankaKitchen-v1", kwargs)
     # Gymnasium's TimeLimit counts env steps, which are control steps for MuJoCo

@@ -50,6 +50,11 @@ CHUNK_SCHEMA_VERSION = 3
 EPISODE_RECORD_SCHEMA = "stride.episode/1"
 CHUNK_STEPS = 64
 ENV_ID_BYTES = 32
+# Observation widths of the env ids stride's own envs record: a dataset served
+# under one of these names must have its layout (FrankaKitchen: the robot's 9
+# joint positions and 9 velocities, then the objects' 21 positions and 20
+# velocities; door-open: Meta-World's 39; pendulum: cos θ, sin θ, θ̇).
+KNOWN_OBS_DIMS = {"kitchen": 59, "door-open": 39, "pendulum": 3}
 
 
 class DatasetError(ValueError):
@@ -263,6 +268,11 @@ def import_chunks(name: str, dt: float | None, env_id: str | None, actor_id: int
     period = _dt(dataset, name, dt)
     episodes = _episodes(dataset, name)
     obs_dim, act_dim = episodes[0]["obs"].shape[1], episodes[0]["act"].shape[1]
+    if env_id in KNOWN_OBS_DIMS and obs_dim != KNOWN_OBS_DIMS[env_id]:
+        raise DatasetError(
+            f"minari dataset {name}: observations: {obs_dim} floats, but `{env_id}` observations have "
+            f"{KNOWN_OBS_DIMS[env_id]} (give another --env-id for another layout)"
+        )
     low, high = _bounds(dataset, name, act_dim)
     # Another dataset's episodes: one actor, an incarnation named by the dataset.
     incarnation = (zlib.crc32(name.encode()) << 1) | 1

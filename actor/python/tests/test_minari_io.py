@@ -86,6 +86,13 @@ def test_an_unknown_period_or_env_or_dataset_is_refused() -> None:
         list(import_chunks("nowhere/none-v0", 0.05, "toy", 0))
 
 
+def test_a_dataset_served_as_a_known_env_must_have_its_observation_layout() -> None:
+    name = make("bad/not-kitchen-v0")
+    with pytest.raises(DatasetError, match=r"observations: 3 floats, but `kitchen` observations have 59"):
+        list(import_chunks(name, 0.08, "kitchen", 0))
+    assert list(import_chunks(name, 0.02, "pendulum", 0)), "3 floats is the pendulum's layout"
+
+
 def test_dataset_ids_carry_the_period_in_microseconds() -> None:
     assert dataset_id("shared", "door-open", 0.0125) == "shared/door-open-dt12500us-v0"
     assert dataset_id("shared", "pendulum", 0.005) == "shared/pendulum-dt5000us-v0"

@@ -262,3 +262,10 @@ def test_a_door_open_episode_replays_from_its_seed_and_task_in_a_fresh_env() -> 
         again.reset(seed=1, task={**task, "task_index": 50})
     with pytest.raises(EnvError, match=r"episode\.task"):
         make_env("Pendulum-v1", 1, 0, 10).reset(seed=1, task=task)
+
+
+def test_an_unknown_kitchen_sub_task_is_refused_naming_the_setting() -> None:
+    with pytest.raises(EnvError, match=r"tasks_to_complete: 'toaster' is not a FrankaKitchen sub-task"):
+        make_env("kitchen", 40, 0, 10, {"tasks_to_complete": ["microwave", "toaster"]})
+    with pytest.raises(EnvError, match=r"tasks_to_complete: a non-empty list"):
+        make_env("kitchen", 40, 0, 10, {"tasks_to_complete": []})

@@ -1,45 +1,9 @@
-//! A control interval δt usable as a map key.
-//!
-//! δt arrives as JSON numbers (`"dt": 0.02`), as map keys written with f64 or f32 `Display`
-//! (`"0.02"`), and as f32 values widened to f64 (0.019999999552965164). All of these must
-//! name the same interval, so the key is δt rounded to nanoseconds, far below any interval
-//! the simulator uses and far above float noise.
+//! A control interval δt usable as a map key: `stride_records::dt::Dt`, the
+//! one δt type of every process (µs resolution). δt arrives as JSON numbers
+//! (`"dt": 0.02`), as map keys written with f64 or f32 `Display` (`"0.02"`),
+//! and as f32 values widened to f64 (0.019999999552965164); all name one `Dt`.
 
-use std::fmt;
-
-/// A control interval in seconds, compared at nanosecond resolution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct Dt(i64);
-
-impl Dt {
-    /// The key for `seconds`.
-    pub fn new(seconds: f64) -> Self {
-        Self((seconds * 1e9).round() as i64)
-    }
-
-    /// Parses a key written as a decimal number (`"0.005"`); `None` if it is not one.
-    pub fn parse(text: &str) -> Option<Self> {
-        text.trim().parse::<f64>().ok().filter(|s| s.is_finite() && *s > 0.0).map(Self::new)
-    }
-
-    /// The interval in seconds; the nearest f64 to the decimal value, so it prints as
-    /// the keys in the input files do.
-    pub fn seconds(self) -> f64 {
-        self.0 as f64 / 1e9
-    }
-}
-
-impl fmt::Display for Dt {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.seconds())
-    }
-}
-
-impl serde::Serialize for Dt {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        serializer.serialize_f64(self.seconds())
-    }
-}
+pub use stride_records::dt::Dt;
 
 /// Sorts coarse intervals first, the paper's row order.
 pub(crate) fn sort_coarse_first(dts: &mut Vec<Dt>) {

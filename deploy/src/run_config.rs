@@ -12,6 +12,7 @@
 //!   which shard each actor publishes to and how.
 
 use std::path::{Path, PathBuf};
+use stride_proto::dt::Dt;
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -23,7 +24,7 @@ use stride_replay::ReplayConfig;
 pub fn distinct_dts(actors: &[ActorConfig]) -> Vec<f64> {
     let mut dts: Vec<f64> = Vec::new();
     for actor in actors {
-        if !dts.iter().any(|d| (d - actor.env.dt).abs() < 1e-12) {
+        if !dts.iter().any(|&d| Dt::new(d) == Dt::new(actor.env.dt)) {
             dts.push(actor.env.dt);
         }
     }

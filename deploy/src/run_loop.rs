@@ -19,6 +19,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use stride_proto::dt::Dt;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::info;
 
@@ -40,7 +41,7 @@ const COLLECTION_STALL_TIMEOUT: Duration = Duration::from_secs(300);
 /// Live per-δt bars: complete episodes of the budget, transitions as message.
 struct Progress {
     multi: MultiProgress,
-    bars: BTreeMap<u64, ProgressBar>,
+    bars: BTreeMap<Dt, ProgressBar>,
     terminal: bool,
     last_log: Instant,
 }
@@ -53,23 +54,22 @@ impl Progress {
         let style = ProgressStyle::with_template("dt {prefix:>6} s [{bar:30}] {pos:>4}/{len} episodes  {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> ");
-        let mut budgets: BTreeMap<u64, (f64, u64)> = BTreeMap::new();
+        let mut budgets: BTreeMap<Dt, u64> = BTreeMap::new();
         for actor in &config.actors {
-            let entry = budgets.entry(actor.env.dt.to_bits()).or_insert((actor.env.dt, 0));
-            entry.1 += actor.episodes.unwrap_or(0);
+            *budgets.entry(Dt::new(actor.env.dt)).or_insert(0) += actor.episodes.unwrap_or(0);
         }
-        for (key, (dt, episodes)) in budgets {
+        for (dt, episodes) in budgets {
             let bar = if terminal { multi.add(ProgressBar::new(episodes)) } else { ProgressBar::hidden() };
             bar.set_style(style.clone());
             bar.set_prefix(dt.to_string());
-            bars.insert(key, bar);
+            bars.insert(dt, bar);
         }
         Self { multi, bars, terminal, last_log: Instant::now() }
     }
 
     fn update(&mut self, info: &pb::ReplayInfo) {
         for table in &info.tables {
-            if let Some(bar) = self.bars.get(&table.dt.to_bits()) {
+            if let Some(bar) = self.bars.get(&Dt::new(table.dt)) {
                 bar.set_position(table.complete_episodes);
                 bar.set_message(format!("{} transitions", table.transitions));
             }
@@ -179,7 +179,7 @@ fn train_and_evaluate(
     } else {
         let capacity = config.replay.capacity_per_table;
         let (store, _, _, _) = crate::dataset_report::load_into(&config.dataset, false, capacity)?;
-        store.tables().iter().map(|t| (t.key().dt, MeanReturn::of(&t.finished_returns()))).collect()
+        store.tables().iter().map(|t| (t.key().dt_seconds(), MeanReturn::of(&t.finished_returns()))).collect()
     };
 
     let bar = if std::io::stderr().is_terminal() { ProgressBar::new(learner.updates) } else { ProgressBar::hidden() };
@@ -199,7 +199,7 @@ fn train_and_evaluate(
     let want = config.evaluation.episodes as usize;
     let mut per_dt = Vec::new();
     for (dt, behaviour, eval, random) in &rows {
-        let behaviour = match dataset_returns.iter().find(|(d, _)| (d - dt).abs() < 1e-9) {
+        let behaviour = match dataset_returns.iter().find(|(d, _)| Dt::new(*d) == Dt::new(*dt)) {
             Some((_, mean)) => mean.clone(),
             None => behaviour.as_deref().map_or(Ok(MeanReturn::of(&[])), |p| mean_return(p, None, None))?,
         };
@@ -250,7 +250,7 @@ fn replay_info(
         let call = blocking.within("Info", Duration::from_secs(5), client.info(pb::InfoRequest {}));
         let info = call.ok()?.ok()?.into_inner();
         for t in info.tables {
-            match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && (m.dt - t.dt).abs() < 1e-9) {
+            match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && Dt::new(m.dt) == Dt::new(t.dt)) {
                 Some(m) => {
                     m.transitions += t.transitions;
                     m.episodes += t.episodes;

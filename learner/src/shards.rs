@@ -37,6 +37,7 @@ use std::time::{Duration, Instant};
 
 use rand::seq::SliceRandom as _;
 use rand::{Rng, SeedableRng as _};
+use stride_proto::dt::Dt;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
 use tracing::{info, warn};
 
@@ -50,8 +51,6 @@ use stride_policy::weights::DtFeature;
 const REPLAY_WAIT: Duration = Duration::from_secs(120);
 /// Pause between two attempts to reopen a broken stream.
 const RETRY_EVERY: Duration = Duration::from_millis(500);
-/// δts closer than this are the same table.
-const DT_MATCH: f64 = 1e-9;
 /// HTTP/2 pings on every shard connection: a shard host that vanished without
 /// closing its connections is noticed within about this plus [`PING_TIMEOUT`].
 const PING_EVERY: Duration = Duration::from_secs(10);
@@ -93,7 +92,7 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
 }
 
 fn selected(config: &LearnerConfig, table: &pb::TableInfo) -> bool {
-    config.sampler.dt_filter.is_empty() || config.sampler.dt_filter.iter().any(|d| (d - table.dt).abs() < DT_MATCH)
+    config.sampler.dt_filter.is_empty() || config.sampler.dt_filter.iter().any(|&d| Dt::new(d) == Dt::new(table.dt))
 }
 
 /// Every shard's `Info`, once each holds a selected table (or, after the
@@ -186,7 +185,7 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
     let mut tables: Vec<GlobalTable<'_>> = Vec::new();
     for (shard, info) in infos.iter().enumerate() {
         for t in &info.tables {
-            match tables.iter_mut().find(|g| g.info.env_id == t.env_id && (g.info.dt - t.dt).abs() < DT_MATCH) {
+            match tables.iter_mut().find(|g| g.info.env_id == t.env_id && Dt::new(g.info.dt) == Dt::new(t.dt)) {
                 Some(g) => g.holders.push((shard, t.transitions)),
                 None => tables.push(GlobalTable { info: t, holders: vec![(shard, t.transitions)] }),
             }
@@ -206,7 +205,7 @@ pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan
     }
     let mut dts: Vec<f64> = chosen.iter().map(|g| g.info.dt).collect();
     dts.sort_by(f64::total_cmp);
-    dts.dedup_by(|a, b| (*a - *b).abs() < DT_MATCH);
+    dts.dedup_by(|a, b| Dt::new(*a) == Dt::new(*b));
     let (obs_dim, act_dim) = (first.info.obs_dim as usize, first.info.act_dim as usize);
     let base = base_request(config);
     if infos.len() == 1 {

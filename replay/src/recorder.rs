@@ -189,7 +189,7 @@ struct SegmentWriter {
     index: u32,
     current: Option<(PathBuf, mcap::Writer<BufWriter<File>>)>,
     schema_id: u16,
-    channels: HashMap<(String, u64), u16>,
+    channels: HashMap<(String, stride_proto::dt::Dt), u16>,
     bytes: u64,
     stats: RecordStats,
     /// A second handle on the open segment, for `fsync`.
@@ -376,12 +376,12 @@ impl SegmentWriter {
     }
 
     fn channel(&mut self, chunk: &pb::Chunk) -> Result<u16> {
-        let key = (chunk.env_id.clone(), chunk.dt.to_bits());
+        let key = (chunk.env_id.clone(), stride_proto::dt::Dt::new(chunk.dt));
         if let Some(&id) = self.channels.get(&key) {
             return Ok(id);
         }
         let (path, writer) = self.current.as_mut().expect("segment open");
-        let topic = TableKey { env_id: chunk.env_id.clone(), dt: chunk.dt }.topic();
+        let topic = TableKey::new(&chunk.env_id, chunk.dt).topic();
         let metadata = BTreeMap::from([
             ("run_id".to_string(), self.run_id.clone()),
             ("lineage".to_string(), self.lineage.clone()),

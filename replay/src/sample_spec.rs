@@ -15,9 +15,6 @@ use stride_proto::pb::{self, DiscountScaling, Mix};
 use crate::horizon::{HorizonRule, Rounding, StepsDraw, per_step_gamma};
 use crate::store::ReplayStore;
 
-/// δt values closer than this (seconds) are the same δt in a filter.
-const DT_MATCH_TOLERANCE: f64 = 1e-9;
-
 /// Server-side bounds applied to every request.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SampleLimits {
@@ -200,7 +197,7 @@ impl SampleSpec {
         let selected: Vec<usize> = (0..tables.len())
             .filter(|&i| {
                 let key = tables[i].key();
-                let named = self.dt_filter.iter().any(|dt| (dt - key.dt).abs() <= DT_MATCH_TOLERANCE);
+                let named = self.dt_filter.iter().any(|&dt| stride_proto::dt::Dt::new(dt) == key.dt);
                 self.env_id.as_ref().is_none_or(|env| &key.env_id == env)
                     && (named || (self.dt_filter.is_empty() && tables[i].transitions() > 0))
             })
@@ -245,7 +242,7 @@ impl SampleSpec {
         }
         // N and the finest δt come from every matching table, small ones
         // too, so a row's n does not change when a table joins the mix.
-        let dts = selected.iter().map(|&i| tables[i].key().dt);
+        let dts = selected.iter().map(|&i| tables[i].key().dt_seconds());
         let selected = ready;
         let max_dt = dts.clone().fold(f64::MIN, f64::max);
         let min_dt = self.finest_dt.unwrap_or_else(|| dts.fold(f64::MAX, f64::min));
@@ -259,7 +256,7 @@ impl SampleSpec {
         let mut plans = Vec::with_capacity(selected.len());
         for &i in &selected {
             let key = tables[i].key();
-            let steps = StepsDraw::new(rule, key.dt, self.rounding);
+            let steps = StepsDraw::new(rule, key.dt_seconds(), self.rounding);
             if steps.max() > limits.max_n {
                 return Err(PlanError::Invalid(ServiceError::invalid(
                     "horizon_seconds",
@@ -274,9 +271,13 @@ impl SampleSpec {
             // γ per second is fixed by the coarsest table of the environment in the
             // whole replay, so a δt filter (individual training) keeps the same γ_δt.
             let reference_dt = self.reference_dt.unwrap_or_else(|| {
-                tables.iter().filter(|t| t.key().env_id == key.env_id).map(|t| t.key().dt).fold(f64::MIN, f64::max)
+                tables
+                    .iter()
+                    .filter(|t| t.key().env_id == key.env_id)
+                    .map(|t| t.key().dt_seconds())
+                    .fold(f64::MIN, f64::max)
             });
-            let gamma = per_step_gamma(self.gamma, key.dt, reference_dt, self.per_dt_discount);
+            let gamma = per_step_gamma(self.gamma, key.dt_seconds(), reference_dt, self.per_dt_discount);
             plans.push(TablePlan { table: i, steps, gamma });
         }
         Ok(SamplePlan { tables: plans, mix: self.mix, batch_size: self.batch_size, horizon_seconds })

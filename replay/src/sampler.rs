@@ -187,7 +187,7 @@ pub fn sample_into<R: Rng + ?Sized>(
     let rows = split_rows(plan, store, rng);
     for (ti, (table_plan, &count)) in plan.tables.iter().zip(&rows).enumerate() {
         let table = &store.tables()[table_plan.table];
-        out.table_refs.push(pb::TableRef { env_id: table.key().env_id.clone(), dt: table.key().dt });
+        out.table_refs.push(pb::TableRef { env_id: table.key().env_id.clone(), dt: table.key().dt_seconds() });
         for _ in 0..count {
             let n = table_plan.steps.draw(rng);
             let (episode, start) = draw_start(table, n, rng)?;
@@ -244,7 +244,7 @@ fn push_row(out: &mut BatchBuffers, table: &Table, e: usize, t: usize, n: u32, g
         out.next_act.extend(std::iter::repeat_n(0.0, ad));
         out.next_act_valid.push(0.0);
     }
-    out.dt.push(table.key().dt as f32);
+    out.dt.push(table.key().dt_seconds() as f32);
     out.gamma.push(gamma as f32);
     out.n.push(n);
     out.window.push(window as u32);

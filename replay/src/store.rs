@@ -372,10 +372,10 @@ impl ReplayStore {
     }
 
     fn find_slot(&self, key: &TableKey) -> Option<Slot> {
-        if let Some(i) = self.tables.iter().position(|t| t.key().matches(&key.env_id, key.dt)) {
+        if let Some(i) = self.tables.iter().position(|t| t.key() == key) {
             return Some(Slot::Table(i));
         }
-        self.pending.iter().position(|p| p.table.key().matches(&key.env_id, key.dt)).map(Slot::Pending)
+        self.pending.iter().position(|p| p.table.key() == key).map(Slot::Pending)
     }
 
     fn table_mut(&mut self, slot: Slot) -> &mut Table {
@@ -442,7 +442,7 @@ impl ReplayStore {
         let m = &chunk.meta;
         self.limits.check(&m.env_id, m.dt, m.obs_dim, m.act_dim, m.step_count)?;
         self.check_shape(chunk)?;
-        let key = TableKey { env_id: m.env_id.clone(), dt: m.dt };
+        let key = TableKey::new(&m.env_id, m.dt);
         let existing = self.find_slot(&key);
         let actor_key = (origin.clone(), m.actor_id);
         let known_actor = self.actors.get(&actor_key);
@@ -616,7 +616,7 @@ impl ReplayStore {
             .iter()
             .map(|t| pb::TableInfo {
                 env_id: t.key().env_id.clone(),
-                dt: t.key().dt,
+                dt: t.key().dt_seconds(),
                 transitions: t.transitions(),
                 episodes: t.episode_count() as u64,
                 complete_episodes: t.complete_episodes(),
@@ -654,7 +654,7 @@ impl ReplayStore {
             pending_tables: self
                 .pending
                 .iter()
-                .map(|p| pb::TableRef { env_id: p.table.key().env_id.clone(), dt: p.table.key().dt })
+                .map(|p| pb::TableRef { env_id: p.table.key().env_id.clone(), dt: p.table.key().dt_seconds() })
                 .collect(),
             evicted_pending_tables: self.evicted_pending_tables,
             // Service-level counters, filled in by the gRPC front end.
@@ -851,7 +851,7 @@ mod tests {
         real.dt = 0.0125;
         assert!(matches!(offer(&mut store, &real), IngestOutcome::Stored { .. }));
         assert_eq!(store.tables().len(), 1);
-        assert_eq!(store.tables()[0].key().dt, 0.0125);
+        assert_eq!(store.tables()[0].key().dt_seconds(), 0.0125);
         assert_eq!(store.tables()[0].transitions(), 8);
     }
 

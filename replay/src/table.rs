@@ -20,24 +20,33 @@ use std::collections::{BTreeMap, VecDeque};
 use stride_proto::ChunkView;
 
 /// Identifies a table: environment name and control time step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct TableKey {
     /// Environment name.
     pub env_id: String,
-    /// Control time step, seconds.
-    pub dt: f64,
+    /// Control time step.
+    pub dt: stride_proto::dt::Dt,
 }
 
 impl TableKey {
+    /// The key of `env_id` at `dt` seconds.
+    pub fn new(env_id: &str, dt: f64) -> Self {
+        Self { env_id: env_id.to_owned(), dt: stride_proto::dt::Dt::new(dt) }
+    }
+
     /// The MCAP topic of this table; it shows env and δt.
     pub fn topic(&self) -> String {
         format!("/stride/{}/dt_{}", self.env_id, self.dt)
     }
 
-    /// Same table: same env and bit-identical δt (actors at one frequency send
-    /// the same f64).
+    /// Same table: same env and the same δt (one `Dt`).
     pub fn matches(&self, env_id: &str, dt: f64) -> bool {
-        self.env_id == env_id && self.dt.to_bits() == dt.to_bits()
+        self.env_id == env_id && self.dt == stride_proto::dt::Dt::new(dt)
+    }
+
+    /// δt in seconds.
+    pub fn dt_seconds(&self) -> f64 {
+        self.dt.seconds()
     }
 }
 
@@ -325,7 +334,7 @@ mod tests {
 
     #[test]
     fn transitions_follow_episode_state() {
-        let mut table = Table::new(TableKey { env_id: "e".into(), dt: 0.1 }, 2, 1, 100);
+        let mut table = Table::new(TableKey::new("e", 0.1), 2, 1, 100);
         let c = chunk(4, None);
         table.open_episode(1, &ChunkView::from_proto(&c).unwrap(), 8);
         assert_eq!(table.transitions(), 3, "open: the last step's next obs is unknown");
@@ -339,7 +348,7 @@ mod tests {
 
     #[test]
     fn abandon_turns_last_state_into_final_state() {
-        let mut table = Table::new(TableKey { env_id: "e".into(), dt: 0.1 }, 2, 1, 100);
+        let mut table = Table::new(TableKey::new("e", 0.1), 2, 1, 100);
         let c = chunk(5, None);
         table.open_episode(1, &ChunkView::from_proto(&c).unwrap(), 0);
         table.abandon(0);
@@ -354,7 +363,7 @@ mod tests {
 
     #[test]
     fn eviction_is_fifo_of_whole_episodes() {
-        let mut table = Table::new(TableKey { env_id: "e".into(), dt: 0.1 }, 2, 1, 10);
+        let mut table = Table::new(TableKey::new("e", 0.1), 2, 1, 10);
         for uid in 0..4 {
             let c = chunk(4, Some(true));
             table.open_episode(uid, &ChunkView::from_proto(&c).unwrap(), 4);

@@ -138,7 +138,11 @@ fn check_store(chunks: &[Chunk]) -> Result<(), TestCaseError> {
         }
         for table in store.tables() {
             prop_assert!(table.transitions() <= capacity + 64, "{} transitions", table.transitions());
-            prop_assert!(limits.check(&table.key().env_id, table.key().dt, 1, 1, 0).is_ok(), "{:?}", table.key());
+            prop_assert!(
+                limits.check(&table.key().env_id, table.key().dt_seconds(), 1, 1, 0).is_ok(),
+                "{:?}",
+                table.key()
+            );
             for e in table.episodes() {
                 prop_assert!(e.obs.iter().chain(&e.act).chain(&e.reward).all(|v| v.is_finite()));
             }

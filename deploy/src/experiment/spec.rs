@@ -14,6 +14,7 @@
 //! - [`ExperimentSpec::load`] — a built-in name or a file, then validation.
 
 use std::path::{Path, PathBuf};
+use stride_proto::dt::Dt;
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -254,7 +255,7 @@ impl ExperimentSpec {
     /// The (first) dataset actor at `dt`: evaluators and reference policies
     /// play its environment.
     pub fn actor_at(&self, dt: f64) -> Option<&ActorConfig> {
-        self.dataset.actors.iter().find(|a| (a.env.dt - dt).abs() < 1e-12)
+        self.dataset.actors.iter().find(|a| Dt::new(a.env.dt) == Dt::new(dt))
     }
 
     /// Episode length in seconds of the dataset (and of every evaluation);

@@ -9,9 +9,20 @@ pub enum LearnerError {
     /// The configuration is invalid; every problem is listed.
     #[error("invalid learner config: {}", .0.join("; "))]
     Config(Vec<String>),
-    /// The replay could not be reached or refused the request.
+    /// The replays cannot feed training (nothing to train on, the feed stopped).
     #[error("replay: {0}")]
     Replay(String),
+    /// A call to one replay failed; its error is the source.
+    #[error("replay {address}: {what}: {source}")]
+    ReplayCall {
+        /// The replay's address.
+        address: String,
+        /// What was asked (`connect`, `Info`, `SampleStream`, a batch's decoding).
+        what: &'static str,
+        /// The transport's, the replay's or the decoder's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// A batch or a policy could not be used.
     #[error(transparent)]
     Weights(#[from] stride_policy::weights::WeightsError),

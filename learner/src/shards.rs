@@ -80,7 +80,13 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
                     warn!(replay = %address, error = %e, "replay not reachable yet");
                     tokio::time::sleep(RETRY_EVERY).await;
                 }
-                Err(e) => return Err(LearnerError::Replay(format!("cannot reach {address}: {e}"))),
+                Err(e) => {
+                    return Err(LearnerError::ReplayCall {
+                        address: address.clone(),
+                        what: "connect",
+                        source: Box::new(e),
+                    });
+                }
             }
         };
         clients.push(
@@ -109,7 +115,7 @@ pub async fn discover(
             let info = client
                 .info(pb::InfoRequest {})
                 .await
-                .map_err(|e| LearnerError::Replay(format!("{address}: {}", e.message())))?
+                .map_err(|e| LearnerError::ReplayCall { address: address.clone(), what: "Info", source: Box::new(e) })?
                 .into_inner();
             infos.push(info);
         }
@@ -375,9 +381,9 @@ pub async fn spawn_feed(
     let mut streams = Vec::with_capacity(plan.streams.len());
     for (index, stream_plan) in plan.streams.iter().enumerate() {
         let address = &context.addresses[stream_plan.shard];
-        let stream = open(&mut clients[stream_plan.shard], stream_plan)
-            .await
-            .map_err(|e| LearnerError::Replay(format!("{address}: {}", e.message())))?;
+        let stream = open(&mut clients[stream_plan.shard], stream_plan).await.map_err(|e| {
+            LearnerError::ReplayCall { address: address.clone(), what: "SampleStream", source: Box::new(e) }
+        })?;
         streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream });
     }
     if plan.streams.len() > 1 {
@@ -419,8 +425,10 @@ async fn merged_batch<R: Rng + ?Sized>(
         let batch = next_from(clients, open_stream, context, stop).await?;
         let shard = open_stream.plan.shard;
         let mut decoded = decode(&batch, context.action_scale, context.reward_transform, context.feature.as_ref())
-            .map_err(|e| {
-                LearnerError::Replay(format!("shard {shard} ({}): bad batch: {e}", context.addresses[shard]))
+            .map_err(|e| LearnerError::ReplayCall {
+                address: context.addresses[shard].clone(),
+                what: "a batch's decoding",
+                source: Box::new(e),
             })?;
         decoded.keep_random_rows(keep as usize, rng);
         context.stats.count_rows(shard, decoded.rows as u64);

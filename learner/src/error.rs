@@ -9,6 +9,9 @@ pub enum LearnerError {
     /// The configuration is invalid; every problem is listed.
     #[error("invalid learner config: {}", .0.join("; "))]
     Config(Vec<String>),
+    /// The service's front (listen rule, TLS, token file, operations ports) did not open.
+    #[error(transparent)]
+    Front(#[from] stride_service::FrontError),
     /// The replays cannot feed training (nothing to train on, the feed stopped).
     #[error("replay: {0}")]
     Replay(String),

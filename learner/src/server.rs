@@ -47,13 +47,7 @@ pub async fn run(
         stride_service::reflection::POLICY_SERVICE,
         render,
     )
-    .await
-    .map_err(|e| match e {
-        stride_service::FrontError::Bind(source) => {
-            LearnerError::Bind { what: "binding the metrics or health port", source }
-        }
-        other => LearnerError::Config(vec![other.to_string()]),
-    })?;
+    .await?;
     front.health.set_serving::<PolicyServiceServer<PolicyGrpc>>().await;
     // Training that fails (a replay shard lost, a bad batch) stops the service,
     // so the process exits with the error instead of serving a stale policy.

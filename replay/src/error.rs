@@ -15,6 +15,9 @@ pub enum ReplayError {
     /// The configuration is invalid; every problem is listed.
     #[error("invalid replay config: {}", .0.join("; "))]
     Config(Vec<String>),
+    /// The service's front (listen rule, TLS, token file, operations ports) did not open.
+    #[error(transparent)]
+    Front(#[from] stride_service::FrontError),
     /// iceoryx2 could not be set up.
     #[error("iceoryx2: {what}: {source}")]
     Ipc {

@@ -195,11 +195,7 @@ pub async fn run(
         stride_service::reflection::REPLAY_SERVICE,
         render,
     )
-    .await
-    .map_err(|e| match e {
-        stride_service::FrontError::Bind(source) => ReplayError::io("binding an operations port", source),
-        other => ReplayError::Config(vec![other.to_string()]),
-    })?;
+    .await?;
     front.health.set_serving::<ReplayServiceServer<ReplayGrpc>>().await;
     let read_token = stride_service::auth::BearerToken::from_optional_file(config.read_token_file.as_deref())
         .map_err(|e| ReplayError::Config(vec![format!("read_token_file: {e}")]))?;

@@ -1,8 +1,9 @@
 //! The front every stride gRPC service stands behind, built once: the listen
 //! rule and TLS, the bearer token read from its file, gRPC health and
 //! reflection, the metrics and health-only ports, no Nagle on accepted
-//! connections, the message size limit, and a bounded grace on shutdown.
-//! The replay and the learner each add their own service to it.
+//! connections, and a bounded grace on shutdown. The replay and the learner
+//! each add their own service to it (with its message size limits,
+//! `stride_proto::MAX_MESSAGE_BYTES`).
 //!
 //! # Layout
 //! - [`ServiceFront`] — [`ServiceFront::open`] (everything before serving),

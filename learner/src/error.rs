@@ -15,6 +15,10 @@ pub enum LearnerError {
     /// The replays cannot feed training (nothing to train on, the feed stopped).
     #[error("replay: {0}")]
     Replay(String),
+    /// The sampling plan over the replays cannot be made (a field of the
+    /// request, or tables of different widths).
+    #[error("sampling plan: {0}")]
+    Plan(#[source] stride_proto::ServiceError),
     /// A call to one replay failed; its error is the source.
     #[error("replay {address}: {what}: {source}")]
     ReplayCall {

@@ -5,18 +5,26 @@
 //!
 //! With several shards (replay processes that each hold some of the
 //! `(env, δt)` tables, whole or split by actor) the learner reads every shard's
-//! `Info` and resolves what one replay holding all the tables would: N (the
-//! coarsest selected δt unless configured), max-N's finest δt, each
-//! environment's coarsest δt (the reference of γ_δt), and the rows per table:
-//! equal per δt (the replay's default mix), a table's rows split among the
-//! shards that hold it in proportion to their transitions. It opens one
+//! `Info`, merges the tables into one list (a table's transitions summed over
+//! its holders) and resolves the replay's own plan over it
+//! (`stride_proto::sample_plan`, the code every replay plans its batches
+//! with): N (the coarsest selected δt unless configured), max-N's finest δt,
+//! each environment's coarsest δt (the reference of γ_δt), the tables in the
+//! mix (those at the replays' minimum size) and each one's share of the batch.
+//! A table's rows are split among the shards that serve it (hold it at their
+//! minimum size) in proportion to their transitions. It opens one
 //! `SampleStream` per shard (one per shard and table where a table is split
 //! across shards, or the shard holds tables of several environments) with those
 //! rows and values, and each training batch is one batch of every stream,
 //! concatenated; each row keeps its shard. A share that is not a whole number
 //! of rows is met on average: a stream asks for the next whole number and each
-//! batch keeps ⌊rows⌋ or ⌈rows⌉ ([`rows_to_keep`]). The split is fixed when
-//! training starts.
+//! batch keeps ⌊rows⌋ or ⌈rows⌉ ([`rows_to_keep`]). Every [`PLAN_REFRESH`]
+//! the learner reads the shards' `Info` again and, where the plan changed (a
+//! table appeared or reached the minimum size, a coarser δt moved N, a split
+//! table's holders drifted apart), reopens the streams with the new plan, so
+//! tables join a sharded replay's plan as they join one replay's, which plans
+//! every batch. A δt-conditioned learner keeps the δts it started with
+//! ([`FeedPlan::pin_dts`]): its network's δt feature is fixed.
 //!
 //! A stream that breaks (the shard went away or is restarting) is reopened
 //! for up to `shard_timeout_seconds`, each attempt bounded by that deadline,
@@ -26,10 +34,11 @@
 //!
 //! # Layout
 //! - [`connect`] — one client per configured address.
-//! - [`discover`] — every shard's `Info`, once the selected tables hold data.
-//! - [`FeedPlan`], [`plan`] — the resolved values and one request per stream.
+//! - [`discover`] — the first plan, once the selected tables hold enough data.
+//! - [`FeedPlan`], [`plan`] — the merged tables' plan and one request per stream.
 //! - [`rows_to_keep`] — each stream's rows in one merged batch.
-//! - [`spawn_feed`] — the streams, merged per batch into the update thread's queue.
+//! - [`spawn_feed`] — the streams, merged per batch into the update thread's
+//!   queue, and the plan made again as tables change.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -39,6 +48,8 @@ use rand::seq::SliceRandom as _;
 use rand::{Rng, SeedableRng as _};
 use stride_proto::dt::Dt;
 use stride_proto::pb::{self, replay_service_client::ReplayServiceClient};
+use stride_proto::sample_plan::{PlanError, PlanTable, SampleLimits, SampleSpec, TablePlan, TableSummary};
+use stride_proto::table_key::TableKey;
 use tracing::{info, warn};
 
 use crate::batch_decode::{OwnedBatch, RewardTransform, decode};
@@ -97,18 +108,24 @@ pub async fn connect(config: &LearnerConfig, stop: &AtomicBool) -> Result<Vec<Sh
     Ok(clients)
 }
 
-fn selected(config: &LearnerConfig, table: &pb::TableInfo) -> bool {
-    config.sampler.dt_filter.is_empty() || config.sampler.dt_filter.iter().any(|&d| Dt::new(d) == Dt::new(table.dt))
-}
+/// How often a learner over several shards reads their `Info` again, so that
+/// tables appearing during training (a new δt, a shard's first data) join the
+/// plan as they would join one replay's.
+pub const PLAN_REFRESH: Duration = Duration::from_secs(2);
+/// How long one refresh waits for a shard's `Info` before keeping the plan it has.
+const REFRESH_TIMEOUT: Duration = Duration::from_secs(2);
+/// A stream's rows may drift this fraction of the batch (a split table's
+/// holders growing unevenly) before the streams are reopened with new rows.
+const ROWS_DRIFT: f64 = 0.01;
 
-/// Every shard's `Info`, once each holds a selected table (or, after the
-/// wait, once any does: shards still empty then are left out, with a warning).
-pub async fn discover(
-    clients: &mut [ShardClient],
-    config: &LearnerConfig,
-    stop: &AtomicBool,
-) -> Result<Vec<pb::ReplayInfo>> {
+/// Every shard's `Info` and the plan they resolve to, once the plan can be
+/// made: each shard holds a selected table (or, after the wait, any does:
+/// shards still empty then are left out, with a warning) and the tables are
+/// as large as the replays' minimum size.
+pub async fn discover(clients: &mut [ShardClient], config: &LearnerConfig, stop: &AtomicBool) -> Result<FeedPlan> {
     let deadline = Instant::now() + REPLAY_WAIT;
+    let base = base_request(config);
+    let mut last_wait_log = Instant::now();
     loop {
         let mut infos = Vec::with_capacity(clients.len());
         for (client, address) in clients.iter_mut().zip(&config.replay) {
@@ -119,21 +136,39 @@ pub async fn discover(
                 .into_inner();
             infos.push(info);
         }
-        let holding = |info: &pb::ReplayInfo| info.tables.iter().any(|t| selected(config, t));
+        let holding = |info: &pb::ReplayInfo| info.tables.iter().any(|t| selected(&base, t));
         let waited_enough = Instant::now() > deadline || stop.load(Ordering::Relaxed);
         if infos.iter().all(holding) || (waited_enough && infos.iter().any(holding)) {
-            for (info, address) in infos.iter().zip(&config.replay) {
-                if !holding(info) {
-                    warn!(replay = %address, "this shard holds no table to train on; it is left out");
+            match plan_request(&base, &infos, 0) {
+                Ok(plan) => {
+                    for (info, address) in infos.iter().zip(&config.replay) {
+                        if !holding(info) {
+                            warn!(replay = %address, "this shard holds no table to train on yet");
+                        }
+                    }
+                    return Ok(plan);
+                }
+                Err(PlanError::Invalid(e)) => return Err(LearnerError::Plan(e)),
+                Err(PlanError::TooSmall(why)) => {
+                    if stop.load(Ordering::Relaxed) {
+                        return Err(LearnerError::Replay(format!("stopped while waiting for data: {why}")));
+                    }
+                    if last_wait_log.elapsed() > Duration::from_secs(10) {
+                        info!(reason = %why, "waiting for the replays to hold enough data");
+                        last_wait_log = Instant::now();
+                    }
                 }
             }
-            return Ok(infos);
-        }
-        if waited_enough {
+        } else if waited_enough {
             return Err(LearnerError::Replay("no replay holds a table to train on".into()));
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
+}
+
+/// The request selects this table (by δt; the env is the plan's to check).
+fn selected(base: &pb::SampleRequest, table: &pb::TableInfo) -> bool {
+    base.dt_filter.is_empty() || base.dt_filter.iter().any(|&d| Dt::new(d) == Dt::new(table.dt))
 }
 
 /// One stream to open: the shard it reads and what it asks for.
@@ -151,7 +186,10 @@ pub struct StreamPlan {
 /// What the learner trains on, resolved across shards.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeedPlan {
-    /// The selected tables' δts, ascending, each once.
+    /// The learner's own request, as one replay would take it.
+    pub base: pb::SampleRequest,
+    /// The δts of the tables the request matches, ascending, each once: those
+    /// planned and those waiting to reach the minimum size.
     pub dts: Vec<f64>,
     /// Observation width (before the δt feature).
     pub obs_dim: usize,
@@ -159,6 +197,48 @@ pub struct FeedPlan {
     pub act_dim: usize,
     /// The streams; their batches together make one training batch.
     pub streams: Vec<StreamPlan>,
+    /// Each planned environment's discount reference δt.
+    pub reference_dts: Vec<(String, f64)>,
+    /// How many times the plan was made again with new tables (0: the first).
+    pub generation: u64,
+}
+
+impl FeedPlan {
+    /// Trains on these δts only from now on (a δt-conditioned network's
+    /// feature is fixed when training starts): later tables at other δts are
+    /// not sampled, a table still below the minimum size is waited for (its
+    /// δt is named), and, for one environment, γ stays per step of the
+    /// reference it has now, so a coarser table it does not train on cannot
+    /// change its discount either.
+    pub fn pin_dts(&mut self) {
+        let reference = match self.reference_dts.as_slice() {
+            [(_, dt)] if self.base.reference_dt == 0.0 => Some(*dt),
+            _ => None,
+        };
+        let pin = |request: &mut pb::SampleRequest, dts: &[f64]| {
+            if request.dt_filter.is_empty() {
+                request.dt_filter = dts.to_vec();
+            }
+            if let Some(dt) = reference {
+                request.reference_dt = dt;
+            }
+        };
+        pin(&mut self.base, &self.dts);
+        for stream in &mut self.streams {
+            pin(&mut stream.request, &self.dts);
+        }
+    }
+
+    /// Whether `other` asks the shards for something else than this plan does:
+    /// other tables, other told values, or rows drifted past [`ROWS_DRIFT`].
+    fn differs_from(&self, other: &Self) -> bool {
+        let batch = f64::from(self.base.batch_size.max(1));
+        self.streams.len() != other.streams.len()
+            || self.streams.iter().zip(&other.streams).any(|(a, b)| {
+                let unseeded = |s: &StreamPlan| pb::SampleRequest { seed: None, batch_size: 0, ..s.request.clone() };
+                a.shard != b.shard || unseeded(a) != unseeded(b) || (a.rows - b.rows).abs() > ROWS_DRIFT * batch
+            })
+    }
 }
 
 /// The request of `config.sampler` as one replay would take it.
@@ -180,103 +260,162 @@ pub fn base_request(config: &LearnerConfig) -> pb::SampleRequest {
     }
 }
 
-/// One table across shards: who holds how many of its transitions.
-struct GlobalTable<'a> {
-    info: &'a pb::TableInfo,
-    holders: Vec<(usize, u64)>,
+/// One table across shards: its summary with the holders' transitions summed,
+/// and who holds how many.
+struct GlobalTable {
+    summary: TableSummary,
+    /// (shard, its transitions, whether that shard samples it: at its minimum size).
+    holders: Vec<(usize, u64, bool)>,
 }
 
-/// Resolves the streams from every shard's `Info` (in `config.replay` order).
-pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> Result<FeedPlan> {
-    let mut tables: Vec<GlobalTable<'_>> = Vec::new();
+impl PlanTable for GlobalTable {
+    fn key(&self) -> &TableKey {
+        &self.summary.key
+    }
+
+    fn transitions(&self) -> u64 {
+        self.summary.transitions
+    }
+
+    fn dims(&self) -> (usize, usize) {
+        self.summary.dims()
+    }
+
+    /// A holder serves a table only from its own minimum size on, so a table
+    /// needs one holder there as well as enough transitions in all.
+    fn ready(&self, min_size: u64) -> bool {
+        self.summary.transitions >= min_size && self.holders.iter().any(|h| h.2)
+    }
+}
+
+/// The bounds of one shard; a replay too old to report them is taken as unbounded.
+fn shard_limits(info: &pb::ReplayInfo) -> SampleLimits {
+    SampleLimits::from_wire(info.limits.as_ref()).unwrap_or(SampleLimits {
+        max_batch_size: u32::MAX,
+        max_n: u32::MAX,
+        min_size: 1,
+    })
+}
+
+/// The tables of every shard, one per (env, δt), and the bounds of all of
+/// them as one (the tightest of each).
+fn merged_tables(infos: &[pb::ReplayInfo]) -> (Vec<GlobalTable>, SampleLimits) {
+    let mut tables: Vec<GlobalTable> = Vec::new();
+    let mut limits = SampleLimits { max_batch_size: u32::MAX, max_n: u32::MAX, min_size: 1 };
     for (shard, info) in infos.iter().enumerate() {
+        let own = shard_limits(info);
+        limits.max_batch_size = limits.max_batch_size.min(own.max_batch_size);
+        limits.max_n = limits.max_n.min(own.max_n);
+        limits.min_size = limits.min_size.max(own.min_size);
         for t in &info.tables {
-            match tables.iter_mut().find(|g| g.info.env_id == t.env_id && Dt::new(g.info.dt) == Dt::new(t.dt)) {
-                Some(g) => g.holders.push((shard, t.transitions)),
-                None => tables.push(GlobalTable { info: t, holders: vec![(shard, t.transitions)] }),
+            let summary = TableSummary::from(t);
+            let holder = (shard, t.transitions, t.transitions >= own.min_size.max(1));
+            match tables.iter_mut().find(|g| g.summary.key == summary.key) {
+                Some(g) => {
+                    g.summary.transitions += t.transitions;
+                    g.holders.push(holder);
+                }
+                None => tables.push(GlobalTable { summary, holders: vec![holder] }),
             }
         }
     }
-    let chosen: Vec<&GlobalTable<'_>> = tables.iter().filter(|g| selected(config, g.info)).collect();
-    let Some(first) = chosen.first() else {
-        return Err(LearnerError::Replay("no replay holds a table to train on".into()));
-    };
-    if let Some(odd) =
-        chosen.iter().find(|g| (g.info.obs_dim, g.info.act_dim) != (first.info.obs_dim, first.info.act_dim))
-    {
-        return Err(LearnerError::Replay(format!(
-            "tables {}@{} and {}@{} have different dims; select one environment",
-            first.info.env_id, first.info.dt, odd.info.env_id, odd.info.dt
-        )));
-    }
-    let mut dts: Vec<f64> = chosen.iter().map(|g| g.info.dt).collect();
+    (tables, limits)
+}
+
+/// Resolves the streams from every shard's `Info` (in `config.replay` order).
+pub fn plan(config: &LearnerConfig, infos: &[pb::ReplayInfo]) -> std::result::Result<FeedPlan, PlanError> {
+    plan_request(&base_request(config), infos, 0)
+}
+
+/// The plan of `base` over the shards: [`SampleSpec::plan`] over the tables of
+/// all of them, as one replay holding every table resolves it, then each
+/// table's rows split over its holders.
+fn plan_request(
+    base: &pb::SampleRequest,
+    infos: &[pb::ReplayInfo],
+    generation: u64,
+) -> std::result::Result<FeedPlan, PlanError> {
+    let (tables, limits) = merged_tables(infos);
+    let spec = SampleSpec::from_request(base, &limits).map_err(PlanError::Invalid)?;
+    let whole = spec.plan(&tables, &limits)?;
+    let matching = whole.tables.iter().map(|t| t.table).chain(whole.waiting.iter().copied());
+    let mut dts: Vec<f64> = matching.map(|i| tables[i].key().dt_seconds()).collect();
     dts.sort_by(f64::total_cmp);
     dts.dedup_by(|a, b| Dt::new(*a) == Dt::new(*b));
-    let (obs_dim, act_dim) = (first.info.obs_dim as usize, first.info.act_dim as usize);
-    let base = base_request(config);
+    let (obs_dim, act_dim) = tables[whole.tables[0].table].dims();
+    let mut reference_dts: Vec<(String, f64)> = Vec::new();
+    for t in &whole.tables {
+        let env = &tables[t.table].key().env_id;
+        if !reference_dts.iter().any(|(e, _)| e == env) {
+            reference_dts.push((env.clone(), t.reference_dt));
+        }
+    }
+    let done = |streams| FeedPlan { base: base.clone(), dts, obs_dim, act_dim, streams, reference_dts, generation };
     if infos.len() == 1 {
+        // One replay plans every batch itself, and tables join its plan as they come.
         let rows = f64::from(base.batch_size);
-        return Ok(FeedPlan { dts, obs_dim, act_dim, streams: vec![StreamPlan { shard: 0, request: base, rows }] });
+        return Ok(done(vec![StreamPlan { shard: 0, request: base.clone(), rows }]));
     }
-    // What one replay holding every table would resolve.
-    let horizon =
-        if config.sampler.horizon_seconds > 0.0 { config.sampler.horizon_seconds } else { dts[dts.len() - 1] };
-    let finest = dts[0];
-    // One part per (shard, table): 1/k of the batch per table, split over the
-    // shards holding it in proportion to their transitions.
-    let (k, batch) = (chosen.len() as f64, f64::from(config.batch_size));
+    // One part per (shard, table): the table's share of the batch, split over
+    // the holders that serve it in proportion to their transitions.
+    let batch = f64::from(base.batch_size);
     let mut parts: Vec<Part<'_>> = Vec::new();
-    for g in &chosen {
-        let held: u64 = g.holders.iter().map(|h| h.1).sum();
-        for &(shard, transitions) in &g.holders {
-            let share = if held == 0 { 1.0 / g.holders.len() as f64 } else { transitions as f64 / held as f64 };
-            parts.push(Part { shard, table: g.info, rows: batch * share / k, alone: g.holders.len() == 1 });
+    for planned in &whole.tables {
+        let g = &tables[planned.table];
+        let serving: Vec<&(usize, u64, bool)> = g.holders.iter().filter(|h| h.2).collect();
+        let held: u64 = serving.iter().map(|h| h.1).sum();
+        for &&(shard, transitions, _) in &serving {
+            let share = if held == 0 { 1.0 / serving.len() as f64 } else { transitions as f64 / held as f64 };
+            parts.push(Part {
+                shard,
+                key: g.key(),
+                planned,
+                rows: batch * planned.share * share,
+                alone: serving.len() == 1,
+            });
         }
     }
-    let reference_dt = |env: &str| {
-        if config.sampler.discount_dt > 0.0 {
-            return config.sampler.discount_dt;
-        }
-        tables.iter().filter(|g| g.info.env_id == env).map(|g| g.info.dt).fold(f64::MIN, f64::max)
-    };
     let mut streams = Vec::new();
     for shard in 0..infos.len() {
         let mine: Vec<&Part<'_>> = parts.iter().filter(|p| p.shard == shard).collect();
         let Some(first) = mine.first() else { continue };
-        // Tables of one environment that this shard holds alone all have the
-        // same share (1/k of the batch): the shard's own equal-per-δt mix splits
-        // its rows as planned, so one stream serves them all.
-        let one_stream = mine.iter().all(|p| p.alone && p.table.env_id == first.table.env_id);
+        // Tables of one environment that this shard alone serves, with one
+        // discount reference: the shard's own mix over them splits the rows as
+        // planned (equal: 1/k each; proportional: by their transitions, all
+        // here), so one stream serves them all.
+        let one_stream = mine.iter().all(|p| {
+            p.alone && p.key.env_id == first.key.env_id && p.planned.reference_dt == first.planned.reference_dt
+        });
         let groups: Vec<Vec<&Part<'_>>> =
             if one_stream { vec![mine] } else { mine.into_iter().map(|p| vec![p]).collect() };
         for group in groups {
-            let env = &group[0].table.env_id;
             let rows: f64 = group.iter().map(|p| p.rows).sum();
             let request = pb::SampleRequest {
                 // One row more than the mean where it is fractional; each merged
                 // batch keeps ⌊rows⌋ or ⌈rows⌉ of them (`rows_to_keep`).
                 batch_size: (rows.ceil() as u32).max(1),
-                horizon_seconds: horizon,
-                reference_dt: reference_dt(env),
-                finest_dt: finest,
-                dt_filter: group.iter().map(|p| p.table.dt).collect(),
-                env_id: env.clone(),
-                seed: Some(stream_seed(config.seed, streams.len(), 0)),
+                horizon_seconds: whole.horizon_seconds,
+                reference_dt: group[0].planned.reference_dt,
+                finest_dt: whole.finest_dt,
+                dt_filter: group.iter().map(|p| p.key.dt_seconds()).collect(),
+                env_id: group[0].key.env_id.clone(),
+                seed: Some(stream_seed(base.seed.unwrap_or(0), generation, streams.len(), 0)),
                 ..base.clone()
             };
             streams.push(StreamPlan { shard, request, rows });
         }
     }
-    Ok(FeedPlan { dts, obs_dim, act_dim, streams })
+    Ok(done(streams))
 }
 
 /// One (shard, table) share of the batch.
 struct Part<'a> {
     shard: usize,
-    table: &'a pb::TableInfo,
+    key: &'a TableKey,
+    planned: &'a TablePlan,
     /// Mean rows per batch.
     rows: f64,
-    /// No other shard holds this table.
+    /// No other shard serves this table.
     alone: bool,
 }
 
@@ -328,9 +467,10 @@ fn mix(x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// A distinct generator seed per stream and per reopening (attempt 0 is the
-/// plan's), always derived from the learner's own seed.
-fn stream_seed(seed: u64, stream: usize, attempt: u64) -> u64 {
+/// A distinct generator seed per stream, per plan generation and per
+/// reopening (attempt 0 is the plan's), always derived from the learner's own seed.
+fn stream_seed(seed: u64, generation: u64, stream: usize, attempt: u64) -> u64 {
+    let seed = if generation == 0 { seed } else { mix(seed ^ mix(generation)) };
     mix(mix(seed ^ mix(stream as u64)) ^ attempt)
 }
 
@@ -338,6 +478,7 @@ fn stream_seed(seed: u64, stream: usize, attempt: u64) -> u64 {
 struct OpenStream {
     plan: StreamPlan,
     index: usize,
+    generation: u64,
     attempts: u64,
     stream: tonic::Streaming<pb::Batch>,
 }
@@ -347,6 +488,47 @@ async fn open(
     plan: &StreamPlan,
 ) -> std::result::Result<tonic::Streaming<pb::Batch>, tonic::Status> {
     Ok(client.sample_stream(plan.request.clone()).await?.into_inner())
+}
+
+/// Opens every stream of `plan`.
+async fn open_all(clients: &mut [ShardClient], plan: &FeedPlan, addresses: &[String]) -> Result<Vec<OpenStream>> {
+    let mut streams = Vec::with_capacity(plan.streams.len());
+    for (index, stream_plan) in plan.streams.iter().enumerate() {
+        let address = &addresses[stream_plan.shard];
+        let stream = open(&mut clients[stream_plan.shard], stream_plan).await.map_err(|e| {
+            LearnerError::ReplayCall { address: address.clone(), what: "SampleStream", source: Box::new(e) }
+        })?;
+        streams.push(OpenStream { plan: stream_plan.clone(), index, generation: plan.generation, attempts: 0, stream });
+    }
+    if plan.streams.len() > 1 {
+        info!(
+            generation = plan.generation,
+            dts = ?plan.dts,
+            streams = plan.streams.len(),
+            rows = ?plan.streams.iter().map(|s| (s.shard, &s.request.dt_filter, s.request.batch_size)).collect::<Vec<_>>(),
+            "sampling from shards: (shard, δts, rows) per stream"
+        );
+    }
+    Ok(streams)
+}
+
+/// The plan of the shards' tables now, where it asks for something else than
+/// `current` does. A shard that does not answer in time keeps the current plan
+/// (its stream's reopening deals with it); a plan that cannot be made at all
+/// (tables of different widths appeared) is an error, as it is from one replay.
+async fn refreshed_plan(clients: &mut [ShardClient], current: &FeedPlan) -> Result<Option<FeedPlan>> {
+    let mut infos = Vec::with_capacity(clients.len());
+    for client in clients.iter_mut() {
+        match tokio::time::timeout(REFRESH_TIMEOUT, client.info(pb::InfoRequest {})).await {
+            Ok(Ok(info)) => infos.push(info.into_inner()),
+            Ok(Err(_)) | Err(_) => return Ok(None),
+        }
+    }
+    match plan_request(&current.base, &infos, current.generation + 1) {
+        Ok(new) if new.differs_from(current) => Ok(Some(new)),
+        Ok(_) | Err(PlanError::TooSmall(_)) => Ok(None),
+        Err(PlanError::Invalid(e)) => Err(LearnerError::Plan(e)),
+    }
 }
 
 /// Everything the feed needs to decode and account for batches.
@@ -368,7 +550,9 @@ pub struct FeedContext {
 }
 
 /// Opens the planned streams and feeds merged batches into `tx` until `stop`,
-/// a closed queue, or an error (sent as the last item).
+/// a closed queue, or an error (sent as the last item). Over several shards
+/// the plan is made again every [`PLAN_REFRESH`] and the streams reopened
+/// when it changed.
 pub async fn spawn_feed(
     mut clients: Vec<ShardClient>,
     plan: &FeedPlan,
@@ -376,28 +560,37 @@ pub async fn spawn_feed(
     tx: std::sync::mpsc::SyncSender<Result<OwnedBatch>>,
     stop: Arc<AtomicBool>,
 ) -> Result<tokio::task::JoinHandle<()>> {
-    let plan_streams = plan.streams.clone();
-    let batch_size = plan.streams.iter().map(|s| s.rows).sum::<f64>().round() as u32;
-    let mut streams = Vec::with_capacity(plan.streams.len());
-    for (index, stream_plan) in plan.streams.iter().enumerate() {
-        let address = &context.addresses[stream_plan.shard];
-        let stream = open(&mut clients[stream_plan.shard], stream_plan).await.map_err(|e| {
-            LearnerError::ReplayCall { address: address.clone(), what: "SampleStream", source: Box::new(e) }
-        })?;
-        streams.push(OpenStream { plan: stream_plan.clone(), index, attempts: 0, stream });
-    }
-    if plan.streams.len() > 1 {
-        info!(
-            streams = plan.streams.len(),
-            rows = ?plan.streams.iter().map(|s| (s.shard, &s.request.dt_filter, s.request.batch_size)).collect::<Vec<_>>(),
-            "sampling from shards: (shard, δts, rows) per stream"
-        );
-    }
+    let mut plan = plan.clone();
+    let mut streams = open_all(&mut clients, &plan, &context.addresses).await?;
     // Which streams keep their extra row is drawn per batch, reproducibly.
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(mix(context.seed ^ 0x5EED_F00D));
+    let sharded = clients.len() > 1;
     Ok(tokio::spawn(async move {
+        let mut next_refresh = Instant::now() + PLAN_REFRESH;
         while !stop.load(Ordering::Relaxed) {
-            let keep = rows_to_keep(&plan_streams, batch_size, &mut rng);
+            if sharded && Instant::now() >= next_refresh {
+                next_refresh = Instant::now() + PLAN_REFRESH;
+                match refreshed_plan(&mut clients, &plan).await {
+                    Ok(None) => {}
+                    Ok(Some(new)) => match open_all(&mut clients, &new, &context.addresses).await {
+                        Ok(opened) => {
+                            info!(generation = new.generation, dts = ?new.dts, "the tables changed: sampling plan made again");
+                            (plan, streams) = (new, opened);
+                        }
+                        Err(e) => {
+                            warn!(error = %e, "the tables changed but the new streams did not open; keeping the plan")
+                        }
+                    },
+                    Err(e) => {
+                        let tx = tx.clone();
+                        // Whether the queue still takes it or not, the feed ends here.
+                        let _ = tokio::task::spawn_blocking(move || tx.send(Err(e)).is_ok()).await;
+                        break;
+                    }
+                }
+            }
+            let batch_size = plan.base.batch_size;
+            let keep = rows_to_keep(&plan.streams, batch_size, &mut rng);
             let item = merged_batch(&mut clients, &mut streams, &keep, &context, &stop, &mut rng).await;
             let failed = item.is_err();
             // The update thread applies back-pressure through the bounded queue.
@@ -459,7 +652,8 @@ async fn next_from(
         tokio::time::sleep(RETRY_EVERY).await;
         open_stream.attempts += 1;
         let mut request = open_stream.plan.clone();
-        request.request.seed = Some(stream_seed(context.seed, open_stream.index, open_stream.attempts));
+        request.request.seed =
+            Some(stream_seed(context.seed, open_stream.generation, open_stream.index, open_stream.attempts));
         // Bounded by the deadline: a shard that answers but serves nothing (it
         // came back empty) must not hold training past the timeout either.
         let attempt = async {
@@ -548,9 +742,12 @@ mod tests {
 
     #[test]
     fn reopened_streams_draw_distinct_seeds() {
-        let seeds: std::collections::HashSet<u64> =
-            (0..4).flat_map(|stream| (0..4).map(move |attempt| stream_seed(7, stream, attempt))).collect();
-        assert_eq!(seeds.len(), 16);
+        let seeds: std::collections::HashSet<u64> = (0..3)
+            .flat_map(|generation| {
+                (0..4).flat_map(move |stream| (0..4).map(move |attempt| stream_seed(7, generation, stream, attempt)))
+            })
+            .collect();
+        assert_eq!(seeds.len(), 48);
     }
 
     #[test]
@@ -617,5 +814,174 @@ mod tests {
         odd.obs_dim = 39;
         let err = plan(&config(2), &[info(vec![table(0.02, 10)]), info(vec![odd])]).unwrap_err();
         assert!(err.to_string().contains("different dims"), "{err}");
+    }
+
+    /// A replay's `Info` with the given bounds.
+    fn bounded(tables: Vec<pb::TableInfo>, min_size: u64) -> pb::ReplayInfo {
+        let limits = SampleLimits { max_batch_size: 4096, max_n: 64, min_size };
+        pb::ReplayInfo { tables, limits: Some(limits.into()), ..Default::default() }
+    }
+
+    /// Per (env, δt, shard): the table's n draw, γ_δt and mean rows per batch
+    /// drawn from that shard's part of it.
+    type Sampled = std::collections::BTreeMap<(String, i64, usize), (stride_proto::horizon::StepsDraw, f64, f64)>;
+
+    /// What one replay holding every table (transitions summed) samples for
+    /// `base`: each table's rows fall on a shard's episodes in proportion to
+    /// its transitions, as the replay draws uniformly over the table.
+    fn one_replay(base: &pb::SampleRequest, infos: &[pb::ReplayInfo], limits: &SampleLimits) -> Option<Sampled> {
+        let mut union: Vec<TableSummary> = Vec::new();
+        for t in infos.iter().flat_map(|i| &i.tables) {
+            let summary = TableSummary::from(t);
+            match union.iter_mut().find(|u| u.key == summary.key) {
+                Some(u) => u.transitions += summary.transitions,
+                None => union.push(summary),
+            }
+        }
+        let plan = SampleSpec::from_request(base, limits).ok()?.plan(&union, limits).ok()?;
+        let mut out = Sampled::new();
+        for t in &plan.tables {
+            let key = &union[t.table].key;
+            for (shard, info) in infos.iter().enumerate() {
+                for held in info.tables.iter().filter(|h| TableKey::new(&h.env_id, h.dt) == *key) {
+                    let rows = f64::from(base.batch_size) * t.share * held.transitions as f64
+                        / union[t.table].transitions as f64;
+                    out.insert((key.env_id.clone(), key.dt.micros(), shard), (t.steps, t.gamma, rows));
+                }
+            }
+        }
+        Some(out)
+    }
+
+    /// What the shards sample when each resolves its stream's request over its own tables.
+    fn sharded(plan: &FeedPlan, infos: &[pb::ReplayInfo], limits: &SampleLimits) -> Sampled {
+        let mut out = Sampled::new();
+        for stream in &plan.streams {
+            let own: Vec<TableSummary> = infos[stream.shard].tables.iter().map(TableSummary::from).collect();
+            let spec = SampleSpec::from_request(&stream.request, limits).expect("a valid stream request");
+            let local = spec.plan(&own, limits).expect("a shard can plan its stream");
+            for t in &local.tables {
+                let key = &own[t.table].key;
+                let entry =
+                    out.entry((key.env_id.clone(), key.dt.micros(), stream.shard)).or_insert((t.steps, t.gamma, 0.0));
+                assert_eq!((entry.0, entry.1), (t.steps, t.gamma), "streams of one table draw alike");
+                entry.2 += stream.rows * t.share;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_sharded_plan_samples_what_one_replay_holding_every_table_would() {
+        use rand::Rng as _;
+        let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(24);
+        let modes = [
+            stride_proto::SampleMode::OneStep,
+            stride_proto::SampleMode::Adaptive,
+            stride_proto::SampleMode::MaxN,
+            stride_proto::SampleMode::Fixed,
+        ];
+        let (mut compared, mut sharded_layouts) = (0, 0);
+        for _ in 0..2000 {
+            let shards = rng.random_range(1..=3);
+            let min_size = 50;
+            let mut infos: Vec<pb::ReplayInfo> = (0..shards).map(|_| bounded(Vec::new(), min_size)).collect();
+            for env in ["pendulum", "pendulum-b"] {
+                if env == "pendulum-b" && rng.random_bool(0.5) {
+                    continue;
+                }
+                for dt in [0.005, 0.01, 0.02, 0.04] {
+                    for info in &mut infos {
+                        if rng.random_bool(0.4) {
+                            // Transitions at or above the minimum size: below it a holder
+                            // does not serve (a documented difference while tables fill).
+                            let t = pb::TableInfo { env_id: env.into(), ..table(dt, rng.random_range(min_size..2000)) };
+                            info.tables.push(t);
+                        }
+                    }
+                }
+            }
+            let mut base = pb::SampleRequest {
+                batch_size: rng.random_range(1..=512),
+                mode: modes[rng.random_range(0..4)].wire() as i32,
+                fixed_n: 3,
+                gamma: 0.99,
+                seed: Some(1),
+                ..Default::default()
+            };
+            if rng.random_bool(0.3) {
+                base.horizon_seconds = 0.08;
+            }
+            if rng.random_bool(0.3) {
+                base.discount_scaling = pb::DiscountScaling::Constant as i32;
+            }
+            if rng.random_bool(0.3) {
+                base.mix = pb::Mix::Proportional as i32;
+            }
+            if rng.random_bool(0.2) {
+                base.dt_filter = vec![0.01, 0.04];
+            }
+            if rng.random_bool(0.2) {
+                base.env_id = "pendulum".into();
+            }
+            let limits = SampleLimits { max_batch_size: 4096, max_n: 64, min_size };
+            let one = one_replay(&base, &infos, &limits);
+            let plan = plan_request(&base, &infos, 0);
+            let (Some(one), Ok(plan)) = (one, plan) else {
+                // Both refuse the layout (no table, different dims, too small) or neither does.
+                assert!(one_replay(&base, &infos, &limits).is_none() && plan_request(&base, &infos, 0).is_err());
+                continue;
+            };
+            let got = sharded(&plan, &infos, &limits);
+            assert_eq!(got.keys().collect::<Vec<_>>(), one.keys().collect::<Vec<_>>(), "tables of {infos:?}");
+            for (key, (steps, gamma, rows)) in &one {
+                let (s, g, r) = got[key];
+                assert_eq!((s, g), (*steps, *gamma), "{key:?}");
+                assert!((r - rows).abs() < 1e-9 * f64::from(base.batch_size), "{key:?}: {r} rows, one replay {rows}");
+            }
+            compared += 1;
+            sharded_layouts += usize::from(plan.streams.len() > 1);
+        }
+        assert!(compared > 500 && sharded_layouts > 300, "{compared} layouts compared, {sharded_layouts} sharded");
+    }
+
+    #[test]
+    fn a_table_that_appears_during_training_joins_the_plan() {
+        let base = base_request(&config(2));
+        let before = [bounded(vec![table(0.01, 500)], 64), bounded(vec![table(0.005, 500)], 64)];
+        let first = plan_request(&base, &before, 0).expect("plan");
+        assert_eq!((first.dts.clone(), first.streams[0].request.horizon_seconds), (vec![0.005, 0.01], 0.01));
+        // A coarser table arrives on shard 1, first below the minimum size:
+        // N moves to it at once (as in one replay), it joins the mix once ready.
+        let small = [bounded(vec![table(0.01, 500)], 64), bounded(vec![table(0.005, 500), table(0.02, 10)], 64)];
+        let filling = plan_request(&base, &small, 1).expect("plan");
+        assert_eq!(filling.dts, vec![0.005, 0.01, 0.02], "matched, one waiting");
+        assert_eq!(rows(&filling), vec![(0, vec![0.01], 128), (1, vec![0.005], 128)]);
+        assert!(filling.streams.iter().all(|s| s.request.horizon_seconds == 0.02 && s.request.reference_dt == 0.02));
+        assert!(filling.differs_from(&first));
+        let after = [bounded(vec![table(0.01, 500)], 64), bounded(vec![table(0.005, 500), table(0.02, 100)], 64)];
+        let joined = plan_request(&base, &after, 2).expect("plan");
+        assert_eq!(joined.dts, vec![0.005, 0.01, 0.02]);
+        assert_eq!(rows(&joined), vec![(0, vec![0.01], 86), (1, vec![0.005, 0.02], 171)]);
+        assert!(joined.differs_from(&filling) && !joined.differs_from(&joined.clone()));
+        // New streams draw new rows: their seeds are not the first plan's.
+        assert!(joined.streams.iter().all(|s| first.streams.iter().all(|f| f.request.seed != s.request.seed)));
+        // A δt-conditioned learner keeps its δts.
+        let mut pinned = first.clone();
+        pinned.pin_dts();
+        let kept = plan_request(&pinned.base, &after, 2).expect("plan");
+        assert_eq!(kept.dts, vec![0.005, 0.01]);
+        assert!(kept.streams.iter().all(|s| s.request.horizon_seconds == 0.01 && s.request.reference_dt == 0.01));
+    }
+
+    #[test]
+    fn a_holder_below_its_minimum_size_leaves_the_tables_rows_to_the_others() {
+        let base = base_request(&config(2));
+        let infos = [bounded(vec![table(0.02, 500), table(0.01, 500)], 64), bounded(vec![table(0.02, 20)], 64)];
+        let plan = plan_request(&base, &infos, 0).expect("plan");
+        assert_eq!(rows(&plan), vec![(0, vec![0.02, 0.01], 256)]);
+        // No holder at its minimum size: the table waits, like a small table in one replay.
+        let waiting = [bounded(vec![table(0.02, 40)], 64), bounded(vec![table(0.02, 40)], 64)];
+        assert!(matches!(plan_request(&base, &waiting, 0), Err(PlanError::TooSmall(_))));
     }
 }

@@ -151,8 +151,11 @@ pub async fn train(
 ) -> Result<TrainReport> {
     config.validate().map_err(LearnerError::Config)?;
     let mut clients = shards::connect(config, &stop).await?;
-    let infos = shards::discover(&mut clients, config, &stop).await?;
-    let plan = shards::plan(config, &infos)?;
+    let mut plan = shards::discover(&mut clients, config, &stop).await?;
+    if config.dt_conditioning {
+        // The network's δt feature is fixed now: tables at other δts are not sampled.
+        plan.pin_dts();
+    }
     let (obs_dim, act_dim) = (plan.obs_dim, plan.act_dim);
     let feature = config.dt_conditioning.then(|| DtFeature::new(&plan.dts));
     info!(dts = ?plan.dts, obs_dim, act_dim, shards = config.replay.len(), dt_conditioning = config.dt_conditioning,

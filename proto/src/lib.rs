@@ -22,15 +22,22 @@
 //! - [`episode_record`], [`experiment_records`], [`metric_lines`] — the file
 //!   records, owned by `stride-records` and re-exported here.
 //! - [`sample_mode`] — [`SampleMode`], the one sample mode of configs, CLI and wire.
+//! - [`table_key`] — [`table_key::TableKey`], the (env, δt) of a replay table.
+//! - [`horizon`] — n = N / δt, Bernoulli rounding, γ_δt.
+//! - [`sample_plan`] — a `SampleRequest` checked and resolved against table
+//!   summaries: the one plan of a replay and of a learner over shards.
 //! - [`synthetic`] — valid chunks of a given shape for benchmarks.
 
 pub mod chunk_channel;
 pub mod chunk_layout;
 pub mod chunk_view;
 pub mod dt;
+pub mod horizon;
 pub mod sample_mode;
+pub mod sample_plan;
 pub mod status;
 pub mod synthetic;
+pub mod table_key;
 pub mod tensor;
 
 pub use prost;

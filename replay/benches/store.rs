@@ -62,7 +62,8 @@ fn adaptive_batch_256(bencher: divan::Bencher) {
     let store = store(200);
     let limits = SampleLimits { max_batch_size: 256, max_n: 16, min_size: 1 };
     let request = pb::SampleRequest { batch_size: 256, mode: pb::SampleMode::Adaptive as i32, ..Default::default() };
-    let plan = SampleSpec::from_request(&request, &limits).expect("valid").plan(&store, &limits).expect("plannable");
+    let plan =
+        SampleSpec::from_request(&request, &limits).expect("valid").plan(store.tables(), &limits).expect("plannable");
     let mut buffers = BatchBuffers::default();
     let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(1);
     bencher

@@ -26,9 +26,9 @@ use tracing::{debug, warn};
 
 use crate::rate_limiter::RateLimiter;
 use crate::recorder::{DurableMark, Recorder};
-use crate::sample_spec::SampleLimits;
 use crate::store::{IngestOutcome, Origin, ReplayStore};
 use crate::validation::Rejection;
+use stride_proto::sample_plan::SampleLimits;
 
 /// Minimum time between two log lines for the same rejection reason.
 const REJECT_LOG_INTERVAL: Duration = Duration::from_secs(1);
@@ -168,6 +168,7 @@ impl ReplayCore {
         info.samples_served = self.samples_served.load(std::sync::atomic::Ordering::Relaxed);
         info.replay_restarts = self.replay_restarts.load(std::sync::atomic::Ordering::Relaxed);
         info.resumed_chunks = self.resumed_chunks.load(std::sync::atomic::Ordering::Relaxed);
+        info.limits = Some(self.limits.into());
         info
     }
 

@@ -26,10 +26,10 @@ use tokio_stream::{Stream, StreamExt};
 use tracing::{info, instrument, warn};
 
 use crate::core::{Offered, ReplayCore};
-use crate::sample_spec::{PlanError, SampleSpec};
 use crate::sampler::{BatchBuffers, sample_into};
 use crate::store::{IngestOutcome, Origin};
 use crate::validation::Rejection;
+use stride_proto::sample_plan::{PlanError, SamplePlan, SampleSpec};
 
 /// Batches above this many rows are built on a blocking thread.
 const INLINE_ROWS: usize = 4096;
@@ -111,7 +111,7 @@ async fn next_batch(
     loop {
         // Register for the wake-up before checking, so an insert in between is not missed.
         let arrived = core.limiter.data_arrived();
-        let plan = spec.plan(&core.store.read(), &core.limits);
+        let plan = spec.plan(core.store.read().tables(), &core.limits);
         let blocked = match plan {
             Err(PlanError::Invalid(e)) => return Err(e.into()),
             Err(PlanError::TooSmall(why)) => why,
@@ -158,7 +158,7 @@ async fn next_batch(
     }
 }
 
-fn build(core: &ReplayCore, plan: &crate::sample_spec::SamplePlan, rng: &mut Pcg64Mcg) -> Result<Batch, Status> {
+fn build(core: &ReplayCore, plan: &SamplePlan, rng: &mut Pcg64Mcg) -> Result<Batch, Status> {
     let mut buffers = BatchBuffers::default();
     let store = core.store.read();
     sample_into(&store, plan, rng, &mut buffers)

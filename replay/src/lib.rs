@@ -3,8 +3,9 @@
 //! Chunks arrive over iceoryx2 (`shm_ingest`), gRPC `Insert` (`grpc`) or
 //! from MCAP files ([`dataset`]); all take the one path in `core`: validate
 //! (`validation`), store per (env, δt) table ([`ReplayStore`], [`table`]),
-//! record ([`recorder`]). Batches are built at request time (`sample_spec`,
-//! `horizon`, `sampler`), so any n and γ can be served from the same data.
+//! record ([`recorder`]). Batches are built at request time (the plan of
+//! `stride_proto::sample_plan`, then `sampler`), so any n and γ can be served
+//! from the same data.
 //!
 //! The public surface is what other crates use: [`run`] with its
 //! [`ReplayConfig`], reading and writing datasets ([`dataset`], [`recorder`]),
@@ -17,8 +18,8 @@
 //! - [`ingest_limits`] — bounds on chunks and on the state they may create.
 //! - [`table`] — one (env, δt) table of whole episodes.
 //! - `store` — [`ReplayStore`]: all tables, sequence tracking, the single ingest path.
-//! - `horizon` — n = N / δt, Bernoulli rounding, γ_δt.
-//! - `sample_spec` — [`SampleSpec`]: request validation and table selection.
+//! - [`SampleSpec`] and its plan are `stride_proto::sample_plan`'s (the
+//!   learner plans over shards with the same code); re-exported here.
 //! - `sampler` — [`sample_into`]: n-step windows built at request time.
 //! - `rate_limiter` — min size and samples-per-insert.
 //! - [`recorder`] / [`dataset`] — MCAP out and in.
@@ -32,12 +33,10 @@ mod core;
 pub mod dataset;
 pub mod error;
 mod grpc;
-mod horizon;
 pub mod ingest_limits;
 pub mod metrics;
 mod rate_limiter;
 pub mod recorder;
-mod sample_spec;
 mod sampler;
 pub mod segment_repair;
 mod server;
@@ -48,7 +47,7 @@ mod validation;
 
 pub use config::{RecordConfig, ReplayConfig};
 pub use error::{ReplayError, Result};
-pub use sample_spec::{PlanError, SampleLimits, SamplePlan, SampleSpec};
 pub use sampler::{BatchBuffers, sample_into};
 pub use server::{ReplayReport, run};
 pub use store::{IngestOutcome, Origin, Progress, ReplayStore};
+pub use stride_proto::sample_plan::{PlanError, SampleLimits, SamplePlan, SampleSpec};

@@ -21,9 +21,9 @@ use rand::Rng;
 use stride_proto::pb;
 use stride_proto::tensor;
 
-use crate::sample_spec::{MixRule, SamplePlan};
 use crate::store::ReplayStore;
 use crate::table::{EpisodeEnd, Table};
+use stride_proto::sample_plan::{MixRule, SamplePlan};
 
 /// Draws per row before a table is declared to have no fitting window.
 const MAX_TRIES_PER_ROW: usize = 10_000;

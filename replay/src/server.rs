@@ -25,11 +25,11 @@ use crate::error::{ReplayError, Result};
 use crate::grpc::ReplayGrpc;
 use crate::rate_limiter::RateLimiter;
 use crate::recorder::{RecordStats, Recorder};
-use crate::sample_spec::SampleLimits;
 use crate::segment_repair;
 use crate::shm_ingest::ShmIngest;
 use crate::store::{Origin, ReplayStore};
 use crate::validation::Rejection;
+use stride_proto::sample_plan::SampleLimits;
 
 /// How long open gRPC connections may take to close after shutdown.
 const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(2);

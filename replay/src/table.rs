@@ -10,7 +10,7 @@
 //! first `k − 1` have a known next observation.
 //!
 //! # Layout
-//! - [`TableKey`] — env name and δt.
+//! - [`TableKey`] — env name and δt (the contract's, `stride_proto::table_key`).
 //! - [`EpisodeEnd`] — open, terminal or truncated.
 //! - [`Episode`] — columns and provenance of one episode.
 //! - [`Table`] — episodes in arrival order, FIFO eviction, memory accounting.
@@ -19,36 +19,7 @@ use std::collections::{BTreeMap, VecDeque};
 
 use stride_proto::ChunkView;
 
-/// Identifies a table: environment name and control time step.
-#[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub struct TableKey {
-    /// Environment name.
-    pub env_id: String,
-    /// Control time step.
-    pub dt: stride_proto::dt::Dt,
-}
-
-impl TableKey {
-    /// The key of `env_id` at `dt` seconds.
-    pub fn new(env_id: &str, dt: f64) -> Self {
-        Self { env_id: env_id.to_owned(), dt: stride_proto::dt::Dt::new(dt) }
-    }
-
-    /// The MCAP topic of this table; it shows env and δt.
-    pub fn topic(&self) -> String {
-        format!("/stride/{}/dt_{}", self.env_id, self.dt)
-    }
-
-    /// Same table: same env and the same δt (one `Dt`).
-    pub fn matches(&self, env_id: &str, dt: f64) -> bool {
-        self.env_id == env_id && self.dt == stride_proto::dt::Dt::new(dt)
-    }
-
-    /// δt in seconds.
-    pub fn dt_seconds(&self) -> f64 {
-        self.dt.seconds()
-    }
-}
+pub use stride_proto::table_key::TableKey;
 
 /// How an episode ended, as far as the table knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -302,6 +273,21 @@ impl Table {
                 self.lengths.remove(&len);
             }
         }
+    }
+}
+
+/// What the sampling plan reads of a table.
+impl stride_proto::sample_plan::PlanTable for Table {
+    fn key(&self) -> &TableKey {
+        Table::key(self)
+    }
+
+    fn transitions(&self) -> u64 {
+        Table::transitions(self)
+    }
+
+    fn dims(&self) -> (usize, usize) {
+        (self.obs_dim(), self.act_dim())
     }
 }
 

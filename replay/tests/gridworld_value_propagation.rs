@@ -62,7 +62,7 @@ fn store_chain(store: &mut ReplayStore, actor: u32, dt: f64, speed: usize) {
 fn value_iteration(store: &ReplayStore, req: pb::SampleRequest, sweeps: usize) -> Vec<f64> {
     let limits = SampleLimits { max_batch_size: 1 << 16, max_n: 16, min_size: 1 };
     let spec = SampleSpec::from_request(&req, &limits).expect("valid");
-    let plan = spec.plan(store, &limits).expect("plannable");
+    let plan = spec.plan(store.tables(), &limits).expect("plannable");
     let mut rng = Pcg64Mcg::seed_from_u64(0);
     let mut batch = BatchBuffers::default();
     // One large batch covers every start many times: the sampled rows are the

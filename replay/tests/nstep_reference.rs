@@ -159,7 +159,7 @@ fn every_mode_matches_brute_force() {
     ];
     for (req, name) in cases {
         let spec = SampleSpec::from_request(&req, &limits()).expect("valid request");
-        let plan = spec.plan(&store, &limits()).expect("plannable");
+        let plan = spec.plan(store.tables(), &limits()).expect("plannable");
         let mut batch = BatchBuffers::default();
         let mut draw_rng = Pcg64Mcg::seed_from_u64(9);
         sample_into(&store, &plan, &mut draw_rng, &mut batch).expect("windows fit");
@@ -234,7 +234,7 @@ fn starts_are_uniform_over_transitions() {
     }
     let req = pb::SampleRequest { batch_size: 4096, mode: SampleMode::OneStep as i32, ..Default::default() };
     let spec = SampleSpec::from_request(&req, &limits()).unwrap();
-    let plan = spec.plan(&store, &limits()).unwrap();
+    let plan = spec.plan(store.tables(), &limits()).unwrap();
     let mut rng = Pcg64Mcg::seed_from_u64(5);
     let mut counts = [0usize; 4];
     let mut batch = BatchBuffers::default();
@@ -260,7 +260,7 @@ fn requests_are_checked_field_by_field() {
     let bad = |req: pb::SampleRequest| -> String {
         match SampleSpec::from_request(&req, &limits()) {
             Err(e) => e.to_string(),
-            Ok(spec) => match spec.plan(&store, &limits()) {
+            Ok(spec) => match spec.plan(store.tables(), &limits()) {
                 Err(stride_replay::PlanError::Invalid(e)) => e.to_string(),
                 other => format!("{other:?}"),
             },

@@ -3,7 +3,9 @@
 //! second 0.02 actor, so one table is split across shards), one `stride
 //! learner` sampling both. Checked: rows come from both shards in the planned
 //! split (learner `/metrics` and metric lines), `stride info` shows both; a
-//! shard killed with `kill -9` and restarted with `--resume` within the shard
+//! table that appears on a shard during training (a new, coarser δt) joins the
+//! learner's plan and its batches; a shard killed with `kill -9` and restarted
+//! with `--resume` within the shard
 //! timeout is rejoined; a shard killed for good makes the learner exit with an
 //! error naming it, within the timeout, instead of waiting forever.
 
@@ -109,7 +111,7 @@ async fn a_learner_samples_every_shard_rejoins_a_restarted_one_and_reports_a_los
             format!(
                 "replay = [\"{}\", \"{}\"]\nlisten = \"127.0.0.1:0\"\nmetrics_listen = \"127.0.0.1:0\"\n\
                  hidden = [16, 16]\nbatch_size = 64\nupdates = 1000000\npublish_every = 50\nseed = 3\n\
-                 metrics_every = 50\nparallel_critics = false\nshard_timeout_seconds = {SHARD_TIMEOUT_SECONDS}\n\
+                 metrics_every = 50\nparallel_critics = false\ndt_conditioning = false\nshard_timeout_seconds = {SHARD_TIMEOUT_SECONDS}\n\
                  metrics_path = \"{}\"\n[sampler]\nprefetch = 2\n",
                 urls[0],
                 urls[1],
@@ -140,6 +142,28 @@ async fn a_learner_samples_every_shard_rejoins_a_restarted_one_and_reports_a_los
         )?;
         let last = lines.last().expect("a metrics line");
         assert!(last.rows_by_shard.len() == 2 && last.rows_by_shard.iter().all(|&r| r > 0), "{last:?}");
+        assert!(!last.mean_q_per_dt.contains_key("0.04"), "{last:?}");
+
+        // A table at a new δt appears on shard 1 while the learner trains: it joins the plan.
+        let args = ["actor", "--actor-id", "4", "--dt", "0.04", "--seed", "15", "--episodes", "1", "--service-prefix"];
+        let mut late = ChildGuard::spawn(
+            "shard1-actor-late",
+            &[&args[..], &[prefix1.as_str()]].concat(),
+            &dir.path().join("shard1-actor-late.log"),
+        )?;
+        assert!(late.wait(Duration::from_secs(120))?.success(), "{}", late.log());
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let lines = stride_proto::metric_lines::read_records::<stride_proto::metric_lines::TrainRecord>(
+                &dir.path().join("train.jsonl"),
+            )?;
+            if lines.last().is_some_and(|l| l.mean_q_per_dt.contains_key("0.04")) {
+                break;
+            }
+            anyhow::ensure!(Instant::now() < deadline, "δt 0.04 never sampled; learner:\n{}", learner.log());
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        assert!(learner.log().contains("sampling plan made again"), "{}", learner.log());
 
         // kill -9 shard 1, restart it on its port from its recording: the learner rejoins it.
         let updates_before = metric(&scrape(&metrics).await?, "stride_learner_updates_total").unwrap_or(0.0);

@@ -65,8 +65,7 @@ fn rows_per_second(tables: &[std::path::PathBuf], k: usize, seconds: f64) -> any
     let (tx, rx) = std::sync::mpsc::sync_channel(config.sampler.prefetch.max(1) as usize);
     let feed = runtime.block_on(async {
         let mut clients = shards::connect(&config, &stop).await?;
-        let infos = shards::discover(&mut clients, &config, &stop).await?;
-        let plan = shards::plan(&config, &infos)?;
+        let plan = shards::discover(&mut clients, &config, &stop).await?;
         let context = FeedContext {
             action_scale: config.action_scale,
             reward_transform: stride_learner::batch_decode::RewardTransform::IDENTITY,

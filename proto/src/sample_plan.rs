@@ -1,19 +1,29 @@
-//! A validated `SampleRequest`, and the plan it resolves to against the tables.
+//! The sampling plan: a `SampleRequest` checked, and resolved against table
+//! summaries into the tables it draws from, each table's n draw, γ_δt and
+//! share of the batch.
+//!
+//! The plan needs nothing but each table's key, size and widths
+//! ([`PlanTable`]), so the replay (over its store, for every batch) and a
+//! learner over several replay shards (over the tables of all of them, merged
+//! from their `Info`) resolve it with this one code: a sharded replay samples
+//! what one replay holding every table would.
 //!
 //! Request validation names the offending field (`INVALID_ARGUMENT`), so a
 //! learner misconfiguration is fixed from the error alone. Unset enum fields take
 //! the paper's defaults; values outside the enums are refused.
 //!
 //! # Layout
-//! - [`SampleLimits`] — server-side bounds (max batch, max n, min size).
+//! - [`SampleLimits`] — server-side bounds (max batch, max n, min size), also
+//!   reported in `ReplayInfo.limits`.
 //! - [`SampleSpec`] — the request with defaults applied and values checked.
-//! - [`SamplePlan`] — selected tables, rows per table and each table's n draw.
+//! - [`PlanTable`], [`TableSummary`] — what the plan reads of a table.
+//! - [`SamplePlan`], [`TablePlan`] — selected tables, each one's n draw, γ_δt
+//!   and share, and the resolved N, finest δt and discount references.
 
-use stride_proto::ServiceError;
-use stride_proto::pb::{self, DiscountScaling, Mix};
-
+use crate::ServiceError;
 use crate::horizon::{HorizonRule, Rounding, StepsDraw, per_step_gamma};
-use crate::store::ReplayStore;
+use crate::pb::{self, DiscountScaling, Mix};
+use crate::table_key::TableKey;
 
 /// Server-side bounds applied to every request.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,6 +34,19 @@ pub struct SampleLimits {
     pub max_n: u32,
     /// Transitions a table needs before it is sampled.
     pub min_size: u64,
+}
+
+impl From<SampleLimits> for pb::SampleLimits {
+    fn from(limits: SampleLimits) -> Self {
+        Self { max_batch_size: limits.max_batch_size, max_n: limits.max_n, min_size: limits.min_size }
+    }
+}
+
+impl SampleLimits {
+    /// The limits a replay reported; `None` from a replay too old to report them.
+    pub fn from_wire(limits: Option<&pb::SampleLimits>) -> Option<Self> {
+        limits.map(|l| Self { max_batch_size: l.max_batch_size, max_n: l.max_n, min_size: l.min_size })
+    }
 }
 
 /// How rows are split across tables.
@@ -41,7 +64,7 @@ pub struct SampleSpec {
     /// Rows per batch.
     pub batch_size: usize,
     /// Horizon rule.
-    pub mode: stride_proto::SampleMode,
+    pub mode: crate::SampleMode,
     /// n of `fixed` (checked: 1 ..= the server's window limit); 0 otherwise.
     pub fixed_n: u32,
     /// N in seconds; `None` means the largest selected δt.
@@ -80,10 +103,10 @@ impl SampleSpec {
                 format!("{} is above the server's maximum {}", req.batch_size, limits.max_batch_size),
             ));
         }
-        let mode = stride_proto::SampleMode::from_wire(req.mode)
+        let mode = crate::SampleMode::from_wire(req.mode)
             .ok_or_else(|| ServiceError::invalid("mode", format!("unknown sample mode {}", req.mode)))?;
         let fixed_n = match mode {
-            stride_proto::SampleMode::Fixed => {
+            crate::SampleMode::Fixed => {
                 if req.fixed_n == 0 {
                     return Err(ServiceError::invalid("fixed_n", "SAMPLE_MODE_FIXED needs fixed_n >= 1"));
                 }
@@ -155,15 +178,74 @@ impl SampleSpec {
     }
 }
 
+/// What the plan reads of a table.
+pub trait PlanTable {
+    /// Its environment and δt.
+    fn key(&self) -> &TableKey;
+    /// Transitions that can start a row.
+    fn transitions(&self) -> u64;
+    /// Observation and action widths.
+    fn dims(&self) -> (usize, usize);
+    /// Whether the table takes part in the mix at this minimum size.
+    fn ready(&self, min_size: u64) -> bool {
+        self.transitions() >= min_size
+    }
+}
+
+/// A table as a replay's `Info` reports it, or several shards' reports of one
+/// table merged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableSummary {
+    /// Environment and δt.
+    pub key: TableKey,
+    /// Transitions that can start a row.
+    pub transitions: u64,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+}
+
+impl From<&pb::TableInfo> for TableSummary {
+    fn from(info: &pb::TableInfo) -> Self {
+        Self {
+            key: TableKey::new(&info.env_id, info.dt),
+            transitions: info.transitions,
+            obs_dim: info.obs_dim as usize,
+            act_dim: info.act_dim as usize,
+        }
+    }
+}
+
+impl PlanTable for TableSummary {
+    fn key(&self) -> &TableKey {
+        &self.key
+    }
+
+    fn transitions(&self) -> u64 {
+        self.transitions
+    }
+
+    fn dims(&self) -> (usize, usize) {
+        (self.obs_dim, self.act_dim)
+    }
+}
+
 /// One selected table with its share of the batch.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TablePlan {
-    /// Index into the store's tables.
+    /// Index into the tables the plan was made from.
     pub table: usize,
     /// The table's n draw.
     pub steps: StepsDraw,
     /// γ_δt of the table.
     pub gamma: f64,
+    /// The δt `gamma` of the request is per step of: the request's, or the
+    /// coarsest table of this table's environment.
+    pub reference_dt: f64,
+    /// Expected fraction of each batch drawn from this table; the shares of a
+    /// plan sum to 1.
+    pub share: f64,
 }
 
 /// A spec resolved against the current tables.
@@ -177,6 +259,11 @@ pub struct SamplePlan {
     pub batch_size: usize,
     /// Resolved horizon N, seconds.
     pub horizon_seconds: f64,
+    /// Max-N's finest δt: the request's, or the finest matching table.
+    pub finest_dt: f64,
+    /// Tables the request matches that are below the minimum size: left out
+    /// of the mix until they reach it (indices, as `TablePlan::table`).
+    pub waiting: Vec<usize>,
 }
 
 /// Why a spec cannot be planned now.
@@ -188,16 +275,24 @@ pub enum PlanError {
     TooSmall(String),
 }
 
+impl std::fmt::Display for PlanError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Invalid(e) => write!(f, "{e}"),
+            Self::TooSmall(why) => write!(f, "{why}"),
+        }
+    }
+}
+
 impl SampleSpec {
-    /// Selects tables and fixes each table's n.
-    pub fn plan(&self, store: &ReplayStore, limits: &SampleLimits) -> Result<SamplePlan, PlanError> {
-        let tables = store.tables();
+    /// Selects tables and fixes each table's n, γ_δt and share.
+    pub fn plan<T: PlanTable>(&self, tables: &[T], limits: &SampleLimits) -> Result<SamplePlan, PlanError> {
         // A table that holds no transition (all evicted) takes no part in a
         // request that does not name it: it neither sets N nor fails the dims check.
         let selected: Vec<usize> = (0..tables.len())
             .filter(|&i| {
                 let key = tables[i].key();
-                let named = self.dt_filter.iter().any(|&dt| stride_proto::dt::Dt::new(dt) == key.dt);
+                let named = self.dt_filter.iter().any(|&dt| crate::dt::Dt::new(dt) == key.dt);
                 self.env_id.as_ref().is_none_or(|env| &key.env_id == env)
                     && (named || (self.dt_filter.is_empty() && tables[i].transitions() > 0))
             })
@@ -215,9 +310,7 @@ impl SampleSpec {
             )));
         }
         let first = &tables[selected[0]];
-        if let Some(&odd) =
-            selected.iter().find(|&&i| tables[i].obs_dim() != first.obs_dim() || tables[i].act_dim() != first.act_dim())
-        {
+        if let Some(&odd) = selected.iter().find(|&&i| tables[i].dims() != first.dims()) {
             return Err(PlanError::Invalid(ServiceError::invalid(
                 "env_id",
                 format!(
@@ -234,8 +327,7 @@ impl SampleSpec {
         let min_size = limits.min_size.max(1);
         let describe =
             |&i: &usize| format!("{} has {} of {min_size}", tables[i].key().topic(), tables[i].transitions());
-        let (ready, small): (Vec<usize>, Vec<usize>) =
-            selected.iter().partition(|&&i| tables[i].transitions() >= min_size);
+        let (ready, small): (Vec<usize>, Vec<usize>) = selected.iter().partition(|&&i| tables[i].ready(min_size));
         if !small.is_empty() && (!self.dt_filter.is_empty() || ready.is_empty()) {
             let small: Vec<String> = small.iter().map(describe).collect();
             return Err(PlanError::TooSmall(format!("tables below the minimum size: {}", small.join(", "))));
@@ -243,16 +335,17 @@ impl SampleSpec {
         // N and the finest δt come from every matching table, small ones
         // too, so a row's n does not change when a table joins the mix.
         let dts = selected.iter().map(|&i| tables[i].key().dt_seconds());
-        let selected = ready;
+        let (selected, waiting) = (ready, small);
         let max_dt = dts.clone().fold(f64::MIN, f64::max);
-        let min_dt = self.finest_dt.unwrap_or_else(|| dts.fold(f64::MAX, f64::min));
+        let finest_dt = self.finest_dt.unwrap_or_else(|| dts.fold(f64::MAX, f64::min));
         let horizon_seconds = self.horizon_seconds.unwrap_or(max_dt);
         let rule = match self.mode {
-            stride_proto::SampleMode::OneStep => HorizonRule::OneStep,
-            stride_proto::SampleMode::Adaptive => HorizonRule::Adaptive { horizon_seconds },
-            stride_proto::SampleMode::MaxN => HorizonRule::MaxN { horizon_seconds, min_dt },
-            stride_proto::SampleMode::Fixed => HorizonRule::Fixed(self.fixed_n),
+            crate::SampleMode::OneStep => HorizonRule::OneStep,
+            crate::SampleMode::Adaptive => HorizonRule::Adaptive { horizon_seconds },
+            crate::SampleMode::MaxN => HorizonRule::MaxN { horizon_seconds, min_dt: finest_dt },
+            crate::SampleMode::Fixed => HorizonRule::Fixed(self.fixed_n),
         };
+        let ready_transitions: u64 = selected.iter().map(|&i| tables[i].transitions()).sum();
         let mut plans = Vec::with_capacity(selected.len());
         for &i in &selected {
             let key = tables[i].key();
@@ -278,42 +371,30 @@ impl SampleSpec {
                     .fold(f64::MIN, f64::max)
             });
             let gamma = per_step_gamma(self.gamma, key.dt_seconds(), reference_dt, self.per_dt_discount);
-            plans.push(TablePlan { table: i, steps, gamma });
+            let share = match self.mix {
+                MixRule::EqualPerDt => 1.0 / selected.len() as f64,
+                MixRule::Proportional => tables[i].transitions() as f64 / ready_transitions as f64,
+            };
+            plans.push(TablePlan { table: i, steps, gamma, reference_dt, share });
         }
-        Ok(SamplePlan { tables: plans, mix: self.mix, batch_size: self.batch_size, horizon_seconds })
+        Ok(SamplePlan {
+            tables: plans,
+            mix: self.mix,
+            batch_size: self.batch_size,
+            horizon_seconds,
+            finest_dt,
+            waiting,
+        })
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use stride_proto::pb::Chunk;
-    use stride_proto::{CHUNK_SCHEMA_VERSION, ChunkView};
-
     use super::*;
-    use crate::ingest_limits::IngestLimits;
-    use crate::store::Origin;
 
-    /// One finished episode of `steps` steps from `actor` at `dt`.
-    fn episode(store: &mut ReplayStore, actor: u32, dt: f64, steps: u32) {
-        let s = steps as usize;
-        let chunk = Chunk {
-            schema_version: CHUNK_SCHEMA_VERSION,
-            incarnation: 1,
-            actor_id: actor,
-            env_id: "pendulum".into(),
-            dt,
-            obs_dim: 3,
-            act_dim: 1,
-            step_count: steps,
-            episode_start: true,
-            truncated: true,
-            obs: vec![0.1; s * 3],
-            act: vec![0.2; s],
-            reward: vec![1.0; s],
-            final_obs: vec![0.3; 3],
-            ..Chunk::default()
-        };
-        store.ingest(&Origin::Live, &ChunkView::from_proto(&chunk).expect("layout"));
+    /// A pendulum table at `dt` holding `transitions`.
+    fn table(dt: f64, transitions: u64) -> TableSummary {
+        TableSummary { key: TableKey::new("pendulum", dt), transitions, obs_dim: 3, act_dim: 1 }
     }
 
     fn spec(dt_filter: Vec<f64>) -> SampleSpec {
@@ -325,36 +406,41 @@ mod tests {
 
     #[test]
     fn a_table_below_the_minimum_size_is_left_out_unless_named() {
-        let mut store = ReplayStore::new(u64::MAX, IngestLimits::default());
-        episode(&mut store, 1, 0.01, 200);
-        episode(&mut store, 2, 0.02, 5);
+        let tables = [table(0.01, 200), table(0.02, 5)];
         // The default mix serves the table that is ready, with N from both.
-        let plan = spec(Vec::new()).plan(&store, &LIMITS).expect("the 0.01 table is ready");
-        assert_eq!(plan.tables.iter().map(|t| t.table).collect::<Vec<_>>(), vec![0]);
+        let plan = spec(Vec::new()).plan(&tables, &LIMITS).expect("the 0.01 table is ready");
+        assert_eq!(plan.tables.iter().map(|t| (t.table, t.share)).collect::<Vec<_>>(), vec![(0, 1.0)]);
+        assert_eq!(plan.waiting, vec![1]);
         assert_eq!(plan.horizon_seconds, 0.02);
         // Named explicitly, the small table is waited for.
         assert!(
-            matches!(spec(vec![0.02]).plan(&store, &LIMITS), Err(PlanError::TooSmall(why)) if why.contains("dt_0.02"))
+            matches!(spec(vec![0.02]).plan(&tables, &LIMITS), Err(PlanError::TooSmall(why)) if why.contains("dt_0.02"))
         );
         // Nothing ready at all: wait.
-        let mut tiny = ReplayStore::new(u64::MAX, IngestLimits::default());
-        episode(&mut tiny, 1, 0.01, 5);
-        assert!(matches!(spec(Vec::new()).plan(&tiny, &LIMITS), Err(PlanError::TooSmall(_))));
+        assert!(matches!(spec(Vec::new()).plan(&[table(0.01, 5)], &LIMITS), Err(PlanError::TooSmall(_))));
+    }
+
+    #[test]
+    fn shares_are_equal_per_dt_or_proportional_and_sum_to_one() {
+        let tables = [table(0.02, 100), table(0.01, 300), table(0.005, 600)];
+        let equal = spec(Vec::new()).plan(&tables, &LIMITS).expect("plan");
+        assert!(equal.tables.iter().all(|t| (t.share - 1.0 / 3.0).abs() < 1e-15));
+        let request = pb::SampleRequest { batch_size: 64, mix: Mix::Proportional as i32, ..Default::default() };
+        let proportional = SampleSpec::from_request(&request, &LIMITS).expect("valid").plan(&tables, &LIMITS);
+        let shares: Vec<f64> = proportional.expect("plan").tables.iter().map(|t| t.share).collect();
+        assert_eq!(shares, vec![0.1, 0.3, 0.6]);
     }
 
     #[test]
     fn a_shard_given_the_whole_replays_references_plans_as_that_replay_would() {
-        // One replay holding both tables.
-        let mut whole = ReplayStore::new(u64::MAX, IngestLimits::default());
-        episode(&mut whole, 1, 0.01, 200);
-        episode(&mut whole, 2, 0.02, 200);
-        // A shard holding only the 0.01 table, told N, the coarsest and the finest δt.
-        let mut shard = ReplayStore::new(u64::MAX, IngestLimits::default());
-        episode(&mut shard, 1, 0.01, 200);
-        for mode in [stride_proto::SampleMode::Adaptive, stride_proto::SampleMode::MaxN] {
+        // One replay holding both tables; a shard holding only the 0.01 table,
+        // told N, the coarsest and the finest δt.
+        let whole = [table(0.01, 200), table(0.02, 200)];
+        let shard = [table(0.01, 200)];
+        for mode in [crate::SampleMode::Adaptive, crate::SampleMode::MaxN] {
             let request = pb::SampleRequest { batch_size: 64, mode: mode.wire() as i32, ..Default::default() };
             let one = SampleSpec::from_request(&request, &LIMITS).expect("valid").plan(&whole, &LIMITS).expect("plan");
-            // The whole replay's plan for its 0.01 table (the first table stored).
+            // The whole replay's plan for its 0.01 table (the first table).
             let one = one.tables.iter().find(|t| t.table == 0).expect("the 0.01 table is planned");
             let told = pb::SampleRequest {
                 dt_filter: vec![0.01],

@@ -245,37 +245,12 @@ fn replay_info(
     blocking: &stride_service::client::Blocking,
     clients: &mut [ReplayServiceClient<stride_service::client::Authed>],
 ) -> Option<pb::ReplayInfo> {
-    let mut merged = pb::ReplayInfo::default();
+    let mut infos = Vec::with_capacity(clients.len());
     for client in clients {
         let call = blocking.within("Info", Duration::from_secs(5), client.info(pb::InfoRequest {}));
-        let info = call.ok()?.ok()?.into_inner();
-        for t in info.tables {
-            match merged.tables.iter_mut().find(|m| m.env_id == t.env_id && Dt::new(m.dt) == Dt::new(t.dt)) {
-                Some(m) => {
-                    m.transitions += t.transitions;
-                    m.episodes += t.episodes;
-                    m.complete_episodes += t.complete_episodes;
-                    m.evicted_episodes += t.evicted_episodes;
-                    m.capacity_transitions += t.capacity_transitions;
-                }
-                None => merged.tables.push(t),
-            }
-        }
-        merged.actors.extend(info.actors);
-        for r in info.rejected {
-            match merged.rejected.iter_mut().find(|m| m.reason == r.reason) {
-                Some(m) => m.count += r.count,
-                None => merged.rejected.push(r),
-            }
-        }
-        merged.accepted_chunks += info.accepted_chunks;
-        merged.duplicate_chunks += info.duplicate_chunks;
-        merged.samples_served += info.samples_served;
-        merged.inserted_transitions += info.inserted_transitions;
-        merged.replay_restarts += info.replay_restarts;
-        merged.resumed_chunks += info.resumed_chunks;
+        infos.push(call.ok()?.ok()?.into_inner());
     }
-    Some(merged)
+    Some(stride_proto::replay_info::merge_shards(&infos))
 }
 
 /// Runs the whole multi-process job of a validated `config`.

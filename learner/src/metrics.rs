@@ -97,6 +97,11 @@ impl LearnerStats {
         }
     }
 
+    /// Outages of `shard` counted so far.
+    pub fn shard_losses(&self, shard: usize) -> u64 {
+        self.shards.get(shard).map_or(0, |s| s.losses.load(Ordering::Relaxed))
+    }
+
     /// `shard`'s stream is open again.
     pub fn shard_up(&self, shard: usize) {
         if let Some(s) = self.shards.get(shard) {

@@ -288,38 +288,30 @@ impl PlanTable for GlobalTable {
     }
 }
 
-/// The bounds of one shard; a replay too old to report them is taken as unbounded.
-fn shard_limits(info: &pb::ReplayInfo) -> SampleLimits {
-    SampleLimits::from_wire(info.limits.as_ref()).unwrap_or(SampleLimits {
-        max_batch_size: u32::MAX,
-        max_n: u32::MAX,
-        min_size: 1,
-    })
-}
-
-/// The tables of every shard, one per (env, δt), and the bounds of all of
-/// them as one (the tightest of each).
+/// The tables of every shard, one per (env, δt) as the shards' merged `Info`
+/// has them, each with its holders, and the bounds of all shards as one.
 fn merged_tables(infos: &[pb::ReplayInfo]) -> (Vec<GlobalTable>, SampleLimits) {
-    let mut tables: Vec<GlobalTable> = Vec::new();
-    let mut limits = SampleLimits { max_batch_size: u32::MAX, max_n: u32::MAX, min_size: 1 };
-    for (shard, info) in infos.iter().enumerate() {
-        let own = shard_limits(info);
-        limits.max_batch_size = limits.max_batch_size.min(own.max_batch_size);
-        limits.max_n = limits.max_n.min(own.max_n);
-        limits.min_size = limits.min_size.max(own.min_size);
-        for t in &info.tables {
+    let merged = stride_proto::replay_info::merge_shards(infos);
+    let tables = merged
+        .tables
+        .iter()
+        .map(|t| {
             let summary = TableSummary::from(t);
-            let holder = (shard, t.transitions, t.transitions >= own.min_size.max(1));
-            match tables.iter_mut().find(|g| g.summary.key == summary.key) {
-                Some(g) => {
-                    g.summary.transitions += t.transitions;
-                    g.holders.push(holder);
-                }
-                None => tables.push(GlobalTable { summary, holders: vec![holder] }),
-            }
-        }
-    }
-    (tables, limits)
+            let holders = infos
+                .iter()
+                .enumerate()
+                .flat_map(|(shard, info)| {
+                    let own_min = stride_proto::replay_info::merge_limits([info]).min_size;
+                    info.tables
+                        .iter()
+                        .filter(|h| TableKey::new(&h.env_id, h.dt) == summary.key)
+                        .map(move |h| (shard, h.transitions, h.transitions >= own_min))
+                })
+                .collect();
+            GlobalTable { summary, holders }
+        })
+        .collect();
+    (tables, stride_proto::replay_info::merge_limits(infos))
 }
 
 /// Resolves the streams from every shard's `Info` (in `config.replay` order).
@@ -480,6 +472,10 @@ struct OpenStream {
     index: usize,
     generation: u64,
     attempts: u64,
+    /// The shard's outages counted when this stream was (re)opened: a stream
+    /// that breaks after another stream of its shard already came back from an
+    /// outage belongs to that outage, not a new one.
+    outages_seen: u64,
     stream: tonic::Streaming<pb::Batch>,
 }
 
@@ -491,14 +487,22 @@ async fn open(
 }
 
 /// Opens every stream of `plan`.
-async fn open_all(clients: &mut [ShardClient], plan: &FeedPlan, addresses: &[String]) -> Result<Vec<OpenStream>> {
+async fn open_all(clients: &mut [ShardClient], plan: &FeedPlan, context: &FeedContext) -> Result<Vec<OpenStream>> {
+    let addresses = &context.addresses;
     let mut streams = Vec::with_capacity(plan.streams.len());
     for (index, stream_plan) in plan.streams.iter().enumerate() {
         let address = &addresses[stream_plan.shard];
         let stream = open(&mut clients[stream_plan.shard], stream_plan).await.map_err(|e| {
             LearnerError::ReplayCall { address: address.clone(), what: "SampleStream", source: Box::new(e) }
         })?;
-        streams.push(OpenStream { plan: stream_plan.clone(), index, generation: plan.generation, attempts: 0, stream });
+        streams.push(OpenStream {
+            plan: stream_plan.clone(),
+            index,
+            generation: plan.generation,
+            attempts: 0,
+            outages_seen: context.stats.shard_losses(stream_plan.shard),
+            stream,
+        });
     }
     if plan.streams.len() > 1 {
         info!(
@@ -561,7 +565,7 @@ pub async fn spawn_feed(
     stop: Arc<AtomicBool>,
 ) -> Result<tokio::task::JoinHandle<()>> {
     let mut plan = plan.clone();
-    let mut streams = open_all(&mut clients, &plan, &context.addresses).await?;
+    let mut streams = open_all(&mut clients, &plan, &context).await?;
     // Which streams keep their extra row is drawn per batch, reproducibly.
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(mix(context.seed ^ 0x5EED_F00D));
     let sharded = clients.len() > 1;
@@ -572,7 +576,7 @@ pub async fn spawn_feed(
                 next_refresh = Instant::now() + PLAN_REFRESH;
                 match refreshed_plan(&mut clients, &plan).await {
                     Ok(None) => {}
-                    Ok(Some(new)) => match open_all(&mut clients, &new, &context.addresses).await {
+                    Ok(Some(new)) => match open_all(&mut clients, &new, &context).await {
                         Ok(opened) => {
                             info!(generation = new.generation, dts = ?new.dts, "the tables changed: sampling plan made again");
                             (plan, streams) = (new, opened);
@@ -645,7 +649,9 @@ async fn next_from(
         Err(status) => status.message().to_string(),
     };
     warn!(shard, replay = %address, reason = %why, "replay shard lost; reopening its stream");
-    context.stats.shard_down(shard);
+    if open_stream.outages_seen == context.stats.shard_losses(shard) {
+        context.stats.shard_down(shard);
+    }
     let deadline = Instant::now() + context.shard_timeout;
     let mut last = why;
     while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
@@ -665,6 +671,7 @@ async fn next_from(
             Ok(Ok((stream, Some(batch)))) => {
                 info!(shard, replay = %address, attempts = open_stream.attempts, "replay shard back");
                 context.stats.shard_up(shard);
+                open_stream.outages_seen = context.stats.shard_losses(shard);
                 open_stream.stream = stream;
                 return Ok(batch);
             }

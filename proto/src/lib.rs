@@ -26,6 +26,7 @@
 //! - [`horizon`] — n = N / δt, Bernoulli rounding, γ_δt.
 //! - [`sample_plan`] — a `SampleRequest` checked and resolved against table
 //!   summaries: the one plan of a replay and of a learner over shards.
+//! - [`replay_info`] — several shards' `Info` merged as one replay's.
 //! - [`synthetic`] — valid chunks of a given shape for benchmarks.
 
 pub mod chunk_channel;
@@ -33,6 +34,7 @@ pub mod chunk_layout;
 pub mod chunk_view;
 pub mod dt;
 pub mod horizon;
+pub mod replay_info;
 pub mod sample_mode;
 pub mod sample_plan;
 pub mod status;

@@ -59,20 +59,17 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     }
     let mut out = String::new();
     let mut lost = Vec::new();
-    let (mut transitions, mut chunks) = (0u64, 0u64);
     for (i, (addr, answer)) in args.addr.iter().zip(&answers).enumerate() {
         match answer {
-            Ok(info) => {
-                out.push_str(&format!("shard {i}: {addr}\n{}\n", summary::replay_table(info)));
-                transitions += info.tables.iter().map(|t| t.transitions).sum::<u64>();
-                chunks += info.accepted_chunks;
-            }
+            Ok(info) => out.push_str(&format!("shard {i}: {addr}\n{}\n", summary::replay_table(info))),
             Err(e) => {
                 out.push_str(&format!("shard {i}: {addr}: LOST: {e:#}\n\n"));
                 lost.push(i);
             }
         }
     }
+    let all = stride_proto::replay_info::merge_shards(answers.iter().filter_map(|a| a.as_ref().ok()));
+    let (transitions, chunks) = (all.tables.iter().map(|t| t.transitions).sum::<u64>(), all.accepted_chunks);
     out.push_str(&format!(
         "{} shards, {} answering: {transitions} transitions, {chunks} chunks accepted in all\n",
         args.addr.len(),

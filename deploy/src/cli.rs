@@ -478,6 +478,10 @@ pub struct BenchArgs {
     /// Write the Markdown report to this file as well.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The learner benchmark's operand precision: f32, bf16 or auto (bf16
+    /// where the CPU has AVX512-BF16), as the learner's `precision`.
+    #[arg(long, default_value = "auto")]
+    pub precision: stride_learner::config::PrecisionSetting,
 }
 
 /// Benchmarks.

@@ -97,6 +97,42 @@ impl From<Rounding> for stride_proto::pb::Rounding {
     }
 }
 
+/// The operands of the networks' matrix products during training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PrecisionSetting {
+    /// f32 everywhere.
+    F32,
+    /// bf16 operands with f32 sums (weights, gradients, Adam and losses stay
+    /// f32); refused on a CPU without AVX512-BF16.
+    Bf16,
+    /// bf16 where the CPU has AVX512-BF16, f32 elsewhere.
+    Auto,
+}
+
+impl std::str::FromStr for PrecisionSetting {
+    type Err = String;
+
+    /// The config's names (`f32`, `bf16`, `auto`), for command lines.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        serde_json::from_value(serde_json::Value::String(s.to_owned()))
+            .map_err(|_| format!("unknown precision `{s}`: f32, bf16 or auto"))
+    }
+}
+
+impl PrecisionSetting {
+    /// The precision this CPU runs for the setting.
+    pub fn resolve(self) -> stride_policy::gemm::Precision {
+        use stride_policy::gemm::Precision;
+        match self {
+            Self::F32 => Precision::F32,
+            Self::Bf16 => Precision::Bf16,
+            Self::Auto if stride_policy::gemm_bf16::available() => Precision::Bf16,
+            Self::Auto => Precision::F32,
+        }
+    }
+}
+
 /// What the learner optimises.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -194,6 +230,11 @@ pub struct LearnerConfig {
     /// Run the two critics on two threads; turn off when several learners
     /// share the machine's cores.
     pub parallel_critics: bool,
+    /// Operands of the networks' matrix products: `f32`, `bf16` (f32 sums,
+    /// weights and optimiser; needs AVX512-BF16) or `auto` (bf16 where the CPU
+    /// has it). Products with a dimension under 32 (the input and output
+    /// layers) and policy queries stay f32.
+    pub precision: PrecisionSetting,
     /// CA certificate (PEM) that an `https://` replay address is verified against.
     pub tls_ca: Option<std::path::PathBuf>,
     /// A file holding the bearer token sent to the replay with every call
@@ -251,6 +292,7 @@ impl Default for LearnerConfig {
             metrics_every: 500,
             seed: 0,
             parallel_critics: true,
+            precision: PrecisionSetting::F32,
             replay_token_file: None,
             tls_ca: None,
             serving: stride_service::ServingConfig::default(),
@@ -273,12 +315,16 @@ impl LearnerConfig {
         cql.regulariser_state = self.regulariser.into();
         cql.seed = self.seed;
         cql.parallel_critics = self.parallel_critics;
+        cql.precision = self.precision.resolve();
         cql
     }
 
     /// Every problem at once, each naming its field.
     pub fn validate(&self) -> Result<(), Vec<String>> {
         let mut problems = Vec::new();
+        if self.precision == PrecisionSetting::Bf16 && !stride_policy::gemm_bf16::available() {
+            problems.push("precision: `bf16` needs AVX512-BF16, which this CPU lacks; use `auto` or `f32`".into());
+        }
         if self.replay.is_empty() {
             problems.push("replay: at least one replay address".into());
         }
@@ -431,5 +477,25 @@ mod tests {
             ..LearnerConfig::default()
         };
         assert!(bc.validate().unwrap_err().iter().any(|p| p.starts_with("bc_warmup_updates:")));
+    }
+
+    #[test]
+    fn precision_names_are_the_same_in_configs_and_on_the_command_line() {
+        use stride_policy::gemm::Precision;
+        for (name, setting) in
+            [("f32", PrecisionSetting::F32), ("bf16", PrecisionSetting::Bf16), ("auto", PrecisionSetting::Auto)]
+        {
+            let parsed: LearnerConfig = toml::from_str(&format!("precision = \"{name}\"")).expect("parses");
+            assert_eq!((parsed.precision, name.parse::<PrecisionSetting>()), (setting, Ok(setting)));
+        }
+        assert!(toml::from_str::<LearnerConfig>("precision = \"fp16\"").is_err());
+        assert!("fp16".parse::<PrecisionSetting>().unwrap_err().contains("f32, bf16 or auto"));
+        assert_eq!(LearnerConfig::default().cql_config(3, 1).precision, Precision::F32);
+        let auto = LearnerConfig { precision: PrecisionSetting::Auto, ..LearnerConfig::default() };
+        let bf16_here = stride_policy::gemm_bf16::available();
+        assert_eq!(auto.cql_config(3, 1).precision == Precision::Bf16, bf16_here);
+        let bf16 = LearnerConfig { precision: PrecisionSetting::Bf16, ..LearnerConfig::default() };
+        // Refused, naming the field, exactly where the CPU cannot run it.
+        assert_eq!(bf16.validate().is_err_and(|p| p[0].starts_with("precision:")), !bf16_here);
     }
 }

@@ -104,6 +104,8 @@ pub struct CqlConfig {
     /// Run the two critics' passes on two threads (one learner per machine);
     /// off when several learners share the cores (an experiment's scheduler).
     pub parallel_critics: bool,
+    /// Operands of the networks' products (resolved for this CPU).
+    pub precision: stride_policy::gemm::Precision,
 }
 
 impl CqlConfig {
@@ -126,6 +128,7 @@ impl CqlConfig {
             regulariser_state: RegulariserState::Bootstrap,
             seed: 0,
             parallel_critics: true,
+            precision: stride_policy::gemm::Precision::F32,
         }
     }
 }
@@ -419,8 +422,12 @@ impl Cql {
         d[..b].iter().map(|g| (g * b as f32 / 2.0).powi(2)).collect()
     }
 
-    /// One update on `batch`.
+    /// One update on `batch`, its products in the configured precision.
     pub fn update(&mut self, batch: &Batch<'_>) -> UpdateMetrics {
+        self.config.precision.run(|| self.update_in_precision(batch))
+    }
+
+    fn update_in_precision(&mut self, batch: &Batch<'_>) -> UpdateMetrics {
         if self.config.bc_only {
             let metrics = self.compute_bc(batch);
             self.policy_opt.step_mlp(&mut self.policy, &self.s.pi_grads[0]);
@@ -607,8 +614,9 @@ impl Cql {
         let (g0, g1) = s.q_grads.split_at_mut(1);
         let (r0, r1) = if self.config.parallel_critics {
             std::thread::scope(|scope| {
-                let second = scope.spawn(|| critic_pass(q1, &shared, c1, d1, &mut g1[0]));
-                let first = critic_pass(q0, &shared, c0, d0, &mut g0[0]);
+                let (precision, shared) = (stride_policy::gemm::Precision::current(), &shared);
+                let second = scope.spawn(move || precision.run(|| critic_pass(q1, shared, c1, d1, &mut g1[0])));
+                let first = critic_pass(q0, shared, c0, d0, &mut g0[0]);
                 (first, second.join().expect("critic thread panicked"))
             })
         } else {

@@ -37,3 +37,36 @@ fn weight_gradient(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
         .counter(divan::counter::ItemsCount::new(2 * m * k * n))
         .bench_local(|| gemm(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw)));
 }
+
+/// The three products of a layer in bf16 (`stride_policy::gemm_bf16`): forward
+/// `X · W`, weight gradient `Xᵀ · dY`, input gradient `dY · Wᵀ`.
+#[divan::bench(args = SHAPES)]
+fn bf16(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
+    if !stride_policy::gemm_bf16::available() {
+        return;
+    }
+    let x: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
+    let w: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
+    let dy: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32 * 0.01).collect();
+    let (mut y, mut dw, mut dx) = (vec![0.0f32; m * n], vec![0.0f32; k * n], vec![0.0f32; m * k]);
+    bencher.counter(divan::counter::ItemsCount::new(3 * 2 * m * k * n)).bench_local(|| {
+        use stride_policy::gemm_bf16::gemm_bf16;
+        gemm_bf16(1.0, Mat::new(&x, m, k), Mat::new(&w, k, n), 0.0, divan::black_box(&mut y));
+        gemm_bf16(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw));
+        gemm_bf16(1.0, Mat::new(&dy, m, n), Mat::new(&w, k, n).t(), 0.0, divan::black_box(&mut dx));
+    });
+}
+
+/// The same three products in f32, for the ratio.
+#[divan::bench(args = SHAPES)]
+fn f32_layer(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
+    let x: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
+    let w: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
+    let dy: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32 * 0.01).collect();
+    let (mut y, mut dw, mut dx) = (vec![0.0f32; m * n], vec![0.0f32; k * n], vec![0.0f32; m * k]);
+    bencher.counter(divan::counter::ItemsCount::new(3 * 2 * m * k * n)).bench_local(|| {
+        gemm(1.0, Mat::new(&x, m, k), Mat::new(&w, k, n), 0.0, divan::black_box(&mut y));
+        gemm(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw));
+        gemm(1.0, Mat::new(&dy, m, n), Mat::new(&w, k, n).t(), 0.0, divan::black_box(&mut dx));
+    });
+}

@@ -8,9 +8,16 @@
 //! but one shape (the 64-wide input gradient, within noise)
 //! (`bench/gemm-kernels`, `docs/BENCHMARKS.md`).
 //!
+//! A thread may ask for bf16 operands ([`Precision::run`]): the learner does
+//! for its update when configured to, and its products with at least
+//! [`BF16_MIN_DIM`] rows, columns and inner dimension then go to
+//! [`crate::gemm_bf16`] (f32 sums, f32 C). Everything else (every actor, every
+//! policy query, the thin input and output layers) stays f32.
+//!
 //! # Layout
 //! - [`Mat`] — a row-major matrix view with an optional transpose.
-//! - [`gemm`] — the checked, safe wrapper around the raw kernel (counted by
+//! - [`Precision`] — f32 or bf16 operands, per thread.
+//! - [`gemm`] — the checked, safe wrapper around the raw kernels (counted by
 //!   [`crate::gemm_accounting`] when that is on).
 //! - [`kernel_family`] — which kernel runs on this CPU.
 
@@ -38,6 +45,17 @@ impl<'a> Mat<'a> {
         Self { transposed: !self.transposed, ..self }
     }
 
+    /// (rows, columns) of op(M).
+    pub(crate) fn op_shape(&self) -> (usize, usize) {
+        (self.op_rows(), self.op_cols())
+    }
+
+    /// Element (i, j) of op(M).
+    #[cfg(test)]
+    pub(crate) fn at(&self, i: usize, j: usize) -> f32 {
+        if self.transposed { self.data[j * self.cols + i] } else { self.data[i * self.cols + j] }
+    }
+
     /// Rows of op(M).
     fn op_rows(&self) -> usize {
         if self.transposed { self.cols } else { self.rows }
@@ -53,6 +71,49 @@ impl<'a> Mat<'a> {
         if self.transposed { (1, self.cols as isize) } else { (self.cols as isize, 1) }
     }
 }
+
+/// The operand precision of the calling thread's products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f32 operands (every thread starts here).
+    #[default]
+    F32,
+    /// bf16 operands, f32 sums, on CPUs where [`crate::gemm_bf16::available`].
+    Bf16,
+}
+
+thread_local! {
+    static PRECISION: std::cell::Cell<Precision> = const { std::cell::Cell::new(Precision::F32) };
+}
+
+/// Puts the thread's previous precision back when dropped (a panic included).
+struct Restore(Precision);
+
+impl Drop for Restore {
+    fn drop(&mut self) {
+        PRECISION.set(self.0);
+    }
+}
+
+impl Precision {
+    /// Runs `f` with this thread's products in this precision, then restores
+    /// the one it had. bf16 on a CPU without AVX512-BF16 runs in f32.
+    pub fn run<R>(self, f: impl FnOnce() -> R) -> R {
+        let wanted = if self == Self::Bf16 && !crate::gemm_bf16::available() { Self::F32 } else { self };
+        let _restore = Restore(PRECISION.replace(wanted));
+        f()
+    }
+
+    /// The calling thread's precision.
+    pub fn current() -> Self {
+        PRECISION.get()
+    }
+}
+
+/// bf16 only pays for its packing where every dimension is at least this
+/// (`cargo bench -p stride-policy --bench gemm`: 1.6–1.7× f32 at 8192 × 256 ×
+/// 256, no slower at 8192 × 64 × 64, slower at an inner dimension of 5).
+pub const BF16_MIN_DIM: usize = 32;
 
 /// Up to this many output rows skip the packing GEMM: for one observation (a
 /// policy query) packing the weight matrix costs more than the product.
@@ -80,10 +141,14 @@ fn small_rows(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], m: u
     }
 }
 
-/// The kernel family [`gemm`] dispatches to on this CPU, by the rule of the
-/// `gemm` crate 0.19 (built with `x86-v4`): AVX-512F, else FMA, else scalar
-/// (on x86-64; NEON on aarch64).
+/// The kernel family [`gemm`] dispatches to on this CPU for the calling
+/// thread's precision: bf16 → stride's AVX512-BF16 kernel; f32 → by the rule
+/// of the `gemm` crate 0.19 (built with `x86-v4`), AVX-512F, else FMA, else
+/// scalar (on x86-64; NEON on aarch64).
 pub fn kernel_family() -> &'static str {
+    if Precision::current() == Precision::Bf16 {
+        return "stride AVX512-BF16 (bf16 operands, f32 sums)";
+    }
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -123,6 +188,10 @@ pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
     }
     if m <= SMALL_ROWS && !b.transposed {
         small_rows(alpha, a, b, beta, c, m, k, n);
+        return;
+    }
+    if Precision::current() == Precision::Bf16 && m.min(k).min(n) >= BF16_MIN_DIM {
+        crate::gemm_accounting::counted(m, k, n, || crate::gemm_bf16::gemm_bf16(alpha, a, b, beta, c));
         return;
     }
     // The raw kernel stays inside this function, after the shape checks its

@@ -7,9 +7,10 @@
 //! the GEMM FLOPs of one update (counted at the GEMM seam,
 //! `stride_policy::gemm_accounting`), the share of the update's thread time
 //! spent in GEMM, and the fraction of the FLOP limit reached. The limit is
-//! defined from this machine, in the same run: the threads the update uses
-//! (2 with parallel critics, else 1) × the best one-thread GEMM rate measured
-//! (best of three windows) on the update's dominant shape (the critics' hidden layer over
+//! defined from this machine, in the same run and the same operand precision
+//! (`--precision`, f32 or bf16): the threads the update uses (2 with parallel
+//! critics, else 1) × the best one-thread GEMM rate measured (best of three
+//! windows) on the update's dominant shape (the critics' hidden layer over
 //! 2·256 + 3·10·256 = 8192 rows). The same update is a divan benchmark too
 //! (`cargo bench -p stride-learner --bench cql_update`); this is what a user
 //! of the binary runs on their machine.
@@ -19,7 +20,7 @@ use std::time::Instant;
 
 use stride_learner::batch_decode::OwnedBatch;
 use stride_learner::cql::{Cql, CqlConfig};
-use stride_policy::gemm::{self, Mat};
+use stride_policy::gemm::{self, Mat, Precision};
 use stride_policy::gemm_accounting;
 
 use super::machine::{CpuTicks, cpu_model, steal_since};
@@ -41,14 +42,22 @@ struct UpdateRate {
 
 /// Updates per second after 10 warm-up updates, with GEMM accounting on; the
 /// critics on two threads or (as in an experiment, one learner per core) on one.
-fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool) -> UpdateRate {
-    learner_updates_at(4, 1, hidden, seconds, parallel_critics)
+fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool, precision: Precision) -> UpdateRate {
+    learner_updates_at(4, 1, hidden, seconds, parallel_critics, precision)
 }
 
 /// [`learner_updates`] for observations of `obs` and actions of `act` floats.
-fn learner_updates_at(obs: usize, act: usize, hidden: usize, seconds: f64, parallel_critics: bool) -> UpdateRate {
+fn learner_updates_at(
+    obs: usize,
+    act: usize,
+    hidden: usize,
+    seconds: f64,
+    parallel_critics: bool,
+    precision: Precision,
+) -> UpdateRate {
     let batch = OwnedBatch::uniform(256, obs, act, 0);
-    let mut cql = Cql::new(CqlConfig { parallel_critics, ..CqlConfig::paper(obs, act, vec![hidden, hidden]) });
+    let config = CqlConfig { parallel_critics, precision, ..CqlConfig::paper(obs, act, vec![hidden, hidden]) };
+    let mut cql = Cql::new(config);
     for _ in 0..10 {
         cql.update(&batch.view());
     }
@@ -72,10 +81,15 @@ fn learner_updates_at(obs: usize, act: usize, hidden: usize, seconds: f64, paral
     }
 }
 
-/// The best one-thread GFLOP/s of the learner's GEMM on `m × k · k × n` over
-/// three windows of `seconds / 3` (the best, so that a neighbour's burst on a
-/// shared machine lowers neither the limit nor, in turn, raises the fraction).
-fn gemm_gflops(m: usize, k: usize, n: usize, seconds: f64) -> f64 {
+/// The best one-thread GFLOP/s of the learner's GEMM on `m × k · k × n` in
+/// `precision` over three windows of `seconds / 3` (the best, so that a
+/// neighbour's burst on a shared machine lowers neither the limit nor, in
+/// turn, raises the fraction).
+fn gemm_gflops(m: usize, k: usize, n: usize, seconds: f64, precision: Precision) -> f64 {
+    precision.run(|| gemm_gflops_here(m, k, n, seconds))
+}
+
+fn gemm_gflops_here(m: usize, k: usize, n: usize, seconds: f64) -> f64 {
     let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
     let mut c = vec![0.0f32; m * n];
@@ -95,10 +109,12 @@ fn gemm_gflops(m: usize, k: usize, n: usize, seconds: f64) -> f64 {
 
 /// The learner block of the report. `STRIDE_BENCH_HIDDEN=64` (or 256) runs
 /// one size only, for profiling.
-pub fn report(seconds: f64, out: &mut String) {
+pub fn report(seconds: f64, precision: Precision, out: &mut String) {
     let t = CpuTicks::now();
     let only: Option<usize> = std::env::var("STRIDE_BENCH_HIDDEN").ok().and_then(|v| v.parse().ok());
-    let _ = writeln!(out, "\nCPU: {}; GEMM kernel: {}", cpu_model(), gemm::kernel_family());
+    let kernel = precision.run(gemm::kernel_family);
+    let _ =
+        writeln!(out, "\nCPU: {}; precision: {precision:?}; GEMM kernel of the hidden layers: {kernel}", cpu_model());
     let _ = writeln!(
         out,
         "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | best one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
@@ -108,9 +124,9 @@ pub fn report(seconds: f64, out: &mut String) {
         if only.is_some_and(|h| h != hidden) {
             continue;
         }
-        let rate = gemm_gflops(CRITIC_ROWS, hidden, hidden, seconds.min(3.0));
+        let rate = gemm_gflops(CRITIC_ROWS, hidden, hidden, seconds.min(3.0), precision);
         for parallel in [true, false] {
-            let u = learner_updates(hidden, seconds, parallel);
+            let u = learner_updates(hidden, seconds, parallel, precision);
             let threads = if parallel { 2.0 } else { 1.0 };
             let limit = threads * rate * 1e9;
             let label = if parallel {
@@ -140,7 +156,7 @@ pub fn report(seconds: f64, out: &mut String) {
     }
     let _ = writeln!(
         out,
-        "FLOP limit: threads used × the best one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h), measured above in this run."
+        "FLOP limit: threads used × the best one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h) in this precision, measured above in this run."
     );
     let _ = writeln!(out, "Where one update's time goes (critics on one thread, so the parts add up):\n{breakdown}");
     // The same update at Meta-World door-open's shapes, next to the pendulum's.
@@ -154,7 +170,7 @@ pub fn report(seconds: f64, out: &mut String) {
         }
         for parallel in [true, false] {
             let [pendulum, door] = [(4, 1), (39, 4)]
-                .map(|(o, a)| learner_updates_at(o, a, hidden, seconds / 2.0, parallel).updates_per_second);
+                .map(|(o, a)| learner_updates_at(o, a, hidden, seconds / 2.0, parallel, precision).updates_per_second);
             let threads = if parallel { "two threads" } else { "one thread" };
             let _ = writeln!(out, "| {hidden}-{hidden}, critics on {threads} | {pendulum:.1} | {door:.1} |");
         }

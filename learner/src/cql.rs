@@ -211,11 +211,11 @@ struct Scratch {
     q_t_in: Vec<f32>,
     q_cache: [MlpCache; 2],
     q_pi_cache: [MlpCache; 2],
-    q_t_cache: MlpCache,
+    q_t_cache: [MlpCache; 2],
     q_grads: Vec<MlpGrads>,
     d_q: [Vec<f32>; 2],
     d_q_pi: [Vec<f32>; 2],
-    d_q_pi_in: Vec<f32>,
+    d_q_pi_in: [Vec<f32>; 2],
     pi_cache: MlpCache,
     pi_next_cache: MlpCache,
     pi_grads: Vec<MlpGrads>,
@@ -234,6 +234,26 @@ struct Scratch {
     cql_logp: Vec<f32>,
     cql_act: Vec<f32>,
     target: Vec<f32>,
+}
+
+/// `(first(), second())`, with `second` on another core when `parallel`
+/// (a scoped thread, in the calling thread's GEMM precision); the results are
+/// the same either way.
+fn on_two_cores<A: Send, B: Send>(
+    parallel: bool,
+    first: impl FnOnce() -> A + Send,
+    second: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if !parallel {
+        let a = first();
+        return (a, second());
+    }
+    let precision = stride_policy::gemm::Precision::current();
+    std::thread::scope(|scope| {
+        let other = scope.spawn(move || precision.run(second));
+        let a = first();
+        (a, other.join().expect("the second core's half of the update panicked"))
+    })
 }
 
 /// What both critic passes read.
@@ -310,11 +330,11 @@ impl Scratch {
             q_t_in: Vec::new(),
             q_cache: Default::default(),
             q_pi_cache: Default::default(),
-            q_t_cache: MlpCache::default(),
+            q_t_cache: Default::default(),
             q_grads: Vec::new(),
             d_q: Default::default(),
             d_q_pi: Default::default(),
-            d_q_pi_in: Vec::new(),
+            d_q_pi_in: Default::default(),
             pi_cache: MlpCache::default(),
             pi_next_cache: MlpCache::default(),
             pi_grads: Vec::new(),
@@ -496,11 +516,16 @@ impl Cql {
         s.a_new.resize(b * ad, 0.0);
         s.logp_new.resize(b, 0.0);
         // Network outputs stay in their caches (borrowed, not copied): each
-        // cache is written only by its own forward pass.
-        let pi_out = self.policy.forward(batch.obs, b, &mut s.pi_cache);
+        // cache is written only by its own forward pass. π(s) and π(s′) (for
+        // the target and the CQL sets) are independent: one per core.
+        let parallel = self.config.parallel_critics;
+        let policy = &self.policy;
+        let (pi_out, pi_next_out) = on_two_cores(
+            parallel,
+            || policy.forward(batch.obs, b, &mut s.pi_cache),
+            || policy.forward(batch.next_obs, b, &mut s.pi_next_cache),
+        );
         self.head.forward(pi_out, &s.eps, b, false, &mut s.head_cache, &mut s.a_new, &mut s.logp_new);
-        // π(s′) for the target and the CQL sets.
-        let pi_next_out = self.policy.forward(batch.next_obs, b, &mut s.pi_next_cache);
 
         // Target: y = r + discount · min(Q̄₁, Q̄₂)(s′, a′).
         s.eps_aux.resize(b * ad, 0.0);
@@ -510,12 +535,40 @@ impl Cql {
         self.head.forward(pi_next_out, &s.eps_aux, b, false, &mut s.head_aux_cache, &mut s.a_aux, &mut s.logp_aux);
         s.q_t_in.clear();
         concat_rows(&mut s.q_t_in, 0, batch.next_obs, od, &s.a_aux, ad, b);
+        // The policy loss's critic inputs (s, π(s)): the critics are not trained
+        // by it, so their values at the current parameters can come now.
+        s.q_pi_in.clear();
+        concat_rows(&mut s.q_pi_in, 0, batch.obs, od, &s.a_new, ad, b);
+        // Per critic: its target network at (s′, a′) and itself at (s, π(s)), one critic per core.
+        let (q_t_in, q_pi_in) = (&s.q_t_in, &s.q_pi_in);
+        let [t_cache1, t_cache2] = &mut s.q_t_cache;
+        let [qp_cache1, qp_cache2] = &mut s.q_pi_cache;
+        let (q, q_target) = (&self.q, &self.q_target);
+        let ((t1, qp1), (t2, qp2)) = on_two_cores(
+            parallel,
+            || (q_target[0].forward(q_t_in, b, t_cache1), q[0].forward(q_pi_in, b, qp_cache1)),
+            || (q_target[1].forward(q_t_in, b, t_cache2), q[1].forward(q_pi_in, b, qp_cache2)),
+        );
         s.target.resize(b, 0.0);
-        // Both targets share one cache: Q̄₁ is parked in `target` first.
-        s.target[..b].copy_from_slice(&self.q_target[0].forward(&s.q_t_in, b, &mut s.q_t_cache)[..b]);
-        let t2 = self.q_target[1].forward(&s.q_t_in, b, &mut s.q_t_cache);
         for r in 0..b {
-            s.target[r] = batch.reward[r] + batch.discount[r] * s.target[r].min(t2[r]);
+            s.target[r] = batch.reward[r] + batch.discount[r] * t1[r].min(t2[r]);
+        }
+        // The policy loss and its gradient with respect to each critic's value.
+        s.d_logp_new.resize(b, 0.0);
+        let mut policy_loss = 0.0f64;
+        let mut logp_sum = 0.0f64;
+        for i in 0..2 {
+            s.d_q_pi[i].resize(b, 0.0);
+        }
+        for r in 0..b {
+            let min = qp1[r].min(qp2[r]);
+            policy_loss += f64::from(alpha * s.logp_new[r] - min);
+            logp_sum += f64::from(s.logp_new[r]);
+            s.d_logp_new[r] = alpha / b as f32;
+            // d(−min)/dQ goes to the smaller critic.
+            let first = qp1[r] <= qp2[r];
+            s.d_q_pi[0][r] = if first { -1.0 / b as f32 } else { 0.0 };
+            s.d_q_pi[1][r] = if first { 0.0 } else { -1.0 / b as f32 };
         }
 
         // Critic rows: [0, b) TD at (s, a); [b, 2b) data term at (s_c, a_c);
@@ -608,20 +661,30 @@ impl Cql {
         // A scoped thread per update measured no slower than rayon's persistent
         // pool (which runs both passes off this thread): 19.5 / 22.2 against
         // 17.3 / 18.8 updates/s at 256-256, alternated in one window.
+        // Each core then carries its critic's policy-loss gradient back to the action.
         let [q0, q1] = &self.q;
         let [c0, c1] = &mut s.q_cache;
         let [d0, d1] = &mut s.d_q;
         let (g0, g1) = s.q_grads.split_at_mut(1);
-        let (r0, r1) = if self.config.parallel_critics {
-            std::thread::scope(|scope| {
-                let (precision, shared) = (stride_policy::gemm::Precision::current(), &shared);
-                let second = scope.spawn(move || precision.run(|| critic_pass(q1, shared, c1, d1, &mut g1[0])));
-                let first = critic_pass(q0, shared, c0, d0, &mut g0[0]);
-                (first, second.join().expect("critic thread panicked"))
-            })
-        } else {
-            (critic_pass(q0, &shared, c0, d0, &mut g0[0]), critic_pass(q1, &shared, c1, d1, &mut g1[0]))
-        };
+        let [qp_cache1, qp_cache2] = &mut s.q_pi_cache;
+        let [d_qp1, d_qp2] = &s.d_q_pi;
+        let [d_in1, d_in2] = &mut s.d_q_pi_in;
+        d_in1.resize(b * w, 0.0);
+        d_in2.resize(b * w, 0.0);
+        let shared = &shared;
+        let (r0, r1) = on_two_cores(
+            parallel,
+            || {
+                let result = critic_pass(q0, shared, c0, d0, &mut g0[0]);
+                q0.backward_input(qp_cache1, d_qp1, d_in1);
+                result
+            },
+            || {
+                let result = critic_pass(q1, shared, c1, d1, &mut g1[0]);
+                q1.backward_input(qp_cache2, d_qp2, d_in2);
+                result
+            },
+        );
         for (i, r) in [r0, r1].into_iter().enumerate() {
             metrics.td_loss[i] = r.td;
             metrics.cql_loss[i] = r.cql;
@@ -629,35 +692,12 @@ impl Cql {
         metrics.mean_q = r0.mean_q;
 
         // Policy loss through both critics (their parameters are not trained by it).
-        s.q_pi_in.clear();
-        concat_rows(&mut s.q_pi_in, 0, batch.obs, od, &s.a_new, ad, b);
-        let [qp_cache1, qp_cache2] = &mut s.q_pi_cache;
-        let qp1 = self.q[0].forward(&s.q_pi_in, b, qp_cache1);
-        let qp2 = self.q[1].forward(&s.q_pi_in, b, qp_cache2);
-        s.d_logp_new.resize(b, 0.0);
         s.d_a_new.resize(b * ad, 0.0);
         s.d_a_new.iter_mut().for_each(|v| *v = 0.0);
-        let mut policy_loss = 0.0f64;
-        let mut logp_sum = 0.0f64;
         for i in 0..2 {
-            s.d_q_pi[i].resize(b, 0.0);
-        }
-        for r in 0..b {
-            let min = qp1[r].min(qp2[r]);
-            policy_loss += f64::from(alpha * s.logp_new[r] - min);
-            logp_sum += f64::from(s.logp_new[r]);
-            s.d_logp_new[r] = alpha / b as f32;
-            // d(−min)/dQ goes to the smaller critic.
-            let first = qp1[r] <= qp2[r];
-            s.d_q_pi[0][r] = if first { -1.0 / b as f32 } else { 0.0 };
-            s.d_q_pi[1][r] = if first { 0.0 } else { -1.0 / b as f32 };
-        }
-        s.d_q_pi_in.resize(b * w, 0.0);
-        for i in 0..2 {
-            self.q[i].backward_input(&mut s.q_pi_cache[i], &s.d_q_pi[i], &mut s.d_q_pi_in);
             for r in 0..b {
                 for d in 0..ad {
-                    s.d_a_new[r * ad + d] += s.d_q_pi_in[r * w + od + d];
+                    s.d_a_new[r * ad + d] += s.d_q_pi_in[i][r * w + od + d];
                 }
             }
         }

@@ -38,35 +38,40 @@ fn weight_gradient(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
         .bench_local(|| gemm(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw)));
 }
 
-/// The three products of a layer in bf16 (`stride_policy::gemm_bf16`): forward
-/// `X · W`, weight gradient `Xᵀ · dY`, input gradient `dY · Wᵀ`.
-#[divan::bench(args = SHAPES)]
-fn bf16(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
-    if !stride_policy::gemm_bf16::available() {
-        return;
-    }
-    let x: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
-    let w: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
-    let dy: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32 * 0.01).collect();
-    let (mut y, mut dw, mut dx) = (vec![0.0f32; m * n], vec![0.0f32; k * n], vec![0.0f32; m * k]);
-    bencher.counter(divan::counter::ItemsCount::new(3 * 2 * m * k * n)).bench_local(|| {
-        use stride_policy::gemm_bf16::gemm_bf16;
-        gemm_bf16(1.0, Mat::new(&x, m, k), Mat::new(&w, k, n), 0.0, divan::black_box(&mut y));
-        gemm_bf16(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw));
-        gemm_bf16(1.0, Mat::new(&dy, m, n), Mat::new(&w, k, n).t(), 0.0, divan::black_box(&mut dx));
-    });
+/// Which of a layer's three products.
+#[derive(Debug, Clone, Copy)]
+enum Product {
+    /// `X · W`.
+    Forward,
+    /// `Xᵀ · dY`.
+    WeightGradient,
+    /// `dY · Wᵀ`.
+    InputGradient,
 }
 
-/// The same three products in f32, for the ratio.
-#[divan::bench(args = SHAPES)]
-fn f32_layer(bencher: divan::Bencher, (m, k, n): (usize, usize, usize)) {
+/// Each product of a layer in bf16 (`stride_policy::gemm_bf16`) and in f32, on
+/// the critics' hidden layers: (m, k, n) = (8192, h, h).
+#[divan::bench(args = [(Product::Forward, 256), (Product::WeightGradient, 256), (Product::InputGradient, 256), (Product::Forward, 64), (Product::WeightGradient, 64), (Product::InputGradient, 64)], consts = [false, true])]
+fn layer_product<const BF16: bool>(bencher: divan::Bencher, (product, h): (Product, usize)) {
+    use stride_policy::gemm::Precision;
+    if BF16 && !stride_policy::gemm_bf16::available() {
+        return;
+    }
+    let (m, k, n) = (8192, h, h);
     let x: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
     let w: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.01).collect();
     let dy: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32 * 0.01).collect();
     let (mut y, mut dw, mut dx) = (vec![0.0f32; m * n], vec![0.0f32; k * n], vec![0.0f32; m * k]);
-    bencher.counter(divan::counter::ItemsCount::new(3 * 2 * m * k * n)).bench_local(|| {
-        gemm(1.0, Mat::new(&x, m, k), Mat::new(&w, k, n), 0.0, divan::black_box(&mut y));
-        gemm(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw));
-        gemm(1.0, Mat::new(&dy, m, n), Mat::new(&w, k, n).t(), 0.0, divan::black_box(&mut dx));
+    let precision = if BF16 { Precision::Bf16 } else { Precision::F32 };
+    bencher.counter(divan::counter::ItemsCount::new(2 * m * k * n)).bench_local(|| {
+        precision.run(|| match product {
+            Product::Forward => gemm(1.0, Mat::new(&x, m, k), Mat::new(&w, k, n), 0.0, divan::black_box(&mut y)),
+            Product::WeightGradient => {
+                gemm(1.0, Mat::new(&x, m, k).t(), Mat::new(&dy, m, n), 0.0, divan::black_box(&mut dw))
+            }
+            Product::InputGradient => {
+                gemm(1.0, Mat::new(&dy, m, n), Mat::new(&w, k, n).t(), 0.0, divan::black_box(&mut dx))
+            }
+        })
     });
 }

@@ -17,8 +17,9 @@
 //! # Layout
 //! - [`Mat`] — a row-major matrix view with an optional transpose.
 //! - [`Precision`] — f32 or bf16 operands, per thread.
-//! - [`gemm`] — the checked, safe wrapper around the raw kernels (counted by
-//!   [`crate::gemm_accounting`] when that is on).
+//! - [`gemm`], [`gemm_then`] — the checked, safe wrapper around the raw
+//!   kernels (counted by [`crate::gemm_accounting`] when that is on), the
+//!   second with a layer's [`Epilogue`] (bias, ReLU) fused where the kernel can.
 //! - [`kernel_family`] — which kernel runs on this CPU.
 
 /// A row-major `rows × cols` matrix, used as itself or transposed.
@@ -167,12 +168,75 @@ pub fn kernel_family() -> &'static str {
     "gemm 0.19 scalar"
 }
 
+/// What a layer does to a product's result before anyone reads it: add a bias
+/// row, then ReLU. The bf16 kernel applies it as it writes each tile (no
+/// second pass over C); the f32 path in one pass after the product.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Epilogue<'a> {
+    /// Added to every row of C (`n` values).
+    pub bias: Option<&'a [f32]>,
+    /// `max(0, ·)` after the bias.
+    pub relu: bool,
+}
+
+impl Epilogue<'_> {
+    /// Applies it to the rows of `c` (`n` columns each).
+    pub(crate) fn apply_rows(&self, c: &mut [f32], n: usize) {
+        for row in c.chunks_exact_mut(n) {
+            self.apply(row, 0);
+        }
+    }
+
+    /// Applies it to `out`, the columns `j0 ..` of one row.
+    #[inline(always)]
+    pub(crate) fn apply(&self, out: &mut [f32], j0: usize) {
+        match (self.bias, self.relu) {
+            (Some(bias), true) => {
+                out.iter_mut().zip(&bias[j0..]).for_each(|(v, b)| *v = (*v + b).max(0.0));
+            }
+            (Some(bias), false) => out.iter_mut().zip(&bias[j0..]).for_each(|(v, b)| *v += b),
+            (None, true) => out.iter_mut().for_each(|v| *v = v.max(0.0)),
+            (None, false) => {}
+        }
+    }
+
+    fn is_identity(&self) -> bool {
+        self.bias.is_none() && !self.relu
+    }
+}
+
 /// `c = alpha · op(a) · op(b) + beta · c`, with `c` row-major `m × n`.
 ///
 /// # Panics
 /// If the shapes disagree or a buffer is shorter than its shape: a shape bug
 /// in the learner, never a consequence of input data.
 pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
+    gemm_then(alpha, a, b, beta, c, Epilogue::default());
+}
+
+/// [`gemm`], then `epilogue` on C.
+///
+/// # Panics
+/// As [`gemm`], and if the bias is shorter than C's columns.
+pub fn gemm_then(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], epilogue: Epilogue<'_>) {
+    if let Some(bias) = epilogue.bias {
+        assert!(bias.len() >= b.op_cols(), "gemm: bias shorter than C's columns");
+    }
+    if Precision::current() == Precision::Bf16 && a.op_rows().min(a.op_cols()).min(b.op_cols()) >= BF16_MIN_DIM {
+        let (m, k, n) = (a.op_rows(), a.op_cols(), b.op_cols());
+        assert_eq!(b.op_rows(), k, "gemm: inner dimensions differ ({m}×{k} · {}×{n})", b.op_rows());
+        crate::gemm_accounting::counted(m, k, n, || crate::gemm_bf16::gemm_bf16(alpha, a, b, beta, c, epilogue));
+        return;
+    }
+    gemm_f32(alpha, a, b, beta, c);
+    if !epilogue.is_identity() {
+        let n = b.op_cols();
+        epilogue.apply_rows(&mut c[..a.op_rows() * n], n);
+    }
+}
+
+/// The f32 product (the `gemm` crate, or row-wise axpy for a few rows).
+fn gemm_f32(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
     let (m, k) = (a.op_rows(), a.op_cols());
     let n = b.op_cols();
     assert_eq!(b.op_rows(), k, "gemm: inner dimensions differ ({m}×{k} · {}×{n})", b.op_rows());
@@ -188,10 +252,6 @@ pub fn gemm(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
     }
     if m <= SMALL_ROWS && !b.transposed {
         small_rows(alpha, a, b, beta, c, m, k, n);
-        return;
-    }
-    if Precision::current() == Precision::Bf16 && m.min(k).min(n) >= BF16_MIN_DIM {
-        crate::gemm_accounting::counted(m, k, n, || crate::gemm_bf16::gemm_bf16(alpha, a, b, beta, c));
         return;
     }
     // The raw kernel stays inside this function, after the shape checks its

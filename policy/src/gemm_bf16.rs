@@ -31,16 +31,18 @@
 
 use std::cell::RefCell;
 
-use crate::gemm::Mat;
+use crate::gemm::{Epilogue, Mat};
 
 /// Rows of C per register tile.
 const MR: usize = 12;
 /// Columns of C per register tile (two 16-lane registers).
 const NR: usize = 32;
-/// k pairs per block: a 128-pair panel of B (32 columns, 16 KB) and a 12-row
-/// strip of A (6 KB) stay in L1 while the tile is computed.
-const KCP: usize = 128;
-/// Rows of A per block, so that a block of packed A (60 KB at 128 pairs) is
+/// k pairs per block: a 256-pair panel of B (32 columns, 32 KB) and a 12-row
+/// strip of A (12 KB) stay in a 48 KB L1 while the tile is computed (256
+/// measured 0–3 % above 128 on the learner's products, most on the weight
+/// gradient, whose k of 8192 rows is cut into fewer blocks).
+const KCP: usize = 256;
+/// Rows of A per block, so that a block of packed A (120 KB at 256 pairs) is
 /// reused from L2 for every column panel.
 const MC: usize = 120;
 
@@ -72,9 +74,10 @@ thread_local! {
 
 /// `c = alpha · op(a) · op(b) + beta · c` with bf16 operands and f32 sums.
 ///
-/// The caller ([`crate::gemm::gemm`]) has checked the shapes and that
-/// [`available`] holds; `c` is row-major `m × n`.
-pub fn gemm_bf16(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
+/// The caller ([`crate::gemm::gemm_then`]) has checked the shapes and that
+/// [`available`] holds; `c` is row-major `m × n`. `epilogue` is applied to
+/// each tile as its last k block is written.
+pub fn gemm_bf16(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], epilogue: Epilogue<'_>) {
     assert!(available(), "gemm_bf16 called on a CPU without AVX512-BF16");
     let (m, k) = a.op_shape();
     let n = b.op_shape().1;
@@ -91,7 +94,7 @@ pub fn gemm_bf16(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
         // the buffers' lengths above, and every index the callee forms stays
         // inside the padded scratch buffers it sizes itself.
         unsafe {
-            x86::product(alpha, a, b, beta, c, m, k, n, scratch);
+            x86::product(alpha, a, b, beta, c, (m, k, n), epilogue, scratch);
         }
     });
 }
@@ -105,7 +108,7 @@ fn round_up(x: usize, step: usize) -> usize {
 mod x86 {
     use std::arch::x86_64::*;
 
-    use super::{KCP, MC, MR, Mat, NR, Scratch, round_up};
+    use super::{Epilogue, KCP, MC, MR, Mat, NR, Scratch, round_up};
 
     /// op(A) as pairs: element (row i, pair q) at `data[i * rs + q * qs]`.
     struct PackedA {
@@ -121,9 +124,8 @@ mod x86 {
         b: Mat<'_>,
         beta: f32,
         c: &mut [f32],
-        m: usize,
-        k: usize,
-        n: usize,
+        (m, k, n): (usize, usize, usize),
+        epilogue: Epilogue<'_>,
         scratch: &mut Scratch,
     ) {
         let pairs = k.div_ceil(2);
@@ -134,8 +136,9 @@ mod x86 {
         let mut tile = [0f32; MR * NR];
         for q0 in (0..pairs).step_by(KCP) {
             let q_count = KCP.min(pairs - q0);
-            // Later k blocks add to what the first one wrote.
+            // Later k blocks add to what the first one wrote; the last applies the epilogue.
             let beta = if q0 == 0 { beta } else { 1.0 };
+            let last = q0 + q_count == pairs;
             for i_block in (0..m).step_by(MC) {
                 let i_end = (i_block + MC).min(m);
                 for j0 in (0..n).step_by(NR) {
@@ -156,7 +159,12 @@ mod x86 {
                                 &mut tile,
                             );
                         }
-                        write_tile(&tile, c, n, i0, j0, rows, cols, alpha, beta);
+                        write_tile(&tile, c, n, (i0, j0, rows, cols), alpha, beta);
+                        if last {
+                            for r in 0..rows {
+                                epilogue.apply(&mut c[(i0 + r) * n + j0..(i0 + r) * n + j0 + cols], j0);
+                            }
+                        }
                     }
                 }
             }
@@ -165,16 +173,12 @@ mod x86 {
 
     /// `c[i0.., j0..] = alpha · tile + beta · c` over the valid part of the tile
     /// (`beta == 0` never reads `c`, which may hold anything).
-    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn write_tile(
         tile: &[f32; MR * NR],
         c: &mut [f32],
         n: usize,
-        i0: usize,
-        j0: usize,
-        rows: usize,
-        cols: usize,
+        (i0, j0, rows, cols): (usize, usize, usize, usize),
         alpha: f32,
         beta: f32,
     ) {
@@ -246,11 +250,20 @@ mod x86 {
         }
     }
 
-    /// Packs op(A) (`m × k`) as `m_pad` rows of `pairs` pairs; rows past `m` are zero.
+    /// Grows `buffer` to `len` (zeros, once); what it held stays. Rows and
+    /// columns of padding are left as they are: the tiles they feed are never
+    /// written to C, and filling them every call measured 3.5 % of an update.
+    fn at_least(buffer: &mut Vec<u32>, len: usize) {
+        if buffer.len() < len {
+            buffer.resize(len, 0);
+        }
+    }
+
+    /// Packs op(A) (`m × k`) as `m_pad` rows of `pairs` pairs (rows past `m`
+    /// hold whatever they held).
     #[target_feature(enable = "avx512bf16,avx512f,avx512bw")]
     fn pack_a(a: Mat<'_>, m: usize, k: usize, m_pad: usize, pairs: usize, out: &mut Vec<u32>) -> PackedA {
-        out.clear();
-        out.resize(m_pad * pairs, 0);
+        at_least(out, m_pad * pairs);
         if a.transposed {
             // Stored `k × m`: k runs down the stored rows, so rows 2q and 2q + 1
             // give pair q of every op(A) row at once. Layout [pair][row].
@@ -269,7 +282,8 @@ mod x86 {
         }
     }
 
-    /// Packs op(B) (`k × n`) as `pairs` rows of `n_pad` pairs; columns past `n` are zero.
+    /// Packs op(B) (`k × n`) as `pairs` rows of `n_pad` pairs (columns past
+    /// `n` hold whatever they held).
     #[target_feature(enable = "avx512bf16,avx512f,avx512bw")]
     fn pack_b(
         b: Mat<'_>,
@@ -280,13 +294,11 @@ mod x86 {
         out: &mut Vec<u32>,
         transposed: &mut Vec<u32>,
     ) {
-        out.clear();
-        out.resize(pairs * n_pad, 0);
+        at_least(out, pairs * n_pad);
         if b.transposed {
             // Stored `n × k` (a weight matrix used transposed): pairs run along
             // the stored rows; make them, then transpose the (small) pair matrix.
-            transposed.clear();
-            transposed.resize(n * pairs, 0);
+            at_least(transposed, n * pairs);
             for j in 0..n {
                 pack_row(&b.data[j * k..j * k + k], &mut transposed[j * pairs..(j + 1) * pairs]);
             }
@@ -418,7 +430,9 @@ mod tests {
         }
         // Shapes off every tile, block and vector boundary: odd k, k past one
         // block of pairs, m past one row block, n under and over a column tile.
-        for &(m, k, n) in &[(1, 1, 1), (13, 7, 33), (12, 2, 32), (125, 257, 47), (30, 300, 16), (7, 31, 65)] {
+        for &(m, k, n) in
+            &[(1, 1, 1), (13, 7, 33), (12, 2, 32), (125, 257, 47), (30, 300, 16), (7, 31, 65), (40, 601, 40)]
+        {
             let a = values(m * k, 1.0);
             let b = values(k * n, 2.0);
             let at: Vec<f32> = (0..k).flat_map(|p| (0..m).map(move |i| (i, p))).map(|(i, p)| a[i * k + p]).collect();
@@ -433,7 +447,7 @@ mod tests {
                 let want = reference(am, bm);
                 let old = values(m * n, 3.0);
                 let mut c = old.clone();
-                gemm_bf16(1.5, am, bm, 0.25, &mut c);
+                gemm_bf16(1.5, am, bm, 0.25, &mut c, Epilogue::default());
                 for (idx, ((got, want), old)) in c.iter().zip(&want).zip(&old).enumerate() {
                     let want = 1.5 * want + 0.25 * f64::from(*old);
                     // f32 sums of k bf16 products: error well under 1e-5 relative to the sum's scale.
@@ -445,10 +459,19 @@ mod tests {
                         bm.transposed
                     );
                 }
-                // beta = 0 ignores what C held, NaN included.
+                // beta = 0 ignores what C held, NaN included; the epilogue (bias,
+                // ReLU) applies once, after the last k block.
+                let bias = values(n, 4.0);
                 let mut c = vec![f32::NAN; m * n];
-                gemm_bf16(1.0, am, bm, 0.0, &mut c);
-                assert!(c.iter().zip(&reference(am, bm)).all(|(g, w)| (f64::from(*g) - w).abs() < 1e-4));
+                gemm_bf16(1.0, am, bm, 0.0, &mut c, Epilogue { bias: Some(&bias), relu: true });
+                let want = reference(am, bm);
+                for (idx, got) in c.iter().enumerate() {
+                    let expected = (want[idx] + f64::from(bias[idx % n])).max(0.0);
+                    assert!(
+                        (f64::from(*got) - expected).abs() < 1e-4 * (k as f64).sqrt() * 4.0,
+                        "({m}, {k}, {n}) at {idx}"
+                    );
+                }
             }
         }
     }

@@ -10,7 +10,7 @@
 use rand::Rng;
 use rand_distr::{Distribution, Normal, Uniform};
 
-use crate::gemm::{Mat, gemm};
+use crate::gemm::{Epilogue, Mat, gemm, gemm_then};
 
 /// How weights start (biases start at zero).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,22 +74,20 @@ impl Linear {
     }
 
     /// [`Self::forward`], then ReLU if `relu`. The bias and the activation are
-    /// one pass over the output after a `beta = 0` GEMM, instead of a bias
-    /// broadcast the GEMM must read back (measured: a few % of a 64-64 update).
+    /// the product's epilogue: written with each tile by the bf16 kernel, one
+    /// pass over the output after a `beta = 0` GEMM in f32 (instead of a bias
+    /// broadcast the GEMM must read back; measured: a few % of a 64-64 update).
     pub fn forward_activated(&self, x: &[f32], rows: usize, y: &mut [f32], relu: bool) {
         let out = &mut y[..rows * self.out_dim];
-        gemm(1.0, Mat::new(x, rows, self.in_dim), Mat::new(&self.w, self.in_dim, self.out_dim), 0.0, out);
-        for row in out.chunks_exact_mut(self.out_dim) {
-            if relu {
-                for (v, b) in row.iter_mut().zip(&self.b) {
-                    *v = (*v + b).max(0.0);
-                }
-            } else {
-                for (v, b) in row.iter_mut().zip(&self.b) {
-                    *v += b;
-                }
-            }
-        }
+        let epilogue = Epilogue { bias: Some(&self.b), relu };
+        gemm_then(
+            1.0,
+            Mat::new(x, rows, self.in_dim),
+            Mat::new(&self.w, self.in_dim, self.out_dim),
+            0.0,
+            out,
+            epilogue,
+        );
     }
 
     /// Backward of [`Self::forward`] for upstream `dy[rows, out]`: writes (or,

@@ -7,8 +7,10 @@
 //! finite-difference test per module checks both against the same code, and
 //! the learner (optimiser, CQL, training, checkpoints) builds on them.
 //!
-//! Everything is f32 on row-major buffers over one GEMM kernel
-//! (the `gemm` crate, chosen by measurement in `docs/BENCHMARKS.md`).
+//! Everything is f32 on row-major buffers behind one GEMM seam: the `gemm`
+//! crate's f32 kernels (chosen by measurement in `docs/BENCHMARKS.md`), or,
+//! for a thread that asks for it (the learner with `precision = "bf16"`),
+//! stride's bf16-operand kernel with f32 sums.
 //!
 //! # Layout
 //! - [`gemm`] — the one matrix-multiply entry point (transposes by strides).

@@ -173,6 +173,36 @@ pub struct UpdateMetrics {
     pub mean_log_pi: f32,
 }
 
+impl UpdateMetrics {
+    /// The names of [`Self::values`], in order.
+    pub const NAMES: [&'static str; 9] = [
+        "td_loss[0]",
+        "td_loss[1]",
+        "cql_loss[0]",
+        "cql_loss[1]",
+        "policy_loss",
+        "alpha_loss",
+        "alpha",
+        "mean_q",
+        "mean_log_pi",
+    ];
+
+    /// Every figure as one array (for comparing runs update by update).
+    pub fn values(&self) -> [f32; 9] {
+        [
+            self.td_loss[0],
+            self.td_loss[1],
+            self.cql_loss[0],
+            self.cql_loss[1],
+            self.policy_loss,
+            self.alpha_loss,
+            self.alpha,
+            self.mean_q,
+            self.mean_log_pi,
+        ]
+    }
+}
+
 /// Networks, optimisers and the buffers one update reuses.
 #[derive(Debug, Clone)]
 pub struct Cql {

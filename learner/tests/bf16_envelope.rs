@@ -13,40 +13,13 @@
 //! itself.
 
 use stride_learner::batch_decode::OwnedBatch;
-use stride_learner::cql::{Cql, CqlConfig};
+use stride_learner::cql::{Cql, CqlConfig, UpdateMetrics};
 use stride_policy::gemm::Precision;
-
-const NAMES: [&str; 9] = [
-    "td_loss 1",
-    "td_loss 2",
-    "cql_loss 1",
-    "cql_loss 2",
-    "policy_loss",
-    "alpha_loss",
-    "alpha",
-    "mean_q",
-    "mean_log_pi",
-];
 
 fn losses(hidden: usize, precision: Precision) -> Vec<[f32; 9]> {
     let batch = OwnedBatch::uniform(256, 4, 1, 0);
     let mut cql = Cql::new(CqlConfig { precision, ..CqlConfig::paper(4, 1, vec![hidden, hidden]) });
-    (0..200)
-        .map(|_| {
-            let m = cql.update(&batch.view());
-            [
-                m.td_loss[0],
-                m.td_loss[1],
-                m.cql_loss[0],
-                m.cql_loss[1],
-                m.policy_loss,
-                m.alpha_loss,
-                m.alpha,
-                m.mean_q,
-                m.mean_log_pi,
-            ]
-        })
-        .collect()
+    (0..200).map(|_| cql.update(&batch.view()).values()).collect()
 }
 
 /// The largest deviation allowed over the 200 updates.
@@ -75,10 +48,10 @@ fn bf16_losses_stay_within_the_measured_envelope_of_f32() {
         }
         eprintln!(
             "{hidden}-{hidden}: largest deviation over 200 updates: {:?}",
-            NAMES.iter().zip(&worst).collect::<Vec<_>>()
+            UpdateMetrics::NAMES.iter().zip(&worst).collect::<Vec<_>>()
         );
         assert!(worst.iter().any(|&w| w > 0.0), "the bf16 run equals the f32 run: bf16 did not run");
-        for (name, w) in NAMES.iter().zip(&worst) {
+        for (name, w) in UpdateMetrics::NAMES.iter().zip(&worst) {
             assert!(*w < ENVELOPE, "{hidden}-{hidden}: {name} moved by {w} in bf16, beyond {ENVELOPE}");
         }
     }

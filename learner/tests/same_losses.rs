@@ -30,26 +30,12 @@ fn reference_path() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/cql_200_updates.json")
 }
 
-/// Per update: td_loss ×2, cql_loss ×2, policy_loss, alpha_loss, alpha, mean_q, mean_log_pi.
+/// Per update: `UpdateMetrics::values` (td_loss ×2, cql_loss ×2, policy_loss,
+/// alpha_loss, alpha, mean_q, mean_log_pi).
 fn losses() -> Vec<[f32; 9]> {
     let batch = OwnedBatch::uniform(256, 4, 1, 0);
     let mut cql = Cql::new(CqlConfig::paper(4, 1, vec![64, 64]));
-    (0..200)
-        .map(|_| {
-            let m = cql.update(&batch.view());
-            [
-                m.td_loss[0],
-                m.td_loss[1],
-                m.cql_loss[0],
-                m.cql_loss[1],
-                m.policy_loss,
-                m.alpha_loss,
-                m.alpha,
-                m.mean_q,
-                m.mean_log_pi,
-            ]
-        })
-        .collect()
+    (0..200).map(|_| cql.update(&batch.view()).values()).collect()
 }
 
 #[test]
@@ -62,17 +48,7 @@ fn two_hundred_updates_give_the_recorded_losses() {
     let text = std::fs::read_to_string(reference_path()).expect("the reference file is in the repository");
     let want: Vec<[f32; 9]> = serde_json::from_str(&text).expect("parses");
     assert_eq!(got.len(), want.len());
-    let names = [
-        "td_loss[0]",
-        "td_loss[1]",
-        "cql_loss[0]",
-        "cql_loss[1]",
-        "policy_loss",
-        "alpha_loss",
-        "alpha",
-        "mean_q",
-        "mean_log_pi",
-    ];
+    let names = stride_learner::cql::UpdateMetrics::NAMES;
     let mut worst = [(0.0f32, 0usize, ""); 2];
     for (step, (g, w)) in got.iter().zip(&want).enumerate() {
         for ((&g, &w), name) in g.iter().zip(w).zip(names) {

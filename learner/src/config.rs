@@ -120,6 +120,17 @@ impl std::str::FromStr for PrecisionSetting {
     }
 }
 
+impl std::fmt::Display for PrecisionSetting {
+    /// The config's name (`f32`, `bf16`, `auto`).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+            Self::Auto => "auto",
+        })
+    }
+}
+
 impl PrecisionSetting {
     /// The precision this CPU runs for the setting.
     pub fn resolve(self) -> stride_policy::gemm::Precision {
@@ -487,6 +498,7 @@ mod tests {
         {
             let parsed: LearnerConfig = toml::from_str(&format!("precision = \"{name}\"")).expect("parses");
             assert_eq!((parsed.precision, name.parse::<PrecisionSetting>()), (setting, Ok(setting)));
+            assert_eq!(setting.to_string(), name);
         }
         assert!(toml::from_str::<LearnerConfig>("precision = \"fp16\"").is_err());
         assert!("fp16".parse::<PrecisionSetting>().unwrap_err().contains("f32, bf16 or auto"));

@@ -111,6 +111,16 @@ impl Precision {
     }
 }
 
+impl std::fmt::Display for Precision {
+    /// The learner config's name for it (`f32`, `bf16`).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        })
+    }
+}
+
 /// bf16 only pays for its packing where every dimension is at least this
 /// (`cargo bench -p stride-policy --bench gemm`: 1.6–1.7× f32 at 8192 × 256 ×
 /// 256, no slower at 8192 × 64 × 64, slower at an inner dimension of 5).

@@ -113,8 +113,7 @@ pub fn report(seconds: f64, precision: Precision, out: &mut String) {
     let t = CpuTicks::now();
     let only: Option<usize> = std::env::var("STRIDE_BENCH_HIDDEN").ok().and_then(|v| v.parse().ok());
     let kernel = precision.run(gemm::kernel_family);
-    let _ =
-        writeln!(out, "\nCPU: {}; precision: {precision:?}; GEMM kernel of the hidden layers: {kernel}", cpu_model());
+    let _ = writeln!(out, "\nCPU: {}; precision: {precision}; GEMM kernel of the hidden layers: {kernel}", cpu_model());
     let _ = writeln!(
         out,
         "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | best one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"

@@ -41,9 +41,13 @@ use crate::output::emit;
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let mut report = String::new();
     let which = clap::ValueEnum::to_possible_value(&args.which).map(|v| v.get_name().to_owned()).unwrap_or_default();
+    let precision = match args.which {
+        BenchKind::All | BenchKind::Learner => format!(" --precision {}", args.precision),
+        _ => String::new(),
+    };
     let _ = writeln!(
         report,
-        "machine: {} CPUs ({}); command: `stride bench {which} --seconds {}` ({} build)",
+        "machine: {} CPUs ({}); command: `stride bench {which} --seconds {}{precision}` ({} build)",
         machine::cpus(),
         machine::cpu_model(),
         args.seconds,

@@ -138,8 +138,9 @@ pub struct NoWindow {
     pub tries: usize,
 }
 
-/// Rows per selected table.
-fn split_rows<R: Rng + ?Sized>(plan: &SamplePlan, store: &ReplayStore, rng: &mut R) -> Vec<usize> {
+/// Rows per selected table: each table's planned share of the batch
+/// (`TablePlan::share`, the one rule a learner over shards plans with too).
+fn split_rows<R: Rng + ?Sized>(plan: &SamplePlan, rng: &mut R) -> Vec<usize> {
     let k = plan.tables.len();
     let mut rows = vec![plan.batch_size / k; k];
     match plan.mix {
@@ -153,16 +154,16 @@ fn split_rows<R: Rng + ?Sized>(plan: &SamplePlan, store: &ReplayStore, rng: &mut
             }
         }
         MixRule::Proportional => {
+            // Each row's table drawn by share (the shares sum to 1; float
+            // rounding past the last one falls to the last table).
             rows.iter_mut().for_each(|r| *r = 0);
-            let counts: Vec<u64> = plan.tables.iter().map(|t| store.tables()[t.table].transitions()).collect();
-            let total: u64 = counts.iter().sum();
             for _ in 0..plan.batch_size {
-                let mut u = rng.random_range(0..total);
-                let pick = counts.iter().position(|&c| {
-                    if u < c {
+                let mut u = rng.random::<f64>();
+                let pick = plan.tables.iter().position(|t| {
+                    if u < t.share {
                         true
                     } else {
-                        u -= c;
+                        u -= t.share;
                         false
                     }
                 });
@@ -184,7 +185,7 @@ pub fn sample_into<R: Rng + ?Sized>(
     let first = &store.tables()[plan.tables[0].table];
     out.obs_dim = first.obs_dim();
     out.act_dim = first.act_dim();
-    let rows = split_rows(plan, store, rng);
+    let rows = split_rows(plan, rng);
     for (ti, (table_plan, &count)) in plan.tables.iter().zip(&rows).enumerate() {
         let table = &store.tables()[table_plan.table];
         out.table_refs.push(pb::TableRef { env_id: table.key().env_id.clone(), dt: table.key().dt_seconds() });
@@ -252,4 +253,39 @@ fn push_row(out: &mut BatchBuffers, table: &Table, e: usize, t: usize, n: u32, g
     out.episode_id.push(episode.episode_id);
     out.step_index.push(episode.first_step + t as u64);
     out.table_index.push(table_index);
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng as _;
+    use stride_proto::horizon::{HorizonRule, Rounding, StepsDraw};
+    use stride_proto::sample_plan::TablePlan;
+
+    use super::*;
+
+    fn plan(mix: MixRule, shares: &[f64], batch_size: usize) -> SamplePlan {
+        let steps = StepsDraw::new(HorizonRule::OneStep, 0.01, Rounding::Bernoulli);
+        let tables = shares
+            .iter()
+            .enumerate()
+            .map(|(table, &share)| TablePlan { table, steps, gamma: 0.99, reference_dt: 0.02, share })
+            .collect();
+        SamplePlan { tables, mix, batch_size, horizon_seconds: 0.02, finest_dt: 0.01, waiting: Vec::new() }
+    }
+
+    #[test]
+    fn rows_follow_the_plans_shares() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        // Equal per δt: 10 rows over 3 tables are 3 or 4 each, 10 in all.
+        let equal = split_rows(&plan(MixRule::EqualPerDt, &[1.0 / 3.0; 3], 10), &mut rng);
+        assert!(equal.iter().sum::<usize>() == 10 && equal.iter().all(|&r| r == 3 || r == 4), "{equal:?}");
+        // Proportional: 20 000 rows by shares 0.1 / 0.3 / 0.6, binomial within 5 standard deviations.
+        let shares = [0.1, 0.3, 0.6];
+        let rows = split_rows(&plan(MixRule::Proportional, &shares, 20_000), &mut rng);
+        assert_eq!(rows.iter().sum::<usize>(), 20_000);
+        for (got, p) in rows.iter().zip(shares) {
+            let sd = (20_000.0 * p * (1.0 - p)).sqrt();
+            assert!((*got as f64 - 20_000.0 * p).abs() < 5.0 * sd, "{rows:?}");
+        }
+    }
 }

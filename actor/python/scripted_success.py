@@ -17,7 +17,7 @@ from stride_actor.envs import make_env
 TASKS = {
     # env: (frame skips, (noise_std, epsilon) levels, episodes, seconds, env seed)
     "door-open": ([1, 2, 5, 10], [(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.0, 0.2), (2.0, 0.0)], 8, 5.0, 7),
-    "kitchen": ([30, 40], [(0.0, 0.0), (0.1, 0.0)], 3, 20.0, 0),
+    "kitchen": ([30, 40], [(0.0, 0.0), (0.1, 0.0), (0.3, 0.1)], 3, 32.0, 0),
 }
 
 task = sys.argv[1] if len(sys.argv) > 1 else "door-open"
@@ -29,13 +29,14 @@ for noise, eps in levels:
         steps = episode_steps(seconds, probe.dt)
         env = make_env(task, fs, seed, steps)
         behaviour = make_behaviour("scripted", env, np.random.default_rng(1), noise, eps)
-        successes, first, started, stepped = [], [], time.perf_counter(), 0
+        successes, first, returns, started, stepped = [], [], [], time.perf_counter(), 0
         for ep in range(episodes):
             obs = env.reset(seed=episode_seed(seed, ep))
             behaviour.begin_episode()
-            best, at = 0.0, None
+            best, at, ret = 0.0, None, 0.0
             for t in range(steps):
-                obs, _, terminated, info = env.step(behaviour.act(obs))
+                obs, reward, terminated, info = env.step(behaviour.act(obs))
+                ret += reward
                 stepped += 1
                 s = env.success(info) or 0.0
                 if s > 0 and at is None:
@@ -44,9 +45,12 @@ for noise, eps in levels:
                 if terminated:
                     break
             successes.append(best)
+            returns.append(ret)
             if at is not None:
                 first.append(at)
         ms = 1e3 * (time.perf_counter() - started) / max(stepped, 1)
         span = f"{min(first):.1f}-{max(first):.1f} s" if first else "never"
-        cells.append(f"fs {fs}: {100 * np.mean(successes):.0f} % (first success {span}; {ms:.2f} ms/step)")
+        # FrankaKitchen's return is the number of sub-tasks completed (the paper's metric).
+        extra = f", mean return {np.mean(returns):.2f}" if task == "kitchen" else ""
+        cells.append(f"fs {fs}: {100 * np.mean(successes):.0f} %{extra} (first success {span}; {ms:.2f} ms/step)")
     print(f"noise_std {noise}, epsilon {eps}: " + "; ".join(cells), flush=True)

@@ -130,9 +130,10 @@ async fn python_actors_over_iceoryx2_and_insert_lose_nothing_and_tag_the_simulat
             PyActor { id: 2, env: "door-open", frame_skip: 10, episodes: 3, seconds: 1.0, policy: "scripted", target: grpc.clone() },
             PyActor { id: 3, env: "Pendulum-v1", frame_skip: 2, episodes: 2, seconds: 5.0, policy: "random", target: shm.clone() },
             PyActor { id: 4, env: "Pendulum-v1", frame_skip: 1, episodes: 2, seconds: 5.0, policy: "random", target: grpc.clone() },
-            // FrankaKitchen at the paper's frame skips, the scripted slide-cabinet push.
-            PyActor { id: 5, env: "kitchen", frame_skip: 30, episodes: 1, seconds: 5.0, policy: "scripted", target: shm.clone() },
-            PyActor { id: 6, env: "kitchen", frame_skip: 40, episodes: 1, seconds: 5.0, policy: "scripted", target: grpc },
+            // FrankaKitchen at the paper's frame skips: the script's first sub-task, the
+            // microwave, is done after about 4.5 s.
+            PyActor { id: 5, env: "kitchen", frame_skip: 30, episodes: 1, seconds: 6.0, policy: "scripted", target: shm.clone() },
+            PyActor { id: 6, env: "kitchen", frame_skip: 40, episodes: 1, seconds: 6.0, policy: "scripted", target: grpc },
         ];
         let mut running: Vec<ChildGuard> = actors.iter().map(|a| a.spawn(dir.path())).collect::<anyhow::Result<_>>()?;
         for (actor, guard) in actors.iter().zip(&mut running) {
@@ -177,7 +178,7 @@ async fn python_actors_over_iceoryx2_and_insert_lose_nothing_and_tag_the_simulat
                 ensure!(episodes.iter().all(|e| e.max_success.is_some() && e.success.is_some()), "success in the lines");
             }
             if actor.env == "kitchen" {
-                ensure!(episodes.iter().all(|e| e.max_success == Some(1.0)), "the script completes the slide cabinet");
+                ensure!(episodes.iter().all(|e| e.max_success == Some(1.0)), "the script opens the microwave");
             }
         }
 

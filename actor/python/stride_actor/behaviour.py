@@ -5,7 +5,7 @@
   Meta-World's ``SawyerDoorOpenV3Policy`` (it edits its input, so it gets a copy);
   the noise is Gaussian with std ``noise_std`` (in action units, clipped to the box)
   plus, with probability ``epsilon`` per step, a uniform random action instead.
-  FrankaKitchen uses :class:`~stride_actor.kitchen_script.SlideCabinetScript`.
+  FrankaKitchen uses :class:`~stride_actor.kitchen_script.KitchenScript`.
 - ``learned``: the learner's latest policy (``WatchPolicy``), stochastic for data,
   deterministic (``tanh(mean)``) for evaluation.
 
@@ -98,9 +98,9 @@ def make_behaviour(kind: str, env: ActorEnv, rng, noise_std=0.0, epsilon=0.0, po
 
             return NoisyScripted(env, SawyerDoorOpenV3Policy(), rng, noise_std, epsilon)
         if env.env_id == "kitchen":
-            from .kitchen_script import SlideCabinetScript
+            from .kitchen_script import KitchenScript
 
-            return NoisyScripted(env, SlideCabinetScript(env), rng, noise_std, epsilon)
+            return NoisyScripted(env, KitchenScript(env), rng, noise_std, epsilon)
         raise ValueError(f"policy: no scripted behaviour for {env.env_id!r} (use random or learned)")
     if kind == "learned":
         if policy is None:

@@ -35,7 +35,7 @@ fn normalized_series(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<See
     let series = points
         .iter()
         .filter_map(|p| {
-            let normalized = p.scores(experiment.episode_seconds(unit, p.episode_seconds))?;
+            let normalized = p.scores(experiment.score(), experiment.episode_seconds(unit, p.episode_seconds))?;
             Some((p.step, stats::mean(&normalized)))
         })
         .collect();
@@ -122,7 +122,7 @@ pub fn run_eval_per_dt(run: &RunData) -> (BTreeMap<Dt, Curve>, bool) {
             let curve = points
                 .iter()
                 .map(|p| {
-                    let values: Vec<f64> = p.scores(seconds).unwrap_or_else(|| p.returns.clone());
+                    let values: Vec<f64> = p.scores(p.inferred_score(), seconds).unwrap_or_else(|| p.returns.clone());
                     (p.step, Summary::of(&values))
                 })
                 .collect();

@@ -11,13 +11,14 @@
 
 use std::path::{Path, PathBuf};
 
+use stride_records::experiment_records::TaskScore;
 use tracing::warn;
 
 use crate::dt::{Dt, sort_coarse_first};
 use crate::error::{AnalysisError, Result};
 use crate::method;
 use crate::reference::Reference;
-use crate::run::{RunData, load_run};
+use crate::run::{EvalPoint, RunData, load_run};
 use crate::unit::{self, UNIT_FILE, UnitSpec};
 
 /// Folder of an experiment that holds one sub-folder per unit.
@@ -112,14 +113,17 @@ impl Experiment {
         unit.spec.episode_seconds.or_else(|| self.reference.as_ref().and_then(|r| r.episode_seconds)).or(fallback)
     }
 
-    /// Whether the task is scored by max success (its evaluation episodes
-    /// carry a success signal, as Meta-World's) rather than normalized return.
-    pub fn scored_by_success(&self) -> bool {
+    /// How the task is scored: as its units (or else its reference file) say, else
+    /// inferred from the first evaluation (max success where it has a success signal).
+    pub fn score(&self) -> TaskScore {
         self.units
             .iter()
-            .flat_map(|u| u.data.evals.values().flatten())
-            .next()
-            .is_some_and(crate::run::EvalPoint::has_success)
+            .find_map(|u| u.spec.score)
+            .or_else(|| self.reference.as_ref().and_then(|r| r.score))
+            .or_else(|| {
+                self.units.iter().flat_map(|u| u.data.evals.values().flatten()).next().map(EvalPoint::inferred_score)
+            })
+            .unwrap_or(TaskScore::NormalizedReturn)
     }
 
     /// Every δt of the experiment, coarse first: the reference's, the units' evaluation

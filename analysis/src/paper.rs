@@ -1,4 +1,4 @@
-//! The paper's Table 1 pendulum and door-open numbers, printed beside ours for comparison.
+//! The paper's Table 1 pendulum, door-open and kitchen numbers, printed beside ours for comparison.
 //!
 //! Read from the LaTeX source (`table:perf`): normalized return, mean ± 95 % CI over
 //! 5 seeds with 5 evaluation episodes each, at the end of training.
@@ -17,6 +17,11 @@ pub const DOOR_OPEN_TABLE1: [PaperRow; 5] = [
     (Some(1.0), (5.7, 4.2), (87.5, 7.5)),
     (None, (75.2, 2.0), (92.5, 5.3)),
 ];
+
+/// Table 1, kitchen-complete rows (100 × sub-tasks completed / 4), by frame skip 40 /
+/// 30, then the average.
+pub const KITCHEN_TABLE1: [PaperRow; 3] =
+    [(Some(40.0), (20.2, 5.7), (34.6, 8.7)), (Some(30.0), (9.3, 4.4), (19.9, 7.2)), (None, (14.7, 5.0), (27.3, 7.9))];
 
 /// Table 1, pendulum rows.
 pub const PENDULUM_TABLE1: [PaperRow; 4] = [

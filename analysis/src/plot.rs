@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
+use stride_records::experiment_records::TaskScore;
 use tracing::{info, warn};
 
 use crate::curves;
@@ -101,12 +102,12 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
     let step_is_version = experiment.units.iter().any(|u| u.data.step_is_version);
     let x_label = step_label(step_is_version);
     let seeds_note = "mean over seeds, band = 95 % CI";
-    // Tasks with a success signal (door-open) are scored by max success.
-    let success = experiment.scored_by_success();
-    let (score_title, score_axis, score_short) = if success {
-        ("Max success", "max success (% of episodes)", "max success (%)")
-    } else {
-        ("Normalized return", "normalized return (% of episode upright)", "normalized return")
+    let (score_title, score_axis, score_short) = match experiment.score() {
+        TaskScore::MaxSuccess => ("Max success", "max success (% of episodes)", "max success (%)"),
+        TaskScore::SubTasks(_) => ("Sub-tasks completed", "sub-tasks completed (%)", "sub-tasks (%)"),
+        TaskScore::NormalizedReturn => {
+            ("Normalized return", "normalized return (% of episode upright)", "normalized return")
+        }
     };
 
     // Paper figure 5 (mean Q per δt), then the two diagnostics beside it: one

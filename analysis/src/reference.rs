@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use stride_records::experiment_records::{MAX_SUCCESS_SCORE, ReferenceRecord};
+use stride_records::experiment_records::{ReferenceRecord, TaskScore};
 
 use crate::dt::Dt;
 use crate::error::{AnalysisError, Result};
@@ -26,10 +26,10 @@ pub struct Reference {
     /// The experiment's δts.
     pub dts: Vec<Dt>,
     /// Policy name → δt → undiscounted episode returns (or, with
-    /// `max_success`, each episode's max success), policies in table order.
+    /// [`TaskScore::MaxSuccess`], each episode's max success), policies in table order.
     pub policies: Vec<(String, BTreeMap<Dt, Vec<f64>>)>,
-    /// The values are max successes in [0, 1] (tasks with a success signal).
-    pub max_success: bool,
+    /// How the task is scored, where the file says (older files: only max success).
+    pub score: Option<TaskScore>,
 }
 
 impl Reference {
@@ -55,7 +55,7 @@ impl Reference {
             (POLICY_ORDER.iter().position(|p| p == name).unwrap_or(POLICY_ORDER.len()), name.clone())
         });
         Ok(Some(Self {
-            max_success: raw.score.as_deref() == Some(MAX_SUCCESS_SCORE),
+            score: raw.score,
             episode_seconds: raw.episode_seconds,
             dts: raw.dts.into_iter().map(Dt::new).collect(),
             policies,

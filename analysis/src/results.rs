@@ -11,13 +11,14 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
+use stride_records::experiment_records::TaskScore;
 use tracing::warn;
 
 use crate::dt::Dt;
 use crate::error::Result;
 use crate::experiment::{Experiment, Unit, load_experiment};
 use crate::method;
-use crate::normalize::normalized_return;
+use crate::normalize::{normalized_return, sub_tasks_score};
 use crate::stats::{self, Summary};
 
 /// The final score of one seed at one δt.
@@ -158,9 +159,8 @@ pub struct ExperimentResults {
     pub updates: Vec<u64>,
     /// Adaptive N-step versus naive mixing, when both are present.
     pub adaptive_vs_naive: Option<Comparison>,
-    /// Scores are `100 × max success` (percent of evaluation episodes that
-    /// succeeded at some step: Meta-World door-open), not normalized returns.
-    pub success_metric: bool,
+    /// How the scores are made (the paper's metric of the task).
+    pub score: TaskScore,
 }
 
 impl ExperimentResults {
@@ -215,8 +215,8 @@ pub fn analyse_experiment(dir: &Path) -> Result<ExperimentResults> {
 fn unit_score(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore> {
     let point = unit.data.final_eval(dt)?;
     let seconds = experiment.episode_seconds(unit, point.episode_seconds);
-    let Some(normalized) = point.scores(seconds) else {
-        warn!(unit = %unit.name, %dt, "episode length unknown: cannot normalize returns");
+    let Some(normalized) = point.scores(experiment.score(), seconds) else {
+        warn!(unit = %unit.name, %dt, "episode length or success signal unknown: cannot score the episodes");
         return None;
     };
     Some(SeedScore {
@@ -235,7 +235,7 @@ fn unit_over_training(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<Se
     let means: Vec<f64> = points
         .iter()
         .filter_map(|p| {
-            let normalized = p.scores(experiment.episode_seconds(unit, p.episode_seconds))?;
+            let normalized = p.scores(experiment.score(), experiment.episode_seconds(unit, p.episode_seconds))?;
             (!normalized.is_empty()).then(|| stats::mean(&normalized))
         })
         .collect();
@@ -326,13 +326,15 @@ fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> Meth
 fn analyse_references(experiment: &Experiment, dts: &[Dt]) -> Vec<ReferenceResults> {
     let Some(reference) = &experiment.reference else { return Vec::new() };
     let seconds = reference.episode_seconds.or_else(|| experiment.units.iter().find_map(|u| u.spec.episode_seconds));
-    let score = |r: f64| match (reference.max_success, seconds) {
+    let task_score = experiment.score();
+    let score = |r: f64| match (task_score, seconds) {
         // The file holds each episode's max success in [0, 1].
-        (true, _) => Some(100.0 * r),
-        (false, Some(t)) => Some(normalized_return(r, t)),
-        (false, None) => None,
+        (TaskScore::MaxSuccess, _) => Some(100.0 * r),
+        (TaskScore::SubTasks(n), _) => Some(sub_tasks_score(r, n)),
+        (TaskScore::NormalizedReturn, Some(t)) => Some(normalized_return(r, t)),
+        (TaskScore::NormalizedReturn, None) => None,
     };
-    if !reference.max_success && seconds.is_none() {
+    if task_score == TaskScore::NormalizedReturn && seconds.is_none() {
         warn!("reference.json has no episode_seconds: reference policies left out");
         return Vec::new();
     }
@@ -378,7 +380,7 @@ pub fn analyse(experiment: &Experiment) -> ExperimentResults {
         malformed_lines: complete().map(|u| u.data.malformed_lines).sum(),
         updates,
         adaptive_vs_naive: None,
-        success_metric: experiment.scored_by_success(),
+        score: experiment.score(),
     };
     results.adaptive_vs_naive = results.compare("adaptive", "naive");
     results

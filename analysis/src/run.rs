@@ -13,6 +13,7 @@ use tracing::warn;
 use crate::dt::Dt;
 use crate::error::{AnalysisError, Result};
 use crate::jsonl::read_kind;
+use stride_records::experiment_records::TaskScore;
 use stride_records::metric_lines::{EpisodeRecord, QGridRecord, TrainRecord};
 
 /// Name of the learner's metrics file in a run directory.
@@ -40,16 +41,28 @@ impl EvalPoint {
         !self.max_success.is_empty() && self.max_success.iter().all(Option::is_some)
     }
 
-    /// The per-episode scores: `100 × max success` (percent of episodes that
-    /// succeeded, the paper's door-open metric) where every episode has a
-    /// success signal, else the normalized return with episodes of `seconds`
-    /// (`None` if that is unknown).
-    pub fn scores(&self, seconds: Option<f64>) -> Option<Vec<f64>> {
-        if self.has_success() {
-            return Some(self.max_success.iter().map(|s| 100.0 * s.unwrap_or(0.0)).collect());
+    /// How these episodes are scored when nothing says: by max success where
+    /// every episode has a success signal, else by normalized return.
+    pub fn inferred_score(&self) -> TaskScore {
+        if self.has_success() { TaskScore::MaxSuccess } else { TaskScore::NormalizedReturn }
+    }
+
+    /// The per-episode scores by `score` (see [`TaskScore`]); `None` where they
+    /// cannot be had: no success signal for max success, an unknown episode length
+    /// (`seconds`) for the normalized return.
+    pub fn scores(&self, score: TaskScore, seconds: Option<f64>) -> Option<Vec<f64>> {
+        match score {
+            TaskScore::MaxSuccess => {
+                self.has_success().then(|| self.max_success.iter().map(|s| 100.0 * s.unwrap_or(0.0)).collect())
+            }
+            TaskScore::NormalizedReturn => {
+                let seconds = seconds?;
+                Some(self.returns.iter().map(|r| crate::normalize::normalized_return(*r, seconds)).collect())
+            }
+            TaskScore::SubTasks(n) => {
+                Some(self.returns.iter().map(|r| crate::normalize::sub_tasks_score(*r, n)).collect())
+            }
         }
-        let seconds = seconds?;
-        Some(self.returns.iter().map(|r| crate::normalize::normalized_return(*r, seconds)).collect())
     }
 }
 

@@ -3,7 +3,9 @@
 
 use std::fmt::Write as _;
 
-use crate::paper::{DOOR_OPEN_TABLE1, PENDULUM_TABLE1};
+use stride_records::experiment_records::TaskScore;
+
+use crate::paper::{DOOR_OPEN_TABLE1, KITCHEN_TABLE1, PENDULUM_TABLE1};
 use crate::results::ExperimentResults;
 use crate::stats::Summary;
 
@@ -23,28 +25,30 @@ fn range(values: &[usize]) -> String {
 }
 
 impl ExperimentResults {
-    /// What a score is, for sentences.
-    fn score_name(&self) -> &'static str {
-        if self.success_metric { "max success (% of episodes)" } else { "normalized return" }
-    }
-
     /// The results as markdown: results.md.
     pub fn to_markdown(&self) -> String {
         let mut md = String::new();
         let name = self.dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let _ = writeln!(md, "# Results: {name}\n");
-        match self.episode_seconds {
-            _ if self.success_metric => {
+        match (self.score, self.episode_seconds) {
+            (TaskScore::MaxSuccess, _) => {
                 let _ = writeln!(
                     md,
                     "Score = max success: the percentage of evaluation episodes in which the task succeeded at \
                      some step (Meta-World's `info[\"success\"]`), the paper's door-open metric.\n"
                 );
             }
-            Some(t) => {
+            (TaskScore::SubTasks(n), _) => {
+                let _ = writeln!(
+                    md,
+                    "Score = 100 × return / {n}: the percentage of the episode's {n} sub-tasks completed (reward 1 \
+                     per completed sub-task), the paper's kitchen metric (D4RL's normalized kitchen score).\n"
+                );
+            }
+            (_, Some(t)) => {
                 let _ = writeln!(md, "{}\n", crate::normalize::describe(t));
             }
-            None => {
+            (_, None) => {
                 let _ = writeln!(
                     md,
                     "Normalized return = 100 × return / (100 · T), the percentage of the episode spent upright (T from each run's episodes).\n"
@@ -57,7 +61,7 @@ impl ExperimentResults {
              evaluation; cells are mean ± 95 % confidence half-width over seeds (Student t, n − 1 degrees of \
              freedom; \"± –\" where only one seed). Average: each seed's mean over δt, then mean ± CI over seeds. \
              Reference columns are means over their episodes.\n",
-            self.score_name()
+            self.score
         );
         self.write_table(&mut md);
         md.push('\n');
@@ -65,7 +69,7 @@ impl ExperimentResults {
         self.write_over_training(&mut md);
         self.write_orderings(&mut md);
         self.write_references(&mut md);
-        write_paper_table(&mut md, self.success_metric);
+        write_paper_table(&mut md, self.score);
         md
     }
 
@@ -154,7 +158,7 @@ impl ExperimentResults {
             md,
             "Learning speed: per seed and δt, the mean {} over every evaluation point of training \
              (the area under the curves of figure 7 divided by their length); mean ± 95 % CI over seeds:\n",
-            self.score_name()
+            self.score
         );
         let mut header = vec!["δt".to_string()];
         header.extend(self.methods.iter().map(|m| m.display_name.clone()));
@@ -214,13 +218,20 @@ impl ExperimentResults {
         if self.references.is_empty() {
             return;
         }
-        let what = if self.success_metric {
-            "behaviour = the dataset's episodes (the collection actors' own episode lines), scripted = Meta-World's \
-             scripted door-open policy without noise, random = uniform random actions."
-        } else {
-            "behaviour = the dataset's episodes, scripted = the noise-free swing-up controller, random = uniform \
-             random torques. A swing-up from a random start takes about 1.7 s, so the scripted controller shows the \
-             achievable ceiling."
+        let what = match self.score {
+            TaskScore::MaxSuccess => {
+                "behaviour = the dataset's episodes (the collection actors' own episode lines), scripted = Meta-World's \
+                 scripted door-open policy without noise, random = uniform random actions."
+            }
+            TaskScore::SubTasks(_) => {
+                "behaviour = the dataset's episodes, scripted = stride's FrankaKitchen script without noise, random = \
+                 uniform random actions."
+            }
+            TaskScore::NormalizedReturn => {
+                "behaviour = the dataset's episodes, scripted = the noise-free swing-up controller, random = uniform \
+                 random torques. A swing-up from a random start takes about 1.7 s, so the scripted controller shows \
+                 the achievable ceiling."
+            }
         };
         let _ = writeln!(
             md,
@@ -241,11 +252,11 @@ fn paper_cell((mean, ci): (f64, f64)) -> String {
     Summary { n: 5, mean, std: f64::NAN, ci95: ci }.format()
 }
 
-fn write_paper_table(md: &mut String, door_open: bool) {
-    let (task, first, rows): (&str, &str, &[crate::paper::PaperRow]) = if door_open {
-        ("door-open, max success %", "frame skip", &DOOR_OPEN_TABLE1)
-    } else {
-        ("pendulum", "δt", &PENDULUM_TABLE1)
+fn write_paper_table(md: &mut String, score: TaskScore) {
+    let (task, first, rows): (&str, &str, &[crate::paper::PaperRow]) = match score {
+        TaskScore::MaxSuccess => ("door-open, max success %", "frame skip", &DOOR_OPEN_TABLE1),
+        TaskScore::SubTasks(_) => ("kitchen-complete, % of the 4 sub-tasks", "frame skip", &KITCHEN_TABLE1),
+        TaskScore::NormalizedReturn => ("pendulum", "δt", &PENDULUM_TABLE1),
     };
     let _ =
         writeln!(md, "The paper's Table 1 ({task}; 5 seeds × 5 evaluation episodes, mean ± 95 % CI) for comparison:\n");

@@ -238,6 +238,60 @@ fn analyse_without_reference_still_scores() -> Result<()> {
     Ok(())
 }
 
+/// FrankaKitchen: episodes return the number of sub-tasks completed and also carry a
+/// success signal (any sub-task done). The units say they are scored by sub-tasks, so
+/// the success signal must not turn the table into max success.
+#[test]
+fn kitchen_units_are_scored_by_sub_tasks_completed_not_by_their_success_signal() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path();
+    let dts = [0.08, 0.06];
+    let kitchen_episodes = |dt: f64, returns: &[f64]| -> String {
+        returns
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let line = to_line(&EpisodeRecord {
+                    actor_id: 1000,
+                    dt,
+                    episode: i as u64,
+                    episode_return: *r,
+                    steps: (32.0 / dt).round() as u64,
+                    policy_version: Some(3),
+                    policy_step: Some(3000),
+                    time: 0.0,
+                    success: Some(f64::from(*r > 0.0)),
+                    max_success: Some(f64::from(*r > 0.0)),
+                });
+                format!("{line}\n")
+            })
+            .collect()
+    };
+    for (seed, returns) in [(0u64, [[4.0, 2.0], [1.0, 0.0]]), (1, [[3.0, 3.0], [2.0, 1.0]])] {
+        let dir = exp.join("runs").join(format!("adaptive-s{seed}"));
+        let unit = json!({"method": "adaptive", "seed": seed, "eval_dts": dts, "updates": 3000, "eval_every": 1000,
+            "episode_seconds": 32.0, "complete": true, "score": {"sub_tasks": 4}});
+        write(&dir.join("unit.json"), &unit.to_string())?;
+        for (dt, r) in dts.iter().zip(returns) {
+            write(&dir.join(format!("eval-{dt}.jsonl")), &kitchen_episodes(*dt, &r))?;
+        }
+    }
+    let reference = json!({"episode_seconds": 32.0, "dts": dts, "score": {"sub_tasks": 4},
+        "policies": {"scripted": {"0.08": [4.0, 4.0], "0.06": [4.0, 2.0]}}});
+    write(&exp.join("reference.json"), &reference.to_string())?;
+    let results = analyse_experiment(exp)?;
+    let adaptive = results.method("adaptive").context("adaptive")?;
+    // By hand: seed 0 scores 75 and 12.5, seed 1 scores 75 and 37.5 (100 × mean return / 4).
+    let cells: Vec<f64> = adaptive.per_dt.iter().map(|c| c.summary.mean).collect();
+    assert_eq!(cells, vec![75.0, 25.0], "per δt, mean over the two seeds");
+    // Max success would have given 100 and 50.
+    assert_eq!(results.references[0].per_dt.iter().map(|(_, s)| s.mean).collect::<Vec<_>>(), vec![100.0, 75.0]);
+    let md = results.to_markdown();
+    assert!(md.contains("Score = 100 × return / 4"), "{md}");
+    assert!(md.contains("kitchen-complete") && md.contains("34.6 ± 8.7"), "the paper's kitchen rows: {md}");
+    Ok(())
+}
+
 #[test]
 fn plot_dir_on_a_single_run() -> Result<()> {
     let tmp = tempfile::tempdir()?;

@@ -72,8 +72,10 @@ pub enum Command {
 pub struct ExperimentArgs {
     /// Built-in spec (`pendulum`: online-agent data, about 90 minutes on two
     /// cores; `door-open`: the paper's settings on online-agent data;
-    /// `pendulum-scripted`, `door-open-scripted`: noisy scripted data;
-    /// `pendulum-paper`, `door-open-paper`: the paper's scale) or a TOML file.
+    /// `kitchen`: FrankaKitchen's four sub-tasks on scripted data at frame skips
+    /// 40 and 30; `pendulum-scripted`, `door-open-scripted`: noisy scripted data;
+    /// `pendulum-paper`, `door-open-paper`, `kitchen-paper`: the paper's scale) or a
+    /// TOML file.
     #[arg(default_value = "pendulum")]
     pub spec: String,
     /// Experiment directory (overrides the spec's `dir`).

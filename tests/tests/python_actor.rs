@@ -490,7 +490,10 @@ fn a_tiny_door_open_experiment_is_scored_by_max_success() -> anyhow::Result<()> 
     let reference: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(exp.join("reference.json"))?)?;
     ensure!(reference["score"] == "max_success", "{reference}");
     let results = stride_analysis::analyse_experiment(&exp)?;
-    ensure!(results.success_metric, "door-open is scored by max success");
+    ensure!(
+        results.score == stride_proto::experiment_records::TaskScore::MaxSuccess,
+        "door-open is scored by max success"
+    );
     for method in ["naive", "adaptive"] {
         let m = results.method(method).with_context(|| format!("{method} missing"))?;
         let dts: Vec<f64> = m.per_dt.iter().map(|c| c.dt.seconds()).collect();

@@ -234,7 +234,8 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
     if path.exists() {
         return Ok(());
     }
-    let success = !spec.is_pendulum();
+    let score = spec.score();
+    let success = score.is_max_success();
     let mut behaviour: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     if success {
         // The collectors' own episode lines carry max success (the dataset does not).
@@ -278,7 +279,7 @@ pub fn ensure_reference(spec: &ExperimentSpec, dir: &Path, glob: &str, stop: &At
             .into_iter()
             .map(|(name, scores)| (name.to_owned(), scores))
             .collect(),
-        score: success.then(|| stride_proto::experiment_records::MAX_SUCCESS_SCORE.to_owned()),
+        score: Some(score),
     };
     std::fs::write(&path, serde_json::to_string_pretty(&reference)?)
         .with_context(|| format!("writing {}", path.display()))?;

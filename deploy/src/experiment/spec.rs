@@ -5,7 +5,9 @@
 //! `deploy/configs/experiments/pendulum.toml`: online-agent data);
 //! `pendulum-scripted` is the scripted data source and `pendulum-paper` the
 //! paper's scale for bigger machines; `door-open` (online-agent data, the paper's
-//! settings), `door-open-scripted` and `door-open-paper` are the robot task's.
+//! settings), `door-open-scripted` and `door-open-paper` are the robot task's;
+//! `kitchen` (FrankaKitchen's four sub-tasks, scripted data at frame skips 40 and
+//! 30) and `kitchen-paper` the paper's third task.
 //!
 //! # Layout
 //! - [`ExperimentSpec`] — everything one experiment needs.
@@ -15,6 +17,7 @@
 
 use std::path::{Path, PathBuf};
 use stride_proto::dt::Dt;
+use stride_proto::experiment_records::TaskScore;
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -36,6 +39,10 @@ pub const DOOR_OPEN: &str = include_str!("../../configs/experiments/door-open.to
 pub const DOOR_OPEN_SCRIPTED: &str = include_str!("../../configs/experiments/door-open-scripted.toml");
 /// Door-open at the paper's scale.
 pub const DOOR_OPEN_PAPER: &str = include_str!("../../configs/experiments/door-open-paper.toml");
+/// `kitchen`: FrankaKitchen's four sub-tasks at frame skips 40 and 30.
+pub const KITCHEN: &str = include_str!("../../configs/experiments/kitchen.toml");
+/// `kitchen-paper`: `kitchen` at the paper's scale.
+pub const KITCHEN_PAPER: &str = include_str!("../../configs/experiments/kitchen-paper.toml");
 
 /// How one learner trains; every method is δt-conditioned (where the spec's
 /// learner is) except individual training, whose learners each see one δt.
@@ -138,6 +145,12 @@ pub struct ExperimentSpec {
     pub slots: usize,
     /// Episodes per δt of each reference policy (noise-free scripted, random).
     pub reference_episodes: u64,
+    /// How evaluation episodes are scored, the paper's metric of the task:
+    /// `"max_success"` (door-open), `"normalized_return"` (pendulum) or
+    /// `{ sub_tasks = 4 }` (FrankaKitchen: 100 × sub-tasks completed / 4). Absent:
+    /// normalized return for the pendulum, max success for every other task.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score: Option<TaskScore>,
     /// The behaviour data.
     pub dataset: DatasetSpec,
     /// The replay serving the dataset to every learner.
@@ -150,7 +163,7 @@ pub struct ExperimentSpec {
 
 impl ExperimentSpec {
     /// A built-in spec (`pendulum`, `pendulum-scripted`, `pendulum-paper`, `door-open`,
-    /// `door-open-scripted`, `door-open-paper`) or a TOML file.
+    /// `door-open-scripted`, `door-open-paper`, `kitchen`, `kitchen-paper`) or a TOML file.
     pub fn load(name_or_path: &str) -> anyhow::Result<Self> {
         Self::load_with(name_or_path, &[])
     }
@@ -164,9 +177,11 @@ impl ExperimentSpec {
             "door-open" => DOOR_OPEN.to_owned(),
             "door-open-scripted" => DOOR_OPEN_SCRIPTED.to_owned(),
             "door-open-paper" => DOOR_OPEN_PAPER.to_owned(),
+            "kitchen" => KITCHEN.to_owned(),
+            "kitchen-paper" => KITCHEN_PAPER.to_owned(),
             path => std::fs::read_to_string(Path::new(path)).with_context(|| {
                 format!(
-                    "reading experiment spec {path} (built in: pendulum, pendulum-scripted, pendulum-paper, door-open, door-open-scripted, door-open-paper)"
+                    "reading experiment spec {path} (built in: pendulum, pendulum-scripted, pendulum-paper, door-open, door-open-scripted, door-open-paper, kitchen, kitchen-paper)"
                 )
             })?,
         };
@@ -210,6 +225,9 @@ impl ExperimentSpec {
         }
         if self.eval_episodes == 0 {
             problems.push("eval_episodes: must be > 0".to_owned());
+        }
+        if self.score == Some(TaskScore::SubTasks(0)) {
+            problems.push("score.sub_tasks: must be > 0".to_owned());
         }
         if self.dataset.actors.is_empty() {
             problems.push("dataset.actors: at least one actor is needed".to_owned());
@@ -269,6 +287,11 @@ impl ExperimentSpec {
         }
     }
 
+    /// How evaluation episodes are scored: `score`, else the task's default.
+    pub fn score(&self) -> TaskScore {
+        self.score.unwrap_or(if self.is_pendulum() { TaskScore::NormalizedReturn } else { TaskScore::MaxSuccess })
+    }
+
     /// The dataset is the built-in Rust pendulum (Q-grid figures apply).
     pub fn is_pendulum(&self) -> bool {
         self.dataset.actors.iter().all(|a| a.python.is_none() && a.env.name == stride_actor::EnvName::Pendulum)
@@ -307,11 +330,25 @@ mod tests {
             assert!(!spec.learner.dt_conditioning, "{name}: the paper's door runs are not δt-conditioned");
         }
         let door = ExperimentSpec::load("door-open").expect("door-open");
-        assert_eq!(door.learner.policy_lr, 3e-5, "the paper's policy learning rate");
+        // The paper's 3e-5 needs its 800 000 updates (door-open-paper); at the 90-minute
+        // budget the public code's pendulum rate (docs/RESULTS.md).
+        assert_eq!(door.learner.policy_lr, 3e-4);
+        assert_eq!(ExperimentSpec::load("door-open-paper").expect("paper").learner.policy_lr, 3e-5);
         assert_eq!(door.learner.sampler.discount_scaling, stride_learner::config::DiscountScaling::Constant);
         assert_eq!((door.seeds_of(Method::Naive), door.seeds_of(Method::MaxN)), (5, 3), "the paper's seeds");
         assert!(door.dataset.online.is_some(), "the paper's kind of data: online agents");
         assert_eq!(door.dataset.actors[0].env.episode_steps, Some(500));
+        for name in ["kitchen", "kitchen-paper"] {
+            let kitchen = ExperimentSpec::load(name).expect(name);
+            assert_eq!(kitchen.score(), TaskScore::SubTasks(4), "{name}: the paper's kitchen metric");
+            let skips: Vec<u32> =
+                kitchen.dataset.actors.iter().filter_map(|a| a.python.as_ref().map(|p| p.frame_skip)).collect();
+            assert_eq!(skips, vec![40, 30], "{name}: the paper's frame skips");
+            assert_eq!(kitchen.learner.policy_lr, 3e-5, "{name}: the paper's policy learning rate");
+            assert_eq!((kitchen.seeds_of(Method::Adaptive), kitchen.seeds_of(Method::Individual)), (5, 3));
+        }
+        assert_eq!(door.score(), TaskScore::MaxSuccess);
+        assert_eq!(ExperimentSpec::load("pendulum").expect("pendulum").score(), TaskScore::NormalizedReturn);
     }
 
     #[test]
@@ -321,5 +358,7 @@ mod tests {
         spec.eval_every = spec.updates + 1;
         let message = spec.validate().expect_err("invalid").to_string();
         assert!(message.contains("seeds:") && message.contains("eval_every:"), "{message}");
+        let err = ExperimentSpec::load_with("kitchen", &["score={ sub_tasks = 0 }".to_owned()]).unwrap_err();
+        assert!(format!("{err:#}").contains("score.sub_tasks: must be > 0"), "{err:#}");
     }
 }

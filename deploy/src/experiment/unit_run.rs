@@ -90,6 +90,7 @@ pub fn run_unit(ctx: &UnitContext<'_>, unit: &Unit, progress: &AtomicU64) -> any
         episode_seconds,
         complete: false,
         seconds: 0.0,
+        score: Some(spec.score()),
     };
     record.write(&dir)?;
     let started = Instant::now();

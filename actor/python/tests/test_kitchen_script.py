@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from stride_actor.actor import episode_steps
-from stride_actor.envs import make_env
+from stride_actor.envs import EnvError, make_env
 from stride_actor.kitchen_script import SUB_TASKS, KitchenScript
 
 PAPER_ORDER = ["microwave", "kettle", "light switch", "slide cabinet"]
@@ -65,3 +65,10 @@ def test_the_action_stays_in_the_action_space() -> None:
         action = script.get_action(obs)
         assert action.shape == (9,) and np.all(np.abs(action) <= 1.0)
         obs, _, _, _ = env.step(action)
+
+
+def test_the_kitchen_dt_is_the_models_and_a_frame_skip_it_cannot_take_is_refused() -> None:
+    assert make_env("kitchen", 30, 0, 10).dt == pytest.approx(0.06, rel=1e-12)
+    assert make_env("kitchen", 40, 0, 10).dt == pytest.approx(0.08, rel=1e-12)
+    with pytest.raises(EnvError, match="frame_skip: must be ≥ 1"):
+        make_env("kitchen", 0, 0, 10)

@@ -11,19 +11,25 @@ joint ranges, turned into the env's joint-velocity action (the env targets
 
 - **microwave**: grasp the door's handle from the front (the hand's rest orientation
   spreads the fingers across the vertical bar), then carry it round the door's hinge
-  to −0.85 rad (done at −0.45: gymnasium-robotics' 0.3 threshold on its −0.75 goal)
-  with the hand turning with the door, release and back off;
-- **kettle**: over the handle with the hand pointing down and its fingers across the
-  bar, down, grasp, lift 6 cm, carry to the goal burner, set down, release, lift;
+  towards −0.8 rad, pulling slightly outwards so the fingers keep the bar, with the
+  hand turning with the door (done at −0.45: gymnasium-robotics' 0.3 threshold on its
+  −0.75 goal), release and back off;
+- **kettle**: over the handle with the hand turned down and its fingers across the
+  bar, down, grasp, lift 6 cm, carry it to 20 cm short of the goal burner (done
+  within 0.3 of the goal; further on the arm is at full stretch), set down, release,
+  lift;
 - **light switch**: to the lever's right, then push it 14 cm to the left (the switch
   turns about its own hinge; done at −0.39 rad);
 - **slide cabinet**: in front of the handle, just left of it, then 20 cm along +x
   (done once it has slid 7 cm).
 
-A waypoint that is not reached within its step budget is given up (the data of a
-noisy script holds failures, as demonstrations do); a sub-task moves on when its last
-waypoint is done. The paper's kitchen data (D4RL) cannot be downloaded here; this is
-the behaviour stride records instead, with noise from
+Between sub-tasks the arm first returns to its rest posture in joint space: from
+where the last sub-task left it, Cartesian moves can fold it into the counter or its
+own mount. Speeds, waits and each waypoint's time limit are in seconds, so the motion
+is the same at every frame skip. A waypoint not reached in its time is given up (the
+data of a noisy script holds failures, as demonstrations do); a sub-task moves on when
+its last waypoint is done. The paper's kitchen data (D4RL) cannot be downloaded here;
+this is the behaviour stride records instead, with noise from
 :class:`~stride_actor.behaviour.NoisyScripted`.
 
 Layout

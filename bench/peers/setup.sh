@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Creates bench/peers/.venv and installs the pinned peer-benchmark packages
 # (d3rlpy 2.8.1 + torch 2.6.0, and for offline_peers.py metaworld 3.1.1 +
-# mujoco 3.3.0 + mcap). Idempotent: a second run with unchanged requirement
+# mujoco 3.3.0 + gymnasium-robotics 1.4.2 + mcap). Idempotent: a second run with unchanged requirement
 # files only checks the imports and exits.
 #
 # d3rlpy is installed last with --no-deps (requirements-nodeps.txt): it pins
@@ -59,7 +59,7 @@ fi
 stamp="$venv/.stride-peers-installed"
 want="$req $(cat "$here/$req" "$here/requirements-common.txt" "$here/requirements-nodeps.txt" \
     "$here/requirements-dev.txt" | sha256sum | cut -d' ' -f1)"
-imports="import d3rlpy, torch, metaworld, mujoco, mcap"
+imports="import d3rlpy, torch, metaworld, mujoco, mcap, gymnasium_robotics"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] \
     && "$venv/bin/python" -c "$imports" >/dev/null 2>&1; then
     echo "setup.sh: $venv is up to date ($req)"
@@ -110,7 +110,13 @@ env.set_task(mt1.train_tasks[0])
 env.reset()
 obs, reward, *_ = env.step(np.zeros(4, np.float32))
 assert obs.shape == (39,) and np.isfinite(reward)
-print("setup.sh: CQL and BC updates and a door-open-v3 step work")
+# FrankaKitchen through gymnasium-robotics, as stride's Python actors build it.
+import gymnasium_robotics
+gymnasium.register_envs(gymnasium_robotics)
+kitchen = gymnasium.make("FrankaKitchen-v1", tasks_to_complete=["microwave"])
+obs, _ = kitchen.reset(seed=0)
+assert obs["observation"].shape == (59,)
+print("setup.sh: CQL and BC updates, a door-open-v3 step and a FrankaKitchen reset work")
 PY
 echo "$want" > "$stamp"
 echo "setup.sh: done ($(du -sh "$venv" | cut -f1) in $venv)"

@@ -13,6 +13,7 @@ Layout
 - :mod:`stride_actor.envs` — env adapters, frame skip, δt from the simulator.
 - :mod:`stride_actor.behaviour` — scripted, random, learned behaviour.
 - :mod:`stride_actor.kitchen_script` — the scripted FrankaKitchen sub-tasks.
+- :mod:`stride_actor.kitchen_tasks` — which kitchen sub-tasks a recording completed.
 - :mod:`stride_actor.policy` — the policy format in numpy, ``WatchPolicy``.
 - :mod:`stride_actor.onnx_export` — the policy as an ONNX model.
 - :mod:`stride_actor.actor` — the episode loop, its chunks and episode lines.

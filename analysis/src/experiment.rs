@@ -57,6 +57,8 @@ pub struct Experiment {
     pub units: Vec<Unit>,
     /// Units whose `unit.json` could not be read.
     pub unreadable_units: usize,
+    /// How the task is scored, settled once at load (see [`Experiment::score`]).
+    score: TaskScore,
 }
 
 /// True if `dir` has `runs/*/unit.json`.
@@ -71,6 +73,16 @@ fn unit_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
         entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join(UNIT_FILE).is_file()).collect();
     dirs.sort();
     Ok(dirs)
+}
+
+/// See [`Experiment::score`]; computed once, since every scored point asks.
+fn settled_score(units: &[Unit], reference: Option<&Reference>) -> TaskScore {
+    units
+        .iter()
+        .find_map(|u| u.spec.score)
+        .or_else(|| reference.and_then(|r| r.score))
+        .or_else(|| units.iter().flat_map(|u| u.data.evals.values().flatten()).next().map(EvalPoint::inferred_score))
+        .unwrap_or(TaskScore::NormalizedReturn)
 }
 
 /// Reads an experiment directory.
@@ -103,7 +115,8 @@ pub fn load_experiment(dir: &Path) -> Result<Experiment> {
         let key = |u: &Unit| (method::sort_key(&u.spec.method), u.spec.seed, u.spec.dt_filter.map(Dt::new));
         key(a).cmp(&key(b)).then_with(|| a.name.cmp(&b.name))
     });
-    Ok(Experiment { dir: dir.to_path_buf(), reference, units, unreadable_units })
+    let score = settled_score(&units, reference.as_ref());
+    Ok(Experiment { dir: dir.to_path_buf(), reference, units, unreadable_units, score })
 }
 
 impl Experiment {
@@ -116,14 +129,7 @@ impl Experiment {
     /// How the task is scored: as its units (or else its reference file) say, else
     /// inferred from the first evaluation (max success where it has a success signal).
     pub fn score(&self) -> TaskScore {
-        self.units
-            .iter()
-            .find_map(|u| u.spec.score)
-            .or_else(|| self.reference.as_ref().and_then(|r| r.score))
-            .or_else(|| {
-                self.units.iter().flat_map(|u| u.data.evals.values().flatten()).next().map(EvalPoint::inferred_score)
-            })
-            .unwrap_or(TaskScore::NormalizedReturn)
+        self.score
     }
 
     /// Every δt of the experiment, coarse first: the reference's, the units' evaluation

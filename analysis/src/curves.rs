@@ -11,6 +11,7 @@ use crate::dt::Dt;
 use crate::experiment::{Experiment, Unit};
 use crate::run::{EvalPoint, RunData};
 use crate::stats::{self, Summary};
+use stride_records::experiment_records::TaskScore;
 
 /// A curve: (update step, summary over seeds or episodes) in step order.
 pub type Curve = Vec<(u64, Summary)>;
@@ -109,27 +110,30 @@ pub fn run_episode_seconds(points: &[EvalPoint]) -> Option<f64> {
     points.iter().filter_map(|p| p.episode_seconds).reduce(f64::max)
 }
 
-/// Evaluation return per δt of a single run, mean ± CI over each point's episodes:
-/// normalized where the episode length is known, raw otherwise (the flag says which).
-pub fn run_eval_per_dt(run: &RunData) -> (BTreeMap<Dt, Curve>, bool) {
-    let mut normalized_all = true;
+/// Evaluation score per δt of a single run, mean ± CI over each point's episodes: by
+/// `score` (the run's `unit.json` says it, where it has one), else as each point's
+/// episodes suggest ([`EvalPoint::inferred_score`]). A point that cannot be scored (the
+/// normalized return with no episode length) shows its raw return; the flag is true
+/// where every point was scored.
+pub fn run_eval_per_dt(run: &RunData, score: Option<TaskScore>) -> (BTreeMap<Dt, Curve>, bool) {
+    let mut scored_all = true;
     let curves = run
         .evals
         .iter()
         .map(|(dt, points)| {
             let seconds = run_episode_seconds(points);
-            normalized_all &= seconds.is_some() || points.iter().all(EvalPoint::has_success);
             let curve = points
                 .iter()
                 .map(|p| {
-                    let values: Vec<f64> = p.scores(p.inferred_score(), seconds).unwrap_or_else(|| p.returns.clone());
-                    (p.step, Summary::of(&values))
+                    let scores = p.scores(score.unwrap_or_else(|| p.inferred_score()), seconds);
+                    scored_all &= scores.is_some();
+                    (p.step, Summary::of(&scores.unwrap_or_else(|| p.returns.clone())))
                 })
                 .collect();
             (*dt, curve)
         })
         .collect();
-    (curves, normalized_all)
+    (curves, scored_all)
 }
 
 #[cfg(test)]
@@ -145,5 +149,27 @@ mod tests {
         assert_eq!(curve[1].1.mean, 4.0);
         assert_eq!(curve[1].1.n, 2);
         assert_eq!(curve[2].1.n, 1);
+    }
+
+    /// A kitchen unit plotted alone: its episodes carry a success signal (the env's
+    /// "all sub-tasks done"), yet it is scored by sub-tasks completed when its
+    /// `unit.json` says so; without that, max success is inferred.
+    #[test]
+    fn a_single_run_is_scored_as_its_unit_says() {
+        let point = EvalPoint {
+            step: 2000,
+            returns: vec![1.0, 2.0, 3.0],
+            episode_seconds: Some(32.0),
+            max_success: vec![Some(0.0), Some(0.0), Some(1.0)],
+        };
+        let run = RunData { evals: [(Dt::new(0.08), vec![point])].into_iter().collect(), ..RunData::default() };
+        let mean = |score| {
+            let (curves, scored) = run_eval_per_dt(&run, score);
+            assert!(scored);
+            curves[&Dt::new(0.08)][0].1.mean
+        };
+        assert!((mean(Some(TaskScore::SubTasks(4))) - 50.0).abs() < 1e-9);
+        assert!((mean(None) - 100.0 / 3.0).abs() < 1e-9);
+        assert!((mean(Some(TaskScore::MaxSuccess)) - 100.0 / 3.0).abs() < 1e-9);
     }
 }

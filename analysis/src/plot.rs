@@ -18,7 +18,7 @@ use crate::figures::heatmap::draw_q_grids;
 use crate::figures::lines::{Legend, Panel, Series, draw_panels};
 use crate::figures::{method_colour, series_colour};
 use crate::method::display_name;
-use crate::run::{RunData, is_run_dir, load_run};
+use crate::run::{EvalPoint, RunData, is_run_dir, load_run};
 
 /// Folder under an experiment or run directory where figures go by default.
 pub const FIGURES_DIR: &str = "figures";
@@ -71,7 +71,9 @@ pub fn plot_dir(dir: &Path, out: Option<&Path>) -> Result<Vec<PathBuf>> {
     }
     if is_run_dir(dir) {
         let run = load_run(dir, None)?;
-        return plot_run(&run, &out);
+        // A unit of an experiment, plotted alone, is scored as its experiment scores it.
+        let score = crate::unit::load(dir).ok().and_then(|unit| unit.score);
+        return plot_run(&run, score, &out);
     }
     Err(AnalysisError::NotAnalysable(dir.to_path_buf()))
 }
@@ -94,6 +96,17 @@ fn step_label(step_is_version: bool) -> String {
     if step_is_version { "policy version".to_string() } else { "update step".to_string() }
 }
 
+/// A score's figure title, axis label and short axis label.
+fn score_labels(score: TaskScore) -> (&'static str, &'static str, &'static str) {
+    match score {
+        TaskScore::MaxSuccess => ("Max success", "max success (% of episodes)", "max success (%)"),
+        TaskScore::SubTasks(_) => ("Sub-tasks completed", "sub-tasks completed (%)", "sub-tasks (%)"),
+        TaskScore::NormalizedReturn => {
+            ("Normalized return", "normalized return (% of episode upright)", "normalized return")
+        }
+    }
+}
+
 /// Writes the experiment figures into `out`.
 pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBuf>> {
     create_dir(out)?;
@@ -102,13 +115,7 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
     let step_is_version = experiment.units.iter().any(|u| u.data.step_is_version);
     let x_label = step_label(step_is_version);
     let seeds_note = "mean over seeds, band = 95 % CI";
-    let (score_title, score_axis, score_short) = match experiment.score() {
-        TaskScore::MaxSuccess => ("Max success", "max success (% of episodes)", "max success (%)"),
-        TaskScore::SubTasks(_) => ("Sub-tasks completed", "sub-tasks completed (%)", "sub-tasks (%)"),
-        TaskScore::NormalizedReturn => {
-            ("Normalized return", "normalized return (% of episode upright)", "normalized return")
-        }
-    };
+    let (score_title, score_axis, score_short) = score_labels(experiment.score());
 
     // Paper figure 5 (mean Q per δt), then the two diagnostics beside it: one
     // panel per method, one line per δt.
@@ -221,8 +228,9 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
     Ok(written)
 }
 
-/// Writes the figures of a single run into `out`.
-pub fn plot_run(run: &RunData, out: &Path) -> Result<Vec<PathBuf>> {
+/// Writes the figures of a single run into `out`; its evaluations are scored by
+/// `score`, else as their episodes suggest (see [`curves::run_eval_per_dt`]).
+pub fn plot_run(run: &RunData, score: Option<TaskScore>, out: &Path) -> Result<Vec<PathBuf>> {
     create_dir(out)?;
     let mut written = Vec::new();
     let x_label = step_label(run.step_is_version);
@@ -254,13 +262,14 @@ pub fn plot_run(run: &RunData, out: &Path) -> Result<Vec<PathBuf>> {
     if run.evals.is_empty() {
         warn!(dir = %run.dir.display(), "no evaluation episodes: skipping eval_per_dt.png");
     } else {
-        let (curves, normalized) = curves::run_eval_per_dt(run);
-        let y_label = if normalized { "normalized return (% of episode upright)" } else { "episode return" };
+        let (curves, scored) = curves::run_eval_per_dt(run, score);
+        let shown = score.or_else(|| run.evals.values().flatten().next().map(EvalPoint::inferred_score));
+        let (title, y_label) = match shown.filter(|_| scored).map(score_labels) {
+            Some((title, axis, _)) => (title, axis),
+            None => ("Episode return", "episode return"),
+        };
         let panel = Panel {
-            title: format!(
-                "Evaluation return per δt (mean over episodes, band = 95 % CI{})",
-                if normalized { "" } else { "; raw" }
-            ),
+            title: format!("{title} per δt (mean over episodes, band = 95 % CI)"),
             x_label,
             y_label: y_label.into(),
             series: dt_series(curves),

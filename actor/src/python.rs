@@ -14,7 +14,7 @@
 //!
 //! # Layout
 //! - [`PythonEnvConfig`] — the `[python]` section: env id, frame skip, kwargs, noise.
-//! - [`interpreter`], [`package_dir`] — the Python, the venv created if needed.
+//! - [`interpreter`], [`package_dir`], [`INTERPRETER_ENV`] — the Python, the venv created if needed.
 //! - [`describe`] — δt and dims of a Python env, read from its simulator.
 //! - [`PythonReport`] — what the Python actor reports at exit (`--report-out`).
 //! - [`run`] — the process, as an [`ActorReport`].
@@ -101,8 +101,12 @@ pub fn interpreter() -> Result<PathBuf> {
     PYTHON.get_or_init(find_or_create).clone().map_err(ActorError::Python)
 }
 
+/// The environment variable that names the Python actors' interpreter; where it
+/// is set, `setup_venv.sh` is not run.
+pub const INTERPRETER_ENV: &str = "STRIDE_PYTHON";
+
 fn find_or_create() -> std::result::Result<PathBuf, String> {
-    if let Some(python) = std::env::var_os("STRIDE_PYTHON") {
+    if let Some(python) = std::env::var_os(INTERPRETER_ENV) {
         return Ok(PathBuf::from(python));
     }
     let script = package_dir().join("setup_venv.sh");

@@ -15,7 +15,7 @@ use crate::error::{AnalysisError, Result};
 use crate::experiment::{Experiment, is_experiment_dir, load_experiment};
 use crate::figures::chain::draw_chain;
 use crate::figures::heatmap::draw_q_grids;
-use crate::figures::lines::{Legend, Panel, Series, draw_panels};
+use crate::figures::lines::{Legend, PERCENT, Panel, Series, draw_panels};
 use crate::figures::{method_colour, series_colour};
 use crate::method::display_name;
 use crate::run::{EvalPoint, RunData, is_run_dir, load_run};
@@ -128,6 +128,7 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
                 y_label: figure.y_label.into(),
                 series: dt_series(curves::train_series_per_dt(experiment, m, figure.pick)),
                 legend: Legend::UpperLeft,
+                bounds: None,
             })
             .filter(|p| !p.series.is_empty())
             .collect();
@@ -161,6 +162,7 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
             y_label: score_axis.into(),
             series: average,
             legend: Legend::LowerRight,
+            bounds: PERCENT,
         };
         draw_panels(&path, "Evaluation during training", &[panel])?;
         written.push(path);
@@ -187,6 +189,7 @@ pub fn plot_experiment(experiment: &Experiment, out: &Path) -> Result<Vec<PathBu
                     })
                     .collect(),
                 legend: Legend::LowerRight,
+                bounds: PERCENT,
             })
             .filter(|p| !p.series.is_empty())
             .collect();
@@ -254,6 +257,7 @@ pub fn plot_run(run: &RunData, score: Option<TaskScore>, out: &Path) -> Result<V
             y_label: figure.y_label.into(),
             series,
             legend: Legend::UpperLeft,
+            bounds: None,
         };
         let path = out.join(figure.file);
         draw_panels(&path, figure.title, &[panel])?;
@@ -264,9 +268,9 @@ pub fn plot_run(run: &RunData, score: Option<TaskScore>, out: &Path) -> Result<V
     } else {
         let (curves, scored) = curves::run_eval_per_dt(run, score);
         let shown = score.or_else(|| run.evals.values().flatten().next().map(EvalPoint::inferred_score));
-        let (title, y_label) = match shown.filter(|_| scored).map(score_labels) {
-            Some((title, axis, _)) => (title, axis),
-            None => ("Episode return", "episode return"),
+        let (title, y_label, bounds) = match shown.filter(|_| scored).map(score_labels) {
+            Some((title, axis, _)) => (title, axis, PERCENT),
+            None => ("Episode return", "episode return", None),
         };
         let panel = Panel {
             title: format!("{title} per δt (mean over episodes, band = 95 % CI)"),
@@ -274,6 +278,7 @@ pub fn plot_run(run: &RunData, score: Option<TaskScore>, out: &Path) -> Result<V
             y_label: y_label.into(),
             series: dt_series(curves),
             legend: Legend::LowerRight,
+            bounds,
         };
         let path = out.join("eval_per_dt.png");
         draw_panels(&path, "Evaluation during training", &[panel])?;

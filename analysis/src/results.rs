@@ -155,6 +155,11 @@ pub struct ExperimentResults {
     pub unreadable_runs: usize,
     /// Malformed metrics lines skipped in scored units.
     pub malformed_lines: usize,
+    /// Complete units that have fewer evaluation points at some δt than their
+    /// schedule gives (`updates / eval_every + 1`): an evaluator that started
+    /// late or fell behind missed versions, so their learning speed averages
+    /// fewer points. One line per unit and δt, e.g. `max_n-s0 at δt 0.025: 1 of 21`.
+    pub missing_evaluations: Vec<String>,
     /// Distinct planned update counts of the scored units.
     pub updates: Vec<u64>,
     /// Adaptive N-step versus naive mixing, when both are present.
@@ -356,6 +361,24 @@ fn analyse_references(experiment: &Experiment, dts: &[Dt]) -> Vec<ReferenceResul
         .collect()
 }
 
+/// `unit`'s δts with fewer evaluation points than its schedule gives (see
+/// [`ExperimentResults::missing_evaluations`]); none where the schedule is unknown.
+fn missing_evaluations(unit: &Unit) -> Vec<String> {
+    let (updates, every) = (unit.spec.updates, unit.spec.eval_every);
+    if updates == 0 || every == 0 {
+        return Vec::new();
+    }
+    let planned = updates / every + 1;
+    unit.spec
+        .eval_dts
+        .iter()
+        .filter_map(|&dt| {
+            let seen = unit.data.evals.get(&Dt::new(dt)).map_or(0, Vec::len) as u64;
+            (seen < planned).then(|| format!("{} at δt {}: {seen} of {planned}", unit.name, Dt::new(dt)))
+        })
+        .collect()
+}
+
 /// Computes the results of a loaded experiment.
 pub fn analyse(experiment: &Experiment) -> ExperimentResults {
     let dts = experiment.dts();
@@ -378,6 +401,7 @@ pub fn analyse(experiment: &Experiment) -> ExperimentResults {
         incomplete_runs: experiment.units.iter().filter(|u| !u.spec.complete).count(),
         unreadable_runs: experiment.unreadable_units,
         malformed_lines: complete().map(|u| u.data.malformed_lines).sum(),
+        missing_evaluations: complete().flat_map(missing_evaluations).collect(),
         updates,
         adaptive_vs_naive: None,
         score: experiment.score(),

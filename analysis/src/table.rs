@@ -205,6 +205,14 @@ impl ExperimentResults {
         }
         let _ = writeln!(md, "- Updates per run: {}.", list(&self.updates));
         let _ = writeln!(md, "- Incomplete runs excluded: {}.", self.incomplete_runs);
+        if !self.missing_evaluations.is_empty() {
+            let _ = writeln!(
+                md,
+                "- Runs with fewer evaluation points than scheduled (an evaluator missed versions; their final \
+                 score stands, their learning speed averages fewer points): {}.",
+                self.missing_evaluations.join("; ")
+            );
+        }
         if self.unreadable_runs > 0 {
             let _ = writeln!(md, "- Runs with an unreadable unit.json excluded: {}.", self.unreadable_runs);
         }

@@ -238,6 +238,30 @@ fn analyse_without_reference_still_scores() -> Result<()> {
     Ok(())
 }
 
+/// An evaluator that starts late (here: only the final version) is named in the
+/// report, with how many of its scheduled points it has; a full schedule is not.
+#[test]
+fn units_whose_evaluators_missed_versions_are_named() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path();
+    let late = exp.join("runs/naive-s0");
+    write(&late.join("unit.json"), &spec("naive", 0, None, true).to_string())?;
+    let full = exp.join("runs/naive-s1");
+    write(&full.join("unit.json"), &spec("naive", 1, None, true).to_string())?;
+    for dt in DTS {
+        write(&late.join(format!("eval-{dt}.jsonl")), &episodes(dt, 3, 3000, 50.0))?;
+        let all: String = (0..4).map(|v| episodes(dt, v, v * 1000, 50.0)).collect();
+        write(&full.join(format!("eval-{dt}.jsonl")), &all)?;
+    }
+    let results = analyse_experiment(exp)?;
+    let want: Vec<String> = DTS.iter().map(|dt| format!("naive-s0 at δt {dt}: 1 of 4")).collect();
+    assert_eq!(results.missing_evaluations, want);
+    assert!(results.to_markdown().contains("naive-s0 at δt 0.02: 1 of 4; naive-s0 at δt 0.01: 1 of 4"));
+    // Both seeds are still scored by their final point.
+    assert_eq!(results.method("naive").unwrap().seeds.len(), 2);
+    Ok(())
+}
+
 /// FrankaKitchen: episodes return the number of sub-tasks completed and also carry a
 /// success signal (any sub-task done). The units say they are scored by sub-tasks, so
 /// the success signal must not turn the table into max success.

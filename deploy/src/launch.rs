@@ -117,11 +117,20 @@ impl Launch<'_> {
     }
 
     /// Starts `stride actor` with `config` written to `<dir>/<name>.toml`.
+    ///
+    /// A Python actor is handed the venv's interpreter (`STRIDE_PYTHON`), prepared
+    /// once by this process: a child that ran `setup_venv.sh` itself would call
+    /// cargo for the native extension, which waits for any other cargo command on
+    /// the same target directory (a user's `cargo test` beside the run), and an
+    /// evaluator that waits misses the learner's versions meanwhile.
     pub fn spawn_actor(&self, sup: &mut Supervisor, name: &str, config: &ActorConfig) -> anyhow::Result<usize> {
         let path = self.dir.join(format!("{name}.toml"));
         std::fs::write(&path, config.to_toml()?).with_context(|| format!("writing {}", path.display()))?;
         let args = vec!["actor".into(), "--config".into(), path.display().to_string()];
-        sup.spawn(name, self.exe, &args, &self.log(name))
+        let python = if config.python.is_some() { Some(stride_actor::python::interpreter()?) } else { None };
+        let env: Vec<(&str, &std::ffi::OsStr)> =
+            python.iter().map(|p| (stride_actor::python::INTERPRETER_ENV, p.as_os_str())).collect();
+        sup.spawn_with_env(name, self.exe, &args, &env, &self.log(name))
     }
 
     /// Starts the learner of `plan` and its actors, follows training to its
@@ -137,6 +146,11 @@ impl Launch<'_> {
         servers: &[usize],
         on_version: &mut dyn FnMut(&pb::PolicyVersion),
     ) -> anyhow::Result<Trained> {
+        // The Python actors' venv is made ready before the learner starts, so that
+        // no evaluator starts late (see `spawn_actor`).
+        if plan.evaluators.iter().chain(&plan.companions).any(|(_, config)| config.python.is_some()) {
+            stride_actor::python::interpreter()?;
+        }
         let (learner, addr) = self.start_server(sup, "learner", &plan.learner)?;
         let url = format!("http://{addr}");
         // Learned-policy actors follow this learner, wherever it was bound.

@@ -9,6 +9,7 @@
 //! # Layout
 //! - [`Supervisor`] — spawn, poll, check, terminate.
 
+use std::ffi::OsStr;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -43,10 +44,23 @@ impl std::fmt::Debug for Supervisor {
 impl Supervisor {
     /// Starts `program args`, stdout and stderr appended to `log`; returns its index.
     pub fn spawn(&mut self, name: &str, program: &Path, args: &[String], log: &Path) -> anyhow::Result<usize> {
+        self.spawn_with_env(name, program, args, &[], log)
+    }
+
+    /// [`Supervisor::spawn`] with `env` added to the inherited environment.
+    pub fn spawn_with_env(
+        &mut self,
+        name: &str,
+        program: &Path,
+        args: &[String],
+        env: &[(&str, &OsStr)],
+        log: &Path,
+    ) -> anyhow::Result<usize> {
         let out = File::create(log).with_context(|| format!("creating log {}", log.display()))?;
         let err = out.try_clone().context("cloning the log handle")?;
         let child = Command::new(program)
             .args(args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
@@ -183,6 +197,24 @@ mod tests {
         assert!(err.starts_with("eval-0 exited early (exit status: 0); see "), "{err}");
         assert!(err.ends_with("eval-0.log"), "{err}");
         assert!(!sup.exited(server));
+    }
+
+    #[test]
+    fn a_child_gets_the_environment_it_is_given() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let out = dir.path().join("seen");
+        let mut sup = Supervisor::default();
+        let args = vec!["-c".to_owned(), format!("printf %s \"$STRIDE_SUPERVISOR_TEST\" > {}", out.display())];
+        let env = [("STRIDE_SUPERVISOR_TEST", OsStr::new("/venv/bin/python"))];
+        let idx =
+            sup.spawn_with_env("env", Path::new("/bin/sh"), &args, &env, &dir.path().join("env.log")).expect("spawn");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !sup.exited(idx) {
+            assert!(Instant::now() < deadline, "the child did not end");
+            sup.reap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert_eq!(std::fs::read_to_string(&out).expect("written"), "/venv/bin/python");
     }
 
     #[test]

@@ -39,7 +39,14 @@ pub(crate) struct Panel {
     pub series: Vec<Series>,
     /// Legend corner.
     pub legend: Legend,
+    /// The values the quantity can take (a score in percent: 0–100); bands are
+    /// clipped to it, since a t-interval over 3 seeds can reach far outside it
+    /// and would otherwise set the axis.
+    pub bounds: Option<(f64, f64)>,
 }
+
+/// The bounds of a score in percent.
+pub(crate) const PERCENT: Option<(f64, f64)> = Some((0.0, 100.0));
 
 /// Pads a range so lines do not sit on the frame, and widens an empty one.
 fn padded(lo: f64, hi: f64) -> (f64, f64) {
@@ -57,13 +64,18 @@ fn half_width(ci: f64) -> f64 {
     if ci.is_finite() { ci } else { 0.0 }
 }
 
+/// `v` inside `bounds`, where there are any.
+fn clip(v: f64, bounds: Option<(f64, f64)>) -> f64 {
+    bounds.map_or(v, |(lo, hi)| v.clamp(lo, hi))
+}
+
 fn draw_panel(area: &Area<'_>, panel: &Panel) -> DrawResult {
     let points = || panel.series.iter().flat_map(|s| s.curve.iter()).filter(|(_, s)| s.mean.is_finite());
     let (x_lo, x_hi) =
         points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (x, _)| (lo.min(*x as f64), hi.max(*x as f64)));
     let (y_lo, y_hi) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, s)| {
         let w = half_width(s.ci95);
-        (lo.min(s.mean - w), hi.max(s.mean + w))
+        (lo.min(clip(s.mean - w, panel.bounds)), hi.max(clip(s.mean + w, panel.bounds)))
     });
     let (x_lo, x_hi) = if x_lo.is_finite() && x_hi > x_lo { (x_lo, x_hi) } else { padded(x_lo, x_hi) };
     let (y_lo, y_hi) = padded(y_lo, y_hi);
@@ -99,8 +111,8 @@ fn draw_panel(area: &Area<'_>, panel: &Panel) -> DrawResult {
     for series in &panel.series {
         let points = finite(series);
         if points.iter().any(|(_, _, w)| *w > 0.0) {
-            let mut band: Vec<(f64, f64)> = points.iter().map(|(x, m, w)| (*x, m + w)).collect();
-            band.extend(points.iter().rev().map(|(x, m, w)| (*x, m - w)));
+            let mut band: Vec<(f64, f64)> = points.iter().map(|(x, m, w)| (*x, clip(m + w, panel.bounds))).collect();
+            band.extend(points.iter().rev().map(|(x, m, w)| (*x, clip(m - w, panel.bounds))));
             chart.draw_series(std::iter::once(Polygon::new(band, series.colour.mix(0.2).filled())))?;
         }
     }

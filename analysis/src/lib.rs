@@ -20,7 +20,8 @@
 //! - `run.rs`: one run directory grouped into train series, evaluation points, Q-grids.
 //! - `experiment.rs`: an experiment directory: reference plus units.
 //! - `stats.rs`, `normalize.rs`: mean/std/CI and the normalized return.
-//! - `results.rs`: final scores per method, seed and δt; `table.rs`: their markdown;
+//! - `results.rs`: final, end-of-training and over-training scores per method, seed
+//!   and δt; `table.rs`: their markdown;
 //!   `paper.rs`: the paper's numbers.
 //! - `curves.rs`: learning curves over seeds; `figures/`: drawing; `plot.rs`: which
 //!   figures a directory gets; `report.rs`: results.md + results.json + figures.
@@ -52,7 +53,8 @@ pub use experiment::{Experiment, Unit, load_experiment};
 pub use plot::{plot_dir, plot_experiment, plot_run};
 pub use report::{Report, write_experiment_report};
 pub use results::{
-    Cell, Comparison, ComparisonRow, ExperimentResults, MethodResults, SeedScore, analyse, analyse_experiment,
+    Cell, Comparison, ComparisonRow, ExperimentResults, LAST_EVALUATIONS, MethodResults, ScoreTable, SeedScore,
+    analyse, analyse_experiment,
 };
 pub use run::{RunData, load_run};
 pub use stats::Summary;

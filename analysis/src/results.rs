@@ -1,7 +1,11 @@
 //! The experiment's final-performance numbers, the paper's Table 1 computed from metrics.
 //!
 //! The score of a (method, seed, δt) is the mean normalized return over the episodes of
-//! the last evaluation point (highest step) of that seed's unit at that δt. A table cell is
+//! the last evaluation point (highest step) of that seed's unit at that δt. Beside it, the
+//! end of training: the mean over the last [`LAST_EVALUATIONS`] evaluation points (the
+//! paper's "5 seeds with 5 evaluations from each run"), which a policy that flickers
+//! between versions, as CQL's do on door-open, cannot turn into 0 or 100 by the luck of
+//! one point; and the learning speed, the mean over every point. A table cell is
 //! the mean ± 95 % CI of those scores over seeds. The average row first averages each
 //! seed over δt (a seed missing a δt stays out of it), then summarises over seeds, so its
 //! interval reflects seed-to-seed variation of the average, as in the paper. Only units
@@ -19,7 +23,12 @@ use crate::error::Result;
 use crate::experiment::{Experiment, Unit, load_experiment};
 use crate::method;
 use crate::normalize::{normalized_return, sub_tasks_score};
+use crate::run::EvalPoint;
 use crate::stats::{self, Summary};
+
+/// Evaluation points at the end of training that [`MethodResults::end_of_training`]
+/// averages: the paper's "5 evaluations from each run" (text line 235).
+pub const LAST_EVALUATIONS: usize = 5;
 
 /// The final score of one seed at one δt.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -66,15 +75,19 @@ pub struct MethodResults {
     pub final_steps: Vec<u64>,
     /// Distinct episode counts of the final evaluation points.
     pub eval_episodes: Vec<usize>,
+    /// End of training: per seed and δt the mean score over the last
+    /// [`LAST_EVALUATIONS`] evaluation points (fewer where the unit has fewer),
+    /// then mean ± CI over seeds like the final scores.
+    pub end_of_training: ScoreTable,
     /// Learning speed: per seed and δt the mean normalized return over every
     /// evaluation point of training (the area under figure 7's curve over its
     /// length), then mean ± CI over seeds like the final scores.
-    pub over_training: OverTraining,
+    pub over_training: ScoreTable,
 }
 
-/// The over-training (learning speed) scores of a method.
+/// A method's scores of one kind (end of training, learning speed) per δt and on average.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct OverTraining {
+pub struct ScoreTable {
     /// One cell per δt, coarse first.
     pub per_dt: Vec<Cell>,
     /// Mean ± CI over seeds of each seed's mean over δt.
@@ -233,9 +246,19 @@ fn unit_score(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore>
     })
 }
 
+/// The mean score of `unit` at `dt` over its last [`LAST_EVALUATIONS`] evaluation points.
+fn unit_end_of_training(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore> {
+    let points = unit.data.evals.get(&dt)?;
+    mean_over_points(experiment, unit, &points[points.len().saturating_sub(LAST_EVALUATIONS)..])
+}
+
 /// The mean normalized return of `unit` at `dt` over all its evaluation points.
 fn unit_over_training(experiment: &Experiment, unit: &Unit, dt: Dt) -> Option<SeedScore> {
-    let points = unit.data.evals.get(&dt)?;
+    mean_over_points(experiment, unit, unit.data.evals.get(&dt)?)
+}
+
+/// The mean over `points` (in step order) of each point's mean score, dated by the last.
+fn mean_over_points(experiment: &Experiment, unit: &Unit, points: &[EvalPoint]) -> Option<SeedScore> {
     let last = points.last()?;
     let means: Vec<f64> = points
         .iter()
@@ -307,7 +330,10 @@ fn seeds_of(per_dt: &[Cell]) -> Vec<u64> {
 
 fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> MethodResults {
     let (per_dt, average_scores, average) = score_cells(experiment, method_key, dts, unit_score);
-    let (learning_per_dt, _, learning_average) = score_cells(experiment, method_key, dts, unit_over_training);
+    let table = |scorer| {
+        let (per_dt, _, average) = score_cells(experiment, method_key, dts, scorer);
+        ScoreTable { per_dt, average }
+    };
     let seeds = seeds_of(&per_dt);
     let mut final_steps: Vec<u64> = per_dt.iter().flat_map(|c| c.scores.iter().map(|s| s.step)).collect();
     final_steps.sort_unstable();
@@ -324,7 +350,8 @@ fn analyse_method(experiment: &Experiment, method_key: &str, dts: &[Dt]) -> Meth
         average_scores,
         final_steps,
         eval_episodes,
-        over_training: OverTraining { per_dt: learning_per_dt, average: learning_average },
+        end_of_training: table(unit_end_of_training),
+        over_training: table(unit_over_training),
     }
 }
 

@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use stride_records::experiment_records::TaskScore;
 
 use crate::paper::{DOOR_OPEN_TABLE1, KITCHEN_TABLE1, PENDULUM_TABLE1};
-use crate::results::ExperimentResults;
+use crate::results::{ExperimentResults, LAST_EVALUATIONS, MethodResults, ScoreTable};
 use crate::stats::Summary;
 
 fn list<T: std::fmt::Display>(values: &[T]) -> String {
@@ -66,6 +66,7 @@ impl ExperimentResults {
         self.write_table(&mut md);
         md.push('\n');
         self.write_details(&mut md);
+        self.write_end_of_training(&mut md);
         self.write_over_training(&mut md);
         self.write_orderings(&mut md);
         self.write_references(&mut md);
@@ -148,18 +149,35 @@ impl ExperimentResults {
         let _ = writeln!(md, "| {} |", row.join(" | "));
     }
 
+    /// One point of a policy that flickers between versions (CQL's on door-open)
+    /// makes a final score of 0 or 100 by luck, so the paper's end-of-training
+    /// mean over the last points is shown beside it.
+    fn write_end_of_training(&self, md: &mut String) {
+        let intro = format!(
+            "End of training: per seed and δt, the mean {} over the last {LAST_EVALUATIONS} evaluation points \
+             (the paper's \"5 evaluations from each run\"; fewer where a run has fewer); mean ± 95 % CI over seeds:",
+            self.score
+        );
+        self.write_score_table(md, &intro, |m| &m.end_of_training);
+    }
+
     /// Final scores hide how fast a method gets there (the paper's figure 7
     /// argument for adaptive over max-N), so the mean over training is shown too.
     fn write_over_training(&self, md: &mut String) {
+        let intro = format!(
+            "Learning speed: per seed and δt, the mean {} over every evaluation point of training \
+             (the area under the curves of figure 7 divided by their length); mean ± 95 % CI over seeds:",
+            self.score
+        );
+        self.write_score_table(md, &intro, |m| &m.over_training);
+    }
+
+    /// A table of one kind of score, one column per method, after `intro`.
+    fn write_score_table(&self, md: &mut String, intro: &str, table: impl Fn(&MethodResults) -> &ScoreTable) {
         if self.methods.is_empty() {
             return;
         }
-        let _ = writeln!(
-            md,
-            "Learning speed: per seed and δt, the mean {} over every evaluation point of training \
-             (the area under the curves of figure 7 divided by their length); mean ± 95 % CI over seeds:\n",
-            self.score
-        );
+        let _ = writeln!(md, "{intro}\n");
         let mut header = vec!["δt".to_string()];
         header.extend(self.methods.iter().map(|m| m.display_name.clone()));
         let _ = writeln!(md, "| {} |", header.join(" | "));
@@ -167,16 +185,12 @@ impl ExperimentResults {
         for dt in &self.dts {
             let mut row = vec![dt.to_string()];
             row.extend(self.methods.iter().map(|m| {
-                m.over_training
-                    .per_dt
-                    .iter()
-                    .find(|c| c.dt == *dt)
-                    .map_or_else(|| "–".to_string(), |c| c.summary.format())
+                table(m).per_dt.iter().find(|c| c.dt == *dt).map_or_else(|| "–".to_string(), |c| c.summary.format())
             }));
             let _ = writeln!(md, "| {} |", row.join(" | "));
         }
         let mut row = vec!["Average".to_string()];
-        row.extend(self.methods.iter().map(|m| m.over_training.average.format()));
+        row.extend(self.methods.iter().map(|m| table(m).average.format()));
         let _ = writeln!(md, "| {} |\n", row.join(" | "));
     }
 

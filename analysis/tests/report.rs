@@ -262,6 +262,38 @@ fn units_whose_evaluators_missed_versions_are_named() -> Result<()> {
     Ok(())
 }
 
+/// The end-of-training score averages the last five points of each seed, whatever
+/// order the file lists them in: seed 0 scores 0, 10, …, 70 (last five 30…70: 50),
+/// seed 1 the reverse (last five 40…0: 20), while their final points are 70 and 0.
+#[test]
+fn end_of_training_is_the_mean_of_the_last_five_evaluation_points() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let exp = tmp.path();
+    for (seed, rising) in [(0u64, true), (1, false)] {
+        let dir = exp.join(format!("runs/naive-s{seed}"));
+        write(&dir.join("unit.json"), &spec("naive", seed, None, true).to_string())?;
+        for dt in DTS {
+            let text: String = (0..8u64)
+                .rev()
+                .map(|v| episodes(dt, v, v * 1000, if rising { 10.0 * v as f64 } else { 70.0 - 10.0 * v as f64 }))
+                .collect();
+            write(&dir.join(format!("eval-{dt}.jsonl")), &text)?;
+        }
+    }
+    let results = analyse_experiment(exp)?;
+    let naive = results.method("naive").context("naive is scored")?;
+    let end: Vec<f64> = naive.end_of_training.per_dt[0].scores.iter().map(|s| s.score).collect();
+    assert_eq!(end, vec![50.0, 20.0]);
+    let last: Vec<f64> = naive.per_dt[0].scores.iter().map(|s| s.score).collect();
+    assert_eq!(last, vec![70.0, 0.0]);
+    assert_eq!(naive.end_of_training.average.mean, 35.0);
+    let md = results.to_markdown();
+    let row = format!("| 0.02 | {} |", two_seed_cell(50.0, 20.0));
+    let section = md.split("End of training").nth(1).context("the end-of-training table is written")?;
+    assert!(section.split("Learning speed").next().is_some_and(|t| t.contains(&row)), "missing {row:?} in\n{md}");
+    Ok(())
+}
+
 /// FrankaKitchen: episodes return the number of sub-tasks completed and also carry a
 /// success signal (any sub-task done). The units say they are scored by sub-tasks, so
 /// the success signal must not turn the table into max success.

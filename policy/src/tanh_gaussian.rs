@@ -62,18 +62,28 @@ pub const LOG_STD_MAX: f32 = 2.0;
 /// `½ ln(2π)`, the per-dimension normalising constant of a standard normal.
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
 
-/// Stable `ln(1 + eˣ)`: no overflow for large `x`, no loss of `eˣ` for very
-/// negative `x`.
-#[inline]
-fn softplus(x: f32) -> f32 {
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
-}
+/// Below this |u| the squash takes tanh from libm: `(1 − e)/(1 + e)` with
+/// `e = e^{−2|u|}` near 1 would cancel (at |u| = 0.5, e ≈ 0.37 and the
+/// quotient is within a few ulps).
+const SQUASH_TANH_FROM_LIBM: f32 = 0.5;
 
-/// `ln(1 − tanh(u)²)` in the stable form `2·(ln 2 − |u| − softplus(−2|u|))`.
+/// The squash of `u` and its Jacobian: `(tanh u, 1 − tanh²u, ln(1 − tanh²u))`,
+/// from one `e = e^{−2|u|}` (relatively exact for every u, so no value
+/// rounds to 0 where f32 `tanh` rounds to ±1):
+/// `tanh|u| = (1 − e)/(1 + e)`, `1 − tanh² = 4e/(1 + e)²` and
+/// `ln(1 − tanh²) = 2·(ln 2 − |u| − ln(1 + e))`, the last finite even where
+/// `e` underflows. Three libm calls per element were five (`tanh`, the two
+/// of a softplus, and `exp` of the log-determinant): the head's elementwise
+/// work was ~12 % of a door-open learner's time (docs/RESULTS.md).
 #[inline]
-fn log_one_minus_tanh_sq(u: f32) -> f32 {
+fn squash(u: f32) -> (f32, f32, f32) {
     let a = u.abs();
-    2.0 * (std::f32::consts::LN_2 - a - softplus(-2.0 * a))
+    let e = (-2.0 * a).exp();
+    let one_plus_e = 1.0 + e;
+    let t = if a < SQUASH_TANH_FROM_LIBM { u.tanh() } else { ((1.0 - e) / one_plus_e).copysign(u) };
+    let sech2 = 4.0 * e / (one_plus_e * one_plus_e);
+    let log_det = 2.0 * (std::f32::consts::LN_2 - a - e.ln_1p());
+    (t, sech2, log_det)
 }
 
 /// Fills `out` with independent standard-normal draws (the `eps` of
@@ -219,14 +229,16 @@ impl TanhGaussianHead {
                 let std = log_std.exp();
                 let z = if deterministic { 0.0 } else { eps[k] };
                 let u = mean[j] + std * z;
-                let t = u.tanh();
-                let log_det = log_one_minus_tanh_sq(u);
+                let (t, sech2, log_det) = squash(u);
+                // Deterministic actions are libm's tanh(mean), bit for bit the
+                // action `act` serves (behaviour cloning trains on these).
+                let t = if deterministic { u.tanh() } else { t };
                 lp += -0.5 * f64::from(z) * f64::from(z) - f64::from(log_std) - HALF_LN_2PI - f64::from(log_det);
                 action_out[k] = t;
                 cache.z[k] = z;
                 cache.std[k] = std;
                 cache.tanh_u[k] = t;
-                cache.sech2[k] = log_det.exp();
+                cache.sech2[k] = sech2;
                 cache.pass[k] = pass;
             }
             log_prob_out[r] = lp as f32;
@@ -579,9 +591,9 @@ mod tests {
     fn tanh_gaussian_extreme_u_and_cache_reuse() {
         for &u in &[0.0f32, 1e-4, 0.5, -3.0, 8.0, -8.0, 12.0, -20.0, 50.0, -100.0] {
             let want = -2.0 * f64::from(u).cosh().ln();
-            assert_close(&format!("ln(1 − tanh²({u}))"), f64::from(log_one_minus_tanh_sq(u)), want, 1e-5, 1e-6);
+            assert_close(&format!("ln(1 − tanh²({u}))"), f64::from(squash(u).2), want, 1e-5, 1e-6);
         }
-        assert!(softplus(100.0).is_finite() && softplus(-100.0) > 0.0);
+        assert!(squash(100.0).2.is_finite() && squash(-100.0).1 >= 0.0);
 
         // d action / d mean = 1 − tanh²(u) must stay relatively accurate where
         // tanh(u) rounds near 1 (the naive f32 `1 − a²` is ~7% off at u = 8 and
@@ -613,5 +625,32 @@ mod tests {
             head.backward(&net, rows, &cache, &act, &lp, &mut d);
         }
         assert_eq!(cache.z.as_ptr(), ptr, "cache reallocated within its capacity");
+    }
+
+    /// Every output of the squash against f64 over a sweep of u on both sides
+    /// of where it stops taking tanh from libm: tanh within 4 ulps (libm's
+    /// f32 tanh is within 1–2), 1 − tanh² and its log within 1e-6 relative.
+    #[test]
+    fn squash_matches_f64_across_its_branch() {
+        let mut u = -30.0f32;
+        while u <= 30.0 {
+            let (t, sech2, log_det) = squash(u);
+            let x = f64::from(u);
+            let want_t = x.tanh();
+            assert!(
+                (f64::from(t) - want_t).abs() <= 4.0 * f64::from(f32::EPSILON) * want_t.abs().max(1e-30),
+                "tanh({u}) = {t}, want {want_t}"
+            );
+            let want_sech2 = x.cosh().powi(-2);
+            assert_close(&format!("1 − tanh²({u})"), f64::from(sech2), want_sech2, 0.0, 1e-6);
+            assert_close(&format!("ln(1 − tanh²({u}))"), f64::from(log_det), want_sech2.ln(), 1e-6, 1e-6);
+            u += 0.0137;
+        }
+        for u in [SQUASH_TANH_FROM_LIBM, -SQUASH_TANH_FROM_LIBM, f32::from_bits(SQUASH_TANH_FROM_LIBM.to_bits() - 1)] {
+            assert!(
+                (f64::from(squash(u).0) - f64::from(u).tanh()).abs() < 4e-7 * f64::from(u).tanh().abs(),
+                "at the branch, u = {u}"
+            );
+        }
     }
 }

@@ -25,7 +25,8 @@ the episodes stride's evaluators play.
    evaluations as stride's evaluator process is, at update 0 (stride's version 0) and
    every ``--eval-every`` updates. Score: max success (percent of episodes with
    ``info["success"]`` at some step) where the task has a success signal, and the mean
-   undiscounted return.
+   undiscounted return; per algorithm also their end of training, the mean over the
+   last ``LAST_EVALUATIONS`` evaluations (stride's results.md has the same column).
 
 Run (see bench/peers/README.md, "Offline peers"):
 
@@ -981,6 +982,28 @@ def stride_policy(algo: Any, name: str, data: TrainData, obs_dim: int, act_dim: 
     return bytes(save(tensors, metadata=meta))
 
 
+LAST_EVALUATIONS = 5
+"""Evaluations averaged at the end of training: stride_analysis's ``LAST_EVALUATIONS``,
+the paper's "5 evaluations from each run"."""
+
+
+def end_of_training(evaluations: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
+    """Per δt, the mean max success and mean return over the last ``LAST_EVALUATIONS``
+    evaluations (fewer where there are fewer); max success is None unless every one
+    of those points has it."""
+    last = evaluations[-LAST_EVALUATIONS:]
+    out: dict[str, dict[str, float | None]] = {}
+    for dt in last[0]["per_dt"] if last else []:
+        points = [e["per_dt"][dt] for e in last]
+        succ = [p["max_success"] for p in points]
+        out[dt] = {
+            "evaluations": len(points),
+            "max_success": float(np.mean(succ)) if all(x is not None for x in succ) else None,
+            "mean_return": float(np.mean([p["mean_return"] for p in points])),
+        }
+    return out
+
+
 def summarise(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     returns = [e["return"] for e in episodes]
     succ = [e["max_success"] for e in episodes if e["max_success"] is not None]
@@ -1454,6 +1477,7 @@ def train_one(
         "mean_losses_last_100": {k: float(np.mean([m[k] for m in recent])) for k in metrics},
         "losses_finite": finite,
         "evaluations": evaluations,
+        "end_of_training": end_of_training(evaluations),
         "train_seconds": train_s,
         "eval_seconds": eval_s,
         "updates_per_second": s.updates / train_s if train_s > 0 else None,
@@ -1489,6 +1513,7 @@ def summary_line(r: dict[str, Any]) -> str:
         if a["evaluations"]:
             last = a["evaluations"][-1]
             text += " final " + "/".join(_score(v) for v in last["per_dt"].values())
+            text += f" last {LAST_EVALUATIONS} " + "/".join(_score(v) for v in a["end_of_training"].values())
         if "mean_q_on_data" in a:
             text += " Q " + "/".join(f"{v['q1']:.1f}" for v in a["mean_q_on_data"].values())
         parts.append(text)

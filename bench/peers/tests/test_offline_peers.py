@@ -334,6 +334,22 @@ def test_cql_and_bc_train_and_evaluate_end_to_end(tmp_path: Path) -> None:
     assert "mean_q_on_data" not in result["algos"]["bc"]
 
 
+def test_end_of_training_averages_the_last_five_evaluations() -> None:
+    def point(step: int, success: float | None, ret: float) -> dict[str, Any]:
+        return {"step": step, "per_dt": {"0.025": {"max_success": success, "mean_return": ret}}}
+
+    evals = [point(1000 * i, 100.0 * (i % 2), 10.0 * i) for i in range(8)]
+    got = offline_peers.end_of_training(evals)["0.025"]
+    # Points 3..7: successes 100, 0, 100, 0, 100; returns 30..70.
+    assert got == {"evaluations": 5, "max_success": 60.0, "mean_return": 50.0}
+    short = offline_peers.end_of_training(evals[:2])["0.025"]
+    assert short == {"evaluations": 2, "max_success": 50.0, "mean_return": 5.0}
+    # One point without a success signal: no max success over the window.
+    mixed = [*evals[:7], point(7000, None, 70.0)]
+    assert offline_peers.end_of_training(mixed)["0.025"]["max_success"] is None
+    assert offline_peers.end_of_training([]) == {}
+
+
 class _Follow:
     """A deterministic learned behaviour for stride_actor's loop, backed by `act`."""
 

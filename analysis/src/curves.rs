@@ -111,11 +111,12 @@ pub fn run_episode_seconds(points: &[EvalPoint]) -> Option<f64> {
 }
 
 /// Evaluation score per δt of a single run, mean ± CI over each point's episodes: by
-/// `score` (the run's `unit.json` says it, where it has one), else as each point's
-/// episodes suggest ([`EvalPoint::inferred_score`]). A point that cannot be scored (the
+/// `score` (the run's `unit.json` says it, where it has one), else as the run's
+/// episodes suggest ([`RunData::inferred_score`]). A point that cannot be scored (the
 /// normalized return with no episode length) shows its raw return; the flag is true
 /// where every point was scored.
 pub fn run_eval_per_dt(run: &RunData, score: Option<TaskScore>) -> (BTreeMap<Dt, Curve>, bool) {
+    let score = score.unwrap_or_else(|| run.inferred_score());
     let mut scored_all = true;
     let curves = run
         .evals
@@ -125,7 +126,7 @@ pub fn run_eval_per_dt(run: &RunData, score: Option<TaskScore>) -> (BTreeMap<Dt,
             let curve = points
                 .iter()
                 .map(|p| {
-                    let scores = p.scores(score.unwrap_or_else(|| p.inferred_score()), seconds);
+                    let scores = p.scores(score, seconds);
                     scored_all &= scores.is_some();
                     (p.step, Summary::of(&scores.unwrap_or_else(|| p.returns.clone())))
                 })
@@ -171,5 +172,32 @@ mod tests {
         assert!((mean(Some(TaskScore::SubTasks(4))) - 50.0).abs() < 1e-9);
         assert!((mean(None) - 100.0 / 3.0).abs() < 1e-9);
         assert!((mean(Some(TaskScore::MaxSuccess)) - 100.0 / 3.0).abs() < 1e-9);
+    }
+
+    /// Without a unit.json, one point with a success signal and one without are
+    /// both scored by normalized return (the rule that fits every point), not
+    /// each by its own signal under one axis label.
+    #[test]
+    fn a_run_without_a_unit_is_scored_by_one_rule_for_every_point() {
+        let point = |step, max_success: Vec<Option<f64>>| EvalPoint {
+            step,
+            returns: vec![500.0, 700.0],
+            episode_seconds: Some(10.0),
+            max_success,
+        };
+        let mixed = vec![point(0, vec![Some(1.0), Some(1.0)]), point(1000, vec![None, None])];
+        let run = RunData { evals: [(Dt::new(0.02), mixed)].into_iter().collect(), ..RunData::default() };
+        assert_eq!(run.inferred_score(), TaskScore::NormalizedReturn);
+        let (curves, scored) = run_eval_per_dt(&run, None);
+        assert!(scored);
+        let want = crate::normalize::normalized_return(600.0, 10.0);
+        for (_, s) in &curves[&Dt::new(0.02)] {
+            assert!((s.mean - want).abs() < 1e-9, "{} != {want}", s.mean);
+        }
+        let all = RunData {
+            evals: [(Dt::new(0.02), vec![point(0, vec![Some(1.0), Some(0.0)])])].into_iter().collect(),
+            ..RunData::default()
+        };
+        assert_eq!(all.inferred_score(), TaskScore::MaxSuccess);
     }
 }

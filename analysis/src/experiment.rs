@@ -18,7 +18,7 @@ use crate::dt::{Dt, sort_coarse_first};
 use crate::error::{AnalysisError, Result};
 use crate::method;
 use crate::reference::Reference;
-use crate::run::{EvalPoint, RunData, load_run};
+use crate::run::{RunData, load_run};
 use crate::unit::{self, UNIT_FILE, UnitSpec};
 
 /// Folder of an experiment that holds one sub-folder per unit.
@@ -81,8 +81,7 @@ fn settled_score(units: &[Unit], reference: Option<&Reference>) -> TaskScore {
         .iter()
         .find_map(|u| u.spec.score)
         .or_else(|| reference.and_then(|r| r.score))
-        .or_else(|| units.iter().flat_map(|u| u.data.evals.values().flatten()).next().map(EvalPoint::inferred_score))
-        .unwrap_or(TaskScore::NormalizedReturn)
+        .unwrap_or_else(|| crate::run::inferred_score(units.iter().flat_map(|u| u.data.evals.values().flatten())))
 }
 
 /// Reads an experiment directory.

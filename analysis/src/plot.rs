@@ -18,7 +18,7 @@ use crate::figures::heatmap::draw_q_grids;
 use crate::figures::lines::{Legend, PERCENT, Panel, Series, draw_panels};
 use crate::figures::{method_colour, series_colour};
 use crate::method::display_name;
-use crate::run::{EvalPoint, RunData, is_run_dir, load_run};
+use crate::run::{RunData, is_run_dir, load_run};
 
 /// Folder under an experiment or run directory where figures go by default.
 pub const FIGURES_DIR: &str = "figures";
@@ -267,10 +267,12 @@ pub fn plot_run(run: &RunData, score: Option<TaskScore>, out: &Path) -> Result<V
         warn!(dir = %run.dir.display(), "no evaluation episodes: skipping eval_per_dt.png");
     } else {
         let (curves, scored) = curves::run_eval_per_dt(run, score);
-        let shown = score.or_else(|| run.evals.values().flatten().next().map(EvalPoint::inferred_score));
-        let (title, y_label, bounds) = match shown.filter(|_| scored).map(score_labels) {
-            Some((title, axis, _)) => (title, axis, PERCENT),
-            None => ("Episode return", "episode return", None),
+        let shown = score.unwrap_or_else(|| run.inferred_score());
+        let (title, y_label, bounds) = if scored {
+            let (title, axis, _) = score_labels(shown);
+            (title, axis, PERCENT)
+        } else {
+            ("Episode return", "episode return", None)
         };
         let panel = Panel {
             title: format!("{title} per δt (mean over episodes, band = 95 % CI)"),

@@ -41,12 +41,6 @@ impl EvalPoint {
         !self.max_success.is_empty() && self.max_success.iter().all(Option::is_some)
     }
 
-    /// How these episodes are scored when nothing says: by max success where
-    /// every episode has a success signal, else by normalized return.
-    pub fn inferred_score(&self) -> TaskScore {
-        if self.has_success() { TaskScore::MaxSuccess } else { TaskScore::NormalizedReturn }
-    }
-
     /// The per-episode scores by `score` (see [`TaskScore`]); `None` where they
     /// cannot be had: no success signal for max success, an unknown episode length
     /// (`seconds`) for the normalized return.
@@ -112,9 +106,28 @@ impl RunData {
         self.mean_q.is_empty() && self.evals.is_empty() && self.q_grids.is_empty()
     }
 
+    /// How this run's episodes are scored when nothing says: by max success where
+    /// every evaluation point has a success signal, else by normalized return.
+    /// One rule for the whole run, so every point of a plot is scored alike and
+    /// its axis label is true of all of them.
+    pub fn inferred_score(&self) -> TaskScore {
+        inferred_score(self.evals.values().flatten())
+    }
+
     /// The evaluation point with the highest step at `dt`.
     pub fn final_eval(&self, dt: Dt) -> Option<&EvalPoint> {
         self.evals.get(&dt).and_then(|points| points.last())
+    }
+}
+
+/// Max success where there are points and every one has a success signal, else
+/// normalized return: how points are scored when nothing says.
+pub(crate) fn inferred_score<'a>(points: impl Iterator<Item = &'a EvalPoint>) -> TaskScore {
+    let mut points = points.peekable();
+    if points.peek().is_some() && points.all(EvalPoint::has_success) {
+        TaskScore::MaxSuccess
+    } else {
+        TaskScore::NormalizedReturn
     }
 }
 

@@ -69,16 +69,22 @@ fn clip(v: f64, bounds: Option<(f64, f64)>) -> f64 {
     bounds.map_or(v, |(lo, hi)| v.clamp(lo, hi))
 }
 
+/// The y axis of `panel`: every mean and band (clipped to the panel's bounds), padded.
+fn y_extent(panel: &Panel) -> (f64, f64) {
+    let points = panel.series.iter().flat_map(|s| s.curve.iter()).filter(|(_, s)| s.mean.is_finite());
+    let (lo, hi) = points.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, s)| {
+        let w = half_width(s.ci95);
+        (lo.min(clip(s.mean - w, panel.bounds)), hi.max(clip(s.mean + w, panel.bounds)))
+    });
+    padded(lo, hi)
+}
+
 fn draw_panel(area: &Area<'_>, panel: &Panel) -> DrawResult {
     let points = || panel.series.iter().flat_map(|s| s.curve.iter()).filter(|(_, s)| s.mean.is_finite());
     let (x_lo, x_hi) =
         points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (x, _)| (lo.min(*x as f64), hi.max(*x as f64)));
-    let (y_lo, y_hi) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, s)| {
-        let w = half_width(s.ci95);
-        (lo.min(clip(s.mean - w, panel.bounds)), hi.max(clip(s.mean + w, panel.bounds)))
-    });
     let (x_lo, x_hi) = if x_lo.is_finite() && x_hi > x_lo { (x_lo, x_hi) } else { padded(x_lo, x_hi) };
-    let (y_lo, y_hi) = padded(y_lo, y_hi);
+    let (y_lo, y_hi) = y_extent(panel);
 
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, (FONT, 22))
@@ -156,4 +162,45 @@ pub(crate) fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> Result<
         }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::Summary;
+
+    fn panel(bounds: Option<(f64, f64)>, curve: Curve) -> Panel {
+        let series = vec![Series { label: "s".into(), colour: BLACK, curve }];
+        Panel {
+            title: String::new(),
+            x_label: String::new(),
+            y_label: String::new(),
+            series,
+            legend: Legend::LowerRight,
+            bounds,
+        }
+    }
+
+    /// Three seeds of 0, 0 and 100 % give a t-interval of ±143 around 33: a
+    /// score panel keeps its axis at 0–100 (plus the 5 % pad), an unbounded
+    /// quantity's axis follows the band.
+    #[test]
+    fn score_bands_are_clipped_to_their_bounds_and_other_bands_are_not() {
+        let wide = Summary::of(&[0.0, 0.0, 100.0]);
+        assert!(wide.mean - wide.ci95 < -100.0 && wide.mean + wide.ci95 > 150.0, "{wide:?}");
+        let curve: Curve = vec![(0, Summary::of(&[10.0, 12.0])), (1000, wide)];
+        assert_eq!(y_extent(&panel(PERCENT, curve.clone())), (-5.0, 105.0));
+        let (lo, hi) = y_extent(&panel(None, curve));
+        let span = 2.0 * wide.ci95;
+        assert!((lo - (wide.mean - wide.ci95 - 0.05 * span)).abs() < 1e-9, "{lo}");
+        assert!((hi - (wide.mean + wide.ci95 + 0.05 * span)).abs() < 1e-9, "{hi}");
+        // A band inside the bounds is left as it is.
+        let narrow: Curve = vec![(0, Summary::of(&[40.0, 60.0, 50.0]))];
+        let s = narrow[0].1;
+        let (lo, hi) = y_extent(&panel(PERCENT, narrow));
+        assert!(
+            (lo - (s.mean - s.ci95 - 0.1 * s.ci95)).abs() < 1e-9
+                && (hi - (s.mean + s.ci95 + 0.1 * s.ci95)).abs() < 1e-9
+        );
+    }
 }

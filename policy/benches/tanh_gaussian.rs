@@ -29,14 +29,34 @@ fn net_out() -> Vec<f32> {
         .collect()
 }
 
-#[divan::bench]
-fn forward(bencher: divan::Bencher) {
-    let head = TanhGaussianHead::new(ACT);
-    let net = net_out();
+/// A head, its inputs and its output buffers, after one forward pass.
+struct Pass {
+    head: TanhGaussianHead,
+    net: Vec<f32>,
+    eps: Vec<f32>,
+    cache: HeadCache,
+    act: Vec<f32>,
+    lp: Vec<f32>,
+}
+
+fn pass() -> Pass {
     let mut eps = vec![0.0f32; ROWS * ACT];
     standard_normal(&mut Pcg64Mcg::seed_from_u64(7), &mut eps);
-    let mut cache = HeadCache::new(ROWS, ACT);
-    let (mut act, mut lp) = (vec![0.0f32; ROWS * ACT], vec![0.0f32; ROWS]);
+    let mut p = Pass {
+        head: TanhGaussianHead::new(ACT),
+        net: net_out(),
+        eps,
+        cache: HeadCache::new(ROWS, ACT),
+        act: vec![0.0f32; ROWS * ACT],
+        lp: vec![0.0f32; ROWS],
+    };
+    p.head.forward(&p.net, &p.eps, ROWS, false, &mut p.cache, &mut p.act, &mut p.lp);
+    p
+}
+
+#[divan::bench]
+fn forward(bencher: divan::Bencher) {
+    let Pass { head, net, eps, mut cache, mut act, mut lp } = pass();
     bencher.counter(divan::counter::ItemsCount::new(ROWS * ACT)).bench_local(|| {
         head.forward(&net, &eps, ROWS, false, &mut cache, divan::black_box(&mut act), &mut lp);
     });
@@ -44,13 +64,7 @@ fn forward(bencher: divan::Bencher) {
 
 #[divan::bench]
 fn backward(bencher: divan::Bencher) {
-    let head = TanhGaussianHead::new(ACT);
-    let net = net_out();
-    let mut eps = vec![0.0f32; ROWS * ACT];
-    standard_normal(&mut Pcg64Mcg::seed_from_u64(7), &mut eps);
-    let mut cache = HeadCache::new(ROWS, ACT);
-    let (mut act, mut lp) = (vec![0.0f32; ROWS * ACT], vec![0.0f32; ROWS]);
-    head.forward(&net, &eps, ROWS, false, &mut cache, &mut act, &mut lp);
+    let Pass { head, net, cache, act, lp, .. } = pass();
     let mut d = vec![0.0f32; ROWS * 2 * ACT];
     bencher.counter(divan::counter::ItemsCount::new(ROWS * ACT)).bench_local(|| {
         divan::black_box(head.backward(&net, ROWS, &cache, &act, &lp, divan::black_box(&mut d)));

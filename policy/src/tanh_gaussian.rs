@@ -68,13 +68,14 @@ const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
 const SQUASH_TANH_FROM_LIBM: f32 = 0.5;
 
 /// The squash of `u` and its Jacobian: `(tanh u, 1 − tanh²u, ln(1 − tanh²u))`,
-/// from one `e = e^{−2|u|}` (relatively exact for every u, so no value
-/// rounds to 0 where f32 `tanh` rounds to ±1):
+/// from one `e = e^{−2|u|}` (relatively exact while it is a normal f32,
+/// |u| < 43, so 1 − tanh² does not round to 0 where f32 `tanh` rounds to ±1;
+/// beyond, it goes to 0 through subnormals as `exp` of the log did):
 /// `tanh|u| = (1 − e)/(1 + e)`, `1 − tanh² = 4e/(1 + e)²` and
 /// `ln(1 − tanh²) = 2·(ln 2 − |u| − ln(1 + e))`, the last finite even where
 /// `e` underflows. Three libm calls per element were five (`tanh`, the two
-/// of a softplus, and `exp` of the log-determinant): the head's elementwise
-/// work was ~12 % of a door-open learner's time (docs/RESULTS.md).
+/// of a softplus, and `exp` of the log-determinant): libm was ~12 % of a
+/// door-open learner's time, mostly this head (docs/RESULTS.md).
 #[inline]
 fn squash(u: f32) -> (f32, f32, f32) {
     let a = u.abs();

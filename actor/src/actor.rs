@@ -340,6 +340,8 @@ fn collect_into(
     let log_interval = config.log_interval();
     let mut last_info: Option<Instant> = None;
     let (mut last_version, mut played_of_version) = (None, 0u64);
+    // The last version this evaluator reported played to the learner.
+    let mut reported: Option<u64> = None;
     debug!(actor_id, dt, max_steps = limit.max_steps(), "collecting");
 
     loop {
@@ -352,11 +354,18 @@ fn collect_into(
             return Ok(StopReason::Shutdown);
         }
         // An evaluator plays `episodes_per_version` episodes of each policy
-        // version, then idles until the learner publishes a newer one, so it
-        // does not take CPU from the learner for repeated measurements.
+        // version, tells the learner (which may be holding for it), then idles
+        // until the learner publishes a newer one, so it does not take CPU from
+        // the learner for repeated measurements.
         if let (Some(per_version), Some(watch)) = (config.policy.episodes_per_version, watch.as_ref()) {
             let played = policy.version();
             if played.is_some() && played_of_version >= per_version {
+                if played != reported
+                    && let Some(version) = played
+                {
+                    watch.report_played(actor_id, version);
+                    reported = played;
+                }
                 while watch.latest().map(|w| w.version) == played {
                     if shutdown.load(Ordering::Relaxed) {
                         return Ok(StopReason::Shutdown);

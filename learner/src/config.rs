@@ -223,6 +223,15 @@ pub struct LearnerConfig {
     pub updates: u64,
     /// Publish a new policy version every this many updates.
     pub publish_every: u64,
+    /// Hold training at each publication until this many evaluators (distinct
+    /// actor ids, via `ReportPlayed`) have played the previous version, so that
+    /// none skips a version however fast the learner is (behaviour cloning's
+    /// updates are ~50× faster than an evaluation). 0: never hold. Experiments
+    /// set it to their evaluator count.
+    pub hold_for_evaluators: u32,
+    /// The longest one hold lasts before training goes on without the missing
+    /// reports (an evaluator gone or stuck), with a warning.
+    pub hold_timeout_seconds: f64,
     /// Environment action units per policy unit (symmetric bound; pendulum: 2 N·m).
     pub action_scale: f32,
     /// Checkpoint directory (absent: no checkpoints).
@@ -257,8 +266,8 @@ pub struct LearnerConfig {
     pub serving: stride_service::ServingConfig,
 }
 
-/// The longest `shard_timeout_seconds`: a day.
-pub const MAX_SHARD_TIMEOUT_SECONDS: f64 = 86_400.0;
+/// The longest `shard_timeout_seconds` or `hold_timeout_seconds`: a day.
+pub const MAX_TIMEOUT_SECONDS: f64 = 86_400.0;
 
 /// One address or a list of them.
 pub fn one_or_many<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<String>, D::Error> {
@@ -295,6 +304,8 @@ impl Default for LearnerConfig {
             batch_size: 256,
             updates: 100_000,
             publish_every: 1000,
+            hold_for_evaluators: 0,
+            hold_timeout_seconds: 600.0,
             action_scale: 2.0,
             checkpoint_dir: None,
             checkpoint_every: 5000,
@@ -343,9 +354,8 @@ impl LearnerConfig {
         if let Some(twice) = self.replay.iter().find(|a| !seen.insert(a.as_str())) {
             problems.push(format!("replay: `{twice}` is listed twice"));
         }
-        if !(self.shard_timeout_seconds > 0.0 && self.shard_timeout_seconds <= MAX_SHARD_TIMEOUT_SECONDS) {
-            problems
-                .push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_SHARD_TIMEOUT_SECONDS} (a day)"));
+        if !(self.shard_timeout_seconds > 0.0 && self.shard_timeout_seconds <= MAX_TIMEOUT_SECONDS) {
+            problems.push(format!("shard_timeout_seconds: must be > 0 and at most {MAX_TIMEOUT_SECONDS} (a day)"));
         }
         problems.extend(self.serving.problems());
         if self.sampler.mode == stride_proto::SampleMode::Fixed && self.sampler.fixed_n == 0 {
@@ -406,6 +416,9 @@ impl LearnerConfig {
         if self.publish_every == 0 {
             problems.push("publish_every: must be > 0".into());
         }
+        if !(self.hold_timeout_seconds > 0.0 && self.hold_timeout_seconds <= MAX_TIMEOUT_SECONDS) {
+            problems.push(format!("hold_timeout_seconds: must be > 0 and at most {MAX_TIMEOUT_SECONDS} (a day)"));
+        }
         if problems.is_empty() { Ok(()) } else { Err(problems) }
     }
 }
@@ -445,7 +458,8 @@ mod tests {
         let alpha: LearnerConfig = toml::from_str("alpha_lr = 1e-4").expect("parses");
         assert_eq!(alpha.cql_config(3, 1).alpha_lr, 1e-4);
         assert!(toml::from_str::<LearnerConfig>("[sampler]\ndiscount_scaling = \"per_second\"").is_err());
-        let cases: [(LearnerConfig, &str); 8] = [
+        let cases: [(LearnerConfig, &str); 9] = [
+            (LearnerConfig { hold_timeout_seconds: 0.0, ..LearnerConfig::default() }, "hold_timeout_seconds:"),
             (
                 LearnerConfig {
                     sampler: SamplerConfig { discount_dt: -0.01, ..SamplerConfig::default() },

@@ -11,6 +11,8 @@
 //! | `stride_learner_batch_rows_total` | counter | `shard`, `replay` |
 //! | `stride_learner_shard_up` | gauge | `shard`, `replay` |
 //! | `stride_learner_shard_losses_total` | counter | `shard`, `replay` (outages) |
+//! | `stride_learner_hold_seconds_total` | counter | (held for evaluators) |
+//! | `stride_learner_hold_timeouts_total` | counter | |
 //!
 //! # Layout
 //! - [`LearnerStats`] — the shared counters.
@@ -41,6 +43,8 @@ pub struct LearnerStats {
     /// f64 bits.
     updates_per_second: AtomicU64,
     batch_wait_nanos: AtomicU64,
+    hold_nanos: AtomicU64,
+    hold_timeouts: AtomicU64,
     shards: Vec<ShardStats>,
 }
 
@@ -52,6 +56,8 @@ impl LearnerStats {
             policy_version: AtomicU64::new(0),
             updates_per_second: AtomicU64::new(0f64.to_bits()),
             batch_wait_nanos: AtomicU64::new(0),
+            hold_nanos: AtomicU64::new(0),
+            hold_timeouts: AtomicU64::new(0),
             shards: addresses
                 .iter()
                 .map(|a| ShardStats {
@@ -78,6 +84,12 @@ impl LearnerStats {
     /// The update thread waited this long for a batch.
     pub fn waited(&self, wait: std::time::Duration) {
         self.batch_wait_nanos.fetch_add(u64::try_from(wait.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+    }
+
+    /// Training held this long for evaluators; `timed_out` if it gave up.
+    pub fn held(&self, hold: std::time::Duration, timed_out: bool) {
+        self.hold_nanos.fetch_add(u64::try_from(hold.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+        self.hold_timeouts.fetch_add(u64::from(timed_out), Ordering::Relaxed);
     }
 
     /// `rows` batch rows arrived from `shard`.
@@ -137,6 +149,12 @@ pub fn render(stats: &LearnerStats) -> String {
     let wait: Counter<f64, AtomicU64> = Counter::default();
     wait.inc_by(stats.batch_wait_nanos.load(Ordering::Relaxed) as f64 * 1e-9);
     registry.register("batch_wait_seconds", "Time the update thread waited for batches", wait);
+    let hold: Counter<f64, AtomicU64> = Counter::default();
+    hold.inc_by(stats.hold_nanos.load(Ordering::Relaxed) as f64 * 1e-9);
+    registry.register("hold_seconds", "Time training held at publications for evaluators", hold);
+    let hold_timeouts: Counter = Counter::default();
+    hold_timeouts.inc_by(stats.hold_timeouts.load(Ordering::Relaxed));
+    registry.register("hold_timeouts", "Holds that ended at the timeout without every report", hold_timeouts);
     let rows = Family::<Labels, Counter>::default();
     let up = Family::<Labels, Gauge>::default();
     let losses = Family::<Labels, Counter>::default();
@@ -167,12 +185,15 @@ mod tests {
         stats.count_rows(1, 128);
         stats.shard_down(0);
         stats.waited(std::time::Duration::from_millis(1500));
+        stats.held(std::time::Duration::from_millis(250), true);
         let text = render(&stats);
         for line in [
             "stride_learner_updates_total 40",
             "stride_learner_policy_version 3",
             "stride_learner_updates_per_second 12.5",
             "stride_learner_batch_wait_seconds_total 1.5",
+            "stride_learner_hold_seconds_total 0.25",
+            "stride_learner_hold_timeouts_total 1",
             "stride_learner_batch_rows_total{shard=\"1\",replay=\"http://b:1\"} 128",
             "stride_learner_shard_up{shard=\"0\",replay=\"http://a:1\"} 0",
             "stride_learner_shard_losses_total{shard=\"0\",replay=\"http://a:1\"} 1",

@@ -4,20 +4,32 @@
 //! The trainer publishes into a [`PolicyHub`] (a `tokio::sync::watch` of the
 //! latest version); `WatchPolicy` streams every new version to each subscriber
 //! without restart, `GetPolicy` returns the latest bytes, `Act` runs the latest
-//! weights on the caller's observations.
+//! weights on the caller's observations, and `ReportPlayed` records which
+//! evaluators have played which version, so that a trainer holding for its
+//! evaluators ([`PolicyHub::wait_played`]) publishes no version they would skip.
 //!
 //! # Layout
 //! - [`Published`], [`PolicyHub`] — versions and their distribution.
+//! - [`PlayedBook`], [`NotPublished`], [`HoldOutcome`] — who played what, a refused
+//!   report, and how a hold ended.
 //! - [`PolicyGrpc`] — the tonic service.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use parking_lot::{Condvar, Mutex};
 
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use stride_proto::ServiceError;
 use stride_proto::pb::policy_service_server::PolicyService;
-use stride_proto::pb::{ActRequest, ActResponse, GetPolicyRequest, PolicyVersion, WatchPolicyRequest};
+use stride_proto::pb::{
+    ActRequest, ActResponse, GetPolicyRequest, PolicyVersion, ReportPlayedRequest, ReportPlayedResponse,
+    WatchPolicyRequest,
+};
 use stride_proto::tonic::{self, Request, Response, Status};
 use tokio::sync::watch;
 use tokio_stream::wrappers::WatchStream;
@@ -36,15 +48,67 @@ pub struct Published {
     pub weights: PolicyWeights,
 }
 
-/// The latest version and its subscribers.
+/// Which evaluators have played which recent version.
+///
+/// Only the latest two versions are kept: a trainer holds for the version
+/// before the one it is about to publish, so older reports are never asked for.
+#[derive(Debug, Default)]
+pub struct PlayedBook {
+    by_version: BTreeMap<u64, BTreeSet<u32>>,
+}
+
+impl PlayedBook {
+    /// Records `actor_id` as having played `version`; the distinct evaluators
+    /// of that version so far.
+    fn record(&mut self, actor_id: u32, version: u64) -> u32 {
+        let players = self.by_version.entry(version).or_default();
+        players.insert(actor_id);
+        let count = u32::try_from(players.len()).unwrap_or(u32::MAX);
+        // Keep the two newest versions reported (bounded memory).
+        while self.by_version.len() > 2 {
+            self.by_version.pop_first();
+        }
+        count
+    }
+
+    /// Distinct evaluators that reported `version`.
+    fn players(&self, version: u64) -> u32 {
+        self.by_version.get(&version).map_or(0, |p| u32::try_from(p.len()).unwrap_or(u32::MAX))
+    }
+}
+
+/// A played report of a version the learner has not published.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{version} has not been published (latest: {})", latest.map_or_else(|| "none".to_owned(), |l| l.to_string()))]
+pub struct NotPublished {
+    /// The reported version.
+    pub version: u64,
+    /// The newest published one, if any.
+    pub latest: Option<u64>,
+}
+
+/// How [`PolicyHub::wait_played`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldOutcome {
+    /// Enough evaluators reported the version.
+    Played,
+    /// The timeout passed first (an evaluator is gone or stuck).
+    TimedOut,
+    /// `stop` was set.
+    Stopped,
+}
+
+/// The latest version, its subscribers and the evaluators' reports.
 #[derive(Debug)]
 pub struct PolicyHub {
     tx: watch::Sender<Option<Arc<Published>>>,
+    played: Mutex<PlayedBook>,
+    reported: Condvar,
 }
 
 impl Default for PolicyHub {
     fn default() -> Self {
-        Self { tx: watch::channel(None).0 }
+        Self { tx: watch::channel(None).0, played: Mutex::new(PlayedBook::default()), reported: Condvar::new() }
     }
 }
 
@@ -64,6 +128,39 @@ impl PolicyHub {
 
     fn subscribe(&self) -> watch::Receiver<Option<Arc<Published>>> {
         self.tx.subscribe()
+    }
+
+    /// Records that evaluator `actor_id` played `version`: the distinct
+    /// evaluators of that version so far.
+    pub fn report_played(&self, actor_id: u32, version: u64) -> Result<u32, NotPublished> {
+        let latest = self.latest().map(|p| p.version.version);
+        if latest.is_none_or(|l| version > l) {
+            return Err(NotPublished { version, latest });
+        }
+        let count = self.played.lock().record(actor_id, version);
+        self.reported.notify_all();
+        Ok(count)
+    }
+
+    /// Blocks until `evaluators` distinct evaluators reported `version`, `stop`
+    /// is set, or `timeout` passes.
+    pub fn wait_played(&self, version: u64, evaluators: u32, timeout: Duration, stop: &AtomicBool) -> HoldOutcome {
+        let deadline = Instant::now() + timeout;
+        let mut book = self.played.lock();
+        loop {
+            if book.players(version) >= evaluators {
+                return HoldOutcome::Played;
+            }
+            if stop.load(Ordering::Relaxed) {
+                return HoldOutcome::Stopped;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return HoldOutcome::TimedOut;
+            }
+            // Wake up regularly to notice `stop`, which sets no condition.
+            self.reported.wait_for(&mut book, (deadline - now).min(Duration::from_millis(100)));
+        }
     }
 }
 
@@ -152,6 +249,22 @@ impl PolicyService for PolicyGrpc {
         let action = w.act(&req.obs, req.dt, req.deterministic, &eps).map_err(to_status)?;
         Ok(Response::new(ActResponse { action, act_dim: ad as u32, version: published.version.version }))
     }
+
+    async fn report_played(
+        &self,
+        request: Request<ReportPlayedRequest>,
+    ) -> Result<Response<ReportPlayedResponse>, Status> {
+        self.authorize(&request)?;
+        let remote = request.remote_addr();
+        let ReportPlayedRequest { actor_id, version } = request.into_inner();
+        match self.hub.report_played(actor_id, version) {
+            Ok(evaluators) => Ok(Response::new(ReportPlayedResponse { evaluators })),
+            Err(problem) => {
+                tracing::warn!(?remote, actor_id, version, %problem, "played report refused");
+                Err(ServiceError::invalid("version", problem.to_string()).into())
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -206,6 +319,46 @@ mod tests {
             Ok(())
         })
         .await?
+    }
+
+    #[tokio::test]
+    async fn reports_count_distinct_evaluators_and_release_a_hold() -> Result<(), Box<dyn std::error::Error>> {
+        let hub = Arc::new(PolicyHub::default());
+        let service = PolicyGrpc::new(Arc::clone(&hub));
+        let report = |actor_id, version| Request::new(ReportPlayedRequest { actor_id, version });
+        // Nothing published: a report names its field.
+        let refused = service.report_played(report(1000, 0)).await.expect_err("no version yet");
+        assert_eq!(refused.code(), tonic::Code::InvalidArgument);
+        assert!(refused.message().contains("version"), "{}", refused.message());
+        hub.publish(weights(0))?;
+        let stop = AtomicBool::new(false);
+        let short = Duration::from_millis(50);
+        assert_eq!(hub.wait_played(0, 2, short, &stop), HoldOutcome::TimedOut);
+        assert_eq!(service.report_played(report(1000, 0)).await?.into_inner().evaluators, 1);
+        // The same evaluator twice counts once.
+        assert_eq!(service.report_played(report(1000, 0)).await?.into_inner().evaluators, 1);
+        assert_eq!(hub.wait_played(0, 2, short, &stop), HoldOutcome::TimedOut);
+        assert!(service.report_played(report(1001, 1)).await.is_err(), "version 1 is not published");
+        // A hold waiting on another thread is released by the second report.
+        let waiter = {
+            let hub = Arc::clone(&hub);
+            std::thread::spawn(move || hub.wait_played(0, 2, Duration::from_secs(10), &AtomicBool::new(false)))
+        };
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert_eq!(service.report_played(report(1001, 0)).await?.into_inner().evaluators, 2);
+        assert_eq!(waiter.join().expect("the waiter"), HoldOutcome::Played);
+        stop.store(true, Ordering::Relaxed);
+        assert_eq!(hub.wait_played(5, 1, Duration::from_secs(10), &stop), HoldOutcome::Stopped);
+        Ok(())
+    }
+
+    #[test]
+    fn the_book_keeps_the_two_newest_versions() {
+        let mut book = PlayedBook::default();
+        for version in 0..5 {
+            book.record(7, version);
+        }
+        assert_eq!((book.players(2), book.players(3), book.players(4)), (0, 1, 1));
     }
 
     #[tokio::test]

@@ -7,6 +7,11 @@
 //! waits only when the replay cannot keep up; that wait is measured and
 //! reported as the batch-wait fraction of wall time.
 //!
+//! With `hold_for_evaluators = k` the loop stops at each publication until k
+//! evaluators have reported the previous version played (`ReportPlayed`), so
+//! evaluators see every version; held time is reported apart and left out of
+//! the update rate.
+//!
 //! # Layout
 //! - [`TrainReport`] — what a run did.
 //! - [`train`] — connect, discover tables, stream, update, publish.
@@ -24,7 +29,7 @@ use crate::config::LearnerConfig;
 use crate::cql::{Cql, UpdateMetrics};
 use crate::error::{LearnerError, Result};
 use crate::metrics::LearnerStats;
-use crate::policy_service::PolicyHub;
+use crate::policy_service::{HoldOutcome, PolicyHub};
 use crate::shards::{self, FeedContext};
 use stride_policy::weights::{DtFeature, PolicyWeights};
 /// Updates between two progress log lines.
@@ -39,8 +44,12 @@ pub struct TrainReport {
     pub versions: u64,
     /// Fraction of the update thread's wall time spent waiting for a batch.
     pub batch_wait_fraction: f64,
-    /// Updates per second over the run.
+    /// Updates per second over the run, time held for evaluators left out.
     pub updates_per_second: f64,
+    /// Seconds held at publications for evaluators (`hold_for_evaluators`).
+    pub held_seconds: f64,
+    /// Holds that ended at `hold_timeout_seconds` without every report.
+    pub hold_timeouts: u64,
     /// Metrics of the last update.
     pub last: UpdateMetrics,
 }
@@ -177,6 +186,7 @@ pub async fn train(
 
     let updates = config.updates;
     let publish_every = config.publish_every;
+    let (hold_for, hold_timeout) = (config.hold_for_evaluators, Duration::from_secs_f64(config.hold_timeout_seconds));
     let base = PolicyWeights {
         net: stride_policy::mlp::Mlp { layers: Vec::new() },
         head: stride_policy::tanh_gaussian::TanhGaussianHead::new(act_dim),
@@ -237,6 +247,9 @@ pub async fn train(
         let start = Instant::now();
         let first_step = cql.step;
         let mut waited = Duration::ZERO;
+        let mut held = Duration::ZERO;
+        // Wall time training, holds left out.
+        let training_time = |held: Duration| start.elapsed().saturating_sub(held).as_secs_f64().max(1e-9);
         while cql.step < updates && !stop.load(Ordering::Relaxed) {
             let wait_start = Instant::now();
             let batch = match rx.recv_timeout(Duration::from_millis(200)) {
@@ -257,8 +270,29 @@ pub async fn train(
             report.last = cql.update(&batch.view());
             report.updates = cql.step;
             let step = cql.step;
-            stats.updated(step, (step - first_step) as f64 / start.elapsed().as_secs_f64().max(1e-9));
+            stats.updated(step, (step - first_step) as f64 / training_time(held));
             if step.is_multiple_of(publish_every) || step == updates {
+                if hold_for > 0 {
+                    let hold_start = Instant::now();
+                    let outcome = hub.wait_played(report.versions, hold_for, hold_timeout, &stop);
+                    let hold = hold_start.elapsed();
+                    held += hold;
+                    stats.held(hold, outcome == HoldOutcome::TimedOut);
+                    match outcome {
+                        HoldOutcome::Played => {}
+                        HoldOutcome::TimedOut => {
+                            report.hold_timeouts += 1;
+                            warn!(
+                                version = report.versions,
+                                evaluators = hold_for,
+                                timeout_seconds = hold_timeout.as_secs_f64(),
+                                "evaluators did not report the version played in time; training on without them"
+                            );
+                        }
+                        // The loop ends; the version trained so far is not published.
+                        HoldOutcome::Stopped => break,
+                    }
+                }
                 report.versions += 1;
                 publish(&cql, report.versions)?;
                 version_step = step;
@@ -268,7 +302,7 @@ pub async fn train(
                 checkpoint::save(&cql, report.versions, version_step, dir)?;
             }
             if step.is_multiple_of(metrics_every) || step.is_multiple_of(LOG_EVERY) {
-                let elapsed = start.elapsed().as_secs_f64();
+                let elapsed = training_time(held);
                 let rate = (step - first_step) as f64 / elapsed;
                 let wait_fraction = waited.as_secs_f64() / elapsed;
                 let m = &report.last;
@@ -292,9 +326,10 @@ pub async fn train(
                 }
             }
         }
-        let elapsed = start.elapsed().as_secs_f64().max(1e-9);
+        let elapsed = training_time(held);
         report.updates_per_second = (cql.step - first_step) as f64 / elapsed;
         report.batch_wait_fraction = waited.as_secs_f64() / elapsed;
+        report.held_seconds = held.as_secs_f64();
         Ok(report)
     })
     .await;
@@ -306,6 +341,8 @@ pub async fn train(
         versions = report.versions,
         updates_per_second = report.updates_per_second,
         batch_wait_fraction = report.batch_wait_fraction,
+        held_seconds = report.held_seconds,
+        hold_timeouts = report.hold_timeouts,
         "training finished"
     );
     Ok(report)

@@ -188,6 +188,20 @@ fn online_agents_make_the_dataset_and_bc_is_the_floor() -> anyhow::Result<()> {
     let last: serde_json::Value = serde_json::from_str(metrics.lines().last().expect("a train line"))?;
     assert_eq!(last["mean_q_per_dt"], serde_json::json!({}), "{last}");
     assert!(last["policy_gap_per_dt"]["0.01"].as_f64().is_some_and(f64::is_finite), "{last}");
+    // BC's 200 updates take milliseconds, far less than its evaluators take to
+    // start: only the learner's hold for them lets each play all three versions.
+    for dt in ["0.02", "0.01"] {
+        let lines = std::fs::read_to_string(exp.join("runs").join("bc-s0").join(format!("eval-{dt}.jsonl")))?;
+        let steps: std::collections::BTreeSet<u64> = lines
+            .lines()
+            .map(serde_json::from_str::<serde_json::Value>)
+            .collect::<Result<Vec<_>, _>>()?
+            .iter()
+            .filter(|l| l["kind"] == "episode")
+            .filter_map(|l| l["policy_step"].as_u64())
+            .collect();
+        assert_eq!(steps.into_iter().collect::<Vec<_>>(), [0, 100, 200], "BC's evaluator at δt {dt}");
+    }
     let naive = std::fs::read_to_string(exp.join("runs").join("naive-s0").join("learner-metrics.jsonl"))?;
     let last: serde_json::Value = serde_json::from_str(naive.lines().last().expect("a train line"))?;
     assert!(last["td_error_per_dt"]["0.02"].as_f64().is_some_and(f64::is_finite), "{last}");

@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use stride_policy::weights::PolicyWeights;
 use stride_proto::pb::{
-    self, ActRequest, GetPolicyRequest, WatchPolicyRequest, policy_service_client::PolicyServiceClient,
+    self, ActRequest, GetPolicyRequest, ReportPlayedRequest, WatchPolicyRequest,
+    policy_service_client::PolicyServiceClient,
 };
 use stride_proto::tonic::Code;
 use stride_tests::{ChildGuard, connect_replay, services_with_prefix, start_service, unique_prefix};
@@ -161,6 +162,62 @@ async fn learner_trains_publishes_versions_and_acts() -> anyhow::Result<()> {
         drop(policy2);
         assert!(resumed.log().contains("resumed from checkpoint"), "{}", resumed.log());
         resumed.stop_cleanly()?;
+        replay.stop_cleanly()?;
+        assert!(services_with_prefix(&prefix).is_empty());
+        Ok(())
+    })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_holding_learner_publishes_a_version_only_once_its_evaluators_played_the_last() -> anyhow::Result<()> {
+    stride_tests::within(stride_tests::ASYNC_TEST_TIMEOUT, async {
+        let dir = tempfile::tempdir()?;
+        let prefix = unique_prefix("learner-hold");
+        let (mut replay, replay_addr) = replay_with_data(dir.path(), &prefix).await?;
+        let config = dir.path().join("learner.toml");
+        // 300 updates of a 16-16 network take well under a second: without the
+        // hold, versions 1–3 would follow version 0 at once.
+        std::fs::write(
+            &config,
+            format!(
+                "replay = \"http://{replay_addr}\"\nlisten = \"127.0.0.1:0\"\nhidden = [16, 16]\nbatch_size = 64\n\
+                 updates = 300\npublish_every = 100\nhold_for_evaluators = 2\nhold_timeout_seconds = 120\nseed = 5\n"
+            ),
+        )?;
+        let (mut learner, addr) =
+            start_service("learner", dir.path(), &["learner", "--config", config.to_str().unwrap()])?;
+        let mut client = PolicyServiceClient::connect(format!("http://{addr}"))
+            .await?
+            .max_decoding_message_size(stride_proto::MAX_MESSAGE_BYTES);
+        let mut stream = client.watch_policy(WatchPolicyRequest { after_version: None }).await?.into_inner();
+        let quiet = Duration::from_millis(1500);
+        let mut next = async |within: Duration| -> anyhow::Result<Option<u64>> {
+            Ok(match tokio::time::timeout(within, stream.message()).await {
+                Ok(message) => message?.map(|v| v.version),
+                Err(_) => None,
+            })
+        };
+        assert_eq!(next(Duration::from_secs(60)).await?, Some(0));
+        for version in 0..3 {
+            assert_eq!(next(quiet).await?, None, "version {} before version {version} was played", version + 1);
+            let played = client.report_played(ReportPlayedRequest { actor_id: 1000, version }).await?.into_inner();
+            assert_eq!(played.evaluators, 1);
+            // The same evaluator again does not count as the second one.
+            client.report_played(ReportPlayedRequest { actor_id: 1000, version }).await?;
+            assert_eq!(next(quiet).await?, None, "one of two evaluators released version {}", version + 1);
+            let played = client.report_played(ReportPlayedRequest { actor_id: 1001, version }).await?.into_inner();
+            assert_eq!(played.evaluators, 2);
+            assert_eq!(next(Duration::from_secs(60)).await?, Some(version + 1));
+        }
+        let refused = client
+            .report_played(ReportPlayedRequest { actor_id: 1000, version: 9 })
+            .await
+            .expect_err("version 9 was never published");
+        assert_eq!(refused.code(), Code::InvalidArgument);
+        assert!(refused.message().contains("version"), "{}", refused.message());
+        learner.stop_cleanly()?;
+        assert!(learner.log().contains("held_seconds="), "{}", learner.log());
         replay.stop_cleanly()?;
         assert!(services_with_prefix(&prefix).is_empty());
         Ok(())

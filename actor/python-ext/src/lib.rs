@@ -579,6 +579,15 @@ impl LearnedPolicy {
         self.interrupt.store(true, Ordering::Relaxed);
     }
 
+    /// Tells the learner that evaluator `actor_id` has played `version`, so a
+    /// learner holding for its evaluators (`hold_for_evaluators`) publishes
+    /// the next; sent in the background. Nothing to tell for a file's policy.
+    fn report_played(&self, actor_id: u32, version: u64) {
+        if let Some(Versions::Watch(watch)) = self.versions.as_ref() {
+            watch.report_played(actor_id, version);
+        }
+    }
+
     /// The newest version received (None before the first).
     #[getter]
     fn latest_version(&self) -> Option<u64> {

@@ -158,9 +158,16 @@ def episode_line(actor_id: int, dt: float, r: EpisodeResult) -> str:
     return json.dumps(record)
 
 
-def _wait_for_new_version(behaviour, played: dict, per_version: int, stop: threading.Event) -> bool:
-    """Evaluators: waits until the learner's latest version has fewer than
-    `per_version` episodes played; False if stopped first."""
+def _wait_for_new_version(
+    behaviour, played: dict, per_version: int, stop: threading.Event, actor_id: int, reported: set
+) -> bool:
+    """Evaluators: reports each version played `per_version` times to the
+    learner (which may hold for it), then waits until the learner's latest
+    version has fewer than `per_version` episodes played; False if stopped first."""
+    for version, count in played.items():
+        if count >= per_version and version not in reported:
+            behaviour.policy.report_played(actor_id, version)
+            reported.add(version)
     while not stop.is_set():
         latest = behaviour.policy.latest_version
         if latest is not None and played.get(latest, 0) < per_version:
@@ -185,6 +192,7 @@ def run_actor(
     steps = settings.episode_steps or episode_steps(settings.episode_seconds, env.dt)
     per_version = settings.episodes_per_version if settings.policy == "learned" else None
     played: dict[int, int] = {}
+    reported: set[int] = set()
     publisher.begin(env.env_id, env.dt, env.obs_dim, env.act_dim, settings.chunk_steps)
     total_steps = 0
     results = []
@@ -194,7 +202,9 @@ def run_actor(
             break
         if settings.total_steps is not None and total_steps >= settings.total_steps:
             break
-        if per_version is not None and not _wait_for_new_version(behaviour, played, per_version, stop):
+        if per_version is not None and not _wait_for_new_version(
+            behaviour, played, per_version, stop, settings.actor_id, reported
+        ):
             break
         seed = episode_seed(settings.seed, episode)
         obs = env.reset(seed=seed)

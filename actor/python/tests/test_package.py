@@ -269,3 +269,63 @@ def test_an_unknown_kitchen_sub_task_is_refused_naming_the_setting() -> None:
         make_env("kitchen", 40, 0, 10, {"tasks_to_complete": ["microwave", "toaster"]})
     with pytest.raises(EnvError, match=r"tasks_to_complete: a non-empty list"):
         make_env("kitchen", 40, 0, 10, {"tasks_to_complete": []})
+
+
+class HoldingLearner:
+    """A learner's versions as `LearnedPolicy` shows them, published the way a
+    learner with `hold_for_evaluators = 1` does: version v + 1 only once v was
+    reported played."""
+
+    def __init__(self, last: int) -> None:
+        self.latest_version: int | None = 0
+        self.last = last
+        self.reports: list[tuple[int, int]] = []
+        self.version: int | None = None
+        self.step: int | None = None
+
+    def report_played(self, actor_id: int, version: int) -> None:
+        self.reports.append((actor_id, version))
+        if self.latest_version is not None and version == self.latest_version < self.last:
+            self.latest_version += 1
+
+    def wait_first(self, give_up_after: float) -> bool:
+        return True
+
+    def begin_episode(self) -> bool:
+        self.version = self.latest_version
+        self.step = None if self.version is None else 100 * self.version
+        return True
+
+    def act(self, obs, dt, deterministic, eps):
+        return np.zeros(1, dtype=np.float32)
+
+
+def test_an_evaluator_reports_each_version_played_so_a_holding_learner_can_go_on() -> None:
+    import threading
+
+    from stride_actor.behaviour import LearnedBehaviour
+
+    env = make_env("Pendulum-v1", 1, 0, 5)
+    learner = HoldingLearner(last=2)
+    behaviour = LearnedBehaviour(env, learner, np.random.default_rng(0), deterministic=True)  # type: ignore[arg-type]
+    settings = ActorSettings(
+        actor_id=7,
+        env="Pendulum-v1",
+        frame_skip=1,
+        seed=3,
+        episodes=6,
+        episode_seconds=0.0,
+        episode_steps=5,
+        policy="learned",
+        episodes_per_version=2,
+    )
+    # Without the reports the evaluator would wait for version 1 forever.
+    stop = threading.Event()
+    timer = threading.Timer(20.0, stop.set)
+    timer.start()
+    try:
+        results = run_actor(settings, env, behaviour, Collector(), stop=stop)
+    finally:
+        timer.cancel()
+    assert [r.policy_version for r in results] == [0, 0, 1, 1, 2, 2]
+    assert learner.reports == [(7, 0), (7, 1)], "each version once, after its episodes"

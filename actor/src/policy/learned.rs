@@ -13,6 +13,10 @@
 //! for, and gives up only on a learner that has not answered for
 //! `give_up_after`.
 //!
+//! An evaluator reports each version it has finished playing
+//! ([`PolicyWatch::report_played`], the `ReportPlayed` RPC, sent by the watch
+//! thread), so a learner that holds for its evaluators can publish the next.
+//!
 //! # Layout
 //! - [`PolicySource`] — supplies a policy with the learner's parameters.
 //! - [`PolicyWatch`] — the subscription, the latest version and the learner's liveness.
@@ -28,8 +32,8 @@ use parking_lot::Mutex;
 use rand::RngCore;
 use stride_policy::tanh_gaussian::standard_normal;
 use stride_policy::weights::PolicyWeights;
-use stride_proto::pb::WatchPolicyRequest;
 use stride_proto::pb::policy_service_client::PolicyServiceClient;
+use stride_proto::pb::{ReportPlayedRequest, WatchPolicyRequest};
 use stride_proto::tonic::transport::Channel;
 use stride_service::tonic_health::pb::health_check_response::ServingStatus;
 use stride_service::tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
@@ -87,6 +91,14 @@ pub struct PolicyWatch {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     deterministic: bool,
+    reports: tokio::sync::mpsc::UnboundedSender<Played>,
+}
+
+/// An evaluator's report that it played a version.
+#[derive(Debug, Clone, Copy)]
+struct Played {
+    actor_id: u32,
+    version: u64,
 }
 
 impl PolicyWatch {
@@ -109,6 +121,7 @@ impl PolicyWatch {
             tls_ca,
         };
         let flag = Arc::clone(&stop);
+        let (reports, pending) = tokio::sync::mpsc::unbounded_channel();
         let thread = std::thread::Builder::new()
             .name("policy-watch".into())
             .spawn(move || {
@@ -119,10 +132,17 @@ impl PolicyWatch {
                         return warn!(error = %e, "policy watch cannot start");
                     }
                 };
-                runtime.block_on(watch_loop(shared, flag));
+                runtime.block_on(watch_loop(shared, flag, pending));
             })
             .map_err(ActorError::Thread)?;
-        Ok(Self { addr: addr.to_owned(), latest, liveness, stop, thread: Some(thread), deterministic })
+        Ok(Self { addr: addr.to_owned(), latest, liveness, stop, thread: Some(thread), deterministic, reports })
+    }
+
+    /// Tells the learner that evaluator `actor_id` has played `version`
+    /// (sent by the watch thread; a learner that does not hold ignores it).
+    pub fn report_played(&self, actor_id: u32, version: u64) {
+        // The receiver lives as long as the watch thread, which lives as long as `self`.
+        let _ = self.reports.send(Played { actor_id, version });
     }
 
     /// Waits until a first version arrived: `Ok(true)` then, `Ok(false)` on
@@ -219,10 +239,35 @@ async fn healthy(health: &mut HealthClient<Channel>) -> std::result::Result<(), 
     }
 }
 
-async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
+/// Sends one played report; `false` if it should be sent again on the next
+/// connection (the learner was unreachable), `true` once answered either way.
+async fn send_played(client: &mut PolicyServiceClient<stride_service::client::Authed>, played: Played) -> bool {
+    let request = ReportPlayedRequest { actor_id: played.actor_id, version: played.version };
+    match tokio::time::timeout(CALL_TIMEOUT, client.report_played(request)).await {
+        Ok(Ok(r)) => {
+            debug!(version = played.version, evaluators = r.get_ref().evaluators, "played report sent");
+            true
+        }
+        // A learner from before `ReportPlayed` does not hold: nothing to tell it.
+        Ok(Err(status)) if status.code() == stride_proto::tonic::Code::Unimplemented => true,
+        Ok(Err(status)) if status.code() == stride_proto::tonic::Code::InvalidArgument => {
+            warn!(version = played.version, %status, "played report refused");
+            true
+        }
+        Ok(Err(status)) => {
+            debug!(version = played.version, %status, "played report failed; sent again after reconnecting");
+            false
+        }
+        Err(_) => false,
+    }
+}
+
+async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>, mut reports: tokio::sync::mpsc::UnboundedReceiver<Played>) {
     // `None` asks for the current version (0 included); after a reconnect,
     // only versions newer than the last one received.
     let mut after: Option<u64> = None;
+    // A report the learner has not answered yet (it was unreachable).
+    let mut unsent: Option<Played> = None;
     while !stop.load(Ordering::Relaxed) {
         let channel = match connect(&shared.addr, shared.tls_ca.as_deref()).await {
             Ok(c) => c,
@@ -248,10 +293,25 @@ async fn watch_loop(shared: Shared, stop: Arc<AtomicBool>) {
             }
         };
         shared.liveness.lock().answered();
+        if let Some(played) = unsent.take()
+            && !send_played(&mut client, played).await
+        {
+            unsent = Some(played);
+        }
         let mut last_check = Instant::now();
         loop {
-            // Wake up regularly to notice `stop` and to check on a quiet learner.
-            let next = tokio::time::timeout(Duration::from_millis(200), stream.message()).await;
+            // Wake up regularly to notice `stop` and to check on a quiet
+            // learner; send played reports as they come.
+            let next = tokio::select! {
+                played = reports.recv() => {
+                    let Some(played) = played else { return };
+                    if !send_played(&mut client, played).await {
+                        unsent = Some(played);
+                    }
+                    continue;
+                }
+                next = tokio::time::timeout(Duration::from_millis(200), stream.message()) => next,
+            };
             if stop.load(Ordering::Relaxed) {
                 return;
             }

@@ -61,6 +61,9 @@ pub fn learner_config(ctx: &UnitContext<'_>, unit: &Unit, dir: &Path) -> stride_
     learner.seed = unit.seed;
     learner.updates = spec.updates;
     learner.publish_every = spec.eval_every;
+    // Every evaluator plays every version: behaviour cloning trains a version
+    // in seconds, faster than its evaluators play it.
+    learner.hold_for_evaluators = u32::try_from(unit.eval_dts.len()).unwrap_or(u32::MAX);
     learner.checkpoint_dir = Some(dir.join("checkpoints"));
     learner.checkpoint_every = spec.updates;
     learner.resume = false;

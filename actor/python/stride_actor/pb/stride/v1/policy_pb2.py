@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16stride/v1/policy.proto\x12\tstride.v1\"B\n\x12WatchPolicyRequest\x12\x1a\n\rafter_version\x18\x01 \x01(\x04H\x00\x88\x01\x01\x42\x10\n\x0e_after_version\"\x12\n\x10GetPolicyRequest\"C\n\rPolicyVersion\x12\x0f\n\x07version\x18\x01 \x01(\x04\x12\x0c\n\x04step\x18\x02 \x01(\x04\x12\x13\n\x0bsafetensors\x18\x03 \x01(\x0c\"X\n\nActRequest\x12\x0b\n\x03obs\x18\x01 \x03(\x02\x12\n\n\x02\x64t\x18\x02 \x01(\x01\x12\x15\n\rdeterministic\x18\x03 \x01(\x08\x12\x11\n\x04seed\x18\x04 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"?\n\x0b\x41\x63tResponse\x12\x0e\n\x06\x61\x63tion\x18\x01 \x03(\x02\x12\x0f\n\x07\x61\x63t_dim\x18\x02 \x01(\r\x12\x0f\n\x07version\x18\x03 \x01(\x04\x32\xd3\x01\n\rPolicyService\x12H\n\x0bWatchPolicy\x12\x1d.stride.v1.WatchPolicyRequest\x1a\x18.stride.v1.PolicyVersion0\x01\x12\x42\n\tGetPolicy\x12\x1b.stride.v1.GetPolicyRequest\x1a\x18.stride.v1.PolicyVersion\x12\x34\n\x03\x41\x63t\x12\x15.stride.v1.ActRequest\x1a\x16.stride.v1.ActResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16stride/v1/policy.proto\x12\tstride.v1\"B\n\x12WatchPolicyRequest\x12\x1a\n\rafter_version\x18\x01 \x01(\x04H\x00\x88\x01\x01\x42\x10\n\x0e_after_version\"\x12\n\x10GetPolicyRequest\"C\n\rPolicyVersion\x12\x0f\n\x07version\x18\x01 \x01(\x04\x12\x0c\n\x04step\x18\x02 \x01(\x04\x12\x13\n\x0bsafetensors\x18\x03 \x01(\x0c\"X\n\nActRequest\x12\x0b\n\x03obs\x18\x01 \x03(\x02\x12\n\n\x02\x64t\x18\x02 \x01(\x01\x12\x15\n\rdeterministic\x18\x03 \x01(\x08\x12\x11\n\x04seed\x18\x04 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"?\n\x0b\x41\x63tResponse\x12\x0e\n\x06\x61\x63tion\x18\x01 \x03(\x02\x12\x0f\n\x07\x61\x63t_dim\x18\x02 \x01(\r\x12\x0f\n\x07version\x18\x03 \x01(\x04\"8\n\x13ReportPlayedRequest\x12\x10\n\x08\x61\x63tor_id\x18\x01 \x01(\r\x12\x0f\n\x07version\x18\x02 \x01(\x04\"*\n\x14ReportPlayedResponse\x12\x12\n\nevaluators\x18\x01 \x01(\r2\xa4\x02\n\rPolicyService\x12H\n\x0bWatchPolicy\x12\x1d.stride.v1.WatchPolicyRequest\x1a\x18.stride.v1.PolicyVersion0\x01\x12\x42\n\tGetPolicy\x12\x1b.stride.v1.GetPolicyRequest\x1a\x18.stride.v1.PolicyVersion\x12\x34\n\x03\x41\x63t\x12\x15.stride.v1.ActRequest\x1a\x16.stride.v1.ActResponse\x12O\n\x0cReportPlayed\x12\x1e.stride.v1.ReportPlayedRequest\x1a\x1f.stride.v1.ReportPlayedResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -41,6 +41,10 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_ACTREQUEST']._serialized_end=282
   _globals['_ACTRESPONSE']._serialized_start=284
   _globals['_ACTRESPONSE']._serialized_end=347
-  _globals['_POLICYSERVICE']._serialized_start=350
-  _globals['_POLICYSERVICE']._serialized_end=561
+  _globals['_REPORTPLAYEDREQUEST']._serialized_start=349
+  _globals['_REPORTPLAYEDREQUEST']._serialized_end=405
+  _globals['_REPORTPLAYEDRESPONSE']._serialized_start=407
+  _globals['_REPORTPLAYEDRESPONSE']._serialized_end=449
+  _globals['_POLICYSERVICE']._serialized_start=452
+  _globals['_POLICYSERVICE']._serialized_end=744
 # @@protoc_insertion_point(module_scope)

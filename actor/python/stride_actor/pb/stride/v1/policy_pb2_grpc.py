@@ -49,6 +49,11 @@ class PolicyServiceStub(object):
                 request_serializer=stride_dot_v1_dot_policy__pb2.ActRequest.SerializeToString,
                 response_deserializer=stride_dot_v1_dot_policy__pb2.ActResponse.FromString,
                 _registered_method=True)
+        self.ReportPlayed = channel.unary_unary(
+                '/stride.v1.PolicyService/ReportPlayed',
+                request_serializer=stride_dot_v1_dot_policy__pb2.ReportPlayedRequest.SerializeToString,
+                response_deserializer=stride_dot_v1_dot_policy__pb2.ReportPlayedResponse.FromString,
+                _registered_method=True)
 
 
 class PolicyServiceServicer(object):
@@ -75,6 +80,16 @@ class PolicyServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ReportPlayed(self, request, context):
+        """An evaluator has played its episodes of a version. A learner told to hold
+        for k evaluators (`hold_for_evaluators`) publishes version v + 1 only once
+        k distinct evaluators reported version v, so each of them plays every
+        version however fast the learner trains.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PolicyServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -92,6 +107,11 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.Act,
                     request_deserializer=stride_dot_v1_dot_policy__pb2.ActRequest.FromString,
                     response_serializer=stride_dot_v1_dot_policy__pb2.ActResponse.SerializeToString,
+            ),
+            'ReportPlayed': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReportPlayed,
+                    request_deserializer=stride_dot_v1_dot_policy__pb2.ReportPlayedRequest.FromString,
+                    response_serializer=stride_dot_v1_dot_policy__pb2.ReportPlayedResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -175,6 +195,33 @@ class PolicyService(object):
             '/stride.v1.PolicyService/Act',
             stride_dot_v1_dot_policy__pb2.ActRequest.SerializeToString,
             stride_dot_v1_dot_policy__pb2.ActResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReportPlayed(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/stride.v1.PolicyService/ReportPlayed',
+            stride_dot_v1_dot_policy__pb2.ReportPlayedRequest.SerializeToString,
+            stride_dot_v1_dot_policy__pb2.ReportPlayedResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -737,6 +737,7 @@ class Settings:
     q_lr: float
     policy_lr: float
     alpha_lr: float | None
+    bc_warmup_updates: int
     cql_weight: float
     gamma: float
     seed: int
@@ -797,7 +798,34 @@ def make_algo(name: str, s: Settings, obs_dim: int, act_dim: int) -> Any:
         raise ValueError(f"--algos: unknown algorithm {name!r} (cql, bc)")
     algo = config.create(device="cpu:0")
     algo.create_impl((obs_dim,), act_dim)
+    if name == "cql" and s.bc_warmup_updates > 0:
+        with_bc_warmup(algo.impl, s.bc_warmup_updates)
     return algo
+
+
+def with_bc_warmup(impl: Any, updates: int) -> None:
+    """stride's `bc_warmup_updates` on a d3rlpy CQL: for the first `updates`
+    updates the actor's loss is the mean squared error of tanh(mean) to the data
+    action (the critics and the temperature train as usual), then SAC's loss.
+    d3rlpy has no such option, so the impl's actor loss is wrapped."""
+    import dataclasses
+
+    step = {"now": 0}
+    inner_update, actor_loss = impl.inner_update, impl.compute_actor_loss
+
+    def counted_update(batch: Any, grad_step: int) -> Any:
+        step["now"] = grad_step
+        return inner_update(batch, grad_step)
+
+    def warm_actor_loss(batch: Any, action: Any, *rest: Any) -> Any:
+        loss = actor_loss(batch, action, *rest)
+        if step["now"] >= updates:
+            return loss
+        bc = ((action.squashed_mu - batch.actions) ** 2).mean()
+        return dataclasses.replace(loss, actor_loss=bc)
+
+    impl.inner_update = counted_update
+    impl.compute_actor_loss = warm_actor_loss
 
 
 def mean_q_on_data(algo: Any, data: TrainData) -> dict[str, dict[str, float]]:
@@ -1190,6 +1218,7 @@ def resolve(args: argparse.Namespace, learner: dict[str, Any], spec: dict[str, A
         ("q_lr", args.q_lr, learner.get("q_lr"), 3e-4),
         ("policy_lr", args.policy_lr, learner.get("policy_lr"), 3e-5),
         ("alpha_lr", args.alpha_lr, learner.get("alpha_lr"), None),
+        ("bc_warmup_updates", args.bc_warmup_updates, learner.get("bc_warmup_updates"), 0),
         ("cql_weight", args.cql_weight, learner.get("cql_weight"), 5.0),
         ("gamma", args.gamma, sampler.get("gamma"), 0.99),
         ("seed", args.seed, None, 0),
@@ -1245,6 +1274,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--q-lr", type=float, help="[3e-4]")
     g.add_argument("--policy-lr", type=float, help="[3e-5]; BC's learning rate too")
     g.add_argument("--alpha-lr", type=float, help="entropy temperature learning rate [policy-lr]")
+    g.add_argument(
+        "--bc-warmup-updates",
+        type=int,
+        help="CQL only: the first this many updates train the policy by MSE to the data action [0]",
+    )
     g.add_argument("--cql-weight", type=float, help="[5]")
     g.add_argument("--gamma", type=float, help="per step of the coarsest δt with per_dt scaling [0.99]")
     g.add_argument("--seed", type=int, help="[0]")

@@ -372,7 +372,8 @@ def test_evaluation_plays_stride_actors_own_episodes() -> None:
     from stride_actor.envs import make_env
 
     settings = offline_peers.Settings(
-        hidden=[16, 16], batch_size=32, updates=0, q_lr=3e-4, policy_lr=3e-4, alpha_lr=None, cql_weight=5.0,
+        hidden=[16, 16], batch_size=32, updates=0, q_lr=3e-4, policy_lr=3e-4, alpha_lr=None, bc_warmup_updates=0,
+        cql_weight=5.0,
         gamma=0.99, seed=3, reward_scale=1.0, reward_bias=0.0, action_scale=1.0, discount_scaling="per_dt",
         dt_conditioning=False, eval_every=1, eval_episodes=2, threads=1, capacity_per_table=1000,
     )  # fmt: skip
@@ -394,11 +395,44 @@ def test_evaluation_plays_stride_actors_own_episodes() -> None:
     assert [e["steps"] for e in ours] == [r.steps for r in theirs] == [30, 30, 30]
 
 
+def test_bc_warmup_swaps_the_actor_loss_for_the_mse_to_the_data_action_then_gives_it_back() -> None:
+    import dataclasses
+
+    import torch
+
+    @dataclasses.dataclass(frozen=True)
+    class Loss:
+        actor_loss: torch.Tensor
+        temp_loss: torch.Tensor
+
+    class Impl:
+        def inner_update(self, batch: Any, grad_step: int) -> dict[str, float]:
+            loss = self.compute_actor_loss(batch, action)
+            return {"actor_loss": float(loss.actor_loss), "temp_loss": float(loss.temp_loss)}
+
+        def compute_actor_loss(self, batch: Any, action: Any) -> Loss:
+            return Loss(actor_loss=torch.tensor(-7.0), temp_loss=torch.tensor(0.5))
+
+    class Batch:
+        actions = torch.tensor([[0.5, -0.5], [0.0, 1.0]])
+
+    class Action:
+        squashed_mu = torch.tensor([[0.0, 0.0], [0.0, 0.0]])
+
+    action = Action()
+    impl = Impl()
+    offline_peers.with_bc_warmup(impl, 2)
+    losses = [impl.inner_update(Batch(), step) for step in range(4)]
+    # MSE of tanh(mean) to the data action: (0.25 + 0.25 + 0 + 1) / 4.
+    assert [loss["actor_loss"] for loss in losses] == [0.375, 0.375, -7.0, -7.0]
+    assert [loss["temp_loss"] for loss in losses] == [0.5] * 4, "the temperature trains throughout"
+
+
 def test_help_lists_strides_setting_names() -> None:
     text = offline_peers.build_parser().format_help()
     for flag in ("--hidden", "--batch-size", "--updates", "--q-lr", "--policy-lr", "--cql-weight", "--gamma",
                  "--seed", "--reward-scale", "--reward-bias", "--eval-every", "--eval-seed", "--gym-id",
-                 "--frame-skip", "--episode-steps", "--episode-seconds"):  # fmt: skip
+                 "--frame-skip", "--episode-steps", "--episode-seconds", "--bc-warmup-updates"):  # fmt: skip
         assert flag in text
 
 
@@ -421,7 +455,7 @@ def test_a_peer_policy_in_strides_format_acts_as_the_peer(algo: str) -> None:
 
     dts = [0.02, 0.01, 0.005]
     settings = offline_peers.Settings(
-        [8, 8], 16, 1, 3e-4, 3e-4, None, 5.0, 0.99, 3, 1.0, 0.0, 2.0, "per_dt", True, 1, 1, 1, 1000
+        [8, 8], 16, 1, 3e-4, 3e-4, None, 0, 5.0, 0.99, 3, 1.0, 0.0, 2.0, "per_dt", True, 1, 1, 1, 1000
     )
     feature = {dt: float((dt - np.mean(dts)) / np.std(dts)) for dt in dts}
     data = offline_peers.TrainData([], [1.0] * 3, feature, 2.0)

@@ -804,11 +804,14 @@ def make_algo(name: str, s: Settings, obs_dim: int, act_dim: int) -> Any:
 
 
 def with_bc_warmup(impl: Any, updates: int) -> None:
-    """stride's `bc_warmup_updates` on a d3rlpy CQL: for the first `updates`
-    updates the actor's loss is the mean squared error of tanh(mean) to the data
-    action (the critics and the temperature train as usual), then SAC's loss.
+    """stride's `bc_warmup_updates` on a d3rlpy CQL, the original CQL code's
+    `bc_steps`: for the first `updates` updates the actor's loss is
+    mean(α·log π(ã|s) − log π(a|s)), the data action's likelihood with the entropy
+    term kept (the critics and the temperature train as usual), then SAC's loss.
     d3rlpy has no such option, so the impl's actor loss is wrapped."""
     import dataclasses
+
+    from d3rlpy.models.torch import build_squashed_gaussian_distribution, get_parameter
 
     step = {"now": 0}
     inner_update, actor_loss = impl.inner_update, impl.compute_actor_loss
@@ -818,10 +821,13 @@ def with_bc_warmup(impl: Any, updates: int) -> None:
         return inner_update(batch, grad_step)
 
     def warm_actor_loss(batch: Any, action: Any, *rest: Any) -> Any:
-        loss = actor_loss(batch, action, *rest)
+        loss = actor_loss(batch, action, *rest)  # its temperature step included
         if step["now"] >= updates:
             return loss
-        bc = ((action.squashed_mu - batch.actions) ** 2).mean()
+        dist = build_squashed_gaussian_distribution(action)
+        _, log_prob = dist.sample_with_log_prob()
+        temp = get_parameter(impl._modules.log_temp).exp()
+        bc = (temp * log_prob - dist.log_prob(batch.actions)).mean()
         return dataclasses.replace(loss, actor_loss=bc)
 
     impl.inner_update = counted_update
@@ -1277,7 +1283,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--bc-warmup-updates",
         type=int,
-        help="CQL only: the first this many updates train the policy by MSE to the data action [0]",
+        help="CQL only: the first this many updates train the policy on the data action's likelihood [0]",
     )
     g.add_argument("--cql-weight", type=float, help="[5]")
     g.add_argument("--gamma", type=float, help="per step of the coarsest δt with per_dt scaling [0.99]")

@@ -214,8 +214,9 @@ pub struct LearnerConfig {
     /// See `reward_scale`.
     pub reward_bias: f32,
     /// The first this many updates train the policy by behaviour cloning
-    /// (mean squared error to the data action) instead of SAC's loss, while
-    /// the critics train as usual (the original CQL code's `bc_steps`).
+    /// instead of SAC's loss, as the original CQL code's `bc_steps`: the data
+    /// action's likelihood with the entropy term kept,
+    /// `mean(α·log π(ã|s) − log π(a|s))`; the critics and α train as usual.
     pub bc_warmup_updates: u64,
     /// Rows per batch.
     pub batch_size: u32,

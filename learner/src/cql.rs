@@ -16,10 +16,13 @@
 //!   without a data action there are left out of the term) or the first state
 //!   with the batch action (the public code), see [`RegulariserState`].
 //!
-//! - Behaviour cloning ([`CqlConfig::bc_only`], and the first
-//!   [`CqlConfig::bc_warmup_updates`] updates of CQL): the policy loss is
+//! - Behaviour cloning ([`CqlConfig::bc_only`]): the policy loss is
 //!   `mean((tanh(μ(s)) − a)²)` over rows and action dimensions, d3rlpy's `BC`;
-//!   with `bc_only` no critic and no α is trained.
+//!   no critic and no α is trained.
+//! - BC warm-up (the first [`CqlConfig::bc_warmup_updates`] updates of CQL,
+//!   the reference's `bc_steps`): the policy loss is
+//!   `mean(α·log π(ã|s) − log π(a|s))`, the data action's likelihood with the
+//!   entropy term kept; critics and α train as usual.
 //!
 //! # Layout
 //! - [`CqlConfig`], [`RegulariserState`] — settings, with the paper's defaults.
@@ -735,9 +738,20 @@ impl Cql {
         metrics.mean_log_pi = (logp_sum / b as f64) as f32;
         s.d_pi_out.resize(b * 2 * ad, 0.0);
         let (d_mult, d_off) = if self.step < self.config.bc_warmup_updates {
-            // Warm-up: the policy imitates the data; the SAC loss is not used.
-            metrics.policy_loss = bc_gradient(&self.head, pi_out, batch, bc_buffers!(s));
-            (0.0, 0.0)
+            // Warm-up, the reference's `bc_steps`: the data action's likelihood
+            // with the entropy term kept, L = mean(α·log π(ã|s) − log π(a|s)).
+            // Q is left out; the entropy term is what keeps α meaningful (an MSE
+            // warm-up once let log π and with it α run away, α → 28 in 6 000
+            // kitchen updates, and the first CQL steps then wiped the policy).
+            s.d_a_new.iter_mut().for_each(|v| *v = 0.0);
+            let (m_ent, b_ent) =
+                self.head.backward(pi_out, b, &s.head_cache, &s.d_a_new, &s.d_logp_new, &mut s.d_pi_out);
+            s.logp_aux.resize(b, 0.0);
+            let (m_data, b_data) =
+                self.head.log_prob_of(pi_out, batch.act, b, -1.0 / b as f32, &mut s.logp_aux, &mut s.d_pi_out);
+            let data_log_prob = s.logp_aux.iter().map(|&l| f64::from(l)).sum::<f64>() / b as f64;
+            metrics.policy_loss = (f64::from(alpha) * logp_sum / b as f64 - data_log_prob) as f32;
+            (m_ent + m_data, b_ent + b_data)
         } else {
             self.head.backward(pi_out, b, &s.head_cache, &s.d_a_new, &s.d_logp_new, &mut s.d_pi_out)
         };
@@ -1037,19 +1051,49 @@ mod tests {
     }
 
     #[test]
-    fn warm_up_clones_the_data_then_hands_over_to_sac() {
+    fn warm_up_maximises_the_data_likelihood_with_the_entropy_term_then_hands_over_to_sac() {
         let owned = random_batch(6, 3, 2, 8);
         let batch = owned.view();
         let mut cql = small(RegulariserState::Bootstrap);
         cql.config.bc_warmup_updates = 1;
         let warm = cql.clone().gradients(&batch);
-        let mut bc = cql.clone();
-        bc.config.bc_only = true;
-        let cloned = bc.gradients(&batch);
-        assert_eq!(warm.policy, cloned.policy, "warm-up: the policy gradient is behaviour cloning's");
-        assert_eq!((warm.head, warm.metrics.policy_loss), ([0.0; 2], cloned.metrics.policy_loss));
+        // Its gradients are those of its loss, L = mean(α·log π(ã|s) − log π(a|s)).
+        let loss = |m: &UpdateMetrics| f64::from(m.policy_loss);
+        // A larger step than the other checks' 1e-2: the data term's log-
+        // densities (~±10 per row, in f32) move a difference at h = 1e-2 by
+        // ~2 %, at 3e-2 by < 0.5 %, while the curvature error stays below that
+        // (measured: −0.0773 at 3e-2, −0.0755 at 1e-2, −0.0738 at 3e-3, against
+        // −0.0776 analytic).
+        const H: f32 = 3e-2;
+        for (l, p) in [(0usize, 1usize), (1, 5), (2, 0), (2, 3), (2, 9)] {
+            let n = fd(&cql, &batch, H, &|c, d| c.policy.layers[l].w[p] += d, &loss);
+            assert_close(warm.policy.layers[l].w[p], n, &format!("warm-up policy layer {l} w[{p}]"));
+        }
+        let n = fd(&cql, &batch, H, &|c, d| c.head.log_std_multiplier += d, &loss);
+        assert_close(warm.head[0], n, "warm-up log-std multiplier");
+        let n = fd(&cql, &batch, H, &|c, d| c.head.log_std_offset += d, &loss);
+        assert_close(warm.head[1], n, "warm-up log-std offset");
+        // The data term by brute force: the Gaussian density of atanh(a) over 1 − a².
+        let mut cache = MlpCache::default();
+        let out = cql.policy.forward(batch.obs, 6, &mut cache).to_vec();
+        let mut data_log_prob = 0.0f64;
+        for r in 0..6 {
+            for d in 0..2 {
+                let (mean, raw) = (f64::from(out[r * 4 + d]), f64::from(out[r * 4 + 2 + d]));
+                let (m, b) = (f64::from(cql.head.log_std_multiplier), f64::from(cql.head.log_std_offset));
+                let std = (m * raw + b).clamp(-20.0, 2.0).exp();
+                let a = f64::from(batch.act[r * 2 + d]);
+                let u = 0.5 * ((1.0 + a) / (1.0 - a)).ln();
+                let density = (-0.5 * ((u - mean) / std).powi(2)).exp() / (std * (2.0 * std::f64::consts::PI).sqrt());
+                data_log_prob += (density / (1.0 - a * a)).ln();
+            }
+        }
+        let alpha = f64::from(cql.log_alpha.exp());
+        let want = alpha * f64::from(warm.metrics.mean_log_pi) - data_log_prob / 6.0;
+        assert!((f64::from(warm.metrics.policy_loss) - want).abs() < 1e-4 * want.abs().max(1.0), "{want}");
         let plain = small(RegulariserState::Bootstrap).gradients(&batch);
         assert_eq!(warm.q, plain.q, "the critics train as without warm-up");
+        assert_eq!(warm.log_alpha, plain.log_alpha, "α trains on the same entropy as without warm-up");
         cql.update(&batch);
         let after = cql.clone().gradients(&batch);
         let mut sac = cql.clone();

@@ -298,6 +298,63 @@ impl TanhGaussianHead {
         }
         (d_m as f32, d_b as f32)
     }
+
+    /// `log π(a | s)` of given actions `a ∈ (−1, 1)^A` (the reference's
+    /// `policy.log_prob(observations, actions)`, which behaviour-cloning
+    /// warm-ups maximise), and the gradient of `Σ_r weight · log π(a_r | s_r)`
+    /// **added** to `d_net_out` (so it combines with a [`Self::backward`]
+    /// written just before); returns that gradient's `(d_log_std_multiplier,
+    /// d_log_std_offset)`.
+    ///
+    /// With `u = atanh(a)` and `z = (u − mean) / std`:
+    /// `log π = Σ_j [−½ z² − log_std − ½ ln(2π) − ln(1 − a²)]`,
+    /// `d/dmean = z / std`, `d/dlog_std = z² − 1` (0 where clamped). Actions
+    /// are clamped to `±(1 − 1e-6)` first: at ±1 the density is undefined.
+    ///
+    /// # Panics
+    /// If a buffer length does not match `rows` and `act_dim`.
+    pub fn log_prob_of(
+        &self,
+        net_out: &[f32],
+        actions: &[f32],
+        rows: usize,
+        weight: f32,
+        log_prob_out: &mut [f32],
+        d_net_out: &mut [f32],
+    ) -> (f32, f32) {
+        let a_dim = self.act_dim;
+        assert_eq!(net_out.len(), rows * 2 * a_dim, "net_out must be [rows, 2A]");
+        assert_eq!(actions.len(), rows * a_dim, "actions must be [rows, A]");
+        assert_eq!(log_prob_out.len(), rows, "log_prob_out must be [rows]");
+        assert_eq!(d_net_out.len(), rows * 2 * a_dim, "d_net_out must be [rows, 2A]");
+        const EDGE: f64 = 1.0 - 1e-6;
+        let m = self.log_std_multiplier;
+        let (mut d_m, mut d_b) = (0.0f64, 0.0f64);
+        for r in 0..rows {
+            let out = &net_out[r * 2 * a_dim..(r + 1) * 2 * a_dim];
+            let (mean, raw) = out.split_at(a_dim);
+            let (d_mean, d_raw) = d_net_out[r * 2 * a_dim..(r + 1) * 2 * a_dim].split_at_mut(a_dim);
+            let mut lp = 0.0f64;
+            for j in 0..a_dim {
+                // f64: atanh near ±1 and (1 − a)(1 + a) lose digits in f32.
+                let a = f64::from(actions[r * a_dim + j]).clamp(-EDGE, EDGE);
+                let u = a.atanh();
+                let (log_std, pass) = self.log_std(raw[j]);
+                let log_std = f64::from(log_std);
+                let std = log_std.exp();
+                let z = (u - f64::from(mean[j])) / std;
+                lp += -0.5 * z * z - log_std - HALF_LN_2PI - ((1.0 - a) * (1.0 + a)).ln();
+                let w = f64::from(weight);
+                d_mean[j] += (w * z / std) as f32;
+                let g_pre = if pass { w * (z * z - 1.0) } else { 0.0 };
+                d_raw[j] += (f64::from(m) * g_pre) as f32;
+                d_m += f64::from(raw[j]) * g_pre;
+                d_b += g_pre;
+            }
+            log_prob_out[r] = lp as f32;
+        }
+        (d_m as f32, d_b as f32)
+    }
 }
 
 #[cfg(test)]
@@ -425,6 +482,76 @@ mod tests {
         }
         assert_close(&format!("{what} d_multiplier"), f64::from(got_m), want_m, 1e-4, 1e-3);
         assert_close(&format!("{what} d_offset"), f64::from(got_b), want_b, 1e-4, 1e-3);
+    }
+
+    /// `log π(a)` of given actions by the change of variables in f64, written
+    /// apart from [`TanhGaussianHead::log_prob_of`]: the Gaussian density of
+    /// `u = ½ ln((1 + a)/(1 − a))` over `|d a / d u| = 1 − a²`.
+    fn reference_log_prob_of(net: &[f64], m: f64, b: f64, a_dim: usize, actions: &[f64]) -> Vec<f64> {
+        let rows = net.len() / (2 * a_dim);
+        (0..rows)
+            .map(|r| {
+                (0..a_dim)
+                    .map(|j| {
+                        let (mean, raw) = (net[r * 2 * a_dim + j], net[r * 2 * a_dim + a_dim + j]);
+                        let std = (m * raw + b).clamp(-20.0, 2.0).exp();
+                        let a = actions[r * a_dim + j];
+                        let u = 0.5 * ((1.0 + a) / (1.0 - a)).ln();
+                        // ln of N(u; mean, std) / (1 − a²), in logs: the density
+                        // itself underflows far from the mean.
+                        -0.5 * ((u - mean) / std).powi(2) - (std * (2.0 * std::f64::consts::PI).sqrt()).ln()
+                            - (1.0 - a * a).ln()
+                    })
+                    .sum()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn log_prob_of_given_actions_matches_the_density_and_its_finite_differences() {
+        let mut rng = Pcg64::seed_from_u64(11);
+        for &(m, b) in &[(1.0f32, -1.0f32), (1.3, 0.4)] {
+            let head = TanhGaussianHead { log_std_multiplier: m, log_std_offset: b, act_dim: 3 };
+            // The ordinary rows and the one clamped high; not the rows clamped
+            // low (std e⁻²⁰ puts a data action 10⁸ deviations out, beyond any
+            // f32 gradient) nor the |u| ≈ 12 ones.
+            let (net, _, _, a_dim) = test_batch(&mut rng, m, b);
+            let rows = 5;
+            let net = net[..rows * 2 * a_dim].to_vec();
+            let mut actions: Vec<f32> = (0..rows * a_dim).map(|_| rng.random_range(-0.99..0.99)).collect();
+            actions[1] = 0.999;
+            actions[4] = -0.999;
+            let weight = -0.7f32;
+            let mut lp = vec![0.0; rows];
+            // Added onto what is there: start from a backward's output.
+            let before: Vec<f32> = (0..rows * 2 * a_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut d_net = before.clone();
+            let (d_m, d_b) = head.log_prob_of(&net, &actions, rows, weight, &mut lp, &mut d_net);
+
+            let (net64, acts64) = (to64(&net), to64(&actions));
+            let want = reference_log_prob_of(&net64, f64::from(m), f64::from(b), a_dim, &acts64);
+            for (r, (&got, &want)) in lp.iter().zip(&want).enumerate() {
+                assert_close(&format!("log π row {r}"), f64::from(got), want, 1e-4, 1e-5);
+            }
+            let loss = |net: &[f64], m: f64, b: f64| {
+                f64::from(weight) * reference_log_prob_of(net, m, b, a_dim, &acts64).iter().sum::<f64>()
+            };
+            let h = 1e-6;
+            let (m64, b64) = (f64::from(m), f64::from(b));
+            for i in 0..net.len() {
+                let (mut hi, mut lo) = (net64.clone(), net64.clone());
+                let step = h * net64[i].abs().max(1.0);
+                hi[i] += step;
+                lo[i] -= step;
+                let fd = (loss(&hi, m64, b64) - loss(&lo, m64, b64)) / (2.0 * step);
+                let got = f64::from(d_net[i]) - f64::from(before[i]);
+                assert_close(&format!("d_net_out[{i}]"), got, fd, 1e-3, 1e-3);
+            }
+            let fd_m = (loss(&net64, m64 + h, b64) - loss(&net64, m64 - h, b64)) / (2.0 * h);
+            let fd_b = (loss(&net64, m64, b64 + h) - loss(&net64, m64, b64 - h)) / (2.0 * h);
+            assert_close("d_multiplier", f64::from(d_m), fd_m, 1e-3, 1e-3);
+            assert_close("d_offset", f64::from(d_b), fd_b, 1e-3, 1e-3);
+        }
     }
 
     /// Test 1: analytic backward vs central differences of the f64 reference,

@@ -395,18 +395,26 @@ def test_evaluation_plays_stride_actors_own_episodes() -> None:
     assert [e["steps"] for e in ours] == [r.steps for r in theirs] == [30, 30, 30]
 
 
-def test_bc_warmup_swaps_the_actor_loss_for_the_mse_to_the_data_action_then_gives_it_back() -> None:
+def test_bc_warmup_is_the_data_likelihood_with_the_entropy_term_then_sacs_loss() -> None:
     import dataclasses
+    import math
 
     import torch
+    from d3rlpy.models.torch import ActionOutput, Parameter, build_squashed_gaussian_distribution
 
     @dataclasses.dataclass(frozen=True)
     class Loss:
         actor_loss: torch.Tensor
         temp_loss: torch.Tensor
 
+    class Modules:
+        log_temp = Parameter(torch.full((1, 1), math.log(0.5)))
+
     class Impl:
+        _modules = Modules()
+
         def inner_update(self, batch: Any, grad_step: int) -> dict[str, float]:
+            torch.manual_seed(grad_step)
             loss = self.compute_actor_loss(batch, action)
             return {"actor_loss": float(loss.actor_loss), "temp_loss": float(loss.temp_loss)}
 
@@ -414,17 +422,26 @@ def test_bc_warmup_swaps_the_actor_loss_for_the_mse_to_the_data_action_then_give
             return Loss(actor_loss=torch.tensor(-7.0), temp_loss=torch.tensor(0.5))
 
     class Batch:
-        actions = torch.tensor([[0.5, -0.5], [0.0, 1.0]])
+        actions = torch.tensor([[0.5, -0.5], [0.0, 0.9]])
 
-    class Action:
-        squashed_mu = torch.tensor([[0.0, 0.0], [0.0, 0.0]])
-
-    action = Action()
+    mu = torch.tensor([[0.3, -0.2], [0.1, 1.0]])
+    action = ActionOutput(mu=mu, squashed_mu=torch.tanh(mu), logstd=torch.full((2, 2), -1.0))
     impl = Impl()
     offline_peers.with_bc_warmup(impl, 2)
     losses = [impl.inner_update(Batch(), step) for step in range(4)]
-    # MSE of tanh(mean) to the data action: (0.25 + 0.25 + 0 + 1) / 4.
-    assert [loss["actor_loss"] for loss in losses] == [0.375, 0.375, -7.0, -7.0]
+
+    def want(step: int) -> float:
+        torch.manual_seed(step)
+        dist = build_squashed_gaussian_distribution(action)
+        _, log_prob = dist.sample_with_log_prob()
+        # log π(a|s) of the data action by hand: N(atanh a; μ, σ) over 1 − a².
+        u, std = torch.atanh(Batch.actions), math.exp(-1.0)
+        data = (
+            -0.5 * ((u - mu) / std) ** 2 - math.log(std) - 0.5 * math.log(2 * math.pi) - torch.log(1 - Batch.actions**2)
+        )
+        return float((0.5 * log_prob - data.sum(dim=-1, keepdim=True)).mean())
+
+    assert [round(loss["actor_loss"], 5) for loss in losses] == [round(want(0), 5), round(want(1), 5), -7.0, -7.0]
     assert [loss["temp_loss"] for loss in losses] == [0.5] * 4, "the temperature trains throughout"
 
 

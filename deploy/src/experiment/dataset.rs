@@ -42,7 +42,15 @@ pub fn ensure_dataset(spec: &ExperimentSpec, dir: &Path) -> anyhow::Result<Strin
     let recorded_from = run_dir.join("dataset-spec.toml");
     let wanted = toml::to_string(&spec.dataset).context("serialising the dataset spec")?;
     if summary.exists() {
-        let found = std::fs::read_to_string(&recorded_from).unwrap_or_default();
+        let mut found = std::fs::read_to_string(&recorded_from).unwrap_or_default();
+        // Read under this stride's defaults: a key added since the recording
+        // (e.g. a new learner option of the online agents) takes its default
+        // there as here, and must not make the recording look different.
+        if let Ok(parsed) = toml::from_str::<crate::experiment::spec::DatasetSpec>(&found)
+            && let Ok(normalised) = toml::to_string(&parsed)
+        {
+            found = normalised;
+        }
         if found != wanted {
             anyhow::bail!(
                 "{} holds a dataset recorded from another dataset spec ({}); record the new one in another \
@@ -308,6 +316,16 @@ mod tests {
         // Recorded from this spec: reused.
         std::fs::write(data.join("dataset-spec.toml"), toml::to_string(&spec.dataset).expect("toml")).expect("write");
         assert_eq!(ensure_dataset(&spec, dir.path()).expect("reused"), dataset_glob(dir.path()));
+        // Recorded by an older stride whose online agents' learner lacked a key
+        // added since (it takes its default): still this spec, still reused.
+        let online = ExperimentSpec::load("door-open").expect("spec");
+        let mut older: toml::Table = toml::from_str(&toml::to_string(&online.dataset).expect("toml")).expect("table");
+        let learner = older["online"]["learner"].as_table().expect("the agents' learner").clone();
+        let mut trimmed = learner.clone();
+        assert!(trimmed.remove("hold_timeout_seconds").is_some(), "{learner:?}");
+        older["online"].as_table_mut().expect("online").insert("learner".into(), toml::Value::Table(trimmed));
+        std::fs::write(data.join("dataset-spec.toml"), toml::to_string(&older).expect("toml")).expect("write");
+        assert_eq!(ensure_dataset(&online, dir.path()).expect("reused"), dataset_glob(dir.path()));
     }
 
     fn episode(episode: u64, steps: u64) -> EpisodeRecord {

@@ -499,7 +499,8 @@ mod tests {
                         let u = 0.5 * ((1.0 + a) / (1.0 - a)).ln();
                         // ln of N(u; mean, std) / (1 − a²), in logs: the density
                         // itself underflows far from the mean.
-                        -0.5 * ((u - mean) / std).powi(2) - (std * (2.0 * std::f64::consts::PI).sqrt()).ln()
+                        -0.5 * ((u - mean) / std).powi(2)
+                            - (std * (2.0 * std::f64::consts::PI).sqrt()).ln()
                             - (1.0 - a * a).ln()
                     })
                     .sum()

@@ -41,9 +41,9 @@ use stride_policy::linear::Init;
 use stride_policy::mlp::{Mlp, MlpCache, MlpGrads};
 use stride_policy::tanh_gaussian::{HeadCache, TanhGaussianHead, standard_normal};
 
-/// The [`BcBuffers`] of a `&mut Scratch`, borrowed field by field so that the
-/// policy outputs in its `pi_cache` stay readable (the auxiliary head cache:
-/// the main one holds the sampled pass the α loss was computed from).
+/// The [`BcBuffers`] of a `&mut Scratch` for behaviour cloning
+/// (`bc_only`), borrowed field by field so that the policy outputs in its
+/// `pi_cache` stay readable.
 macro_rules! bc_buffers {
     ($s:expr) => {
         BcBuffers {

@@ -37,6 +37,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::adam::{Adam, AdamConfig};
+use stride_policy::grouped::GroupedInput;
 use stride_policy::linear::Init;
 use stride_policy::mlp::{Mlp, MlpCache, MlpGrads};
 use stride_policy::tanh_gaussian::{HeadCache, TanhGaussianHead, standard_normal};
@@ -239,7 +240,11 @@ pub struct Cql {
 /// Buffers sized on the first update and reused.
 #[derive(Debug, Clone)]
 struct Scratch {
-    q_in: Vec<f32>,
+    /// The critic rows as a grouped input: their distinct states (`[s_t; s_c]`),
+    /// each row's action, and each row's state index.
+    q_states: Vec<f32>,
+    q_actions: Vec<f32>,
+    q_group: Vec<u32>,
     q_pi_in: Vec<f32>,
     q_t_in: Vec<f32>,
     q_cache: [MlpCache; 2],
@@ -291,7 +296,7 @@ fn on_two_cores<A: Send, B: Send>(
 
 /// What both critic passes read.
 struct CriticInputs<'a> {
-    q_in: &'a [f32],
+    q_in: GroupedInput<'a>,
     rows: usize,
     batch_rows: usize,
     actions_per_state: usize,
@@ -322,7 +327,7 @@ fn critic_pass(
 ) -> CriticResult {
     let (b, n, temp) = (x.batch_rows, x.actions_per_state, x.temperature);
     d_q.resize(x.rows, 0.0);
-    let qv = q.forward(x.q_in, x.rows, cache);
+    let qv = q.forward_grouped(&x.q_in, cache);
     let mut td = 0.0f64;
     for r in 0..b {
         let err = qv[r] - x.target[r];
@@ -347,7 +352,7 @@ fn critic_pass(
         d_q[b + st] = -scale;
     }
     let mean_q = qv[..b].iter().sum::<f32>() / b as f32;
-    q.backward(x.q_in, cache, d_q, grads, false, None);
+    q.backward_grouped(&x.q_in, cache, d_q, grads, false);
     CriticResult {
         td: (td / b as f64) as f32,
         cql: (f64::from(x.weight) * cql / f64::from(x.valid_count)) as f32,
@@ -358,7 +363,9 @@ fn critic_pass(
 impl Scratch {
     fn new(act_dim: usize) -> Self {
         Self {
-            q_in: Vec::new(),
+            q_states: Vec::new(),
+            q_actions: Vec::new(),
+            q_group: Vec::new(),
             q_pi_in: Vec::new(),
             q_t_in: Vec::new(),
             q_cache: Default::default(),
@@ -605,18 +612,26 @@ impl Cql {
         }
 
         // Critic rows: [0, b) TD at (s, a); [b, 2b) data term at (s_c, a_c);
-        // then 3k actions per state at s_c: k random, k π(·), k π′(·).
+        // then 3k actions per state at s_c: k random, k π(·), k π′(·). The
+        // critics read them grouped: each distinct state once ([s; s_c]), so
+        // the first layer multiplies the 3k repeats of a state's features
+        // once (`stride_policy::grouped`).
         let bootstrap = self.config.regulariser_state == RegulariserState::Bootstrap;
         let (sc_obs, sc_act) = if bootstrap { (batch.next_obs, batch.next_act) } else { (batch.obs, batch.act) };
         let sc_valid = bootstrap.then_some(batch.next_act_valid);
         let cur_out: &[f32] = if bootstrap { pi_next_out } else { pi_out };
         let next_out: &[f32] = pi_next_out;
         let rows = if regularised { 2 * b + 3 * k * b } else { b };
-        s.q_in.clear();
-        concat_rows(&mut s.q_in, 0, batch.obs, od, batch.act, ad, b);
+        s.q_states.clear();
+        s.q_states.extend_from_slice(&batch.obs[..b * od]);
+        s.q_actions.clear();
+        s.q_actions.extend_from_slice(&batch.act[..b * ad]);
         if regularised {
-            concat_rows(&mut s.q_in, b, sc_obs, od, sc_act, ad, b);
+            s.q_states.extend_from_slice(&sc_obs[..b * od]);
+            s.q_actions.extend_from_slice(&sc_act[..b * ad]);
         }
+        s.q_group.clear();
+        s.q_group.extend((0..(rows.min(2 * b)) as u32).chain((0..3 * k * b).map(|r| (b + r / (3 * k)) as u32)));
         // CQL actions: row (2b + state·3k + j).
         s.cql_act.resize(b * 3 * k * ad, 0.0);
         s.cql_logp.resize(b * 3 * k, 0.0);
@@ -661,24 +676,15 @@ impl Cql {
                 }
             }
         }
-        // Observations of the CQL rows: s_c repeated 3k times.
-        let w = od + ad;
-        s.q_in.resize(rows * w, 0.0);
-        for st in 0..b {
-            for j in 0..3 * k {
-                let row = 2 * b + st * 3 * k + j;
-                let dst = &mut s.q_in[row * w..(row + 1) * w];
-                dst[..od].copy_from_slice(&sc_obs[st * od..(st + 1) * od]);
-                let a = st * 3 * k + j;
-                dst[od..].copy_from_slice(&s.cql_act[a * ad..(a + 1) * ad]);
-            }
+        if regularised {
+            s.q_actions.extend_from_slice(&s.cql_act);
         }
         let valid_count: f32 = sc_valid.map_or(b as f32, |v| v.iter().sum::<f32>()).max(1.0);
 
         let mut metrics = UpdateMetrics { alpha, ..UpdateMetrics::default() };
         s.q_grads.resize_with(2, || self.q[0].zero_grads());
         let shared = CriticInputs {
-            q_in: &s.q_in,
+            q_in: GroupedInput::new(&s.q_states, od, &s.q_actions, ad, &s.q_group),
             rows,
             batch_rows: b,
             actions_per_state: 3 * k,
@@ -702,6 +708,7 @@ impl Cql {
         let [qp_cache1, qp_cache2] = &mut s.q_pi_cache;
         let [d_qp1, d_qp2] = &s.d_q_pi;
         let [d_in1, d_in2] = &mut s.d_q_pi_in;
+        let w = od + ad;
         d_in1.resize(b * w, 0.0);
         d_in2.resize(b * w, 0.0);
         let shared = &shared;

@@ -130,6 +130,11 @@ pub const BF16_MIN_DIM: usize = 32;
 /// policy query) packing the weight matrix costs more than the product.
 const SMALL_ROWS: usize = 4;
 
+/// ... as long as the inner dimension is short: `small_rows` streams B once
+/// per output row, so a few rows over thousands of k (the weight gradient of
+/// a critic's action inputs, 4 × 8 192 · 8 192 × 64) go to the packing GEMM.
+const SMALL_ROWS_MAX_INNER: usize = 1024;
+
 /// `c = alpha · op(a) · op(b) + beta · c` for a few rows, as row-wise axpy over
 /// the rows of `b` (contiguous, so the inner loop vectorises).
 #[allow(clippy::too_many_arguments)]
@@ -260,7 +265,7 @@ fn gemm_f32(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
         c[..m * n].iter_mut().for_each(|v| *v *= beta);
         return;
     }
-    if m <= SMALL_ROWS && !b.transposed {
+    if m <= SMALL_ROWS && k <= SMALL_ROWS_MAX_INNER && !b.transposed {
         small_rows(alpha, a, b, beta, c, m, k, n);
         return;
     }
@@ -343,16 +348,19 @@ mod tests {
 
     #[test]
     fn the_few_rows_path_matches_the_naive_product() {
-        let (m, k, n) = (2, 7, 5);
-        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.5).sin()).collect();
-        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.3).cos()).collect();
-        let expected = naive(&a, &b, m, k, n);
-        let at = transpose(&a, m, k);
-        for am in [Mat::new(&a, m, k), Mat::new(&at, k, m).t()] {
-            let mut c = vec![2.0; m * n];
-            gemm(1.5, am, Mat::new(&b, k, n), 0.25, &mut c);
-            for (got, want) in c.iter().zip(&expected) {
-                assert!((got - (1.5 * want + 0.5)).abs() < 1e-5);
+        // A short inner dimension (the axpy path) and a long one (a few rows
+        // of a weight gradient over many batch rows: the packing GEMM).
+        for (m, k, n) in [(2, 7, 5), (4, SMALL_ROWS_MAX_INNER + 77, 9)] {
+            let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.5).sin()).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.3).cos()).collect();
+            let expected = naive(&a, &b, m, k, n);
+            let at = transpose(&a, m, k);
+            for am in [Mat::new(&a, m, k), Mat::new(&at, k, m).t()] {
+                let mut c = vec![2.0; m * n];
+                gemm(1.5, am, Mat::new(&b, k, n), 0.25, &mut c);
+                for (got, want) in c.iter().zip(&expected) {
+                    assert!((got - (1.5 * want + 0.5)).abs() < 1e-5 * (k as f32).sqrt(), "({m}, {k}, {n})");
+                }
             }
         }
     }

@@ -16,6 +16,8 @@
 //! - [`gemm`] — the one matrix-multiply entry point (transposes by strides).
 //! - [`gemm_bf16`] — the same product with bf16 operands and f32 sums (AVX512-BF16).
 //! - [`gemm_accounting`] — calls, FLOPs and time in GEMM, for benchmarks.
+//! - [`grouped`] — inputs whose leading features repeat across rows, and the
+//!   first layer's products on them.
 //! - [`linear`] — a dense layer: forward, backward, parameter access.
 //! - [`mlp`] — ReLU multi-layer perceptrons with activation caches.
 //! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
@@ -26,6 +28,7 @@ pub mod format;
 pub mod gemm;
 pub mod gemm_accounting;
 pub mod gemm_bf16;
+pub mod grouped;
 pub mod linear;
 pub mod mlp;
 pub mod tanh_gaussian;

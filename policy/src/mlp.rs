@@ -6,6 +6,10 @@
 //! backward deltas, all sized on first use and then reused, so an update
 //! allocates nothing.
 //!
+//! An input whose leading features repeat across rows (a critic's states
+//! under many actions) can go in grouped ([`Mlp::forward_grouped`]): the first
+//! layer then computes the repeated part once per group (`crate::grouped`).
+//!
 //! # Layout
 //! - [`Mlp`] — layers built from a width list.
 //! - [`MlpCache`] — activations of one forward pass.
@@ -13,6 +17,7 @@
 
 use rand::Rng;
 
+use crate::grouped::{self, GroupedInput};
 use crate::linear::{Init, Linear, LinearGrads};
 
 /// A ReLU MLP.
@@ -37,6 +42,17 @@ pub struct MlpCache {
     out: Vec<f32>,
     delta: Vec<f32>,
     delta_next: Vec<f32>,
+    /// Grouped input only: the first layer's per-group part, then the
+    /// per-group sums of its deltas.
+    prefix_out: Vec<f32>,
+    group_sums: Vec<f32>,
+}
+
+/// What the first layer reads.
+#[derive(Clone, Copy)]
+enum Input<'a> {
+    Dense(&'a [f32]),
+    Grouped(&'a GroupedInput<'a>),
 }
 
 impl MlpCache {
@@ -76,21 +92,41 @@ impl Mlp {
 
     /// Runs `x[rows, in]` through the network; the output is `cache.output()`.
     pub fn forward<'c>(&self, x: &[f32], rows: usize, cache: &'c mut MlpCache) -> &'c [f32] {
+        self.forward_from(Input::Dense(x), rows, cache)
+    }
+
+    /// [`Self::forward`] on the rows of a grouped input, its repeated prefixes
+    /// multiplied once each.
+    pub fn forward_grouped<'c>(&self, x: &GroupedInput<'_>, cache: &'c mut MlpCache) -> &'c [f32] {
+        self.forward_from(Input::Grouped(x), x.rows(), cache)
+    }
+
+    fn forward_from<'c>(&self, x: Input<'_>, rows: usize, cache: &'c mut MlpCache) -> &'c [f32] {
         let hidden_layers = self.layers.len() - 1;
         cache.rows = rows;
         cache.hidden.resize_with(hidden_layers, Vec::new);
+        let first = |layer: &Linear, y: &mut [f32], prefix_out: &mut Vec<f32>, relu: bool| match x {
+            Input::Dense(x) => layer.forward_activated(x, rows, y, relu),
+            Input::Grouped(x) => grouped::forward(layer, x, y, prefix_out, relu),
+        };
         for i in 0..hidden_layers {
             let layer = &self.layers[i];
             let (before, after) = cache.hidden.split_at_mut(i);
-            let input: &[f32] = if i == 0 { x } else { &before[i - 1] };
             let h = &mut after[0];
             h.resize(rows * layer.out_dim, 0.0);
-            layer.forward_activated(input, rows, h, true);
+            if i == 0 {
+                first(layer, h, &mut cache.prefix_out, true);
+            } else {
+                layer.forward_activated(&before[i - 1], rows, h, true);
+            }
         }
         let last = &self.layers[hidden_layers];
-        let input: &[f32] = if hidden_layers == 0 { x } else { &cache.hidden[hidden_layers - 1] };
         cache.out.resize(rows * last.out_dim, 0.0);
-        last.forward(input, rows, &mut cache.out);
+        if hidden_layers == 0 {
+            first(last, &mut cache.out, &mut cache.prefix_out, false);
+        } else {
+            last.forward(&cache.hidden[hidden_layers - 1], rows, &mut cache.out);
+        }
         &cache.out
     }
 
@@ -100,6 +136,31 @@ impl Mlp {
     pub fn backward(
         &self,
         x: &[f32],
+        cache: &mut MlpCache,
+        d_out: &[f32],
+        grads: &mut MlpGrads,
+        accumulate: bool,
+        d_x: Option<&mut [f32]>,
+    ) {
+        self.backward_from(Input::Dense(x), cache, d_out, grads, accumulate, d_x);
+    }
+
+    /// Backward of the last [`Self::forward_grouped`] on `x`: parameter
+    /// gradients only (a grouped input is data, not trained).
+    pub fn backward_grouped(
+        &self,
+        x: &GroupedInput<'_>,
+        cache: &mut MlpCache,
+        d_out: &[f32],
+        grads: &mut MlpGrads,
+        accumulate: bool,
+    ) {
+        self.backward_from(Input::Grouped(x), cache, d_out, grads, accumulate, None);
+    }
+
+    fn backward_from(
+        &self,
+        x: Input<'_>,
         cache: &mut MlpCache,
         d_out: &[f32],
         grads: &mut MlpGrads,
@@ -115,18 +176,36 @@ impl Mlp {
         // every layer below gets its bias gradient from the pass that applies
         // its ReLU mask, so each delta is read once outside the GEMMs.
         let last = &self.layers[n - 1];
-        let input: &[f32] = if n == 1 { x } else { &cache.hidden[n - 2] };
-        let d_in = if n == 1 { d_x.take() } else { Some(&mut cache.delta[..rows * last.in_dim]) };
-        last.backward(input, rows, d_out, &mut grads.layers[n - 1], accumulate, d_in);
+        if n == 1 {
+            match x {
+                Input::Dense(x) => last.backward(x, rows, d_out, &mut grads.layers[0], accumulate, d_x),
+                Input::Grouped(x) => {
+                    grouped::sum_by_group(&d_out[..rows * last.out_dim], x, last.out_dim, &mut cache.group_sums);
+                    grouped::bias_grads(&cache.group_sums, last.out_dim, &mut grads.layers[0].b, accumulate);
+                    grouped::weight_grads(last, x, d_out, &cache.group_sums, &mut grads.layers[0].w, accumulate);
+                }
+            }
+            return;
+        }
+        let d_in = Some(&mut cache.delta[..rows * last.in_dim]);
+        last.backward(&cache.hidden[n - 2], rows, d_out, &mut grads.layers[n - 1], accumulate, d_in);
         for i in (0..n - 1).rev() {
             let layer = &self.layers[i];
             let delta = &mut cache.delta[..rows * layer.out_dim];
+            if let (0, Input::Grouped(x)) = (i, x) {
+                let grads = &mut grads.layers[0];
+                let (h, sums) = (&cache.hidden[0], &mut cache.group_sums);
+                grouped::backward_hidden(layer, x, h, delta, sums, &mut grads.w, &mut grads.b, accumulate);
+                break;
+            }
             // Through this layer's ReLU: zero where it was inactive (an
             // unconditional select, so the loop vectorises), then dL/db.
             relu_mask_bias_grad(delta, &cache.hidden[i], layer.out_dim, &mut grads.layers[i].b, accumulate);
-            let input: &[f32] = if i == 0 { x } else { &cache.hidden[i - 1] };
             let delta = &cache.delta[..rows * layer.out_dim];
-            let d_in = if i == 0 { d_x.take() } else { Some(&mut cache.delta_next[..rows * layer.in_dim]) };
+            let (input, d_in) = match (i, x) {
+                (0, Input::Dense(x)) => (x, d_x.take()),
+                _ => (&cache.hidden[i - 1][..], Some(&mut cache.delta_next[..rows * layer.in_dim])),
+            };
             layer.backward_products(input, rows, delta, &mut grads.layers[i].w, accumulate, d_in);
             std::mem::swap(&mut cache.delta, &mut cache.delta_next);
         }

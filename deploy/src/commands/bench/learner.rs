@@ -1,7 +1,8 @@
 //! CQL updates per second on a fixed batch (obs 4, act 1, batch 256, 10
 //! actions per CQL set) at 256-256 and 64-64, what limits them, and how close
 //! they come to the machine's FLOP limit; then the same update at Meta-World
-//! door-open's shapes (obs 39, act 4) beside the pendulum's.
+//! door-open's shapes (obs 39, act 4) and FrankaKitchen's (obs 59, act 9)
+//! beside the pendulum's.
 //!
 //! Per network size and critic threading the block reports the update rate,
 //! the GEMM FLOPs of one update (counted at the GEMM seam,
@@ -158,20 +159,22 @@ pub fn report(seconds: f64, precision: Precision, out: &mut String) {
         "FLOP limit: threads used × the best one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h) in this precision, measured above in this run."
     );
     let _ = writeln!(out, "Where one update's time goes (critics on one thread, so the parts add up):\n{breakdown}");
-    // The same update at Meta-World door-open's shapes, next to the pendulum's.
+    // The same update at Meta-World door-open's and FrankaKitchen's shapes,
+    // next to the pendulum's.
     let _ = writeln!(
         out,
-        "| CQL updates/s, batch 256, 10 CQL actions | pendulum (obs 4, act 1) | door-open (obs 39, act 4) |\n|---|---|---|"
+        "| CQL updates/s, batch 256, 10 CQL actions | pendulum (obs 4, act 1) | door-open (obs 39, act 4) | kitchen (obs 59, act 9) |\n|---|---|---|---|"
     );
     for hidden in [256usize, 64] {
         if only.is_some_and(|h| h != hidden) {
             continue;
         }
         for parallel in [true, false] {
-            let [pendulum, door] = [(4, 1), (39, 4)]
+            let [pendulum, door, kitchen] = [(4, 1), (39, 4), (59, 9)]
                 .map(|(o, a)| learner_updates_at(o, a, hidden, seconds / 2.0, parallel, precision).updates_per_second);
             let threads = if parallel { "two threads" } else { "one thread" };
-            let _ = writeln!(out, "| {hidden}-{hidden}, critics on {threads} | {pendulum:.1} | {door:.1} |");
+            let _ =
+                writeln!(out, "| {hidden}-{hidden}, critics on {threads} | {pendulum:.1} | {door:.1} | {kitchen:.1} |");
         }
     }
     let _ = writeln!(out, "steal during learner benchmarks: {}", steal_since(t));

@@ -341,13 +341,21 @@ fn critic_pass(
         let base = 2 * b + st * n;
         let cat = |j: usize| (qv[base + j] - x.cql_logp[st * n + j]) / temp;
         let max = (0..n).map(cat).fold(f32::NEG_INFINITY, f32::max);
-        let sum: f32 = (0..n).map(|j| (cat(j) - max).exp()).sum();
+        // Each exponential once (libm-free, so the loop vectorises), kept in
+        // d_q and scaled into the softmax below.
+        let mut sum = 0.0f32;
+        for j in 0..n {
+            let w = stride_policy::vector_math::exp(cat(j) - max);
+            d_q[base + j] = w;
+            sum += w;
+        }
         let lse = temp * (max + sum.ln());
         cql += f64::from(valid * (lse - qv[b + st]));
         // d(T · lse)/dq_j = softmax_j; d/dq(s_c, a_c) = −1.
         let scale = x.weight * valid / x.valid_count;
+        let per_weight = scale / sum;
         for j in 0..n {
-            d_q[base + j] = scale * (cat(j) - max).exp() / sum;
+            d_q[base + j] *= per_weight;
         }
         d_q[b + st] = -scale;
     }

@@ -21,6 +21,7 @@
 //! - [`linear`] — a dense layer: forward, backward, parameter access.
 //! - [`mlp`] — ReLU multi-layer perceptrons with activation caches.
 //! - [`tanh_gaussian`] — the tanh-squashed Gaussian policy head.
+//! - [`vector_math`] — `exp`, `expm1`, `ln(1 + x)` that vectorise (no libm calls).
 //! - [`format`] — the safetensors file's tensor names and metadata keys.
 //! - [`weights`] — the policy as safetensors: export, import, act.
 
@@ -32,6 +33,7 @@ pub mod grouped;
 pub mod linear;
 pub mod mlp;
 pub mod tanh_gaussian;
+pub mod vector_math;
 pub mod weights;
 
 pub use tanh_gaussian::standard_normal;

@@ -52,6 +52,7 @@
 //! `1 − tanh(u)²` in `g_u` is `exp` of the stable log above, not `1 − a²`,
 //! which loses all precision once `tanh(u)` rounds near 1.
 
+use crate::vector_math;
 use rand_distr::StandardNormal;
 
 /// Lower clamp of `log_std` (reference: `jnp.clip(log_std, -20.0, 2.0)`).
@@ -62,28 +63,28 @@ pub const LOG_STD_MAX: f32 = 2.0;
 /// `½ ln(2π)`, the per-dimension normalising constant of a standard normal.
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
 
-/// Below this |u| the squash takes tanh from libm: `(1 − e)/(1 + e)` with
-/// `e = e^{−2|u|}` near 1 would cancel (at |u| = 0.5, e ≈ 0.37 and the
-/// quotient is within a few ulps).
-const SQUASH_TANH_FROM_LIBM: f32 = 0.5;
-
 /// The squash of `u` and its Jacobian: `(tanh u, 1 − tanh²u, ln(1 − tanh²u))`,
-/// from one `e = e^{−2|u|}` (relatively exact while it is a normal f32,
-/// |u| < 43, so 1 − tanh² does not round to 0 where f32 `tanh` rounds to ±1;
-/// beyond, it goes to 0 through subnormals as `exp` of the log did):
-/// `tanh|u| = (1 − e)/(1 + e)`, `1 − tanh² = 4e/(1 + e)²` and
-/// `ln(1 − tanh²) = 2·(ln 2 − |u| − ln(1 + e))`, the last finite even where
-/// `e` underflows. Three libm calls per element were five (`tanh`, the two
-/// of a softplus, and `exp` of the log-determinant): libm was ~12 % of a
-/// door-open learner's time, mostly this head (docs/RESULTS.md).
-#[inline]
+/// from `e = e^{−2|u|}` and `e − 1`, each relatively exact for every |u| (so
+/// `tanh` keeps its digits near 0 and 1 − tanh² does not round to 0 where f32
+/// `tanh` rounds to ±1): `tanh|u| = −(e − 1)/(1 + e)`, `1 − tanh² = 4e/(1 + e)²` and
+/// `ln(1 − tanh²) = 2·(ln 2 − |u| − ln(1 + e))`, the last finite for every |u|.
+/// Past |u| ≈ 43.7, `e` stays at `e^{−87.33}` (`vector_math::exp`'s floor),
+/// so 1 − tanh² ends near 5e-38 instead of going to 0 through subnormals.
+/// No libm calls, so the forward pass's loop over elements vectorises
+/// (`vector_math`): with three libm calls per element (`expm1`, `log1p`,
+/// `tanh`, and `exp` for the std) libm was ~14 % of a door-open learner's
+/// update at 64-64 (docs/BENCHMARKS.md).
+#[inline(always)]
 fn squash(u: f32) -> (f32, f32, f32) {
     let a = u.abs();
-    let e = (-2.0 * a).exp();
+    // Both relatively exact: `e` for 1 − tanh² far out (1 + (e − 1) would
+    // cancel there), `e − 1` for tanh near 0. Inlined, they share one `exp`.
+    let e = vector_math::exp(-2.0 * a);
+    let e_minus_one = vector_math::exp_m1(-2.0 * a);
     let one_plus_e = 1.0 + e;
-    let t = if a < SQUASH_TANH_FROM_LIBM { u.tanh() } else { ((1.0 - e) / one_plus_e).copysign(u) };
+    let t = (-e_minus_one / one_plus_e).copysign(u);
     let sech2 = 4.0 * e / (one_plus_e * one_plus_e);
-    let log_det = 2.0 * (std::f32::consts::LN_2 - a - e.ln_1p());
+    let log_det = 2.0 * (std::f32::consts::LN_2 - a - vector_math::ln_1p_unit(e));
     (t, sech2, log_det)
 }
 
@@ -117,6 +118,11 @@ pub struct HeadCache {
     z: Vec<f32>,
     /// `std = exp(log_std)`.
     std: Vec<f32>,
+    /// Scratch of the forward pass: the clamped `log_std`, `u = mean + std·z`
+    /// and `ln(1 − tanh(u)²)`, element by element.
+    log_std: Vec<f32>,
+    u: Vec<f32>,
+    log_det: Vec<f32>,
     /// `tanh(u)`.
     tanh_u: Vec<f32>,
     /// `1 − tanh(u)²`, from the stable log.
@@ -136,6 +142,9 @@ impl HeadCache {
             act_dim,
             z: Vec::with_capacity(n),
             std: Vec::with_capacity(n),
+            log_std: Vec::with_capacity(n),
+            u: Vec::with_capacity(n),
+            log_det: Vec::with_capacity(n),
             tanh_u: Vec::with_capacity(n),
             sech2: Vec::with_capacity(n),
             pass: Vec::with_capacity(n),
@@ -156,6 +165,9 @@ impl HeadCache {
         self.act_dim = act_dim;
         self.z.resize(n, 0.0);
         self.std.resize(n, 0.0);
+        self.log_std.resize(n, 0.0);
+        self.u.resize(n, 0.0);
+        self.log_det.resize(n, 0.0);
         self.tanh_u.resize(n, 0.0);
         self.sech2.resize(n, 0.0);
         self.pass.resize(n, false);
@@ -218,31 +230,48 @@ impl TanhGaussianHead {
         assert_eq!(log_prob_out.len(), rows, "log_prob_out must be [rows]");
         cache.prepare(rows, a_dim, CacheMode::Sampled);
 
+        // Gather each element's clamped log-std, mean and noise (no libm here) ...
         for r in 0..rows {
             let out = &net_out[r * 2 * a_dim..(r + 1) * 2 * a_dim];
             let (mean, raw) = out.split_at(a_dim);
-            // Row sums in f64: the terms reach ±20 per dimension and differ in
-            // sign, so an f32 sum would cost a few ulps of the row value.
-            let mut lp = 0.0f64;
             for j in 0..a_dim {
                 let k = r * a_dim + j;
                 let (log_std, pass) = self.log_std(raw[j]);
-                let std = log_std.exp();
-                let z = if deterministic { 0.0 } else { eps[k] };
-                let u = mean[j] + std * z;
-                let (t, sech2, log_det) = squash(u);
-                // Deterministic actions are libm's tanh(mean), bit for bit the
-                // action `act` serves (behaviour cloning trains on these).
-                let t = if deterministic { u.tanh() } else { t };
-                lp += -0.5 * f64::from(z) * f64::from(z) - f64::from(log_std) - HALF_LN_2PI - f64::from(log_det);
-                action_out[k] = t;
-                cache.z[k] = z;
-                cache.std[k] = std;
-                cache.tanh_u[k] = t;
-                cache.sech2[k] = sech2;
+                cache.log_std[k] = log_std;
                 cache.pass[k] = pass;
+                cache.u[k] = mean[j];
+                cache.z[k] = if deterministic { 0.0 } else { eps[k] };
             }
-            log_prob_out[r] = lp as f32;
+        }
+        // ... then the transcendental part over contiguous elements, which vectorises.
+        let (log_std, std, u, z) = (&cache.log_std, &mut cache.std, &mut cache.u, &cache.z);
+        for (((s, &ls), u), &z) in std.iter_mut().zip(log_std).zip(u.iter_mut()).zip(z) {
+            *s = vector_math::exp(ls);
+            *u += *s * z;
+        }
+        let (t_out, sech2_out, log_det_out) = (&mut cache.tanh_u, &mut cache.sech2, &mut cache.log_det);
+        for (((&u, t), s2), ld) in
+            cache.u.iter().zip(t_out.iter_mut()).zip(sech2_out.iter_mut()).zip(log_det_out.iter_mut())
+        {
+            (*t, *s2, *ld) = squash(u);
+        }
+        if deterministic {
+            // Deterministic actions are libm's tanh(mean), bit for bit the
+            // action `act` serves (behaviour cloning trains on these).
+            for (t, &u) in cache.tanh_u.iter_mut().zip(&cache.u) {
+                *t = u.tanh();
+            }
+        }
+        action_out.copy_from_slice(&cache.tanh_u);
+        for (r, lp_out) in log_prob_out.iter_mut().enumerate() {
+            // Row sums in f64: the terms reach ±20 per dimension and differ in
+            // sign, so an f32 sum would cost a few ulps of the row value.
+            let mut lp = 0.0f64;
+            for k in r * a_dim..(r + 1) * a_dim {
+                let z = f64::from(cache.z[k]);
+                lp += -0.5 * z * z - f64::from(cache.log_std[k]) - HALF_LN_2PI - f64::from(cache.log_det[k]);
+            }
+            *lp_out = lp as f32;
         }
     }
 
@@ -760,7 +789,7 @@ mod tests {
     /// of where it stops taking tanh from libm: tanh within 4 ulps (libm's
     /// f32 tanh is within 1–2), 1 − tanh² and its log within 1e-6 relative.
     #[test]
-    fn squash_matches_f64_across_its_branch() {
+    fn squash_matches_f64_from_zero_to_far_out() {
         let mut u = -30.0f32;
         while u <= 30.0 {
             let (t, sech2, log_det) = squash(u);
@@ -775,11 +804,16 @@ mod tests {
             assert_close(&format!("ln(1 − tanh²({u}))"), f64::from(log_det), want_sech2.ln(), 1e-6, 1e-6);
             u += 0.0137;
         }
-        for u in [SQUASH_TANH_FROM_LIBM, -SQUASH_TANH_FROM_LIBM, f32::from_bits(SQUASH_TANH_FROM_LIBM.to_bits() - 1)] {
-            assert!(
-                (f64::from(squash(u).0) - f64::from(u).tanh()).abs() < 4e-7 * f64::from(u).tanh().abs(),
-                "at the branch, u = {u}"
-            );
+        // Near 0, where tanh u ≈ u (no cancellation in the expm1 form), and far
+        // out, where 1 − tanh² is tiny but still positive and its log finite.
+        for u in [1e-30f32, -1e-7, 3e-4, 0.5, -0.5, 40.0, -60.0, 1e4] {
+            let (t, sech2, log_det) = squash(u);
+            let want_t = f64::from(u).tanh();
+            assert!((f64::from(t) - want_t).abs() <= 4.0 * f64::from(f32::EPSILON) * want_t.abs(), "tanh({u}) = {t}");
+            assert!(sech2 > 0.0 && log_det.is_finite(), "at u = {u}: 1 − tanh² = {sech2}, log {log_det}");
+            let want_log_det =
+                2.0 * (std::f64::consts::LN_2 - f64::from(u).abs() - (-2.0 * f64::from(u).abs()).exp().ln_1p());
+            assert_close(&format!("ln(1 − tanh²({u}))"), f64::from(log_det), want_log_det, 1e-6, 1e-6);
         }
     }
 }

@@ -13,10 +13,11 @@
 //! | `stride_learner_shard_losses_total` | counter | `shard`, `replay` (outages) |
 //! | `stride_learner_hold_seconds_total` | counter | (held for evaluators) |
 //! | `stride_learner_hold_timeouts_total` | counter | |
+//! | `stride_learner_refused_played_reports_total` | counter | (`ReportPlayed` of an unpublished version) |
 //!
 //! # Layout
 //! - [`LearnerStats`] — the shared counters.
-//! - [`render`] — their OpenMetrics text.
+//! - [`render`] — their OpenMetrics text, with the policy hub's refused reports.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -134,8 +135,8 @@ impl LearnerStats {
 
 type Labels = Vec<(&'static str, String)>;
 
-/// The OpenMetrics text of `stats`.
-pub fn render(stats: &LearnerStats) -> String {
+/// The OpenMetrics text of `stats` and of `hub`'s refused reports.
+pub fn render(stats: &LearnerStats, hub: &crate::policy_service::PolicyHub) -> String {
     let mut registry = Registry::with_prefix("stride_learner");
     let updates: Counter = Counter::default();
     updates.inc_by(stats.updates.load(Ordering::Relaxed));
@@ -155,6 +156,9 @@ pub fn render(stats: &LearnerStats) -> String {
     let hold_timeouts: Counter = Counter::default();
     hold_timeouts.inc_by(stats.hold_timeouts.load(Ordering::Relaxed));
     registry.register("hold_timeouts", "Holds that ended at the timeout without every report", hold_timeouts);
+    let refused: Counter = Counter::default();
+    refused.inc_by(hub.refused_reports());
+    registry.register("refused_played_reports", "ReportPlayed calls refused: the version was not published", refused);
     let rows = Family::<Labels, Counter>::default();
     let up = Family::<Labels, Gauge>::default();
     let losses = Family::<Labels, Counter>::default();
@@ -186,7 +190,9 @@ mod tests {
         stats.shard_down(0);
         stats.waited(std::time::Duration::from_millis(1500));
         stats.held(std::time::Duration::from_millis(250), true);
-        let text = render(&stats);
+        let hub = crate::policy_service::PolicyHub::default();
+        assert!(hub.report_played(7, 0).is_err(), "nothing published yet");
+        let text = render(&stats, &hub);
         for line in [
             "stride_learner_updates_total 40",
             "stride_learner_policy_version 3",
@@ -194,6 +200,7 @@ mod tests {
             "stride_learner_batch_wait_seconds_total 1.5",
             "stride_learner_hold_seconds_total 0.25",
             "stride_learner_hold_timeouts_total 1",
+            "stride_learner_refused_played_reports_total 1",
             "stride_learner_batch_rows_total{shard=\"1\",replay=\"http://b:1\"} 128",
             "stride_learner_shard_up{shard=\"0\",replay=\"http://a:1\"} 0",
             "stride_learner_shard_losses_total{shard=\"0\",replay=\"http://a:1\"} 1",

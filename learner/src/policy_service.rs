@@ -17,7 +17,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::pin::Pin;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use parking_lot::{Condvar, Mutex};
@@ -104,11 +104,18 @@ pub struct PolicyHub {
     tx: watch::Sender<Option<Arc<Published>>>,
     played: Mutex<PlayedBook>,
     reported: Condvar,
+    /// Reports refused (a version not yet published): `stride_learner_refused_played_reports_total`.
+    refused_reports: AtomicU64,
 }
 
 impl Default for PolicyHub {
     fn default() -> Self {
-        Self { tx: watch::channel(None).0, played: Mutex::new(PlayedBook::default()), reported: Condvar::new() }
+        Self {
+            tx: watch::channel(None).0,
+            played: Mutex::new(PlayedBook::default()),
+            reported: Condvar::new(),
+            refused_reports: AtomicU64::new(0),
+        }
     }
 }
 
@@ -135,11 +142,17 @@ impl PolicyHub {
     pub fn report_played(&self, actor_id: u32, version: u64) -> Result<u32, NotPublished> {
         let latest = self.latest().map(|p| p.version.version);
         if latest.is_none_or(|l| version > l) {
+            self.refused_reports.fetch_add(1, Ordering::Relaxed);
             return Err(NotPublished { version, latest });
         }
         let count = self.played.lock().record(actor_id, version);
         self.reported.notify_all();
         Ok(count)
+    }
+
+    /// Reports refused so far by [`Self::report_played`].
+    pub fn refused_reports(&self) -> u64 {
+        self.refused_reports.load(Ordering::Relaxed)
     }
 
     /// Blocks until `evaluators` distinct evaluators reported `version`, `stop`
@@ -339,6 +352,7 @@ mod tests {
         assert_eq!(service.report_played(report(1000, 0)).await?.into_inner().evaluators, 1);
         assert_eq!(hub.wait_played(0, 2, short, &stop), HoldOutcome::TimedOut);
         assert!(service.report_played(report(1001, 1)).await.is_err(), "version 1 is not published");
+        assert_eq!(hub.refused_reports(), 2, "both refusals counted");
         // A hold waiting on another thread is released by the second report.
         let waiter = {
             let hub = Arc::clone(&hub);

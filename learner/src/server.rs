@@ -37,9 +37,10 @@ pub async fn run(
     let addr =
         listener.local_addr().map_err(|source| LearnerError::Bind { what: "the gRPC listener's address", source })?;
     let stats = Arc::new(LearnerStats::new(&config.replay));
-    // Prometheus metrics render the training counters.
-    let render_stats = Arc::clone(&stats);
-    let render: stride_service::ops_ports::Render = Arc::new(move || crate::metrics::render(&render_stats));
+    // Prometheus metrics render the training counters and the hub's refused reports.
+    let (render_stats, render_hub) = (Arc::clone(&stats), Arc::clone(&hub));
+    let render: stride_service::ops_ports::Render =
+        Arc::new(move || crate::metrics::render(&render_stats, &render_hub));
     let front = stride_service::ServiceFront::open(
         "learner",
         &config.serving,

@@ -49,8 +49,10 @@
 //! g_pre     = g_log_std where −20 ≤ pre ≤ 2, else 0   (clamped ⇒ no gradient)
 //! d_raw     = m·g_pre,   d_m = Σ raw·g_pre,   d_b = Σ g_pre
 //! ```
-//! `1 − tanh(u)²` in `g_u` is `exp` of the stable log above, not `1 − a²`,
-//! which loses all precision once `tanh(u)` rounds near 1.
+//! `1 − tanh(u)²` in `g_u` is `4e/(1 + e)²` with `e = e^{−2|u|}` (`squash`),
+//! not `1 − a²`, which loses all precision once `tanh(u)` rounds near 1. The
+//! exponentials and the log come from `vector_math` (no libm calls), so the
+//! forward pass's loop over elements vectorises.
 
 use crate::vector_math;
 use rand_distr::StandardNormal;

@@ -28,19 +28,20 @@ use crate::gemm::{Epilogue, Mat, gemm, gemm_then};
 use crate::linear::Linear;
 
 /// Rows `[prefix[group[r]], rest[r]]`, `group.len()` of them, without writing
-/// the repeated prefixes out.
+/// the repeated prefixes out. Built only by [`GroupedInput::new`], which checks
+/// the shapes the products below rely on.
 #[derive(Debug, Clone, Copy)]
 pub struct GroupedInput<'a> {
     /// `[groups, prefix_dim]`: each distinct prefix once (e.g. a state).
-    pub prefix: &'a [f32],
+    prefix: &'a [f32],
     /// Features of one prefix.
-    pub prefix_dim: usize,
+    prefix_dim: usize,
     /// `[rows, rest_dim]`: the features that differ row by row (e.g. an action).
-    pub rest: &'a [f32],
+    rest: &'a [f32],
     /// Features of one row's rest.
-    pub rest_dim: usize,
+    rest_dim: usize,
     /// `[rows]`: the prefix row of each row.
-    pub group: &'a [u32],
+    group: &'a [u32],
 }
 
 impl<'a> GroupedInput<'a> {
@@ -72,8 +73,10 @@ impl<'a> GroupedInput<'a> {
         self.prefix_dim + self.rest_dim
     }
 
-    /// The rows written out, `[rows, width]` (tests and references).
-    pub fn written_out(&self) -> Vec<f32> {
+    /// The rows written out, `[rows, width]`: the reference the tests hold the
+    /// grouped products to.
+    #[cfg(test)]
+    fn written_out(&self) -> Vec<f32> {
         let (p, q) = (self.prefix_dim, self.rest_dim);
         let mut out = Vec::with_capacity(self.rows() * self.width());
         for (r, &g) in self.group.iter().enumerate() {

@@ -80,7 +80,8 @@ const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
 fn squash(u: f32) -> (f32, f32, f32) {
     let a = u.abs();
     // Both relatively exact: `e` for 1 − tanh² far out (1 + (e − 1) would
-    // cancel there), `e − 1` for tanh near 0. Inlined, they share one `exp`.
+    // cancel there), `e − 1` for tanh near 0. (`exp_m1` evaluates the same
+    // `exp` for its far branch; inlined, the compiler may share the two.)
     let e = vector_math::exp(-2.0 * a);
     let e_minus_one = vector_math::exp_m1(-2.0 * a);
     let one_plus_e = 1.0 + e;

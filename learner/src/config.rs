@@ -218,6 +218,10 @@ pub struct LearnerConfig {
     /// action's likelihood with the entropy term kept,
     /// `mean(α·log π(ã|s) − log π(a|s))`; the critics and α train as usual.
     pub bc_warmup_updates: u64,
+    /// Weight of `mean((ã − a)²)`, the squared distance of the policy's
+    /// sampled action to the data action, added to the policy loss after the
+    /// warm-up: the public code's `mse_loss` (0 there by default, as here).
+    pub policy_mse_weight: f32,
     /// Rows per batch.
     pub batch_size: u32,
     /// Updates to run (then the learner keeps serving its last policy until stopped).
@@ -302,6 +306,7 @@ impl Default for LearnerConfig {
             reward_scale: 1.0,
             reward_bias: 0.0,
             bc_warmup_updates: 0,
+            policy_mse_weight: 0.0,
             batch_size: 256,
             updates: 100_000,
             publish_every: 1000,
@@ -335,6 +340,7 @@ impl LearnerConfig {
         cql.cql_weight = self.cql_weight;
         cql.bc_only = self.objective == Objective::Bc;
         cql.bc_warmup_updates = self.bc_warmup_updates;
+        cql.policy_mse_weight = self.policy_mse_weight;
         cql.regulariser_state = self.regulariser.into();
         cql.seed = self.seed;
         cql.parallel_critics = self.parallel_critics;
@@ -392,6 +398,11 @@ impl LearnerConfig {
         }
         if !(self.sampler.gamma > 0.0 && self.sampler.gamma <= 1.0) {
             problems.push(format!("sampler.gamma: {} is not in (0, 1]", self.sampler.gamma));
+        }
+        if !(self.policy_mse_weight.is_finite() && self.policy_mse_weight >= 0.0) {
+            problems.push(format!("policy_mse_weight: {} is not a finite weight ≥ 0", self.policy_mse_weight));
+        } else if self.objective == Objective::Bc && self.policy_mse_weight > 0.0 {
+            problems.push("policy_mse_weight: objective bc has no SAC loss to add it to; leave it 0".into());
         }
         if self.objective == Objective::Bc && self.bc_warmup_updates > 0 {
             problems.push("bc_warmup_updates: objective bc is behaviour cloning throughout; leave it 0".into());
@@ -503,6 +514,14 @@ mod tests {
             ..LearnerConfig::default()
         };
         assert!(bc.validate().unwrap_err().iter().any(|p| p.starts_with("bc_warmup_updates:")));
+        let mse: LearnerConfig = toml::from_str("policy_mse_weight = 2.5").expect("parses");
+        assert_eq!(mse.cql_config(3, 1).policy_mse_weight, 2.5);
+        for weight in [-1.0, f32::NAN] {
+            let bad = LearnerConfig { policy_mse_weight: weight, ..LearnerConfig::default() };
+            assert!(bad.validate().unwrap_err().iter().any(|p| p.starts_with("policy_mse_weight:")), "{weight}");
+        }
+        let bc_mse = LearnerConfig { policy_mse_weight: 1.0, bc_warmup_updates: 0, ..bc };
+        assert!(bc_mse.validate().unwrap_err().iter().any(|p| p.starts_with("policy_mse_weight:")));
     }
 
     #[test]

@@ -5,7 +5,10 @@
 //! steps run; then the target networks move by Polyak averaging.
 //!
 //! - α: `L_α = −log α · mean(log π(ã|s) + H̄)`, H̄ = −|A|.
-//! - Policy: `L_π = mean(α · log π(ã|s) − min(Q₁, Q₂)(s, ã))`, ã ~ π(s) reparameterised.
+//! - Policy: `L_π = mean(α · log π(ã|s) − min(Q₁, Q₂)(s, ã)) + w_mse · mean((ã − a)²)`,
+//!   ã ~ π(s) reparameterised; the second term ([`CqlConfig::policy_mse_weight`],
+//!   the public code's `mse_loss`, 0 by default) pulls the sampled action to the
+//!   data action, the mean running over rows and action dimensions.
 //! - Target (no gradient, no entropy backup): `y = r + discount · min(Q̄₁, Q̄₂)(s′, a′)`,
 //!   a′ ~ π(s′), with the batch's `discount` = γ_δt^n (0 at terminals).
 //! - Critics: `mean((Qᵢ(s, a) − y)²)` plus `w · mean(T · logsumexp(cat / T) − Qᵢ(s_c, a_c))`,
@@ -91,6 +94,9 @@ pub struct CqlConfig {
     /// The first this many updates train the policy by behaviour cloning
     /// instead of SAC's loss (critics and α train as usual).
     pub bc_warmup_updates: u64,
+    /// Weight of `mean((ã − a)²)` in the policy loss after the warm-up (the
+    /// public code's `mse_loss`); 0 leaves SAC's loss as it is.
+    pub policy_mse_weight: f32,
     /// Polyak rate of the target critics.
     pub tau: f32,
     /// Weight of the CQL regulariser.
@@ -124,6 +130,7 @@ impl CqlConfig {
             alpha_lr: 3e-4,
             bc_only: false,
             bc_warmup_updates: 0,
+            policy_mse_weight: 0.0,
             tau: 5e-3,
             cql_weight: 5.0,
             cql_actions: 10,
@@ -768,6 +775,18 @@ impl Cql {
             metrics.policy_loss = (f64::from(alpha) * logp_sum / b as f64 - data_log_prob) as f32;
             (m_ent + m_data, b_ent + b_data)
         } else {
+            let weight = self.config.policy_mse_weight;
+            if weight != 0.0 {
+                // + w · mean((ã − a)²) over the b · |A| elements, through ã.
+                let n = (b * ad) as f32;
+                let mut squared = 0.0f64;
+                for ((d, &a_new), &a) in s.d_a_new.iter_mut().zip(&s.a_new).zip(batch.act) {
+                    let err = a_new - a;
+                    squared += f64::from(err * err);
+                    *d += 2.0 * weight * err / n;
+                }
+                metrics.policy_loss += (f64::from(weight) * squared / f64::from(n)) as f32;
+            }
             self.head.backward(pi_out, b, &s.head_cache, &s.d_a_new, &s.d_logp_new, &mut s.d_pi_out)
         };
         s.pi_grads.resize_with(1, || self.policy.zero_grads());
@@ -994,6 +1013,43 @@ mod tests {
             let n = fd(&cql, &batch, h, &|c, d| c.log_alpha += d, &|m| f64::from(m.alpha_loss));
             assert_close(grads.log_alpha, n, "log alpha");
         }
+    }
+
+    #[test]
+    fn the_mse_term_adds_its_loss_and_its_gradient_to_the_policy() {
+        let owned = random_batch(6, 3, 2, 9);
+        let batch = owned.view();
+        let mut cql = small(RegulariserState::Bootstrap);
+        let plain = cql.clone().gradients(&batch);
+        cql.config.policy_mse_weight = 0.7;
+        let grads = cql.clone().gradients(&batch);
+        let policy_loss = |m: &UpdateMetrics| f64::from(m.policy_loss);
+        for (l, p) in [(0usize, 1usize), (0, 11), (1, 5), (2, 0), (2, 9)] {
+            let n = fd(&cql, &batch, 1e-2, &|c, d| c.policy.layers[l].w[p] += d, &policy_loss);
+            assert_close(grads.policy.layers[l].w[p], n, &format!("mse policy layer {l} w[{p}]"));
+        }
+        for (name, grad, perturb) in [
+            (
+                "log-std multiplier",
+                grads.head[0],
+                (|c: &mut Cql, d| c.head.log_std_multiplier += d) as fn(&mut Cql, f32),
+            ),
+            ("log-std offset", grads.head[1], |c: &mut Cql, d| c.head.log_std_offset += d),
+        ] {
+            assert_close(grad, fd(&cql, &batch, 1e-2, &perturb, &policy_loss), name);
+        }
+        // The term itself, by brute force from the sampled actions of the same draw.
+        let mut mse = 0.0f64;
+        let mut drawn = cql.clone();
+        drawn.gradients(&batch);
+        assert_eq!(drawn.s.a_new.len(), 12);
+        for (a_new, a) in drawn.s.a_new.iter().zip(batch.act) {
+            mse += f64::from((a_new - a).powi(2));
+        }
+        let want = f64::from(plain.metrics.policy_loss) + 0.7 * mse / 12.0;
+        assert!((f64::from(grads.metrics.policy_loss) - want).abs() < 1e-5, "{want} {:?}", grads.metrics);
+        assert_eq!(grads.q, plain.q, "the critics do not see it");
+        assert_ne!(grads.policy, plain.policy);
     }
 
     #[test]

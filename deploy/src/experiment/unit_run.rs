@@ -57,6 +57,7 @@ pub fn learner_config(ctx: &UnitContext<'_>, unit: &Unit, dir: &Path) -> stride_
     if unit.method == Method::Bc {
         learner.objective = stride_learner::config::Objective::Bc;
         learner.bc_warmup_updates = 0;
+        learner.policy_mse_weight = 0.0;
     }
     learner.seed = unit.seed;
     learner.updates = spec.updates;

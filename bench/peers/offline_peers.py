@@ -738,6 +738,7 @@ class Settings:
     policy_lr: float
     alpha_lr: float | None
     bc_warmup_updates: int
+    policy_mse_weight: float
     cql_weight: float
     gamma: float
     seed: int
@@ -798,17 +799,20 @@ def make_algo(name: str, s: Settings, obs_dim: int, act_dim: int) -> Any:
         raise ValueError(f"--algos: unknown algorithm {name!r} (cql, bc)")
     algo = config.create(device="cpu:0")
     algo.create_impl((obs_dim,), act_dim)
-    if name == "cql" and s.bc_warmup_updates > 0:
-        with_bc_warmup(algo.impl, s.bc_warmup_updates)
+    if name == "cql" and (s.bc_warmup_updates > 0 or s.policy_mse_weight > 0):
+        with_bc_warmup(algo.impl, s.bc_warmup_updates, s.policy_mse_weight)
     return algo
 
 
-def with_bc_warmup(impl: Any, updates: int) -> None:
-    """stride's `bc_warmup_updates` on a d3rlpy CQL, the original CQL code's
-    `bc_steps`: for the first `updates` updates the actor's loss is
-    mean(α·log π(ã|s) − log π(a|s)), the data action's likelihood with the entropy
-    term kept (the critics and the temperature train as usual), then SAC's loss.
-    d3rlpy has no such option, so the impl's actor loss is wrapped."""
+def with_bc_warmup(impl: Any, updates: int, mse_weight: float = 0.0) -> None:
+    """stride's `bc_warmup_updates` and `policy_mse_weight` on a d3rlpy CQL.
+    The warm-up is the original CQL code's `bc_steps`: for the first `updates`
+    updates the actor's loss is mean(α·log π(ã|s) − log π(a|s)), the data
+    action's likelihood with the entropy term kept (the critics and the
+    temperature train as usual), then SAC's loss. After it, `mse_weight` > 0
+    adds w · mean((ã − a)²) over rows and action dimensions (the public code's
+    `mse_loss`), ã a reparameterised draw of the policy. d3rlpy has neither
+    option, so the impl's actor loss is wrapped."""
     import dataclasses
 
     from d3rlpy.models.torch import build_squashed_gaussian_distribution, get_parameter
@@ -823,7 +827,11 @@ def with_bc_warmup(impl: Any, updates: int) -> None:
     def warm_actor_loss(batch: Any, action: Any, *rest: Any) -> Any:
         loss = actor_loss(batch, action, *rest)  # its temperature step included
         if step["now"] >= updates:
-            return loss
+            if mse_weight <= 0:
+                return loss
+            sampled, _ = build_squashed_gaussian_distribution(action).sample_with_log_prob()
+            mse = ((sampled - batch.actions) ** 2).mean()
+            return dataclasses.replace(loss, actor_loss=loss.actor_loss + mse_weight * mse)
         dist = build_squashed_gaussian_distribution(action)
         _, log_prob = dist.sample_with_log_prob()
         temp = get_parameter(impl._modules.log_temp).exp()
@@ -1225,6 +1233,7 @@ def resolve(args: argparse.Namespace, learner: dict[str, Any], spec: dict[str, A
         ("policy_lr", args.policy_lr, learner.get("policy_lr"), 3e-5),
         ("alpha_lr", args.alpha_lr, learner.get("alpha_lr"), None),
         ("bc_warmup_updates", args.bc_warmup_updates, learner.get("bc_warmup_updates"), 0),
+        ("policy_mse_weight", args.policy_mse_weight, learner.get("policy_mse_weight"), 0.0),
         ("cql_weight", args.cql_weight, learner.get("cql_weight"), 5.0),
         ("gamma", args.gamma, sampler.get("gamma"), 0.99),
         ("seed", args.seed, None, 0),
@@ -1284,6 +1293,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--bc-warmup-updates",
         type=int,
         help="CQL only: the first this many updates train the policy on the data action's likelihood [0]",
+    )
+    g.add_argument(
+        "--policy-mse-weight",
+        type=float,
+        help="CQL only: w · mean((ã − a)²) added to the actor's loss after the warm-up [0]",
     )
     g.add_argument("--cql-weight", type=float, help="[5]")
     g.add_argument("--gamma", type=float, help="per step of the coarsest δt with per_dt scaling [0.99]")

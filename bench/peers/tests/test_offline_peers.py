@@ -373,7 +373,7 @@ def test_evaluation_plays_stride_actors_own_episodes() -> None:
 
     settings = offline_peers.Settings(
         hidden=[16, 16], batch_size=32, updates=0, q_lr=3e-4, policy_lr=3e-4, alpha_lr=None, bc_warmup_updates=0,
-        cql_weight=5.0,
+        policy_mse_weight=0.0, cql_weight=5.0,
         gamma=0.99, seed=3, reward_scale=1.0, reward_bias=0.0, action_scale=1.0, discount_scaling="per_dt",
         dt_conditioning=False, eval_every=1, eval_episodes=2, threads=1, capacity_per_table=1000,
     )  # fmt: skip
@@ -444,6 +444,20 @@ def test_bc_warmup_is_the_data_likelihood_with_the_entropy_term_then_sacs_loss()
     assert [round(loss["actor_loss"], 5) for loss in losses] == [round(want(0), 5), round(want(1), 5), -7.0, -7.0]
     assert [loss["temp_loss"] for loss in losses] == [0.5] * 4, "the temperature trains throughout"
 
+    # With the public code's mse term: SAC's loss plus w · mean((ã − a)²) after the warm-up.
+    impl = Impl()
+    offline_peers.with_bc_warmup(impl, 2, mse_weight=3.0)
+    losses = [impl.inner_update(Batch(), step) for step in range(4)]
+
+    def with_mse(step: int) -> float:
+        torch.manual_seed(step)
+        sampled, _ = build_squashed_gaussian_distribution(action).sample_with_log_prob()
+        return -7.0 + 3.0 * float(((sampled - Batch.actions) ** 2).mean())
+
+    assert [round(loss["actor_loss"], 5) for loss in losses[:2]] == [round(want(0), 5), round(want(1), 5)]
+    assert [round(loss["actor_loss"], 5) for loss in losses[2:]] == [round(with_mse(2), 5), round(with_mse(3), 5)]
+    assert all(loss["actor_loss"] > -7.0 for loss in losses[2:])
+
 
 def test_help_lists_strides_setting_names() -> None:
     text = offline_peers.build_parser().format_help()
@@ -472,7 +486,7 @@ def test_a_peer_policy_in_strides_format_acts_as_the_peer(algo: str) -> None:
 
     dts = [0.02, 0.01, 0.005]
     settings = offline_peers.Settings(
-        [8, 8], 16, 1, 3e-4, 3e-4, None, 0, 5.0, 0.99, 3, 1.0, 0.0, 2.0, "per_dt", True, 1, 1, 1, 1000
+        [8, 8], 16, 1, 3e-4, 3e-4, None, 0, 0.0, 5.0, 0.99, 3, 1.0, 0.0, 2.0, "per_dt", True, 1, 1, 1, 1000
     )
     feature = {dt: float((dt - np.mean(dts)) / np.std(dts)) for dt in dts}
     data = offline_peers.TrainData([], [1.0] * 3, feature, 2.0)

@@ -481,7 +481,8 @@ pub struct BenchArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// The learner benchmark's operand precision: f32, bf16 or auto (bf16
-    /// where the CPU has AVX512-BF16), as the learner's `precision`.
+    /// where the CPU has AVX512-BF16 and the hidden layers are at least 128
+    /// wide, per network size), as the learner's `precision`.
     #[arg(long, default_value = "auto")]
     pub precision: stride_learner::config::PrecisionSetting,
 }

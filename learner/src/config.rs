@@ -106,7 +106,9 @@ pub enum PrecisionSetting {
     /// bf16 operands with f32 sums (weights, gradients, Adam and losses stay
     /// f32); refused on a CPU without AVX512-BF16.
     Bf16,
-    /// bf16 where the CPU has AVX512-BF16, f32 elsewhere.
+    /// bf16 where the CPU has AVX512-BF16 and every hidden layer is at least
+    /// 128 wide (narrower networks measured as fast or faster in f32), f32
+    /// elsewhere.
     Auto,
 }
 
@@ -131,14 +133,23 @@ impl std::fmt::Display for PrecisionSetting {
     }
 }
 
+/// The narrowest hidden layer at which `auto` picks bf16. Below it f32 is as
+/// fast or faster: 64-64 updates ran at 393 / 289 updates/s in f32 against
+/// 265 / 228 in bf16 on two threads (AVX512-BF16 host, one window, 25 Dec 2026,
+/// docs/BENCHMARKS.md), while 256-256 gained 1.1–1.25×.
+pub const AUTO_BF16_MIN_WIDTH: usize = 128;
+
 impl PrecisionSetting {
-    /// The precision this CPU runs for the setting.
-    pub fn resolve(self) -> stride_policy::gemm::Precision {
+    /// The precision this CPU runs for the setting, for networks with these
+    /// hidden widths: `auto` is bf16 only where the CPU has AVX512-BF16 and
+    /// every hidden layer is at least [`AUTO_BF16_MIN_WIDTH`] wide.
+    pub fn resolve(self, hidden: &[usize]) -> stride_policy::gemm::Precision {
         use stride_policy::gemm::Precision;
+        let wide = !hidden.is_empty() && hidden.iter().all(|&w| w >= AUTO_BF16_MIN_WIDTH);
         match self {
             Self::F32 => Precision::F32,
             Self::Bf16 => Precision::Bf16,
-            Self::Auto if stride_policy::gemm_bf16::available() => Precision::Bf16,
+            Self::Auto if wide && stride_policy::gemm_bf16::available() => Precision::Bf16,
             Self::Auto => Precision::F32,
         }
     }
@@ -257,7 +268,7 @@ pub struct LearnerConfig {
     pub parallel_critics: bool,
     /// Operands of the networks' matrix products: `f32`, `bf16` (f32 sums,
     /// weights and optimiser; needs AVX512-BF16) or `auto` (bf16 where the CPU
-    /// has it). Products with a dimension under 32 (the input and output
+    /// has it and every hidden layer is at least 128 wide). Products with a dimension under 32 (the input and output
     /// layers) and policy queries stay f32.
     pub precision: PrecisionSetting,
     /// CA certificate (PEM) that an `https://` replay address is verified against.
@@ -344,7 +355,7 @@ impl LearnerConfig {
         cql.regulariser_state = self.regulariser.into();
         cql.seed = self.seed;
         cql.parallel_critics = self.parallel_critics;
-        cql.precision = self.precision.resolve();
+        cql.precision = self.precision.resolve(&self.hidden);
         cql
     }
 
@@ -540,6 +551,12 @@ mod tests {
         let auto = LearnerConfig { precision: PrecisionSetting::Auto, ..LearnerConfig::default() };
         let bf16_here = stride_policy::gemm_bf16::available();
         assert_eq!(auto.cql_config(3, 1).precision == Precision::Bf16, bf16_here);
+        // Narrow networks stay f32 under `auto` (measured faster there); `bf16` is obeyed.
+        let narrow = LearnerConfig { hidden: vec![256, 64], ..auto.clone() };
+        assert_eq!(narrow.cql_config(3, 1).precision, Precision::F32);
+        assert_eq!(PrecisionSetting::Auto.resolve(&[]), Precision::F32);
+        assert_eq!(PrecisionSetting::Auto.resolve(&[128, 128]) == Precision::Bf16, bf16_here);
+        assert_eq!(PrecisionSetting::Bf16.resolve(&[64, 64]), Precision::Bf16);
         let bf16 = LearnerConfig { precision: PrecisionSetting::Bf16, ..LearnerConfig::default() };
         // Refused, naming the field, exactly where the CPU cannot run it.
         assert_eq!(bf16.validate().is_err_and(|p| p[0].starts_with("precision:")), !bf16_here);

@@ -9,7 +9,7 @@
 //! `stride_policy::gemm_accounting`), the share of the update's thread time
 //! spent in GEMM, and the fraction of the FLOP limit reached. The limit is
 //! defined from this machine, in the same run and the same operand precision
-//! (`--precision`, f32 or bf16): the threads the update uses (2 with parallel
+//! (`--precision`; `auto` resolves per network width as a learner does): the threads the update uses (2 with parallel
 //! critics, else 1) × the best one-thread GEMM rate measured (best of three
 //! windows) on the update's dominant shape (the critics' hidden layer over
 //! 2·256 + 3·10·256 = 8192 rows). The same update is a divan benchmark too
@@ -20,6 +20,7 @@ use std::fmt::Write as _;
 use std::time::Instant;
 
 use stride_learner::batch_decode::OwnedBatch;
+use stride_learner::config::PrecisionSetting;
 use stride_learner::cql::{Cql, CqlConfig};
 use stride_policy::gemm::{self, Mat, Precision};
 use stride_policy::gemm_accounting;
@@ -110,11 +111,19 @@ fn gemm_gflops_here(m: usize, k: usize, n: usize, seconds: f64) -> f64 {
 
 /// The learner block of the report. `STRIDE_BENCH_HIDDEN=64` (or 256) runs
 /// one size only, for profiling.
-pub fn report(seconds: f64, precision: Precision, out: &mut String) {
+pub fn report(seconds: f64, setting: PrecisionSetting, out: &mut String) {
     let t = CpuTicks::now();
     let only: Option<usize> = std::env::var("STRIDE_BENCH_HIDDEN").ok().and_then(|v| v.parse().ok());
-    let kernel = precision.run(gemm::kernel_family);
-    let _ = writeln!(out, "\nCPU: {}; precision: {precision}; GEMM kernel of the hidden layers: {kernel}", cpu_model());
+    // `auto` resolves per width, as a learner's config does.
+    let precision_at = |hidden: usize| setting.resolve(&[hidden, hidden]);
+    let kernels = [256usize, 64]
+        .map(|h| format!("{h}-{h}: {} ({})", precision_at(h), precision_at(h).run(gemm::kernel_family)))
+        .join(", ");
+    let _ = writeln!(
+        out,
+        "\nCPU: {}; precision {setting}; precision and GEMM kernel of the hidden layers: {kernels}",
+        cpu_model()
+    );
     let _ = writeln!(
         out,
         "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | best one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
@@ -124,6 +133,7 @@ pub fn report(seconds: f64, precision: Precision, out: &mut String) {
         if only.is_some_and(|h| h != hidden) {
             continue;
         }
+        let precision = precision_at(hidden);
         let rate = gemm_gflops(CRITIC_ROWS, hidden, hidden, seconds.min(3.0), precision);
         for parallel in [true, false] {
             let u = learner_updates(hidden, seconds, parallel, precision);
@@ -169,6 +179,7 @@ pub fn report(seconds: f64, precision: Precision, out: &mut String) {
         if only.is_some_and(|h| h != hidden) {
             continue;
         }
+        let precision = precision_at(hidden);
         for parallel in [true, false] {
             let [pendulum, door, kitchen] = [(4, 1), (39, 4), (59, 9)]
                 .map(|(o, a)| learner_updates_at(o, a, hidden, seconds / 2.0, parallel, precision).updates_per_second);

@@ -64,7 +64,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         shards::report(args.seconds, &mut report)?;
     }
     if all || args.which == BenchKind::Learner {
-        learner::report(args.seconds, args.precision.resolve(), &mut report);
+        learner::report(args.seconds, args.precision, &mut report);
     }
     if all || args.which == BenchKind::Act {
         act::report(&mut report)?;

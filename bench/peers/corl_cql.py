@@ -58,7 +58,6 @@ Run: bench/peers/.venv-corl/bin/python bench/peers/corl_cql.py --corl-dir ~/src/
 
 from __future__ import annotations
 
-import importlib.metadata
 import importlib.util
 import json
 import os
@@ -275,13 +274,6 @@ def measure(
     }
 
 
-def version(name: str) -> str | None:
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = peer_bench.parse_args(parser, argv)
@@ -306,9 +298,9 @@ def main(argv: list[str] | None = None) -> int:
         "torch": torch.__version__,
         "torch_cuda_build": torch.version.cuda,  # None for a +cpu wheel
         "numpy": np.__version__,
-        "gym": version("gym"),
-        "pyrallis": version("pyrallis"),
-        "wandb": version("wandb"),
+        "gym": peer_bench.package_version("gym"),
+        "pyrallis": peer_bench.package_version("pyrallis"),
+        "wandb": peer_bench.package_version("wandb"),
         "python": platform.python_version(),
         "cpu_model": peer_bench.cpu_model(),
         "cpus_online": os.cpu_count(),
@@ -346,15 +338,7 @@ def main(argv: list[str] | None = None) -> int:
                 cql, shape, hidden, args.threads, args.seconds, args.windows, args.warmup, args.seed, args.lagrange
             )
             results.append(r)
-            for i, w in enumerate(r["windows"]):
-                print(peer_bench.window_line(hidden, i, w), flush=True)
-            print(peer_bench.threads_line(hidden, r), flush=True)
-            print(peer_bench.summary_line(label, hidden, shape, args.threads, r), flush=True)
-            if not r["finite"]:
-                print(
-                    f"WARNING: non-finite losses at {peer_bench.hidden_label(hidden)}: {r['last_metrics']}",
-                    file=sys.stderr,
-                )
+            peer_bench.print_result(label, shape, hidden, args.threads, r)
 
     print(json.dumps({"bench": "corl_cql", **info, "results": results}))
     return 0 if all(r["finite"] for r in results) else 1

@@ -30,6 +30,7 @@ import d3rlpy
 from d3rlpy.algos import CQLConfig
 from d3rlpy.dataset import TransitionMiniBatch
 from d3rlpy.models.encoders import VectorEncoderFactory
+from peer_bench import cpu_model, cpu_ticks, steal_between
 
 OBS_DIM = 4
 ACT_DIM = 1
@@ -37,32 +38,8 @@ BATCH = 256
 N_ACTION_SAMPLES = 10
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def cpu_ticks():
-    """(steal, total) from the first line of /proc/stat, or None."""
-    try:
-        with open("/proc/stat") as f:
-            fields = [int(x) for x in f.readline().split()[1:]]
-        return fields[7], sum(fields[:8])
-    except (OSError, IndexError, ValueError):
-        return None
-
-
 def steal_since(start) -> float | None:
-    end = cpu_ticks()
-    if start is None or end is None or end[1] <= start[1]:
-        return None
-    return 100.0 * (end[0] - start[0]) / (end[1] - start[1])
+    return steal_between(start, cpu_ticks())
 
 
 def make_config(hidden: int) -> CQLConfig:

@@ -58,7 +58,6 @@ Run: bench/peers/.venv-jaxcql/bin/python bench/peers/jaxcql_cql.py --jaxcql-dir 
 
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import os
 import platform
@@ -223,13 +222,6 @@ def import_jaxcql(jaxcql_dir: Path) -> dict[str, Any]:
     }
 
 
-def version(name: str) -> str | None:
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = peer_bench.parse_args(parser, argv)
@@ -260,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     info = {
         "jaxcql_commit": PINNED_COMMIT,
         "jaxcql_source": source,
-        "versions": {name: version(name) for name in packages},
+        "versions": {name: peer_bench.package_version(name) for name in packages},
         "jax": jax.__version__,
         "python": platform.python_version(),
         "cpu_model": peer_bench.cpu_model(),
@@ -296,19 +288,11 @@ def main(argv: list[str] | None = None) -> int:
         for hidden in args.sizes:
             r = measure(mods, shape, hidden, args.threads, args.seconds, args.windows, args.warmup, args.seed)
             results.append(r)
-            for i, w in enumerate(r["windows"]):
-                print(peer_bench.window_line(hidden, i, w), flush=True)
-            print(peer_bench.threads_line(hidden, r), flush=True)
-            print(peer_bench.summary_line(label, hidden, shape, args.threads, r), flush=True)
+            peer_bench.print_result(label, shape, hidden, args.threads, r)
             if r["compiles_during_windows"]:
                 print(
                     f"WARNING: {r['compiles_during_windows']} jit compile(s) inside the timed windows at "
                     f"{peer_bench.hidden_label(hidden)}; raise --warmup",
-                    file=sys.stderr,
-                )
-            if not r["finite"]:
-                print(
-                    f"WARNING: non-finite losses at {peer_bench.hidden_label(hidden)}: {r['last_metrics']}",
                     file=sys.stderr,
                 )
 

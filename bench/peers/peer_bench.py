@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.metadata
 import itertools
 import os
 import platform
 import statistics
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -435,3 +437,22 @@ def load_warning(load1: float, runtime: str) -> str | None:
         f"{runtime} slows down by up to tens of times when its threads are descheduled; treat these "
         "numbers as a smoke test."
     )
+
+
+def package_version(name: str) -> str | None:
+    """The installed version of distribution `name`, or None where it is not installed."""
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def print_result(label: str, shape: Shape, hidden: Sequence[int], threads: int, result: Mapping[str, Any]) -> None:
+    """One measured size as every harness reports it: its windows, the threads line and the
+    summary line on stdout, a warning on stderr where a loss was not finite."""
+    for i, w in enumerate(result["windows"]):
+        print(window_line(hidden, i, w), flush=True)
+    print(threads_line(hidden, result), flush=True)
+    print(summary_line(label, hidden, shape, threads, result), flush=True)
+    if not result["finite"]:
+        print(f"WARNING: non-finite losses at {hidden_label(hidden)}: {result['last_metrics']}", file=sys.stderr)

@@ -20,48 +20,18 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 venv="$here/.venv"
 python="${PYTHON:-python3}"
-mode="${STRIDE_PEERS_TORCH:-auto}"
-cpu_index="https://download.pytorch.org/whl/cpu"
+# shellcheck source=setup_common.sh
+source "$here/setup_common.sh"
+torch_requirements setup.sh requirements.txt requirements-pypi-torch.txt
 
-cpu_index_reachable() {
-    "$python" - "$cpu_index/torch/" <<'PY'
-import sys, urllib.request
-try:
-    with urllib.request.urlopen(sys.argv[1], timeout=15) as r:
-        sys.exit(0 if r.status == 200 else 1)
-except Exception:
-    sys.exit(1)
-PY
-}
-
-case "$mode" in
-    cpu) req="requirements.txt" ;;
-    pypi) req="requirements-pypi-torch.txt" ;;
-    auto)
-        if cpu_index_reachable; then
-            req="requirements.txt"
-        else
-            req="requirements-pypi-torch.txt"
-            echo "setup.sh: $cpu_index is not reachable;" \
-                "falling back to PyPI's torch (CUDA build, ~3 GB download)." \
-                "Set STRIDE_PEERS_TORCH=cpu to refuse the fallback." >&2
-        fi
-        ;;
-    *) echo "setup.sh: STRIDE_PEERS_TORCH must be auto, cpu or pypi" >&2; exit 2 ;;
-esac
-
-if [ ! -x "$venv/bin/python" ]; then
-    echo "setup.sh: creating $venv with $("$python" --version 2>&1)"
-    "$python" -m venv "$venv"
-fi
+ensure_venv setup.sh "$venv"
 
 # The stamp records which requirement files (by content) were installed.
 stamp="$venv/.stride-peers-installed"
 want="$req $(cat "$here/$req" "$here/requirements-common.txt" "$here/requirements-nodeps.txt" \
     "$here/requirements-dev.txt" | sha256sum | cut -d' ' -f1)"
 imports="import d3rlpy, torch, metaworld, mujoco, mcap, gymnasium_robotics"
-if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] \
-    && "$venv/bin/python" -c "$imports" >/dev/null 2>&1; then
+if venv_current "$venv" "$stamp" "$want" "$imports"; then
     echo "setup.sh: $venv is up to date ($req)"
     exit 0
 fi

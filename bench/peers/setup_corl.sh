@@ -20,40 +20,11 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 venv="$here/.venv-corl"
 python="${PYTHON:-python3}"
-mode="${STRIDE_PEERS_TORCH:-auto}"
-cpu_index="https://download.pytorch.org/whl/cpu"
+# shellcheck source=setup_common.sh
+source "$here/setup_common.sh"
+torch_requirements setup_corl.sh requirements-corl.txt requirements-corl-pypi-torch.txt
 
-cpu_index_reachable() {
-    "$python" - "$cpu_index/torch/" <<'PY'
-import sys, urllib.request
-try:
-    with urllib.request.urlopen(sys.argv[1], timeout=15) as r:
-        sys.exit(0 if r.status == 200 else 1)
-except Exception:
-    sys.exit(1)
-PY
-}
-
-case "$mode" in
-    cpu) req="requirements-corl.txt" ;;
-    pypi) req="requirements-corl-pypi-torch.txt" ;;
-    auto)
-        if cpu_index_reachable; then
-            req="requirements-corl.txt"
-        else
-            req="requirements-corl-pypi-torch.txt"
-            echo "setup_corl.sh: $cpu_index is not reachable;" \
-                "falling back to PyPI's torch (CUDA build, ~3 GB download)." \
-                "Set STRIDE_PEERS_TORCH=cpu to refuse the fallback." >&2
-        fi
-        ;;
-    *) echo "setup_corl.sh: STRIDE_PEERS_TORCH must be auto, cpu or pypi" >&2; exit 2 ;;
-esac
-
-if [ ! -x "$venv/bin/python" ]; then
-    echo "setup_corl.sh: creating $venv with $("$python" --version 2>&1)"
-    "$python" -m venv "$venv"
-fi
+ensure_venv setup_corl.sh "$venv"
 
 smoke() {
     [ -n "${CORL_DIR:-}" ] || return 0
@@ -66,8 +37,7 @@ smoke() {
 stamp="$venv/.stride-peers-installed"
 want="$req $(cat "$here/$req" "$here/requirements-corl-common.txt" | sha256sum | cut -d' ' -f1)"
 imports="import torch, numpy, gym, pyrallis, wandb"
-if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] \
-    && "$venv/bin/python" -c "$imports" >/dev/null 2>&1; then
+if venv_current "$venv" "$stamp" "$want" "$imports"; then
     echo "setup_corl.sh: $venv is up to date ($req)"
     smoke
     exit 0

@@ -17,11 +17,10 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 venv="$here/.venv-jaxcql"
 python="${PYTHON:-python3}"
 req="requirements-jaxcql.txt"
+# shellcheck source=setup_common.sh
+source "$here/setup_common.sh"
 
-if [ ! -x "$venv/bin/python" ]; then
-    echo "setup_jaxcql.sh: creating $venv with $("$python" --version 2>&1)"
-    "$python" -m venv "$venv"
-fi
+ensure_venv setup_jaxcql.sh "$venv"
 
 smoke() {
     [ -n "${JAXCQL_DIR:-}" ] || return 0
@@ -33,8 +32,7 @@ smoke() {
 stamp="$venv/.stride-peers-installed"
 want="$req $(sha256sum < "$here/$req" | cut -d' ' -f1)"
 imports="import jax, flax, optax, distrax, ml_collections, mlxu.jax_utils"
-if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] \
-    && "$venv/bin/python" -c "$imports" >/dev/null 2>&1; then
+if venv_current "$venv" "$stamp" "$want" "$imports"; then
     echo "setup_jaxcql.sh: $venv is up to date ($req)"
     smoke
     exit 0

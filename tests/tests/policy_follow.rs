@@ -85,8 +85,7 @@ fn an_evaluator_waits_for_a_live_learner_that_has_not_published_yet() -> anyhow:
     assert!(actor.wait(Duration::from_secs(120))?.success(), "{}", actor.log());
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
-        let played: Vec<Option<u64>> =
-            read_records::<EpisodeRecord>(&metrics)?.into_iter().map(|e| e.policy_version).collect();
+        let played = versions_played(&metrics)?;
         if played.contains(&Some(4)) {
             break;
         }

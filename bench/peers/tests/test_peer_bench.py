@@ -290,6 +290,26 @@ def test_summary_and_window_lines_are_d3rlpy_cqls() -> None:
     )
 
 
+def test_a_result_prints_its_windows_threads_and_summary_and_warns_on_non_finite_losses(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    r = dict(result(6.4, 7.2, 20, 3.11, 0.2))
+    r["windows"] = [{"updates": 20, "seconds": 3.11, "updates_per_s": 20 / 3.11}]
+    r["thread_usage"] = []
+    r["finite"], r["last_metrics"] = True, {}
+    peer_bench.print_result("CORL eeeeef2 torch 2.6.0", Shape(4, 1), (64, 64), 1, r)
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert lines[0] == "  64-64 window 1: 6.4 updates/s (20 updates in 3.11 s)"
+    assert lines[-1].startswith("CORL eeeeef2 torch 2.6.0 CQL 64-64 threads 1: 6.4 updates/s")
+    assert err == ""
+    r["finite"], r["last_metrics"] = False, {"qf_loss": float("nan")}
+    peer_bench.print_result("CORL eeeeef2 torch 2.6.0", Shape(4, 1), (64, 64), 1, r)
+    assert "WARNING: non-finite losses at 64-64" in capsys.readouterr().err
+    assert peer_bench.package_version("numpy") == np.__version__
+    assert peer_bench.package_version("no-such-distribution-stride") is None
+
+
 def test_threads_line_names_the_busy_threads() -> None:
     r = {
         "windows": [{"cpu_seconds": 0.9, "seconds": 1.0}, {"cpu_seconds": 1.1, "seconds": 1.0}],

@@ -326,10 +326,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Lagrange {'on' if args.lagrange else 'off'}; stubbed: {', '.join(stubbed) or 'none'}",
         flush=True,
     )
-    print(peer_bench.header_line(args.shapes, args.warmup, args.windows, args.seconds), flush=True)
-    warning = peer_bench.load_warning(info["loadavg"][0], "Multi-threaded torch (OpenMP)")
-    if warning:
-        print(warning, flush=True)
+    peer_bench.print_header(args, info["loadavg"][0], "Multi-threaded torch (OpenMP)")
 
     results = []
     for shape in args.shapes:

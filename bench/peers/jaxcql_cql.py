@@ -278,10 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         f"PJRT_NPROC={env['PJRT_NPROC']} XLA_FLAGS={env['XLA_FLAGS'] or ''!r}",
         flush=True,
     )
-    print(peer_bench.header_line(args.shapes, args.warmup, args.windows, args.seconds), flush=True)
-    warning = peer_bench.load_warning(info["loadavg"][0], "XLA's CPU thread pool")
-    if warning:
-        print(warning, flush=True)
+    peer_bench.print_header(args, info["loadavg"][0], "XLA's CPU thread pool")
 
     results = []
     for shape in args.shapes:

@@ -456,3 +456,12 @@ def print_result(label: str, shape: Shape, hidden: Sequence[int], threads: int, 
     print(summary_line(label, hidden, shape, threads, result), flush=True)
     if not result["finite"]:
         print(f"WARNING: non-finite losses at {hidden_label(hidden)}: {result['last_metrics']}", file=sys.stderr)
+
+
+def print_header(args: argparse.Namespace, load1: float, runtime: str) -> None:
+    """The run's header line and, where other processes load the CPUs, the warning naming
+    the runtime whose threads suffer from it."""
+    print(header_line(args.shapes, args.warmup, args.windows, args.seconds), flush=True)
+    warning = load_warning(load1, runtime)
+    if warning:
+        print(warning, flush=True)

@@ -50,3 +50,14 @@ ensure_venv() {
 venv_current() {
     [ -f "$2" ] && [ "$(cat "$2")" = "$3" ] && "$1/bin/python" -c "$4" >/dev/null 2>&1
 }
+
+# smoke_update SCRIPT VENV SOURCE_VAR HARNESS WHAT: where the environment variable
+# SOURCE_VAR names a source checkout, one update of WHAT through HARNESS (a check
+# that the venv runs the peer's code, not a timing).
+smoke_update() {
+    local dir="${!3:-}"
+    [ -n "$dir" ] || return 0
+    echo "$1: one $5 update from $3=$dir"
+    "$2/bin/python" "$here/$4" --seconds 0.01 --windows 1 --warmup 1 --sizes 8 --threads 1 \
+        2>/dev/null | grep -v '^{'
+}

@@ -26,12 +26,6 @@ torch_requirements setup_corl.sh requirements-corl.txt requirements-corl-pypi-to
 
 ensure_venv setup_corl.sh "$venv"
 
-smoke() {
-    [ -n "${CORL_DIR:-}" ] || return 0
-    echo "setup_corl.sh: one CORL CQL update from CORL_DIR=$CORL_DIR"
-    "$venv/bin/python" "$here/corl_cql.py" --seconds 0.01 --windows 1 --warmup 1 --sizes 8 --threads 1 \
-        2>/dev/null | grep -v '^{'
-}
 
 # The stamp records which requirement files (by content) were installed.
 stamp="$venv/.stride-peers-installed"
@@ -39,7 +33,7 @@ want="$req $(cat "$here/$req" "$here/requirements-corl-common.txt" | sha256sum |
 imports="import torch, numpy, gym, pyrallis, wandb"
 if venv_current "$venv" "$stamp" "$want" "$imports"; then
     echo "setup_corl.sh: $venv is up to date ($req)"
-    smoke
+    smoke_update setup_corl.sh "$venv" CORL_DIR corl_cql.py "CORL CQL"
     exit 0
 fi
 
@@ -58,5 +52,5 @@ print("setup_corl.sh:", ", ".join(f"{name} {importlib.metadata.version(name)}"
 assert importlib.util.find_spec("d4rl") is None, "d4rl is installed: corl_cql.py would import the real one"
 PY
 echo "$want" > "$stamp"
-smoke
+smoke_update setup_corl.sh "$venv" CORL_DIR corl_cql.py "CORL CQL"
 echo "setup_corl.sh: done ($(du -sh "$venv" | cut -f1) in $venv)"

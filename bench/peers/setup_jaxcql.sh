@@ -22,19 +22,13 @@ source "$here/setup_common.sh"
 
 ensure_venv setup_jaxcql.sh "$venv"
 
-smoke() {
-    [ -n "${JAXCQL_DIR:-}" ] || return 0
-    echo "setup_jaxcql.sh: one JaxCQL update from JAXCQL_DIR=$JAXCQL_DIR"
-    "$venv/bin/python" "$here/jaxcql_cql.py" --seconds 0.01 --windows 1 --warmup 1 --sizes 8 --threads 1 \
-        2>/dev/null | grep -v '^{'
-}
 
 stamp="$venv/.stride-peers-installed"
 want="$req $(sha256sum < "$here/$req" | cut -d' ' -f1)"
 imports="import jax, flax, optax, distrax, ml_collections, mlxu.jax_utils"
 if venv_current "$venv" "$stamp" "$want" "$imports"; then
     echo "setup_jaxcql.sh: $venv is up to date ($req)"
-    smoke
+    smoke_update setup_jaxcql.sh "$venv" JAXCQL_DIR jaxcql_cql.py "JaxCQL"
     exit 0
 fi
 
@@ -53,5 +47,5 @@ sample, log_prob = dist.sample_and_log_prob(seed=jax.random.PRNGKey(0))
 assert sample.shape == (2, 3) and bool(jnp.all(jnp.isfinite(log_prob)))
 PY
 echo "$want" > "$stamp"
-smoke
+smoke_update setup_jaxcql.sh "$venv" JAXCQL_DIR jaxcql_cql.py "JaxCQL"
 echo "setup_jaxcql.sh: done ($(du -sh "$venv" | cut -f1) in $venv)"

@@ -40,6 +40,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::adam::{Adam, AdamConfig};
+use crate::second_core::SecondCore;
 use stride_policy::grouped::GroupedInput;
 use stride_policy::linear::Init;
 use stride_policy::mlp::{Mlp, MlpCache, MlpGrads};
@@ -242,6 +243,8 @@ pub struct Cql {
     /// The update's random draws (policy samples, CQL actions); checkpointed.
     pub(crate) rng: Pcg64Mcg,
     s: Scratch,
+    /// Runs half of each two-core section when `config.parallel_critics`.
+    second_core: SecondCore,
 }
 
 /// Buffers sized on the first update and reused.
@@ -275,30 +278,58 @@ struct Scratch {
     d_pi_out: Vec<f32>,
     a_aux: Vec<f32>,
     logp_aux: Vec<f32>,
-    net_rep: Vec<f32>,
+    /// The CQL policy-action sets at s_c and at s′.
+    cql_sets: [PolicyActionSet; 2],
     cql_logp: Vec<f32>,
     cql_act: Vec<f32>,
     target: Vec<f32>,
 }
 
-/// `(first(), second())`, with `second` on another core when `parallel`
-/// (a scoped thread, in the calling thread's GEMM precision); the results are
-/// the same either way.
-fn on_two_cores<A: Send, B: Send>(
-    parallel: bool,
-    first: impl FnOnce() -> A + Send,
-    second: impl FnOnce() -> B + Send,
-) -> (A, B) {
-    if !parallel {
-        let a = first();
-        return (a, second());
+/// One CQL policy-action set's buffers: its noise (drawn by the update, in
+/// order), each state's policy output repeated k times, and the sampled
+/// actions with their log-probabilities.
+#[derive(Debug, Clone)]
+struct PolicyActionSet {
+    net_rep: Vec<f32>,
+    eps: Vec<f32>,
+    action: Vec<f32>,
+    log_prob: Vec<f32>,
+    cache: HeadCache,
+}
+
+impl PolicyActionSet {
+    fn new(act_dim: usize) -> Self {
+        Self {
+            net_rep: Vec::new(),
+            eps: Vec::new(),
+            action: Vec::new(),
+            log_prob: Vec::new(),
+            cache: HeadCache::new(0, act_dim),
+        }
     }
-    let precision = stride_policy::gemm::Precision::current();
-    std::thread::scope(|scope| {
-        let other = scope.spawn(move || precision.run(second));
-        let a = first();
-        (a, other.join().expect("the second core's half of the update panicked"))
-    })
+
+    /// `k` actions per state through `head` from the policy outputs
+    /// `out[states, 2 · ad]` and the noise already in `eps`, row `state · k + j`.
+    fn sample(&mut self, head: &TanhGaussianHead, out: &[f32], (states, k, ad): (usize, usize, usize)) {
+        self.net_rep.resize(states * k * 2 * ad, 0.0);
+        for (st, src) in out.chunks_exact(2 * ad).take(states).enumerate() {
+            for j in 0..k {
+                let dst = (st * k + j) * 2 * ad;
+                self.net_rep[dst..dst + 2 * ad].copy_from_slice(src);
+            }
+        }
+        self.action.resize(states * k * ad, 0.0);
+        self.log_prob.resize(states * k, 0.0);
+        head.forward(
+            &self.net_rep,
+            &self.eps,
+            states * k,
+            false,
+            &mut self.cache,
+            &mut self.action,
+            &mut self.log_prob,
+        );
+    }
 }
 
 /// What both critic passes read.
@@ -404,7 +435,7 @@ impl Scratch {
             d_pi_out: Vec::new(),
             a_aux: Vec::new(),
             logp_aux: Vec::new(),
-            net_rep: Vec::new(),
+            cql_sets: [PolicyActionSet::new(act_dim), PolicyActionSet::new(act_dim)],
             cql_logp: Vec::new(),
             cql_act: Vec::new(),
             target: Vec::new(),
@@ -455,6 +486,7 @@ impl Cql {
             policy,
             rng,
             s: Scratch::new(ad),
+            second_core: SecondCore::default(),
             config,
         }
     }
@@ -574,8 +606,9 @@ impl Cql {
         // cache is written only by its own forward pass. π(s) and π(s′) (for
         // the target and the CQL sets) are independent: one per core.
         let parallel = self.config.parallel_critics;
+        let second_core = &self.second_core;
         let policy = &self.policy;
-        let (pi_out, pi_next_out) = on_two_cores(
+        let (pi_out, pi_next_out) = second_core.join(
             parallel,
             || policy.forward(batch.obs, b, &mut s.pi_cache),
             || policy.forward(batch.next_obs, b, &mut s.pi_next_cache),
@@ -594,15 +627,51 @@ impl Cql {
         // by it, so their values at the current parameters can come now.
         s.q_pi_in.clear();
         concat_rows(&mut s.q_pi_in, 0, batch.obs, od, &s.a_new, ad, b);
-        // Per critic: its target network at (s′, a′) and itself at (s, π(s)), one critic per core.
+        // The regulariser's state s_c: s_{t+n} (bootstrap) or s_t.
+        let bootstrap = self.config.regulariser_state == RegulariserState::Bootstrap;
+        let cur_out: &[f32] = if bootstrap { pi_next_out } else { pi_out };
+        let next_out: &[f32] = pi_next_out;
+        // CQL actions: row (2b + state·3k + j): k uniform, k from π(·|s_c),
+        // k from π(·|s′). Every draw comes here, in one order, so one core or
+        // two give the same actions; pushing the policy sets' noise through
+        // the head is shared out below.
+        s.cql_act.resize(b * 3 * k * ad, 0.0);
+        s.cql_logp.resize(b * 3 * k, 0.0);
+        if regularised {
+            let random_logp = (ad as f32) * 0.5f32.ln();
+            for row in (0..b).flat_map(|st| (0..k).map(move |j| st * 3 * k + j)) {
+                for d in 0..ad {
+                    s.cql_act[row * ad + d] = self.rng.random_range(-1.0f32..1.0);
+                }
+                s.cql_logp[row] = random_logp;
+            }
+            for set in &mut s.cql_sets {
+                set.eps.resize(b * k * ad, 0.0);
+                standard_normal(&mut self.rng, &mut set.eps);
+            }
+        }
+        let [set_cur, set_next] = &mut s.cql_sets;
+        let head = &self.head;
+        // Per critic: its target network at (s′, a′) and itself at (s, π(s)),
+        // one critic per core, each core drawing one of the CQL policy sets.
         let (q_t_in, q_pi_in) = (&s.q_t_in, &s.q_pi_in);
         let [t_cache1, t_cache2] = &mut s.q_t_cache;
         let [qp_cache1, qp_cache2] = &mut s.q_pi_cache;
         let (q, q_target) = (&self.q, &self.q_target);
-        let ((t1, qp1), (t2, qp2)) = on_two_cores(
+        let ((t1, qp1), (t2, qp2)) = second_core.join(
             parallel,
-            || (q_target[0].forward(q_t_in, b, t_cache1), q[0].forward(q_pi_in, b, qp_cache1)),
-            || (q_target[1].forward(q_t_in, b, t_cache2), q[1].forward(q_pi_in, b, qp_cache2)),
+            || {
+                if regularised {
+                    set_cur.sample(head, cur_out, (b, k, ad));
+                }
+                (q_target[0].forward(q_t_in, b, t_cache1), q[0].forward(q_pi_in, b, qp_cache1))
+            },
+            || {
+                if regularised {
+                    set_next.sample(head, next_out, (b, k, ad));
+                }
+                (q_target[1].forward(q_t_in, b, t_cache2), q[1].forward(q_pi_in, b, qp_cache2))
+            },
         );
         s.target.resize(b, 0.0);
         for r in 0..b {
@@ -631,11 +700,8 @@ impl Cql {
         // critics read them grouped: each distinct state once ([s; s_c]), so
         // the first layer multiplies the 3k repeats of a state's features
         // once (`stride_policy::grouped`).
-        let bootstrap = self.config.regulariser_state == RegulariserState::Bootstrap;
         let (sc_obs, sc_act) = if bootstrap { (batch.next_obs, batch.next_act) } else { (batch.obs, batch.act) };
         let sc_valid = bootstrap.then_some(batch.next_act_valid);
-        let cur_out: &[f32] = if bootstrap { pi_next_out } else { pi_out };
-        let next_out: &[f32] = pi_next_out;
         let rows = if regularised { 2 * b + 3 * k * b } else { b };
         s.q_states.clear();
         s.q_states.extend_from_slice(&batch.obs[..b * od]);
@@ -647,51 +713,18 @@ impl Cql {
         }
         s.q_group.clear();
         s.q_group.extend((0..(rows.min(2 * b)) as u32).chain((0..3 * k * b).map(|r| (b + r / (3 * k)) as u32)));
-        // CQL actions: row (2b + state·3k + j).
-        s.cql_act.resize(b * 3 * k * ad, 0.0);
-        s.cql_logp.resize(b * 3 * k, 0.0);
-        let random_logp = (ad as f32) * 0.5f32.ln();
-        for st in 0..b {
-            for j in 0..k {
-                let row = st * 3 * k + j;
-                for d in 0..ad {
-                    s.cql_act[row * ad + d] = self.rng.random_range(-1.0f32..1.0);
-                }
-                s.cql_logp[row] = random_logp;
-            }
-        }
-        for (set, out) in [(1usize, cur_out), (2usize, next_out)].into_iter().filter(|_| regularised) {
-            // Repeat each state's policy output k times, then sample through the head.
-            s.net_rep.resize(b * k * 2 * ad, 0.0);
-            for st in 0..b {
-                for j in 0..k {
-                    let dst = (st * k + j) * 2 * ad;
-                    s.net_rep[dst..dst + 2 * ad].copy_from_slice(&out[st * 2 * ad..(st + 1) * 2 * ad]);
-                }
-            }
-            s.eps_aux.resize(b * k * ad, 0.0);
-            standard_normal(&mut self.rng, &mut s.eps_aux);
-            s.a_aux.resize(b * k * ad, 0.0);
-            s.logp_aux.resize(b * k, 0.0);
-            self.head.forward(
-                &s.net_rep,
-                &s.eps_aux,
-                b * k,
-                false,
-                &mut s.head_aux_cache,
-                &mut s.a_aux,
-                &mut s.logp_aux,
-            );
-            for st in 0..b {
-                for j in 0..k {
-                    let src = st * k + j;
-                    let row = st * 3 * k + set * k + j;
-                    s.cql_act[row * ad..(row + 1) * ad].copy_from_slice(&s.a_aux[src * ad..(src + 1) * ad]);
-                    s.cql_logp[row] = s.logp_aux[src];
-                }
-            }
-        }
         if regularised {
+            // The policy sets into their rows, then every CQL action after the data rows'.
+            for (set, draws) in [(1usize, &*set_cur), (2, &*set_next)] {
+                for st in 0..b {
+                    for j in 0..k {
+                        let src = st * k + j;
+                        let row = st * 3 * k + set * k + j;
+                        s.cql_act[row * ad..(row + 1) * ad].copy_from_slice(&draws.action[src * ad..(src + 1) * ad]);
+                        s.cql_logp[row] = draws.log_prob[src];
+                    }
+                }
+            }
             s.q_actions.extend_from_slice(&s.cql_act);
         }
         let valid_count: f32 = sc_valid.map_or(b as f32, |v| v.iter().sum::<f32>()).max(1.0);
@@ -712,9 +745,8 @@ impl Cql {
         };
         // The two critics are independent and hold ~90 % of the FLOPs: one each
         // per core, every GEMM inside single-threaded (see docs/BENCHMARKS.md).
-        // A scoped thread per update measured no slower than rayon's persistent
-        // pool (which runs both passes off this thread): 19.5 / 22.2 against
-        // 17.3 / 18.8 updates/s at 256-256, alternated in one window.
+        // The second runs on a parked worker (`second_core`): a thread spawned
+        // per section cost ~0.3 ms of a ~2.5 ms update at 64-64.
         // Each core then carries its critic's policy-loss gradient back to the action.
         let [q0, q1] = &self.q;
         let [c0, c1] = &mut s.q_cache;
@@ -727,7 +759,7 @@ impl Cql {
         d_in1.resize(b * w, 0.0);
         d_in2.resize(b * w, 0.0);
         let shared = &shared;
-        let (r0, r1) = on_two_cores(
+        let (r0, r1) = second_core.join(
             parallel,
             || {
                 let result = critic_pass(q0, shared, c0, d0, &mut g0[0]);
@@ -1088,6 +1120,30 @@ mod tests {
         assert_eq!(ma, grads.metrics);
         assert_eq!((&a.q, &a.q_target, &a.policy), (&b.q, &b.q_target, &b.policy));
         assert_eq!((a.head, a.log_alpha, a.step), (b.head, b.log_alpha, b.step));
+    }
+
+    /// The second core changes where the work runs, not what it computes:
+    /// every draw, loss and weight is bit-identical with it on and off, at
+    /// both regulariser states and with and without CQL actions.
+    #[test]
+    fn one_core_or_two_train_the_same_learner() {
+        let owned = random_batch(32, 3, 2, 7);
+        for (state, weight) in
+            [(RegulariserState::Bootstrap, 5.0), (RegulariserState::First, 5.0), (RegulariserState::Bootstrap, 0.0)]
+        {
+            let mut two = small(state);
+            two.config.cql_weight = weight;
+            let mut one = two.clone();
+            two.config.parallel_critics = true;
+            one.config.parallel_critics = false;
+            for step in 0..5 {
+                let (m2, m1) = (two.update(&owned.view()), one.update(&owned.view()));
+                assert_eq!(m2, m1, "{state:?}, weight {weight}, update {step}: metrics");
+            }
+            assert_eq!((&two.q, &two.q_target, &two.policy), (&one.q, &one.q_target, &one.policy), "{state:?}");
+            assert_eq!((two.head, two.log_alpha, two.step), (one.head, one.log_alpha, one.step), "{state:?}");
+            assert!(format!("{:?}", two.second_core).contains("started: true"), "the worker ran");
+        }
     }
 
     #[test]

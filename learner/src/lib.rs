@@ -8,6 +8,7 @@
 //! # Layout
 //! - [`adam`] — the Adam optimiser over a layer's buffers.
 //! - [`cql`] — one CQL(H) update: losses, gradients, optimiser and target steps.
+//! - [`second_core`] — the worker thread that runs half of an update's independent work.
 //! - [`checkpoint`] — save and resume everything a learner needs.
 //! - [`batch_decode`] — replay batches to learner columns (action scale, δt feature).
 //! - [`config`] — [`LearnerConfig`].
@@ -25,6 +26,7 @@ pub mod cql;
 pub mod error;
 pub mod metrics;
 pub mod policy_service;
+pub mod second_core;
 pub mod server;
 pub mod shards;
 pub mod trainer;

@@ -245,16 +245,21 @@ pub struct Cql {
     s: Scratch,
     /// Runs half of each two-core section when `config.parallel_critics`.
     second_core: SecondCore,
+    /// Rows of one chunk of the critic pass ([`chunk_rows`]; tests set fewer).
+    critic_chunk_rows: usize,
 }
 
 /// Buffers sized on the first update and reused.
 #[derive(Debug, Clone)]
 struct Scratch {
-    /// The critic rows as a grouped input: their distinct states (`[s_t; s_c]`),
-    /// each row's action, and each row's state index.
+    /// The critic rows: their distinct states (`[s_t; s_c]`), each row's
+    /// action, and the local state indices of a chunk ([`CriticInputs`]).
     q_states: Vec<f32>,
     q_actions: Vec<f32>,
-    q_group: Vec<u32>,
+    one_each: Vec<u32>,
+    n_each: Vec<u32>,
+    /// Each critic's values at the data rows `(s_c, a_c)`.
+    data_q: [Vec<f32>; 2],
     q_pi_in: Vec<f32>,
     q_t_in: Vec<f32>,
     q_cache: [MlpCache; 2],
@@ -334,7 +339,18 @@ impl PolicyActionSet {
 
 /// What both critic passes read.
 struct CriticInputs<'a> {
-    q_in: GroupedInput<'a>,
+    /// The critic rows' distinct states (`[s_t; s_c]`, `[2b, od]`) and each
+    /// row's action (`[rows, ad]`): TD rows, then data rows, then the CQL rows.
+    states: &'a [f32],
+    obs_dim: usize,
+    actions: &'a [f32],
+    act_dim: usize,
+    /// Local state indices of one chunk: `0, 1, 2, …` (TD and data rows, one
+    /// state each) and `0 × n, 1 × n, …` (CQL rows, `n` per state).
+    one_each: &'a [u32],
+    n_each: &'a [u32],
+    /// Rows of one chunk ([`chunk_rows`]).
+    chunk_rows: usize,
     rows: usize,
     batch_rows: usize,
     actions_per_state: usize,
@@ -346,6 +362,33 @@ struct CriticInputs<'a> {
     temperature: f32,
 }
 
+/// Floats of one hidden activation buffer in a chunk of the critic pass
+/// (1 024 rows at width 64, 256 at 256). A chunk's activations and deltas
+/// then stay in cache from its forward through its backward, where the whole
+/// batch (8 192 rows: 2 MiB per buffer at width 64, 8 MiB at 256) streamed
+/// every element-wise pass through memory. Measured on 16 384 to 2 097 152
+/// floats: 65 536 and 131 072 were the fastest (docs/BENCHMARKS.md).
+const CHUNK_FLOATS: usize = 64 * 1024;
+
+/// Rows of a chunk of the critic pass for these hidden widths.
+fn chunk_rows(hidden: &[usize]) -> usize {
+    (CHUNK_FLOATS / hidden.iter().copied().max().unwrap_or(1).max(1)).max(1)
+}
+
+/// Row ranges of the critic pass's chunks and the local state indices each
+/// reads: `(first row, rows, first state, one state per n rows)`. TD and data
+/// rows come first; CQL chunks hold whole states, so each state's logsumexp
+/// is complete inside its chunk.
+fn critic_chunks(b: usize, n: usize, chunk: usize) -> impl Iterator<Item = (usize, usize, usize, bool)> {
+    let plain_rows = if n > 0 { 2 * b } else { b };
+    let states = (chunk / n.max(1)).max(1);
+    let plain = (0..plain_rows).step_by(chunk).map(move |r| (r, chunk.min(plain_rows - r), r, false));
+    let cql = (0..if n > 0 { b } else { 0 })
+        .step_by(states)
+        .map(move |st| (2 * b + st * n, states.min(b - st) * n, b + st, true));
+    plain.chain(cql)
+}
+
 #[derive(Debug, Clone, Copy)]
 struct CriticResult {
     td: f32,
@@ -355,54 +398,79 @@ struct CriticResult {
 
 /// Forward, losses and backward of one critic over every critic row: TD rows
 /// `[0, b)`, data rows of the regulariser `[b, 2b)`, then `actions_per_state`
-/// sampled actions per state.
+/// sampled actions per state. The rows go through in chunks
+/// ([`critic_chunks`]), each forward, loss and backward in turn, the weight
+/// gradients summed over the chunks: the losses and gradients are those of
+/// the whole batch, up to the order of the f32 sums.
 fn critic_pass(
     q: &Mlp,
     x: &CriticInputs<'_>,
     cache: &mut MlpCache,
     d_q: &mut Vec<f32>,
+    data_q: &mut Vec<f32>,
     grads: &mut MlpGrads,
 ) -> CriticResult {
     let (b, n, temp) = (x.batch_rows, x.actions_per_state, x.temperature);
+    let (od, ad) = (x.obs_dim, x.act_dim);
     d_q.resize(x.rows, 0.0);
-    let qv = q.forward_grouped(&x.q_in, cache);
-    let mut td = 0.0f64;
-    for r in 0..b {
-        let err = qv[r] - x.target[r];
-        td += f64::from(err * err);
-        d_q[r] = 2.0 * err / b as f32;
-    }
-    let mut cql = 0.0f64;
-    // Without sampled actions (weight 0: plain SAC critics) there are no regulariser rows.
-    for st in (0..b).filter(|_| n > 0) {
-        let valid = x.valid.map_or(1.0, |v| v[st]);
-        let base = 2 * b + st * n;
-        let cat = |j: usize| (qv[base + j] - x.cql_logp[st * n + j]) / temp;
-        let max = (0..n).map(cat).fold(f32::NEG_INFINITY, f32::max);
-        // Each exponential once (libm-free, so the loop vectorises), kept in
-        // d_q and scaled into the softmax below.
-        let mut sum = 0.0f32;
-        for j in 0..n {
-            let w = stride_policy::vector_math::exp(cat(j) - max);
-            d_q[base + j] = w;
-            sum += w;
+    data_q.resize(b, 0.0);
+    let (mut td, mut cql, mut q_sum) = (0.0f64, 0.0f64, 0.0f32);
+    for (index, (r0, rows, state0, repeated)) in critic_chunks(b, n, x.chunk_rows).enumerate() {
+        let group = if repeated { &x.n_each[..rows] } else { &x.one_each[..rows] };
+        let states = rows / if repeated { n } else { 1 };
+        let input = GroupedInput::new(
+            &x.states[state0 * od..(state0 + states) * od],
+            od,
+            &x.actions[r0 * ad..(r0 + rows) * ad],
+            ad,
+            group,
+        );
+        let qv = q.forward_grouped(&input, cache);
+        let d = &mut d_q[r0..r0 + rows];
+        if repeated {
+            for local in 0..states {
+                let st = state0 - b + local;
+                let valid = x.valid.map_or(1.0, |v| v[st]);
+                let (qs, ds) = (&qv[local * n..(local + 1) * n], &mut d[local * n..(local + 1) * n]);
+                let logp = &x.cql_logp[st * n..(st + 1) * n];
+                let cat = |j: usize| (qs[j] - logp[j]) / temp;
+                let max = (0..n).map(cat).fold(f32::NEG_INFINITY, f32::max);
+                // Each exponential once (libm-free, so the loop vectorises), kept in
+                // d_q and scaled into the softmax below.
+                let mut sum = 0.0f32;
+                for j in 0..n {
+                    let w = stride_policy::vector_math::exp(cat(j) - max);
+                    ds[j] = w;
+                    sum += w;
+                }
+                let lse = temp * (max + sum.ln());
+                cql += f64::from(valid * (lse - data_q[st]));
+                // d(T · lse)/dq_j = softmax_j.
+                let per_weight = x.weight * valid / x.valid_count / sum;
+                ds.iter_mut().for_each(|v| *v *= per_weight);
+            }
+        } else {
+            for (i, (&qv, d)) in qv.iter().zip(d.iter_mut()).enumerate() {
+                let r = r0 + i;
+                if r < b {
+                    let err = qv - x.target[r];
+                    td += f64::from(err * err);
+                    *d = 2.0 * err / b as f32;
+                    q_sum += qv;
+                } else {
+                    // The data term: d/dq(s_c, a_c) = −1, its value read by the CQL chunks.
+                    let st = r - b;
+                    data_q[st] = qv;
+                    *d = -x.weight * x.valid.map_or(1.0, |v| v[st]) / x.valid_count;
+                }
+            }
         }
-        let lse = temp * (max + sum.ln());
-        cql += f64::from(valid * (lse - qv[b + st]));
-        // d(T · lse)/dq_j = softmax_j; d/dq(s_c, a_c) = −1.
-        let scale = x.weight * valid / x.valid_count;
-        let per_weight = scale / sum;
-        for j in 0..n {
-            d_q[base + j] *= per_weight;
-        }
-        d_q[b + st] = -scale;
+        q.backward_grouped(&input, cache, d, grads, index > 0);
     }
-    let mean_q = qv[..b].iter().sum::<f32>() / b as f32;
-    q.backward_grouped(&x.q_in, cache, d_q, grads, false);
     CriticResult {
         td: (td / b as f64) as f32,
         cql: (f64::from(x.weight) * cql / f64::from(x.valid_count)) as f32,
-        mean_q,
+        mean_q: q_sum / b as f32,
     }
 }
 
@@ -411,7 +479,9 @@ impl Scratch {
         Self {
             q_states: Vec::new(),
             q_actions: Vec::new(),
-            q_group: Vec::new(),
+            one_each: Vec::new(),
+            n_each: Vec::new(),
+            data_q: Default::default(),
             q_pi_in: Vec::new(),
             q_t_in: Vec::new(),
             q_cache: Default::default(),
@@ -487,6 +557,7 @@ impl Cql {
             rng,
             s: Scratch::new(ad),
             second_core: SecondCore::default(),
+            critic_chunk_rows: chunk_rows(&config.hidden),
             config,
         }
     }
@@ -711,8 +782,12 @@ impl Cql {
             s.q_states.extend_from_slice(&sc_obs[..b * od]);
             s.q_actions.extend_from_slice(&sc_act[..b * ad]);
         }
-        s.q_group.clear();
-        s.q_group.extend((0..(rows.min(2 * b)) as u32).chain((0..3 * k * b).map(|r| (b + r / (3 * k)) as u32)));
+        let chunk_rows = self.critic_chunk_rows;
+        s.one_each.clear();
+        s.one_each.extend(0..chunk_rows as u32);
+        s.n_each.clear();
+        let per_state = (3 * k).max(1);
+        s.n_each.extend((0..(chunk_rows / per_state).max(1) * per_state).map(|r| (r / per_state) as u32));
         if regularised {
             // The policy sets into their rows, then every CQL action after the data rows'.
             for (set, draws) in [(1usize, &*set_cur), (2, &*set_next)] {
@@ -732,7 +807,13 @@ impl Cql {
         let mut metrics = UpdateMetrics { alpha, ..UpdateMetrics::default() };
         s.q_grads.resize_with(2, || self.q[0].zero_grads());
         let shared = CriticInputs {
-            q_in: GroupedInput::new(&s.q_states, od, &s.q_actions, ad, &s.q_group),
+            states: &s.q_states,
+            obs_dim: od,
+            actions: &s.q_actions,
+            act_dim: ad,
+            one_each: &s.one_each,
+            n_each: &s.n_each,
+            chunk_rows,
             rows,
             batch_rows: b,
             actions_per_state: 3 * k,
@@ -751,6 +832,7 @@ impl Cql {
         let [q0, q1] = &self.q;
         let [c0, c1] = &mut s.q_cache;
         let [d0, d1] = &mut s.d_q;
+        let [dq0, dq1] = &mut s.data_q;
         let (g0, g1) = s.q_grads.split_at_mut(1);
         let [qp_cache1, qp_cache2] = &mut s.q_pi_cache;
         let [d_qp1, d_qp2] = &s.d_q_pi;
@@ -762,12 +844,12 @@ impl Cql {
         let (r0, r1) = second_core.join(
             parallel,
             || {
-                let result = critic_pass(q0, shared, c0, d0, &mut g0[0]);
+                let result = critic_pass(q0, shared, c0, d0, dq0, &mut g0[0]);
                 q0.backward_input(qp_cache1, d_qp1, d_in1);
                 result
             },
             || {
-                let result = critic_pass(q1, shared, c1, d1, &mut g1[0]);
+                let result = critic_pass(q1, shared, c1, d1, dq1, &mut g1[0]);
                 q1.backward_input(qp_cache2, d_qp2, d_in2);
                 result
             },
@@ -1019,10 +1101,19 @@ mod tests {
 
     #[test]
     fn every_loss_gradient_matches_finite_differences() {
-        for state in [RegulariserState::Bootstrap, RegulariserState::First] {
+        // Last: the critic rows in chunks of 4 (TD and data rows 4 at a time,
+        // the CQL rows one state's 9 at a time).
+        for (state, chunk) in [
+            (RegulariserState::Bootstrap, None),
+            (RegulariserState::First, None),
+            (RegulariserState::Bootstrap, Some(4)),
+        ] {
             let batch = random_batch(6, 3, 2, 1);
             let batch = batch.view();
-            let cql = small(state);
+            let mut cql = small(state);
+            if let Some(rows) = chunk {
+                cql.critic_chunk_rows = rows;
+            }
             let grads = cql.clone().gradients(&batch);
             let h = 1e-2;
             for i in 0..2 {
@@ -1143,6 +1234,44 @@ mod tests {
             assert_eq!((&two.q, &two.q_target, &two.policy), (&one.q, &one.q_target, &one.policy), "{state:?}");
             assert_eq!((two.head, two.log_alpha, two.step), (one.head, one.log_alpha, one.step), "{state:?}");
             assert!(format!("{:?}", two.second_core).contains("started: true"), "the worker ran");
+        }
+    }
+
+    /// The critic pass in chunks computes the whole batch's losses and
+    /// gradients: ragged chunks (7 rows; one or two states' CQL rows) against
+    /// one chunk, at both regulariser states and without CQL actions, equal
+    /// up to the order of the f32 sums.
+    #[test]
+    fn critic_chunks_give_the_whole_batchs_losses_and_gradients() {
+        let owned = random_batch(32, 3, 2, 11);
+        let close = |a: &[f32], b: &[f32], what: &str| {
+            assert_eq!(a.len(), b.len(), "{what}");
+            for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "{what}[{i}]: chunked {x}, whole {y}");
+            }
+        };
+        for (state, weight) in
+            [(RegulariserState::Bootstrap, 5.0), (RegulariserState::First, 5.0), (RegulariserState::Bootstrap, 0.0)]
+        {
+            let mut whole = small(state);
+            whole.config.cql_weight = weight;
+            whole.critic_chunk_rows = 1 << 20;
+            let fresh = whole.clone();
+            let want = whole.gradients(&owned.view());
+            for rows in [7, 20] {
+                let mut chunked = fresh.clone();
+                chunked.critic_chunk_rows = rows;
+                let got = chunked.gradients(&owned.view());
+                let what = format!("{state:?}, weight {weight}, {rows}-row chunks");
+                close(&got.metrics.values(), &want.metrics.values(), &format!("{what}: metrics"));
+                for (i, (g, w)) in got.q.iter().zip(&want.q).enumerate() {
+                    for (l, (gl, wl)) in g.layers.iter().zip(&w.layers).enumerate() {
+                        close(&gl.w, &wl.w, &format!("{what}: critic {i} layer {l} w"));
+                        close(&gl.b, &wl.b, &format!("{what}: critic {i} layer {l} b"));
+                    }
+                }
+                close(&chunked.last_td_errors(), &whole.last_td_errors(), &format!("{what}: TD errors"));
+            }
         }
     }
 

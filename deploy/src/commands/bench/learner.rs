@@ -4,7 +4,8 @@
 //! door-open's shapes (obs 39, act 4) and FrankaKitchen's (obs 59, act 9)
 //! beside the pendulum's.
 //!
-//! Per network size and critic threading the block reports the update rate,
+//! Per network size and critic threading the block reports the update rate
+//! (the median of three windows and the best, as the peers' harnesses do),
 //! the GEMM FLOPs of one update (counted at the GEMM seam,
 //! `stride_policy::gemm_accounting`), the share of the update's thread time
 //! spent in GEMM, and the fraction of the FLOP limit reached. The limit is
@@ -32,6 +33,7 @@ use super::machine::{CpuTicks, cpu_model, steal_since};
 const CRITIC_ROWS: usize = 2 * 256 + 3 * 10 * 256;
 
 /// One measured configuration.
+#[derive(Clone, Copy)]
 struct UpdateRate {
     updates_per_second: f64,
     /// GEMM FLOPs of one update.
@@ -42,10 +44,28 @@ struct UpdateRate {
     gemm: f64,
 }
 
+/// The windows of one configuration: the median window (by rate) and the best rate.
+struct Windows {
+    median: UpdateRate,
+    best: f64,
+}
+
+/// Windows per figure of the main table: the median of three, as the peers'
+/// harnesses report (`bench/peers/peer_bench.py`), so that one neighbour's
+/// burst moves neither side of a ratio more than the other.
+const WINDOWS: usize = 3;
+
 /// Updates per second after 10 warm-up updates, with GEMM accounting on; the
-/// critics on two threads or (as in an experiment, one learner per core) on one.
-fn learner_updates(hidden: usize, seconds: f64, parallel_critics: bool, precision: Precision) -> UpdateRate {
-    learner_updates_at(4, 1, hidden, seconds, parallel_critics, precision)
+/// critics on two threads or (as in an experiment, one learner per core) on
+/// one; `windows` timed windows of `seconds` each.
+fn learner_updates(
+    hidden: usize,
+    seconds: f64,
+    windows: usize,
+    parallel_critics: bool,
+    precision: Precision,
+) -> Windows {
+    learner_updates_at(4, 1, hidden, (seconds, windows), parallel_critics, precision)
 }
 
 /// [`learner_updates`] for observations of `obs` and actions of `act` floats.
@@ -53,34 +73,40 @@ fn learner_updates_at(
     obs: usize,
     act: usize,
     hidden: usize,
-    seconds: f64,
+    (seconds, windows): (f64, usize),
     parallel_critics: bool,
     precision: Precision,
-) -> UpdateRate {
+) -> Windows {
     let batch = OwnedBatch::uniform(256, obs, act, 0);
     let config = CqlConfig { parallel_critics, precision, ..CqlConfig::paper(obs, act, vec![hidden, hidden]) };
     let mut cql = Cql::new(config);
     for _ in 0..10 {
         cql.update(&batch.view());
     }
-    gemm_accounting::enable(true);
-    let _ = gemm_accounting::take();
-    let start = Instant::now();
-    let mut updates = 0u64;
-    while start.elapsed().as_secs_f64() < seconds {
-        cql.update(&batch.view());
-        updates += 1;
-    }
-    let elapsed = start.elapsed().as_secs_f64();
-    let totals = gemm_accounting::take();
-    gemm_accounting::enable(false);
-    let n = updates.max(1) as f64;
-    UpdateRate {
-        updates_per_second: updates as f64 / elapsed,
-        flops: totals.flops as f64 / n,
-        wall: elapsed / n,
-        gemm: totals.seconds / n,
-    }
+    let mut rates: Vec<UpdateRate> = (0..windows.max(1))
+        .map(|_| {
+            gemm_accounting::enable(true);
+            let _ = gemm_accounting::take();
+            let start = Instant::now();
+            let mut updates = 0u64;
+            while start.elapsed().as_secs_f64() < seconds {
+                cql.update(&batch.view());
+                updates += 1;
+            }
+            let elapsed = start.elapsed().as_secs_f64();
+            let totals = gemm_accounting::take();
+            gemm_accounting::enable(false);
+            let n = updates.max(1) as f64;
+            UpdateRate {
+                updates_per_second: updates as f64 / elapsed,
+                flops: totals.flops as f64 / n,
+                wall: elapsed / n,
+                gemm: totals.seconds / n,
+            }
+        })
+        .collect();
+    rates.sort_by(|a, b| a.updates_per_second.total_cmp(&b.updates_per_second));
+    Windows { median: rates[rates.len() / 2], best: rates[rates.len() - 1].updates_per_second }
 }
 
 /// The best one-thread GFLOP/s of the learner's GEMM on `m × k · k × n` in
@@ -126,7 +152,7 @@ pub fn report(seconds: f64, setting: PrecisionSetting, out: &mut String) {
     );
     let _ = writeln!(
         out,
-        "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s | GFLOP/update | GEMM share of thread time | best one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
+        "\n| CQL update, obs 4, act 1, batch 256, 10 CQL actions | updates/s, median of {WINDOWS} × {seconds} s (best) | GFLOP/update | GEMM share of thread time | best one-thread GEMM GFLOP/s (dominant shape) | fraction of FLOP limit |\n|---|---|---|---|---|---|"
     );
     let mut breakdown = String::new();
     for (hidden, bar) in [(256usize, "≥ 24"), (64, "≥ 200")] {
@@ -136,7 +162,7 @@ pub fn report(seconds: f64, setting: PrecisionSetting, out: &mut String) {
         let precision = precision_at(hidden);
         let rate = gemm_gflops(CRITIC_ROWS, hidden, hidden, seconds.min(3.0), precision);
         for parallel in [true, false] {
-            let u = learner_updates(hidden, seconds, parallel, precision);
+            let Windows { median: u, best } = learner_updates(hidden, seconds, WINDOWS, parallel, precision);
             let threads = if parallel { 2.0 } else { 1.0 };
             let limit = threads * rate * 1e9;
             let label = if parallel {
@@ -146,7 +172,7 @@ pub fn report(seconds: f64, setting: PrecisionSetting, out: &mut String) {
             };
             let _ = writeln!(
                 out,
-                "| {label} | {:.1} | {:.2} | {:.0} % | {rate:.1} | {:.0} % |",
+                "| {label} | {:.1} ({best:.1}) | {:.2} | {:.0} % | {rate:.1} | {:.0} % |",
                 u.updates_per_second,
                 u.flops / 1e9,
                 100.0 * u.gemm / (threads * u.wall),
@@ -168,12 +194,16 @@ pub fn report(seconds: f64, setting: PrecisionSetting, out: &mut String) {
         out,
         "FLOP limit: threads used × the best one-thread GEMM rate on the critics' hidden layer ({CRITIC_ROWS} × h · h × h) in this precision, measured above in this run."
     );
-    let _ = writeln!(out, "Where one update's time goes (critics on one thread, so the parts add up):\n{breakdown}");
+    let _ = writeln!(
+        out,
+        "Where one update's time goes (critics on one thread, so the parts add up; the median window):\n{breakdown}"
+    );
     // The same update at Meta-World door-open's and FrankaKitchen's shapes,
     // next to the pendulum's.
     let _ = writeln!(
         out,
-        "| CQL updates/s, batch 256, 10 CQL actions | pendulum (obs 4, act 1) | door-open (obs 39, act 4) | kitchen (obs 59, act 9) |\n|---|---|---|---|"
+        "| CQL updates/s, batch 256, 10 CQL actions, one window of {} s | pendulum (obs 4, act 1) | door-open (obs 39, act 4) | kitchen (obs 59, act 9) |\n|---|---|---|---|",
+        seconds / 2.0
     );
     for hidden in [256usize, 64] {
         if only.is_some_and(|h| h != hidden) {
@@ -181,8 +211,9 @@ pub fn report(seconds: f64, setting: PrecisionSetting, out: &mut String) {
         }
         let precision = precision_at(hidden);
         for parallel in [true, false] {
-            let [pendulum, door, kitchen] = [(4, 1), (39, 4), (59, 9)]
-                .map(|(o, a)| learner_updates_at(o, a, hidden, seconds / 2.0, parallel, precision).updates_per_second);
+            let [pendulum, door, kitchen] = [(4, 1), (39, 4), (59, 9)].map(|(o, a)| {
+                learner_updates_at(o, a, hidden, (seconds / 2.0, 1), parallel, precision).median.updates_per_second
+            });
             let threads = if parallel { "two threads" } else { "one thread" };
             let _ =
                 writeln!(out, "| {hidden}-{hidden}, critics on {threads} | {pendulum:.1} | {door:.1} | {kitchen:.1} |");

@@ -258,6 +258,8 @@ struct Scratch {
     q_actions: Vec<f32>,
     one_each: Vec<u32>,
     n_each: Vec<u32>,
+    /// (rows per chunk, rows per state) that `one_each` and `n_each` were built for.
+    chunk_shape: (usize, usize),
     /// Each critic's values at the data rows `(s_c, a_c)`.
     data_q: [Vec<f32>; 2],
     q_pi_in: Vec<f32>,
@@ -481,6 +483,7 @@ impl Scratch {
             q_actions: Vec::new(),
             one_each: Vec::new(),
             n_each: Vec::new(),
+            chunk_shape: (0, 0),
             data_q: Default::default(),
             q_pi_in: Vec::new(),
             q_t_in: Vec::new(),
@@ -782,12 +785,18 @@ impl Cql {
             s.q_states.extend_from_slice(&sc_obs[..b * od]);
             s.q_actions.extend_from_slice(&sc_act[..b * ad]);
         }
+        // The chunks' local state indices depend only on the chunk size and k:
+        // built on the first update (or when either changes), not every update.
         let chunk_rows = self.critic_chunk_rows;
-        s.one_each.clear();
-        s.one_each.extend(0..chunk_rows as u32);
-        s.n_each.clear();
         let per_state = (3 * k).max(1);
-        s.n_each.extend((0..(chunk_rows / per_state).max(1) * per_state).map(|r| (r / per_state) as u32));
+        let n_rows = (chunk_rows / per_state).max(1) * per_state;
+        if s.chunk_shape != (chunk_rows, per_state) {
+            s.chunk_shape = (chunk_rows, per_state);
+            s.one_each.clear();
+            s.one_each.extend(0..chunk_rows as u32);
+            s.n_each.clear();
+            s.n_each.extend((0..n_rows).map(|r| (r / per_state) as u32));
+        }
         if regularised {
             // The policy sets into their rows, then every CQL action after the data rows'.
             for (set, draws) in [(1usize, &*set_cur), (2, &*set_next)] {

@@ -330,12 +330,17 @@ fn collect_into(
     };
     let mut policy = build_policy(&config.policy, &spec, source)?;
     let limit = TimeLimit::new(config.env.episode_length(), dt)?;
-    let mut builder = ChunkBuilder::new(actor_id, &spec, config.chunk_steps)?;
+    let mut builder = ChunkBuilder::new(actor_id, &spec, config.chunk_steps)?.starting_at_episode(config.first_episode);
     let source = crate::provenance::source(config, env.provenance(limit.max_steps()))?;
     let mut rng = Pcg64Mcg::seed_from_u64(config.seed);
     let mut obs = vec![0.0_f32; spec.obs_dim];
     let mut next_obs = vec![0.0_f32; spec.obs_dim];
     let mut act = vec![0.0_f32; spec.act_dim];
+    // Episode k's start state is the k-th reset of the generator (the policy
+    // below draws nothing when deterministic): skip to `first_episode`'s.
+    for _ in 0..config.first_episode {
+        env.reset(&mut rng, &mut obs)?;
+    }
     let mut pacer = config.realtime.then(|| Pacer::new(dt));
     let log_interval = config.log_interval();
     let mut last_info: Option<Instant> = None;
@@ -381,7 +386,7 @@ fn collect_into(
         }
         played_of_version += 1;
         env.reset(&mut rng, &mut obs)?;
-        let episode = builder.episodes_started();
+        let episode = builder.next_episode_id();
         // Resets draw from the actor's one generator, so the record keeps the
         // state it produced rather than a seed.
         builder.set_episode_record(stride_proto::episode_record::EpisodeRecord::new(
@@ -641,6 +646,34 @@ mod tests {
         let mut other = config.clone();
         other.seed += 1;
         assert_ne!(run(&config), run(&other));
+    }
+
+    #[test]
+    fn first_episode_plays_a_long_runs_later_episodes() {
+        // A policy that draws no random numbers: the scripted controller, noise off.
+        let mut long = config();
+        long.policy.noise =
+            crate::policy::NoiseConfig { ou_sigma: 0.0, epsilon: 0.0, segment_rate_hz: 0.0, ..long.policy.noise };
+        long.episodes = Some(5);
+        let mut later = long.clone();
+        later.first_episode = 3;
+        later.episodes = Some(2);
+        let run = |config: &ActorConfig| {
+            let mut sink = Collector::default();
+            let report = collect(config, &mut sink, &AtomicBool::new(false)).expect("runs");
+            assert_eq!(report.episodes, config.episodes.expect("a budget"));
+            sink.chunks.into_iter().map(|(meta, r, o)| (meta.episode_id, meta.first_step, r, o)).collect::<Vec<_>>()
+        };
+        let (all, tail) = (run(&long), run(&later));
+        let expected: Vec<_> = all.into_iter().filter(|c| c.0 >= 3).collect();
+        assert_eq!(expected.iter().map(|c| c.0).collect::<std::collections::BTreeSet<_>>(), [3, 4].into());
+        assert_eq!(tail, expected, "episodes 3 and 4, numbered 3 and 4, with the same start states and steps");
+        // Without the skip the same budget plays episodes 0 and 1: different starts.
+        later.first_episode = 0;
+        assert_ne!(run(&later)[0].3, tail[0].3);
+        later.first_episode = crate::config::MAX_FIRST_EPISODE + 1;
+        let err = collect(&later, &mut Collector::default(), &AtomicBool::new(false)).unwrap_err();
+        assert!(err.to_string().contains("first_episode"), "{err}");
     }
 
     #[test]

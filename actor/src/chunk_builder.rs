@@ -56,6 +56,8 @@ pub struct ChunkBuilder {
     reward: Vec<f32>,
     final_obs: Vec<f32>,
     next_sequence: u64,
+    /// The id of the first episode ([`ChunkBuilder::starting_at_episode`]).
+    first_episode_id: u64,
     next_episode_id: u64,
     /// `(episode id, steps taken so far)` of the open episode.
     episode: Option<(u64, u64)>,
@@ -104,6 +106,7 @@ impl ChunkBuilder {
             reward: Vec::with_capacity(chunk_steps),
             final_obs: Vec::with_capacity(spec.obs_dim),
             next_sequence: 0,
+            first_episode_id: 0,
             next_episode_id: 0,
             episode: None,
             chunk_episode_id: 0,
@@ -151,8 +154,23 @@ impl ChunkBuilder {
         self.next_sequence
     }
 
+    /// Numbers episodes from `first` (an evaluator that plays a long-running
+    /// one's episodes `first`, `first + 1`, …); before the first step only.
+    #[must_use]
+    pub fn starting_at_episode(mut self, first: u64) -> Self {
+        debug_assert!(self.next_episode_id == self.first_episode_id && self.episode.is_none());
+        self.first_episode_id = first;
+        self.next_episode_id = first;
+        self
+    }
+
     /// Episodes started so far.
     pub fn episodes_started(&self) -> u64 {
+        self.next_episode_id - self.first_episode_id
+    }
+
+    /// The id the next episode gets.
+    pub fn next_episode_id(&self) -> u64 {
         self.next_episode_id
     }
 

@@ -28,6 +28,8 @@ use crate::policy::PolicyConfig;
 
 /// Largest accepted `chunk_steps` (keeps one chunk's shared memory small).
 pub const MAX_CHUNK_STEPS: usize = 1 << 16;
+/// Largest accepted `first_episode` (a Rust env draws that many resets first).
+pub const MAX_FIRST_EPISODE: u64 = 1 << 30;
 /// Episode length when neither `episode_seconds` nor `episode_steps` is given.
 pub const DEFAULT_EPISODE_SECONDS: f64 = 10.0;
 
@@ -51,6 +53,15 @@ pub struct ActorConfig {
     /// Stop after this many complete episodes; absent: no episode budget.
     #[serde(default)]
     pub episodes: Option<u64>,
+    /// Index of the first episode (default 0), for evaluators: a fresh actor
+    /// then plays the start states of a long-running one's episodes k, k+1, …
+    /// (`bench/peers/offline_peers.py` evaluates each policy version with the
+    /// episodes stride's evaluator played). Python envs seed episode k
+    /// directly; a Rust env draws and discards k resets of the actor's
+    /// generator first, which matches when the policy draws no random numbers
+    /// (a deterministic learned policy). `episodes` counts from it.
+    #[serde(default)]
+    pub first_episode: u64,
     /// Stop after the episode during which this many steps were reached; absent: no step budget.
     /// Without either budget the actor runs until shutdown.
     #[serde(default)]
@@ -209,6 +220,7 @@ impl ActorConfig {
             policy: PolicyConfig::default(),
             chunk_steps: default_chunk_steps(),
             episodes: None,
+            first_episode: 0,
             total_steps: None,
             service_prefix: default_service_prefix(),
             replay: None,
@@ -260,6 +272,9 @@ impl ActorConfig {
         }
         if self.episodes == Some(0) {
             problems.push("episodes: must be >= 1 (leave it out to run until shutdown)".to_owned());
+        }
+        if self.first_episode > MAX_FIRST_EPISODE {
+            problems.push(format!("first_episode: must be <= {MAX_FIRST_EPISODE}, got {}", self.first_episode));
         }
         if self.total_steps == Some(0) {
             problems.push("total_steps: must be >= 1 (leave it out to run until shutdown)".to_owned());

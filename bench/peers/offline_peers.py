@@ -945,6 +945,10 @@ class StrideEvaluator:
             f"actor_id = {EVALUATOR_ACTOR_ID + self.index}",
             f"seed = {self.spec.seed}",
             f"episodes = {episodes}",
+            # The episodes stride's evaluator plays at this point of training (it keeps
+            # one counter across versions; its deterministic policy draws no random
+            # numbers, so a fresh actor reaches the same start states by skipping).
+            f"first_episode = {self.episode}",
             "publish = false",
             f"metrics_path = {json.dumps(str(metrics))}",
             "[env]",
@@ -967,9 +971,9 @@ class StrideEvaluator:
         if done.returncode != 0:
             raise SystemExit(f"stride actor (evaluator at δt {self.spec.dt}) failed:\n{done.stderr[-2000:]}")
         records = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
-        # Each evaluation is a fresh `stride actor`: it plays episodes 0 … N-1 of the
-        # evaluator's seed (stride's own evaluators continue their counter across
-        # versions); the indices recorded are the ones it played.
+        # Each evaluation is a fresh `stride actor` that starts at this evaluator's
+        # episode counter (`first_episode`), as stride's own evaluators continue
+        # theirs across versions; the indices recorded are the ones it played.
         out = [
             {"episode": int(r["episode"]), "return": float(r["return"]), "steps": int(r["steps"]), "max_success": None}
             for r in records

@@ -15,11 +15,14 @@
 #                            ~3 GB download; runs on CPU all the same)
 #   STRIDE_PEERS_TORCH=auto  (default) cpu if the CPU index answers, else pypi
 # PYTHON selects the interpreter (default python3; needs 3.9-3.13).
+# Safe to run from parallel tests (tests/tests/peers_package.rs): one at a time (flock).
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 venv="$here/.venv"
 python="${PYTHON:-python3}"
+exec 9>"$here/.venv.lock"
+flock 9
 # shellcheck source=setup_common.sh
 source "$here/setup_common.sh"
 torch_requirements setup.sh requirements.txt requirements-pypi-torch.txt

@@ -49,6 +49,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int)
     p.add_argument("--episodes", type=int, help="complete episodes to play (absent: until stopped)")
     p.add_argument(
+        "--first-episode",
+        type=int,
+        default=0,
+        help="index of the first episode (config: first_episode): a fresh evaluator plays a running one's episodes",
+    )
+    p.add_argument(
         "--episode-seconds",
         type=float,
         default=_native.DEFAULT_EPISODE_SECONDS,
@@ -117,6 +123,7 @@ def apply_config(args: argparse.Namespace) -> None:
     args.episode_steps = env["episode_steps"]
     args.episode_seconds = env["episode_seconds"] or _native.DEFAULT_EPISODE_SECONDS
     args.episodes = c["episodes"]
+    args.first_episode = c["first_episode"]
     args.total_steps = c["total_steps"]
     policy = c["policy"]
     args.policy = policy["kind"]
@@ -158,6 +165,7 @@ def config_of_args(args: argparse.Namespace) -> dict:
         "seed": args.seed,
         "chunk_steps": args.chunk_steps,
         "episodes": args.episodes,
+        "first_episode": args.first_episode,
         "realtime": args.realtime,
         "replay": args.replay,
         "service_prefix": args.service_prefix,
@@ -280,6 +288,7 @@ def main(argv=None) -> int:
         frame_skip=args.frame_skip,
         seed=args.seed,
         episodes=args.episodes,
+        first_episode=args.first_episode,
         episode_seconds=args.episode_seconds,
         episode_steps=args.episode_steps,
         policy=args.policy,

@@ -80,6 +80,10 @@ class ActorSettings:
     env_kwargs: dict = field(default_factory=dict)
     total_steps: int | None = None
     episodes_per_version: int | None = None
+    # Index of the first episode (its reset seed is `episode_seed(seed, index)`), so a
+    # fresh evaluator plays a long-running one's episodes first_episode, …; `episodes`
+    # counts from it (the Rust ActorConfig's `first_episode`).
+    first_episode: int = 0
     # One step per δt of wall-clock time, as a robot (and the Rust actors' `realtime`).
     realtime: bool = False
     # `source` of every episode record (stride, actor, env, behaviour, config);
@@ -196,9 +200,9 @@ def run_actor(
     publisher.begin(env.env_id, env.dt, env.obs_dim, env.act_dim, settings.chunk_steps)
     total_steps = 0
     results = []
-    episode = 0
+    episode = settings.first_episode
     while not stop.is_set():
-        if settings.episodes is not None and episode >= settings.episodes:
+        if settings.episodes is not None and episode - settings.first_episode >= settings.episodes:
             break
         if settings.total_steps is not None and total_steps >= settings.total_steps:
             break

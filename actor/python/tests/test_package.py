@@ -56,6 +56,32 @@ def test_episode_seeds_are_fixed_per_episode_and_differ_between_episodes() -> No
     assert episode_seed(7, 0) != episode_seed(8, 0)
 
 
+def test_first_episode_plays_a_long_runs_later_episodes() -> None:
+    def run(first: int, episodes: int) -> list[tuple[int, float]]:
+        env = make_env("Pendulum-v1", 1, 0, 20)
+        behaviour = make_behaviour("random", env, np.random.default_rng(0))
+        settings = ActorSettings(
+            actor_id=1,
+            env="Pendulum-v1",
+            frame_skip=1,
+            seed=3,
+            episodes=episodes,
+            episode_seconds=0.0,
+            episode_steps=20,
+            first_episode=first,
+        )
+        sink = Collector()
+        results = run_actor(settings, env, behaviour, sink)
+        # The start state (first observation) of each episode, by its index.
+        starts = [sink.steps[i * 20][0] for i in range(len(results))]
+        return [(r.episode, float(s[0])) for r, s in zip(results, starts, strict=True)]
+
+    long, later = run(0, 5), run(3, 2)
+    assert [e for e, _ in later] == [3, 4], "numbered from first_episode; `episodes` counts from it"
+    assert later == long[3:], "the same start states as the long run's episodes 3 and 4"
+    assert run(0, 2) != later
+
+
 def test_dt_is_read_from_the_simulator_times_the_frame_skip() -> None:
     # A MuJoCo env: the model's timestep times the frame skip (Hopper: 0.002 s).
     for frame_skip in (1, 4, 8):

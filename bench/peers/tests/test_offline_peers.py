@@ -211,6 +211,10 @@ def test_sampler_splits_rows_equally_and_scales_actions(dataset: Path) -> None:
 
 
 def stride_binary() -> Path | None:
+    """The `stride` binary: $STRIDE_BIN (set by tests/tests/peers_package.rs, so
+    these tests run rather than skip there), else one cargo built in this checkout."""
+    if given := os.environ.get("STRIDE_BIN"):
+        return Path(given)
     for profile in ("debug", "release"):
         exe = REPO / "target" / profile / "stride"
         if exe.is_file() and os.access(exe, os.X_OK):
@@ -511,3 +515,32 @@ def test_a_peer_policy_in_strides_format_acts_as_the_peer(algo: str) -> None:
         theirs = offline_peers.policy_fn(peer, data, dt)
         want = np.stack([theirs(o) for o in obs])
         np.testing.assert_allclose(ours, want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.skipif(stride_binary() is None, reason="no target/*/stride binary (built by cargo)")
+def test_a_rust_env_evaluation_plays_the_episodes_a_running_evaluator_would(tmp_path: Path) -> None:
+    """Each peer evaluation of a Rust env is a fresh `stride actor`; with
+    `first_episode` it plays the next episodes of the evaluator's sequence, so two
+    evaluations of 2 episodes play what one evaluator of 4 plays (stride's
+    evaluators keep one counter across versions)."""
+    exe = stride_binary()
+    assert exe is not None
+    settings = offline_peers.Settings(
+        [8, 8], 16, 1, 3e-4, 3e-4, None, 0, 0.0, 5.0, 0.99, 3, 1.0, 0.0, 2.0, "per_dt", False, 1, 1, 1, 1000
+    )
+    data = offline_peers.TrainData([], [1.0], None, 2.0)
+    blob = offline_peers.stride_policy(offline_peers.make_algo("bc", settings, 3, 1), "bc", data, 3, 1, 0)
+    # Gym's dense reward: every episode's return tells its start state apart.
+    env = {"name": "pendulum", "episode_seconds": 0.5, "reward": {"kind": "dense"}}
+    spec = offline_peers.EvalSpec(0.02, "pendulum", 1, 11, 25, {}, None, {}, env)
+
+    def evaluator(name: str) -> offline_peers.StrideEvaluator:
+        (tmp_path / name).mkdir()
+        return offline_peers.StrideEvaluator(spec, exe, tmp_path / name, 0)
+
+    split = evaluator("split")
+    first, second = split.play_weights(blob, 2), split.play_weights(blob, 2)
+    whole = evaluator("whole").play_weights(blob, 4)
+    assert [e["episode"] for e in first + second] == [e["episode"] for e in whole] == [0, 1, 2, 3]
+    assert [e["return"] for e in first + second] == [e["return"] for e in whole]
+    assert len({e["return"] for e in whole}) == 4, "four different start states"

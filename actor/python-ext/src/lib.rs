@@ -673,8 +673,11 @@ fn load_config(path: PathBuf) -> PyResult<String> {
 /// `ActorConfig::to_toml`). The `actor_config` of every episode record.
 #[pyfunction]
 fn config_toml(config: &str) -> PyResult<String> {
+    // The error names the field (`first_episode: invalid value: integer `-1`, …`):
+    // a command line's values reach Rust here.
     let config: stride_actor::ActorConfig =
-        serde_json::from_str(config).map_err(|e| InvalidConfig::new_err(format!("actor config: {e}")))?;
+        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(config))
+            .map_err(|e| InvalidConfig::new_err(format!("actor config: {}: {}", e.path(), e.inner())))?;
     config.validate().map_err(|e| to_py(&e))?;
     config.to_toml().map_err(|e| to_py(&e))
 }

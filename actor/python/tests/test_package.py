@@ -223,6 +223,9 @@ def test_the_config_is_parsed_defaulted_and_checked_by_rust(tmp_path) -> None:
     # Every problem, each naming its field.
     with pytest.raises(_native.InvalidConfig, match=r"python\.frame_skip.*chunk_steps"):
         _native.load_config(str(bad))
+    # A command line's values (`config_of_args`) are checked by the same rules, naming the field.
+    with pytest.raises(_native.InvalidConfig, match=r"first_episode: invalid value: integer `-1`"):
+        _native.config_toml('{"actor_id": 4, "seed": 9, "first_episode": -1, "python": {"gym_id": "Pendulum-v1"}}')
 
 
 def test_a_policy_file_that_is_missing_or_not_a_policy_is_refused_naming_the_setting(tmp_path) -> None:

@@ -227,8 +227,11 @@ pub fn to_line<T: MetricRecord>(record: &T) -> String {
 }
 
 /// Appends `record` as one line to `out` in a single `write_all` (line and
-/// newline together), so a reader of an append-only file never sees half of
-/// a line from a live writer.
+/// newline together), so lines of concurrent writers do not interleave. A
+/// reader of a live file can still see the end of a line in progress: the
+/// kernel makes one `write` visible page by page (seen in a test reading a
+/// learner's metrics as it trained), so [`read_records`] leaves out a last
+/// line without its newline.
 pub fn append<T: MetricRecord>(out: &mut impl std::io::Write, record: &T) -> std::io::Result<()> {
     let mut line = to_line(record);
     line.push('\n');
@@ -253,18 +256,21 @@ pub fn parse_line<T: MetricRecord>(line: &str) -> Result<Option<T>, MetricLineEr
         .map_err(|e| MetricLineError::Fields { kind: T::KIND, message: e.to_string() })
 }
 
-/// Every `T` line of the file at `path`, strictly: the first line that does not
-/// parse is an error naming its line number. Readers that must survive a torn
-/// last line (the analysis of a killed run) parse line by line with
-/// [`parse_line`] instead. A missing file has no records.
+/// Every `T` line of the file at `path`, strictly: the first complete line
+/// that does not parse is an error naming its line number. A last line
+/// without its newline is not a record yet (a write in progress, see
+/// [`append`]) and is left out. Readers that must survive a torn line with a
+/// newline after it parse line by line with [`parse_line`] instead. A missing
+/// file has no records.
 pub fn read_records<T: MetricRecord>(path: &Path) -> Result<Vec<T>, MetricLineError> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(source) => return Err(MetricLineError::Io { path: path.display().to_string(), source }),
     };
+    let complete = text.rfind('\n').map_or("", |end| &text[..=end]);
     let mut records = Vec::new();
-    for (index, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+    for (index, line) in complete.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         match parse_line::<T>(line) {
             Ok(Some(record)) => records.push(record),
             Ok(None) => {}
@@ -363,6 +369,11 @@ mod tests {
         std::fs::write(&path, format!("{good}\n{}\n", &good[..20])).unwrap();
         let error = read_records::<EpisodeRecord>(&path).unwrap_err().to_string();
         assert!(error.contains("line 2"), "{error}");
+        // A last line still being written (no newline yet) is not a record, and not an error.
+        std::fs::write(&path, format!("{good}\n{}", &good[..20])).unwrap();
+        assert_eq!(read_records::<EpisodeRecord>(&path).unwrap().len(), 1);
+        std::fs::write(&path, &good[..20]).unwrap();
+        assert!(read_records::<EpisodeRecord>(&path).unwrap().is_empty());
         assert!(read_records::<EpisodeRecord>(&dir.join("absent.jsonl")).unwrap().is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
     }

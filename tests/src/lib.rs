@@ -15,6 +15,8 @@
 //!   process (orphan and reaping checks).
 //! - [`within`], [`ASYNC_TEST_TIMEOUT`] — the overall time limit of an async test.
 //! - [`recorded_steps`] — every step in a recording, counted, from the MCAP files alone.
+//! - [`python_module`] — `python -m …` in a directory, failing with its output
+//!   (the Python code's pytest, ruff and mypy).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -58,6 +60,28 @@ pub fn stride_bin() -> PathBuf {
         bin.display()
     );
     bin
+}
+
+/// Runs `python -m <args>` in `dir` with `env` added (no bytecode files
+/// written); fails with its exit status and output.
+pub fn python_module(python: &Path, dir: &Path, args: &[&str], env: &[(&str, &std::ffi::OsStr)]) -> anyhow::Result<()> {
+    let out = Command::new(python)
+        .arg("-m")
+        .args(args)
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .envs(env.iter().copied())
+        .current_dir(dir)
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "python -m {} failed ({}):\n{}\n{}",
+        args.join(" "),
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(())
 }
 
 /// An iceoryx2 prefix unique to this process and call.

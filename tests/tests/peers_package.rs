@@ -14,8 +14,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-use anyhow::{Context, ensure};
-
 fn peers_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/peers")
 }
@@ -47,25 +45,9 @@ fn python() -> anyhow::Result<PathBuf> {
 
 /// Runs `python -m <args>` in `bench/peers`; fails with its output.
 fn run(args: &[&str]) -> anyhow::Result<()> {
-    let python = python()?;
-    let out = Command::new(&python)
-        .arg("-m")
-        .args(args)
-        .env("PYTHONDONTWRITEBYTECODE", "1")
-        // The tests that play Rust envs or read `stride inspect` run, not skip.
-        .env("STRIDE_BIN", stride_tests::stride_bin())
-        .current_dir(peers_dir())
-        .output()
-        .with_context(|| format!("running {}", python.display()))?;
-    ensure!(
-        out.status.success(),
-        "python -m {} failed ({}):\n{}\n{}",
-        args.join(" "),
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    Ok(())
+    // The tests that play Rust envs or read `stride inspect` run, not skip.
+    let stride = stride_tests::stride_bin();
+    stride_tests::python_module(&python()?, &peers_dir(), args, &[("STRIDE_BIN", stride.as_os_str())])
 }
 
 #[test]

@@ -3,28 +3,10 @@
 //! venv's pinned tools and the config in `actor/python/pyproject.toml`, run by
 //! `cargo test --workspace` like every other test.
 
-use std::process::Command;
-
-use anyhow::ensure;
-
 /// Runs `python -m <args>` in `actor/python`; fails with its output.
 fn run(args: &[&str]) -> anyhow::Result<()> {
     let python = stride_actor::python::interpreter()?;
-    let out = Command::new(python)
-        .arg("-m")
-        .args(args)
-        .env("PYTHONDONTWRITEBYTECODE", "1")
-        .current_dir(stride_actor::python::package_dir())
-        .output()?;
-    ensure!(
-        out.status.success(),
-        "python -m {} failed ({}):\n{}\n{}",
-        args.join(" "),
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    Ok(())
+    stride_tests::python_module(&python, &stride_actor::python::package_dir(), args, &[])
 }
 
 #[test]
